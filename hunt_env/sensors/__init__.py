@@ -1,0 +1,1 @@
+"""Onboard sensors: each takes ground truth and a generator, returns a reading."""
