@@ -1,0 +1,49 @@
+"""Exact distance from a point to a scene's obstacles (for scoring, never observed)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hunt_env.scenes.base import Scene
+
+
+class Clearance:
+    """Vectorised point-to-surface distance for every obstacle of a scene.
+
+    Built once per reset; :meth:`nearest` costs tens of microseconds for a few hundred
+    obstacles.  Distances are from the query point to the obstacle surface [m] (negative
+    inside); the vehicle's own radius is not subtracted.
+    """
+
+    def __init__(self, scene: Scene):
+        cyl = [o for o in scene.obstacles if o.kind == "cylinder"]
+        box = [o for o in scene.obstacles if o.kind == "box"]
+        sph = [o for o in scene.obstacles if o.kind == "sphere"]
+        self._cyl_c = np.array([o.position for o in cyl]).reshape(-1, 3)
+        self._cyl_rh = np.array([o.size for o in cyl]).reshape(-1, 2)
+        self._box_c = np.array([o.position for o in box]).reshape(-1, 3)
+        self._box_h = np.array([o.size for o in box]).reshape(-1, 3)
+        yaw = np.array([o.yaw for o in box])
+        self._box_cs = np.stack([np.cos(yaw), np.sin(yaw)], axis=1).reshape(-1, 2)
+        self._sph_c = np.array([o.position for o in sph]).reshape(-1, 3)
+        self._sph_r = np.array([o.size[0] for o in sph])
+
+    def nearest(self, p_W: np.ndarray) -> float:
+        """Distance [m] from ``p_W`` to the nearest obstacle surface (inf if none)."""
+        best = np.inf
+        if len(self._cyl_c):
+            d = p_W - self._cyl_c
+            radial = np.hypot(d[:, 0], d[:, 1]) - self._cyl_rh[:, 0]
+            axial = np.abs(d[:, 2]) - 0.5 * self._cyl_rh[:, 1]
+            outside = np.hypot(np.maximum(radial, 0), np.maximum(axial, 0))
+            best = min(best, float(np.min(outside + np.minimum(np.maximum(radial, axial), 0))))
+        if len(self._box_c):
+            d = p_W - self._box_c
+            c, s = self._box_cs[:, 0], self._box_cs[:, 1]
+            local = np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]], axis=1)
+            q = np.abs(local) - self._box_h
+            outside = np.linalg.norm(np.maximum(q, 0), axis=1)
+            best = min(best, float(np.min(outside + np.minimum(q.max(axis=1), 0))))
+        if len(self._sph_c):
+            best = min(best, float(np.min(np.linalg.norm(p_W - self._sph_c, axis=1) - self._sph_r)))
+        return best

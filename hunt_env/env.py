@@ -1,0 +1,433 @@
+"""``HuntEnv``: the Gymnasium environment composing world, scene, sensors and task."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from hunt_env.camera import MOUNTS, CameraParams
+from hunt_env.clearance import Clearance
+from hunt_env.contract import DETECTOR_IMAGE_SIZE
+from hunt_env.frames import quat_from_yaw, quat_to_rotmat
+from hunt_env.sensors.attitude import AttitudeSensor
+from hunt_env.sensors.barometer import Barometer
+from hunt_env.sensors.depth import DepthCamera
+from hunt_env.sensors.detector import TargetDetector, camera_pose
+from hunt_env.sensors.imu import Imu
+from hunt_env.sensors.odometry import VisualOdometry
+from hunt_env.sensors.params import DetectorParams, SensorParams
+from hunt_env.sensors.truth import Truth
+from hunt_env.tasks import TASKS, TaskSpec, build_scene, make_task, with_overrides
+from hunt_env.vehicle import VehicleParams, normalized_to_thrust, rate_controller
+from hunt_env.world import World
+
+__all__ = ["HuntEnv", "PublishedParams", "ACTION_TYPES"]
+
+ACTION_TYPES = ("thrusts", "ctbr")
+_TILT_LIMIT = math.radians(85.0)
+
+
+class PublishedParams:
+    """What a flight computer may know: vehicle, cameras, sensor data sheets, rates, task.
+
+    Controllers are built from this (``HuntExpert.for_env(env)``), never from the world.
+    """
+
+    def __init__(self, vehicle, camera, detector_camera, sensors, ctrl_freq, depth_rate, action_type, task):
+        self.vehicle: VehicleParams = vehicle
+        self.camera: CameraParams = camera
+        self.detector_camera: CameraParams = detector_camera
+        self.sensors: SensorParams = sensors
+        self.ctrl_freq: float = ctrl_freq
+        self.depth_rate: float = depth_rate
+        self.action_type: str = action_type
+        self.task: TaskSpec = task
+        self.depth_enabled: bool = True
+
+    def __repr__(self):
+        return f"PublishedParams(task={self.task.name}, ctrl_freq={self.ctrl_freq}, action_type={self.action_type})"
+
+
+def _check_range(name, value, lo, hi, kind=float):
+    try:
+        ok = lo <= kind(value) <= hi and np.isfinite(float(value))
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise ValueError(f"{name} must be in [{lo}, {hi}], got {value!r}")
+    return kind(value)
+
+
+class HuntEnv(gym.Env):
+    """Base class of the ``Hunt*-v0`` environments (see each subclass's documentation)."""
+
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 25}
+
+    def __init__(
+        self,
+        task: str = "HuntForest-v0",
+        ctrl_freq: float = 50.0,
+        physics_freq: float | None = None,
+        action_type: str = "thrusts",
+        depth: bool = True,
+        depth_resolution: tuple[int, int] = (64, 48),
+        depth_rate: float = 30.0,
+        camera_mount: str | None = None,
+        noise_scale: float = 1.0,
+        speed: float | None = None,
+        altitude: float | None = None,
+        density: float | None = None,
+        time_limit: float | None = None,
+        miss_rate: float | None = None,
+        false_positive_rate: float | None = None,
+        render_mode: str | None = None,
+        renderer: str = "tiny",
+        vehicle: VehicleParams | None = None,
+        world_offset: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    ):
+        if task not in TASKS:
+            raise ValueError(f"task must be one of {tuple(TASKS)}, got {task!r}")
+        ctrl_freq = _check_range("ctrl_freq", ctrl_freq, 10.0, 500.0)
+        if physics_freq is None:  # smallest multiple of the control rate at or above 240 Hz
+            physics_freq = ctrl_freq * math.ceil(240.0 / ctrl_freq - 1e-9)
+        physics_freq = _check_range("physics_freq", physics_freq, 240.0, 2000.0)
+        ratio = physics_freq / ctrl_freq
+        if abs(ratio - round(ratio)) > 1e-9:
+            raise ValueError(
+                f"physics_freq ({physics_freq:g} Hz) must be an integer multiple of ctrl_freq ({ctrl_freq:g} Hz)"
+            )
+        if action_type not in ACTION_TYPES:
+            raise ValueError(f"action_type must be one of {ACTION_TYPES}, got {action_type!r}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        if camera_mount is not None and camera_mount not in MOUNTS:
+            raise ValueError(f"camera_mount must be one of {tuple(MOUNTS)}, got {camera_mount!r}")
+        if not (isinstance(depth_resolution, (tuple, list)) and len(depth_resolution) == 2):
+            raise ValueError(f"depth_resolution must be (width, height), got {depth_resolution!r}")
+        w = _check_range("depth_resolution width", depth_resolution[0], 16, 320, int)
+        h = _check_range("depth_resolution height", depth_resolution[1], 12, 240, int)
+        depth_rate = _check_range("depth_rate", depth_rate, 1.0, ctrl_freq)
+        noise_scale = _check_range("noise_scale", noise_scale, 0.0, 10.0)
+        if density is not None:
+            density = _check_range("density", density, 1e-3, 1.0)
+        if speed is not None:
+            speed = _check_range("speed", speed, 0.1, 20.0)
+        if altitude is not None:
+            altitude = _check_range("altitude", altitude, 0.5, 50.0)
+        if time_limit is not None:
+            time_limit = _check_range("time_limit", time_limit, 1.0, 3600.0)
+        det_kw = {}
+        if miss_rate is not None:
+            det_kw["miss_rate"] = _check_range("miss_rate", miss_rate, 0.0, 1.0)
+        if false_positive_rate is not None:
+            det_kw["false_positive_rate"] = _check_range("false_positive_rate", false_positive_rate, 0.0, 1.0)
+
+        base = TASKS[task]
+        scene_options = dict(base.scene_options)
+        if density is not None:
+            if base.scene != "forest":
+                raise ValueError(f"density applies to forest tasks only, {task} has a {base.scene} scene")
+            scene_options["density"] = density
+        self.spec_task = with_overrides(
+            base,
+            speed=speed,
+            altitude=altitude,
+            time_limit=time_limit,
+            camera_mount=camera_mount,
+            scene_options=scene_options,
+        )
+        self.vehicle = vehicle if vehicle is not None else VehicleParams()
+        sensors = SensorParams(detector=DetectorParams(**det_kw))
+        pitch = MOUNTS[self.spec_task.camera_mount]
+        self.camera = CameraParams(width=w, height=h, pitch=pitch)
+        self.detector_camera = self.camera.scaled(*DETECTOR_IMAGE_SIZE)
+        self.ctrl_freq, self.physics_freq = ctrl_freq, physics_freq
+        self.ctrl_dt = 1.0 / ctrl_freq
+        self.substeps = int(round(ratio))
+        self.depth_enabled = bool(depth)
+        self.depth_rate = depth_rate
+        self.action_type = action_type
+        self.noise_scale = noise_scale
+        self.render_mode = render_mode
+        self.published = PublishedParams(
+            self.vehicle, self.camera, self.detector_camera, sensors, ctrl_freq, depth_rate, action_type, self.spec_task
+        )
+        self.published.depth_enabled = self.depth_enabled
+        # Test hook: rigidly translate (x, y) and rotate (yaw) the whole scene and the
+        # take-off pose; observations must not change (nothing global reaches them).
+        if len(world_offset) != 3:
+            raise ValueError(f"world_offset must be (dx, dy, dyaw), got {world_offset!r}")
+        self._offset = tuple(float(v) for v in world_offset)
+
+        self.imu = Imu(sensors.imu, noise_scale, self.vehicle.gravity)
+        self.attitude_sensor = AttitudeSensor(sensors.attitude, noise_scale)
+        self.barometer = Barometer(sensors.barometer, noise_scale)
+        self.odometry = VisualOdometry(sensors.odometry, noise_scale)
+        self.depth_camera = DepthCamera(self.camera, sensors.depth, noise_scale)
+        self.detector = TargetDetector(self.detector_camera, sensors.detector, noise_scale)
+        self.task = make_task(self.spec_task, self.ctrl_dt)
+
+        self.action_space = spaces.Box(-1.0, 1.0, (4,), dtype=np.float32)
+        obs = {
+            "attitude": spaces.Box(-1.0, 1.0, (4,), np.float32),
+            "gyro": spaces.Box(-50.0, 50.0, (3,), np.float32),
+            "accel": spaces.Box(-200.0, 200.0, (3,), np.float32),
+            "altitude": spaces.Box(-20.0, 200.0, (1,), np.float32),
+            "velocity": spaces.Box(-50.0, 50.0, (3,), np.float32),
+            "velocity_valid": spaces.Box(0.0, 1.0, (1,), np.float32),
+        }
+        if self.depth_enabled:
+            obs["depth"] = spaces.Box(0.0, self.camera.far, (h, w), np.float32)
+        W_det, H_det = DETECTOR_IMAGE_SIZE
+        obs["detection"] = spaces.Box(
+            np.zeros(7, np.float32),
+            np.array([1, 1, W_det, H_det, W_det, H_det, 100.0], np.float32),
+            dtype=np.float32,
+        )
+        obs["command"] = spaces.Box(0.0, 100.0, (4,), np.float32)
+        self.observation_space = spaces.Dict(obs)
+        self._obs_bounds = {k: (s.low, s.high) for k, s in obs.items()}
+
+        self.world = World(self.vehicle, physics_freq, gui=(render_mode == "human"), renderer=renderer)
+        self._sensor_rng = np.random.default_rng()
+        self.scene = None
+        self._chase_cam = CameraParams(width=320, height=240, fov_h=math.radians(80), fov_v=math.radians(64), near=0.1, far=150.0)
+
+    # ------------------------------------------------------------------ helpers
+    def _transform_scene(self, scene):
+        dx, dy, dyaw = self._offset
+        if dx == dy == dyaw == 0.0:
+            return scene
+        from dataclasses import replace as dc_replace
+
+        from hunt_env.frames import rotz
+        from hunt_env.scenes.base import Obstacle, Target, TargetPath
+
+        R = rotz(dyaw)
+        off = np.array([dx, dy, 0.0])
+
+        def tf(p):
+            return tuple(R @ np.asarray(p, float) + off)
+
+        obstacles = tuple(Obstacle(o.kind, tf(o.position), o.size, o.yaw + dyaw) for o in scene.obstacles)
+        target = None
+        if scene.target is not None:
+            path = scene.target.path
+            target = Target(scene.target.kind, TargetPath(path.times, path.positions @ R.T + off, path.yaws + dyaw))
+        x0, x1, y0, y1 = scene.bounds
+        corners = np.array([[x0, y0, 0], [x1, y0, 0], [x0, y1, 0], [x1, y1, 0]]) @ R.T + off
+        bounds = (corners[:, 0].min(), corners[:, 0].max(), corners[:, 1].min(), corners[:, 1].max())
+        return dc_replace(
+            scene, obstacles=obstacles, target=target, start=tf(scene.start), start_yaw=scene.start_yaw + dyaw, bounds=bounds
+        )
+
+    def _truth(self, st, a_W) -> Truth:
+        return Truth(self.t, st.p_WB, st.q_WB, st.v_WB, st.omega_B, a_W, self.scene.start_yaw)
+
+    def _target_pose(self):
+        if self.scene.target is None:
+            return None, 0.0
+        path = self.scene.target.path
+        return path.position(self.t), path.yaw(self.t)
+
+    def _frame(self, st) -> None:
+        """Depth, visual odometry and detection: refreshed at ``depth_rate``."""
+        rng = self._sensor_rng
+        p_WC, R_WC = camera_pose(self.camera, st.p_WB, st.q_WB)
+        if self.depth_enabled:
+            clean = self.world.render_depth(self.camera, p_WC, R_WC)
+            self._depth = self.depth_camera.read(clean, rng)
+            valid = clean > 0
+            structure = float(valid.mean())
+            median_depth = float(np.median(clean[valid])) if structure > 0 else self.camera.far
+        else:
+            # Ground-plane proxy of the view's structure: is the ground within range?
+            z_C = quat_to_rotmat(st.q_WB) @ self.camera.R_BC[:, 2]
+            down = -z_C[2] + math.sin(0.5 * self.camera.fov_v)
+            ground_range = st.p_WB[2] / down if down > 1e-3 else np.inf
+            structure = 0.5 if ground_range <= self.camera.far else 0.0
+            median_depth = min(ground_range, self.camera.far)
+        truth = self._truth(st, self._a_W)
+        self._velocity, valid_vo = self.odometry.read(truth, structure, median_depth, rng)
+        self._velocity_valid = 1.0 if valid_vo else 0.0
+        target_p, target_yaw = self._target_pose()
+        he = self.scene.target.half_extents if self.scene.target is not None else None
+        p_WD, R_WD = camera_pose(self.detector_camera, st.p_WB, st.q_WB)
+        box, visible = self.detector.measure(
+            p_WD, R_WD, target_p, target_yaw, he, self.world.target_body, self.world.first_hits
+        )
+        self._detection = self.detector.read(box, visible, st.omega_B, rng)
+        params = self.detector.params
+        self._target_confidence = (
+            visible
+            * math.exp(-box[4] / params.range_scale)
+            * math.exp(-float(np.linalg.norm(st.omega_B)) / params.rate_scale)
+            if visible > 0
+            else 0.0
+        )
+
+    def _observe(self, st) -> dict[str, np.ndarray]:
+        rng = self._sensor_rng
+        truth = self._truth(st, self._a_W)
+        accel, gyro = self.imu.read(truth, self.ctrl_dt, rng)
+        q_RB = self.attitude_sensor.read(truth, self.ctrl_dt, rng)
+        alt = self.barometer.read(truth, self.ctrl_dt, rng)
+        if self.t + 1e-9 >= self._next_frame:
+            self._frame(st)
+            self._next_frame += 1.0 / self.depth_rate
+            fresh = True
+        else:
+            fresh = False
+        obs = {
+            "attitude": q_RB,
+            "gyro": gyro,
+            "accel": accel,
+            "altitude": np.array([alt]),
+            "velocity": self._velocity,
+            "velocity_valid": np.array([self._velocity_valid if fresh else 0.0]),
+        }
+        if self.depth_enabled:
+            obs["depth"] = self._depth
+        obs["detection"] = self._detection if fresh else self._held_detection()
+        obs["command"] = self.spec_task.command
+        out = {}
+        for k, v in obs.items():
+            lo, hi = self._obs_bounds[k]
+            out[k] = np.clip(np.asarray(v, dtype=np.float32), lo, hi)
+        return out
+
+    def _held_detection(self) -> np.ndarray:
+        # Between detector frames the last detection is repeated: a detector output is a
+        # state of the perception stack, not an event.
+        return self._detection
+
+    def _info(self, st, outcome=None) -> dict[str, Any]:
+        target_p, _ = self._target_pose()
+        return {
+            "t": self.t,
+            "p_W": st.p_WB.copy(),
+            "v_W": st.v_WB.copy(),
+            "q_W": st.q_WB.copy(),
+            "omega_B": st.omega_B.copy(),
+            "a_W": self._a_W.copy(),
+            "target_p_W": None if target_p is None else target_p.copy(),
+            "target_v_W": None if self.scene.target is None else self.scene.target.path.velocity(self.t),
+            "nearest_obstacle": self._clearance.nearest(st.p_WB),
+            "collision": self._collided,
+            "is_success": bool(outcome.success) if outcome is not None else False,
+            "phase": self.task.phase,
+            "termination": None if outcome is None else outcome.reason,
+            "target_confidence": self._target_confidence,
+            "motor_thrust": self.world.motor_thrust.copy(),
+            "start_yaw": self.scene.start_yaw,
+            "start_p_W": np.asarray(self.scene.start, dtype=float),
+        }
+
+    # ------------------------------------------------------------------ gym API
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        scene_seed, sensor_seed = self.np_random.integers(0, 2**63 - 1, size=2)
+        scene = build_scene(self.spec_task, np.random.default_rng(int(scene_seed)))
+        self.scene = self._transform_scene(scene)
+        self._sensor_rng = np.random.default_rng(int(sensor_seed))
+        self.world.build(self.scene)
+        self._clearance = Clearance(self.scene)
+        q0 = quat_from_yaw(self.scene.start_yaw)
+        self.world.reset_vehicle(self.scene.start, q0)
+        for sensor in (self.imu, self.attitude_sensor, self.barometer, self.odometry, self.depth_camera, self.detector):
+            sensor.reset(self._sensor_rng)
+        self.task.reset(self.scene, self.scene.start_yaw)
+        self.t = 0.0
+        self._next_frame = 0.0
+        self._a_W = np.zeros(3)
+        self._collided = False
+        self._velocity = np.zeros(3)
+        self._velocity_valid = 0.0
+        self._depth = np.zeros((self.camera.height, self.camera.width), np.float32)
+        self._detection = np.zeros(7, np.float32)
+        self._target_confidence = 0.0
+        st = self.world.state()
+        self._state = st
+        obs = self._observe(st)
+        return obs, self._info(st)
+
+    def _motor_commands(self, action: np.ndarray):
+        """Motor thrust commands [N] (thrusts) or an onboard rate loop (ctbr)."""
+        veh = self.vehicle
+        if self.action_type == "thrusts":
+            return normalized_to_thrust(veh, action), None
+        collective = 0.5 * (action[0] + 1.0) * 4.0 * veh.max_motor_thrust
+        omega_cmd = action[1:4] * np.asarray(veh.max_body_rate)
+        return None, lambda omega_B: rate_controller(veh, collective, omega_cmd, omega_B)
+
+    def step(self, action):
+        if self.scene is None:
+            raise RuntimeError("call reset() before step()")
+        a = np.asarray(action, dtype=np.float64).reshape(-1)
+        if a.shape != (4,):
+            raise ValueError(f"action must have shape (4,), got {np.shape(action)}")
+        bad = np.flatnonzero(~np.isfinite(a))
+        if bad.size:
+            raise ValueError(f"action[{int(bad[0])}] is {a[bad[0]]!r}; actions must be finite")
+        a = np.clip(a, -1.0, 1.0)
+        f_cmd, rate_loop = self._motor_commands(a)
+        v_prev = self._state.v_WB
+        touched = False
+        for _ in range(self.substeps):
+            touched |= self.world.step(f_cmd, rate_loop)
+        self.t += self.ctrl_dt
+        target_p, target_yaw = self._target_pose()
+        if target_p is not None:
+            self.world.move_target(target_p, target_yaw)
+        st = self.world.state()
+        self._a_W = (st.v_WB - v_prev) / self.ctrl_dt
+        self._state = st
+        self._collided = touched
+        obs = self._observe(st)
+
+        reason = None
+        x0, x1, y0, y1 = self.scene.bounds
+        R_WB = quat_to_rotmat(st.q_WB)
+        if touched:
+            reason = "floor" if self.world.ground in self.world.contact_bodies() else "collision"
+        elif R_WB[2, 2] < math.cos(_TILT_LIMIT):
+            reason = "flip"
+        elif st.p_WB[2] < 0.05:
+            reason = "floor"
+        elif not (x0 <= st.p_WB[0] <= x1 and y0 <= st.p_WB[1] <= y1) or st.p_WB[2] > self.scene.ceiling:
+            reason = "out_of_bounds"
+        if reason is not None:
+            outcome = self.task.crash()
+            outcome.reason = reason
+            if reason == "floor":
+                self._collided = True
+        else:
+            outcome = self.task.step(self.t, st.p_WB, st.v_WB, self._a_W, target_p, self._target_confidence)
+        truncated = (not outcome.terminated) and self.t >= self.spec_task.time_limit - 1e-9
+        if truncated:
+            outcome.reason = "timeout"
+        info = self._info(st, outcome)
+        return obs, float(outcome.reward), bool(outcome.terminated), bool(truncated), info
+
+    def render(self):
+        if self.render_mode != "rgb_array" or self.scene is None:
+            return None
+        st = self._state
+        yaw = math.atan2(*(quat_to_rotmat(st.q_WB)[[1, 0], 0]))
+        back = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+        p_cam = st.p_WB - 4.0 * back + np.array([0.0, 0.0, 1.5])
+        z_C = st.p_WB + 3.0 * back - p_cam
+        z_C /= np.linalg.norm(z_C)
+        x_C = np.cross(z_C, [0.0, 0.0, 1.0])
+        x_C /= np.linalg.norm(x_C)
+        y_C = np.cross(z_C, x_C)
+        return self.world.render_rgb(self._chase_cam, p_cam, np.column_stack([x_C, y_C, z_C]))
+
+    def close(self):
+        if getattr(self, "world", None) is not None:
+            self.world.close()
+            self.world = None

@@ -1,0 +1,181 @@
+"""The five registered environments, each documented in Gymnasium's section style."""
+
+from __future__ import annotations
+
+from hunt_env.env import HuntEnv
+
+_SPACES = """
+    ## Action Space
+
+    ``Box(-1, 1, (4,), float32)``.  With ``action_type="thrusts"`` (default, the paper's
+    input) each entry is a motor's normalised thrust, ``f_i = (a_i + 1) / 2 * f_max`` with
+    ``f_max = 11.77 N`` (thrust-to-weight 4, 1.2 kg); motor order front-left, rear-left,
+    rear-right, front-right (``hunt_env.vehicle``).  With ``action_type="ctbr"``:
+    ``a_0`` is the collective thrust ``(a_0 + 1) / 2 * 4 f_max`` and ``a_1..a_3`` the body
+    rates in units of ``max_body_rate = (6, 6, 3) rad/s``, tracked by an onboard rate
+    controller at the physics rate.  Out-of-range actions are clipped; NaN or infinite
+    entries raise ``ValueError`` naming the index.
+
+    ## Observation Space
+
+    ``Dict`` of float32 arrays, only onboard observables (nothing global):
+
+    | key | shape | meaning | min | max |
+    |-----|-------|---------|-----|-----|
+    | attitude | (4,) | ``q_RB`` [w, x, y, z]; yaw relative to take-off, drifting | -1 | 1 |
+    | gyro | (3,) | body rate [rad/s] (noise + bias) | -50 | 50 |
+    | accel | (3,) | specific force in B [m/s^2], +g on z at rest | -200 | 200 |
+    | altitude | (1,) | barometric altitude [m] (bias + noise) | -20 | 200 |
+    | velocity | (3,) | visual-odometry velocity in B [m/s], held between frames | -50 | 50 |
+    | velocity_valid | (1,) | 1 on a step with a fresh valid odometry estimate | 0 | 1 |
+    | depth | (H, W) | z-depth [m], 0 = no return; absent with ``depth=False`` | 0 | 20 |
+    | detection | (7,) | valid, confidence, u, v, w, h [px of 320x240], depth [m] | 0 | see space |
+    | command | (4,) | loiter altitude [m], speed [m/s], standoff d_xy [m], d_z [m] | 0 | 100 |
+
+    Ground truth goes to ``info`` only: ``p_W``, ``v_W``, ``q_W``, ``omega_B``, ``a_W``,
+    ``target_p_W``, ``target_v_W``, ``nearest_obstacle`` [m from the body centre to the
+    nearest obstacle surface], ``collision``, ``is_success``, ``phase`` (``search`` or
+    ``track``), ``termination``, ``target_confidence``, ``motor_thrust``.
+"""
+
+_ARGS = """
+    ## Arguments
+
+    | keyword | type | default | meaning |
+    |---------|------|---------|---------|
+    | ctrl_freq | float | 50 | control rate [Hz], 10..500 (the paper runs 200) |
+    | physics_freq | float | auto | physics rate [Hz], >= 240, an integer multiple of ctrl_freq (default: the smallest such, 250 at 50 Hz, 400 at 200 Hz) |
+    | action_type | str | "thrusts" | "thrusts" or "ctbr" |
+    | depth | bool | True | render the depth camera (False drops the ``depth`` key) |
+    | depth_resolution | (int, int) | (64, 48) | (width 16..320, height 12..240) |
+    | depth_rate | float | 30 | depth / odometry / detector rate [Hz], <= ctrl_freq |
+    | camera_mount | str | task's | "forward" or "down45" (45 deg down) |
+    | noise_scale | float | 1.0 | multiplies every sensor noise, 0..10 (0: clean) |
+    | speed, altitude | float | task's | loiter set-points [m/s], [m] |
+    | density | float | task's | forest trees per m^2 (forest tasks) |
+    | time_limit | float | task's | episode length [s] |
+    | miss_rate, false_positive_rate | float | 0.05, 0.01 | detector error rates per frame |
+    | render_mode | str | None | "rgb_array" (chase view) or "human" (PyBullet GUI) |
+    | renderer | str | "tiny" | "tiny" (TinyRenderer) or "egl" |
+
+    ```python
+    import gymnasium as gym, hunt_env
+    env = gym.make("{env_id}")
+    obs, info = env.reset(seed=0)
+    ```
+"""
+
+
+def _doc(env_id: str, description: str, rewards: str, start: str, end: str) -> str:
+    return (
+        f"\n    ## Description\n\n    {description}\n"
+        + _SPACES
+        + f"\n    ## Rewards\n\n    {rewards}\n"
+        + f"\n    ## Starting State\n\n    {start}\n"
+        + f"\n    ## Episode End\n\n    {end}\n"
+        + _ARGS.replace("{env_id}", env_id)
+    )
+
+
+_SEARCH_REWARD = (
+    "Per 20 ms step: while searching, ``clip(v . e_psi0 / speed, -1, 1) - 0.3 min(|z - "
+    "altitude|, 3)``;\n    +10 once on acquisition; while tracking, ``1 - 0.3 min(|e_xy| + "
+    "|e_z|, 5)`` with the standoff errors;\n    minus ``0.02 |a|^2 / g^2``; -50 on a crash."
+)
+_TRAVERSE_REWARD = (
+    "Per 20 ms step: ``clip(v . e_psi0 / speed, -1, 1) - 0.3 min(|z - altitude|, 3) - "
+    "0.02 |a|^2 / g^2``;\n    -50 on a crash."
+)
+_CRASH = (
+    "Termination: 1. collision with a tree, building, container, target or the ground; "
+    "2. flip (tilt > 85 deg);\n    3. leaving the scene bounds or ceiling; 4. success."
+    "  Truncation: the time limit."
+)
+
+
+class HuntForestEnv(HuntEnv):
+    def __init__(self, **kwargs):
+        super().__init__(task="HuntForest-v0", **kwargs)
+
+
+HuntForestEnv.__doc__ = _doc(
+    "HuntForest-v0",
+    "Forest Search (paper): loiter below canopy at 2 m and 2 m/s with the camera facing\n"
+    "    forward through a Poisson-disk forest (trunks 0.1-0.4 m, ~3.5 m spacing), find a\n"
+    "    mannequin standing 15-35 m ahead and hold a 3 m standoff, 1.1 m above its centre.",
+    _SEARCH_REWARD,
+    "Hovering at (0, 0, 2 m), heading +x (R's yaw anchor), motors at hover thrust.",
+    _CRASH + "\n    Success: 3 s cumulated within 1 m of the standoff after acquisition. Limit 45 s.",
+)
+
+
+class HuntUrbanEnv(HuntEnv):
+    def __init__(self, **kwargs):
+        super().__init__(task="HuntUrban-v0", **kwargs)
+
+
+HuntUrbanEnv.__doc__ = _doc(
+    "HuntUrban-v0",
+    "Urban Search (paper): loiter at 12 m and 5 m/s over city blocks and a container\n"
+    "    compound with the camera 45 deg down, acquire a stationary car wreckage 35-70 m\n"
+    "    ahead and hold a 10 m horizontal standoff, 10 m above it.",
+    _SEARCH_REWARD,
+    "Hovering at (0, 0, 12 m), heading +x, motors at hover thrust.",
+    _CRASH + "\n    Success: 3 s cumulated within 1.5 m of the standoff after acquisition. Limit 45 s.",
+)
+
+
+class HuntPursuitEnv(HuntEnv):
+    def __init__(self, **kwargs):
+        super().__init__(task="HuntPursuit-v0", **kwargs)
+
+
+HuntPursuitEnv.__doc__ = _doc(
+    "HuntPursuit-v0",
+    "Urban Pursuit (paper): as Urban Search, but the target is a mannequin on an ATV\n"
+    "    that drives an irregular path through the streets at up to 10 m/s; pursue it at\n"
+    "    an 8 m standoff, 9 m above it.",
+    _SEARCH_REWARD,
+    "Hovering at (0, 0, 12 m), heading +x; the ATV starts 20-30 m ahead.",
+    _CRASH + "\n    Success: 15 s cumulated within 2 m of the standoff after acquisition. Limit 60 s.",
+)
+
+
+class HuntTraverseEnv(HuntEnv):
+    def __init__(self, **kwargs):
+        super().__init__(task="HuntTraverse-v0", **kwargs)
+
+
+HuntTraverseEnv.__doc__ = _doc(
+    "HuntTraverse-v0",
+    "Dense-forest traversal (paper, Safely Traversing Dense Unknown Forests): no target;\n"
+    "    fly 60 m along the take-off heading at 2 m and 2 m/s through a denser forest\n"
+    "    (~2.75 m spacing) without touching anything.",
+    _TRAVERSE_REWARD,
+    "Hovering at (0, 0, 2 m), heading +x, motors at hover thrust.",
+    _CRASH + "\n    Success: 60 m travelled along +x. Limit 60 s.",
+)
+
+
+class HuntCanopyEnv(HuntEnv):
+    def __init__(self, **kwargs):
+        super().__init__(task="HuntCanopy-v0", **kwargs)
+
+
+HuntCanopyEnv.__doc__ = _doc(
+    "HuntCanopy-v0",
+    "Loitering transition flight (paper): no target; fly at 12 m and 4 m/s with the\n"
+    "    camera 45 deg down over a forest canopy that gives way to city blocks, holding\n"
+    "    speed and heading from onboard observables only.",
+    _TRAVERSE_REWARD,
+    "Hovering at (0, 0, 12 m), heading +x, motors at hover thrust.",
+    _CRASH + "\n    Success: 150 m travelled along +x. Limit 60 s.",
+)
+
+ENV_CLASSES = {
+    "HuntForest-v0": HuntForestEnv,
+    "HuntUrban-v0": HuntUrbanEnv,
+    "HuntPursuit-v0": HuntPursuitEnv,
+    "HuntTraverse-v0": HuntTraverseEnv,
+    "HuntCanopy-v0": HuntCanopyEnv,
+}

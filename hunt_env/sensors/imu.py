@@ -1,0 +1,38 @@
+"""IMU: accelerometer (specific force in B) and gyroscope, white noise plus bias random walk."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hunt_env.frames import quat_to_rotmat
+from hunt_env.sensors.params import ImuParams
+from hunt_env.sensors.truth import Truth
+
+
+class Imu:
+    """Reads ``accel = R_WB^T (a_WB + g e_z) + b_a + n_a`` and ``gyro = omega_B + b_g + n_g``.
+
+    :param params: data sheet (1-sigma values at ``noise_scale = 1``).
+    :param noise_scale: multiplies every standard deviation (0: clean).
+    :param gravity: [m/s^2].
+    """
+
+    def __init__(self, params: ImuParams, noise_scale: float, gravity: float):
+        self.params, self.scale, self.g = params, noise_scale, gravity
+        self.b_a = np.zeros(3)
+        self.b_g = np.zeros(3)
+
+    def reset(self, rng: np.random.Generator) -> None:
+        p, s = self.params, self.scale
+        self.b_a = rng.normal(0.0, p.accel_bias_init * s, 3)
+        self.b_g = rng.normal(0.0, p.gyro_bias_init * s, 3)
+
+    def read(self, truth: Truth, dt: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        p, s = self.params, self.scale
+        self.b_a += rng.normal(0.0, p.accel_bias_walk * s * np.sqrt(dt), 3)
+        self.b_g += rng.normal(0.0, p.gyro_bias_walk * s * np.sqrt(dt), 3)
+        R_WB = quat_to_rotmat(truth.q_WB)
+        f_B = R_WB.T @ (truth.a_WB + np.array([0.0, 0.0, self.g]))
+        accel = f_B + self.b_a + rng.normal(0.0, p.accel_noise * s, 3)
+        gyro = truth.omega_B + self.b_g + rng.normal(0.0, p.gyro_noise * s, 3)
+        return accel, gyro

@@ -1,0 +1,226 @@
+"""Tasks: per environment id, the commands, the scene, reward, success and termination.
+
+Two task classes cover the five ids.  :class:`SearchTask` (Forest Search, Urban Search,
+Urban Pursuit) loiters until the target is acquired and then scores standoff tracking;
+:class:`TraverseTask` (dense-forest traversal, canopy-to-city loitering) scores safe
+progress to a goal distance along the take-off heading.
+
+Phases (``info["phase"]``): ``"search"`` until the target is acquired (the detector's
+noise-free confidence on it reaches ``acquire_confidence``), then ``"track"``.  Traverse
+tasks stay in ``"search"``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from hunt_env.camera import MOUNTS
+from hunt_env.scenes.base import Scene
+
+__all__ = ["TaskSpec", "SearchTask", "TraverseTask", "TASKS", "make_task", "StepOutcome"]
+
+SCENE_KINDS = ("forest", "urban", "canopy")
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """Set-points and scoring of one task (paper values where the paper gives them).
+
+    :param name: environment id.
+    :param scene: scene generator, one of ``forest``, ``urban``, ``canopy``.
+    :param scene_options: keyword overrides of the scene generator's config.
+    :param target_kind: ``mannequin``, ``car``, ``mannequin_atv`` or ``None``.
+    :param camera_mount: ``forward`` or ``down45``.
+    :param altitude: loiter altitude ``p_z^loiter`` [m].
+    :param speed: loiter speed ``v^loiter`` [m/s].
+    :param standoff_xy: tracking horizontal standoff ``d_xy^track`` [m].
+    :param standoff_z: tracking vertical offset ``d_z^track`` above the target centre [m].
+    :param time_limit: episode length before truncation [s].
+    :param goal_distance: traverse tasks: distance along the take-off heading to succeed [m].
+    :param hold_time: search tasks: time within the standoff tolerance to succeed [s].
+    :param standoff_tolerance: accepted |horizontal distance - d_xy| and |height - d_z| [m].
+    :param acquire_confidence: detector confidence at which the target counts as acquired.
+    """
+
+    name: str
+    scene: str
+    camera_mount: str
+    altitude: float
+    speed: float
+    time_limit: float
+    target_kind: str | None = None
+    scene_options: dict = field(default_factory=dict)
+    standoff_xy: float = 3.0
+    standoff_z: float = 1.0
+    goal_distance: float = 0.0
+    hold_time: float = 3.0
+    standoff_tolerance: float = 1.0
+    acquire_confidence: float = 0.4
+
+    def __post_init__(self):
+        if self.scene not in SCENE_KINDS:
+            raise ValueError(f"TaskSpec.scene must be one of {SCENE_KINDS}, got {self.scene!r}")
+        if self.camera_mount not in MOUNTS:
+            raise ValueError(f"camera_mount must be one of {tuple(MOUNTS)}, got {self.camera_mount!r}")
+        if not 0.5 <= self.altitude <= 50.0:
+            raise ValueError(f"altitude must be in [0.5, 50] m, got {self.altitude!r}")
+        if not 0.0 < self.speed <= 20.0:
+            raise ValueError(f"speed must be in (0, 20] m/s, got {self.speed!r}")
+        if not 1.0 <= self.time_limit <= 3600.0:
+            raise ValueError(f"time_limit must be in [1, 3600] s, got {self.time_limit!r}")
+        if self.standoff_xy <= 0 or self.standoff_tolerance <= 0:
+            raise ValueError(
+                f"standoff_xy and standoff_tolerance must be > 0, got {self.standoff_xy!r}, {self.standoff_tolerance!r}"
+            )
+
+    @property
+    def command(self) -> np.ndarray:
+        """The ``command`` observation: ``[altitude, speed, standoff_xy, standoff_z]``."""
+        return np.array([self.altitude, self.speed, self.standoff_xy, self.standoff_z], dtype=np.float32)
+
+
+#: The registered tasks.  Forest: 2 m and 2 m/s, forward camera (paper, Forest Search);
+#: urban: 12 m and 5 m/s, camera 45 deg down (Urban Search / Pursuit); canopy: 12 m and
+#: 4 m/s (loitering over canopy into the city).
+TASKS = {
+    "HuntForest-v0": TaskSpec(
+        "HuntForest-v0", "forest", "forward", altitude=2.0, speed=2.0, time_limit=45.0,
+        target_kind="mannequin", standoff_xy=3.0, standoff_z=1.1, hold_time=3.0,
+    ),
+    "HuntUrban-v0": TaskSpec(
+        "HuntUrban-v0", "urban", "down45", altitude=12.0, speed=5.0, time_limit=45.0,
+        target_kind="car", standoff_xy=10.0, standoff_z=10.0, hold_time=3.0, standoff_tolerance=1.5,
+    ),
+    "HuntPursuit-v0": TaskSpec(
+        "HuntPursuit-v0", "urban", "down45", altitude=12.0, speed=5.0, time_limit=60.0,
+        target_kind="mannequin_atv", standoff_xy=8.0, standoff_z=9.0, hold_time=15.0, standoff_tolerance=2.0,
+    ),
+    "HuntTraverse-v0": TaskSpec(
+        "HuntTraverse-v0", "forest", "forward", altitude=2.0, speed=2.0, time_limit=60.0,
+        scene_options={"density": 1.0 / 2.75**2}, goal_distance=60.0,
+    ),
+    "HuntCanopy-v0": TaskSpec(
+        "HuntCanopy-v0", "canopy", "down45", altitude=12.0, speed=4.0, time_limit=60.0, goal_distance=150.0,
+    ),
+}
+
+
+def build_scene(spec: TaskSpec, rng: np.random.Generator) -> Scene:
+    """Generate the task's scene from ``rng`` (pure data)."""
+    if spec.scene == "forest":
+        from hunt_env.scenes.forest import ForestConfig, make_forest
+
+        return make_forest(rng, ForestConfig(**spec.scene_options), target_kind=spec.target_kind)
+    if spec.scene == "urban":
+        from hunt_env.scenes.urban import UrbanConfig, make_urban
+
+        return make_urban(rng, UrbanConfig(**spec.scene_options), target_kind=spec.target_kind)
+    from hunt_env.scenes.canopy import CanopyConfig, make_canopy
+
+    return make_canopy(rng, CanopyConfig(**spec.scene_options))
+
+
+@dataclass
+class StepOutcome:
+    reward: float
+    terminated: bool
+    success: bool
+    reason: str | None
+    phase: str
+
+
+class _Task:
+    """Shared reward terms; subclasses decide phases and success."""
+
+    #: Reward weights (per 20 ms of flight; rescaled for other control rates).
+    crash_penalty = 50.0
+    effort_weight = 0.02
+
+    def __init__(self, spec: TaskSpec, ctrl_dt: float):
+        self.spec = spec
+        self.dt = ctrl_dt
+        self.scale = ctrl_dt / 0.02
+        self.phase = "search"
+
+    def reset(self, scene: Scene, start_yaw: float) -> None:
+        self.phase = "search"
+        self.heading = np.array([math.cos(start_yaw), math.sin(start_yaw), 0.0])
+        self.start = np.asarray(scene.start, dtype=float)
+        self.scene = scene
+
+    def _loiter_reward(self, p_W, v_W) -> float:
+        s = self.spec
+        progress = float(np.clip(v_W @ self.heading / s.speed, -1.0, 1.0))
+        altitude = min(abs(p_W[2] - s.altitude), 3.0)
+        return progress - 0.3 * altitude
+
+    def _effort(self, a_W) -> float:
+        return self.effort_weight * float(a_W @ a_W) / 9.81**2
+
+    def crash(self) -> StepOutcome:
+        return StepOutcome(-self.crash_penalty, True, False, None, self.phase)
+
+
+class SearchTask(_Task):
+    """Loiter, acquire the target, hold the standoff for ``hold_time`` seconds.
+
+    Reward per step: loiter progress and altitude terms while searching; a one-off
+    ``acquire_bonus`` on acquisition; ``1 - 0.3 * (|d_xy error| + |d_z error|)`` while
+    tracking; minus a small effort term; ``-crash_penalty`` on a crash.
+    """
+
+    acquire_bonus = 10.0
+
+    def reset(self, scene: Scene, start_yaw: float) -> None:
+        super().reset(scene, start_yaw)
+        self.held = 0.0
+        self.acquired_at: float | None = None
+
+    def standoff_errors(self, p_W, target_W) -> tuple[float, float]:
+        d = p_W - target_W
+        return float(math.hypot(d[0], d[1]) - self.spec.standoff_xy), float(d[2] - self.spec.standoff_z)
+
+    def step(self, t, p_W, v_W, a_W, target_W, target_confidence) -> StepOutcome:
+        s = self.spec
+        reward = 0.0
+        if self.phase == "search" and target_confidence >= s.acquire_confidence:
+            self.phase = "track"
+            self.acquired_at = t
+            reward += self.acquire_bonus
+        if self.phase == "search":
+            reward += self._loiter_reward(p_W, v_W) * self.scale
+        else:
+            e_xy, e_z = self.standoff_errors(p_W, target_W)
+            reward += (1.0 - 0.3 * min(abs(e_xy) + abs(e_z), 5.0)) * self.scale
+            if abs(e_xy) <= s.standoff_tolerance and abs(e_z) <= s.standoff_tolerance:
+                self.held += self.dt
+        reward -= self._effort(a_W) * self.scale
+        success = self.held >= s.hold_time - 1e-9
+        return StepOutcome(reward, success, success, "success" if success else None, self.phase)
+
+
+class TraverseTask(_Task):
+    """Fly ``goal_distance`` metres along the take-off heading without a collision.
+
+    Reward per step: loiter progress and altitude terms, minus effort; ``-crash_penalty``
+    on a crash.
+    """
+
+    def step(self, t, p_W, v_W, a_W, target_W, target_confidence) -> StepOutcome:
+        reward = (self._loiter_reward(p_W, v_W) - self._effort(a_W)) * self.scale
+        travelled = float((p_W - self.start) @ self.heading)
+        success = travelled >= self.spec.goal_distance
+        return StepOutcome(reward, success, success, "success" if success else None, self.phase)
+
+
+def make_task(spec: TaskSpec, ctrl_dt: float):
+    return (SearchTask if spec.target_kind is not None else TraverseTask)(spec, ctrl_dt)
+
+
+def with_overrides(spec: TaskSpec, **kw) -> TaskSpec:
+    """A copy of ``spec`` with the non-None keyword overrides applied (validated)."""
+    kw = {k: v for k, v in kw.items() if v is not None}
+    return replace(spec, **kw) if kw else spec

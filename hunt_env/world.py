@@ -1,0 +1,385 @@
+"""The one module that talks to PyBullet: client, bodies, stepping, contacts, rendering.
+
+Static bodies use maximal coordinates (plain Bullet rigid bodies): as fixed-base
+multibodies each would cost about 0.2 us per physics step even when far away.
+
+Bodies are pooled: every distinct obstacle shape (kind and quantised size, see
+``hunt_env.scenes``) gets one collision and one visual shape, and bodies of that shape
+are created once and reused across resets by moving them; unused ones are parked far
+below the ground.  Resetting therefore never reconnects PyBullet and memory stays flat.
+
+Physics: the vehicle is a single rigid body (mass and inertia from
+:class:`~hunt_env.vehicle.VehicleParams`, PyBullet's default damping removed).  Each
+physics step applies the four motor thrusts at the motor positions along +z_B, the rotor
+drag torque about z_B and the linear body drag at the centre of mass.  Motor lag is
+integrated here too, per physics step.
+"""
+
+from __future__ import annotations
+
+import math
+import pkgutil
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as pb
+
+from hunt_env.camera import CameraParams
+from hunt_env.frames import quat_from_xyzw, quat_to_rotmat, quat_to_xyzw
+from hunt_env.scenes.base import Obstacle, Scene
+from hunt_env.vehicle import VehicleParams, allocation_matrix, motor_positions
+
+__all__ = ["World", "VehicleState"]
+
+_PARK = (0.0, 0.0, -500.0)  # where unused pooled bodies wait (below the ground plane)
+_COLORS = {
+    "cylinder": (0.45, 0.30, 0.18, 1.0),
+    "box": (0.62, 0.62, 0.66, 1.0),
+    "sphere": (0.18, 0.45, 0.20, 1.0),
+    "target": (0.95, 0.35, 0.05, 1.0),
+    "vehicle": (0.1, 0.1, 0.9, 1.0),
+    "ground": (0.55, 0.50, 0.38, 1.0),
+}
+
+
+@dataclass
+class VehicleState:
+    """Ground truth of the vehicle in W (SI units)."""
+
+    p_WB: np.ndarray
+    q_WB: np.ndarray
+    v_WB: np.ndarray
+    omega_B: np.ndarray
+
+
+def _prism_mesh(radius: float, height: float, sides: int = 8):
+    """Low-poly vertical prism (sides only): a cheap visual shape for a trunk."""
+    a = np.linspace(0.0, 2 * math.pi, sides, endpoint=False)
+    ring = np.stack([radius * np.cos(a), radius * np.sin(a)], axis=1)
+    verts = [[x, y, -height / 2] for x, y in ring] + [[x, y, height / 2] for x, y in ring]
+    idx = []
+    for i in range(sides):
+        j = (i + 1) % sides
+        idx += [i, j, sides + j, i, sides + j, sides + i]
+    # top cap, so that a camera looking down sees the trunk
+    for i in range(1, sides - 1):
+        idx += [sides, sides + i, sides + i + 1]
+    return verts, idx
+
+
+def _icosphere_mesh(radius: float):
+    """Icosahedron (20 faces): a cheap visual shape for a crown or a bush."""
+    t = (1.0 + math.sqrt(5.0)) / 2.0
+    v = np.array(
+        [[-1, t, 0], [1, t, 0], [-1, -t, 0], [1, -t, 0], [0, -1, t], [0, 1, t],
+         [0, -1, -t], [0, 1, -t], [t, 0, -1], [t, 0, 1], [-t, 0, -1], [-t, 0, 1]], dtype=float
+    )
+    v *= radius / np.linalg.norm(v[0])
+    f = [0, 11, 5, 0, 5, 1, 0, 1, 7, 0, 7, 10, 0, 10, 11, 1, 5, 9, 5, 11, 4, 11, 10, 2, 10, 7, 6,
+         7, 1, 8, 3, 9, 4, 3, 4, 2, 3, 2, 6, 3, 6, 8, 3, 8, 9, 4, 9, 5, 2, 4, 11, 6, 2, 10, 8, 6, 7, 9, 8, 1]
+    return v.tolist(), f
+
+
+def _bounding_radius(ob: Obstacle) -> float:
+    if ob.kind == "cylinder":
+        return math.hypot(ob.size[0], 0.5 * ob.size[1])
+    if ob.kind == "box":
+        return float(np.linalg.norm(ob.size))
+    return float(ob.size[0])
+
+
+class World:
+    """A PyBullet client holding one vehicle, a ground plane, pooled obstacles and a target.
+
+    :param vehicle: published vehicle parameters (the simulated vehicle is exactly these).
+    :param physics_freq: physics rate [Hz].
+    :param gui: open the PyBullet GUI instead of DIRECT.
+    :param renderer: ``"tiny"`` (CPU TinyRenderer) or ``"egl"`` (EGL plugin when available,
+        falls back to tiny with a warning).
+    """
+
+    def __init__(self, vehicle: VehicleParams, physics_freq: float, gui: bool = False, renderer: str = "tiny"):
+        self.vehicle = vehicle
+        self.dt = 1.0 / physics_freq
+        self.client = pb.connect(pb.GUI if gui else pb.DIRECT)
+        if self.client < 0:
+            raise RuntimeError("could not connect to PyBullet")
+        c = self.client
+        pb.setGravity(0, 0, -vehicle.gravity, physicsClientId=c)
+        pb.setTimeStep(self.dt, physicsClientId=c)
+        pb.setPhysicsEngineParameter(numSolverIterations=5, deterministicOverlappingPairs=1, physicsClientId=c)
+        self._renderer = pb.ER_TINY_RENDERER
+        self._egl_plugin = None
+        if renderer == "egl" and not gui:
+            egl = pkgutil.get_loader("eglRenderer")
+            try:
+                path = egl.get_filename() if egl is not None else None
+                plugin = pb.loadPlugin(path, "_eglRendererPlugin", physicsClientId=c) if path else -1
+            except Exception:  # pragma: no cover - depends on the machine's GL stack
+                plugin = -1
+            if plugin >= 0:
+                self._egl_plugin = plugin
+                self._renderer = pb.ER_BULLET_HARDWARE_OPENGL
+            else:
+                warnings.warn("EGL renderer not available here; using the TinyRenderer", RuntimeWarning)
+        elif renderer not in ("tiny", "egl"):
+            raise ValueError(f"renderer must be 'tiny' or 'egl', got {renderer!r}")
+
+        ground_col = pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=c)
+        ground_vis = pb.createVisualShape(
+            pb.GEOM_BOX, halfExtents=[400, 400, 0.01], rgbaColor=_COLORS["ground"], physicsClientId=c
+        )
+        self.ground = pb.createMultiBody(
+            0, ground_col, ground_vis, [0, 0, 0], useMaximalCoordinates=True, physicsClientId=c
+        )
+
+        r, h = vehicle.collision_radius, vehicle.frame_height
+        vcol = pb.createCollisionShape(pb.GEOM_CYLINDER, radius=r, height=h, physicsClientId=c)
+        # The visual is smaller than the collision cylinder so the onboard camera (mounted
+        # ahead of the core) never sees its own airframe.
+        vvis = pb.createVisualShape(
+            pb.GEOM_BOX, halfExtents=[0.05, 0.05, 0.02], rgbaColor=_COLORS["vehicle"], physicsClientId=c
+        )
+        self.body = pb.createMultiBody(vehicle.mass, vcol, vvis, [0, 0, 1], physicsClientId=c)
+        pb.changeDynamics(
+            self.body,
+            -1,
+            localInertiaDiagonal=list(vehicle.inertia),
+            linearDamping=0.0,
+            angularDamping=0.0,
+            physicsClientId=c,
+        )
+        self._r_motor = motor_positions(vehicle)
+        self._alloc = allocation_matrix(vehicle)
+        self._drag = np.asarray(vehicle.body_drag)
+        self._lag_alpha = 1.0 - math.exp(-self.dt / vehicle.motor_time_constant)
+        self.motor_thrust = np.full(4, vehicle.hover_thrust)
+
+        self._shapes: dict[tuple, tuple[int, int]] = {}
+        self._pool: dict[tuple, list[int]] = {}
+        self._active: list[int] = []
+        self._shown = np.zeros(0, dtype=bool)
+        self.obstacle_ids: set[int] = set()
+        self._target_bodies: dict[str, int] = {}
+        self.target_body: int | None = None
+        self.scene: Scene | None = None
+
+    # ----------------------------------------------------------------- scene building
+    def _shape(self, key: tuple) -> tuple[int, int]:
+        if key in self._shapes:
+            return self._shapes[key]
+        c = self.client
+        kind, size = key[0], key[1]
+        if kind == "cylinder":
+            radius, height = size
+            col = pb.createCollisionShape(pb.GEOM_CYLINDER, radius=radius, height=height, physicsClientId=c)
+            v, idx = _prism_mesh(radius, height)
+            vis = pb.createVisualShape(
+                pb.GEOM_MESH, vertices=v, indices=idx, rgbaColor=_COLORS["cylinder"], physicsClientId=c
+            )
+        elif kind == "box" or kind == "target":
+            col = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=list(size), physicsClientId=c)
+            vis = pb.createVisualShape(
+                pb.GEOM_BOX, halfExtents=list(size), rgbaColor=_COLORS[kind], physicsClientId=c
+            )
+        elif kind == "sphere":
+            col = pb.createCollisionShape(pb.GEOM_SPHERE, radius=size[0], physicsClientId=c)
+            v, idx = _icosphere_mesh(size[0])
+            vis = pb.createVisualShape(
+                pb.GEOM_MESH, vertices=v, indices=idx, rgbaColor=_COLORS["sphere"], physicsClientId=c
+            )
+        else:
+            raise ValueError(f"unknown obstacle kind {kind!r}")
+        self._shapes[key] = (col, vis)
+        return col, vis
+
+    def _take(self, key: tuple, used: dict[tuple, int]) -> int:
+        pool = self._pool.setdefault(key, [])
+        i = used.get(key, 0)
+        used[key] = i + 1
+        if i < len(pool):
+            return pool[i]
+        col, vis = self._shape(key)
+        body = pb.createMultiBody(0, col, vis, _PARK, useMaximalCoordinates=True, physicsClientId=self.client)
+        pool.append(body)
+        return body
+
+    def build(self, scene: Scene) -> None:
+        """Place ``scene``'s obstacles and target, reusing pooled bodies."""
+        c = self.client
+        used: dict[tuple, int] = {}
+        active = []
+        for ob in scene.obstacles:
+            body = self._take((ob.kind, tuple(ob.size)), used)
+            q = quat_to_xyzw(np.array([math.cos(ob.yaw / 2), 0, 0, math.sin(ob.yaw / 2)]))
+            pb.resetBasePositionAndOrientation(body, ob.position, q, physicsClientId=c)
+            active.append(body)
+        newly_free = set(self._active) - set(active)
+        for body in newly_free:
+            pb.resetBasePositionAndOrientation(body, _PARK, [0, 0, 0, 1], physicsClientId=c)
+        self._active = active
+        self.obstacle_ids = set(active)
+        self._cull_centre = np.array([o.position for o in scene.obstacles], dtype=float).reshape(-1, 3)
+        self._cull_radius = np.array([_bounding_radius(o) for o in scene.obstacles], dtype=float)
+        self._cull_colour = [_COLORS[o.kind] for o in scene.obstacles]
+        self._shown = np.ones(len(active), dtype=bool)
+        # target
+        for body in self._target_bodies.values():
+            pb.resetBasePositionAndOrientation(body, _PARK, [0, 0, 0, 1], physicsClientId=c)
+        self.target_body = None
+        if scene.target is not None:
+            kind = scene.target.kind
+            if kind not in self._target_bodies:
+                col, vis = self._shape(("target", tuple(scene.target.half_extents)))
+                self._target_bodies[kind] = pb.createMultiBody(
+                    0, col, vis, _PARK, useMaximalCoordinates=True, physicsClientId=c
+                )
+            self.target_body = self._target_bodies[kind]
+            self.move_target(scene.target.path.position(0.0), scene.target.path.yaw(0.0))
+        self.scene = scene
+
+    def move_target(self, p_W: np.ndarray, yaw: float) -> None:
+        if self.target_body is None:
+            return
+        q = [0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)]
+        pb.resetBasePositionAndOrientation(self.target_body, list(p_W), q, physicsClientId=self.client)
+
+    @property
+    def n_pooled_bodies(self) -> int:
+        return sum(len(v) for v in self._pool.values()) + len(self._target_bodies)
+
+    # ----------------------------------------------------------------- vehicle
+    def reset_vehicle(self, p_W, q_WB, v_W=(0, 0, 0), omega_W=(0, 0, 0), motor_thrust=None) -> None:
+        c = self.client
+        pb.resetBasePositionAndOrientation(self.body, list(p_W), quat_to_xyzw(q_WB), physicsClientId=c)
+        pb.resetBaseVelocity(self.body, list(v_W), list(omega_W), physicsClientId=c)
+        self.motor_thrust = (
+            np.full(4, self.vehicle.hover_thrust) if motor_thrust is None else np.array(motor_thrust, float)
+        )
+
+    def state(self) -> VehicleState:
+        c = self.client
+        p, q = pb.getBasePositionAndOrientation(self.body, physicsClientId=c)
+        v, w = pb.getBaseVelocity(self.body, physicsClientId=c)
+        q_WB = quat_from_xyzw(q)
+        R_WB = quat_to_rotmat(q_WB)
+        return VehicleState(np.array(p), q_WB, np.array(v), R_WB.T @ np.array(w))
+
+    def step(self, f_cmd: np.ndarray | None = None, rate_loop=None) -> bool:
+        """One physics step with motor commands ``f_cmd`` [N] (or ``rate_loop(state)``).
+
+        ``rate_loop`` is the onboard controller of the ``ctbr`` action: it is called with
+        the current state every physics step and returns motor commands.
+        Returns whether the vehicle touched anything during the step.
+        """
+        c, body = self.client, self.body
+        p, q = pb.getBasePositionAndOrientation(body, physicsClientId=c)
+        v, w = pb.getBaseVelocity(body, physicsClientId=c)
+        R_WB = quat_to_rotmat(quat_from_xyzw(q))
+        if rate_loop is not None:
+            f_cmd = rate_loop(R_WB.T @ np.asarray(w))
+        self.motor_thrust = self.motor_thrust + self._lag_alpha * (f_cmd - self.motor_thrust)
+        f = self.motor_thrust
+        for i in range(4):
+            pb.applyExternalForce(body, -1, (0.0, 0.0, f[i]), self._r_motor[i], pb.LINK_FRAME, physicsClientId=c)
+        tau_z = float(self._alloc[3] @ f)
+        # World-frame torque and drag: PyBullet's LINK_FRAME torque on a base is unreliable.
+        v_B = R_WB.T @ np.asarray(v)
+        drag_W = R_WB @ (-self._drag * v_B)
+        pb.applyExternalTorque(body, -1, (R_WB[:, 2] * tau_z).tolist(), pb.WORLD_FRAME, physicsClientId=c)
+        pb.applyExternalForce(body, -1, drag_W.tolist(), p, pb.WORLD_FRAME, physicsClientId=c)
+        pb.stepSimulation(physicsClientId=c)
+        return len(pb.getContactPoints(bodyA=body, physicsClientId=c)) > 0
+
+    def contact_bodies(self) -> set[int]:
+        return {cp[2] for cp in pb.getContactPoints(bodyA=self.body, physicsClientId=self.client)}
+
+    # ----------------------------------------------------------------- sensing
+    @staticmethod
+    def _view_projection(cam: CameraParams, p_WC: np.ndarray, R_WC: np.ndarray):
+        # OpenGL camera: x right, y up, looking along -z (C is OpenCV: y down, z forward).
+        R_WG = R_WC @ np.diag([1.0, -1.0, -1.0])
+        T = np.eye(4)
+        T[:3, :3] = R_WG.T
+        T[:3, 3] = -R_WG.T @ p_WC
+        view = T.T.reshape(-1).tolist()  # column-major
+        n, f = cam.near, cam.far
+        W, H = cam.width, cam.height
+        P = np.zeros((4, 4))
+        P[0, 0] = 2 * cam.fx / W
+        P[1, 1] = 2 * cam.fy / H
+        P[2, 2] = -(f + n) / (f - n)
+        P[2, 3] = -2 * f * n / (f - n)
+        P[3, 2] = -1.0
+        return view, P.T.reshape(-1).tolist()
+
+    def _cull(self, cam: CameraParams, p_WC: np.ndarray, R_WC: np.ndarray) -> None:
+        """Hide obstacles that cannot appear in this camera's view.
+
+        The TinyRenderer transforms every visible triangle in the world; it skips fully
+        transparent shapes, so obstacles whose bounding sphere misses the view cone or
+        lies beyond ``far`` are made transparent (toggling only those that change).
+        """
+        if not len(self._active):
+            return
+        d = self._cull_centre - p_WC
+        dist = np.linalg.norm(d, axis=1)
+        z = d @ R_WC[:, 2]
+        r = self._cull_radius
+        half_diag = math.atan(math.hypot(0.5 * cam.width / cam.fx, 0.5 * cam.height / cam.fy))
+        theta = np.arccos(np.clip(z / np.maximum(dist, 1e-9), -1.0, 1.0))
+        off_cone = np.maximum(theta - half_diag, 0.0)
+        in_cone = (off_cone <= 0) | ((off_cone < math.pi / 2) & (dist * np.sin(off_cone) <= r))
+        show = (dist - r <= cam.far) & (z >= -r) & in_cone | (dist <= r)
+        for i in np.flatnonzero(show != self._shown):
+            colour = self._cull_colour[i] if show[i] else (1.0, 1.0, 1.0, 0.0)
+            pb.changeVisualShape(self._active[i], -1, rgbaColor=colour, physicsClientId=self.client)
+        self._shown = show
+
+    def render_depth(self, cam: CameraParams, p_WC: np.ndarray, R_WC: np.ndarray) -> np.ndarray:
+        """Metric z-depth image (H, W) [m] of the camera at ``p_WC``, ``R_WC``; 0 = no return."""
+        self._cull(cam, p_WC, R_WC)
+        view, proj = self._view_projection(cam, p_WC, R_WC)
+        _, _, _, zbuf, _ = pb.getCameraImage(
+            cam.width,
+            cam.height,
+            view,
+            proj,
+            renderer=self._renderer,
+            flags=pb.ER_NO_SEGMENTATION_MASK,
+            physicsClientId=self.client,
+        )
+        zbuf = np.asarray(zbuf, dtype=np.float64).reshape(cam.height, cam.width)
+        n, f = cam.near, cam.far
+        # OpenGL depth buffer in [0, 1] -> eye-space z-depth.
+        depth = f * n / (f - (f - n) * zbuf)
+        depth[zbuf >= 1.0 - 1e-7] = 0.0
+        return depth
+
+    def render_rgb(self, cam: CameraParams, p_WC: np.ndarray, R_WC: np.ndarray) -> np.ndarray:
+        """RGB image (H, W, 3) uint8 from a camera pose in W."""
+        self._cull(cam, p_WC, R_WC)
+        view, proj = self._view_projection(cam, p_WC, R_WC)
+        _, _, rgba, _, _ = pb.getCameraImage(
+            cam.width,
+            cam.height,
+            view,
+            proj,
+            renderer=self._renderer,
+            flags=pb.ER_NO_SEGMENTATION_MASK,
+            lightDirection=[0.4, -0.6, 1.0],
+            shadow=0,
+            physicsClientId=self.client,
+        )
+        return np.asarray(rgba, dtype=np.uint8).reshape(cam.height, cam.width, 4)[:, :, :3].copy()
+
+    def first_hits(self, p_from: np.ndarray, p_to: np.ndarray) -> np.ndarray:
+        """Body id of the first hit along each ray (M, 3) -> (M,), -1 where nothing is hit."""
+        res = pb.rayTestBatch(p_from.tolist(), p_to.tolist(), physicsClientId=self.client)
+        return np.array([r[0] for r in res], dtype=int)
+
+    def close(self) -> None:
+        if self.client is not None and pb.isConnected(self.client):
+            pb.disconnect(self.client)
+        self.client = None

@@ -1,0 +1,70 @@
+"""Wrappers that turn the Dict observation into what a learner wants."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from hunt_env.contract import DETECTOR_IMAGE_SIZE
+
+__all__ = ["FlattenHuntObservation", "min_pool"]
+
+
+def min_pool(depth: np.ndarray, shape: tuple[int, int], far: float) -> np.ndarray:
+    """Min-pool a z-depth image to ``shape`` = (rows, cols), missing pixels read as ``far``.
+
+    The nearest return in each cell is what matters for avoidance; blocks follow
+    ``np.linspace`` edges so any resolution pools to any smaller grid.
+    """
+    d = np.where(depth > 0, depth, far)
+    rows = np.linspace(0, d.shape[0], shape[0] + 1).astype(int)[:-1]
+    cols = np.linspace(0, d.shape[1], shape[1] + 1).astype(int)[:-1]
+    return np.minimum.reduceat(np.minimum.reduceat(d, rows, axis=0), cols, axis=1)
+
+
+class FlattenHuntObservation(gym.ObservationWrapper):
+    """Flatten the Dict observation into one float32 vector for MLP policies.
+
+    Layout: attitude (4), gyro / 10 (3), accel / g (3), altitude / 10 (1), velocity / 10
+    (3), velocity_valid (1), detection (7: valid, confidence, u / 320, v / 240, w / 320,
+    h / 240, depth / 20), command / 10 (4), then, when the depth camera is on, the
+    min-pooled ``depth_grid`` (default 12 rows x 16 columns) as ``1 - depth / far``
+    (0 = nothing within range, 1 = touching), row-major.
+
+    :param env: a ``Hunt*-v0`` environment.
+    :param depth_grid: (rows, cols) of the pooled depth.
+    """
+
+    def __init__(self, env: gym.Env, depth_grid: tuple[int, int] = (12, 16)):
+        super().__init__(env)
+        space = env.observation_space
+        if not isinstance(space, spaces.Dict) or "attitude" not in space.spaces:
+            raise ValueError("FlattenHuntObservation needs a Hunt*-v0 Dict observation space")
+        self.has_depth = "depth" in space.spaces
+        self.far = float(space["depth"].high.max()) if self.has_depth else 20.0
+        if self.has_depth:
+            h, w = space["depth"].shape
+            if not (1 <= depth_grid[0] <= h and 1 <= depth_grid[1] <= w):
+                raise ValueError(f"depth_grid {depth_grid} must fit in the depth image {h}x{w}")
+        self.depth_grid = tuple(depth_grid)
+        n = 4 + 3 + 3 + 1 + 3 + 1 + 7 + 4 + (depth_grid[0] * depth_grid[1] if self.has_depth else 0)
+        self.observation_space = spaces.Box(-np.inf, np.inf, (n,), np.float32)
+        W, H = DETECTOR_IMAGE_SIZE
+        self._det_scale = np.array([1, 1, 1 / W, 1 / H, 1 / W, 1 / H, 1 / 20.0], np.float32)
+
+    def observation(self, obs):
+        parts = [
+            obs["attitude"],
+            obs["gyro"] / 10.0,
+            obs["accel"] / 9.81,
+            obs["altitude"] / 10.0,
+            obs["velocity"] / 10.0,
+            obs["velocity_valid"],
+            obs["detection"] * self._det_scale,
+            obs["command"] / 10.0,
+        ]
+        if self.has_depth:
+            pooled = min_pool(obs["depth"], self.depth_grid, self.far)
+            parts.append((1.0 - pooled / self.far).reshape(-1))
+        return np.concatenate(parts).astype(np.float32)
