@@ -13,6 +13,7 @@ from hunt_env.camera import MOUNTS, CameraParams
 from hunt_env.clearance import Clearance
 from hunt_env.contract import DETECTOR_IMAGE_SIZE
 from hunt_env.frames import quat_from_yaw, quat_to_rotmat
+from hunt_env.scenes.base import Scene
 from hunt_env.sensors.attitude import AttitudeSensor
 from hunt_env.sensors.barometer import Barometer
 from hunt_env.sensors.depth import DepthCamera
@@ -329,9 +330,22 @@ class HuntEnv(gym.Env):
 
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Re-generate the scene from the seed (bodies are moved, not re-created).
+
+        ``options={"scene": Scene(...)}`` flies a hand-made scene instead.
+        """
         super().reset(seed=seed)
         scene_seed, sensor_seed = self.np_random.integers(0, 2**63 - 1, size=2)
-        scene = build_scene(self.spec_task, np.random.default_rng(int(scene_seed)))
+        options = options or {}
+        unknown = set(options) - {"scene"}
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {sorted(unknown)}; supported: ['scene']")
+        if "scene" in options:  # a hand-made hunt_env.scenes.Scene (tests, custom layouts)
+            scene = options["scene"]
+            if not isinstance(scene, Scene):
+                raise ValueError(f"options['scene'] must be a hunt_env.scenes.base.Scene, got {type(scene).__name__}")
+        else:
+            scene = build_scene(self.spec_task, np.random.default_rng(int(scene_seed)))
         self.scene = self._transform_scene(scene)
         self._sensor_rng = np.random.default_rng(int(sensor_seed))
         self.world.build(self.scene)

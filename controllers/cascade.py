@@ -1,0 +1,111 @@
+"""A simple reference controller: cascaded velocity / attitude / rate loops, no avoidance.
+
+It flies the commanded altitude and speed along the take-off heading from the onboard
+observation only (attitude, visual-odometry velocity, barometric altitude, gyro), the
+way a flight stack's "position-less velocity mode" would.  It is the demo pilot, the
+``hover`` baseline (``speed_scale=0``) and a yardstick for learners: it knows nothing
+about obstacles.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from hunt_env.frames import quat_rotate, quat_to_rotmat, quat_yaw, wrap_angle
+from hunt_env.vehicle import (
+    VehicleParams,
+    allocation_matrix,
+    thrust_to_normalized,
+)
+
+__all__ = ["CascadeConfig", "CascadeController"]
+
+
+@dataclass(frozen=True)
+class CascadeConfig:
+    """Gains of the cascade (SI units).
+
+    :param k_v: horizontal velocity gain [1/s].
+    :param k_z: altitude gain [1/s^2] and ``k_vz`` vertical-velocity gain [1/s].
+    :param k_att: attitude gain [1/s] (tilt error -> body-rate command).
+    :param k_yaw: heading gain [1/s].
+    :param max_tilt: tilt limit [rad].
+    :param speed_scale: multiplies the commanded speed (0: hover in place).
+    """
+
+    k_v: float = 1.5
+    k_z: float = 4.0
+    k_vz: float = 3.0
+    k_att: float = 8.0
+    k_yaw: float = 2.0
+    max_tilt: float = math.radians(35.0)
+    speed_scale: float = 1.0
+
+    def __post_init__(self):
+        for name in ("k_v", "k_z", "k_vz", "k_att", "k_yaw", "max_tilt"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"CascadeConfig.{name} must be > 0, got {getattr(self, name)!r}")
+        if self.speed_scale < 0:
+            raise ValueError(f"CascadeConfig.speed_scale must be >= 0, got {self.speed_scale!r}")
+
+
+class CascadeController:
+    """Velocity -> attitude -> body-rate cascade producing either action type.
+
+    :param vehicle: published vehicle parameters.
+    :param action_type: ``"thrusts"`` or ``"ctbr"``.
+    :param config: gains.
+    """
+
+    def __init__(self, vehicle: VehicleParams, action_type: str = "thrusts", config: CascadeConfig | None = None):
+        self.vehicle = vehicle
+        self.action_type = action_type
+        self.config = config or CascadeConfig()
+        self._A_inv = np.linalg.inv(allocation_matrix(vehicle))
+        self._v_R = np.zeros(3)
+
+    @classmethod
+    def for_env(cls, env, **kw) -> "CascadeController":
+        pub = env.unwrapped.published
+        return cls(pub.vehicle, pub.action_type, CascadeConfig(**kw) if kw else None)
+
+    def reset(self, seed: int | None = None) -> None:
+        self._v_R = np.zeros(3)
+
+    def act(self, obs: dict) -> np.ndarray:
+        cfg, veh = self.config, self.vehicle
+        q_RB = np.asarray(obs["attitude"], dtype=float)
+        altitude_cmd, speed_cmd = float(obs["command"][0]), float(obs["command"][1]) * cfg.speed_scale
+        if obs["velocity_valid"][0] > 0.5:
+            self._v_R = quat_rotate(q_RB, np.asarray(obs["velocity"], dtype=float))
+        v_R = self._v_R
+        # Desired acceleration in R: velocity loop horizontally, altitude loop vertically.
+        v_cmd = np.array([speed_cmd, 0.0])
+        a_xy = cfg.k_v * (v_cmd - v_R[:2])
+        a_z = cfg.k_z * (altitude_cmd - float(obs["altitude"][0])) - cfg.k_vz * v_R[2]
+        a_des = np.array([a_xy[0], a_xy[1], a_z + veh.gravity])
+        # Tilt limit on the thrust direction.
+        horiz = np.linalg.norm(a_des[:2])
+        max_h = a_des[2] * math.tan(cfg.max_tilt)
+        if horiz > max_h > 0:
+            a_des[:2] *= max_h / horiz
+        R_RB = quat_to_rotmat(q_RB)
+        z_des = a_des / np.linalg.norm(a_des)
+        collective = veh.mass * float(a_des @ R_RB[:, 2])
+        # Attitude error as a body-frame rotation vector (tilt) plus the heading error.
+        e_tilt = np.cross(R_RB[:, 2], z_des)
+        omega_cmd = cfg.k_att * (R_RB.T @ e_tilt)
+        omega_cmd[2] = cfg.k_yaw * float(wrap_angle(0.0 - quat_yaw(q_RB)))
+        if self.action_type == "ctbr":
+            a0 = collective / (4.0 * veh.max_motor_thrust) * 2.0 - 1.0
+            rates = omega_cmd / np.asarray(veh.max_body_rate)
+            return np.clip(np.concatenate([[a0], rates]), -1.0, 1.0).astype(np.float32)
+        omega = np.asarray(obs["gyro"], dtype=float)
+        J = veh.inertia_matrix
+        tau = J @ (np.asarray(veh.rate_gain) * (omega_cmd - omega)) + np.cross(omega, J @ omega)
+        f = self._A_inv @ np.concatenate([[collective], tau])
+        f = np.clip(f, 0.0, veh.max_motor_thrust)
+        return np.clip(thrust_to_normalized(veh, f), -1.0, 1.0).astype(np.float32)

@@ -1,0 +1,46 @@
+"""Shared fixtures: small hand-made scenes and clean environments."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import hunt_env  # noqa: F401  (registers the ids)
+from hunt_env.env import HuntEnv
+from hunt_env.scenes.base import Obstacle, Scene, Target, TargetPath
+
+
+def open_scene(altitude=2.0, obstacles=(), target=None):
+    """An empty field with optional obstacles, take-off at (0, 0, altitude), heading +x."""
+    return Scene(tuple(obstacles), (-50.0, 150.0, -50.0, 50.0), (0.0, 0.0, altitude), 0.0, target)
+
+
+def wall(x, half_width=10.0, height=10.0):
+    return Obstacle("box", (x + 0.25, 0.0, height / 2), (0.25, half_width, height / 2))
+
+
+def mannequin_at(p):
+    return Target("mannequin", TargetPath.stationary(p))
+
+
+@pytest.fixture
+def clean_env():
+    envs = []
+
+    def make(task="HuntForest-v0", **kw):
+        kw.setdefault("noise_scale", 0.0)
+        env = HuntEnv(task=task, **kw)
+        envs.append(env)
+        return env
+
+    yield make
+    for e in envs:
+        e.close()
+
+
+def hover_action(env):
+    veh = env.vehicle
+    return np.full(4, 2 * veh.hover_thrust / veh.max_motor_thrust - 1, dtype=np.float32)
+
+
+__all__ = ["open_scene", "wall", "mannequin_at", "hover_action", "Obstacle", "Scene", "Target", "TargetPath"]

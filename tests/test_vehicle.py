@@ -1,0 +1,63 @@
+import math
+
+import numpy as np
+import pytest
+
+from hunt_env.vehicle import (
+    VehicleParams,
+    allocation_matrix,
+    mix,
+    motor_lag_step,
+    motor_positions,
+    normalized_to_thrust,
+    rate_controller,
+    thrust_to_normalized,
+)
+
+
+def test_paper_platform_numbers():
+    p = VehicleParams()
+    assert p.mass == 1.2 and p.thrust_to_weight == 4.0
+    # 25 cm motor span across the diagonal
+    pos = motor_positions(p)
+    assert math.isclose(np.linalg.norm(pos[0] - pos[2]), 0.25, rel_tol=1e-12)
+    assert math.isclose(4 * p.max_motor_thrust, 4 * 1.2 * 9.81, rel_tol=1e-12)
+    assert math.isclose(normalized_to_thrust(p, np.zeros(4))[0], p.max_motor_thrust / 2)
+    assert np.allclose(thrust_to_normalized(p, normalized_to_thrust(p, np.full(4, 0.3))), 0.3)
+
+
+def test_inertia_consistent_with_frame():
+    ixx, iyy, izz = VehicleParams().inertia
+    # A flat frame: Izz close to Ixx + Iyy (perpendicular axis theorem) and of the
+    # order of m * arm^2 / 2 for a 1.2 kg, 12.5 cm arm quadrotor.
+    assert 0.9 * (ixx + iyy) < izz < 1.1 * (ixx + iyy)
+    assert 0.002 < ixx < 0.01 and 0.004 < izz < 0.015
+
+
+def test_mixing_signs():
+    p = VehicleParams()
+    F, tau = mix(p, np.full(4, p.hover_thrust))
+    assert math.isclose(F, p.weight) and np.allclose(tau, 0)
+    # more thrust on the left motors rolls right-side down: +tau_x (about +x, y left)
+    _, tau = mix(p, np.array([1.0, 1.0, 0.0, 0.0]) + p.hover_thrust)
+    assert tau[0] > 0 and abs(tau[1]) < 1e-12
+    # front motors up -> nose up -> negative pitch torque about +y
+    _, tau = mix(p, np.array([1.0, 0.0, 0.0, 1.0]) + p.hover_thrust)
+    assert tau[1] < 0
+    assert np.linalg.matrix_rank(allocation_matrix(p)) == 4
+
+
+def test_motor_lag_and_rate_controller():
+    p = VehicleParams()
+    f = motor_lag_step(np.zeros(4), np.ones(4), p.motor_time_constant, p.motor_time_constant)
+    assert np.allclose(f, 1 - math.exp(-1))
+    f = rate_controller(p, p.weight, np.array([0, 0, 1.0]), np.zeros(3))
+    assert f[0] > f[1] and f[2] > f[3]  # positive yaw from the +spin motors
+    assert math.isclose(f.sum(), p.weight, rel_tol=1e-9)
+
+
+def test_bad_vehicle_params():
+    with pytest.raises(ValueError, match="mass"):
+        VehicleParams(mass=-1)
+    with pytest.raises(ValueError, match="thrust_to_weight"):
+        VehicleParams(thrust_to_weight=0.9)
