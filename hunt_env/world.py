@@ -160,6 +160,7 @@ class World:
         self._pool: dict[tuple, list[int]] = {}
         self._active: list[int] = []
         self._shown = np.zeros(0, dtype=bool)
+        self._body_shown: dict[int, bool] = {}  # transparency state of every pooled body
         self.obstacle_ids: set[int] = set()
         self._target_bodies: dict[str, int] = {}
         self.target_body: int | None = None
@@ -218,12 +219,13 @@ class World:
         newly_free = set(self._active) - set(active)
         for body in newly_free:
             pb.resetBasePositionAndOrientation(body, _PARK, [0, 0, 0, 1], physicsClientId=c)
+            self._set_shown(body, False, None)
         self._active = active
         self.obstacle_ids = set(active)
         self._cull_centre = np.array([o.position for o in scene.obstacles], dtype=float).reshape(-1, 3)
         self._cull_radius = np.array([_bounding_radius(o) for o in scene.obstacles], dtype=float)
         self._cull_colour = [_COLORS[o.kind] for o in scene.obstacles]
-        self._shown = np.ones(len(active), dtype=bool)
+        self._shown = np.array([self._body_shown.get(b, True) for b in active], dtype=bool)
         # target
         for body in self._target_bodies.values():
             pb.resetBasePositionAndOrientation(body, _PARK, [0, 0, 0, 1], physicsClientId=c)
@@ -333,9 +335,15 @@ class World:
         in_cone = (off_cone <= 0) | ((off_cone < math.pi / 2) & (dist * np.sin(off_cone) <= r))
         show = (dist - r <= cam.far) & (z >= -r) & in_cone | (dist <= r)
         for i in np.flatnonzero(show != self._shown):
-            colour = self._cull_colour[i] if show[i] else (1.0, 1.0, 1.0, 0.0)
-            pb.changeVisualShape(self._active[i], -1, rgbaColor=colour, physicsClientId=self.client)
+            self._set_shown(self._active[i], bool(show[i]), self._cull_colour[i])
         self._shown = show
+
+    def _set_shown(self, body: int, shown: bool, colour) -> None:
+        if self._body_shown.get(body, True) == shown:
+            return
+        rgba = colour if shown else (1.0, 1.0, 1.0, 0.0)
+        pb.changeVisualShape(body, -1, rgbaColor=rgba, physicsClientId=self.client)
+        self._body_shown[body] = shown
 
     def render_depth(self, cam: CameraParams, p_WC: np.ndarray, R_WC: np.ndarray) -> np.ndarray:
         """Metric z-depth image (H, W) [m] of the camera at ``p_WC``, ``R_WC``; 0 = no return."""

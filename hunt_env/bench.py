@@ -1,0 +1,118 @@
+"""Environment benchmark: steps per second, real-time factor, reset time and memory.
+
+Usage::
+
+    python -m hunt_env.bench                 # every id, depth on and off, a table
+    python -m hunt_env.bench --json          # one JSON object per line
+    python -m hunt_env.bench --env HuntForest-v0 --seconds 20 --resets 1000
+
+The vehicle hovers on the motors' hover thrust with sensor noise on (the camera sees a
+steady view of the scene, as in flight); each configuration runs in its own process so
+that resident memory is per environment.  Targets (one core): HuntForest-v0 with 64 x 48
+depth at 30 Hz and 50 Hz control >= 15x real time, depth off >= 60x, reset <= 50 ms,
+<= 300 MB resident per environment, and no memory growth over 1000 resets.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import os
+import platform
+import time
+
+
+def _rss_mb() -> float:
+    with open(f"/proc/{os.getpid()}/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    return float("nan")
+
+
+def measure(env_id: str, depth: bool, seconds: float, resets: int, ctrl_freq: float = 50.0) -> dict:
+    """Time ``seconds`` of simulated flight and ``resets`` resets of one environment."""
+    import numpy as np
+
+    import hunt_env  # noqa: F401
+    from hunt_env.env import HuntEnv
+    from hunt_env.envs import ENV_CLASSES
+
+    rss_start = _rss_mb()
+    env = ENV_CLASSES[env_id](depth=depth, ctrl_freq=ctrl_freq)
+    veh = env.vehicle
+    hover = np.full(4, 2 * veh.hover_thrust / veh.max_motor_thrust - 1, dtype=np.float32)
+    env.reset(seed=0)
+    n = int(seconds * ctrl_freq)
+    t0 = time.perf_counter()
+    for _ in range(n):
+        _, _, term, trunc, _ = env.step(hover)
+        if term or trunc:
+            env.reset()
+    elapsed = time.perf_counter() - t0
+    reset_times = []
+    rss_after_first = None
+    for k in range(resets):
+        t = time.perf_counter()
+        env.reset(seed=1000 + k)
+        reset_times.append(time.perf_counter() - t)
+        if k == min(49, resets - 1):
+            rss_after_first = _rss_mb()
+    rss_end = _rss_mb()
+    env.close()
+    assert isinstance(env, HuntEnv)
+    return {
+        "env": env_id,
+        "depth": depth,
+        "depth_resolution": "64x48" if depth else None,
+        "ctrl_freq": ctrl_freq,
+        "steps": n,
+        "steps_per_s": n / elapsed,
+        "real_time_factor": n / ctrl_freq / elapsed,
+        "reset_ms_median": 1e3 * float(np.median(reset_times)) if reset_times else None,
+        "reset_ms_p95": 1e3 * float(np.percentile(reset_times, 95)) if reset_times else None,
+        "resets": resets,
+        "rss_mb": rss_end,
+        "rss_env_mb": rss_end - rss_start,
+        "rss_growth_mb": (rss_end - rss_after_first) if rss_after_first is not None else None,
+    }
+
+
+def _worker(args, queue):
+    queue.put(measure(*args))
+
+
+def main(argv=None) -> None:
+    from hunt_env import ENV_IDS
+
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--env", action="append", help="environment id (repeatable; default: all)")
+    ap.add_argument("--seconds", type=float, default=10.0, help="simulated seconds per configuration")
+    ap.add_argument("--resets", type=int, default=100, help="resets timed after the flight")
+    ap.add_argument("--json", action="store_true", help="one JSON object per line")
+    args = ap.parse_args(argv)
+    ctx = mp.get_context("spawn")
+    rows = []
+    for env_id in args.env or ENV_IDS:
+        for depth in (True, False):
+            q = ctx.Queue()
+            p = ctx.Process(target=_worker, args=((env_id, depth, args.seconds, args.resets), q))
+            p.start()
+            row = q.get()
+            p.join()
+            row["machine"] = f"{platform.machine()} {os.cpu_count()} cores, Python {platform.python_version()}"
+            rows.append(row)
+            if args.json:
+                print(json.dumps(row), flush=True)
+    if not args.json:
+        print(f"{'env':18s} {'depth':>5s} {'steps/s':>9s} {'RTF':>7s} {'reset ms':>9s} {'RSS MB':>7s} {'growth':>7s}")
+        for r in rows:
+            print(
+                f"{r['env']:18s} {str(r['depth']):>5s} {r['steps_per_s']:9.0f} {r['real_time_factor']:7.1f} "
+                f"{r['reset_ms_median']:9.1f} {r['rss_mb']:7.0f} {r['rss_growth_mb']:7.1f}"
+            )
+
+
+if __name__ == "__main__":
+    main()

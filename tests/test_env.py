@@ -1,0 +1,159 @@
+"""Environment contract: Gymnasium/SB3 checkers, determinism, no ground truth, errors."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import hunt_env
+from conftest import hover_action
+from hunt_env.contract import OBSERVATION_KEYS
+from hunt_env.env import HuntEnv
+
+
+@pytest.mark.parametrize("env_id", hunt_env.ENV_IDS)
+def test_gymnasium_check_env(env_id):
+    env = gym.make(env_id)
+    try:
+        check_env(env.unwrapped, skip_render_check=True)
+        assert set(env.observation_space.spaces) == set(OBSERVATION_KEYS)
+    finally:
+        env.close()
+
+
+def test_sb3_check_env_on_flattened_wrapper():
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    env = hunt_env.FlattenHuntObservation(gym.make("HuntForest-v0"))
+    try:
+        sb3_check_env(env, warn=True)
+        obs, _ = env.reset(seed=0)
+        assert obs.shape == (26 + 12 * 16,) and obs.dtype == np.float32 and np.all(np.isfinite(obs))
+    finally:
+        env.close()
+
+
+def _rollout(env, seed, n=40):
+    rng = np.random.default_rng(123)
+    obs, info = env.reset(seed=seed)
+    out = [(obs, info)]
+    for _ in range(n):
+        a = hover_action(env) + rng.uniform(-0.05, 0.05, 4).astype(np.float32)
+        obs, r, term, trunc, info = env.step(a)
+        out.append((obs, info, r))
+        if term or trunc:
+            break
+    return out
+
+
+def _assert_same_obs(a, b, atol=0.0):
+    assert a.keys() == b.keys()
+    for k in a:
+        np.testing.assert_allclose(a[k], b[k], atol=atol, rtol=0, err_msg=k)
+
+
+def test_same_seed_same_observations_and_info():
+    e1, e2 = HuntEnv("HuntForest-v0"), HuntEnv("HuntForest-v0")
+    try:
+        r1, r2 = _rollout(e1, seed=7), _rollout(e2, seed=7)
+        assert len(r1) == len(r2)
+        for s1, s2 in zip(r1, r2):
+            _assert_same_obs(s1[0], s2[0])
+            np.testing.assert_array_equal(s1[1]["p_W"], s2[1]["p_W"])
+        # a different seed gives a different scene and different noise
+        r3 = _rollout(e1, seed=8, n=2)
+        assert not np.array_equal(r3[0][0]["depth"], r1[0][0]["depth"])
+    finally:
+        e1.close()
+        e2.close()
+
+
+def test_observations_carry_no_global_pose():
+    """Move and turn the whole world: every observation stays the same."""
+    e1 = HuntEnv("HuntForest-v0")
+    e2 = HuntEnv("HuntForest-v0", world_offset=(37.0, -21.0, 0.9))
+    try:
+        r1, r2 = _rollout(e1, seed=3, n=30), _rollout(e2, seed=3, n=30)
+        assert len(r1) == len(r2)
+        moved = np.linalg.norm(r2[-1][1]["p_W"][:2] - r1[-1][1]["p_W"][:2])
+        assert moved > 40.0  # the ground truth did move
+        for s1, s2 in zip(r1, r2):
+            o1, o2 = s1[0], s2[0]
+            for k in o1:
+                if k == "depth":
+                    # the renderer is float32: tiny differences at silhouettes only
+                    assert np.mean(np.abs(o1[k] - o2[k]) > 1e-2) < 0.01
+                else:
+                    np.testing.assert_allclose(o1[k], o2[k], atol=1e-5, err_msg=k)
+    finally:
+        e1.close()
+        e2.close()
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"density": -0.1}, "density"),
+        ({"action_type": "velocity"}, "action_type"),
+        ({"depth_resolution": (640, 480)}, "width"),
+        ({"depth_resolution": (64, 8)}, "height"),
+        ({"ctrl_freq": 200, "physics_freq": 300}, "integer multiple"),
+        ({"ctrl_freq": 5}, "ctrl_freq"),
+        ({"noise_scale": -1}, "noise_scale"),
+        ({"camera_mount": "up"}, "camera_mount"),
+        ({"render_mode": "ascii"}, "render_mode"),
+        ({"miss_rate": 1.5}, "miss_rate"),
+        ({"depth_rate": 100}, "depth_rate"),
+    ],
+)
+def test_bad_configuration_names_the_keyword(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        HuntEnv("HuntForest-v0", **kwargs)
+
+
+def test_bad_task_and_density_on_urban():
+    with pytest.raises(ValueError, match="task"):
+        HuntEnv("HuntMars-v0")
+    with pytest.raises(ValueError, match="density"):
+        HuntEnv("HuntUrban-v0", density=0.1)
+
+
+def test_nan_action_names_the_index_and_clipping():
+    env = HuntEnv("HuntForest-v0")
+    try:
+        env.reset(seed=0)
+        with pytest.raises(ValueError, match=r"action\[2\]"):
+            env.step(np.array([0, 0, np.nan, 0], np.float32))
+        with pytest.raises(ValueError, match="shape"):
+            env.step(np.zeros(3, np.float32))
+        _, _, _, _, info = env.step(np.full(4, 7.0, np.float32))  # clipped to full thrust
+        assert np.all(info["motor_thrust"] <= env.vehicle.max_motor_thrust + 1e-9)
+    finally:
+        env.close()
+
+
+def test_reset_reuses_bodies_and_client():
+    env = HuntEnv("HuntForest-v0", depth=False)
+    try:
+        env.reset(seed=0)
+        client = env.world.client
+        counts = []
+        for s in range(40):
+            env.reset(seed=s)
+            counts.append(env.world.n_pooled_bodies)
+        assert env.world.client == client
+        # the pool saturates: the last resets create (almost) no new bodies
+        assert counts[-1] - counts[20] <= 0.05 * counts[-1]
+    finally:
+        env.close()
+
+
+def test_depth_off_drops_the_key_and_rgb_render():
+    env = HuntEnv("HuntForest-v0", depth=False, render_mode="rgb_array")
+    try:
+        obs, _ = env.reset(seed=0)
+        assert "depth" not in obs and set(obs) == set(OBSERVATION_KEYS) - {"depth"}
+        img = env.render()
+        assert img.shape == (240, 320, 3) and img.dtype == np.uint8 and img.std() > 5
+    finally:
+        env.close()
