@@ -5,13 +5,22 @@ and flies into a forest of vertical trunks laid out ahead of it.
 
 Placement.  Trunk centres are a saturated Poisson-disk sample
 (:class:`scipy.stats.qmc.PoissonDisk`, Bridson's algorithm with ``hypersphere="volume"``,
-run to :meth:`fill_space`, seeded with the caller's generator).  A saturated sample of
-radius ``r`` has ``density * r**2 = POISSON_PACKING`` (about 0.62, measured in 2-D; the
-figure is checked by ``tests/test_scenes.py``), so a requested ``density`` [trees/m^2]
-sets ``r = sqrt(POISSON_PACKING / density)``.  The nominal tree spacing is
-``spacing = 1 / sqrt(density)`` (the side of the square of ground per tree, as foresters
-quote stem spacing): the default 3.5 m gives 0.082 trees/m^2 and ``r`` = 2.75 m; the mean
-nearest-neighbour distance is about ``1.1 r``.
+run to :meth:`fill_space` with ``POISSON_CANDIDATES`` = 6 candidates per active point,
+seeded with the caller's generator; 6 instead of scipy's 30 cuts a reset from ~150 ms to
+~30 ms for the dense forest, leaving a slightly less saturated, equally valid sample).
+Such a sample of radius ``r`` (the least centre distance) has
+``density * r**2 = POISSON_PACKING`` = 0.486 (measured over seeds at 2.75 m and 3.5 m
+spacing, boundary effects of these rectangles included; ``tests/test_scenes.py`` checks
+it), so a requested
+``density`` [trees/m^2] sets ``r = sqrt(POISSON_PACKING / density)``.  The nominal tree
+spacing is ``spacing = 1 / sqrt(density)`` (the side of the square of ground per tree, as
+foresters quote stem spacing): the default 3.5 m gives 0.082 trees/m^2, ``r`` = 2.44 m and
+a mean nearest-neighbour distance of 2.87 m; 2.75 m gives ``r`` = 1.92 m, 2.23 m.
+
+Sizes.  Radii (clipped log-normal) and heights (uniform) are quantiles at a randomly
+permuted low-discrepancy point set (:func:`stratified_unit_samples`): the distribution is
+the intended one, and how many trunks of each quantised size a forest has depends only on
+its number of trees, so the world's body pool saturates after a few resets.
 
 Size quantisation (the world pools one collision shape per distinct ``(kind, size)``):
 cylinder radii are multiples of :data:`RADIUS_STEP` (0.05 m), cylinder heights multiples
@@ -20,8 +29,8 @@ sphere radii multiples of :data:`SPHERE_STEP` (0.5 m).  A forest therefore uses 
 7 radii x 9 heights = 63 trunk shapes plus one undergrowth sphere, whatever the seed
 (:func:`forest_size_catalogue`).
 
-Obstacle counts with the defaults (80 m x 36 m of forest): about 230 trunks at 3.5 m
-spacing (HuntForest-v0), about 375 at 2.75 m (HuntTraverse-v0), plus ``undergrowth``
+Obstacle counts with the defaults (80 m x 34 m of forest): 214-227 trunks at 3.5 m
+spacing (HuntForest-v0), 341-364 at 2.75 m (HuntTraverse-v0), plus ``undergrowth`` (10 %)
 times as many bushes.
 """
 
@@ -31,6 +40,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.special import ndtri
 from scipy.stats import qmc
 
 from hunt_env.scenes.base import Obstacle, Scene
@@ -47,7 +57,8 @@ __all__ = [
     "quantise",
     "poisson_radius",
     "sample_tree_positions",
-    "sample_trunk_radii",
+    "stratified_unit_samples",
+    "trunk_radius_quantiles",
     "ForestConfig",
     "FOREST_SEARCH",
     "FOREST_TRAVERSE",
@@ -65,7 +76,10 @@ TRUNK_HEIGHT_STEP = 1.0  # trunk heights: a coarser multiple of LENGTH_STEP, few
 TRUNK_RADIUS_LIMITS = (0.10, 0.40)
 
 #: ``density * r**2`` of a saturated 2-D PoissonDisk sample of radius ``r`` (measured).
-POISSON_PACKING = 0.62
+POISSON_PACKING = 0.486
+
+#: Candidates per active point in Bridson's algorithm (scipy's default is 30).
+POISSON_CANDIDATES = 6
 
 #: Radius of an undergrowth bush [m] (one shape).
 UNDERGROWTH_RADIUS = 0.5
@@ -94,6 +108,7 @@ def sample_tree_positions(rng: np.random.Generator, density: float, x_range, y_r
         2,
         radius=poisson_radius(density),
         hypersphere="volume",
+        ncandidates=POISSON_CANDIDATES,
         rng=rng,
         l_bounds=[x_range[0], y_range[0]],
         u_bounds=[x_range[1], y_range[1]],
@@ -101,9 +116,27 @@ def sample_tree_positions(rng: np.random.Generator, density: float, x_range, y_r
     return engine.fill_space()
 
 
-def sample_trunk_radii(rng: np.random.Generator, n: int, median: float, sigma: float) -> np.ndarray:
-    """Clipped log-normal trunk radii [m], quantised to :data:`RADIUS_STEP`."""
-    raw = median * np.exp(sigma * rng.standard_normal(n))
+def stratified_unit_samples(rng: np.random.Generator, n: int, dims: int) -> np.ndarray:
+    """``(n, dims)`` points in (0, 1): a low-discrepancy set, randomly permuted.
+
+    Roberts' R_d sequence (``frac(0.5 + i * alpha)``, ``alpha_k = g**-(k+1)`` with
+    ``g**(dims+1) = g + 1``).  The set depends only on ``n``; ``rng`` only decides which
+    tree gets which point.  Sizes drawn as quantiles at these points follow the intended
+    distribution while the count of each quantised size depends only on ``n``, so the
+    world's body pool stops growing after a few resets (i.i.d. sizes keep adding bodies
+    for the rare sizes' record counts).
+    """
+    g = 2.0
+    for _ in range(60):  # fixed point of g = (1 + g)**(1 / (dims + 1))
+        g = (1.0 + g) ** (1.0 / (dims + 1))
+    alpha = g ** -np.arange(1, dims + 1)
+    points = np.mod(0.5 + np.arange(1, n + 1)[:, None] * alpha[None, :], 1.0)
+    return points[rng.permutation(n)]
+
+
+def trunk_radius_quantiles(u: np.ndarray, median: float, sigma: float) -> np.ndarray:
+    """Clipped log-normal trunk radii [m] at probabilities ``u``, quantised to :data:`RADIUS_STEP`."""
+    raw = median * np.exp(sigma * ndtri(np.clip(u, 1e-9, 1 - 1e-9)))
     lo, hi = TRUNK_RADIUS_LIMITS
     return np.clip(quantise(np.clip(raw, lo, hi), RADIUS_STEP), lo, hi)
 
@@ -131,7 +164,7 @@ class ForestConfig:
     #: Extent of the forest along x [m] (the start is at x = 0).
     x_range: tuple[float, float] = (-10.0, 70.0)
     #: Half width of the forest across y [m] (it spans -half_width .. +half_width).
-    half_width: float = 18.0
+    half_width: float = 17.0
     #: Median of the clipped log-normal trunk radius [m].
     trunk_radius_median: float = 0.2
     #: Log-normal sigma of the trunk radius (dimensionless).
@@ -203,12 +236,13 @@ FOREST_SEARCH = ForestConfig()
 FOREST_TRAVERSE = ForestConfig(density=1.0 / 2.75**2)
 
 
-def _trunk_heights(rng: np.random.Generator, n: int, height_range) -> np.ndarray:
+def _trunk_heights(u: np.ndarray, height_range) -> np.ndarray:
+    """Trunk heights [m] uniform over ``height_range`` at probabilities ``u``, quantised."""
     lo, hi = height_range
     # quantise inside the range so that no height falls outside it
     lo_q = math.ceil(lo / TRUNK_HEIGHT_STEP - 1e-9) * TRUNK_HEIGHT_STEP
     hi_q = max(lo_q, math.floor(hi / TRUNK_HEIGHT_STEP + 1e-9) * TRUNK_HEIGHT_STEP)
-    return np.clip(quantise(rng.uniform(lo, hi, n), TRUNK_HEIGHT_STEP), lo_q, hi_q)
+    return np.clip(quantise(lo + (hi - lo) * u, TRUNK_HEIGHT_STEP), lo_q, hi_q)
 
 
 def _surface_distance(p_xy: np.ndarray, centres: np.ndarray, radii: np.ndarray) -> float:
@@ -218,7 +252,9 @@ def _surface_distance(p_xy: np.ndarray, centres: np.ndarray, radii: np.ndarray) 
     return float(np.min(np.hypot(*(centres - p_xy).T) - radii))
 
 
-def make_forest(rng: np.random.Generator, config: ForestConfig = FOREST_SEARCH, target_kind: str | None = None) -> Scene:
+def make_forest(
+    rng: np.random.Generator, config: ForestConfig = FOREST_SEARCH, target_kind: str | None = None
+) -> Scene:
     """Generate a forest scene (pure data, no PyBullet).
 
     :param rng: the only source of randomness; same generator state, same scene.
@@ -235,8 +271,9 @@ def make_forest(rng: np.random.Generator, config: ForestConfig = FOREST_SEARCH, 
     c = config
     y_range = (-c.half_width, c.half_width)
     centres = sample_tree_positions(rng, c.density, c.x_range, y_range)
-    radii = sample_trunk_radii(rng, len(centres), c.trunk_radius_median, c.trunk_radius_sigma)
-    heights = _trunk_heights(rng, len(centres), c.trunk_height_range)
+    u = stratified_unit_samples(rng, len(centres), 2)
+    radii = trunk_radius_quantiles(u[:, 0], c.trunk_radius_median, c.trunk_radius_sigma)
+    heights = _trunk_heights(u[:, 1], c.trunk_height_range)
 
     # take-off zone: no trunk surface within clear_radius of the start
     keep = np.hypot(centres[:, 0], centres[:, 1]) >= c.clear_radius + radii
@@ -319,4 +356,3 @@ def forest_size_catalogue(config: ForestConfig = FOREST_SEARCH) -> frozenset:
     keys = {("cylinder", (float(r), float(h))) for r in radii for h in heights}
     keys.add(("sphere", (UNDERGROWTH_RADIUS,)))
     return frozenset(keys)
-

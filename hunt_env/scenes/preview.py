@@ -1,0 +1,187 @@
+"""Top-down picture of a generated scene (a quick visual check of the generators).
+
+::
+
+    python -m hunt_env.scenes.preview --scene forest --seed 0 --out scene.png
+
+Scenes: ``forest`` (HuntForest-v0), ``traverse`` (HuntTraverse-v0), ``urban``
+(HuntUrban-v0), ``pursuit`` (HuntPursuit-v0), ``canopy`` (HuntCanopy-v0). Obstacles are
+drawn as footprints coloured by their top height, the target's path as a line (start
+marked), the take-off point and the flight direction (+x) as an arrow, the episode bounds,
+the low-airspace corridor and the goal distance where the scene has them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+import numpy as np
+
+from hunt_env.scenes.base import Scene
+
+__all__ = ["SCENES", "make_scene", "draw_scene", "main"]
+
+
+def _forest(rng):
+    from hunt_env.scenes.forest import FOREST_SEARCH, make_forest
+
+    return make_forest(rng, FOREST_SEARCH, target_kind="mannequin")
+
+
+def _traverse(rng):
+    from hunt_env.scenes.forest import FOREST_TRAVERSE, make_forest
+
+    return make_forest(rng, FOREST_TRAVERSE, target_kind=None)
+
+
+def _urban(rng):
+    from hunt_env.scenes.urban import UrbanConfig, make_urban
+
+    return make_urban(rng, UrbanConfig(), target_kind="car")
+
+
+def _pursuit(rng):
+    from hunt_env.scenes.urban import UrbanConfig, make_urban
+
+    return make_urban(rng, UrbanConfig(), target_kind="mannequin_atv")
+
+
+def _canopy(rng):
+    from hunt_env.scenes.canopy import CanopyConfig, make_canopy
+
+    return make_canopy(rng, CanopyConfig())
+
+
+#: Scene name -> generator taking a ``numpy.random.Generator``.
+SCENES = {"forest": _forest, "traverse": _traverse, "urban": _urban, "pursuit": _pursuit, "canopy": _canopy}
+
+
+def make_scene(name: str, seed: int) -> Scene:
+    """The default scene ``name`` for ``seed``."""
+    if name not in SCENES:
+        raise ValueError(f"scene must be one of {tuple(SCENES)}, got {name!r}")
+    return SCENES[name](np.random.default_rng(seed))
+
+
+def _top(ob) -> float:
+    if ob.kind == "cylinder":
+        return ob.position[2] + ob.size[1] / 2
+    if ob.kind == "box":
+        return ob.position[2] + ob.size[2]
+    return ob.position[2] + ob.size[0]
+
+
+def draw_scene(scene: Scene, out: str | None = None, title: str | None = None):
+    """Draw ``scene`` top-down; save to ``out`` when given. Returns the figure."""
+    import matplotlib
+
+    if out is not None:
+        matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import PatchCollection
+    from matplotlib.patches import Circle, Polygon, Rectangle
+
+    x0, x1, y0, y1 = scene.bounds
+    aspect = (y1 - y0) / (x1 - x0)
+    fig, ax = plt.subplots(figsize=(12, max(3.0, 12 * aspect) + 1.0))
+    tops = np.array([_top(o) for o in scene.obstacles]) if scene.obstacles else np.zeros(0)
+    norm = matplotlib.colors.Normalize(vmin=0.0, vmax=max(1.0, float(tops.max()) if len(tops) else 1.0))
+    cmap = plt.get_cmap("viridis")
+
+    solid, solid_top, crowns, crown_top = [], [], [], []
+    for ob, top in zip(scene.obstacles, tops):
+        x, y = ob.position[0], ob.position[1]
+        if ob.kind == "cylinder":
+            solid.append(Circle((x, y), ob.size[0]))
+            solid_top.append(top)
+        elif ob.kind == "sphere":
+            crowns.append(Circle((x, y), ob.size[0]))
+            crown_top.append(top)
+        else:
+            hx, hy = ob.size[0], ob.size[1]
+            c, s = math.cos(ob.yaw), math.sin(ob.yaw)
+            corners = [(x + c * u - s * v, y + s * u + c * v) for u, v in ((-hx, -hy), (hx, -hy), (hx, hy), (-hx, hy))]
+            solid.append(Polygon(corners, closed=True))
+            solid_top.append(top)
+    if crowns:
+        pc = PatchCollection(crowns, cmap=cmap, norm=norm, alpha=0.35, edgecolor="darkgreen", linewidth=0.3)
+        pc.set_array(np.array(crown_top))
+        ax.add_collection(pc)
+    if solid:
+        pc = PatchCollection(solid, cmap=cmap, norm=norm, edgecolor="k", linewidth=0.3)
+        pc.set_array(np.array(solid_top))
+        ax.add_collection(pc)
+    sm = plt.cm.ScalarMappable(norm=norm, cmap=cmap)
+    fig.colorbar(sm, ax=ax, label="obstacle top [m]", fraction=0.03, pad=0.01)
+
+    ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, edgecolor="red", linestyle="--", label="bounds"))
+    corridor = scene.meta.get("corridor")
+    if corridor is not None:
+        cx0, cx1, hw, hmax = corridor
+        ax.add_patch(
+            Rectangle((cx0, -hw), cx1 - cx0, 2 * hw, color="orange", alpha=0.15, label=f"corridor (tops <= {hmax:g} m)")
+        )
+    goal = scene.meta.get("goal_distance")
+    if goal is not None:
+        ax.axvline(goal, color="magenta", linestyle=":", label=f"goal x = {goal:g} m")
+
+    sx, sy = scene.start[0], scene.start[1]
+    ax.plot(sx, sy, marker="^", color="blue", markersize=10, label=f"start (z = {scene.start[2]:g} m)")
+    length = 0.08 * (x1 - x0)
+    ax.annotate(
+        "",
+        xy=(sx + length * math.cos(scene.start_yaw), sy + length * math.sin(scene.start_yaw)),
+        xytext=(sx, sy),
+        arrowprops=dict(arrowstyle="->", color="blue", linewidth=2),
+    )
+    if scene.target is not None:
+        path = scene.target.path
+        p = path.positions
+        if len(p) > 1:
+            ax.plot(p[:, 0], p[:, 1], color="red", linewidth=1.2, label=f"{scene.target.kind} path")
+        hx, hy, _ = scene.target.half_extents
+        yaw = float(path.yaws[0])
+        c, s = math.cos(yaw), math.sin(yaw)
+        corners = [
+            (p[0, 0] + c * u - s * v, p[0, 1] + s * u + c * v) for u, v in ((-hx, -hy), (hx, -hy), (hx, hy), (-hx, hy))
+        ]
+        ax.add_patch(Polygon(corners, closed=True, color="red"))
+        ax.plot(
+            p[0, 0],
+            p[0, 1],
+            marker="o",
+            markersize=9,
+            markerfacecolor="none",
+            color="red",
+            label=f"{scene.target.kind} start",
+        )
+
+    ax.set_xlim(x0 - 2, x1 + 2)
+    ax.set_ylim(y0 - 2, y1 + 2)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (east) [m]")
+    ax.set_ylabel("y (north) [m]")
+    name = scene.meta.get("name", "scene")
+    ax.set_title(title or f"{name}: {len(scene.obstacles)} obstacles")
+    ax.legend(loc="upper left", fontsize=8, framealpha=0.8)
+    fig.tight_layout()
+    if out is not None:
+        fig.savefig(out, dpi=110)
+        plt.close(fig)
+    return fig
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--scene", choices=tuple(SCENES), default="forest")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", default="scene.png", help="output image path")
+    args = parser.parse_args(argv)
+    scene = make_scene(args.scene, args.seed)
+    draw_scene(scene, out=args.out, title=f"{args.scene}, seed {args.seed}: {len(scene.obstacles)} obstacles")
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
