@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -60,28 +61,28 @@ class CameraParams:
         if not -math.pi / 2 <= self.pitch <= math.pi / 2:
             raise ValueError(f"camera pitch must be in [-pi/2, pi/2], got {self.pitch!r}")
 
-    @property
+    @cached_property
     def fx(self) -> float:
         return 0.5 * self.width / math.tan(0.5 * self.fov_h)
 
-    @property
+    @cached_property
     def fy(self) -> float:
         return 0.5 * self.height / math.tan(0.5 * self.fov_v)
 
-    @property
+    @cached_property
     def cx(self) -> float:
         return 0.5 * self.width
 
-    @property
+    @cached_property
     def cy(self) -> float:
         return 0.5 * self.height
 
-    @property
+    @cached_property
     def K(self) -> np.ndarray:
         """3x3 intrinsic matrix."""
         return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
 
-    @property
+    @cached_property
     def R_BC(self) -> np.ndarray:
         """Rotation of camera axes into the body frame (columns: x_C, y_C, z_C in B)."""
         c, s = math.cos(self.pitch), math.sin(self.pitch)
@@ -90,7 +91,7 @@ class CameraParams:
         y_C = np.cross(z_C, x_C)  # image down
         return np.column_stack([x_C, y_C, z_C])
 
-    @property
+    @cached_property
     def q_BC(self) -> np.ndarray:
         return rotmat_to_quat(self.R_BC)
 

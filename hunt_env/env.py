@@ -298,7 +298,7 @@ class HuntEnv(gym.Env):
         out = {}
         for k, v in obs.items():
             lo, hi = self._obs_bounds[k]
-            out[k] = np.clip(np.asarray(v, dtype=np.float32), lo, hi)
+            out[k] = np.minimum(np.maximum(np.asarray(v, dtype=np.float32), lo), hi)
         return out
 
     def _held_detection(self) -> np.ndarray:

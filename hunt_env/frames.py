@@ -105,11 +105,13 @@ def rotmat_to_quat(R: np.ndarray) -> np.ndarray:
 
 def quat_rotate(q_AB: np.ndarray, v_B: np.ndarray) -> np.ndarray:
     """``v_A = R_AB v_B`` without forming the matrix."""
-    w = q_AB[0]
-    u = np.asarray(q_AB[1:4])
-    v_B = np.asarray(v_B, dtype=float)
-    t = 2.0 * np.cross(u, v_B)
-    return v_B + w * t + np.cross(u, t)
+    w, x, y, z = q_AB
+    a, b, c = v_B
+    # t = 2 u x v, result = v + w t + u x t (scalar form: numpy's cross is slow on 3-vectors)
+    tx, ty, tz = 2.0 * (y * c - z * b), 2.0 * (z * a - x * c), 2.0 * (x * b - y * a)
+    return np.array(
+        [a + w * tx + (y * tz - z * ty), b + w * ty + (z * tx - x * tz), c + w * tz + (x * ty - y * tx)]
+    )
 
 
 def quat_from_yaw(psi: float) -> np.ndarray:

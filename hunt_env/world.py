@@ -28,7 +28,7 @@ import pybullet as pb
 from hunt_env.camera import CameraParams
 from hunt_env.frames import quat_from_xyzw, quat_to_rotmat, quat_to_xyzw
 from hunt_env.scenes.base import Obstacle, Scene
-from hunt_env.vehicle import VehicleParams, allocation_matrix, motor_positions
+from hunt_env.vehicle import VehicleParams, motor_positions
 
 __all__ = ["World", "VehicleState"]
 
@@ -81,12 +81,35 @@ def _icosphere_mesh(radius: float):
     return v.tolist(), f
 
 
-def _bounding_radius(ob: Obstacle) -> float:
+_GROUND_TILE = 20.0  # m
+_GROUND_TILES = 6  # per side: the grid spans 120 m, beyond any camera's far plane
+
+
+def _ground_grid_mesh(tile: float, n: int):
+    """A flat n x n grid of square tiles centred on the origin (two triangles each)."""
+    xs = (np.arange(n + 1) - n / 2) * tile
+    verts = [[float(x), float(y), 0.0] for x in xs for y in xs]
+    idx = []
+    for i in range(n):
+        for j in range(n):
+            a = i * (n + 1) + j
+            b, c2, d = a + 1, a + n + 1, a + n + 2
+            idx += [a, c2, d, a, d, b]
+    return verts, idx
+
+
+_UNIT_CORNERS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
+
+
+def _aabb_half_extents(ob: Obstacle) -> tuple[float, float, float]:
+    """Half extents of the obstacle's axis-aligned bounding box in W [m]."""
     if ob.kind == "cylinder":
-        return math.hypot(ob.size[0], 0.5 * ob.size[1])
+        return (ob.size[0], ob.size[0], 0.5 * ob.size[1])
     if ob.kind == "box":
-        return float(np.linalg.norm(ob.size))
-    return float(ob.size[0])
+        c, s = abs(math.cos(ob.yaw)), abs(math.sin(ob.yaw))
+        hx, hy, hz = ob.size
+        return (c * hx + s * hy, s * hx + c * hy, hz)
+    return (ob.size[0],) * 3
 
 
 class World:
@@ -127,11 +150,18 @@ class World:
             raise ValueError(f"renderer must be 'tiny' or 'egl', got {renderer!r}")
 
         ground_col = pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=c)
+        self.ground = pb.createMultiBody(0, ground_col, -1, [0, 0, 0], useMaximalCoordinates=True, physicsClientId=c)
+        # PyBullet gives a visual-less plane a default infinite visual: hide it.
+        pb.changeVisualShape(self.ground, -1, rgbaColor=[1, 1, 1, 0], physicsClientId=c)
+        # The ground's visual is a grid of small tiles that follows the camera: the
+        # TinyRenderer does not clip triangles, and one huge ground triangle reaching
+        # behind the camera costs more than a hundred small ones.
+        v, idx = _ground_grid_mesh(_GROUND_TILE, _GROUND_TILES)
         ground_vis = pb.createVisualShape(
-            pb.GEOM_BOX, halfExtents=[400, 400, 0.01], rgbaColor=_COLORS["ground"], physicsClientId=c
+            pb.GEOM_MESH, vertices=v, indices=idx, rgbaColor=_COLORS["ground"], physicsClientId=c
         )
-        self.ground = pb.createMultiBody(
-            0, ground_col, ground_vis, [0, 0, 0], useMaximalCoordinates=True, physicsClientId=c
+        self._ground_visual = pb.createMultiBody(
+            0, -1, ground_vis, [0, 0, 0], useMaximalCoordinates=True, physicsClientId=c
         )
 
         r, h = vehicle.collision_radius, vehicle.frame_height
@@ -151,10 +181,12 @@ class World:
             physicsClientId=c,
         )
         self._r_motor = motor_positions(vehicle)
-        self._alloc = allocation_matrix(vehicle)
+        self._r_motor_t = [tuple(map(float, r)) for r in self._r_motor]
+        self._kappa = float(vehicle.rotor_drag_coefficient)
+        self._drag_t = tuple(map(float, vehicle.body_drag))
         self._drag = np.asarray(vehicle.body_drag)
         self._lag_alpha = 1.0 - math.exp(-self.dt / vehicle.motor_time_constant)
-        self.motor_thrust = np.full(4, vehicle.hover_thrust)
+        self._f = [vehicle.hover_thrust] * 4
 
         self._shapes: dict[tuple, tuple[int, int]] = {}
         self._pool: dict[tuple, list[int]] = {}
@@ -222,8 +254,9 @@ class World:
             self._set_shown(body, False, None)
         self._active = active
         self.obstacle_ids = set(active)
-        self._cull_centre = np.array([o.position for o in scene.obstacles], dtype=float).reshape(-1, 3)
-        self._cull_radius = np.array([_bounding_radius(o) for o in scene.obstacles], dtype=float)
+        centre = np.array([o.position for o in scene.obstacles], dtype=float).reshape(-1, 1, 3)
+        half = np.array([_aabb_half_extents(o) for o in scene.obstacles], dtype=float).reshape(-1, 1, 3)
+        self._cull_corners = centre + half * _UNIT_CORNERS[None, :, :]
         self._cull_colour = [_COLORS[o.kind] for o in scene.obstacles]
         self._shown = np.array([self._body_shown.get(b, True) for b in active], dtype=bool)
         # target
@@ -256,9 +289,13 @@ class World:
         c = self.client
         pb.resetBasePositionAndOrientation(self.body, list(p_W), quat_to_xyzw(q_WB), physicsClientId=c)
         pb.resetBaseVelocity(self.body, list(v_W), list(omega_W), physicsClientId=c)
-        self.motor_thrust = (
-            np.full(4, self.vehicle.hover_thrust) if motor_thrust is None else np.array(motor_thrust, float)
-        )
+        thrust = np.full(4, self.vehicle.hover_thrust) if motor_thrust is None else motor_thrust
+        self._f = [float(t) for t in thrust]
+
+    @property
+    def motor_thrust(self) -> np.ndarray:
+        """Current (lagged) motor thrusts [N]."""
+        return np.array(self._f)
 
     def state(self) -> VehicleState:
         c = self.client
@@ -275,22 +312,36 @@ class World:
         the current state every physics step and returns motor commands.
         Returns whether the vehicle touched anything during the step.
         """
+        # Scalar Python on 3-vectors: this runs at the physics rate and numpy's per-call
+        # overhead would dominate.
         c, body = self.client, self.body
         p, q = pb.getBasePositionAndOrientation(body, physicsClientId=c)
         v, w = pb.getBaseVelocity(body, physicsClientId=c)
-        R_WB = quat_to_rotmat(quat_from_xyzw(q))
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = pb.getMatrixFromQuaternion(q, physicsClientId=c)
         if rate_loop is not None:
-            f_cmd = rate_loop(R_WB.T @ np.asarray(w))
-        self.motor_thrust = self.motor_thrust + self._lag_alpha * (f_cmd - self.motor_thrust)
-        f = self.motor_thrust
+            omega_B = np.array(
+                [
+                    r00 * w[0] + r10 * w[1] + r20 * w[2],
+                    r01 * w[0] + r11 * w[1] + r21 * w[2],
+                    r02 * w[0] + r12 * w[1] + r22 * w[2],
+                ]
+            )
+            f_cmd = rate_loop(omega_B)
+        alpha = self._lag_alpha
+        f = [fi + alpha * (ci - fi) for fi, ci in zip(self._f, f_cmd)]
+        self._f = f
         for i in range(4):
-            pb.applyExternalForce(body, -1, (0.0, 0.0, f[i]), self._r_motor[i], pb.LINK_FRAME, physicsClientId=c)
-        tau_z = float(self._alloc[3] @ f)
+            pb.applyExternalForce(body, -1, (0.0, 0.0, f[i]), self._r_motor_t[i], pb.LINK_FRAME, physicsClientId=c)
+        k = self._kappa
+        tau_z = k * (f[0] - f[1] + f[2] - f[3])
         # World-frame torque and drag: PyBullet's LINK_FRAME torque on a base is unreliable.
-        v_B = R_WB.T @ np.asarray(v)
-        drag_W = R_WB @ (-self._drag * v_B)
-        pb.applyExternalTorque(body, -1, (R_WB[:, 2] * tau_z).tolist(), pb.WORLD_FRAME, physicsClientId=c)
-        pb.applyExternalForce(body, -1, drag_W.tolist(), p, pb.WORLD_FRAME, physicsClientId=c)
+        dx, dy, dz = self._drag_t
+        bx = -dx * (r00 * v[0] + r10 * v[1] + r20 * v[2])
+        by = -dy * (r01 * v[0] + r11 * v[1] + r21 * v[2])
+        bz = -dz * (r02 * v[0] + r12 * v[1] + r22 * v[2])
+        drag_W = (r00 * bx + r01 * by + r02 * bz, r10 * bx + r11 * by + r12 * bz, r20 * bx + r21 * by + r22 * bz)
+        pb.applyExternalTorque(body, -1, (r02 * tau_z, r12 * tau_z, r22 * tau_z), pb.WORLD_FRAME, physicsClientId=c)
+        pb.applyExternalForce(body, -1, drag_W, p, pb.WORLD_FRAME, physicsClientId=c)
         pb.stepSimulation(physicsClientId=c)
         return len(pb.getContactPoints(bodyA=body, physicsClientId=c)) > 0
 
@@ -311,6 +362,10 @@ class World:
         P = np.zeros((4, 4))
         P[0, 0] = 2 * cam.fx / W
         P[1, 1] = 2 * cam.fy / H
+        # The TinyRenderer samples at integer pixel corners; shift by half a pixel so that
+        # pixel (u, v) is the ray through its centre (u + 0.5, v + 0.5), as CameraParams says.
+        P[0, 2] = 1.0 / W
+        P[1, 2] = 1.0 / H
         P[2, 2] = -(f + n) / (f - n)
         P[2, 3] = -2 * f * n / (f - n)
         P[3, 2] = -1.0
@@ -320,20 +375,31 @@ class World:
         """Hide obstacles that cannot appear in this camera's view.
 
         The TinyRenderer transforms every visible triangle in the world; it skips fully
-        transparent shapes, so obstacles whose bounding sphere misses the view cone or
-        lies beyond ``far`` are made transparent (toggling only those that change).
+        transparent shapes, so obstacles whose bounding box misses the view frustum are
+        made transparent (toggling only those that change).  The ground's visual grid is
+        moved under the camera first.
         """
+        snap = _GROUND_TILE * np.round(np.asarray(p_WC[:2]) / _GROUND_TILE)
+        pb.resetBasePositionAndOrientation(
+            self._ground_visual, [float(snap[0]), float(snap[1]), 0.0], [0, 0, 0, 1], physicsClientId=self.client
+        )
         if not len(self._active):
             return
-        d = self._cull_centre - p_WC
-        dist = np.linalg.norm(d, axis=1)
-        z = d @ R_WC[:, 2]
-        r = self._cull_radius
-        half_diag = math.atan(math.hypot(0.5 * cam.width / cam.fx, 0.5 * cam.height / cam.fy))
-        theta = np.arccos(np.clip(z / np.maximum(dist, 1e-9), -1.0, 1.0))
-        off_cone = np.maximum(theta - half_diag, 0.0)
-        in_cone = (off_cone <= 0) | ((off_cone < math.pi / 2) & (dist * np.sin(off_cone) <= r))
-        show = (dist - r <= cam.far) & (z >= -r) & in_cone | (dist <= r)
+        # Frustum test of each obstacle's axis-aligned box: hidden when all eight corners
+        # lie outside one of the side planes, behind the camera or beyond ``far``.
+        corners_C = (self._cull_corners - p_WC) @ R_WC  # (M, 8, 3)
+        x, y, z = corners_C[..., 0], corners_C[..., 1], corners_C[..., 2]
+        th = 0.5 * cam.width / cam.fx * 1.05
+        tv = 0.5 * cam.height / cam.fy * 1.05
+        outside = (
+            np.all(x > th * z, axis=1)
+            | np.all(-x > th * z, axis=1)
+            | np.all(y > tv * z, axis=1)
+            | np.all(-y > tv * z, axis=1)
+            | np.all(z < 0.0, axis=1)
+            | np.all(z > cam.far, axis=1)
+        )
+        show = ~outside
         for i in np.flatnonzero(show != self._shown):
             self._set_shown(self._active[i], bool(show[i]), self._cull_colour[i])
         self._shown = show

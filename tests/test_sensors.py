@@ -96,3 +96,21 @@ def test_visual_odometry_velocity_and_dropout(clean_env):
     # 30 m up with a forward camera and nothing around: no structure, no odometry
     obs, _ = env.reset(seed=0, options={"scene": open_scene(altitude=30.0)})
     assert obs["velocity_valid"][0] == 0.0
+
+
+def test_depth_of_the_ground_row_by_row_and_pixel_centres(clean_env):
+    """Each pixel is the ray through its centre: the ground reads h / tan(angle below axis)."""
+    env = clean_env()
+    pole = Obstacle("cylinder", (5.0 + env.camera.p_BC[0], 0.0, 5.0), (0.3, 10.0))
+    obs, _ = env.reset(seed=0, options={"scene": open_scene(altitude=2.0, obstacles=[pole])})
+    d, cam = obs["depth"], env.camera
+    tan_v = (np.arange(cam.height) + 0.5 - cam.cy) / cam.fy
+    expected = np.where(tan_v > 0, 2.0 / np.maximum(tan_v, 1e-9), 0.0)
+    expected[expected > cam.far] = 0.0
+    column = d[:, 3]
+    ground = expected > 0
+    np.testing.assert_allclose(column[ground], expected[ground], rtol=1e-4)
+    assert np.all(column[~ground] == 0.0)  # sky: no return
+    # a pole of radius 0.3 m dead ahead at 5 m spans +-2.0 px about the centre: 4 columns
+    cols = np.flatnonzero((d[10] > 0) & (d[10] < 6))
+    assert cols.tolist() == [cam.width // 2 - 2, cam.width // 2 - 1, cam.width // 2, cam.width // 2 + 1]

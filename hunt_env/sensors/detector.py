@@ -2,7 +2,7 @@
 
 Geometry is exact: the target's box corners are projected into the 320 x 240 detector
 image (same field of view and mount as the depth camera).  Occlusion is real: rays from
-the camera to nine points on the target are cast against the world, and the confidence
+the camera to five points on the target are cast against the world, and the confidence
 scales with the fraction that reach the target unobstructed.
 """
 
@@ -19,8 +19,9 @@ from hunt_env.frames import quat_to_rotmat, rotz
 from hunt_env.sensors.params import DetectorParams
 
 _CORNERS = np.array(list(itertools.product((-1, 1), repeat=3)), dtype=float)
-# Occlusion probes: the centre and the eight corners pulled 30 % towards it.
-_PROBES = np.vstack([np.zeros(3), 0.7 * _CORNERS])
+# Occlusion probes: the centre and four alternate corners (a tetrahedron, so every face
+# and every axis is sampled) pulled 30 % towards it.  Each ray costs ~10 us in Bullet.
+_PROBES = np.vstack([np.zeros(3), 0.7 * np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], float)])
 _RAY_START = 0.25  # m along each ray: start outside the vehicle's own collision shape
 
 
