@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from hunt_env.scenes.base import Scene
+
+_K = 8  # nearest trunk axes examined before the exact bound says the rest are farther
 
 
 class Clearance:
@@ -21,6 +24,10 @@ class Clearance:
         sph = [o for o in scene.obstacles if o.kind == "sphere"]
         self._cyl_c = np.array([o.position for o in cyl]).reshape(-1, 3)
         self._cyl_rh = np.array([o.size for o in cyl]).reshape(-1, 2)
+        # Horizontal k-d tree of trunk axes: a trunk at horizontal distance d from the
+        # point is at least d - r_max away, which bounds everything past the k nearest.
+        self._cyl_tree = cKDTree(self._cyl_c[:, :2]) if len(cyl) > _K else None
+        self._cyl_rmax = float(self._cyl_rh[:, 0].max()) if len(cyl) else 0.0
         self._box_c = np.array([o.position for o in box]).reshape(-1, 3)
         self._box_h = np.array([o.size for o in box]).reshape(-1, 3)
         yaw = np.array([o.yaw for o in box])
@@ -32,11 +39,7 @@ class Clearance:
         """Distance [m] from ``p_W`` to the nearest obstacle surface (inf if none)."""
         best = np.inf
         if len(self._cyl_c):
-            d = p_W - self._cyl_c
-            radial = np.hypot(d[:, 0], d[:, 1]) - self._cyl_rh[:, 0]
-            axial = np.abs(d[:, 2]) - 0.5 * self._cyl_rh[:, 1]
-            outside = np.hypot(np.maximum(radial, 0), np.maximum(axial, 0))
-            best = min(best, float(np.min(outside + np.minimum(np.maximum(radial, axial), 0))))
+            best = self._nearest_cylinder(p_W)
         if len(self._box_c):
             d = p_W - self._box_c
             c, s = self._box_cs[:, 0], self._box_cs[:, 1]
@@ -47,3 +50,19 @@ class Clearance:
         if len(self._sph_c):
             best = min(best, float(np.min(np.linalg.norm(p_W - self._sph_c, axis=1) - self._sph_r)))
         return best
+
+    def _cylinder_distances(self, p_W: np.ndarray, idx) -> np.ndarray:
+        d = p_W - self._cyl_c[idx]
+        rh = self._cyl_rh[idx]
+        radial = np.hypot(d[:, 0], d[:, 1]) - rh[:, 0]
+        axial = np.abs(d[:, 2]) - 0.5 * rh[:, 1]
+        outside = np.hypot(np.maximum(radial, 0), np.maximum(axial, 0))
+        return outside + np.minimum(np.maximum(radial, axial), 0)
+
+    def _nearest_cylinder(self, p_W: np.ndarray) -> float:
+        if self._cyl_tree is not None:
+            dh, idx = self._cyl_tree.query(p_W[:2], k=_K)
+            best = float(np.min(self._cylinder_distances(p_W, idx)))
+            if best <= dh[-1] - self._cyl_rmax:  # exact: every other trunk is farther
+                return best
+        return float(np.min(self._cylinder_distances(p_W, slice(None))))

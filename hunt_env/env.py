@@ -227,7 +227,7 @@ class HuntEnv(gym.Env):
         )
 
     def _truth(self, st, a_W) -> Truth:
-        return Truth(self.t, st.p_WB, st.q_WB, st.v_WB, st.omega_B, a_W, self.scene.start_yaw)
+        return Truth(self.t, st.p_WB, st.q_WB, st.v_WB, st.omega_B, a_W, self.scene.start_yaw, st.R_WB)
 
     def _target_pose(self):
         if self.scene.target is None:
@@ -238,7 +238,7 @@ class HuntEnv(gym.Env):
     def _frame(self, st) -> None:
         """Depth, visual odometry and detection: refreshed at ``depth_rate``."""
         rng = self._sensor_rng
-        p_WC, R_WC = camera_pose(self.camera, st.p_WB, st.q_WB)
+        p_WC, R_WC = camera_pose(self.camera, st.p_WB, st.R_WB)
         if self.depth_enabled:
             clean = self.world.render_depth(self.camera, p_WC, R_WC)
             self._depth = self.depth_camera.read(clean, rng)
@@ -247,7 +247,7 @@ class HuntEnv(gym.Env):
             median_depth = float(np.median(clean[valid])) if structure > 0 else self.camera.far
         else:
             # Ground-plane proxy of the view's structure: is the ground within range?
-            z_C = quat_to_rotmat(st.q_WB) @ self.camera.R_BC[:, 2]
+            z_C = st.R_WB @ self.camera.R_BC[:, 2]
             down = -z_C[2] + math.sin(0.5 * self.camera.fov_v)
             ground_range = st.p_WB[2] / down if down > 1e-3 else np.inf
             structure = 0.5 if ground_range <= self.camera.far else 0.0
@@ -257,7 +257,7 @@ class HuntEnv(gym.Env):
         self._velocity_valid = 1.0 if valid_vo else 0.0
         target_p, target_yaw = self._target_pose()
         he = self.scene.target.half_extents if self.scene.target is not None else None
-        p_WD, R_WD = camera_pose(self.detector_camera, st.p_WB, st.q_WB)
+        p_WD, R_WD = camera_pose(self.detector_camera, st.p_WB, st.R_WB)
         box, visible = self.detector.measure(
             p_WD, R_WD, target_p, target_yaw, he, self.world.target_body, self.world.first_hits
         )
@@ -405,7 +405,7 @@ class HuntEnv(gym.Env):
 
         reason = None
         x0, x1, y0, y1 = self.scene.bounds
-        R_WB = quat_to_rotmat(st.q_WB)
+        R_WB = st.R_WB
         if touched:
             reason = "floor" if self.world.ground in self.world.contact_bodies() else "collision"
         elif R_WB[2, 2] < math.cos(_TILT_LIMIT):
@@ -431,7 +431,7 @@ class HuntEnv(gym.Env):
         if self.render_mode != "rgb_array" or self.scene is None:
             return None
         st = self._state
-        yaw = math.atan2(*(quat_to_rotmat(st.q_WB)[[1, 0], 0]))
+        yaw = math.atan2(st.R_WB[1, 0], st.R_WB[0, 0])
         back = np.array([math.cos(yaw), math.sin(yaw), 0.0])
         p_cam = st.p_WB - 4.0 * back + np.array([0.0, 0.0, 1.5])
         z_C = st.p_WB + 3.0 * back - p_cam

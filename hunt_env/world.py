@@ -51,6 +51,7 @@ class VehicleState:
     q_WB: np.ndarray
     v_WB: np.ndarray
     omega_B: np.ndarray
+    R_WB: np.ndarray
 
 
 def _prism_mesh(radius: float, height: float, sides: int = 8):
@@ -301,9 +302,8 @@ class World:
         c = self.client
         p, q = pb.getBasePositionAndOrientation(self.body, physicsClientId=c)
         v, w = pb.getBaseVelocity(self.body, physicsClientId=c)
-        q_WB = quat_from_xyzw(q)
-        R_WB = quat_to_rotmat(q_WB)
-        return VehicleState(np.array(p), q_WB, np.array(v), R_WB.T @ np.array(w))
+        R_WB = np.array(pb.getMatrixFromQuaternion(q, physicsClientId=c)).reshape(3, 3)
+        return VehicleState(np.array(p), quat_from_xyzw(q), np.array(v), R_WB.T @ np.array(w), R_WB)
 
     def step(self, f_cmd: np.ndarray | None = None, rate_loop=None) -> bool:
         """One physics step with motor commands ``f_cmd`` [N] (or ``rate_loop(state)``).

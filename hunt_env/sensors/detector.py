@@ -15,13 +15,14 @@ import numpy as np
 
 from hunt_env.camera import CameraParams
 from hunt_env.contract import DETECTION_FIELDS
-from hunt_env.frames import quat_to_rotmat, rotz
 from hunt_env.sensors.params import DetectorParams
 
 _CORNERS = np.array(list(itertools.product((-1, 1), repeat=3)), dtype=float)
 # Occlusion probes: the centre and four alternate corners (a tetrahedron, so every face
 # and every axis is sampled) pulled 30 % towards it.  Each ray costs ~10 us in Bullet.
 _PROBES = np.vstack([np.zeros(3), 0.7 * np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], float)])
+_N_CORNERS = len(_CORNERS)
+_POINTS = np.vstack([_CORNERS, _PROBES])
 _RAY_START = 0.25  # m along each ray: start outside the vehicle's own collision shape
 
 
@@ -58,32 +59,37 @@ class TargetDetector:
         cam = self.camera
         if target_p_W is None:
             return np.zeros(5), 0.0
-        R_WT = rotz(target_yaw)
-        he = np.asarray(half_extents)
-        corners_W = target_p_W + (_CORNERS * he) @ R_WT.T
-        corners_C = (corners_W - p_WC) @ R_WC
-        centre_C = R_WC.T @ (target_p_W - p_WC)
-        if centre_C[2] <= cam.near or np.any(corners_C[:, 2] <= 0.05):
+        # Box corners (8) and occlusion probes (5) in one transform to C.
+        c, s = math.cos(target_yaw), math.sin(target_yaw)
+        local = _POINTS * np.asarray(half_extents)
+        points_W = np.empty_like(local)
+        points_W[:, 0] = c * local[:, 0] - s * local[:, 1] + target_p_W[0]
+        points_W[:, 1] = s * local[:, 0] + c * local[:, 1] + target_p_W[1]
+        points_W[:, 2] = local[:, 2] + target_p_W[2]
+        points_C = (points_W - p_WC) @ R_WC
+        z = points_C[:, 2]
+        centre_z = float(z[_N_CORNERS])  # the first probe is the centre
+        if centre_z <= cam.near or z[:_N_CORNERS].min() <= 0.05:
             return np.zeros(5), 0.0
-        uv = cam.project(corners_C)
-        u0, v0 = np.clip(uv.min(axis=0), 0, [cam.width, cam.height])
-        u1, v1 = np.clip(uv.max(axis=0), 0, [cam.width, cam.height])
+        zs = np.maximum(z, 1e-6)
+        u = cam.fx * points_C[:, 0] / zs + cam.cx
+        v = cam.fy * points_C[:, 1] / zs + cam.cy
+        u0, u1 = min(max(u[:_N_CORNERS].min(), 0.0), cam.width), min(max(u[:_N_CORNERS].max(), 0.0), cam.width)
+        v0, v1 = min(max(v[:_N_CORNERS].min(), 0.0), cam.height), min(max(v[:_N_CORNERS].max(), 0.0), cam.height)
         if u1 - u0 < 1.0 or v1 - v0 < 1.0:
             return np.zeros(5), 0.0
-        probes_W = target_p_W + (_PROBES * he) @ R_WT.T
-        probes_C = (probes_W - p_WC) @ R_WC
-        in_view = probes_C[:, 2] > cam.near
-        puv = cam.project(np.where(in_view[:, None], probes_C, 1.0))
-        in_view &= (puv[:, 0] >= 0) & (puv[:, 0] <= cam.width) & (puv[:, 1] >= 0) & (puv[:, 1] <= cam.height)
-        if not np.any(in_view):
+        pu, pv, pz = u[_N_CORNERS:], v[_N_CORNERS:], z[_N_CORNERS:]
+        in_view = (pz > cam.near) & (pu >= 0) & (pu <= cam.width) & (pv >= 0) & (pv <= cam.height)
+        if not in_view.any():
             return np.zeros(5), 0.0
-        rays = probes_W[in_view] - p_WC
-        dist = np.linalg.norm(rays, axis=1, keepdims=True)
+        probes_W = points_W[_N_CORNERS:][in_view]
+        rays = probes_W - p_WC
+        dist = np.sqrt(np.einsum("ij,ij->i", rays, rays))[:, None]
         start = p_WC + rays / dist * np.minimum(_RAY_START, 0.5 * dist)
-        end = probes_W[in_view] + rays / dist * 0.05  # just past the probe, into the target
+        end = probes_W + rays / dist * 0.05  # just past the probe, into the target
         hits = first_hits(start, end)
-        visible = float(np.sum(hits == target_body)) / len(_PROBES)
-        box = np.array([0.5 * (u0 + u1), 0.5 * (v0 + v1), u1 - u0, v1 - v0, centre_C[2]])
+        visible = float(np.count_nonzero(hits == target_body)) / len(_PROBES)
+        box = np.array([0.5 * (u0 + u1), 0.5 * (v0 + v1), u1 - u0, v1 - v0, centre_z])
         return box, visible
 
     def read(self, box: np.ndarray, visible: float, omega_B: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -110,7 +116,6 @@ class TargetDetector:
         return out
 
 
-def camera_pose(camera: CameraParams, p_WB: np.ndarray, q_WB: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(p_WC, R_WC)`` of a body-mounted camera."""
-    R_WB = quat_to_rotmat(q_WB)
+def camera_pose(camera: CameraParams, p_WB: np.ndarray, R_WB: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(p_WC, R_WC)`` of a body-mounted camera, given the body pose ``p_WB``, ``R_WB``."""
     return p_WB + R_WB @ np.asarray(camera.p_BC), R_WB @ camera.R_BC

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from hunt_env.frames import quat_to_rotmat
 from hunt_env.sensors.params import ImuParams
 from hunt_env.sensors.truth import Truth
 
@@ -31,7 +30,7 @@ class Imu:
         p, s = self.params, self.scale
         self.b_a += rng.normal(0.0, p.accel_bias_walk * s * np.sqrt(dt), 3)
         self.b_g += rng.normal(0.0, p.gyro_bias_walk * s * np.sqrt(dt), 3)
-        R_WB = quat_to_rotmat(truth.q_WB)
+        R_WB = truth.R_WB
         f_B = R_WB.T @ (truth.a_WB + np.array([0.0, 0.0, self.g]))
         accel = f_B + self.b_a + rng.normal(0.0, p.accel_noise * s, 3)
         gyro = truth.omega_B + self.b_g + rng.normal(0.0, p.gyro_noise * s, 3)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from hunt_env.frames import quat_to_rotmat
 from hunt_env.sensors.params import OdometryParams
 from hunt_env.sensors.truth import Truth
 
@@ -29,6 +28,6 @@ class VisualOdometry:
         p, s = self.params, self.scale
         if structure < p.min_structure or rng.random() < p.dropout:
             return np.zeros(3), False
-        v_B = quat_to_rotmat(truth.q_WB).T @ truth.v_WB
+        v_B = truth.R_WB.T @ truth.v_WB
         sigma = (p.base + p.per_speed * float(np.linalg.norm(v_B)) + p.per_depth * median_depth) * s
         return v_B + rng.normal(0.0, sigma, 3), True

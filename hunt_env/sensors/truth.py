@@ -22,3 +22,4 @@ class Truth:
     omega_B: np.ndarray
     a_WB: np.ndarray
     psi0: float
+    R_WB: np.ndarray  # rotation matrix of q_WB
