@@ -1,0 +1,395 @@
+"""``HuntExpert``: the paper's loop, flown from the onboard observation only.
+
+Each control cycle (paper, Methodology)::
+
+    observation -> loiter UKF (accel + gyro; baro, VO, attitude updates)
+                -> tracking UKF (gyro; detection updates), trace(P) -> mode switch
+    mode LOITER : R_t anchored to gravity and the take-off heading;
+                  reference = loiter_reference(altitude, speed, heading)
+                  heading   = take-off heading biased toward low-confidence detections,
+                              or the free-space heading (``heading="free_space"``)
+    mode TRACK  : R_t re-anchored on the target every cycle;
+                  reference = track_reference(d_xy, d_z, look-at heading)
+    depth frame -> point cloud in R_t -> K points of least time-to-collision
+    NMPC-CBF(x_0 = UKF state, reference, K points) -> four motor thrusts
+
+Obstacle points are refreshed at the depth rate; between frames they are kept as
+offsets from the body in R's axes and moved by the visual-odometry velocity, so they
+stay valid in both modes (in tracking, R_t's origin moves with the target, the trees do
+not).  On each switch the NMPC's warm start is dropped and the filters are
+re-initialised with the new frame, as the paper says.
+
+Faults never raise during a rollout: NaN or missing observation entries are dropouts;
+a failed or slow QP falls back to the previous plan shifted in time (``fallback="shift"``
+while it lasts), then to a brake-and-hover command from the cascade controller
+(``fallback="brake"``); each is counted in :attr:`HuntExpert.stats`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from controllers.cascade import CascadeConfig, CascadeController
+from controllers.hunt.nmpc import NmpcCbf, NmpcConfig, NmpcStatus
+from controllers.hunt.obstacles import depth_to_points_R, select_obstacles_by_ttc
+from controllers.hunt.references import (
+    detection_biased_heading,
+    free_space_heading,
+    loiter_reference,
+    track_heading,
+    track_reference,
+)
+from controllers.hunt.switching import Mode, ModeSwitch
+from controllers.hunt.ukf import LoiterUKF, TrackingUKF, UKFConfig
+from hunt_env.frames import quat_rotate, quat_yaw, wrap_angle
+from hunt_env.vehicle import thrust_to_normalized
+
+__all__ = ["HuntExpertConfig", "HuntExpert", "HEADING_MODES"]
+
+HEADING_MODES = ("takeoff", "free_space")
+
+
+@dataclass(frozen=True)
+class HuntExpertConfig:
+    """Settings of the expert (paper values where the paper gives them).
+
+    :param heading: loiter heading source: ``takeoff`` (fixed take-off heading, biased by
+        low-confidence detections) or ``free_space`` (direction of maximum free space).
+    :param detection_gain: heading bias per unit detection confidence (0 disables).
+    :param free_space_clearance: depth beyond which a pixel counts as free [m].
+    :param tau_up: loiter -> track when ``trace(P) <= tau_up`` [m^2].
+    :param tau_down: track -> loiter when ``trace(P) >= tau_down`` [m^2].
+    :param depth_stride: pixel stride of the point cloud.
+    :param max_fallback_s: how long the shifted previous plan may be used [s].
+    :param target_velocity_tau: time constant of the target-velocity estimate [s]
+        (see :meth:`HuntExpert._relative_velocity`).
+    :param relative_velocity_sigma: sigma of the relative-velocity pseudo-measurement
+        fused by the tracking UKF each cycle [m/s].
+    :param nmpc: NMPC settings (horizon 2 s, N = 10, K = 10, r_safe, lambda, weights).
+    """
+
+    heading: str = "takeoff"
+    detection_gain: float = 0.5
+    free_space_clearance: float = 6.0
+    tau_up: float = 1.5
+    tau_down: float = 8.0
+    depth_stride: int = 1
+    max_fallback_s: float = 0.3
+    target_velocity_tau: float = 1.0
+    relative_velocity_sigma: float = 0.3
+    nmpc: NmpcConfig = field(default_factory=NmpcConfig)
+
+    def __post_init__(self):
+        if self.heading not in HEADING_MODES:
+            raise ValueError(f"HuntExpertConfig.heading must be one of {HEADING_MODES}, got {self.heading!r}")
+        if not 0 < self.tau_up < self.tau_down:
+            raise ValueError(
+                f"HuntExpertConfig needs 0 < tau_up < tau_down, got tau_up={self.tau_up!r}, tau_down={self.tau_down!r}"
+            )
+        if self.depth_stride < 1:
+            raise ValueError(f"HuntExpertConfig.depth_stride must be >= 1, got {self.depth_stride!r}")
+        if not self.target_velocity_tau > 0:
+            raise ValueError(f"HuntExpertConfig.target_velocity_tau must be > 0, got {self.target_velocity_tau!r}")
+        if self.detection_gain < 0 or self.max_fallback_s < 0:
+            raise ValueError("HuntExpertConfig.detection_gain and max_fallback_s must be >= 0")
+
+
+def _finite(x) -> bool:
+    return x is not None and bool(np.all(np.isfinite(x)))
+
+
+class HuntExpert:
+    """The HUNT expert policy.
+
+    :param published: the environment's :class:`hunt_env.PublishedParams` (vehicle,
+        cameras, sensor data sheets, rates, task); nothing else is read.
+    :param config: expert settings.
+    """
+
+    def __init__(self, published, config: HuntExpertConfig | None = None):
+        self.published = published
+        cfg = config or HuntExpertConfig()
+        ctrl_dt = 1.0 / published.ctrl_freq
+        if cfg.nmpc.control_period_s != ctrl_dt:
+            cfg = replace(cfg, nmpc=replace(cfg.nmpc, control_period_s=ctrl_dt))
+        self.config = cfg
+        self.dt = ctrl_dt
+        self.vehicle = published.vehicle
+        self.camera = published.camera
+        self.task = published.task
+        ukf_cfg = UKFConfig.from_sensor_params(published.sensors, published.vehicle, noise_scale=1.0)
+        self.loiter = LoiterUKF(ukf_cfg)
+        self.tracking = TrackingUKF(published.detector_camera, ukf_cfg)
+        self.switch = ModeSwitch(cfg.tau_up, cfg.tau_down)
+        self.nmpc = NmpcCbf(published.vehicle, cfg.nmpc)
+        self._stage_dt = np.diff(self.nmpc.node_times_s)
+        self._brake = CascadeController(published.vehicle, "thrusts", CascadeConfig(speed_scale=0.0))
+        self.reset()
+
+    @classmethod
+    def for_env(cls, env, config: HuntExpertConfig | None = None, **overrides) -> "HuntExpert":
+        """Build from ``env.unwrapped.published`` (published parameters only).
+
+        HuntTraverse-v0 defaults to the free-space heading (the paper's dense-forest
+        traversal); every other task to the take-off heading.
+        """
+        published = env.unwrapped.published
+        if config is None:
+            heading = "free_space" if published.task.name == "HuntTraverse-v0" else "takeoff"
+            config = HuntExpertConfig(heading=heading, **overrides)
+        elif overrides:
+            config = replace(config, **overrides)
+        return cls(published, config)
+
+    # ------------------------------------------------------------------ lifecycle
+    def reset(self, seed: int | None = None) -> None:
+        """Forget the episode (the expert is deterministic; ``seed`` is accepted for the
+        Policy interface)."""
+        self._started = False
+        self.mode = Mode.LOITER
+        self.switch.reset(Mode.LOITER)
+        self.nmpc.reset()
+        self._brake.reset()
+        self._offsets_R = np.zeros((0, 3))  # obstacle points minus body position, R axes
+        self._last_depth = None
+        self._psi_loiter = 0.0
+        self._v_target_R = np.zeros(3)
+        self._last_result = None
+        self._since_ok = math.inf
+        self._last_obs = {}
+        self.last_reference = None
+        self.last_obstacles = np.zeros((0, 3))
+        self.last_status = "none"
+        self.timings_ms: dict[str, float] = {}
+        self.stats = {"steps": 0, "switches": 0, "nmpc_failed": 0, "nmpc_slow": 0, "fallback_shift": 0, "fallback_brake": 0}
+
+    @property
+    def predicted_states(self) -> np.ndarray | None:
+        """The NMPC's last predicted trajectory (N+1, 13) ``[p, v, q, omega]`` in R_t."""
+        return None if self._last_result is None else self._last_result.states
+
+    # ------------------------------------------------------------------ helpers
+    def _clean(self, obs: dict) -> dict:
+        """Non-finite entries become dropouts: no update (None), no depth return (0),
+        an invalid velocity or detection."""
+        out = {}
+        for k, v in obs.items():
+            a = np.asarray(v, dtype=float)
+            if k == "depth":
+                out[k] = np.where(np.isfinite(a), a, 0.0)
+            elif np.all(np.isfinite(a)):
+                out[k] = a
+            elif k == "detection":
+                out[k] = np.zeros(7)
+            else:
+                out[k] = None
+        if out.get("velocity") is None or out.get("velocity_valid") is None:
+            out["velocity"], out["velocity_valid"] = np.zeros(3), np.zeros(1)
+        return out
+
+    def _start(self, obs: dict) -> None:
+        q = obs.get("attitude")
+        q = q if q is not None else np.array([1.0, 0, 0, 0])
+        alt = obs.get("altitude")
+        alt = float(alt[0]) if alt is not None else float(self.task.altitude)
+        self.loiter.reset(q, alt, obs.get("velocity") if obs.get("velocity_valid", [0])[0] > 0.5 else None)
+        self.tracking.drop_target()
+        self._psi_loiter = 0.0
+        self._started = True
+
+    def _update_obstacles(self, obs: dict, est) -> None:
+        depth = obs.get("depth")
+        v_R = est.v_RB if self.mode is Mode.LOITER else self._world_velocity_R(obs, est)
+        # Between frames, body-relative offsets move opposite to the body's own motion.
+        if len(self._offsets_R):
+            self._offsets_R = self._offsets_R - v_R * self.dt
+        if depth is None:
+            return
+        if self._last_depth is not None and np.array_equal(depth, self._last_depth):
+            return
+        self._last_depth = depth
+        pts = depth_to_points_R(depth, self.camera, est.q_RB, np.zeros(3), stride=self.config.depth_stride)
+        sel = select_obstacles_by_ttc(pts, np.zeros(3), v_R, K=self.config.nmpc.n_obstacles, r_safe=self.config.nmpc.r_safe)
+        self._offsets_R = sel.points_R[sel.is_real]
+
+    def _world_velocity_R(self, obs: dict, est) -> np.ndarray:
+        """Body velocity over the ground in R axes (VO), for moving obstacle offsets."""
+        v = obs.get("velocity")
+        if v is not None and obs.get("velocity_valid") is not None and obs["velocity_valid"][0] > 0.5:
+            self._v_ground_R = quat_rotate(est.q_RB, v)
+        return getattr(self, "_v_ground_R", np.zeros(3))
+
+    def _loiter_heading(self, obs: dict, est) -> float:
+        cfg = self.config
+        if cfg.heading == "free_space" and obs.get("depth") is not None:
+            psi = free_space_heading(obs["depth"], self.camera, est.q_RB, clearance=cfg.free_space_clearance)
+            if psi is not None:
+                # low-pass: the free-space point jumps between gaps frame to frame
+                self._psi_loiter = float(wrap_angle(self._psi_loiter + 0.2 * wrap_angle(psi - self._psi_loiter)))
+        else:
+            self._psi_loiter = 0.0
+        det = obs.get("detection")
+        if det is not None and det[0] > 0.5 and cfg.detection_gain > 0:
+            return detection_biased_heading(self._psi_loiter, det, self.published.detector_camera, est.q_RB, cfg.detection_gain)
+        return self._psi_loiter
+
+    def _limit_approach(self, xref: np.ndarray, p_RB: np.ndarray, speed: float) -> None:
+        """Roll the tracking reference out toward the standoff at a bounded speed.
+
+        The paper holds the standoff point fixed over the horizon.  Acquired 15-35 m
+        away, that asks the NMPC to cover the distance within its 2 s horizon, and the
+        motor-thrust NMPC (no attitude bounds) answers with a near-flip.  Stage ``i``
+        therefore aims at ``p + clip(p_standoff - p, v_a t_i)`` with the approach speed
+        ``v_a = speed + |v_target|`` (the loiter speed plus the target's own), and the
+        velocity reference is that approach; within reach it is the paper's reference.
+        """
+        goal = xref[:, 0:3]
+        gap = goal[0] - p_RB
+        dist = float(np.linalg.norm(gap))
+        v_a = speed + float(np.linalg.norm(self._v_target_R[:2]))
+        if dist < 1e-6 or v_a <= 0:
+            return
+        t = self.nmpc.node_times_s
+        reach = np.minimum(1.0, v_a * t / dist)[:, None]
+        xref[:, 0:3] = p_RB + reach * gap
+        moving = (v_a * t < dist)[:, None]
+        xref[:, 3:6] = np.where(moving, gap / dist * v_a, 0.0)
+
+    def _relative_velocity(self) -> np.ndarray:
+        """Body-minus-target velocity in R_t for the NMPC's initial state while tracking.
+
+        The tracking UKF (gyro-propagated, as the paper) learns the relative velocity
+        only from successive detections, so it lags the vehicle's own accelerations by
+        a second or more and an NMPC fed with it overshoots.  The loiter UKF keeps
+        running on accelerometer and visual odometry and knows the vehicle's own
+        velocity well; the target's velocity is the slow part,
+        ``v_T = low-pass(v_loiter - v_tracking)`` (time constant ``target_velocity_tau``),
+        and the tracking UKF fuses ``v_loiter - v_T`` as a relative-velocity
+        pseudo-measurement every cycle (:meth:`TrackingUKF.update_relative_velocity`).
+        """
+        alpha = min(1.0, self.dt / self.config.target_velocity_tau)
+        self._v_target_R = self._v_target_R + alpha * ((self.loiter.v_RB - self.tracking.v_RB) - self._v_target_R)
+        return self.loiter.v_RB - self._v_target_R
+
+    def _fallback(self, obs: dict) -> np.ndarray:
+        """Shifted previous plan while it lasts, then brake and hover."""
+        res = self._last_result
+        if res is not None and self._since_ok <= self.config.max_fallback_s:
+            k = int(np.searchsorted(self.nmpc.node_times_s, self._since_ok, side="right") - 1)
+            self.stats["fallback_shift"] += 1
+            return res.inputs[min(k, len(res.inputs) - 1)]
+        self.stats["fallback_brake"] += 1
+        return None
+
+    # ------------------------------------------------------------------ the loop
+    def act(self, observation: dict) -> np.ndarray:
+        """One control cycle: the action for this observation (never raises on bad data)."""
+        t0 = time.perf_counter()
+        obs = self._clean(observation)
+        if not self._started:
+            self._start(obs)
+        self.stats["steps"] += 1
+        cmd = obs.get("command")
+        altitude, speed, d_xy, d_z = (
+            (float(c) for c in cmd) if cmd is not None else (self.task.altitude, self.task.speed, self.task.standoff_xy, self.task.standoff_z)
+        )
+
+        # Estimation: both filters run; the tracking filter's trace(P) drives the switch.
+        self.loiter.step(obs, self.dt)
+        self.tracking.step(obs, self.dt, v_RB_prior=self.loiter.v_RB)
+        if self.tracking.has_target:
+            self.tracking.update_relative_velocity(self._relative_velocity(), self.config.relative_velocity_sigma)
+        t1 = time.perf_counter()
+        if self.switch.update(self.tracking.confidence()):
+            self.stats["switches"] += 1
+            self.mode = self.switch.mode
+            self.nmpc.reset()
+            self._last_result = None
+            if self.mode is Mode.TRACK:
+                self._v_target_R = np.zeros(3)
+            else:
+                # R_t re-anchored here: gravity, the current heading, p = (0, 0, altitude).
+                v = obs.get("velocity") if obs["velocity_valid"][0] > 0.5 else None
+                alt = obs["altitude"][0] if obs.get("altitude") is not None else altitude
+                self.loiter.reset(self.loiter.q_RB, float(alt), v, carry_from=self.loiter)
+                self._psi_loiter = quat_yaw(self.loiter.q_RB)
+        est = self.loiter if self.mode is Mode.LOITER else self.tracking
+
+        # Obstacles (depth rate) and the reference of the current mode.
+        self._update_obstacles(obs, est)
+        t2 = time.perf_counter()
+        if self.mode is Mode.LOITER:
+            psi = self._loiter_heading(obs, est)
+            xref = loiter_reference(est.p_RB, altitude, speed, psi, self.nmpc.N, self._stage_dt)
+        else:
+            psi = track_heading(est.p_RB, psi_fallback=quat_yaw(est.q_RB))
+            xref = track_reference(est.p_RB, d_xy, d_z, psi, self.nmpc.N)
+            self._limit_approach(xref, est.p_RB, speed)
+        t3 = time.perf_counter()
+        obstacles_R = est.p_RB + self._offsets_R
+        self.last_obstacles = obstacles_R
+        self.last_reference = xref
+
+        x0 = est.nmpc_state()
+        res = None
+        if np.all(np.isfinite(x0)) and np.all(np.isfinite(xref)):
+            res = self.nmpc.solve(x0, xref, obstacles_R)
+        t4 = time.perf_counter()
+        u = None
+        if res is not None and res.status is not NmpcStatus.FAILED and np.all(np.isfinite(res.u0)):
+            if res.status is NmpcStatus.SLOW:
+                self.stats["nmpc_slow"] += 1
+            self._last_result = res
+            self._since_ok = 0.0
+            self.last_status = res.status.value
+            u = res.u0
+        else:
+            self.stats["nmpc_failed"] += 1
+            self._since_ok += self.dt
+            self.last_status = "failed"
+            u = self._fallback(obs)
+        action = self._to_action(u, obs)
+        t5 = time.perf_counter()
+        self.timings_ms = {
+            "ukf": 1e3 * (t1 - t0),
+            "obstacles": 1e3 * (t2 - t1),
+            "reference": 1e3 * (t3 - t2),
+            "nmpc": 1e3 * (t4 - t3),
+            "total": 1e3 * (t5 - t0),
+        }
+        return action
+
+    def _to_action(self, u, obs) -> np.ndarray:
+        veh = self.vehicle
+        if u is None:  # brake and hover, from the observation alone
+            brake_obs = {k: v for k, v in obs.items() if v is not None}
+            brake_obs.setdefault("command", np.array([self.task.altitude, 0.0, 0.0, 0.0]))
+            try:
+                a = self._brake.act(brake_obs)
+            except (KeyError, TypeError, ValueError, IndexError):
+                a = thrust_to_normalized(veh, np.full(4, veh.hover_thrust))
+            u = 0.5 * (np.asarray(a, dtype=float) + 1.0) * veh.max_motor_thrust
+        u = np.clip(np.asarray(u, dtype=float), 0.0, veh.max_motor_thrust)
+        if self.published.action_type == "ctbr":
+            collective = float(np.sum(u))
+            res = self._last_result
+            omega = res.states[1, 10:13] if res is not None else np.zeros(3)
+            a0 = collective / (4.0 * veh.max_motor_thrust) * 2.0 - 1.0
+            rates = np.asarray(omega) / np.asarray(veh.max_body_rate)
+            return np.clip(np.concatenate([[a0], rates]), -1.0, 1.0).astype(np.float32)
+        return np.clip(thrust_to_normalized(veh, u), -1.0, 1.0).astype(np.float32)
+
+    # ------------------------------------------------------------------ SB3 shape
+    def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
+        """stable-baselines3's ``predict``: a single Dict observation or a batch of one
+        (leading axis 1) -> ``(action, state)``."""
+        if episode_start is not None and bool(np.asarray(episode_start).reshape(-1)[0]):
+            self.reset()
+        batched = np.asarray(observation["attitude"]).ndim == 2
+        obs = {k: np.asarray(v)[0] for k, v in observation.items()} if batched else observation
+        a = self.act(obs)
+        return (a[None, :] if batched else a), state

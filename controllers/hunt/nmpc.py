@@ -1,0 +1,955 @@
+"""NMPC with second-order CBF constraints: the HUNT expert's single controller.
+
+Problem (paper, Motion Planning and Control), solved once per control step::
+
+    min   sum_{j=0..N} ||x_j - xbar_j||^2_{Q_j} + sum_{j<N} ||u_j - u_hover||^2_{R_j}
+          + sum_{j<N} (rho_1 s_j + rho_2 s_j^2)
+    s.t.  x_0 = x_est,   x_{j+1} = f_j(x_j, u_j)            (RK4 of controllers.hunt.model)
+          0 <= u_j <= f_max                                 (motor thrusts [N])
+          h_k'' + 2 lambda h_k' + lambda^2 h_k >= -s_j,  s_j >= 0,  all k < K, j < N
+
+Deviations from the paper's equation, and why:
+
+* The input cost is ``||u - u_hover||_R`` instead of ``||u||_R``: penalising raw thrust
+  would pull every prediction below hover and bias the altitude; around hover the
+  effort term only penalises what the manoeuvre costs.
+* One slack ``s_j >= 0`` per stage, shared by the K CBF rows of that stage, with an
+  exact L1 plus an L2 penalty: the QP is always feasible (a vehicle already inside
+  ``r_safe`` still gets an answer), and a violated early stage does not relax later ones.
+  ``max_slack`` in the result tells the caller how much safety was given up.
+* The paper's state bounds ``x_min <= x <= x_max`` are not imposed: with thrust bounds
+  and the attitude cost they were never active in our scenarios, and each one would add
+  N dense rows.
+* ``Q_j`` and ``R_j`` are the configured weights times ``dt_j / (T / N)`` so the sum
+  approximates the time integral on the non-uniform grid below (a uniform grid gives
+  exactly the paper's sum).
+
+Time grid.  ``N = 10`` intervals over ``T = 2 s`` with a geometric grid: the first
+interval equals the control period (20 ms at 50 Hz) and the rest grow by a constant ratio
+(about 1.47): ``dt = 20, 29, 43, 64, 94, 138, 203, 298, 438, 643 ms``.  With motor-thrust
+inputs a uniform 200 ms grid holds each thrust for 200 ms in the prediction while the
+vehicle applies it for 20 ms, so the first input is planned for a torque pulse ten times
+longer than it is; the measured closed loop in ``NMPC_SOLVERS.md`` (2 m/s forward
+reference from hover) oscillates in pitch on the uniform grid and settles smoothly on the
+geometric one.  Set ``first_interval_s = horizon_s / n_intervals`` for the uniform grid.
+
+Solution method: real-time-iteration SQP (Gauss-Newton), one QP per call.  The previous
+solution, shifted in time by the control period (interpolated on the non-uniform grid),
+is the linearisation point; one CasADi function (C code generated and compiled once,
+cached by a hash of the configuration; SX virtual machine when no compiler is available)
+returns the stage Jacobians and the CBF rows; numpy condenses the multiple-shooting QP
+onto the inputs and slacks (``4N + N = 50`` variables, ``N K = 100`` CBF rows) and a dense
+QP solver solves it.  The QP solver was chosen by measurement (``NMPC_SOLVERS.md``):
+DAQP, a dual active-set solver, warm-started with the previous active set.
+
+The quaternion ``q`` and ``-q`` are the same attitude: ``x_est``'s quaternion is flipped
+into the hemisphere of the warm start, and each stage's reference quaternion into the
+hemisphere of that stage's predicted quaternion, so the quaternion error is never the
+long way round.
+
+Usage::
+
+    nmpc = NmpcCbf(VehicleParams(), NmpcConfig())
+    t = nmpc.node_times_s                 # (N+1,) sample the reference here [s]
+    res = nmpc.solve(x_RB, xref, obstacles_RO)   # (13,), (N+1, 13), (<=K, 3)
+    if res.status is NmpcStatus.FAILED: ...      # fall back; never raises on a bad QP
+    motor_thrusts = res.u0                       # (4,) [N]
+"""
+
+from __future__ import annotations
+
+import ctypes
+import enum
+import hashlib
+import math
+import os
+import shutil
+import subprocess
+import tempfile
+import time
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from controllers.hunt import model as qmodel
+from controllers.hunt.model import NU, NX, OMEGA_B, P_RB, Q_RB, V_RB
+from hunt_env.vehicle import VehicleParams
+
+__all__ = [
+    "NmpcConfig",
+    "NmpcStatus",
+    "NmpcResult",
+    "NmpcCbf",
+    "geometric_time_grid",
+    "cache_dir",
+    "QP_SOLVERS",
+    "make_qp_backend",
+]
+
+#: QP back ends of :class:`NmpcCbf` (all on the condensed dense QP).  ``casadi:<plugin>``
+#: uses CasADi's ``conic`` interface with that plugin (``qrqp``, ``hpipm``, ``osqp``,
+#: ``proxqp``, ``qpoases``, ``daqp``, ``piqp``, ...).
+QP_SOLVERS = ("daqp", "piqp", "osqp")
+
+_INF = 1e30
+_FAR_M = 1.0e3
+_MAX_SENSITIVITY = 1.0e6  # |d x_j / d u| beyond this means a diverged linearisation point  # padding obstacle points sit this far above the vehicle [m]
+
+
+def cache_dir() -> Path:
+    """Compile cache: ``$HUNT_GYM_CACHE`` or ``~/.cache/hunt_gym``."""
+    root = os.environ.get("HUNT_GYM_CACHE")
+    return Path(root) if root else Path.home() / ".cache" / "hunt_gym"
+
+
+def geometric_time_grid(horizon_s: float, n: int, first_s: float) -> np.ndarray:
+    """Interval lengths ``dt_j = first_s r^j`` (n,) [s] summing to ``horizon_s``.
+
+    ``first_s = horizon_s / n`` gives the uniform grid (``r = 1``).
+    """
+    if first_s * n > horizon_s * (1 + 1e-9):
+        raise ValueError(
+            f"first interval {first_s} s times {n} exceeds the horizon {horizon_s} s"
+        )
+    if abs(first_s * n - horizon_s) < 1e-12 * horizon_s:
+        return np.full(n, horizon_s / n)
+    lo, hi = 1.0, 10.0
+    for _ in range(200):  # bisection on the growth ratio
+        r = 0.5 * (lo + hi)
+        total = first_s * (r**n - 1.0) / (r - 1.0)
+        lo, hi = (r, hi) if total < horizon_s else (lo, r)
+    dt = first_s * r ** np.arange(n)
+    return dt * (horizon_s / dt.sum())
+
+
+def _triple(name: str, value, *, positive: bool) -> tuple[float, ...]:
+    arr = np.asarray(value, dtype=float).ravel()
+    if not np.all(np.isfinite(arr)) or (np.any(arr <= 0) if positive else np.any(arr < 0)):
+        bound = "> 0" if positive else ">= 0"
+        raise ValueError(f"NmpcConfig.{name} must be finite and {bound}, got {value!r}")
+    return tuple(float(a) for a in arr)
+
+
+@dataclass(frozen=True)
+class NmpcConfig:
+    """Configuration of :class:`NmpcCbf` (defaults: paper's Experimental Setup).
+
+    :param horizon_s: prediction horizon T [s] (paper: 2 s).
+    :param n_intervals: shooting intervals N (paper: 10).
+    :param n_obstacles: obstacle points K per solve (paper: 10).
+    :param r_safe: CBF safety radius [m].  0.6 m = the 0.19 m collision radius of the
+        frame plus 0.41 m for depth noise, estimator drift and the gaps between shooting
+        nodes where the CBF is not enforced.
+    :param cbf_rate: barrier rate lambda [1/s]; larger lets the vehicle approach faster.
+    :param control_period_s: expected time between calls [s] (50 Hz); the warm start
+        is shifted by this much and the first interval defaults to it.
+    :param first_interval_s: length of the first shooting interval [s]; the others grow
+        geometrically to fill the horizon.  ``horizon_s / n_intervals`` = uniform grid.
+    :param integration_step_s: longest RK4 step inside an interval [s].
+    :param q_position: state weight on ``p_RB`` (x, y, z) [1/m^2].
+    :param q_velocity: state weight on ``v_RB`` [s^2/m^2].
+    :param q_attitude: state weight on ``q_RB`` (w, x, y, z) [-].
+    :param q_rate: state weight on ``omega_B`` [s^2/rad^2].
+    :param terminal_factor: extra factor on the last node's state weight.
+    :param r_thrust: input weight on each motor's thrust deviation from hover [1/N^2].
+    :param slack_l1: linear CBF slack penalty rho_1 [s^2/m^2].
+    :param slack_l2: quadratic CBF slack penalty rho_2 [s^4/m^4].
+    :param solver: QP solver: ``"daqp"`` (measured fastest), ``"piqp"``, ``"osqp"``
+        (their PyPI packages) or ``"casadi:<plugin>"``.
+    :param weight_by_interval: scale ``Q_j``, ``R_j`` by ``dt_j / (T / N)`` (the sum
+        approximates the time integral); ``False`` weighs every node alike.
+    :param levenberg_marquardt: ``mu`` of ``mu ||delta u||^2`` added to each QP [1/N^2]:
+        damps the Gauss-Newton step (0 = pure RTI).
+    :param cold_start_iterations: SQP iterations of a solve without warm start (first
+        call, after :meth:`NmpcCbf.reset` or a failure); warm solves always take one.
+    :param max_qp_iterations: QP iteration limit; hitting it is status FAILED.
+    :param slow_solve_s: a solve longer than this [s] returns status SLOW.
+    :param node_constraints: also impose ``lambda^2 h(x_j) >= -s_{j-1}`` at nodes
+        ``1..N`` (module docstring); ``False`` is the paper's CBF rows only.
+    :param rate_constraints: soft body-rate bounds ``|omega_j| <= body_rate_limit`` at
+        nodes ``1..N`` (the paper's state bounds), sharing the stage slack.
+    :param body_rate_limit: roll, pitch, yaw rate bounds [rad/s]; ``None`` takes
+        ``VehicleParams.max_body_rate``.
+    :param rate_slack_scale: slack units [m^2/s^2] per rad/s of rate-bound excess.
+    :param codegen: compile the linearisation with gcc (cached) when available.
+    """
+
+    horizon_s: float = 2.0
+    n_intervals: int = 10
+    n_obstacles: int = 10
+    r_safe: float = 0.6
+    cbf_rate: float = 8.0
+    control_period_s: float = 0.02
+    first_interval_s: float = 0.05
+    integration_step_s: float = 0.1
+    q_position: tuple[float, float, float] = (20.0, 20.0, 40.0)
+    q_velocity: tuple[float, float, float] = (4.0, 4.0, 4.0)
+    q_attitude: tuple[float, float, float, float] = (0.0, 10.0, 10.0, 60.0)
+    q_rate: tuple[float, float, float] = (1.5, 1.5, 0.5)
+    terminal_factor: float = 2.0
+    r_thrust: float = 0.5
+    slack_l1: float = 1.0e3
+    slack_l2: float = 10.0
+    solver: str = "daqp"
+    weight_by_interval: bool = True
+    levenberg_marquardt: float = 0.0
+    cold_start_iterations: int = 1
+    max_qp_iterations: int = 1000
+    slow_solve_s: float = 3.0e-3
+    node_constraints: bool = True
+    rate_constraints: bool = True
+    body_rate_limit: tuple[float, float, float] | None = None
+    rate_slack_scale: float = 100.0
+    codegen: bool = True
+
+    def __post_init__(self):
+        for name in ("horizon_s", "r_safe", "cbf_rate", "control_period_s",
+                     "first_interval_s", "integration_step_s", "r_thrust", "slow_solve_s"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"NmpcConfig.{name} must be a finite number > 0, got {value!r}")
+        for name in ("terminal_factor", "slack_l1", "slack_l2", "levenberg_marquardt"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"NmpcConfig.{name} must be a finite number >= 0, got {value!r}")
+        if self.slack_l2 <= 0:
+            raise ValueError(f"NmpcConfig.slack_l2 must be > 0 (strictly convex QP), got {self.slack_l2!r}")
+        for name in ("n_intervals", "n_obstacles", "max_qp_iterations", "cold_start_iterations"):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and value >= 1):
+                raise ValueError(f"NmpcConfig.{name} must be an integer >= 1, got {value!r}")
+        object.__setattr__(self, "q_position", _triple("q_position", self.q_position, positive=False))
+        object.__setattr__(self, "q_velocity", _triple("q_velocity", self.q_velocity, positive=False))
+        object.__setattr__(self, "q_rate", _triple("q_rate", self.q_rate, positive=False))
+        object.__setattr__(self, "q_attitude", _triple("q_attitude", self.q_attitude, positive=False))
+        if len(self.q_position) != 3 or len(self.q_velocity) != 3 or len(self.q_rate) != 3:
+            raise ValueError("NmpcConfig.q_position, q_velocity and q_rate need 3 entries each")
+        if len(self.q_attitude) != 4:
+            raise ValueError(f"NmpcConfig.q_attitude needs 4 entries (w, x, y, z), got {self.q_attitude!r}")
+        if self.first_interval_s * self.n_intervals > self.horizon_s * (1 + 1e-9):
+            raise ValueError(
+                f"NmpcConfig.first_interval_s={self.first_interval_s} s is longer than "
+                f"horizon_s / n_intervals = {self.horizon_s / self.n_intervals} s"
+            )
+        if not isinstance(self.solver, str) or not (
+            self.solver in QP_SOLVERS or (self.solver.startswith("casadi:") and len(self.solver) > 7)
+        ):
+            raise ValueError(
+                f"NmpcConfig.solver must be one of {QP_SOLVERS} or 'casadi:<plugin>', got {self.solver!r}"
+            )
+        if not isinstance(self.weight_by_interval, bool):
+            raise ValueError(f"NmpcConfig.weight_by_interval must be a bool, got {self.weight_by_interval!r}")
+        if not isinstance(self.rate_constraints, bool):
+            raise ValueError(f"NmpcConfig.rate_constraints must be a bool, got {self.rate_constraints!r}")
+        if self.body_rate_limit is not None:
+            object.__setattr__(
+                self, "body_rate_limit", _triple("body_rate_limit", self.body_rate_limit, positive=True)
+            )
+            if len(self.body_rate_limit) != 3:
+                raise ValueError(f"NmpcConfig.body_rate_limit needs 3 entries, got {self.body_rate_limit!r}")
+        if not (isinstance(self.rate_slack_scale, (int, float)) and math.isfinite(self.rate_slack_scale)
+                and self.rate_slack_scale > 0):
+            raise ValueError(f"NmpcConfig.rate_slack_scale must be a finite number > 0, got {self.rate_slack_scale!r}")
+        if not isinstance(self.node_constraints, bool):
+            raise ValueError(f"NmpcConfig.node_constraints must be a bool, got {self.node_constraints!r}")
+        if not isinstance(self.codegen, bool):
+            raise ValueError(f"NmpcConfig.codegen must be a bool, got {self.codegen!r}")
+
+    @property
+    def time_grid_s(self) -> np.ndarray:
+        """Shooting interval lengths (N,) [s]."""
+        return geometric_time_grid(self.horizon_s, self.n_intervals, self.first_interval_s)
+
+
+class NmpcStatus(str, enum.Enum):
+    """Outcome of one :meth:`NmpcCbf.solve`."""
+
+    OK = "ok"
+    SLOW = "slow"  # solved, but slower than NmpcConfig.slow_solve_s
+    FAILED = "failed"  # QP not solved; u0 is the shifted warm start (or hover): fall back
+
+
+@dataclass(frozen=True)
+class NmpcResult:
+    """One NMPC solve.
+
+    :param u0: motor thrusts to apply now (4,) [N].
+    :param states: predicted states (N+1, 13) at :attr:`NmpcCbf.node_times_s`.
+    :param inputs: predicted motor thrusts (N, 4) [N], held over each interval.
+    :param status: :class:`NmpcStatus`.
+    :param qp_iterations: iterations of the QP solver.
+    :param solve_time_s: wall time of :meth:`NmpcCbf.solve` [s].
+    :param cost: objective of the new iterate (QP model of the dynamics), slack included.
+    :param max_slack: largest CBF slack [m^2/s^2]; 0 when all CBF rows hold.
+    """
+
+    u0: np.ndarray
+    states: np.ndarray
+    inputs: np.ndarray
+    status: NmpcStatus
+    qp_iterations: int
+    solve_time_s: float
+    cost: float
+    max_slack: float
+
+
+# --------------------------------------------------------------------------------------
+# Linearisation function: built once, compiled once.
+# --------------------------------------------------------------------------------------
+
+
+def _build_linearization(params: VehicleParams, cfg: NmpcConfig) -> ca.Function:
+    """``lin(z) -> out``, flat in and out so the compiled call is one buffer each.
+
+    ``z = [vec X (13 x N+1), vec U (4 x N), vec O (3 x K)]`` (column-major, i.e. numpy
+    ``X`` of shape (N+1, 13) row-major).  ``out`` is, in numpy row-major terms:
+    ``F (N,13)`` the stage end points ``f_j(x_j, u_j)``, ``A (N,13,13)``, ``B (N,13,4)``,
+    ``psi (N,K)``, ``Px (N,K,13)``, ``Pu (N,K,4)`` (``d psi / d x``, ``d psi / d u``).
+
+    Interval ``j`` takes ``m_j = ceil(dt_j / integration_step_s)`` RK4 steps of one SX
+    function (step plus exact Jacobians); an MX wrapper chains them
+    (``A = A_m ... A_1``, ``B = A_m (... B_1) + B_m``), so the generated C holds the step
+    once and compiles in seconds whatever the grid.
+    """
+    N, K = cfg.n_intervals, cfg.n_obstacles
+    rk4 = qmodel.discrete_dynamics_sensitivities(params, 1)
+    cbf = qmodel.cbf_linearization(params, K)
+    X = ca.MX.sym("X", NX, N + 1)
+    U = ca.MX.sym("U", NU, N)
+    O = ca.MX.sym("O", 3, K)
+    dts = cfg.time_grid_s
+    cols = [[] for _ in range(6)]
+    for j in range(N):
+        xj, uj = X[:, j], U[:, j]
+        sub = max(1, int(math.ceil(dts[j] / cfg.integration_step_s - 1e-9)))
+        h = float(dts[j]) / sub
+        xk, A, B = rk4(xj, uj, h)
+        for _ in range(sub - 1):
+            xk, Ai, Bi = rk4(xk, uj, h)
+            A = ca.mtimes(Ai, A)
+            B = ca.mtimes(Ai, B) + Bi
+        psi, Px, Pu = cbf(xj, uj, O, cfg.r_safe, cfg.cbf_rate)
+        for col, val in zip(cols, (xk, A.T, B.T, psi, Px.T, Pu.T)):
+            col.append(val)
+    out = ca.vertcat(*[ca.vec(ca.horzcat(*col)) for col in cols])
+    z = ca.vertcat(ca.vec(X), ca.vec(U), ca.vec(O))
+    return ca.Function("hunt_nmpc_lin", [z], [out], ["z"], ["out"])
+
+
+class _CompiledFunction:
+    """A code-generated single-input, single-output, dense CasADi function called by ctypes.
+
+    Bypasses CasADi's Python call path (tens of microseconds) with preallocated buffers.
+    """
+
+    def __init__(self, lib_path: Path, name: str, n_in: int, n_out: int):
+        self._lib = ctypes.CDLL(str(lib_path))
+        self._fn = getattr(self._lib, name)
+        work = getattr(self._lib, name + "_work")
+        ci = ctypes.c_longlong
+        sz_arg, sz_res, sz_iw, sz_w = ci(), ci(), ci(), ci()
+        work(ctypes.byref(sz_arg), ctypes.byref(sz_res), ctypes.byref(sz_iw), ctypes.byref(sz_w))
+        self.inp = np.zeros(n_in)
+        self.out = np.zeros(n_out)
+        self._iw = np.zeros(max(1, sz_iw.value), dtype=np.int64)
+        self._w = np.zeros(max(1, sz_w.value))
+        dptr = ctypes.POINTER(ctypes.c_double)
+        self._arg = (dptr * max(1, sz_arg.value))()
+        self._res = (dptr * max(1, sz_res.value))()
+        self._arg[0] = self.inp.ctypes.data_as(dptr)
+        self._res[0] = self.out.ctypes.data_as(dptr)
+        self._fn.argtypes = [
+            ctypes.POINTER(dptr), ctypes.POINTER(dptr), ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int
+        ]
+        self._fn.restype = ctypes.c_int
+        self._iw_p = self._iw.ctypes.data
+        self._w_p = self._w.ctypes.data
+
+    def __call__(self) -> np.ndarray:
+        if self._fn(self._arg, self._res, self._iw_p, self._w_p, 0) != 0:
+            raise RuntimeError("compiled NMPC linearisation returned an error")
+        return self.out
+
+
+class _VmFunction:
+    """The same function evaluated by CasADi's SX virtual machine (no compiler needed)."""
+
+    def __init__(self, fn: ca.Function):
+        self._fn = fn.expand() if fn.is_a("MXFunction") else fn
+        self.inp = np.zeros(fn.size1_in(0))
+        self.out = np.zeros(fn.size1_out(0))
+
+    def __call__(self) -> np.ndarray:
+        self.out[:] = np.asarray(self._fn(self.inp)).ravel()
+        return self.out
+
+
+_CFLAGS = ("-O2", "-fPIC", "-shared")
+
+
+def _compile(fn: ca.Function) -> Path | None:
+    """Generate C for ``fn`` and compile it once into :func:`cache_dir`.
+
+    The cache key is a hash of the generated source and the compiler flags, so a changed
+    model, grid or CBF setting never loads a stale library.  Returns ``None`` (and the
+    caller uses the CasADi virtual machine) when no compiler is found or compiling fails.
+    """
+    gcc = shutil.which("gcc") or shutil.which("cc")
+    if gcc is None:
+        return None
+    root = cache_dir()
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=root) as tmp:
+            src_name = f"{fn.name()}.c"
+            cg = ca.CodeGenerator(src_name, {"with_header": False, "casadi_int": "long long int"})
+            cg.add(fn)
+            cg.generate(tmp + os.sep)
+            src = Path(tmp) / src_name
+            key = hashlib.sha256(src.read_bytes() + " ".join(_CFLAGS).encode()).hexdigest()[:16]
+            lib = root / f"{fn.name()}_{key}.so"
+            if lib.exists():
+                return lib
+            tmp_lib = Path(tmp) / (lib.name + ".tmp")
+            subprocess.run(
+                [gcc, *_CFLAGS, "-o", str(tmp_lib), str(src)],
+                check=True,
+                capture_output=True,
+                timeout=600,
+            )
+            os.replace(tmp_lib, lib)  # atomic: concurrent builders never see half a file
+        return lib
+    except (OSError, subprocess.SubprocessError) as exc:
+        warnings.warn(f"NMPC code generation failed ({exc}); using the CasADi virtual machine")
+        return None
+
+
+# --------------------------------------------------------------------------------------
+# Dense QP back ends: min 0.5 z'Pz + q'z  s.t. lbz <= z <= ubz, lbc <= C z (<= +inf)
+# --------------------------------------------------------------------------------------
+
+
+def _finite_inactive_rows(lbc: np.ndarray) -> np.ndarray:
+    """Inactive rows are zero rows with bound ``-_INF`` (DAQP's infinity); give them the
+    harmless finite bound -1 (``0 >= -1``) for solvers that dislike two infinite bounds."""
+    return np.where(lbc <= -0.5 * _INF, -1.0, lbc)
+
+
+class _DaqpBackend:
+    def __init__(self, nz: int, nc: int, max_iter: int):
+        import daqp
+
+        self._solve = daqp.solve
+        self._max_iter = max_iter
+        self._nz, self._nc = nz, nc
+        self._bu = np.empty(nz + nc)
+        self._bl = np.empty(nz + nc)
+        self._sense = np.zeros(nz + nc, dtype=np.int32)
+        self._lam: np.ndarray | None = None
+
+    def reset(self):
+        self._lam = None
+
+    def solve(self, P, q, C, lbc, lbz, ubz):
+        nz = self._nz
+        self._bu[:nz] = ubz
+        self._bu[nz:] = _INF
+        self._bl[:nz] = lbz
+        self._bl[nz:] = lbc
+        self._sense[:] = 0
+        if self._lam is not None:
+            # Previous active set as warm start: ACTIVE (1), plus LOWER (2) where the
+            # multiplier is negative (DAQP's sign convention for a lower bound).
+            self._sense[self._lam > 1e-9] = 1
+            self._sense[self._lam < -1e-9] = 3
+        x, _, flag, info = self._solve(
+            P, q, C, self._bu, self._bl, self._sense, iter_limit=self._max_iter
+        )
+        ok = flag in (1, 2)  # optimal / soft-optimal
+        self._lam = np.asarray(info["lam"]).copy() if ok else None
+        return np.asarray(x), int(info["iterations"]), ok
+
+
+class _PiqpBackend:
+    def __init__(self, nz: int, nc: int, max_iter: int):
+        import piqp
+
+        self._piqp = piqp
+        self._nz, self._nc = nz, nc
+        self._max_iter = max_iter
+        self._solver = None
+
+    def reset(self):
+        self._solver = None
+
+    def solve(self, P, q, C, lbc, lbz, ubz):
+        piqp = self._piqp
+        h_u = np.full(self._nc, np.inf)
+        lbc = _finite_inactive_rows(lbc)
+        if self._solver is None:
+            s = piqp.DenseSolver()
+            s.settings.verbose = False
+            s.settings.max_iter = self._max_iter
+            s.setup(P, q, None, None, C, lbc, h_u, lbz, ubz)
+            self._solver = s
+        else:
+            self._solver.update(P=P, c=q, G=C, h_l=lbc, h_u=h_u, x_l=lbz, x_u=ubz)
+        status = self._solver.solve()
+        ok = status == piqp.PIQP_SOLVED
+        info = self._solver.result.info
+        return np.asarray(self._solver.result.x).copy(), int(info.iter), ok
+
+
+class _OsqpBackend:
+    def __init__(self, nz: int, nc: int, max_iter: int):
+        import osqp
+        import scipy.sparse as sp
+
+        self._osqp, self._sp = osqp, sp
+        self._nz, self._nc = nz, nc
+        self._max_iter = max_iter
+        self._solver = None
+        self._triu = np.triu_indices(nz)
+
+    def reset(self):
+        self._solver = None
+
+    def _csc(self, P, C):
+        sp = self._sp
+        # Dense patterns (explicit zeros kept) so updates never change the sparsity.
+        Pu = np.triu(P) + np.triu(np.full_like(P, 1e-300))
+        Pc = sp.csc_matrix(Pu)
+        Afull = np.vstack([np.eye(self._nz), C])
+        Ac = sp.csc_matrix(Afull + np.where(Afull == 0, 1e-300, 0))
+        return Pc, Ac
+
+    def solve(self, P, q, C, lbc, lbz, ubz):
+        l = np.concatenate([lbz, lbc])
+        u = np.concatenate([ubz, np.full(self._nc, np.inf)])
+        Pc, Ac = self._csc(P, C)
+        if self._solver is None:
+            s = self._osqp.OSQP()
+            s.setup(Pc, q, Ac, l, u, verbose=False, max_iter=self._max_iter * 20,
+                    eps_abs=1e-5, eps_rel=1e-5, polishing=True, warm_starting=True)
+            self._solver = s
+        else:
+            self._solver.update(Px=Pc.data, Ax=Ac.data, q=q, l=l, u=u)
+        res = self._solver.solve()
+        ok = res.info.status_val in (1, 2)  # solved / solved inaccurate
+        return np.asarray(res.x).copy(), int(res.info.iter), ok
+
+
+class _CasadiConicBackend:
+    def __init__(self, nz: int, nc: int, max_iter: int, plugin: str):
+        self._nz, self._nc = nz, nc
+        H = ca.Sparsity.dense(nz, nz)
+        A = ca.Sparsity.dense(nc, nz)
+        opts = {"error_on_fail": False, "verbose": False}
+        plugin_opts = {
+            "qrqp": {"print_iter": False, "print_header": False, "max_iter": max_iter},
+            "qpoases": {"printLevel": "none", "nWSR": max_iter * 5},
+            "osqp": {"osqp": {"verbose": False, "max_iter": max_iter * 20}},
+            "hpipm": {"hpipm": {"iter_max": max_iter}},
+            "proxqp": {"proxqp": {"max_iter": max_iter}},
+            "daqp": {"daqp": {"iter_limit": max_iter}},
+            "piqp": {"piqp": {"max_iter": max_iter}},
+        }
+        opts.update(plugin_opts.get(plugin, {}))
+        self._solver = ca.conic("nmpc_qp", plugin, {"h": H, "a": A}, opts)
+        self._x0 = None
+
+    def reset(self):
+        self._x0 = None
+
+    def solve(self, P, q, C, lbc, lbz, ubz):
+        args = dict(h=P, g=q, a=C, lba=_finite_inactive_rows(lbc), uba=np.full(self._nc, np.inf),
+                    lbx=lbz, ubx=ubz)
+        if self._x0 is not None:
+            args["x0"] = self._x0
+        sol = self._solver(**args)
+        stats = self._solver.stats()
+        ok = bool(stats.get("success", False))
+        x = np.asarray(sol["x"]).ravel()
+        self._x0 = x if ok else None
+        return x, int(stats.get("iter_count", stats.get("n_call_solver", 0)) or 0), ok
+
+
+def make_qp_backend(name: str, nz: int, nc: int, max_iterations: int):
+    """A dense QP back end: ``backend.solve(P, q, C, lbc, lbz, ubz) -> (z, iterations, ok)``
+    for ``min 0.5 z'Pz + q'z  s.t.  lbz <= z <= ubz,  C z >= lbc``; ``backend.reset()``
+    drops its warm start.  ``name`` as :attr:`NmpcConfig.solver`."""
+    max_iter = max_iterations
+    if name == "daqp":
+        return _DaqpBackend(nz, nc, max_iter)
+    if name == "piqp":
+        return _PiqpBackend(nz, nc, max_iter)
+    if name == "osqp":
+        return _OsqpBackend(nz, nc, max_iter)
+    return _CasadiConicBackend(nz, nc, max_iter, name.split(":", 1)[1])
+
+
+# --------------------------------------------------------------------------------------
+# The controller.
+# --------------------------------------------------------------------------------------
+
+
+class NmpcCbf:
+    """RTI-SQP NMPC with second-order CBF obstacle constraints (module docstring).
+
+    :param params: published vehicle parameters (the nominal model's only input).
+    :param config: :class:`NmpcConfig`.
+
+    Everything symbolic is built (and compiled) here, once; :meth:`solve` only fills
+    buffers, calls the compiled linearisation, condenses with numpy and solves one QP.
+    """
+
+    def __init__(self, params: VehicleParams | None = None, config: NmpcConfig | None = None):
+        self.params = params if params is not None else VehicleParams()
+        self.config = config if config is not None else NmpcConfig()
+        cfg = self.config
+        N, K = cfg.n_intervals, cfg.n_obstacles
+        self.N, self.K = N, K
+        self.dt_s = cfg.time_grid_s
+        self.node_times_s = np.concatenate([[0.0], np.cumsum(self.dt_s)])
+        self.u_hover = np.full(NU, self.params.hover_thrust)
+        self.u_max = self.params.max_motor_thrust
+
+        # Stage weights (integral approximation on the non-uniform grid).
+        scale = self.dt_s / (cfg.horizon_s / N) if cfg.weight_by_interval else np.ones(N)
+        q = np.concatenate([cfg.q_position, cfg.q_velocity, cfg.q_attitude, cfg.q_rate])
+        node_scale = np.concatenate([[0.0], scale])  # x_0 is fixed: its cost is constant
+        node_scale[-1] *= cfg.terminal_factor
+        #: State weight diagonals per node (N+1, 13).
+        self.state_weights = node_scale[:, None] * q[None, :]
+        #: Input weight diagonals per interval (N, 4).
+        self.input_weights = np.repeat(scale[:, None] * cfg.r_thrust, NU, axis=1)
+        #: Slack penalties per stage (N,): the violation's time integral, like the cost.
+        self.slack_weights_l1 = cfg.slack_l1 * scale
+        self.slack_weights_l2 = cfg.slack_l2 * scale
+        #: Body-rate bounds (3,) [rad/s] of the soft state bounds, or ``None``.
+        self.body_rate_limit = (
+            None if not cfg.rate_constraints
+            else np.asarray(cfg.body_rate_limit or self.params.max_body_rate, dtype=float)
+        )
+
+        lin = _build_linearization(self.params, cfg)
+        n_in, n_out = lin.size1_in(0), lin.size1_out(0)
+        lib = _compile(lin) if cfg.codegen else None
+        self.compiled = lib is not None
+        self._lin = _CompiledFunction(lib, lin.name(), n_in, n_out) if lib else _VmFunction(lin)
+        self._lin_casadi = lin
+        o = 0
+        self._views = {}
+        for name, shape in (
+            ("F", (N, NX)), ("A", (N, NX, NX)), ("B", (N, NX, NU)),
+            ("psi", (N, K)), ("Px", (N, K, NX)), ("Pu", (N, K, NU)),
+        ):
+            size = int(np.prod(shape))
+            self._views[name] = (slice(o, o + size), shape)
+            o += size
+        if o != n_out:
+            raise RuntimeError("NMPC linearisation layout mismatch")
+        self._in_X = slice(0, NX * (N + 1))
+        self._in_U = slice(NX * (N + 1), NX * (N + 1) + NU * N)
+        self._in_O = slice(NX * (N + 1) + NU * N, n_in)
+
+        self.nz = NU * N + N
+        # Rows: psi(x_j, u_j) >= -s_j (j < N), then lambda^2 h(x_j) >= -s_{j-1} (1 <= j <= N).
+        self.n_node_rows = N * K if cfg.node_constraints else 0
+        self.n_rate_rows = 6 * N if cfg.rate_constraints else 0
+        self.n_obstacle_rows = N * K + self.n_node_rows
+        self.nc = self.n_obstacle_rows + self.n_rate_rows
+        self._qp = make_qp_backend(cfg.solver, self.nz, self.nc, cfg.max_qp_iterations)
+        #: Set True to keep a copy of each QP in :attr:`last_qp` (solver comparisons).
+        self.record_qp = False
+        #: ``(P, q, C, lbc, lbz, ubz)`` of the last QP when :attr:`record_qp` is set.
+        self.last_qp: tuple | None = None
+        # Fixed parts of the QP.
+        self._P = np.zeros((self.nz, self.nz))
+        self._slack_idx = np.arange(NU * N, self.nz)
+        self._P[self._slack_idx, self._slack_idx] = 2.0 * self.slack_weights_l2
+        self._C = np.zeros((self.nc, self.nz))
+        for j in range(N):
+            self._C[j * K:(j + 1) * K, NU * N + j] = 1.0
+            if cfg.node_constraints:
+                self._C[N * K + j * K:N * K + (j + 1) * K, NU * N + j] = 1.0
+            if cfg.rate_constraints:
+                r0 = self.n_obstacle_rows + 6 * j
+                self._C[r0:r0 + 6, NU * N + j] = 1.0
+        self._Gam = np.zeros((N + 1, NX, NU * N))
+        self._diag_u = np.arange(NU * N)
+        self._shift_cache: dict[float, tuple] = {}
+        self._X: np.ndarray | None = None
+        self._U: np.ndarray | None = None
+
+    # ---------------------------------------------------------------- warm start
+    def reset(self) -> None:
+        """Forget the warm start (next solve linearises at hover around ``x_est``)."""
+        self._X = None
+        self._U = None
+        self._qp.reset()
+
+    @property
+    def warm_start(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """Current linearisation trajectory ``(states (N+1,13), inputs (N,4))`` or ``None``."""
+        if self._X is None:
+            return None
+        return self._X.copy(), self._U.copy()
+
+    def _shift_weights(self, dt_s: float):
+        key = round(dt_s, 12)
+        if key not in self._shift_cache:
+            t = self.node_times_s + dt_s
+            T = self.node_times_s[-1]
+            tc = np.minimum(t, T)
+            i = np.clip(np.searchsorted(self.node_times_s, tc, side="right") - 1, 0, self.N - 1)
+            a = (tc - self.node_times_s[i]) / self.dt_s[i]
+            ui = np.clip(np.searchsorted(self.node_times_s, t[:-1], side="right") - 1, 0, self.N - 1)
+            self._shift_cache[key] = (i, a, t - tc, ui)
+        return self._shift_cache[key]
+
+    def shift(self, dt_s: float) -> None:
+        """Advance the warm start by ``dt_s`` [s] on the (non-uniform) grid.
+
+        States are interpolated linearly between nodes (quaternions re-normalised),
+        inputs are looked up (zero-order hold); past the horizon the last state coasts
+        at its velocity and the last input is held.  ``dt_s = 0`` keeps it as is (re-solve
+        at the same instant: one more SQP iteration on the same problem).
+        """
+        if self._X is None or dt_s == 0.0:
+            return
+        if not (math.isfinite(dt_s) and dt_s > 0):
+            raise ValueError(f"NmpcCbf.shift: dt_s must be >= 0, got {dt_s!r}")
+        i, a, beyond, ui = self._shift_weights(dt_s)
+        X = self._X
+        Xn = (1.0 - a)[:, None] * X[i] + a[:, None] * X[i + 1]
+        Xn[:, P_RB] += beyond[:, None] * Xn[:, V_RB]
+        Xn[:, Q_RB] /= np.linalg.norm(Xn[:, Q_RB], axis=1, keepdims=True)
+        self._X = Xn
+        self._U = self._U[ui].copy()
+
+    def cold_start(self, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Linearisation point without a warm start: coast at ``x0``'s velocity and
+        attitude with zero body rate, hover thrust (a rate held over the 2 s horizon
+        would spin the guess through several turns)."""
+        X = np.repeat(x0[None, :], self.N + 1, axis=0)
+        X[1:, P_RB] += self.node_times_s[1:, None] * x0[None, V_RB]
+        X[1:, 10:13] = 0.0
+        return X, np.repeat(self.u_hover[None, :], self.N, axis=0)
+
+    # ---------------------------------------------------------------- helpers
+    def pad_obstacles(self, obstacles_RO, p_RB: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(O (K,3), active (K,))``: rows past the given ones, and non-finite rows, become
+        points ``_FAR_M`` above the vehicle and are marked inactive."""
+        O = np.empty((self.K, 3))
+        O[:] = p_RB + np.array([0.0, 0.0, _FAR_M])
+        active = np.zeros(self.K, dtype=bool)
+        if obstacles_RO is not None:
+            obs = np.asarray(obstacles_RO, dtype=float).reshape(-1, 3)
+            if obs.shape[0] > self.K:
+                raise ValueError(f"NmpcCbf.solve: at most K={self.K} obstacle points, got {obs.shape[0]}")
+            good = np.all(np.isfinite(obs), axis=1)
+            n = obs.shape[0]
+            O[:n][good] = obs[good]
+            active[:n] = good
+        return O, active
+
+    def objective(self, X: np.ndarray, U: np.ndarray, xref: np.ndarray, slack=None) -> float:
+        """The NMPC objective of a trajectory (X (N+1,13), U (N,4)), references already in
+        the hemisphere of ``X``; ``slack`` (N,) adds ``rho_1 s + rho_2 s^2``."""
+        e = X - xref
+        du = U - self.u_hover
+        J = float(np.sum(self.state_weights * e * e) + np.sum(self.input_weights * du * du))
+        if slack is not None:
+            s = np.asarray(slack)
+            J += float(self.slack_weights_l1 @ s + self.slack_weights_l2 @ (s * s))
+        return J
+
+    @staticmethod
+    def align_reference(xref: np.ndarray, X: np.ndarray) -> np.ndarray:
+        """Copy of ``xref`` with each node's quaternion flipped into ``X``'s hemisphere."""
+        xr = np.array(xref, dtype=float)
+        flip = np.einsum("ij,ij->i", xr[:, Q_RB], X[:, Q_RB]) < 0
+        xr[flip, Q_RB] *= -1.0
+        return xr
+
+    def linearize(self, X: np.ndarray, U: np.ndarray, O: np.ndarray) -> dict[str, np.ndarray]:
+        """Stage end points, Jacobians and CBF rows at (X, U) for K points O (K,3)."""
+        lin = self._lin
+        lin.inp[self._in_X] = X.ravel()
+        lin.inp[self._in_U] = U.ravel()
+        lin.inp[self._in_O] = O.ravel()
+        out = lin()
+        return {name: out[s].reshape(shape) for name, (s, shape) in self._views.items()}
+
+    # ---------------------------------------------------------------- solve
+    def solve(self, x0, xref, obstacles_RO=None, shift_s: float | None = None) -> NmpcResult:
+        """One real-time iteration.
+
+        :param x0: state estimate (13,): ``p_RB`` [m], ``v_RB`` [m/s], ``q_RB``,
+            ``omega_B`` [rad/s] (:mod:`controllers.hunt.model` layout).
+        :param xref: reference (N+1, 13) at :attr:`node_times_s` (pure-yaw quaternions,
+            zero body rate); any quaternion sign.
+        :param obstacles_RO: up to K obstacle points (k, 3) [m] in R, constant over the
+            horizon; missing or non-finite rows are inactive.
+        :param shift_s: shift of the warm start before linearising [s]; default the
+            control period (``0`` re-solves the same instant).
+        :return: :class:`NmpcResult`; status FAILED instead of raising when the QP fails.
+        """
+        t_start = time.perf_counter()
+        cfg = self.config
+        N, K = self.N, self.K
+        x0 = np.array(x0, dtype=float).reshape(NX)
+        xref = np.asarray(xref, dtype=float)
+        if xref.shape != (N + 1, NX):
+            raise ValueError(f"NmpcCbf.solve: xref must have shape {(N + 1, NX)}, got {xref.shape}")
+        if not (np.all(np.isfinite(x0)) and np.all(np.isfinite(xref))):
+            return self._failed(x0, t_start)
+        x0[Q_RB] /= np.linalg.norm(x0[Q_RB])
+
+        self.shift(cfg.control_period_s if shift_s is None else float(shift_s))
+        cold = self._X is None
+        if cold:
+            self._X, self._U = self.cold_start(x0)
+        if np.dot(x0[Q_RB], self._X[0, Q_RB]) < 0:
+            x0[Q_RB] *= -1.0  # same attitude, the warm start's hemisphere
+        O, active = self.pad_obstacles(obstacles_RO, x0[P_RB])
+
+        total_iters = 0
+        for _ in range(cfg.cold_start_iterations if cold else 1):
+            step = self._sqp_iteration(x0, xref, O, active)
+            total_iters += step[1]
+            if not step[0]:
+                return self._failed(x0, t_start, total_iters)
+        _, _, s, xr = step
+        X_new, U_new = self._X, self._U
+        cost = self.objective(X_new, U_new, xr, s)
+        elapsed = time.perf_counter() - t_start
+        status = NmpcStatus.SLOW if elapsed > cfg.slow_solve_s else NmpcStatus.OK
+        return NmpcResult(
+            u0=U_new[0].copy(),
+            states=X_new.copy(),
+            inputs=U_new.copy(),
+            status=status,
+            qp_iterations=total_iters,
+            solve_time_s=elapsed,
+            cost=cost,
+            max_slack=float(s.max()),
+        )
+
+    def _sqp_iteration(self, x0, xref, O, active):
+        """One Gauss-Newton SQP step from the stored linearisation point, in place.
+
+        :return: ``(ok, qp_iterations, slack (N,), aligned reference)``.
+        """
+        cfg = self.config
+        N, K = self.N, self.K
+        X, U = self._X, self._U
+        xr = self.align_reference(xref, X)
+        L = self.linearize(X, U, O)
+        if not np.all(np.isfinite(self._lin.out)):
+            return False, 0, None, xr
+        A, B = L["A"], L["B"]
+
+        # Condense: delta x_j = Gam_j delta u + c_j (delta x_0 = x0 - X_0, gaps d_j).
+        Gam = self._Gam
+        c = np.empty((N + 1, NX))
+        c[0] = x0 - X[0]
+        d = L["F"] - X[1:]
+        for j in range(N):
+            if j:
+                Gam[j + 1, :, :NU * j] = A[j] @ Gam[j, :, :NU * j]
+            Gam[j + 1, :, NU * j:NU * (j + 1)] = B[j]
+            c[j + 1] = A[j] @ c[j] + d[j]
+        if not (np.all(np.isfinite(Gam)) and np.abs(Gam).max() < _MAX_SENSITIVITY):
+            return False, 0, None, xr  # the linearisation point has blown up
+        e = X + c - xr  # predicted state error at delta u = 0
+        G = Gam[1:].reshape(N * NX, NU * N)
+        w = self.state_weights[1:].reshape(-1)
+        Gw = G * w[:, None]
+        rw = self.input_weights.reshape(-1)
+        P = self._P
+        nu = NU * N
+        P[:nu, :nu] = 2.0 * (G.T @ Gw)
+        P[self._diag_u, self._diag_u] += 2.0 * rw + cfg.levenberg_marquardt
+        qv = np.empty(self.nz)
+        qv[:nu] = 2.0 * (Gw.T @ e[1:].reshape(-1) + rw * (U - self.u_hover).reshape(-1))
+        qv[nu:] = self.slack_weights_l1
+
+        # CBF rows: psi + Px (c_j + Gam_j du) + Pu du_j + s_j >= 0.
+        Px, Pu = L["Px"], L["Pu"]
+        Cu = np.matmul(Px, Gam[:N])  # (N, K, 4N)
+        for j in range(N):
+            Cu[j, :, NU * j:NU * (j + 1)] += Pu[j]
+        C = self._C
+        nk = N * K
+        C[:nk, :nu] = Cu.reshape(nk, nu)
+        lbc = np.empty(self.nc)
+        lbc[:nk] = -(L["psi"] + np.einsum("jkn,jn->jk", Px, c[:N])).reshape(-1)
+        if cfg.node_constraints:
+            # lambda^2 h(x_j) at nodes 1..N, h = |p - o|^2 - r_safe^2 (qmodel.cbf_terms).
+            lam2 = cfg.cbf_rate**2
+            D = X[1:, None, P_RB] - O[None, :, :]  # (N, K, 3)
+            h = np.einsum("jki,jki->jk", D, D) - cfg.r_safe**2
+            C[nk:2 * nk, :nu] = (2.0 * lam2 * np.matmul(D, Gam[1:, P_RB, :])).reshape(nk, nu)
+            lbc[nk:2 * nk] = -lam2 * (h + 2.0 * np.einsum("jki,ji->jk", D, c[1:, P_RB])).reshape(-1)
+        if cfg.rate_constraints:
+            # Soft bounds |omega_j| <= omega_max at nodes 1..N (paper: x_min <= x <= x_max),
+            # scaled so 1 rad/s of excess costs rate_slack_scale units of CBF slack.
+            cw = cfg.rate_slack_scale
+            wmax = self.body_rate_limit
+            w_pred = (X[1:, OMEGA_B] + c[1:, OMEGA_B])  # (N, 3) at delta u = 0
+            Gw_rate = Gam[1:, OMEGA_B, :]  # (N, 3, 4N)
+            r0 = self.n_obstacle_rows
+            rows = C[r0:, :nu].reshape(N, 6, nu)
+            rows[:, :3, :] = -cw * Gw_rate
+            rows[:, 3:, :] = cw * Gw_rate
+            lb_rate = lbc[r0:].reshape(N, 6)
+            lb_rate[:, :3] = -cw * (wmax - w_pred)
+            lb_rate[:, 3:] = -cw * (wmax + w_pred)
+        inactive = np.tile(~active, self.n_obstacle_rows // K)
+        C[:self.n_obstacle_rows][inactive, :nu] = 0.0
+        lbc[:self.n_obstacle_rows][inactive] = -_INF
+
+        lbz = np.concatenate([(0.0 - U).reshape(-1), np.zeros(N)])
+        ubz = np.concatenate([(self.u_max - U).reshape(-1), np.full(N, _INF)])
+
+        if self.record_qp:
+            self.last_qp = (P.copy(), qv.copy(), C.copy(), lbc.copy(), lbz.copy(), ubz.copy())
+        try:
+            z, iters, ok = self._qp.solve(P, qv, C, lbc, lbz, ubz)
+        except Exception as exc:  # a QP library error is a failed solve, never a crash
+            warnings.warn(f"NMPC QP solver raised {exc!r}")
+            z, iters, ok = None, 0, False
+        if not ok or z is None or not np.all(np.isfinite(z)):
+            return False, iters, None, xr
+
+        s = np.maximum(z[nu:], 0.0)
+        U_new = np.clip(U + z[:nu].reshape(N, NU), 0.0, self.u_max)
+        X_new = X + c
+        X_new[1:] += (G @ z[:nu]).reshape(N, NX)
+        X_new[:, Q_RB] /= np.linalg.norm(X_new[:, Q_RB], axis=1, keepdims=True)
+        self._X, self._U = X_new, U_new
+        return True, iters, s, self.align_reference(xref, X_new)
+
+    def _failed(self, x0: np.ndarray, t_start: float, iters: int = 0) -> NmpcResult:
+        """Failed solve: keep a usable (shifted or hover) input, drop the warm start."""
+        N = self.N
+        U = self._U if self._U is not None else np.repeat(self.u_hover[None, :], N, axis=0)
+        if not np.all(np.isfinite(U)):
+            U = np.repeat(self.u_hover[None, :], N, axis=0)
+        X = self._X if self._X is not None else np.repeat(x0[None, :], N + 1, axis=0)
+        self.reset()
+        return NmpcResult(
+            u0=np.clip(U[0], 0.0, self.u_max).copy(),
+            states=np.array(X, dtype=float),
+            inputs=np.array(U, dtype=float),
+            status=NmpcStatus.FAILED,
+            qp_iterations=int(iters),
+            solve_time_s=time.perf_counter() - t_start,
+            cost=float("nan"),
+            max_slack=float("nan"),
+        )
