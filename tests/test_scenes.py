@@ -398,3 +398,13 @@ def test_preview_draws_a_scene(tmp_path):
     out = tmp_path / "pursuit.png"
     draw_scene(scene("pursuit", 0), out=str(out))
     assert out.stat().st_size > 10_000
+
+
+def test_every_forest_is_full():
+    """No seed gives a degenerate (early-terminated) Poisson-disk forest."""
+    from hunt_env.scenes.forest import sample_tree_positions
+
+    for spacing in (3.5, 2.75):
+        density = 1.0 / spacing**2
+        counts = [len(sample_tree_positions(np.random.default_rng(s), density, (-10, 70), (-17, 17))) for s in range(60)]
+        assert min(counts) >= 0.8 * density * 80 * 34, (spacing, min(counts))

@@ -103,17 +103,27 @@ def poisson_radius(density: float) -> float:
 
 
 def sample_tree_positions(rng: np.random.Generator, density: float, x_range, y_range) -> np.ndarray:
-    """Tree centres ``(N, 2)`` in W [m]: saturated Poisson disk over the rectangle."""
-    engine = qmc.PoissonDisk(
-        2,
-        radius=poisson_radius(density),
-        hypersphere="volume",
-        ncandidates=POISSON_CANDIDATES,
-        rng=rng,
-        l_bounds=[x_range[0], y_range[0]],
-        u_bounds=[x_range[1], y_range[1]],
-    )
-    return engine.fill_space()
+    """Tree centres ``(N, 2)`` in W [m]: saturated Poisson disk over the rectangle.
+
+    With few candidates Bridson's algorithm can die out early (every candidate around
+    the first points rejected); such a sample, under 80 % of the expected count, is
+    redrawn from the same generator, so the result stays a function of the seed.
+    """
+    expected = density * (x_range[1] - x_range[0]) * (y_range[1] - y_range[0])
+    for _ in range(20):
+        engine = qmc.PoissonDisk(
+            2,
+            radius=poisson_radius(density),
+            hypersphere="volume",
+            ncandidates=POISSON_CANDIDATES,
+            rng=rng,
+            l_bounds=[x_range[0], y_range[0]],
+            u_bounds=[x_range[1], y_range[1]],
+        )
+        points = engine.fill_space()
+        if len(points) >= 0.8 * expected:
+            return points
+    raise RuntimeError(f"Poisson-disk sampling kept dying out (density {density}); this is a bug")
 
 
 def stratified_unit_samples(rng: np.random.Generator, n: int, dims: int) -> np.ndarray:
