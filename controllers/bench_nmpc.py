@@ -128,7 +128,7 @@ class IpoptReference:
         params = nmpc.params
         X = ca.SX.sym("X", NX, N + 1)
         U = ca.SX.sym("U", NU, N)
-        S = ca.SX.sym("S", N)
+        S = ca.SX.sym("S", nmpc.n_slack)  # CBF slacks s_j, then node slacks sigma_j
         x0 = ca.SX.sym("x0", NX)
         Xr = ca.SX.sym("Xr", NX, N + 1)
         O = ca.SX.sym("O", 3, K)
@@ -151,7 +151,7 @@ class IpoptReference:
                 ubg.append([np.inf])
                 if cfg.node_constraints:
                     h = cbf(X[:, j + 1], U[:, j], O[:, k], cfg.r_safe, cfg.cbf_rate)[0]
-                    g.append(cfg.cbf_rate**2 * h + S[j])
+                    g.append(cfg.cbf_rate**2 * h + S[N + j])
                     lbg.append([0.0])
                     ubg.append([np.inf])
             if nmpc.body_rate_limit is not None:
@@ -162,12 +162,22 @@ class IpoptReference:
                 g.append(cw * (wmax + w) + S[j])
                 lbg.append(np.zeros(6))
                 ubg.append(np.full(6, np.inf))
-        Wx = ca.DM(nmpc.state_weights.T)
+        Wr = ca.DM(nmpc.residual_weights.T)  # (12, N+1)
+        res = []
+        for j in range(N + 1):
+            q, qr = X[6:10, j], Xr[6:10, j]
+            # vec(conj(q_ref) (x) q): the NMPC's attitude error (nmpc.attitude_error_map).
+            q_err = ca.vertcat(
+                qr[0] * q[1] - qr[1] * q[0] - qr[2] * q[3] + qr[3] * q[2],
+                qr[0] * q[2] + qr[1] * q[3] - qr[2] * q[0] - qr[3] * q[1],
+                qr[0] * q[3] - qr[1] * q[2] + qr[2] * q[1] - qr[3] * q[0],
+            )
+            res.append(ca.vertcat(X[0:6, j] - Xr[0:6, j], q_err, X[10:13, j] - Xr[10:13, j]))
+        Rs = ca.horzcat(*res)
         Wu = ca.DM(nmpc.input_weights.T)
-        E = X - Xr
         dU = U - ca.repmat(ca.DM(nmpc.u_hover), 1, N)
         J = (
-            ca.sum1(ca.sum2(Wx * E * E))
+            ca.sum1(ca.sum2(Wr * Rs * Rs))
             + ca.sum1(ca.sum2(Wu * dU * dU))
             + ca.dot(ca.DM(nmpc.slack_weights_l1), S)
             + ca.dot(ca.DM(nmpc.slack_weights_l2), S * S)
@@ -207,19 +217,19 @@ class IpoptReference:
         return X
 
     def required_slack(self, X: np.ndarray, U: np.ndarray, O: np.ndarray) -> np.ndarray:
-        """Smallest stage slacks (N,) that make the CBF and node rows of (X, U) hold."""
+        """Smallest slacks (n_slack,) that make the CBF, rate and node rows of (X, U) hold."""
         cfg = self.nmpc.config
-        s = np.zeros(self.nmpc.N)
-        for j in range(self.nmpc.N):
-            psi = self._cbf.cbf(X[j], U[j], O, cfg.r_safe, cfg.cbf_rate)["psi"]
-            worst = -psi.min()
-            if cfg.node_constraints:
-                h = self._cbf.cbf(X[j + 1], U[j], O, cfg.r_safe, cfg.cbf_rate)["h"]
-                worst = max(worst, -cfg.cbf_rate**2 * h.min())
+        N = self.nmpc.N
+        s = np.zeros(self.nmpc.n_slack)
+        for j in range(N):
+            worst = -self._cbf.cbf(X[j], U[j], O, cfg.r_safe, cfg.cbf_rate)["psi"].min()
             if self.nmpc.body_rate_limit is not None:
                 excess = np.abs(X[j + 1, 10:13]) - self.nmpc.body_rate_limit
                 worst = max(worst, cfg.rate_slack_scale * excess.max())
             s[j] = max(0.0, worst)
+            if cfg.node_constraints:
+                h = self._cbf.cbf(X[j + 1], U[j], O, cfg.r_safe, cfg.cbf_rate)["h"]
+                s[N + j] = max(0.0, -cfg.cbf_rate**2 * h.min())
         return s
 
     def plan_cost(self, x0, U, xref, O) -> float:

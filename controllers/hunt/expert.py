@@ -61,10 +61,13 @@ class HuntExpertConfig:
         low-confidence detections) or ``free_space`` (direction of maximum free space).
     :param detection_gain: heading bias per unit detection confidence (0 disables).
     :param free_space_clearance: depth beyond which a pixel counts as free [m].
+    :param max_heading_offset: the free-space heading is held within this angle of the
+        take-off heading [rad].
     :param tau_up: loiter -> track when ``trace(P) <= tau_up`` [m^2].
     :param tau_down: track -> loiter when ``trace(P) >= tau_down`` [m^2].
     :param depth_stride: pixel stride of the point cloud.
     :param max_fallback_s: how long the shifted previous plan may be used [s].
+    :param min_confirmations: consecutive accepted detections before loiter -> track.
     :param target_velocity_tau: time constant of the target-velocity estimate [s]
         (see :meth:`HuntExpert._relative_velocity`).
     :param relative_velocity_sigma: sigma of the relative-velocity pseudo-measurement
@@ -75,11 +78,13 @@ class HuntExpertConfig:
     heading: str = "takeoff"
     detection_gain: float = 0.5
     free_space_clearance: float = 6.0
+    max_heading_offset: float = math.radians(30.0)
     tau_up: float = 1.5
     tau_down: float = 8.0
     depth_stride: int = 1
     max_fallback_s: float = 0.3
     target_velocity_tau: float = 1.0
+    min_confirmations: int = 5
     relative_velocity_sigma: float = 0.3
     nmpc: NmpcConfig = field(default_factory=NmpcConfig)
 
@@ -139,8 +144,8 @@ class HuntExpert:
         """
         published = env.unwrapped.published
         if config is None:
-            heading = "free_space" if published.task.name == "HuntTraverse-v0" else "takeoff"
-            config = HuntExpertConfig(heading=heading, **overrides)
+            overrides.setdefault("heading", "free_space" if published.task.name == "HuntTraverse-v0" else "takeoff")
+            config = HuntExpertConfig(**overrides)
         elif overrides:
             config = replace(config, **overrides)
         return cls(published, config)
@@ -158,6 +163,8 @@ class HuntExpert:
         self._last_depth = None
         self._psi_loiter = 0.0
         self._v_target_R = np.zeros(3)
+        self._confirmed = 0
+        self._last_det = None
         self._last_result = None
         self._since_ok = math.inf
         self._last_obs = {}
@@ -228,7 +235,9 @@ class HuntExpert:
         if cfg.heading == "free_space" and obs.get("depth") is not None:
             psi = free_space_heading(obs["depth"], self.camera, est.q_RB, clearance=cfg.free_space_clearance)
             if psi is not None:
-                # low-pass: the free-space point jumps between gaps frame to frame
+                # Held within max_heading_offset of the take-off heading (the mission's
+                # direction) and low-passed: the free-space point jumps between gaps.
+                psi = float(np.clip(wrap_angle(psi), -cfg.max_heading_offset, cfg.max_heading_offset))
                 self._psi_loiter = float(wrap_angle(self._psi_loiter + 0.2 * wrap_angle(psi - self._psi_loiter)))
         else:
             self._psi_loiter = 0.0
@@ -258,6 +267,24 @@ class HuntExpert:
         xref[:, 0:3] = p_RB + reach * gap
         moving = (v_a * t < dist)[:, None]
         xref[:, 3:6] = np.where(moving, gap / dist * v_a, 0.0)
+
+    def _count_confirmations(self, obs: dict, applied: bool) -> None:
+        """Count consecutive fresh detections the tracking filter accepted.
+
+        Two false positives that happen to agree can pull ``trace(P)`` under
+        ``tau_up``; a track is confirmed only after ``min_confirmations`` accepted
+        detections in a row (a fresh detection rejected by the filter's gate, or a
+        dropped target, restarts the count).  Held detections (repeated between detector
+        frames) neither count nor break the run.
+        """
+        det = obs.get("detection")
+        fresh = det is not None and det[0] > 0.5 and (self._last_det is None or not np.array_equal(det, self._last_det))
+        if det is not None:
+            self._last_det = det
+        if not self.tracking.has_target:
+            self._confirmed = 0
+        elif fresh:
+            self._confirmed = self._confirmed + 1 if applied else 0
 
     def _relative_velocity(self) -> np.ndarray:
         """Body-minus-target velocity in R_t for the NMPC's initial state while tracking.
@@ -300,11 +327,15 @@ class HuntExpert:
 
         # Estimation: both filters run; the tracking filter's trace(P) drives the switch.
         self.loiter.step(obs, self.dt)
-        self.tracking.step(obs, self.dt, v_RB_prior=self.loiter.v_RB)
+        applied = self.tracking.step(obs, self.dt, v_RB_prior=self.loiter.v_RB)
+        self._count_confirmations(obs, applied["detection"])
         if self.tracking.has_target:
             self.tracking.update_relative_velocity(self._relative_velocity(), self.config.relative_velocity_sigma)
         t1 = time.perf_counter()
-        if self.switch.update(self.tracking.confidence()):
+        trace_P = self.tracking.confidence()
+        if self.mode is Mode.LOITER and self._confirmed < self.config.min_confirmations:
+            trace_P = math.inf  # not yet a confirmed track: no switch on a lucky pair
+        if self.switch.update(trace_P):
             self.stats["switches"] += 1
             self.mode = self.switch.mode
             self.nmpc.reset()

@@ -151,12 +151,13 @@ class NmpcConfig:
     :param integration_step_s: longest RK4 step inside an interval [s].
     :param q_position: state weight on ``p_RB`` (x, y, z) [1/m^2].
     :param q_velocity: state weight on ``v_RB`` [s^2/m^2].
-    :param q_attitude: state weight on ``q_RB`` (w, x, y, z) [-].
+    :param q_attitude: weight on the attitude error ``vec(q_ref^-1 (x) q_RB)`` about the
+        reference frame's x, y, z (roll, pitch, yaw) [-].
     :param q_rate: state weight on ``omega_B`` [s^2/rad^2].
     :param terminal_factor: extra factor on the last node's state weight.
     :param r_thrust: input weight on each motor's thrust deviation from hover [1/N^2].
-    :param slack_l1: linear CBF slack penalty rho_1 [s^2/m^2].
-    :param slack_l2: quadratic CBF slack penalty rho_2 [s^4/m^4].
+    :param slack_l1: linear slack penalty rho_1 [s^2/m^2] (CBF and node slacks).
+    :param slack_l2: quadratic slack penalty rho_2 [s^4/m^4].
     :param solver: QP solver: ``"daqp"`` (measured fastest), ``"piqp"``, ``"osqp"``
         (their PyPI packages) or ``"casadi:<plugin>"``.
     :param weight_by_interval: scale ``Q_j``, ``R_j`` by ``dt_j / (T / N)`` (the sum
@@ -181,13 +182,13 @@ class NmpcConfig:
     n_intervals: int = 10
     n_obstacles: int = 10
     r_safe: float = 0.6
-    cbf_rate: float = 8.0
+    cbf_rate: float = 3.0
     control_period_s: float = 0.02
     first_interval_s: float = 0.05
     integration_step_s: float = 0.1
     q_position: tuple[float, float, float] = (20.0, 20.0, 40.0)
     q_velocity: tuple[float, float, float] = (4.0, 4.0, 4.0)
-    q_attitude: tuple[float, float, float, float] = (0.0, 10.0, 10.0, 60.0)
+    q_attitude: tuple[float, float, float] = (10.0, 10.0, 60.0)
     q_rate: tuple[float, float, float] = (1.5, 1.5, 0.5)
     terminal_factor: float = 2.0
     r_thrust: float = 0.5
@@ -225,10 +226,9 @@ class NmpcConfig:
         object.__setattr__(self, "q_velocity", _triple("q_velocity", self.q_velocity, positive=False))
         object.__setattr__(self, "q_rate", _triple("q_rate", self.q_rate, positive=False))
         object.__setattr__(self, "q_attitude", _triple("q_attitude", self.q_attitude, positive=False))
-        if len(self.q_position) != 3 or len(self.q_velocity) != 3 or len(self.q_rate) != 3:
-            raise ValueError("NmpcConfig.q_position, q_velocity and q_rate need 3 entries each")
-        if len(self.q_attitude) != 4:
-            raise ValueError(f"NmpcConfig.q_attitude needs 4 entries (w, x, y, z), got {self.q_attitude!r}")
+        for name in ("q_position", "q_velocity", "q_attitude", "q_rate"):
+            if len(getattr(self, name)) != 3:
+                raise ValueError(f"NmpcConfig.{name} needs 3 entries, got {getattr(self, name)!r}")
         if self.first_interval_s * self.n_intervals > self.horizon_s * (1 + 1e-9):
             raise ValueError(
                 f"NmpcConfig.first_interval_s={self.first_interval_s} s is longer than "
@@ -283,7 +283,7 @@ class NmpcResult:
     :param qp_iterations: iterations of the QP solver.
     :param solve_time_s: wall time of :meth:`NmpcCbf.solve` [s].
     :param cost: objective of the new iterate (QP model of the dynamics), slack included.
-    :param max_slack: largest CBF slack [m^2/s^2]; 0 when all CBF rows hold.
+    :param max_slack: largest slack [m^2/s^2] (CBF, node and rate rows); 0 when all hold.
     """
 
     u0: np.ndarray
@@ -596,6 +596,25 @@ def make_qp_backend(name: str, nz: int, nc: int, max_iterations: int):
 # --------------------------------------------------------------------------------------
 
 
+def attitude_error_map(q_ref: np.ndarray) -> np.ndarray:
+    """``E (M, 3, 4)`` with ``E_m q = vec(conj(q_ref_m) (x) q)`` for references (M, 4).
+
+    The vector part of ``q_err = q_ref^-1 (x) q`` is the attitude error in the (yawed)
+    reference frame: ``sin(theta / 2)`` times the error axis, the same for ``q`` and
+    ``-q``, and linear in ``q`` for a given reference.
+    """
+    w, x, y, z = (q_ref[:, i] for i in range(4))
+    # Rows 1..3 of the left-multiplication matrix of conj(q_ref) = (w, -x, -y, -z).
+    return np.stack(
+        [
+            np.stack([-x, w, z, -y], axis=1),
+            np.stack([-y, -z, w, x], axis=1),
+            np.stack([-z, y, -x, w], axis=1),
+        ],
+        axis=1,
+    )
+
+
 class NmpcCbf:
     """RTI-SQP NMPC with second-order CBF obstacle constraints (module docstring).
 
@@ -612,23 +631,27 @@ class NmpcCbf:
         cfg = self.config
         N, K = cfg.n_intervals, cfg.n_obstacles
         self.N, self.K = N, K
+        #: Shooting interval lengths (N,) [s] and node times (N+1,) [s].
         self.dt_s = cfg.time_grid_s
         self.node_times_s = np.concatenate([[0.0], np.cumsum(self.dt_s)])
         self.u_hover = np.full(NU, self.params.hover_thrust)
         self.u_max = self.params.max_motor_thrust
 
-        # Stage weights (integral approximation on the non-uniform grid).
+        # Weights: the time integral on the non-uniform grid (module docstring).
         scale = self.dt_s / (cfg.horizon_s / N) if cfg.weight_by_interval else np.ones(N)
-        q = np.concatenate([cfg.q_position, cfg.q_velocity, cfg.q_attitude, cfg.q_rate])
         node_scale = np.concatenate([[0.0], scale])  # x_0 is fixed: its cost is constant
         node_scale[-1] *= cfg.terminal_factor
-        #: State weight diagonals per node (N+1, 13).
-        self.state_weights = node_scale[:, None] * q[None, :]
+        #: Residual weights per node (N+1, 12): p (3), v (3), attitude error (3), omega (3).
+        self.residual_weights = node_scale[:, None] * np.concatenate(
+            [cfg.q_position, cfg.q_velocity, cfg.q_attitude, cfg.q_rate]
+        )[None, :]
         #: Input weight diagonals per interval (N, 4).
         self.input_weights = np.repeat(scale[:, None] * cfg.r_thrust, NU, axis=1)
-        #: Slack penalties per stage (N,): the violation's time integral, like the cost.
-        self.slack_weights_l1 = cfg.slack_l1 * scale
-        self.slack_weights_l2 = cfg.slack_l2 * scale
+        #: Slack penalties per slack variable: N CBF slacks, then N node slacks.
+        self.n_slack = N * (2 if cfg.node_constraints else 1)
+        reps = self.n_slack // N
+        self.slack_weights_l1 = np.tile(cfg.slack_l1 * scale, reps)
+        self.slack_weights_l2 = np.tile(cfg.slack_l2 * scale, reps)
         #: Body-rate bounds (3,) [rad/s] of the soft state bounds, or ``None``.
         self.body_rate_limit = (
             None if not cfg.rate_constraints
@@ -638,9 +661,9 @@ class NmpcCbf:
         lin = _build_linearization(self.params, cfg)
         n_in, n_out = lin.size1_in(0), lin.size1_out(0)
         lib = _compile(lin) if cfg.codegen else None
+        #: True when the linearisation runs as compiled C, False on the CasADi VM.
         self.compiled = lib is not None
         self._lin = _CompiledFunction(lib, lin.name(), n_in, n_out) if lib else _VmFunction(lin)
-        self._lin_casadi = lin
         o = 0
         self._views = {}
         for name, shape in (
@@ -656,8 +679,11 @@ class NmpcCbf:
         self._in_U = slice(NX * (N + 1), NX * (N + 1) + NU * N)
         self._in_O = slice(NX * (N + 1) + NU * N, n_in)
 
-        self.nz = NU * N + N
-        # Rows: psi(x_j, u_j) >= -s_j (j < N), then lambda^2 h(x_j) >= -s_{j-1} (1 <= j <= N).
+        # QP variables z = [delta u (4N), s (N), sigma (N)]; rows, all "C z >= lbc":
+        #   psi_k(x_j, u_j) + s_j >= 0                       j < N, k < K
+        #   lambda^2 h_k(x_{j+1}) + sigma_j >= 0             (node_constraints)
+        #   c_w (omega_max -/+ omega_{j+1}) + s_j >= 0       (rate_constraints)
+        self.nz = NU * N + self.n_slack
         self.n_node_rows = N * K if cfg.node_constraints else 0
         self.n_rate_rows = 6 * N if cfg.rate_constraints else 0
         self.n_obstacle_rows = N * K + self.n_node_rows
@@ -667,27 +693,30 @@ class NmpcCbf:
         self.record_qp = False
         #: ``(P, q, C, lbc, lbz, ubz)`` of the last QP when :attr:`record_qp` is set.
         self.last_qp: tuple | None = None
-        # Fixed parts of the QP.
+        nu = NU * N
         self._P = np.zeros((self.nz, self.nz))
-        self._slack_idx = np.arange(NU * N, self.nz)
-        self._P[self._slack_idx, self._slack_idx] = 2.0 * self.slack_weights_l2
+        slack_idx = np.arange(nu, self.nz)
+        self._P[slack_idx, slack_idx] = 2.0 * self.slack_weights_l2
         self._C = np.zeros((self.nc, self.nz))
         for j in range(N):
-            self._C[j * K:(j + 1) * K, NU * N + j] = 1.0
+            self._C[j * K:(j + 1) * K, nu + j] = 1.0
             if cfg.node_constraints:
-                self._C[N * K + j * K:N * K + (j + 1) * K, NU * N + j] = 1.0
+                self._C[N * K + j * K:N * K + (j + 1) * K, nu + N + j] = 1.0
             if cfg.rate_constraints:
                 r0 = self.n_obstacle_rows + 6 * j
-                self._C[r0:r0 + 6, NU * N + j] = 1.0
-        self._Gam = np.zeros((N + 1, NX, NU * N))
-        self._diag_u = np.arange(NU * N)
+                self._C[r0:r0 + 6, nu + j] = 1.0
+        self._lbz = np.zeros(self.nz)
+        self._ubz = np.full(self.nz, _INF)
+        self._Gam = np.zeros((N + 1, NX, nu))
+        self._diag_u = np.arange(nu)
+        self._sqrt_w = np.sqrt(self.residual_weights[1:])  # (N, 12)
         self._shift_cache: dict[float, tuple] = {}
         self._X: np.ndarray | None = None
         self._U: np.ndarray | None = None
 
     # ---------------------------------------------------------------- warm start
     def reset(self) -> None:
-        """Forget the warm start (next solve linearises at hover around ``x_est``)."""
+        """Forget the warm start (the next solve starts from :meth:`cold_start`)."""
         self._X = None
         self._U = None
         self._qp.reset()
@@ -718,6 +747,7 @@ class NmpcCbf:
         inputs are looked up (zero-order hold); past the horizon the last state coasts
         at its velocity and the last input is held.  ``dt_s = 0`` keeps it as is (re-solve
         at the same instant: one more SQP iteration on the same problem).
+        :meth:`solve` calls this itself (``shift_s``), so callers normally never do.
         """
         if self._X is None or dt_s == 0.0:
             return
@@ -737,13 +767,14 @@ class NmpcCbf:
         would spin the guess through several turns)."""
         X = np.repeat(x0[None, :], self.N + 1, axis=0)
         X[1:, P_RB] += self.node_times_s[1:, None] * x0[None, V_RB]
-        X[1:, 10:13] = 0.0
+        X[1:, OMEGA_B] = 0.0
         return X, np.repeat(self.u_hover[None, :], self.N, axis=0)
 
     # ---------------------------------------------------------------- helpers
     def pad_obstacles(self, obstacles_RO, p_RB: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(O (K,3), active (K,))``: rows past the given ones, and non-finite rows, become
-        points ``_FAR_M`` above the vehicle and are marked inactive."""
+        """``(O (K,3), active (K,))``: slots past the given points, and non-finite rows,
+        hold a point 1 km above the vehicle and are marked inactive (their QP rows are
+        dropped as well)."""
         O = np.empty((self.K, 3))
         O[:] = p_RB + np.array([0.0, 0.0, _FAR_M])
         active = np.zeros(self.K, dtype=bool)
@@ -757,14 +788,23 @@ class NmpcCbf:
             active[:n] = good
         return O, active
 
+    def residuals(self, X: np.ndarray, xref: np.ndarray) -> np.ndarray:
+        """Weighted-free state residuals (N+1, 12): position, velocity, attitude error
+        ``vec(q_ref^-1 (x) q)``, body rate (the cost is ``sum residual_weights * r^2``)."""
+        r = np.empty((X.shape[0], 12))
+        r[:, 0:6] = X[:, 0:6] - xref[:, 0:6]
+        r[:, 6:9] = np.einsum("mij,mj->mi", attitude_error_map(xref[:, Q_RB]), X[:, Q_RB])
+        r[:, 9:12] = X[:, OMEGA_B] - xref[:, OMEGA_B]
+        return r
+
     def objective(self, X: np.ndarray, U: np.ndarray, xref: np.ndarray, slack=None) -> float:
-        """The NMPC objective of a trajectory (X (N+1,13), U (N,4)), references already in
-        the hemisphere of ``X``; ``slack`` (N,) adds ``rho_1 s + rho_2 s^2``."""
-        e = X - xref
+        """The NMPC objective of a trajectory (X (N+1,13), U (N,4)) for a reference
+        (N+1,13); ``slack`` (:attr:`n_slack`,) adds ``rho_1 s + rho_2 s^2``."""
+        r = self.residuals(X, xref)
         du = U - self.u_hover
-        J = float(np.sum(self.state_weights * e * e) + np.sum(self.input_weights * du * du))
+        J = float(np.sum(self.residual_weights * r * r) + np.sum(self.input_weights * du * du))
         if slack is not None:
-            s = np.asarray(slack)
+            s = np.asarray(slack, dtype=float)
             J += float(self.slack_weights_l1 @ s + self.slack_weights_l2 @ (s * s))
         return J
 
@@ -798,15 +838,18 @@ class NmpcCbf:
         :param shift_s: shift of the warm start before linearising [s]; default the
             control period (``0`` re-solves the same instant).
         :return: :class:`NmpcResult`; status FAILED instead of raising when the QP fails.
+        :raises ValueError: on wrongly shaped ``xref`` or more than K obstacle points
+            (caller bugs, not solver failures).
         """
         t_start = time.perf_counter()
         cfg = self.config
-        N, K = self.N, self.K
+        N = self.N
         x0 = np.array(x0, dtype=float).reshape(NX)
         xref = np.asarray(xref, dtype=float)
         if xref.shape != (N + 1, NX):
             raise ValueError(f"NmpcCbf.solve: xref must have shape {(N + 1, NX)}, got {xref.shape}")
-        if not (np.all(np.isfinite(x0)) and np.all(np.isfinite(xref))):
+        O, active = self.pad_obstacles(obstacles_RO, np.nan_to_num(x0[P_RB]))
+        if not (np.all(np.isfinite(x0)) and np.all(np.isfinite(xref))) or not np.any(x0[Q_RB]):
             return self._failed(x0, t_start)
         x0[Q_RB] /= np.linalg.norm(x0[Q_RB])
 
@@ -816,15 +859,13 @@ class NmpcCbf:
             self._X, self._U = self.cold_start(x0)
         if np.dot(x0[Q_RB], self._X[0, Q_RB]) < 0:
             x0[Q_RB] *= -1.0  # same attitude, the warm start's hemisphere
-        O, active = self.pad_obstacles(obstacles_RO, x0[P_RB])
 
         total_iters = 0
         for _ in range(cfg.cold_start_iterations if cold else 1):
-            step = self._sqp_iteration(x0, xref, O, active)
-            total_iters += step[1]
-            if not step[0]:
+            ok, iters, s, xr = self._sqp_iteration(x0, xref, O, active)
+            total_iters += iters
+            if not ok:
                 return self._failed(x0, t_start, total_iters)
-        _, _, s, xr = step
         X_new, U_new = self._X, self._U
         cost = self.objective(X_new, U_new, xr, s)
         elapsed = time.perf_counter() - t_start
@@ -843,10 +884,11 @@ class NmpcCbf:
     def _sqp_iteration(self, x0, xref, O, active):
         """One Gauss-Newton SQP step from the stored linearisation point, in place.
 
-        :return: ``(ok, qp_iterations, slack (N,), aligned reference)``.
+        :return: ``(ok, qp_iterations, slack (n_slack,), aligned reference)``.
         """
         cfg = self.config
         N, K = self.N, self.K
+        nu = NU * N
         X, U = self._X, self._U
         xr = self.align_reference(xref, X)
         L = self.linearize(X, U, O)
@@ -866,17 +908,29 @@ class NmpcCbf:
             c[j + 1] = A[j] @ c[j] + d[j]
         if not (np.all(np.isfinite(Gam)) and np.abs(Gam).max() < _MAX_SENSITIVITY):
             return False, 0, None, xr  # the linearisation point has blown up
-        e = X + c - xr  # predicted state error at delta u = 0
-        G = Gam[1:].reshape(N * NX, NU * N)
-        w = self.state_weights[1:].reshape(-1)
-        Gw = G * w[:, None]
+
+        # Weighted residuals at nodes 1..N: r = S_j (x_j - xref_j), linear in delta u.
+        E = attitude_error_map(xr[1:, Q_RB])  # (N, 3, 4)
+        sw = self._sqrt_w
+        Xp = X[1:] + c[1:]  # predicted states at delta u = 0
+        Gt = Gam[1:]
+        R = np.empty((N, 12, nu))
+        R[:, 0:6] = Gt[:, 0:6]
+        R[:, 6:9] = np.matmul(E, Gt[:, Q_RB])
+        R[:, 9:12] = Gt[:, OMEGA_B]
+        R *= sw[:, :, None]
+        r0 = np.empty((N, 12))
+        r0[:, 0:6] = Xp[:, 0:6] - xr[1:, 0:6]
+        r0[:, 6:9] = np.einsum("mij,mj->mi", E, Xp[:, Q_RB])
+        r0[:, 9:12] = Xp[:, OMEGA_B] - xr[1:, OMEGA_B]
+        r0 *= sw
+        R2 = R.reshape(N * 12, nu)
         rw = self.input_weights.reshape(-1)
         P = self._P
-        nu = NU * N
-        P[:nu, :nu] = 2.0 * (G.T @ Gw)
+        P[:nu, :nu] = 2.0 * (R2.T @ R2)
         P[self._diag_u, self._diag_u] += 2.0 * rw + cfg.levenberg_marquardt
         qv = np.empty(self.nz)
-        qv[:nu] = 2.0 * (Gw.T @ e[1:].reshape(-1) + rw * (U - self.u_hover).reshape(-1))
+        qv[:nu] = 2.0 * (R2.T @ r0.reshape(-1) + rw * (U - self.u_hover).reshape(-1))
         qv[nu:] = self.slack_weights_l1
 
         # CBF rows: psi + Px (c_j + Gam_j du) + Pu du_j + s_j >= 0.
@@ -900,22 +954,21 @@ class NmpcCbf:
             # Soft bounds |omega_j| <= omega_max at nodes 1..N (paper: x_min <= x <= x_max),
             # scaled so 1 rad/s of excess costs rate_slack_scale units of CBF slack.
             cw = cfg.rate_slack_scale
-            wmax = self.body_rate_limit
-            w_pred = (X[1:, OMEGA_B] + c[1:, OMEGA_B])  # (N, 3) at delta u = 0
-            Gw_rate = Gam[1:, OMEGA_B, :]  # (N, 3, 4N)
-            r0 = self.n_obstacle_rows
-            rows = C[r0:, :nu].reshape(N, 6, nu)
-            rows[:, :3, :] = -cw * Gw_rate
-            rows[:, 3:, :] = cw * Gw_rate
-            lb_rate = lbc[r0:].reshape(N, 6)
-            lb_rate[:, :3] = -cw * (wmax - w_pred)
-            lb_rate[:, 3:] = -cw * (wmax + w_pred)
+            w_pred = Xp[:, OMEGA_B]
+            r_start = self.n_obstacle_rows
+            rows = C[r_start:, :nu].reshape(N, 6, nu)
+            rows[:, :3, :] = -cw * Gt[:, OMEGA_B, :]
+            rows[:, 3:, :] = cw * Gt[:, OMEGA_B, :]
+            lb_rate = lbc[r_start:].reshape(N, 6)
+            lb_rate[:, :3] = -cw * (self.body_rate_limit - w_pred)
+            lb_rate[:, 3:] = -cw * (self.body_rate_limit + w_pred)
         inactive = np.tile(~active, self.n_obstacle_rows // K)
         C[:self.n_obstacle_rows][inactive, :nu] = 0.0
         lbc[:self.n_obstacle_rows][inactive] = -_INF
 
-        lbz = np.concatenate([(0.0 - U).reshape(-1), np.zeros(N)])
-        ubz = np.concatenate([(self.u_max - U).reshape(-1), np.full(N, _INF)])
+        lbz, ubz = self._lbz, self._ubz
+        lbz[:nu] = -U.reshape(-1)
+        ubz[:nu] = self.u_max - U.reshape(-1)
 
         if self.record_qp:
             self.last_qp = (P.copy(), qv.copy(), C.copy(), lbc.copy(), lbz.copy(), ubz.copy())
@@ -930,7 +983,7 @@ class NmpcCbf:
         s = np.maximum(z[nu:], 0.0)
         U_new = np.clip(U + z[:nu].reshape(N, NU), 0.0, self.u_max)
         X_new = X + c
-        X_new[1:] += (G @ z[:nu]).reshape(N, NX)
+        X_new[1:] += (Gam[1:].reshape(N * NX, nu) @ z[:nu]).reshape(N, NX)
         X_new[:, Q_RB] /= np.linalg.norm(X_new[:, Q_RB], axis=1, keepdims=True)
         self._X, self._U = X_new, U_new
         return True, iters, s, self.align_reference(xref, X_new)
