@@ -114,7 +114,7 @@ class DetectorParams:
     miss_rate: float = 0.05  # probability per frame of missing a visible target
     false_positive_rate: float = 0.01  # probability per frame of a spurious box
     box_noise: float = 1.5  # px
-    depth_noise: float = 0.01  # sigma [m] = k d^2, 1/m
+    depth_noise: float = 0.004  # sigma [m] = k d^2, 1/m (median depth over the box)
 
     def __post_init__(self):
         _check_non_negative(self)
