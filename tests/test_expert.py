@@ -1,0 +1,124 @@
+"""The HUNT expert in closed loop and under faults."""
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from controllers.hunt import HuntExpert, HuntExpertConfig
+from controllers.hunt.nmpc import NmpcStatus
+from controllers.hunt.switching import Mode
+from hunt_env.env import HuntEnv
+
+
+@pytest.fixture(scope="module")
+def forest():
+    env = HuntEnv("HuntForest-v0")
+    yield env
+    env.close()
+
+
+def _fly(env, expert, seconds, seed=0):
+    obs, info = env.reset(seed=seed)
+    expert.reset(seed)
+    infos = []
+    for _ in range(int(seconds * env.ctrl_freq)):
+        a = expert.act(obs)
+        assert a.shape == (4,) and np.all(np.isfinite(a)) and np.all(np.abs(a) <= 1)
+        obs, _, term, trunc, info = env.step(a)
+        infos.append(info)
+        if term or trunc:
+            break
+    return infos
+
+
+def test_short_forest_flight_without_collision(forest):
+    expert = HuntExpert.for_env(forest)
+    infos = _fly(forest, expert, 6.0)
+    assert not any(i["collision"] for i in infos)
+    assert infos[-1]["termination"] in (None, "success")
+    late = infos[len(infos) // 2 :]
+    speed = np.mean([np.linalg.norm(i["v_W"][:2]) for i in late])
+    assert 1.3 < speed < 3.0, speed  # commanded 2 m/s (tracking may slow it near the target)
+    assert np.all([abs(i["p_W"][2] - 2.0) < 0.8 for i in infos])
+    assert min(i["nearest_obstacle"] for i in infos) > forest.vehicle.collision_radius
+    assert expert.timings_ms["total"] > 0 and expert.predicted_states.shape == (11, 13)
+
+
+def test_built_from_published_parameters_only(forest):
+    expert = HuntExpert(forest.unwrapped.published)
+    assert expert.vehicle is forest.vehicle and expert.camera is forest.camera
+    with pytest.raises(ValueError, match="tau_up"):
+        HuntExpertConfig(tau_up=5.0, tau_down=2.0)
+    with pytest.raises(ValueError, match="heading"):
+        HuntExpertConfig(heading="north")
+
+
+def test_nan_observations_are_dropouts(forest):
+    expert = HuntExpert.for_env(forest)
+    obs, _ = forest.reset(seed=1)
+    expert.reset(1)
+    for k in range(30):
+        bad = {key: v.copy() for key, v in obs.items()}
+        if k % 3 == 0:
+            for key in ("velocity", "altitude", "accel", "detection"):
+                bad[key][:] = np.nan
+            bad["depth"][:5] = np.nan
+        a = expert.act(bad)
+        assert np.all(np.isfinite(a))
+        obs, *_ = forest.step(a)
+
+
+def test_failed_qp_falls_back_to_shifted_plan_then_brakes(forest):
+    expert = HuntExpert.for_env(forest)
+    obs, _ = forest.reset(seed=2)
+    expert.reset(2)
+    for _ in range(10):
+        obs, *_ = forest.step(expert.act(obs))
+    good = expert.nmpc.solve
+
+    def failing(*args, **kw):
+        return replace(good(*args, **kw), status=NmpcStatus.FAILED)
+
+    expert.nmpc.solve = failing
+    for _ in range(40):
+        a = expert.act(obs)
+        assert np.all(np.isfinite(a))
+        obs, _, term, *_ = forest.step(a)
+        assert not term
+    n_shift = int(round(expert.config.max_fallback_s * forest.ctrl_freq))
+    assert expert.stats["nmpc_failed"] == 40
+    assert expert.stats["fallback_shift"] == n_shift
+    assert expert.stats["fallback_brake"] == 40 - n_shift
+
+
+def test_two_agreeing_false_positives_do_not_switch(forest):
+    expert = HuntExpert.for_env(forest)
+    obs, _ = forest.reset(seed=3)
+    expert.reset(3)
+    det = np.array([1, 0.3, 160, 140, 20, 20, 6.0], np.float32)
+    for k in range(20):
+        o = dict(obs)
+        o["detection"] = det + np.array([0, 0, k % 2, 0, 0, 0, 0], np.float32) if k in (5, 6) else np.zeros(7, np.float32)
+        expert.act(o)
+    assert expert.mode is Mode.LOITER and expert.stats["switches"] == 0
+
+
+def test_predict_has_the_sb3_shape(forest):
+    expert = HuntExpert.for_env(forest)
+    obs, _ = forest.reset(seed=0)
+    batch = {k: v[None] for k, v in obs.items()}
+    action, state = expert.predict(batch, None, np.array([True]), deterministic=True)
+    assert action.shape == (1, 4) and state is None
+
+
+def test_ctbr_actions_fly():
+    env = HuntEnv("HuntForest-v0", action_type="ctbr")
+    try:
+        infos = _fly(env, HuntExpert.for_env(env), 3.0, seed=4)
+        assert not any(i["collision"] for i in infos)
+        assert abs(infos[-1]["p_W"][2] - 2.0) < 0.8
+        assert np.linalg.norm(infos[-1]["v_W"][:2]) > 1.0
+    finally:
+        env.close()
