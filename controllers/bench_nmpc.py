@@ -309,7 +309,7 @@ def bench_nmpc(
     problems = problems if problems is not None else representative_problems()
     nmpc = NmpcCbf(params, config if config is not None else NmpcConfig())
     model = QuadrotorModel(params)
-    ipopt = IpoptReference(nmpc)
+    ipopt = IpoptReference(nmpc) if gap_samples > 0 else None
     all_times, per_problem, failed = [], {}, 0
     num, num_roll, den, ipopt_times = 0.0, 0.0, 0.0, []
     for problem in problems:
@@ -340,7 +340,8 @@ def bench_nmpc(
                     samples.append((res.cost, J_opt, J_rollout))
                     ipopt_times.append(t_ip)
 
-        _closed_loop(nmpc, model, problem, max(sample_steps) + 1, on_step=sample)
+        if sample_steps:
+            _closed_loop(nmpc, model, problem, max(sample_steps) + 1, on_step=sample)
         J_rti = np.array([s[0] for s in samples])
         J_opt = np.array([s[1] for s in samples])
         J_roll = np.array([s[2] for s in samples])

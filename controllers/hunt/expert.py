@@ -68,6 +68,7 @@ class HuntExpertConfig:
     :param depth_stride: pixel stride of the point cloud.
     :param max_fallback_s: how long the shifted previous plan may be used [s].
     :param min_confirmations: consecutive accepted detections before loiter -> track.
+    :param max_target_speed: bound on one step's target-speed sample [m/s].
     :param target_velocity_tau: time constant of the target-velocity estimate [s]
         (see :meth:`HuntExpert._relative_velocity`).
     :param relative_velocity_sigma: sigma of the relative-velocity pseudo-measurement
@@ -85,6 +86,7 @@ class HuntExpertConfig:
     max_fallback_s: float = 0.3
     target_velocity_tau: float = 1.0
     min_confirmations: int = 5
+    max_target_speed: float = 12.0
     relative_velocity_sigma: float = 0.3
     nmpc: NmpcConfig = field(default_factory=NmpcConfig)
 
@@ -163,6 +165,7 @@ class HuntExpert:
         self._last_depth = None
         self._psi_loiter = 0.0
         self._v_target_R = np.zeros(3)
+        self._p_T_prev = None
         self._confirmed = 0
         self._last_det = None
         self._last_result = None
@@ -287,19 +290,30 @@ class HuntExpert:
             self._confirmed = self._confirmed + 1 if applied else 0
 
     def _relative_velocity(self) -> np.ndarray:
-        """Body-minus-target velocity in R_t for the NMPC's initial state while tracking.
+        """Body-minus-target velocity in R_t, fused by the tracking UKF each cycle.
 
         The tracking UKF (gyro-propagated, as the paper) learns the relative velocity
         only from successive detections, so it lags the vehicle's own accelerations by
         a second or more and an NMPC fed with it overshoots.  The loiter UKF keeps
         running on accelerometer and visual odometry and knows the vehicle's own
-        velocity well; the target's velocity is the slow part,
-        ``v_T = low-pass(v_loiter - v_tracking)`` (time constant ``target_velocity_tau``),
-        and the tracking UKF fuses ``v_loiter - v_T`` as a relative-velocity
-        pseudo-measurement every cycle (:meth:`TrackingUKF.update_relative_velocity`).
+        velocity well.  The target's velocity is the slow part: the target's position
+        over the ground is ``p_loiter - p_tracking`` (both in R's axes), and ``v_T`` is
+        its rate of change, low-passed with time constant ``target_velocity_tau``.  The
+        tracking UKF fuses ``v_loiter - v_T`` as a relative-velocity pseudo-measurement
+        (:meth:`TrackingUKF.update_relative_velocity`).
         """
-        alpha = min(1.0, self.dt / self.config.target_velocity_tau)
-        self._v_target_R = self._v_target_R + alpha * ((self.loiter.v_RB - self.tracking.v_RB) - self._v_target_R)
+        p_T = self.loiter.p_RB - self.tracking.p_RB
+        prev = self._p_T_prev
+        self._p_T_prev = p_T
+        confirmed = self._confirmed >= self.config.min_confirmations or self.mode is Mode.TRACK
+        if prev is not None and confirmed and np.linalg.norm(p_T - prev) < 3.0:  # skip re-acquisitions
+            alpha = min(1.0, self.dt / self.config.target_velocity_tau)
+            rate = (p_T - prev) / self.dt
+            v_max = self.config.max_target_speed
+            n = float(np.linalg.norm(rate))
+            if n > v_max:  # a detection correction, not motion: bounded by a plausible speed
+                rate = rate * (v_max / n)
+            self._v_target_R = self._v_target_R + alpha * (rate - self._v_target_R)
         return self.loiter.v_RB - self._v_target_R
 
     def _fallback(self, obs: dict) -> np.ndarray:
@@ -340,9 +354,8 @@ class HuntExpert:
             self.mode = self.switch.mode
             self.nmpc.reset()
             self._last_result = None
-            if self.mode is Mode.TRACK:
-                self._v_target_R = np.zeros(3)
-            else:
+            self._p_T_prev = None
+            if self.mode is Mode.LOITER:
                 # R_t re-anchored here: gravity, the current heading, p = (0, 0, altitude).
                 v = obs.get("velocity") if obs["velocity_valid"][0] > 0.5 else None
                 alt = obs["altitude"][0] if obs.get("altitude") is not None else altitude

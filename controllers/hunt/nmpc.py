@@ -596,6 +596,10 @@ def make_qp_backend(name: str, nz: int, nc: int, max_iterations: int):
 # --------------------------------------------------------------------------------------
 
 
+_ERR_INDEX = np.array([1, 0, 3, 2, 2, 3, 0, 1, 3, 2, 1, 0])
+_ERR_SIGN = np.array([-1, 1, 1, -1, -1, -1, 1, 1, -1, 1, -1, 1], dtype=float)
+
+
 def attitude_error_map(q_ref: np.ndarray) -> np.ndarray:
     """``E (M, 3, 4)`` with ``E_m q = vec(conj(q_ref_m) (x) q)`` for references (M, 4).
 
@@ -603,16 +607,9 @@ def attitude_error_map(q_ref: np.ndarray) -> np.ndarray:
     reference frame: ``sin(theta / 2)`` times the error axis, the same for ``q`` and
     ``-q``, and linear in ``q`` for a given reference.
     """
-    w, x, y, z = (q_ref[:, i] for i in range(4))
-    # Rows 1..3 of the left-multiplication matrix of conj(q_ref) = (w, -x, -y, -z).
-    return np.stack(
-        [
-            np.stack([-x, w, z, -y], axis=1),
-            np.stack([-y, -z, w, x], axis=1),
-            np.stack([-z, y, -x, w], axis=1),
-        ],
-        axis=1,
-    )
+    # Rows 1..3 of the left-multiplication matrix of conj(q_ref) = (w, -x, -y, -z):
+    # [[-x, w, z, -y], [-y, -z, w, x], [-z, y, -x, w]].
+    return (q_ref[:, _ERR_INDEX] * _ERR_SIGN).reshape(-1, 3, 4)
 
 
 class NmpcCbf:
@@ -848,7 +845,7 @@ class NmpcCbf:
         xref = np.asarray(xref, dtype=float)
         if xref.shape != (N + 1, NX):
             raise ValueError(f"NmpcCbf.solve: xref must have shape {(N + 1, NX)}, got {xref.shape}")
-        O, active = self.pad_obstacles(obstacles_RO, np.nan_to_num(x0[P_RB]))
+        O, active = self.pad_obstacles(obstacles_RO, x0[P_RB])
         if not (np.all(np.isfinite(x0)) and np.all(np.isfinite(xref))) or not np.any(x0[Q_RB]):
             return self._failed(x0, t_start)
         x0[Q_RB] /= np.linalg.norm(x0[Q_RB])
@@ -862,12 +859,11 @@ class NmpcCbf:
 
         total_iters = 0
         for _ in range(cfg.cold_start_iterations if cold else 1):
-            ok, iters, s, xr = self._sqp_iteration(x0, xref, O, active)
+            ok, iters, s, cost = self._sqp_iteration(x0, xref, O, active)
             total_iters += iters
             if not ok:
                 return self._failed(x0, t_start, total_iters)
         X_new, U_new = self._X, self._U
-        cost = self.objective(X_new, U_new, xr, s)
         elapsed = time.perf_counter() - t_start
         status = NmpcStatus.SLOW if elapsed > cfg.slow_solve_s else NmpcStatus.OK
         return NmpcResult(
@@ -884,7 +880,8 @@ class NmpcCbf:
     def _sqp_iteration(self, x0, xref, O, active):
         """One Gauss-Newton SQP step from the stored linearisation point, in place.
 
-        :return: ``(ok, qp_iterations, slack (n_slack,), aligned reference)``.
+        :return: ``(ok, qp_iterations, slack (n_slack,), cost)``; the cost is the QP model's
+            objective of the new iterate (quaternions before re-normalisation).
         """
         cfg = self.config
         N, K = self.N, self.K
@@ -893,7 +890,7 @@ class NmpcCbf:
         xr = self.align_reference(xref, X)
         L = self.linearize(X, U, O)
         if not np.all(np.isfinite(self._lin.out)):
-            return False, 0, None, xr
+            return False, 0, None, None
         A, B = L["A"], L["B"]
 
         # Condense: delta x_j = Gam_j delta u + c_j (delta x_0 = x0 - X_0, gaps d_j).
@@ -907,7 +904,7 @@ class NmpcCbf:
             Gam[j + 1, :, NU * j:NU * (j + 1)] = B[j]
             c[j + 1] = A[j] @ c[j] + d[j]
         if not (np.all(np.isfinite(Gam)) and np.abs(Gam).max() < _MAX_SENSITIVITY):
-            return False, 0, None, xr  # the linearisation point has blown up
+            return False, 0, None, None  # the linearisation point has blown up
 
         # Weighted residuals at nodes 1..N: r = S_j (x_j - xref_j), linear in delta u.
         E = attitude_error_map(xr[1:, Q_RB])  # (N, 3, 4)
@@ -962,9 +959,10 @@ class NmpcCbf:
             lb_rate = lbc[r_start:].reshape(N, 6)
             lb_rate[:, :3] = -cw * (self.body_rate_limit - w_pred)
             lb_rate[:, 3:] = -cw * (self.body_rate_limit + w_pred)
-        inactive = np.tile(~active, self.n_obstacle_rows // K)
-        C[:self.n_obstacle_rows][inactive, :nu] = 0.0
-        lbc[:self.n_obstacle_rows][inactive] = -_INF
+        if not active.all():
+            inactive = np.tile(~active, self.n_obstacle_rows // K)
+            C[:self.n_obstacle_rows][inactive, :nu] = 0.0
+            lbc[:self.n_obstacle_rows][inactive] = -_INF
 
         lbz, ubz = self._lbz, self._ubz
         lbz[:nu] = -U.reshape(-1)
@@ -978,15 +976,20 @@ class NmpcCbf:
             warnings.warn(f"NMPC QP solver raised {exc!r}")
             z, iters, ok = None, 0, False
         if not ok or z is None or not np.all(np.isfinite(z)):
-            return False, iters, None, xr
+            return False, iters, None, None
 
         s = np.maximum(z[nu:], 0.0)
+        du = z[:nu]
+        r = r0.reshape(-1) + R2 @ du  # weighted residuals of the new iterate
+        e_u = (U - self.u_hover).reshape(-1) + du
+        cost = float(r @ r + rw @ (e_u * e_u) + self.slack_weights_l1 @ s
+                     + self.slack_weights_l2 @ (s * s))
         U_new = np.clip(U + z[:nu].reshape(N, NU), 0.0, self.u_max)
         X_new = X + c
         X_new[1:] += (Gam[1:].reshape(N * NX, nu) @ z[:nu]).reshape(N, NX)
         X_new[:, Q_RB] /= np.linalg.norm(X_new[:, Q_RB], axis=1, keepdims=True)
         self._X, self._U = X_new, U_new
-        return True, iters, s, self.align_reference(xref, X_new)
+        return True, iters, s, cost
 
     def _failed(self, x0: np.ndarray, t_start: float, iters: int = 0) -> NmpcResult:
         """Failed solve: keep a usable (shifted or hover) input, drop the warm start."""
