@@ -56,6 +56,7 @@ def write_video(frames: list[np.ndarray], path: str, fps: float) -> str:
             imageio.mimsave(tmp, frames, duration=1.0 / fps, loop=0)
         else:
             imageio.mimsave(tmp, frames, fps=fps)
+        os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):

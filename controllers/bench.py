@@ -1,0 +1,122 @@
+"""Speed benchmark of the HUNT expert (one core; measure, never assert in tests).
+
+Usage::
+
+    python -m controllers.bench            # a table
+    python -m controllers.bench --json     # one JSON object
+
+1. A closed-loop HuntForest-v0 episode is flown by the expert and its observations are
+   recorded; a fresh expert then replays them (the expert is deterministic, so it takes
+   the same decisions) and every part is timed: the UKF step (both filters), the
+   obstacle points, the free-space heading on each recorded depth image, the NMPC-CBF
+   solve (N = 10, K = 10 CBF rows per stage) and the whole expert step.
+2. :func:`controllers.bench_nmpc.bench_nmpc` times the NMPC on representative problems
+   and solves the same problems with IPOPT for the cost gap of the real-time iteration
+   and the speed-up over IPOPT, in the same run.
+
+Targets: NMPC median <= 1 ms and p99 <= 3 ms, expert step median <= 2 ms, cost gap <= 5 %.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+
+import numpy as np
+
+
+def record_observations(env_id: str = "HuntForest-v0", seed: int = 0, seconds: float = 15.0) -> list[dict]:
+    """Fly the expert for ``seconds`` and return the observations it saw."""
+    from controllers.hunt import HuntExpert
+    from hunt_env.envs import ENV_CLASSES
+
+    env = ENV_CLASSES[env_id]()
+    expert = HuntExpert.for_env(env)
+    obs, _ = env.reset(seed=seed)
+    expert.reset(seed)
+    recorded = []
+    for _ in range(int(seconds * env.ctrl_freq)):
+        recorded.append({k: v.copy() for k, v in obs.items()})
+        obs, _, term, trunc, _ = env.step(expert.act(obs))
+        if term or trunc:
+            break
+    env.close()
+    return recorded
+
+
+def replay(observations: list[dict], env_id: str = "HuntForest-v0") -> dict:
+    """Time every part of the expert on recorded observations."""
+    from controllers.hunt import HuntExpert
+    from controllers.hunt.references import free_space_heading
+    from hunt_env.envs import ENV_CLASSES
+
+    env = ENV_CLASSES[env_id](depth=True)
+    expert = HuntExpert.for_env(env)
+    env.close()
+    expert.reset(0)
+    parts = {"ukf": [], "obstacles": [], "reference": [], "nmpc": [], "total": []}
+    step = []
+    for obs in observations:
+        t = time.perf_counter()
+        expert.act(obs)
+        step.append(time.perf_counter() - t)
+        for k in parts:
+            parts[k].append(expert.timings_ms[k])
+    fs = []
+    for obs in observations[:: max(1, len(observations) // 300)]:
+        t = time.perf_counter()
+        free_space_heading(obs["depth"], expert.camera, obs["attitude"])
+        fs.append(time.perf_counter() - t)
+    ms = {k: np.asarray(v) for k, v in parts.items()}
+    step_ms = np.asarray(step) * 1e3
+    return {
+        "steps": len(observations),
+        "expert_step_median_ms": float(np.median(step_ms)),
+        "expert_step_p99_ms": float(np.percentile(step_ms, 99)),
+        "ukf_median_ms": float(np.median(ms["ukf"])),
+        "obstacles_median_ms": float(np.median(ms["obstacles"])),
+        "reference_median_ms": float(np.median(ms["reference"])),
+        "nmpc_closed_loop_median_ms": float(np.median(ms["nmpc"])),
+        "nmpc_closed_loop_p99_ms": float(np.percentile(ms["nmpc"], 99)),
+        "free_space_median_ms": float(np.median(fs) * 1e3),
+        "nmpc_failed": expert.stats["nmpc_failed"],
+        "nmpc_slow": expert.stats["nmpc_slow"],
+    }
+
+
+def main(argv=None) -> None:
+    from controllers.bench_nmpc import bench_nmpc
+
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--seconds", type=float, default=15.0, help="length of the recorded closed-loop run [s]")
+    ap.add_argument("--n", type=int, default=400, help="NMPC solves per representative problem")
+    args = ap.parse_args(argv)
+
+    observations = record_observations(seconds=args.seconds)
+    out = replay(observations)
+    nmpc = bench_nmpc(n=args.n)
+    out.update(
+        {
+            "nmpc_median_ms": nmpc["median_ms"],
+            "nmpc_p99_ms": nmpc["p99_ms"],
+            "ipopt_median_ms": nmpc["ipopt_median_ms"],
+            "ipopt_speedup": nmpc["ipopt_median_ms"] / nmpc["median_ms"],
+            "cost_gap": nmpc["cost_gap"],
+            "qp_solver": nmpc["solver"],
+            "compiled": nmpc["compiled"],
+            "machine": f"{platform.machine()} {os.cpu_count()} cores, Python {platform.python_version()}",
+        }
+    )
+    if args.json:
+        print(json.dumps(out))
+        return
+    for k, v in out.items():
+        print(f"{k:30s} {v:.3f}" if isinstance(v, float) else f"{k:30s} {v}")
+
+
+if __name__ == "__main__":
+    main()
