@@ -13,16 +13,29 @@ Problems (:func:`representative_problems`), all at 1 m altitude in R:
 * ``forward_8ms``: the same at 8 m/s, starting at 8 m/s.
 * ``yaw_step``: hold position and turn 90 degrees.
 
-Cost gap (``cost_gap``).  In closed loop the RTI is never converged: each step takes one
-Gauss-Newton iteration from the shifted previous solution.  After a warm-up of
-``warmup_steps`` closed-loop steps (the RTI's steady state), at ``gap_samples`` later
-steps the plan of that step (inputs ``U_rti``) is rolled out through the NMPC's own
-discrete model from the same ``x0``; its objective ``J_rti`` (slack set to the violation
-the rollout actually needs) is compared with IPOPT's optimum ``J*`` of the identical
-problem (same grid, weights, CBF rows, slack penalty), IPOPT started from the RTI plan so
-both refer to the same local minimum.  ``cost_gap = sum(J_rti - J*) / sum(J*)`` over all
-samples of all problems (an aggregate, so near-zero-cost hover samples cannot dominate);
-per-problem gaps are reported too.
+Cost gap.  In closed loop the RTI is never converged: each step takes one Gauss-Newton
+iteration from the shifted previous solution.  After a warm-up of ``warmup_steps``
+closed-loop steps (the RTI's steady state), at ``gap_samples`` later steps (every 5) the
+same optimal control problem (same ``x0``, reference, obstacles, grid, weights, rows and
+slack penalties: :class:`IpoptReference`) is solved to convergence by IPOPT, started from
+the RTI plan so both refer to the same local minimum.  ``J*`` is IPOPT's plan scored by
+the NMPC's objective (inputs rolled out through the NMPC's own discrete model, slacks set
+to the violation the rollout needs).
+
+* ``cost_gap = sum(J_rti - J*) / sum(J*)``, ``J_rti`` the objective the RTI reports for
+  its iterate (``NmpcResult.cost``: its states from the linearised dynamics, its inputs,
+  its slacks).  This is the suboptimality of what the RTI optimises.
+* ``cost_gap_rollout``: the same with ``J_rti`` replaced by the RTI's *inputs* rolled out
+  open loop over the 2 s horizon.  Stricter: it also charges the multiple-shooting
+  defects that the next iterations would close, which the unstable open-loop attitude
+  dynamics amplify in aggressive manoeuvres.
+
+Both are sums over all samples of all problems (so zero-cost hover samples cannot
+dominate); per-problem values are reported too.
+
+Run it on one core with single-threaded BLAS, e.g.
+``OPENBLAS_NUM_THREADS=1 taskset -c 0 python -c "from controllers.bench_nmpc import
+bench_nmpc; print(bench_nmpc())"``.
 """
 
 from __future__ import annotations
@@ -301,9 +314,12 @@ def bench_nmpc(
     :param config: NMPC configuration (default :class:`NmpcConfig`).
     :param warmup_steps: closed-loop steps before the first cost-gap sample.
     :param gap_samples: cost-gap samples per problem, every 5 steps after the warm-up.
-    :return: ``median_ms``, ``p99_ms``, ``max_ms`` over all timed solves, ``failed``
-        (count), ``ipopt_median_ms``, ``cost_gap`` (module docstring), ``per_problem``
-        (the same per problem), ``solver`` and ``compiled``.
+    :return: ``median_ms``, ``p99_ms``, ``max_ms`` over all timed solves (wall time of
+        :meth:`NmpcCbf.solve`, warm-started closed loop, cold starts included),
+        ``failed`` (count), ``ipopt_median_ms`` (IPOPT to convergence on the gap samples,
+        started from the RTI plan), ``cost_gap`` and ``cost_gap_rollout`` (module
+        docstring), ``per_problem`` (the same per problem, with the sampled costs),
+        ``solver`` and ``compiled`` (False: the CasADi VM fallback was timed).
     """
     params = params if params is not None else VehicleParams()
     problems = problems if problems is not None else representative_problems()

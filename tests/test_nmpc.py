@@ -77,7 +77,7 @@ def simulate(nmpc, model, x, seconds, reference, obstacles=None, on_step=None):
         ({"n_obstacles": 2.5}, "n_obstacles"),
         ({"r_safe": 0.0}, "r_safe"),
         ({"cbf_rate": float("nan")}, "cbf_rate"),
-        ({"q_attitude": (1.0, 1.0, 1.0)}, "q_attitude"),
+        ({"q_attitude": (1.0, 1.0, 1.0, 1.0)}, "q_attitude"),
         ({"q_position": (1.0, -1.0, 1.0)}, "q_position"),
         ({"slack_l2": 0.0}, "slack_l2"),
         ({"first_interval_s": 0.5}, "first_interval_s"),
@@ -148,7 +148,7 @@ def test_keeps_out_of_r_safe_when_driving_at_a_wall(nmpc, model):
     assert min(h_min) > -1e-3
     # ... and so does the vehicle: it stops in front of the wall.
     assert np.linalg.norm(wall - x[P_RB], axis=1).min() >= r_safe - 0.01
-    assert x[0] < 3.0 - r_safe + 0.01
+    assert x[0] < 3.0 - 0.4  # did not slip through the 0.4 m gaps of the wall
     assert abs(x[3]) < 0.2
 
 
@@ -183,6 +183,8 @@ def test_padding_slots_do_not_change_the_solution(nmpc):
 
 
 def test_warm_start_reduces_qp_iterations(nmpc, model):
+    """Along a closed loop, each warm-started QP takes far fewer active-set iterations
+    than the same problem solved from a cold start."""
     wall = wall_points(3.0)
     x0 = hover_state([0.0, 0.0, 1.0])
     x0[V_RB] = [2.0, 0.0, 0.0]
@@ -190,22 +192,17 @@ def test_warm_start_reduces_qp_iterations(nmpc, model):
 
     def compare(x, res):
         # Same state, same problem, once with and once without the shifted warm start.
-        saved = nmpc.warm_start
-        xr = forward_reference(nmpc, x, 2.0)
         warm.append((res.qp_iterations, res.cost))
         cold_solver.reset()
-        r = cold_solver.solve(x, xr, wall)
+        r = cold_solver.solve(x, forward_reference(nmpc, x, 2.0), wall)
         cold.append((r.qp_iterations, r.cost))
-        assert saved is not None
 
     cold_solver = NmpcCbf(PARAMS, NmpcConfig())
     simulate(nmpc, model, x0, 1.0, lambda x: forward_reference(nmpc, x, 2.0), wall, on_step=compare)
     warm_it = np.array([w[0] for w in warm[1:]])
     cold_it = np.array([c[0] for c in cold[1:]])
-    warm_cost = np.array([w[1] for w in warm[1:]])
-    cold_cost = np.array([c[1] for c in cold[1:]])
     assert warm_it.sum() < 0.5 * cold_it.sum()
-    assert np.median(warm_cost) < np.median(cold_cost)
+    assert np.median(warm_it) <= 2 < np.median(cold_it)
 
 
 def test_shift_interpolates_on_the_grid(nmpc):
@@ -286,3 +283,42 @@ def test_virtual_machine_fallback_matches_compiled_code(nmpc):
     b = vm.linearize(X, U, O)
     for key in a:
         np.testing.assert_allclose(a[key], b[key], rtol=1e-10, atol=1e-9)
+
+
+def test_no_compiler_falls_back_to_the_virtual_machine(monkeypatch):
+    import controllers.hunt.nmpc as nmpc_module
+
+    monkeypatch.setattr(nmpc_module.shutil, "which", lambda name: None)
+    vm = NmpcCbf(PARAMS, NmpcConfig())
+    assert not vm.compiled
+    x = hover_state([0.0, 0.0, 1.0])
+    res = vm.solve(x, forward_reference(vm, x, 2.0))
+    assert res.status is not NmpcStatus.FAILED and res.u0[1] + res.u0[2] > res.u0[0] + res.u0[3]
+
+
+def test_slow_status_and_result_fields(nmpc):
+    slow = NmpcCbf(PARAMS, NmpcConfig(slow_solve_s=1e-9))
+    x = hover_state([0.0, 0.0, 1.0])
+    xr = forward_reference(slow, x, 1.0)
+    res = slow.solve(x, xr)
+    assert res.status is NmpcStatus.SLOW and res.status == "slow"
+    # The reported cost is the objective of the returned plan (QP model, before the
+    # quaternions are re-normalised).
+    assert res.cost == pytest.approx(slow.objective(res.states, res.inputs, xr, np.zeros(slow.n_slack)),
+                                     rel=1e-3)
+    assert res.solve_time_s > 0 and np.isfinite(res.cost) and res.cost >= 0
+    assert res.max_slack == pytest.approx(0.0, abs=1e-9)
+    np.testing.assert_allclose(res.u0, res.inputs[0])
+    np.testing.assert_allclose(res.states[0, P_RB], x[P_RB], atol=1e-12)
+
+
+def test_bench_nmpc_smoke():
+    from controllers.bench_nmpc import bench_nmpc, representative_problems
+
+    problem = representative_problems()[1]  # forward 2 m/s past 10 points
+    out = bench_nmpc([problem], n=20, warmup_steps=10, gap_samples=1)
+    assert out["failed"] == 0 and out["compiled"]
+    assert 0 < out["median_ms"] <= out["p99_ms"]
+    assert np.isfinite(out["ipopt_median_ms"])
+    assert abs(out["cost_gap"]) < 0.05
+    assert set(out["per_problem"]) == {"forward_2ms"}

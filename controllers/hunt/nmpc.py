@@ -1,58 +1,82 @@
 """NMPC with second-order CBF constraints: the HUNT expert's single controller.
 
-Problem (paper, Motion Planning and Control), solved once per control step::
+Problem (paper, Motion Planning and Control, with the CBF of Collision Avoidance),
+solved once per control step::
 
-    min   sum_{j=0..N} ||x_j - xbar_j||^2_{Q_j} + sum_{j<N} ||u_j - u_hover||^2_{R_j}
-          + sum_{j<N} (rho_1 s_j + rho_2 s_j^2)
-    s.t.  x_0 = x_est,   x_{j+1} = f_j(x_j, u_j)            (RK4 of controllers.hunt.model)
-          0 <= u_j <= f_max                                 (motor thrusts [N])
-          h_k'' + 2 lambda h_k' + lambda^2 h_k >= -s_j,  s_j >= 0,  all k < K, j < N
+    min   sum_{j=1..N} ||x_j - xbar_j||^2_{Q_j} + sum_{j<N} ||u_j - u_hover||^2_{R_j}
+          + sum_{j<N} rho_1,j (s_j + sigma_j) + rho_2,j (s_j^2 + sigma_j^2)
+    s.t.  x_0 = x_est,   x_{j+1} = f_j(x_j, u_j)        (RK4 of controllers.hunt.model)
+          0 <= u_j <= f_max                             (motor thrusts [N])
+          h_k'' + 2 lambda h_k' + lambda^2 h_k >= -s_j  (x_j, u_j; all k < K, j < N)
+          lambda^2 h_k(x_{j+1}) >= -sigma_j             (node rows, all k, j < N)
+          |omega_B(x_{j+1})| <= omega_max + s_j / c_w   (state bounds on the body rate)
+          s_j, sigma_j >= 0
+
+with ``h_k = |p_RB - o_k|^2 - r_safe^2`` (:func:`controllers.hunt.model.cbf_terms`).
 
 Deviations from the paper's equation, and why:
 
-* The input cost is ``||u - u_hover||_R`` instead of ``||u||_R``: penalising raw thrust
-  would pull every prediction below hover and bias the altitude; around hover the
-  effort term only penalises what the manoeuvre costs.
-* One slack ``s_j >= 0`` per stage, shared by the K CBF rows of that stage, with an
-  exact L1 plus an L2 penalty: the QP is always feasible (a vehicle already inside
-  ``r_safe`` still gets an answer), and a violated early stage does not relax later ones.
-  ``max_slack`` in the result tells the caller how much safety was given up.
-* The paper's state bounds ``x_min <= x <= x_max`` are not imposed: with thrust bounds
-  and the attitude cost they were never active in our scenarios, and each one would add
-  N dense rows.
-* ``Q_j`` and ``R_j`` are the configured weights times ``dt_j / (T / N)`` so the sum
-  approximates the time integral on the non-uniform grid below (a uniform grid gives
-  exactly the paper's sum).
+* Input cost ``||u - u_hover||_R`` instead of ``||u||_R``: penalising raw thrust pulls
+  every prediction below hover and biases the altitude.
+* Attitude cost on ``vec(q_ref^-1 (x) q)`` (roll, pitch, yaw weights) instead of
+  ``||q - q_ref||_Q``: the same to first order near the reference, but the same for ``q``
+  and ``-q`` and correct for yaw errors near 180 degrees, where ``q - q_ref`` lives in the
+  ``w`` component.  It is still linear in ``q`` for a given reference (Gauss-Newton).
+  Sign ambiguity is handled twice over: ``x_est``'s quaternion is flipped into the warm
+  start's hemisphere (so the QP never sees a jump of 2 in ``q``) and each reference
+  quaternion into its stage's.
+* Slacks: the CBF rows of stage ``j`` share ``s_j``, the node rows ``sigma_j``, with an
+  exact L1 and a small L2 penalty, so the QP is always feasible (a vehicle already inside
+  ``r_safe`` still gets an answer; ``max_slack`` says how much was given up) and a violated
+  early stage does not relax later ones.  Penalties and weights are scaled by
+  ``dt_j / (T / N)`` (the time integral of cost and violation on the non-uniform grid).
+  The first stages can hardly be helped (psi at ``j = 0`` depends on ``u_0`` only
+  through the collective thrust); unscaled, their irreducible slack at 8 m/s dominated
+  the cost, and the optimum (IPOPT's as well as the RTI's) was a 50-60 degree flip at
+  12-14 rad/s to shave it.
+* Node rows ``h(x_j) >= 0``: the CBF condition at the nodes alone let the predicted
+  trajectory end 0.3 m^2 inside ``r_safe`` at the unconstrained terminal node and at
+  the 0.4-0.5 s late intervals (wall test); ``node_constraints=False`` restores the
+  paper's rows only.
+* State bounds: only the body rate, ``|omega| <= VehicleParams.max_body_rate`` (6, 6,
+  3 rad/s), soft (``c_w = rate_slack_scale``).  They keep emergency manoeuvres inside the
+  range where the linearisation holds (without them the 8 m/s corridor reached up to
+  48 rad/s, with failed QPs).
 
-Time grid.  ``N = 10`` intervals over ``T = 2 s`` with a geometric grid: the first
-interval equals the control period (20 ms at 50 Hz) and the rest grow by a constant ratio
-(about 1.47): ``dt = 20, 29, 43, 64, 94, 138, 203, 298, 438, 643 ms``.  With motor-thrust
-inputs a uniform 200 ms grid holds each thrust for 200 ms in the prediction while the
-vehicle applies it for 20 ms, so the first input is planned for a torque pulse ten times
-longer than it is; the measured closed loop in ``NMPC_SOLVERS.md`` (2 m/s forward
-reference from hover) oscillates in pitch on the uniform grid and settles smoothly on the
-geometric one.  Set ``first_interval_s = horizon_s / n_intervals`` for the uniform grid.
+Parameters.  ``r_safe = 0.6 m`` is the 0.19 m collision radius plus 0.41 m for depth
+noise, estimator drift and the unconstrained space between nodes.  ``lambda = 3 1/s``:
+the CBF condition bounds how fast ``h`` may fall over about ``1 / lambda``; with the last
+intervals 0.38-0.49 s long, ``lambda = 8`` let plans jump a thin wall of points between
+two nodes (the vehicle then crept at the wall at 1.3 m), while 3 stops the 2 m/s wall
+test at 0.603 m and keeps the 8 m/s corridor at >= 0.73 m (``NMPC_SOLVERS.md``).
+
+Time grid.  ``N = 10`` intervals over ``T = 2 s``, geometric: the first 50 ms, each next
+one 1.29 times longer: ``dt = 50, 64, 83, 107, 137, 177, 227, 293, 377, 485 ms``, RK4
+steps of at most 0.1 s inside (<= 3 cm position error at 2 s against a 400 Hz
+integration).  With motor-thrust inputs the uniform 200 ms grid plans each thrust for
+200 ms although it is applied for 20 ms: in closed loop (plant with the 30 ms motor lag)
+it overshot a 2 m/s step by 0.27 m/s and settled in 1.26 s; the geometric grid by 0.08
+m/s in 0.54 s.  A 20 ms first interval tracked as well but made emergency manoeuvres
+harsher (12.1 vs 7.2 rad/s peak rate in the 8 m/s corridor).  Measured table:
+``NMPC_SOLVERS.md``; ``first_interval_s = horizon_s / n_intervals`` gives the uniform grid.
 
 Solution method: real-time-iteration SQP (Gauss-Newton), one QP per call.  The previous
-solution, shifted in time by the control period (interpolated on the non-uniform grid),
-is the linearisation point; one CasADi function (C code generated and compiled once,
-cached by a hash of the configuration; SX virtual machine when no compiler is available)
-returns the stage Jacobians and the CBF rows; numpy condenses the multiple-shooting QP
-onto the inputs and slacks (``4N + N = 50`` variables, ``N K = 100`` CBF rows) and a dense
-QP solver solves it.  The QP solver was chosen by measurement (``NMPC_SOLVERS.md``):
-DAQP, a dual active-set solver, warm-started with the previous active set.
-
-The quaternion ``q`` and ``-q`` are the same attitude: ``x_est``'s quaternion is flipped
-into the hemisphere of the warm start, and each stage's reference quaternion into the
-hemisphere of that stage's predicted quaternion, so the quaternion error is never the
-long way round.
+solution, shifted in time by the control period (interpolated on the grid), is the
+linearisation point.  One CasADi function (C generated and compiled with gcc once,
+cached under :func:`cache_dir` by a hash of the generated source; the CasADi virtual
+machine when no compiler works) returns stage end points, Jacobians and CBF rows; numpy
+condenses the multiple-shooting QP onto the inputs and slacks (``4N + 2N = 60``
+variables, ``2 N K + 6 N = 260`` rows) and DAQP solves it, warm-started with the previous
+active set.  The solver was chosen by measurement (``NMPC_SOLVERS.md``): DAQP 0.3 ms per
+QP (median), the next best (qpOASES or DAQP through CasADi, PIQP) 1.4-1.6 ms; a whole
+solve takes 0.7 ms median, 1.3 ms p99 on one core.
 
 Usage::
 
     nmpc = NmpcCbf(VehicleParams(), NmpcConfig())
-    t = nmpc.node_times_s                 # (N+1,) sample the reference here [s]
+    t = nmpc.node_times_s                        # (N+1,) sample the reference here [s]
     res = nmpc.solve(x_RB, xref, obstacles_RO)   # (13,), (N+1, 13), (<=K, 3)
-    if res.status is NmpcStatus.FAILED: ...      # fall back; never raises on a bad QP
+    if res.status is NmpcStatus.FAILED: ...      # fall back; a bad QP never raises
     motor_thrusts = res.u0                       # (4,) [N]
 """
 
@@ -87,16 +111,17 @@ __all__ = [
     "cache_dir",
     "QP_SOLVERS",
     "make_qp_backend",
+    "attitude_error_map",
 ]
 
-#: QP back ends of :class:`NmpcCbf` (all on the condensed dense QP).  ``casadi:<plugin>``
-#: uses CasADi's ``conic`` interface with that plugin (``qrqp``, ``hpipm``, ``osqp``,
-#: ``proxqp``, ``qpoases``, ``daqp``, ``piqp``, ...).
+#: QP back ends of :class:`NmpcCbf` (all on the condensed dense QP), from their PyPI
+#: packages.  ``"casadi:<plugin>"`` uses CasADi's ``conic`` interface with that plugin
+#: (``qpoases``, ``daqp``, ``proxqp``, ``piqp``, ``osqp``, ``qrqp``; see NMPC_SOLVERS.md).
 QP_SOLVERS = ("daqp", "piqp", "osqp")
 
-_INF = 1e30
-_FAR_M = 1.0e3
-_MAX_SENSITIVITY = 1.0e6  # |d x_j / d u| beyond this means a diverged linearisation point  # padding obstacle points sit this far above the vehicle [m]
+_INF = 1e30  # DAQP's infinity
+_FAR_M = 1.0e3  # padding obstacle points sit this far above the vehicle [m]
+_MAX_SENSITIVITY = 1.0e6  # |d x_j / d u| beyond this means a diverged linearisation point
 
 
 def cache_dir() -> Path:
@@ -135,7 +160,8 @@ def _triple(name: str, value, *, positive: bool) -> tuple[float, ...]:
 
 @dataclass(frozen=True)
 class NmpcConfig:
-    """Configuration of :class:`NmpcCbf` (defaults: paper's Experimental Setup).
+    """Configuration of :class:`NmpcCbf` (T, N, K from the paper's Experimental Setup;
+    the weights and rates were tuned in closed loop, ``NMPC_SOLVERS.md``).
 
     :param horizon_s: prediction horizon T [s] (paper: 2 s).
     :param n_intervals: shooting intervals N (paper: 10).
@@ -143,9 +169,10 @@ class NmpcConfig:
     :param r_safe: CBF safety radius [m].  0.6 m = the 0.19 m collision radius of the
         frame plus 0.41 m for depth noise, estimator drift and the gaps between shooting
         nodes where the CBF is not enforced.
-    :param cbf_rate: barrier rate lambda [1/s]; larger lets the vehicle approach faster.
-    :param control_period_s: expected time between calls [s] (50 Hz); the warm start
-        is shifted by this much and the first interval defaults to it.
+    :param cbf_rate: barrier rate lambda [1/s]; larger lets the vehicle approach faster
+        (keep ``1 / lambda`` near the late interval lengths, module docstring).
+    :param control_period_s: expected time between calls [s] (50 Hz); :meth:`NmpcCbf.solve`
+        shifts the warm start by this much unless told otherwise.
     :param first_interval_s: length of the first shooting interval [s]; the others grow
         geometrically to fill the horizon.  ``horizon_s / n_intervals`` = uniform grid.
     :param integration_step_s: longest RK4 step inside an interval [s].
@@ -168,10 +195,11 @@ class NmpcConfig:
         call, after :meth:`NmpcCbf.reset` or a failure); warm solves always take one.
     :param max_qp_iterations: QP iteration limit; hitting it is status FAILED.
     :param slow_solve_s: a solve longer than this [s] returns status SLOW.
-    :param node_constraints: also impose ``lambda^2 h(x_j) >= -s_{j-1}`` at nodes
-        ``1..N`` (module docstring); ``False`` is the paper's CBF rows only.
+    :param node_constraints: also impose ``lambda^2 h(x_{j+1}) >= -sigma_j`` at nodes
+        ``1..N`` with their own slacks (module docstring); ``False`` keeps the paper's
+        CBF rows only.
     :param rate_constraints: soft body-rate bounds ``|omega_j| <= body_rate_limit`` at
-        nodes ``1..N`` (the paper's state bounds), sharing the stage slack.
+        nodes ``1..N`` (the paper's state bounds), sharing the CBF slack of the stage.
     :param body_rate_limit: roll, pitch, yaw rate bounds [rad/s]; ``None`` takes
         ``VehicleParams.max_body_rate``.
     :param rate_slack_scale: slack units [m^2/s^2] per rad/s of rate-bound excess.
@@ -280,7 +308,8 @@ class NmpcResult:
     :param states: predicted states (N+1, 13) at :attr:`NmpcCbf.node_times_s`.
     :param inputs: predicted motor thrusts (N, 4) [N], held over each interval.
     :param status: :class:`NmpcStatus`.
-    :param qp_iterations: iterations of the QP solver.
+    :param qp_iterations: iterations of the QP solver (-1 where a CasADi plugin does
+        not report them).
     :param solve_time_s: wall time of :meth:`NmpcCbf.solve` [s].
     :param cost: objective of the new iterate (QP model of the dynamics), slack included.
     :param max_slack: largest slack [m^2/s^2] (CBF, node and rate rows); 0 when all hold.
@@ -512,7 +541,6 @@ class _OsqpBackend:
         self._nz, self._nc = nz, nc
         self._max_iter = max_iter
         self._solver = None
-        self._triu = np.triu_indices(nz)
 
     def reset(self):
         self._solver = None
@@ -583,7 +611,12 @@ def make_qp_backend(name: str, nz: int, nc: int, max_iterations: int):
     drops its warm start.  ``name`` as :attr:`NmpcConfig.solver`."""
     max_iter = max_iterations
     if name == "daqp":
-        return _DaqpBackend(nz, nc, max_iter)
+        try:
+            return _DaqpBackend(nz, nc, max_iter)
+        except ImportError:
+            # The same solver ships inside casadi; its interface costs ~1.2 ms per call.
+            warnings.warn("the daqp package is missing (pip install daqp); using casadi:daqp")
+            return _CasadiConicBackend(nz, nc, max_iter, "daqp")
     if name == "piqp":
         return _PiqpBackend(nz, nc, max_iter)
     if name == "osqp":
@@ -604,8 +637,8 @@ def attitude_error_map(q_ref: np.ndarray) -> np.ndarray:
     """``E (M, 3, 4)`` with ``E_m q = vec(conj(q_ref_m) (x) q)`` for references (M, 4).
 
     The vector part of ``q_err = q_ref^-1 (x) q`` is the attitude error in the (yawed)
-    reference frame: ``sin(theta / 2)`` times the error axis, the same for ``q`` and
-    ``-q``, and linear in ``q`` for a given reference.
+    reference frame: ``sin(theta / 2)`` times the error axis.  It is linear in ``q`` for a
+    given reference, and its squared norm is the same for ``q`` and ``-q``.
     """
     # Rows 1..3 of the left-multiplication matrix of conj(q_ref) = (w, -x, -y, -z):
     # [[-x, w, z, -y], [-y, -z, w, x], [-z, y, -x, w]].
@@ -658,9 +691,16 @@ class NmpcCbf:
         lin = _build_linearization(self.params, cfg)
         n_in, n_out = lin.size1_in(0), lin.size1_out(0)
         lib = _compile(lin) if cfg.codegen else None
+        self._lin = None
+        if lib is not None:
+            try:
+                self._lin = _CompiledFunction(lib, lin.name(), n_in, n_out)
+            except (OSError, AttributeError) as exc:  # unloadable cache entry
+                warnings.warn(f"cannot load {lib} ({exc}); using the CasADi virtual machine")
         #: True when the linearisation runs as compiled C, False on the CasADi VM.
-        self.compiled = lib is not None
-        self._lin = _CompiledFunction(lib, lin.name(), n_in, n_out) if lib else _VmFunction(lin)
+        self.compiled = self._lin is not None
+        if self._lin is None:
+            self._lin = _VmFunction(lin)
         o = 0
         self._views = {}
         for name, shape in (
@@ -786,7 +826,7 @@ class NmpcCbf:
         return O, active
 
     def residuals(self, X: np.ndarray, xref: np.ndarray) -> np.ndarray:
-        """Weighted-free state residuals (N+1, 12): position, velocity, attitude error
+        """Unweighted state residuals (N+1, 12): position, velocity, attitude error
         ``vec(q_ref^-1 (x) q)``, body rate (the cost is ``sum residual_weights * r^2``)."""
         r = np.empty((X.shape[0], 12))
         r[:, 0:6] = X[:, 0:6] - xref[:, 0:6]
