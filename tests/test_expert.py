@@ -41,7 +41,9 @@ def test_short_forest_flight_without_collision(forest):
     late = infos[len(infos) // 2 :]
     speed = np.mean([np.linalg.norm(i["v_W"][:2]) for i in late])
     assert 1.3 < speed < 3.0, speed  # commanded 2 m/s (tracking may slow it near the target)
-    assert np.all([abs(i["p_W"][2] - 2.0) < 0.8 for i in infos])
+    loiter = [i for i in infos if i["t"] <= 3.0]  # before any acquisition
+    assert np.all([abs(i["p_W"][2] - 2.0) < 0.6 for i in loiter])
+    assert max(i["p_W"][2] for i in infos) < 4.0
     assert min(i["nearest_obstacle"] for i in infos) > forest.vehicle.collision_radius
     assert expert.timings_ms["total"] > 0 and expert.predicted_states.shape == (11, 13)
 
