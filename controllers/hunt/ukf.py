@@ -412,8 +412,10 @@ class _ManifoldUKF:
     # ---- covariance hygiene -------------------------------------------------------
 
     def _set_covariance(self, P: np.ndarray) -> None:
-        """Store P symmetric, positive definite, with capped position variances, and cache
-        its Cholesky factor (an eigenvalue floor at ``jitter`` repairs a failed one)."""
+        """Store P symmetric with capped position variances; its Cholesky factor is
+        computed when sigma points next need it (:meth:`_sqrt_P`), where an eigenvalue
+        floor at ``jitter`` repairs a factorisation that fails.  Linear updates are in
+        Joseph form and keep P positive definite between sigma-point steps."""
         P = 0.5 * (P + P.T)
         cap = self.config.max_position_var
         d = np.diag(P)[:3]
@@ -423,18 +425,18 @@ class _ManifoldUKF:
             P = P * s[:, None] * s[None, :]  # congruence with a diagonal keeps P > 0
         if not np.isfinite(P).all():
             raise FloatingPointError("non-finite covariance")
-        try:
-            L = np.linalg.cholesky(P)
-        except np.linalg.LinAlgError:
-            w, U = np.linalg.eigh(P)
-            P = (U * np.maximum(w, self.config.jitter)) @ U.T
-            P = 0.5 * (P + P.T) + self.config.jitter * np.eye(ERROR_STATE_DIM)
-            L = np.linalg.cholesky(P)
-        self._P, self._L = P, L
+        self._P, self._L = P, None
 
     def _sqrt_P(self) -> np.ndarray:
         if self._L is None:
-            self._set_covariance(self._P)
+            try:
+                L = np.linalg.cholesky(self._P)
+            except np.linalg.LinAlgError:
+                w, U = np.linalg.eigh(self._P)
+                P = (U * np.maximum(w, self.config.jitter)) @ U.T
+                self._P = 0.5 * (P + P.T) + self.config.jitter * np.eye(ERROR_STATE_DIM)
+                L = np.linalg.cholesky(self._P)
+            self._L = L
         return self._L
 
     # ---- sigma points on the manifold ------------------------------------------------
