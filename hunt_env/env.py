@@ -83,6 +83,7 @@ class HuntEnv(gym.Env):
         altitude: float | None = None,
         density: float | None = None,
         time_limit: float | None = None,
+        hold_time: float | None = None,
         miss_rate: float | None = None,
         false_positive_rate: float | None = None,
         render_mode: str | None = None,
@@ -121,6 +122,8 @@ class HuntEnv(gym.Env):
             altitude = _check_range("altitude", altitude, 0.5, 50.0)
         if time_limit is not None:
             time_limit = _check_range("time_limit", time_limit, 1.0, 3600.0)
+        if hold_time is not None:
+            hold_time = _check_range("hold_time", hold_time, 0.0, 3600.0)
         det_kw = {}
         if miss_rate is not None:
             det_kw["miss_rate"] = _check_range("miss_rate", miss_rate, 0.0, 1.0)
@@ -138,6 +141,7 @@ class HuntEnv(gym.Env):
             speed=speed,
             altitude=altitude,
             time_limit=time_limit,
+            hold_time=hold_time,
             camera_mount=camera_mount,
             scene_options=scene_options,
         )

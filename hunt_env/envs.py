@@ -54,6 +54,7 @@ _ARGS = """
     | speed, altitude | float | task's | loiter set-points [m/s], [m] |
     | density | float | task's | forest trees per m^2 (forest tasks) |
     | time_limit | float | task's | episode length [s] |
+    | hold_time | float | task's | search tasks: seconds within the standoff tolerance to succeed |
     | miss_rate, false_positive_rate | float | 0.05, 0.01 | detector error rates per frame |
     | render_mode | str | None | "rgb_array" (chase view) or "human" (PyBullet GUI) |
     | renderer | str | "tiny" | "tiny" (TinyRenderer) or "egl" |

@@ -1,0 +1,184 @@
+"""The HUNT expert's closed-loop quality suite (the figures the paper reports).
+
+Usage::
+
+    python -m eval.expert_quality --out runs/quality          # everything, test seeds
+    python -m eval.expert_quality --out runs/quality --quick  # 5 episodes per item
+
+Runs ``eval.run`` for each item (resumable: rerunning skips finished episodes) and then
+reads the saved trajectories for the figures that need the expert's own mode:
+
+* Forest Search (HuntForest-v0, 2 m/s): success and collisions over the episodes.
+* Traverse (HuntTraverse-v0): collisions; a speed sweep at 2, 4, 6, 8 m/s.
+* Urban Search (HuntUrban-v0, held 12 s): displacement error after the expert switches to
+  tracking (from 3 s after the switch on): ``[horizontal distance - d_xy, height - d_z]``,
+  its norm and each component against the paper's +-0.5 m.
+* Urban Pursuit (HuntPursuit-v0): lateral error while pursuing (the offset perpendicular
+  to the target's direction of travel, target faster than 0.5 m/s, from 3 s after the
+  switch on) against the paper's 1.2 m corridor (+-0.6 m).
+* Canopy (HuntCanopy-v0, 4 m/s): mean ground speed, and heading error of the body yaw
+  against the take-off heading (ground truth), against the paper's 4.1 m/s and 2 deg.
+* Table I columns per mission (velocity, effort, pitch: mean and max) from the metrics.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+
+import numpy as np
+
+from eval.run import main as run_main
+
+SETTLE_S = 3.0
+
+
+def _run(out: str, env: str, episodes: int, env_kwargs: dict | None = None, workers: int = 2) -> dict:
+    argv = ["--env", env, "--policy", "hunt", "--episodes", str(episodes), "--suite", "test", "--out", out,
+            "--workers", str(workers), "--resume", "--no-progress"]
+    if env_kwargs:
+        argv += ["--env-kwargs", json.dumps(env_kwargs)]
+    run_main(argv)
+    with open(os.path.join(out, "summary.json")) as f:
+        return json.load(f)
+
+
+def _episodes(out: str) -> list[dict]:
+    with open(os.path.join(out, "episodes.jsonl")) as f:
+        return [json.loads(line) for line in f if line.strip()]
+
+
+def _trajectories(out: str):
+    for rec in _episodes(out):
+        if rec.get("trajectory_file"):
+            yield rec, np.load(os.path.join(out, rec["trajectory_file"]), allow_pickle=True)
+
+
+def _after_switch(tr) -> np.ndarray:
+    """Mask of steps at least SETTLE_S after the expert's first switch to tracking."""
+    mode = np.asarray(tr["mode"]).astype(str)
+    t = tr["t"]
+    idx = np.flatnonzero(mode == "track")
+    if not len(idx):
+        return np.zeros(len(t), bool)
+    return (t >= t[idx[0]] + SETTLE_S) & (mode == "track")
+
+
+def displacement_errors(out: str) -> dict:
+    e_xy, e_z = [], []
+    for _, tr in _trajectories(out):
+        m = _after_switch(tr)
+        d = tr["p_W"][m] - tr["target_p_W"][m]
+        cmd = tr["command"]
+        e_xy.append(np.hypot(d[:, 0], d[:, 1]) - cmd[2])
+        e_z.append(d[:, 2] - cmd[3])
+    e_xy, e_z = np.concatenate(e_xy), np.concatenate(e_z)
+    norm = np.hypot(e_xy, e_z)
+    return {
+        "samples": int(norm.size),
+        "norm_mean_m": float(norm.mean()),
+        "norm_p95_m": float(np.percentile(norm, 95)),
+        "xy_abs_p95_m": float(np.percentile(np.abs(e_xy), 95)),
+        "z_abs_p95_m": float(np.percentile(np.abs(e_z), 95)),
+        "within_0.5m_fraction": float(np.mean((np.abs(e_xy) <= 0.5) & (np.abs(e_z) <= 0.5))),
+    }
+
+
+def lateral_errors(out: str) -> dict:
+    lat = []
+    for _, tr in _trajectories(out):
+        m = _after_switch(tr)
+        tt, tp = tr["target_path_t"], tr["target_path_p_W"]
+        t = tr["t"][m]
+        if len(tt) < 2 or not len(t):
+            continue
+        # target direction of travel from its path, at each step
+        k = np.clip(np.searchsorted(tt, t) - 1, 0, len(tt) - 2)
+        vel = (tp[k + 1] - tp[k]) / (tt[k + 1] - tt[k])[:, None]
+        speed = np.hypot(vel[:, 0], vel[:, 1])
+        moving = speed > 0.5
+        u = vel[moving, :2] / speed[moving, None]
+        d = (tr["p_W"][m] - tr["target_p_W"][m])[moving, :2]
+        lat.append(np.abs(d[:, 0] * -u[:, 1] + d[:, 1] * u[:, 0]))
+    lat = np.concatenate(lat) if lat else np.zeros(0)
+    if not lat.size:
+        return {"samples": 0}
+    return {
+        "samples": int(lat.size),
+        "mean_m": float(lat.mean()),
+        "p95_m": float(np.percentile(lat, 95)),
+        "max_m": float(lat.max()),
+        "within_0.6m_fraction": float(np.mean(lat <= 0.6)),
+    }
+
+
+def canopy_figures(out: str) -> dict:
+    speeds, heading = [], []
+    for _, tr in _trajectories(out):
+        v = np.hypot(tr["v_W"][:, 0], tr["v_W"][:, 1])
+        steady = tr["t"] >= 5.0  # after the start from hover
+        speeds.append(v[steady])
+        q = tr["q_W"][steady]
+        yaw = np.arctan2(2 * (q[:, 0] * q[:, 3] + q[:, 1] * q[:, 2]), 1 - 2 * (q[:, 2] ** 2 + q[:, 3] ** 2))
+        heading.append(np.degrees(np.abs((yaw - float(tr["start_yaw"]) + np.pi) % (2 * np.pi) - np.pi)))
+    speeds, heading = np.concatenate(speeds), np.concatenate(heading)
+    return {
+        "speed_mean": float(speeds.mean()),
+        "speed_std": float(speeds.std()),
+        "heading_error_mean_deg": float(heading.mean()),
+        "heading_error_p95_deg": float(np.percentile(heading, 95)),
+        "heading_error_max_deg": float(heading.max()),
+    }
+
+
+def table_one(summary: dict) -> dict:
+    m = summary["summary"]["metrics"]
+    keys = ("velocity_mean", "velocity_max", "effort_mean", "effort_max", "pitch_mean_deg", "pitch_max_deg")
+    return {k: (m[k]["mean"] if isinstance(m.get(k), dict) else m.get(k)) for k in keys}
+
+
+def _rates(summary: dict) -> dict:
+    r = summary["summary"]["rates"]
+    out = {k: r[k]["rate"] for k in ("success", "crash", "timeout", "failed")}
+    out["episodes"] = summary["summary"]["episodes"]
+    out["terminations"] = summary["summary"].get("terminations")
+    return out
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", default="runs/quality")
+    ap.add_argument("--quick", action="store_true", help="5 episodes per item")
+    ap.add_argument("--workers", type=int, default=2)
+    args = ap.parse_args(argv)
+    n = 5 if args.quick else 50
+    n_sweep = 5 if args.quick else 10
+    res: dict = {}
+    d = lambda name: os.path.join(args.out, name)  # noqa: E731
+    s = _run(d("forest"), "HuntForest-v0", n, workers=args.workers)
+    res["forest"] = {"rates": _rates(s), "collisions": sum(r["metrics"].get("crash", False) for r in _episodes(d("forest"))), "table1": table_one(s)}
+    s = _run(d("traverse"), "HuntTraverse-v0", n, workers=args.workers)
+    res["traverse"] = {"rates": _rates(s), "collisions": sum(r["metrics"].get("crash", False) for r in _episodes(d("traverse")))}
+    res["traverse_sweep"] = {}
+    for v in (2, 4, 6, 8):
+        s = _run(d(f"traverse-{v}ms"), "HuntTraverse-v0", n_sweep, {"speed": v}, workers=args.workers)
+        res["traverse_sweep"][v] = _rates(s)
+    s = _run(d("urban"), "HuntUrban-v0", n_sweep, {"hold_time": 12.0, "time_limit": 60.0}, workers=args.workers)
+    res["urban"] = {"rates": _rates(s), "displacement": displacement_errors(d("urban")), "table1": table_one(s)}
+    s = _run(d("pursuit"), "HuntPursuit-v0", n_sweep, workers=args.workers)
+    res["pursuit"] = {"rates": _rates(s), "lateral": lateral_errors(d("pursuit")), "table1": table_one(s)}
+    s = _run(d("canopy"), "HuntCanopy-v0", n_sweep, workers=args.workers)
+    res["canopy"] = {"rates": _rates(s), **canopy_figures(d("canopy"))}
+    os.makedirs(args.out, exist_ok=True)
+    tmp = os.path.join(args.out, "quality.json.tmp")
+    with open(tmp, "w") as f:
+        json.dump(res, f, indent=2, default=lambda x: None if isinstance(x, float) and math.isnan(x) else str(x))
+    os.replace(tmp, os.path.join(args.out, "quality.json"))
+    print(json.dumps(res, indent=2, default=str))
+    return res
+
+
+if __name__ == "__main__":
+    main()
