@@ -113,6 +113,39 @@ def _aabb_half_extents(ob: Obstacle) -> tuple[float, float, float]:
     return (ob.size[0],) * 3
 
 
+_EGL_OK: bool | None = None
+
+_EGL_PROBE = """
+import pkgutil, pybullet as pb
+c = pb.connect(pb.DIRECT)
+egl = pkgutil.get_loader("eglRenderer")
+assert egl is not None and pb.loadPlugin(egl.get_filename(), "_eglRendererPlugin") >= 0
+v = pb.createVisualShape(pb.GEOM_MESH, vertices=[[0, 0, 0], [1, 0, 0], [0, 1, 0]], indices=[0, 1, 2])
+pb.createMultiBody(0, -1, v, [2, 0, 0])
+pb.getCameraImage(16, 12, renderer=pb.ER_BULLET_HARDWARE_OPENGL)
+print("EGL_OK")
+"""
+
+
+def _egl_probe() -> bool:
+    """Whether EGL rendering works on this machine, tried once in a child process.
+
+    On some GL stacks (Mesa llvmpipe here) loading the EGL plugin and rendering
+    segfaults; a crash in a child costs a warning instead of the caller's process.
+    """
+    global _EGL_OK
+    if _EGL_OK is None:
+        import subprocess
+        import sys
+
+        try:
+            out = subprocess.run([sys.executable, "-c", _EGL_PROBE], capture_output=True, text=True, timeout=60)
+            _EGL_OK = out.returncode == 0 and "EGL_OK" in out.stdout
+        except (OSError, subprocess.SubprocessError):
+            _EGL_OK = False
+    return _EGL_OK
+
+
 class World:
     """A PyBullet client holding one vehicle, a ground plane, pooled obstacles and a target.
 
@@ -136,17 +169,15 @@ class World:
         self._renderer = pb.ER_TINY_RENDERER
         self._egl_plugin = None
         if renderer == "egl" and not gui:
-            egl = pkgutil.get_loader("eglRenderer")
-            try:
-                path = egl.get_filename() if egl is not None else None
-                plugin = pb.loadPlugin(path, "_eglRendererPlugin", physicsClientId=c) if path else -1
-            except Exception:  # pragma: no cover - depends on the machine's GL stack
-                plugin = -1
+            plugin = -1
+            if _egl_probe():
+                egl = pkgutil.get_loader("eglRenderer")
+                plugin = pb.loadPlugin(egl.get_filename(), "_eglRendererPlugin", physicsClientId=c)
             if plugin >= 0:
                 self._egl_plugin = plugin
                 self._renderer = pb.ER_BULLET_HARDWARE_OPENGL
             else:
-                warnings.warn("EGL renderer not available here; using the TinyRenderer", RuntimeWarning)
+                warnings.warn("EGL rendering does not work here; using the TinyRenderer", RuntimeWarning)
         elif renderer not in ("tiny", "egl"):
             raise ValueError(f"renderer must be 'tiny' or 'egl', got {renderer!r}")
 

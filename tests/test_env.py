@@ -157,3 +157,22 @@ def test_depth_off_drops_the_key_and_rgb_render():
         assert img.shape == (240, 320, 3) and img.dtype == np.uint8 and img.std() > 5
     finally:
         env.close()
+
+
+def test_egl_renderer_works_or_falls_back_with_a_warning():
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        env = HuntEnv("HuntForest-v0", renderer="egl", noise_scale=0.0)
+    try:
+        obs, _ = env.reset(seed=0)
+        fell_back = any("EGL" in str(w.message) for w in caught)
+        import pybullet as pb
+
+        assert fell_back == (env.world._renderer == pb.ER_TINY_RENDERER)
+        assert 0.2 < float((obs["depth"] > 0).mean()) <= 1.0
+    finally:
+        env.close()
+    with pytest.raises(ValueError, match="renderer"):
+        HuntEnv("HuntForest-v0", renderer="vulkan")
