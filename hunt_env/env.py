@@ -102,6 +102,8 @@ class HuntEnv(gym.Env):
             raise ValueError(
                 f"physics_freq ({physics_freq:g} Hz) must be an integer multiple of ctrl_freq ({ctrl_freq:g} Hz)"
             )
+        if renderer not in ("tiny", "egl"):
+            raise ValueError(f"renderer must be 'tiny' or 'egl', got {renderer!r}")
         if action_type not in ACTION_TYPES:
             raise ValueError(f"action_type must be one of {ACTION_TYPES}, got {action_type!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
