@@ -124,3 +124,11 @@ def test_ctbr_actions_fly():
         assert np.linalg.norm(infos[-1]["v_W"][:2]) > 1.0
     finally:
         env.close()
+
+
+def test_reset_returns_to_a_fresh_expert(forest):
+    reused = HuntExpert.for_env(forest)
+    _fly(forest, reused, 2.0, seed=5)
+    a = _fly(forest, reused, 2.0, seed=6)
+    b = _fly(forest, HuntExpert.for_env(forest), 2.0, seed=6)
+    np.testing.assert_array_equal(a[-1]["p_W"], b[-1]["p_W"])

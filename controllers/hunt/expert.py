@@ -128,9 +128,7 @@ class HuntExpert:
         self.vehicle = published.vehicle
         self.camera = published.camera
         self.task = published.task
-        ukf_cfg = UKFConfig.from_sensor_params(published.sensors, published.vehicle, noise_scale=1.0)
-        self.loiter = LoiterUKF(ukf_cfg)
-        self.tracking = TrackingUKF(published.detector_camera, ukf_cfg)
+        self._ukf_cfg = UKFConfig.from_sensor_params(published.sensors, published.vehicle, noise_scale=1.0)
         self.switch = ModeSwitch(cfg.tau_up, cfg.tau_down)
         self.nmpc = NmpcCbf(published.vehicle, cfg.nmpc)
         self._stage_dt = np.diff(self.nmpc.node_times_s)
@@ -157,6 +155,10 @@ class HuntExpert:
         """Forget the episode (the expert is deterministic; ``seed`` is accepted for the
         Policy interface)."""
         self._started = False
+        # Fresh filters: nothing of the previous episode survives a reset.
+        self.loiter = LoiterUKF(self._ukf_cfg)
+        self.tracking = TrackingUKF(self.published.detector_camera, self._ukf_cfg)
+        self._v_ground_R = np.zeros(3)
         self.mode = Mode.LOITER
         self.switch.reset(Mode.LOITER)
         self.nmpc.reset()
@@ -231,7 +233,7 @@ class HuntExpert:
         v = obs.get("velocity")
         if v is not None and obs.get("velocity_valid") is not None and obs["velocity_valid"][0] > 0.5:
             self._v_ground_R = quat_rotate(est.q_RB, v)
-        return getattr(self, "_v_ground_R", np.zeros(3))
+        return self._v_ground_R
 
     def _loiter_heading(self, obs: dict, est) -> float:
         cfg = self.config
