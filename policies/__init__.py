@@ -1,1 +1,39 @@
-"""HUNT Gym: policies."""
+"""HUNT Gym: policies.
+
+The policy interface (:mod:`policies.base`), the baselines (:mod:`policies.baselines`)
+and loading by name (:mod:`policies.registry`)::
+
+    import gymnasium as gym, hunt_env, policies
+
+    env = gym.make("HuntForest-v0")
+    policy = policies.load("hunt", env)        # or "hover", "random", "module:Class", ...
+    obs, info = env.reset(seed=0)
+    policy.reset(0)
+    action = policy.act(obs)
+"""
+
+from policies.base import Policy, PolicyBase, as_policy
+from policies.registry import (
+    LOADERS,
+    NAMED_POLICIES,
+    known_specs,
+    load,
+    register_loader,
+    register_policy,
+    safety_filter_available,
+    with_safety_filter,
+)
+
+__all__ = [
+    "Policy",
+    "PolicyBase",
+    "as_policy",
+    "load",
+    "register_loader",
+    "register_policy",
+    "known_specs",
+    "NAMED_POLICIES",
+    "LOADERS",
+    "safety_filter_available",
+    "with_safety_filter",
+]

@@ -1,0 +1,230 @@
+"""Per-episode metrics from ground truth (``info``), which the policy never sees.
+
+:func:`episode_metrics` takes the list of infos of one episode: ``infos[0]`` from
+``env.reset`` (the initial condition) and one per ``env.step``.  Per-step statistics are
+over the step infos ``infos[1:]``; the distance travelled also counts the first segment
+from the reset state.  A metric that does not apply (no target, never tracked, no
+safety filter, ...) is ``None`` (JSON ``null``).
+
+Definitions (W world frame, z up, ``g = 9.81 m/s^2``):
+
+* ``outcome``: ``success`` (termination ``success``), ``timeout`` (truncation at the time
+  limit) or ``crash`` (any other termination: ``collision``, ``floor``, ``flip``,
+  ``out_of_bounds``); ``success``, ``crash``, ``timeout`` are the three exclusive flags.
+  ``None`` for an episode that did not finish (the rollout marks it failed).
+* ``return``: sum of rewards.  ``duration_s``: last ``t``.  ``steps``: env steps.
+* ``distance_m``: path length ``sum_k |p_W[k+1] - p_W[k]|``.
+* ``time_to_acquire_s``: first ``t`` with ``phase == "track"`` (the task's acquisition).
+* ``tracking_error_{mean,p95}_m``: over the tracking phase from ``SETTLE_S`` after
+  acquisition on, ``|e|`` with the displacement error
+  ``e = [hypot(p - p_T)_xy - standoff_xy, (z - z_T) - standoff_z]`` (``p_T`` the target).
+* ``lateral_error_{mean,p95}_m``: same window, where the target's horizontal speed
+  exceeds ``MOVING_SPEED``: ``|(p - p_T)_xy x u|``, the horizontal offset perpendicular
+  to the target's direction of travel ``u = v_T,xy / |v_T,xy|``.
+* ``min_clearance_m``: minimum of ``nearest_obstacle`` (body centre to nearest surface).
+* ``velocity_{mean,max}``: ``|v_W|`` [m/s].
+* ``effort_{mean,max}``: specific force ``|a_W + g e_z|`` [m/s^2] (``a_W`` the step's mean
+  linear acceleration); hovering reads ``g``, as the paper's Table I does (~10.3).
+* ``pitch_{mean,max}_deg``: ``|pitch|`` of ``q_W`` (intrinsic Z-Y-X) [deg].
+* ``heading_error_{mean,max}_deg``: search phase, ``|wrap(yaw - start_yaw)|`` [deg],
+  the body heading against the take-off heading (ground truth).
+* ``course_error_{mean,max}_deg``: search phase where the horizontal speed exceeds
+  ``MOVING_SPEED``, ``|wrap(atan2(v_y, v_x) - start_yaw)|`` [deg].
+* ``policy_ms_{mean,p95,max}``: wall time of ``policy.act`` per step [ms] (a timing: not
+  reproducible, kept apart from the other figures by the leaderboard).
+* ``filter_intervention_rate``, ``filter_mean_action_change``: from a safety-filtered
+  policy's ``filter_stats`` (``interventions / steps`` and ``mean_action_change``).
+* ``nmpc_failed`` (failed solves), ``nmpc_fallbacks`` (steps flown on a fallback:
+  shifted previous plan or brake), ``nmpc_fallback_brake`` (of which braking): from the
+  expert's ``stats``.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+import numpy as np
+
+from hunt_env.frames import quat_to_euler, wrap_angle
+
+__all__ = ["episode_metrics", "METRIC_KEYS", "TIMING_KEYS", "OUTCOMES", "SETTLE_S", "MOVING_SPEED", "GRAVITY"]
+
+GRAVITY = 9.81
+#: Settling time after acquisition before tracking errors count [s].
+SETTLE_S = 2.0
+#: Speed above which a direction of travel is defined [m/s].
+MOVING_SPEED = 0.5
+OUTCOMES = ("success", "crash", "timeout")
+
+#: Every metric :func:`episode_metrics` returns, in report order.
+METRIC_KEYS = (
+    "outcome",
+    "success",
+    "crash",
+    "timeout",
+    "termination",
+    "return",
+    "duration_s",
+    "steps",
+    "distance_m",
+    "time_to_acquire_s",
+    "tracking_error_mean_m",
+    "tracking_error_p95_m",
+    "lateral_error_mean_m",
+    "lateral_error_p95_m",
+    "min_clearance_m",
+    "velocity_mean",
+    "velocity_max",
+    "effort_mean",
+    "effort_max",
+    "pitch_mean_deg",
+    "pitch_max_deg",
+    "heading_error_mean_deg",
+    "heading_error_max_deg",
+    "course_error_mean_deg",
+    "course_error_max_deg",
+    "policy_ms_mean",
+    "policy_ms_p95",
+    "policy_ms_max",
+    "filter_intervention_rate",
+    "filter_mean_action_change",
+    "nmpc_failed",
+    "nmpc_fallbacks",
+    "nmpc_fallback_brake",
+)
+#: The wall-clock metrics (not reproducible run to run).
+TIMING_KEYS = ("policy_ms_mean", "policy_ms_p95", "policy_ms_max")
+
+
+def _mean(x: np.ndarray) -> float | None:
+    return float(np.mean(x)) if x.size else None
+
+
+def _max(x: np.ndarray) -> float | None:
+    return float(np.max(x)) if x.size else None
+
+
+def _p95(x: np.ndarray) -> float | None:
+    return float(np.percentile(x, 95)) if x.size else None
+
+
+def _vectors(infos, key: str) -> np.ndarray:
+    """(n, 3) array of ``info[key]``, NaN rows where it is ``None``."""
+    out = np.full((len(infos), 3), np.nan)
+    for k, info in enumerate(infos):
+        v = info.get(key)
+        if v is not None:
+            out[k] = v
+    return out
+
+
+def _filter_figures(filter_stats: dict | None) -> tuple[float | None, float | None]:
+    if not filter_stats:
+        return None, None
+    rate = filter_stats.get("intervention_rate")
+    steps = filter_stats.get("steps")
+    if rate is None and steps:
+        rate = filter_stats.get("interventions", 0) / steps
+    change = filter_stats.get("mean_action_change")
+    if change is None and steps and "action_change_sum" in filter_stats:
+        change = filter_stats["action_change_sum"] / steps
+    return (None if rate is None else float(rate)), (None if change is None else float(change))
+
+
+def episode_metrics(
+    infos: Sequence[dict],
+    task: Any,
+    *,
+    rewards: Sequence[float] | None = None,
+    step_ms: Sequence[float] | None = None,
+    policy_stats: dict | None = None,
+    filter_stats: dict | None = None,
+    gravity: float = GRAVITY,
+) -> dict[str, Any]:
+    """The metrics of one episode (definitions in the module docstring).
+
+    :param infos: the reset info followed by one info per step.
+    :param task: the task's :class:`hunt_env.tasks.TaskSpec` (``standoff_xy``,
+        ``standoff_z`` [m] are read).
+    :param rewards: the per-step rewards, for ``return``.
+    :param step_ms: wall time of each ``policy.act`` call [ms].
+    :param policy_stats: the policy's ``stats`` dict (the expert's NMPC counters).
+    :param filter_stats: a safety-filtered policy's ``filter_stats`` dict.
+    :param gravity: ``g`` [m/s^2] for the specific force.
+    :return: a dict with every key of :data:`METRIC_KEYS`.
+    """
+    if not infos:
+        raise ValueError("infos is empty: pass the reset info followed by one info per step")
+    m: dict[str, Any] = dict.fromkeys(METRIC_KEYS)
+    steps = list(infos[1:])
+    last = infos[-1]
+    termination = last.get("termination") if steps else None
+    outcome = None
+    if termination is not None:
+        outcome = "success" if termination == "success" else "timeout" if termination == "timeout" else "crash"
+    m.update(outcome=outcome, termination=termination, steps=len(steps), duration_s=float(last["t"]))
+    for o in OUTCOMES:
+        m[o] = outcome == o
+    if rewards is not None:
+        m["return"] = float(np.sum(rewards))
+    p_all = np.array([i["p_W"] for i in infos], dtype=float).reshape(-1, 3)
+    m["distance_m"] = float(np.sum(np.linalg.norm(np.diff(p_all, axis=0), axis=1)))
+
+    if step_ms is not None and len(step_ms):
+        ms = np.asarray(step_ms, dtype=float)
+        m.update(policy_ms_mean=_mean(ms), policy_ms_p95=_p95(ms), policy_ms_max=_max(ms))
+    m["filter_intervention_rate"], m["filter_mean_action_change"] = _filter_figures(filter_stats)
+    if policy_stats is not None and "nmpc_failed" in policy_stats:
+        m["nmpc_failed"] = int(policy_stats.get("nmpc_failed", 0))
+        m["nmpc_fallbacks"] = int(policy_stats.get("fallback_shift", 0) + policy_stats.get("fallback_brake", 0))
+        m["nmpc_fallback_brake"] = int(policy_stats.get("fallback_brake", 0))
+    if not steps:
+        return m
+
+    t = np.array([i["t"] for i in steps], dtype=float)
+    p = p_all[1:]
+    v = np.array([i["v_W"] for i in steps], dtype=float).reshape(-1, 3)
+    a = np.array([i["a_W"] for i in steps], dtype=float).reshape(-1, 3)
+    phase = np.array([i["phase"] for i in steps])
+    start_yaw = float(infos[0].get("start_yaw", 0.0))
+
+    # Acquisition and tracking errors.
+    track = phase == "track"
+    if track.any():
+        t_acq = float(t[track][0])
+        m["time_to_acquire_s"] = t_acq
+        p_T = _vectors(steps, "target_p_W")
+        v_T = _vectors(steps, "target_v_W")
+        window = track & (t >= t_acq + SETTLE_S - 1e-9) & np.isfinite(p_T[:, 0])
+        d = p[window] - p_T[window]
+        e_xy = np.hypot(d[:, 0], d[:, 1]) - float(task.standoff_xy)
+        e_z = d[:, 2] - float(task.standoff_z)
+        err = np.hypot(e_xy, e_z)
+        m.update(tracking_error_mean_m=_mean(err), tracking_error_p95_m=_p95(err))
+        vt = v_T[window]
+        vt = np.where(np.isfinite(vt), vt, 0.0)
+        speed_T = np.hypot(vt[:, 0], vt[:, 1])
+        moving = speed_T > MOVING_SPEED
+        if moving.any():
+            u = vt[moving, :2] / speed_T[moving, None]
+            lateral = np.abs(d[moving, 0] * u[:, 1] - d[moving, 1] * u[:, 0])
+            m.update(lateral_error_mean_m=_mean(lateral), lateral_error_p95_m=_p95(lateral))
+
+    clearance = np.array([i["nearest_obstacle"] for i in steps], dtype=float)
+    m["min_clearance_m"] = float(np.min(clearance))
+    speed = np.linalg.norm(v, axis=1)
+    m.update(velocity_mean=_mean(speed), velocity_max=_max(speed))
+    specific_force = np.linalg.norm(a + np.array([0.0, 0.0, gravity]), axis=1)
+    m.update(effort_mean=_mean(specific_force), effort_max=_max(specific_force))
+
+    euler = np.array([quat_to_euler(np.asarray(i["q_W"], dtype=float)) for i in steps]).reshape(-1, 3)
+    pitch = np.degrees(np.abs(euler[:, 1]))
+    m.update(pitch_mean_deg=_mean(pitch), pitch_max_deg=_max(pitch))
+    search = phase == "search"
+    heading = np.degrees(np.abs(wrap_angle(euler[search, 2] - start_yaw)))
+    m.update(heading_error_mean_deg=_mean(heading), heading_error_max_deg=_max(heading))
+    speed_xy = np.hypot(v[:, 0], v[:, 1])
+    flying = search & (speed_xy > MOVING_SPEED)
+    course = np.degrees(np.abs(wrap_angle(np.arctan2(v[flying, 1], v[flying, 0]) - start_yaw)))
+    m.update(course_error_mean_deg=_mean(course), course_error_max_deg=_max(course))
+    return m

@@ -1,0 +1,254 @@
+"""Figures of the report and the leaderboard (matplotlib, Agg, no pyplot state).
+
+* :func:`plot_episode`: one episode from its trajectory file (``eval.rollout``): the
+  top-down path over the scene (trees, buildings, the target's path) coloured by mode,
+  speed and heading against ground truth, mode over time, clearance over time.
+* :func:`plot_speed_sweep`: success rate against commanded speed, one line per policy.
+* :func:`plot_success_bars`: success, crash and timeout shares per environment and policy.
+
+:func:`to_png` renders a figure to PNG bytes.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import numpy as np  # noqa: E402
+from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
+from matplotlib.collections import LineCollection, PatchCollection  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+from matplotlib.patches import Circle, Polygon  # noqa: E402
+
+from hunt_env.frames import quat_yaw, wrap_angle  # noqa: E402
+
+__all__ = ["plot_episode", "plot_speed_sweep", "plot_success_bars", "to_png", "MODE_COLOURS"]
+
+MODE_COLOURS = {"loiter": "#1f77b4", "search": "#1f77b4", "track": "#d62728"}
+#: By obstacle kind code (index in hunt_env.scenes.base.OBSTACLE_KINDS): cylinder (trunk),
+#: box (building, container), sphere (crown, undergrowth).
+_KIND_COLOURS = {0: "#8c6d31", 1: "#7f7f7f", 2: "#2ca02c"}
+
+
+def to_png(fig: Figure, dpi: int = 110) -> bytes:
+    """The figure as PNG bytes."""
+    FigureCanvasAgg(fig)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
+    return buf.getvalue()
+
+
+def _wrap_deg(a) -> np.ndarray:
+    return np.degrees(wrap_angle(np.asarray(a)))
+
+
+def _yaw(q_W: np.ndarray) -> np.ndarray:
+    return np.array([quat_yaw(q) for q in q_W])
+
+
+def _obstacle_patches(tr, box) -> tuple[list, list]:
+    x0, x1, y0, y1 = box
+    patches, colours = [], []
+    for kind, p, size, yaw in zip(
+        tr["obstacle_kind"], tr["obstacle_position"], tr["obstacle_size"], tr["obstacle_yaw"]
+    ):
+        reach = np.nanmax(size[:2]) * (1.5 if kind == 1 else 1.0)
+        if not (x0 - reach <= p[0] <= x1 + reach and y0 - reach <= p[1] <= y1 + reach):
+            continue
+        if kind == 1:  # box: half extents, rotated by yaw
+            c, s = math.cos(yaw), math.sin(yaw)
+            corners = np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]]) * size[:2]
+            corners = corners @ np.array([[c, s], [-s, c]]) + p[:2]
+            patches.append(Polygon(corners, closed=True))
+        else:  # cylinder (radius, height) or sphere (radius,)
+            patches.append(Circle(p[:2], size[0]))
+        colours.append(_KIND_COLOURS.get(int(kind), "#7f7f7f"))
+    return patches, colours
+
+
+def _mode_segments(ax, xy: np.ndarray, mode: np.ndarray, **kw) -> None:
+    segs = np.stack([xy[:-1], xy[1:]], axis=1)
+    colours = [MODE_COLOURS.get(m, "#9467bd") for m in mode[1:]]
+    ax.add_collection(LineCollection(segs, colors=colours, **kw))
+
+
+def plot_episode(tr: dict, record: dict) -> Figure:
+    """Five panels for one episode.
+
+    :param tr: the arrays of its trajectory file (``eval.rollout`` trace + scene).
+    :param record: its episode record (for the title).
+    """
+    t = tr["t"]
+    p, v = tr["p_W"], tr["v_W"]
+    mode = np.asarray(tr["mode"]).astype(str)
+    phase = np.asarray(tr["phase"]).astype(str)
+    start_yaw = float(tr["start_yaw"])
+    cmd_speed = float(tr["command"][1]) if "command" in tr else None
+    m = record.get("metrics") or {}
+
+    fig = Figure(figsize=(13.5, 8.0), layout="constrained")
+    grid = fig.add_gridspec(4, 2, width_ratios=[1.15, 1.0])
+    ax_map = fig.add_subplot(grid[:, 0])
+    ax_speed = fig.add_subplot(grid[0, 1])
+    ax_head = fig.add_subplot(grid[1, 1], sharex=ax_speed)
+    ax_mode = fig.add_subplot(grid[2, 1], sharex=ax_speed)
+    ax_clear = fig.add_subplot(grid[3, 1], sharex=ax_speed)
+
+    # Top-down view around the flight and the target.
+    pts = [p[:, :2]]
+    if "target_path_p_W" in tr:
+        pts.append(tr["target_path_p_W"][:, :2])
+    target = tr["target_p_W"]
+    if np.isfinite(target).any():
+        pts.append(target[np.isfinite(target[:, 0]), :2])
+    allp = np.concatenate(pts)
+    lo, hi = allp.min(axis=0) - 6.0, allp.max(axis=0) + 6.0
+    span = max(hi - lo)
+    centre = 0.5 * (lo + hi)
+    box = (centre[0] - span / 2, centre[0] + span / 2, centre[1] - span / 2, centre[1] + span / 2)
+    patches, colours = _obstacle_patches(tr, box)
+    if patches:
+        ax_map.add_collection(PatchCollection(patches, facecolors=colours, edgecolors="none", alpha=0.75, zorder=1))
+    _mode_segments(ax_map, p[:, :2], mode, linewidths=2.2, zorder=3)
+    ax_map.plot(*p[0, :2], marker="^", ms=10, color="k", zorder=4, label="take-off")
+    if m.get("outcome") == "crash":
+        ax_map.plot(
+            *p[-1, :2], marker="X", ms=12, color="#d62728", mec="k", zorder=5, label=f"crash ({m.get('termination')})"
+        )
+    if np.isfinite(target).any():
+        seen = target[np.isfinite(target[:, 0])]
+        ax_map.plot(seen[:, 0], seen[:, 1], "--", color="#ff7f0e", lw=1.5, zorder=2, label="target path")
+        ax_map.plot(*seen[-1, :2], marker="*", ms=16, color="#ff7f0e", mec="k", zorder=5, label="target")
+    heading = np.array([math.cos(start_yaw), math.sin(start_yaw)])
+    ax_map.annotate(
+        "", xy=p[0, :2] + 4 * heading, xytext=p[0, :2], arrowprops=dict(arrowstyle="->", color="k"), zorder=4
+    )
+    ax_map.plot([], [], color=MODE_COLOURS["loiter"], lw=2.2, label="flight: loiter / search")
+    ax_map.plot([], [], color=MODE_COLOURS["track"], lw=2.2, label="flight: track")
+    ax_map.set_xlim(box[0], box[1])
+    ax_map.set_ylim(box[2], box[3])
+    ax_map.set_aspect("equal")
+    ax_map.set_xlabel("x_W [m]")
+    ax_map.set_ylabel("y_W [m]")
+    ax_map.set_title("top-down (ground truth); trunks brown, buildings grey, crowns green", fontsize=9)
+    ax_map.legend(loc="best", fontsize=8, framealpha=0.85)
+
+    # Speed: ground truth, what visual odometry reported, the command.
+    ax_speed.plot(t, np.linalg.norm(v, axis=1), color="k", lw=1.5, label="|v| ground truth")
+    ax_speed.plot(t, tr["obs_speed"], color="#1f77b4", lw=0.8, alpha=0.8, label="|v| observed (VO; 0 = dropout)")
+    if cmd_speed is not None:
+        ax_speed.axhline(cmd_speed, color="#2ca02c", ls="--", lw=1, label=f"loiter command {cmd_speed:g} m/s")
+    ax_speed.set_ylabel("speed [m/s]")
+    ax_speed.legend(loc="best", fontsize=7, ncols=3)
+
+    # Heading against the take-off heading: true body yaw, course, what the policy saw.
+    ax_head.plot(t, _wrap_deg(_yaw(tr["q_W"]) - start_yaw), color="k", lw=1.5, label="yaw, ground truth")
+    ax_head.plot(t, _wrap_deg(tr["obs_yaw"]), color="#1f77b4", lw=0.8, alpha=0.8, label="yaw observed (q_RB)")
+    moving = np.hypot(v[:, 0], v[:, 1]) > 0.5
+    course = np.where(moving, _wrap_deg(np.arctan2(v[:, 1], v[:, 0]) - start_yaw), np.nan)
+    ax_head.plot(t, course, color="#ff7f0e", lw=0.8, alpha=0.8, label="course (ground truth)")
+    ax_head.axhline(0.0, color="#2ca02c", ls="--", lw=1, label="take-off heading")
+    ax_head.set_ylabel("heading [deg]")
+    ax_head.legend(loc="best", fontsize=7, ncols=2)
+
+    # Mode (policy's, or the task phase) and the task's phase.
+    level = {"loiter": 0, "search": 0, "track": 1}
+    ax_mode.step(t, [level.get(x, np.nan) for x in mode], where="post", color="#d62728", lw=1.5, label="policy mode")
+    ax_mode.step(
+        t, [level.get(x, np.nan) + 0.04 for x in phase], where="post", color="k", lw=0.8, ls=":", label="task phase"
+    )
+    ax_mode.set_yticks([0, 1], ["loiter / search", "track"])
+    ax_mode.set_ylim(-0.3, 1.3)
+    ax_mode.legend(loc="best", fontsize=7)
+
+    clearance = tr["clearance"]
+    ax_clear.plot(t, clearance, color="k", lw=1.2)
+    ax_clear.axhline(0.0, color="#d62728", lw=0.8)
+    k = int(np.argmin(clearance))
+    ax_clear.plot(t[k], clearance[k], "o", color="#d62728", ms=5)
+    ax_clear.annotate(
+        f"min {clearance[k]:.2f} m", (t[k], clearance[k]), textcoords="offset points", xytext=(5, 6), fontsize=8
+    )
+    ax_clear.set_ylim(bottom=min(-0.2, clearance.min() - 0.2), top=min(float(np.nanmax(clearance)) + 0.5, 15.0))
+    ax_clear.set_ylabel("clearance [m]")
+    ax_clear.set_xlabel("t [s]")
+
+    outcome = m.get("outcome") or record.get("status")
+    policy = record["policy"] + (" + filter" if record.get("safety_filter") else "")
+    title = f"{record['env']} | {policy} | seed {record['seed']} | {outcome}"
+    if m.get("termination") and m.get("termination") != outcome:
+        title += f" ({m['termination']})"
+    title += f" at t = {t[-1]:.1f} s"
+    if record.get("error"):
+        title += f"\n{record['error'][:140]}"
+    fig.suptitle(title, fontsize=11)
+    return fig
+
+
+def plot_speed_sweep(curves: dict[str, dict[str, list[dict]]]) -> Figure:
+    """Success rate (Wilson 95% interval bars) against commanded speed.
+
+    :param curves: ``{env_id: {label: [{"speed", "rate", "ci"}, ...]}}``.
+    """
+    envs = list(curves)
+    fig = Figure(figsize=(5.2 * max(1, len(envs)), 3.8), layout="constrained")
+    axes = fig.subplots(1, max(1, len(envs)), squeeze=False)[0]
+    for ax, env_id in zip(axes, envs):
+        n = len(curves[env_id])
+        for k, (label, points) in enumerate(curves[env_id].items()):
+            pts = [q for q in points if q["rate"] is not None]
+            if not pts:
+                continue
+            # Policies side by side at each speed, so equal rates do not hide each other.
+            s = np.array([q["speed"] for q in pts]) + (k - (n - 1) / 2) * 0.12
+            r = np.array([q["rate"] for q in pts])
+            err = np.array([[q["rate"] - q["ci"][0], q["ci"][1] - q["rate"]] for q in pts]).T
+            ax.errorbar(s, r, yerr=err, marker="o", ms=5, capsize=3, lw=1.5, elinewidth=0.8, label=label)
+        ax.set_title(f"{env_id}: success (Wilson 95% CI)", fontsize=10)
+        ax.set_xlabel("commanded speed [m/s]")
+        ax.set_ylabel("success rate")
+        ax.set_ylim(-0.03, 1.03)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="best")
+    return fig
+
+
+def plot_success_bars(cells: list[dict]) -> Figure:
+    """Outcome shares per environment, one stacked bar per policy: success (solid), crash
+    (hatched), timeout or failed (outlined).
+
+    :param cells: ``[{"env", "label", "success", "crash"}]`` (rates in [0, 1]).
+    """
+    envs = list(dict.fromkeys(c["env"] for c in cells))
+    labels = list(dict.fromkeys(c["label"] for c in cells))
+    fig = Figure(figsize=(max(6.0, 1.9 * len(envs)), 3.8), layout="constrained")
+    ax = fig.subplots()
+    width = 0.8 / max(1, len(labels))
+    x = np.arange(len(envs))
+    by = {(c["env"], c["label"]): c for c in cells}
+    colours = matplotlib.rcParams["axes.prop_cycle"].by_key()["color"]
+    for k, label in enumerate(labels):
+        colour = colours[k % len(colours)]
+        xs = x + (k - (len(labels) - 1) / 2) * width
+        succ = np.array([by.get((e, label), {}).get("success") or 0.0 for e in envs])
+        crash = np.array([by.get((e, label), {}).get("crash") or 0.0 for e in envs])
+        rest = np.where([(e, label) in by for e in envs], 1.0 - succ - crash, 0.0)
+        ax.bar(xs, succ, width * 0.9, color=colour, label=label)
+        ax.bar(xs, crash, width * 0.9, bottom=succ, color=colour, alpha=0.35, hatch="//")
+        ax.bar(xs, rest, width * 0.9, bottom=succ + crash, facecolor="white", edgecolor=colour)
+    for kw, name in (
+        ({"color": "grey"}, "success"),
+        ({"color": "grey", "alpha": 0.35, "hatch": "//"}, "crash"),
+        ({"facecolor": "white", "edgecolor": "grey"}, "timeout / failed"),
+    ):
+        ax.bar([0], [0], width * 0.9, label=name, **kw)  # legend keys of the three segments
+    ax.set_xticks(x, envs, fontsize=8)
+    ax.set_ylabel("share of episodes")
+    ax.set_ylim(0, 1.05)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    ax.grid(axis="y", alpha=0.3)
+    return fig

@@ -1,0 +1,93 @@
+"""Turn a run of ``eval.run`` into per-episode plots.
+
+Usage::
+
+    python -m eval.report runs/forest-hunt                 # every episode, into runs/forest-hunt/plots/
+    python -m eval.report runs/forest-hunt --seeds 2000000,2000003 --out /tmp/plots
+
+One PNG per episode (``seed-<seed>.png``): the top-down trajectory over the scene (trees,
+buildings, the target and its path), coloured by mode; speed and heading against ground
+truth (and what the policy observed); the policy's mode (loiter/track; the task phase
+for policies without a ``mode``) over time; clearance over time.  It reads
+``episodes.jsonl`` and the ``trajectories/*.npz`` written with ``--save-trajectories``
+(the default).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from dataclasses import dataclass
+
+import numpy as np
+
+from eval.cli import parse_args
+from eval.io import read_jsonl, write_bytes_atomic
+
+__all__ = ["Args", "main", "report"]
+
+
+@dataclass
+class Args:
+    run: str
+    """a run directory written by eval.run (holds episodes.jsonl)"""
+    out: str | None = None
+    """where to write the PNGs (default: <run>/plots)"""
+    seeds: tuple[int, ...] = ()
+    """only these seeds, comma-separated (default: every episode)"""
+    max_episodes: int = 50
+    """plot at most this many episodes (in seed order)"""
+    dpi: int = 110
+    """resolution of the PNGs"""
+
+    def __post_init__(self):
+        if self.max_episodes < 1:
+            raise ValueError(f"--max-episodes must be >= 1, got {self.max_episodes!r}")
+        if self.out is None:
+            self.out = os.path.join(self.run, "plots")
+
+
+def report(args: Args) -> list[str]:
+    """Write the plots; return their paths."""
+    from eval.plots import plot_episode, to_png
+
+    jsonl = os.path.join(args.run, "episodes.jsonl")
+    if not os.path.exists(jsonl):
+        raise SystemExit(f"eval.report: {args.run} holds no episodes.jsonl (is it an eval.run output directory?)")
+    records = sorted(read_jsonl(jsonl), key=lambda r: r["seed"])
+    if args.seeds:
+        missing = sorted(set(args.seeds) - {r["seed"] for r in records})
+        if missing:
+            raise SystemExit(f"eval.report: seeds {missing} are not in {jsonl}")
+        records = [r for r in records if r["seed"] in set(args.seeds)]
+    with_traj = [r for r in records if r.get("trajectory_file")]
+    if not with_traj:
+        raise SystemExit(
+            f"eval.report: no episode in {jsonl} has a trajectory file (run eval.run with --save-trajectories)"
+        )
+    written = []
+    for record in with_traj[: args.max_episodes]:
+        path = os.path.join(args.run, record["trajectory_file"])
+        if not os.path.exists(path):
+            print(f"eval.report: seed {record['seed']}: {path} is missing, skipped", file=sys.stderr)
+            continue
+        with np.load(path, allow_pickle=False) as data:
+            tr = {k: data[k] for k in data.files}
+        png = os.path.join(args.out, f"seed-{record['seed']}.png")
+        write_bytes_atomic(png, to_png(plot_episode(tr, record), dpi=args.dpi))
+        written.append(png)
+    skipped = len(with_traj) - args.max_episodes
+    print(
+        f"wrote {len(written)} plots to {args.out}"
+        + (f" ({skipped} more episodes: raise --max-episodes)" if skipped > 0 else "")
+    )
+    return written
+
+
+def main(argv=None) -> list[str]:
+    """Entry point of ``python -m eval.report`` (``argv`` for tests)."""
+    return report(parse_args(Args, argv, description=__doc__, prog="python -m eval.report"))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

@@ -1,0 +1,573 @@
+"""The one rollout loop, and the backends that run many episodes in worker processes.
+
+:func:`run_episode` flies one episode described by an :class:`EpisodeSpec` (environment
+id and keywords, policy spec, seed, safety filter) and returns its record::
+
+    {"key", "env", "env_kwargs", "policy", "safety_filter", "seed",
+     "status": "ok" | "failed", "error": None | one line, "traceback": None | text,
+     "metrics": eval.metrics.episode_metrics(...), "wall_s",
+     "trajectory": {name: array} (only with record_trajectory; the writer stores it)}
+
+It never raises for what a policy does: an exception in loading, ``reset`` or ``act``,
+a non-finite or misshaped action, or running past the per-episode wall-time limit ends
+the episode as ``status="failed"`` with the error message; its partial metrics are kept
+(outcome ``None``) and the run goes on.
+
+:func:`run_episodes` runs many specs with a progress bar on a backend:
+
+* ``process`` (default): persistent ``spawn`` worker processes, one episode at a time
+  each, talking over their own pipe.  A worker that dies (a segfaulting or exiting
+  policy) or overruns the wall-time limit by a grace period is killed and replaced; its
+  episode is recorded as failed.  ``workers=0`` runs in this process (debugging only:
+  no isolation).
+* ``ray``: the same :func:`run_episode` as Ray tasks (``pip install ray``), at most
+  ``workers`` in flight, on a local instance or the cluster at ``ray_address``.
+
+Results do not depend on the backend or on which worker ran what: a worker keeps its
+environments between episodes (``reset(seed)`` makes an episode a function of the seed)
+but builds the policy afresh for every episode, so no controller state carries over.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import signal
+import threading
+import time
+import traceback
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from typing import Any, Iterable, Iterator, Mapping
+
+import numpy as np
+
+from policies.base import unwrap_attr
+
+__all__ = [
+    "EpisodeSpec",
+    "EpisodeTimeout",
+    "run_episode",
+    "run_episodes",
+    "make_env",
+    "build_policy",
+    "require_ray",
+    "BACKENDS",
+    "DEFAULT_EPISODE_TIMEOUT_S",
+]
+
+BACKENDS = ("process", "ray")
+DEFAULT_EPISODE_TIMEOUT_S = 600.0
+#: A worker is killed this long after its episode's wall-time limit (the in-episode
+#: alarm should have ended it; this catches a policy stuck inside C code).
+KILL_GRACE_S = 15.0
+_ENV_CACHE_SIZE = 2
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    """One episode to run.
+
+    :param env_id: a registered environment id (``hunt_env.ENV_IDS``).
+    :param policy: a ``policies.load`` spec (``hunt``, ``hover``, ``module:Class``, ...).
+    :param seed: the episode seed (``env.reset(seed=seed)`` and ``policy.reset(seed)``).
+    :param env_kwargs: keyword arguments of ``gym.make`` (e.g. ``{"speed": 4.0}``).
+    :param safety_filter: wrap the policy in ``policies.safety_filter.SafePolicy``.
+    :param timeout_s: per-episode wall-time limit [s].
+    :param record_trajectory: return the per-step trace and the scene for plots.
+    """
+
+    env_id: str
+    policy: str
+    seed: int
+    env_kwargs: Mapping[str, Any] = field(default_factory=dict)
+    safety_filter: bool = False
+    timeout_s: float = DEFAULT_EPISODE_TIMEOUT_S
+    record_trajectory: bool = False
+
+    def __post_init__(self):
+        if not isinstance(self.seed, (int, np.integer)) or isinstance(self.seed, bool) or self.seed < 0:
+            raise ValueError(f"EpisodeSpec.seed must be a non-negative integer, got {self.seed!r}")
+        if not self.timeout_s > 0:
+            raise ValueError(f"EpisodeSpec.timeout_s must be > 0, got {self.timeout_s!r}")
+        object.__setattr__(self, "env_kwargs", dict(self.env_kwargs))
+
+    @property
+    def key(self) -> str:
+        """Identity of the episode's result: env, keywords, policy, filter, seed."""
+        return json.dumps(
+            [self.env_id, self.env_kwargs, self.policy, bool(self.safety_filter), int(self.seed)],
+            sort_keys=True,
+            separators=(",", ":"),
+        )
+
+
+class EpisodeTimeout(BaseException):
+    """The per-episode wall-time limit ran out (a BaseException: a policy's
+    ``except Exception`` cannot swallow it)."""
+
+
+# --------------------------------------------------------------------------- building
+def make_env(env_id: str, env_kwargs: Mapping[str, Any] | None = None):
+    """``gym.make(env_id, **env_kwargs)`` with the ids registered."""
+    import gymnasium as gym
+
+    import hunt_env
+
+    if env_id not in hunt_env.ENV_IDS:
+        raise ValueError(f"env must be one of {hunt_env.ENV_IDS}, got {env_id!r}")
+    return gym.make(env_id, **dict(env_kwargs or {}))
+
+
+def build_policy(spec: str, env, safety_filter: bool = False):
+    """``policies.load(spec, env)``, wrapped in the safety filter when asked."""
+    import policies
+
+    policy = policies.load(spec, env)
+    return policies.with_safety_filter(policy, env) if safety_filter else policy
+
+
+_ENVS: "OrderedDict[str, Any]" = OrderedDict()
+
+
+def _cached_env(spec: EpisodeSpec):
+    key = json.dumps([spec.env_id, spec.env_kwargs], sort_keys=True)
+    if key in _ENVS:
+        _ENVS.move_to_end(key)
+        return key, _ENVS[key]
+    env = make_env(spec.env_id, spec.env_kwargs)
+    _ENVS[key] = env
+    while len(_ENVS) > _ENV_CACHE_SIZE:
+        _, old = _ENVS.popitem(last=False)
+        old.close()
+    return key, env
+
+
+def _drop_env(key: str) -> None:
+    env = _ENVS.pop(key, None)
+    if env is not None:
+        with contextlib.suppress(Exception):
+            env.close()
+
+
+@contextlib.contextmanager
+def _alarm(seconds: float):
+    """Raise :class:`EpisodeTimeout` after ``seconds`` of wall time (main thread only;
+    elsewhere the loop's own deadline check stands in)."""
+    usable = hasattr(signal, "setitimer") and threading.current_thread() is threading.main_thread()
+    if not usable:
+        yield
+        return
+
+    def expire(signum, frame):
+        raise EpisodeTimeout()
+
+    previous = signal.signal(signal.SIGALRM, expire)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+
+
+# --------------------------------------------------------------------------- trajectory
+def _scene_arrays(scene) -> dict[str, np.ndarray]:
+    """The scene as plain arrays: obstacles (kind code = index in
+    ``hunt_env.scenes.base.OBSTACLE_KINDS``, centre, size padded with NaN, yaw), bounds,
+    take-off pose and the target path."""
+    from hunt_env.scenes.base import OBSTACLE_KINDS
+
+    obs = scene.obstacles
+    size = np.full((len(obs), 3), np.nan)
+    for k, o in enumerate(obs):
+        size[k, : len(o.size)] = o.size
+    out = {
+        "obstacle_kind": np.array([OBSTACLE_KINDS.index(o.kind) for o in obs], dtype=np.int8),
+        "obstacle_position": np.array([o.position for o in obs], dtype=float).reshape(-1, 3),
+        "obstacle_size": size,
+        "obstacle_yaw": np.array([o.yaw for o in obs], dtype=float),
+        "bounds": np.asarray(scene.bounds, dtype=float),
+        "start_p_W": np.asarray(scene.start, dtype=float),
+        "start_yaw": np.array(float(scene.start_yaw)),
+    }
+    if scene.target is not None:
+        out["target_path_t"] = np.asarray(scene.target.path.times, dtype=float)
+        out["target_path_p_W"] = np.asarray(scene.target.path.positions, dtype=float).reshape(-1, 3)
+    return out
+
+
+def _mode_of(policy, phase: str) -> str:
+    mode = unwrap_attr(policy, "mode")
+    if mode is None:
+        return phase
+    return str(getattr(mode, "value", mode))
+
+
+class _Trace:
+    """Per-step trace for the report: ground truth, what the policy observed, its mode.
+
+    Row 0 is the reset state; row k the state after step k, with the reward of step k,
+    the action that led to it (NaN on row 0) and the policy's mode when it chose it.
+    """
+
+    def __init__(self):
+        self.rows: dict[str, list] = {
+            k: []
+            for k in (
+                "t",
+                "p_W",
+                "v_W",
+                "q_W",
+                "target_p_W",
+                "clearance",
+                "phase",
+                "mode",
+                "obs_yaw",
+                "obs_speed",
+                "reward",
+                "action",
+            )
+        }
+
+    def add(self, obs, info, mode: str, reward: float, action) -> None:
+        from hunt_env.frames import quat_yaw
+
+        r = self.rows
+        r["t"].append(info["t"])
+        r["p_W"].append(info["p_W"])
+        r["v_W"].append(info["v_W"])
+        r["q_W"].append(info["q_W"])
+        tp = info.get("target_p_W")
+        r["target_p_W"].append(tp if tp is not None else np.full(3, np.nan))
+        r["clearance"].append(info["nearest_obstacle"])
+        r["phase"].append(info["phase"])
+        r["mode"].append(mode)
+        r["obs_yaw"].append(quat_yaw(np.asarray(obs["attitude"], dtype=float)))
+        r["obs_speed"].append(float(np.linalg.norm(obs["velocity"])))
+        r["reward"].append(reward)
+        r["action"].append(np.full(4, np.nan) if action is None else np.asarray(action, dtype=float).reshape(4))
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        out = {}
+        for k, v in self.rows.items():
+            out[k] = np.array(v, dtype=str) if k in ("phase", "mode") else np.asarray(v, dtype=float)
+        return out
+
+
+# --------------------------------------------------------------------------- one episode
+def _check_action(action, space, step: int) -> np.ndarray:
+    a = np.asarray(action, dtype=np.float64)
+    if a.shape != space.shape:
+        raise ValueError(f"policy returned an action of shape {a.shape} at step {step}, expected {space.shape}")
+    bad = np.flatnonzero(~np.isfinite(a))
+    if bad.size:
+        raise ValueError(f"policy returned a non-finite action at step {step}: action[{int(bad[0])}] = {a[bad[0]]!r}")
+    return a.astype(space.dtype)
+
+
+def run_episode(spec: EpisodeSpec) -> dict:
+    """Fly one episode; never raises for a policy's fault (see the module docstring).
+
+    :param spec: what to run.
+    :return: the episode record.
+    """
+    from eval.metrics import episode_metrics
+
+    t_start = time.perf_counter()
+    infos: list[dict] = []
+    rewards: list[float] = []
+    step_ms: list[float] = []
+    trace = _Trace() if spec.record_trajectory else None
+    policy = env = env_key = None
+    stage = "making the environment"
+    error = tb = None
+    try:
+        with _alarm(spec.timeout_s):
+            env_key, env = _cached_env(spec)
+            stage = "loading the policy"
+            policy = build_policy(spec.policy, env, spec.safety_filter)
+            stage = "env.reset"
+            obs, info = env.reset(seed=int(spec.seed))
+            infos.append(info)
+            stage = "policy.reset"
+            policy.reset(int(spec.seed))
+            deadline = t_start + spec.timeout_s
+            action = None
+            while True:
+                step = len(step_ms)
+                if trace is not None:
+                    trace.add(obs, info, _mode_of(policy, info["phase"]), rewards[-1] if rewards else 0.0, action)
+                stage = f"policy.act at step {step}"
+                t0 = time.perf_counter()
+                raw = policy.act(obs)
+                step_ms.append(1e3 * (time.perf_counter() - t0))
+                action = _check_action(raw, env.action_space, step)
+                stage = f"env.step at step {step}"
+                obs, reward, terminated, truncated, info = env.step(action)
+                infos.append(info)
+                rewards.append(float(reward))
+                if terminated or truncated:
+                    if trace is not None:
+                        trace.add(obs, info, _mode_of(policy, info["phase"]), rewards[-1], action)
+                    break
+                if time.perf_counter() > deadline:
+                    raise EpisodeTimeout()
+    except EpisodeTimeout:
+        t_sim = infos[-1]["t"] if infos else 0.0
+        error = (
+            f"exceeded the per-episode wall-time limit of {spec.timeout_s:g} s ({stage}, simulated t = {t_sim:.2f} s)"
+        )
+    except (Exception, SystemExit) as exc:  # a policy's fault is a failed episode, not a failed run
+        error = f"{stage}: {type(exc).__name__}: {exc}"
+        tb = traceback.format_exc(limit=-8)[-4000:]
+    if error is not None and env_key is not None:
+        _drop_env(env_key)  # interrupted mid-step: do not reuse that simulator
+    metrics = None
+    if infos:
+        metrics = episode_metrics(
+            infos,
+            env.unwrapped.spec_task,
+            rewards=rewards,
+            step_ms=step_ms,
+            policy_stats=_copy(unwrap_attr(policy, "stats")),
+            filter_stats=_copy(unwrap_attr(policy, "filter_stats")),
+        )
+    record = _record(spec, metrics, error, tb, time.perf_counter() - t_start)
+    if trace is not None and infos:
+        command = np.asarray(env.unwrapped.spec_task.command, dtype=float)  # altitude, speed, d_xy, d_z
+        record["trajectory"] = {**trace.arrays(), **_scene_arrays(env.unwrapped.scene), "command": command}
+    return record
+
+
+def _copy(d):
+    return dict(d) if isinstance(d, dict) else None
+
+
+def _record(spec: EpisodeSpec, metrics, error, tb, wall_s) -> dict:
+    return {
+        "key": spec.key,
+        "env": spec.env_id,
+        "env_kwargs": dict(spec.env_kwargs),
+        "policy": spec.policy,
+        "safety_filter": bool(spec.safety_filter),
+        "seed": int(spec.seed),
+        "status": "ok" if error is None else "failed",
+        "error": error,
+        "traceback": tb,
+        "metrics": metrics,
+        "wall_s": float(wall_s),
+    }
+
+
+def failed_record(spec: EpisodeSpec, error: str, wall_s: float = math.nan) -> dict:
+    """The record of an episode whose worker was lost (killed, crashed)."""
+    return _record(spec, None, error, None, wall_s)
+
+
+# --------------------------------------------------------------------------- backends
+def _worker_main(conn) -> None:
+    """Worker process: receive ``(index, spec)``, send ``(index, record)``; ``None`` ends."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's: it stops the workers
+    while True:
+        try:
+            msg = conn.recv()
+        except (EOFError, OSError):
+            return
+        if msg is None:
+            return
+        index, spec = msg
+        conn.send((index, run_episode(spec)))
+
+
+@contextlib.contextmanager
+def _single_threaded_children():
+    """Worker processes use one BLAS/OpenMP thread each (``workers`` are the parallelism)."""
+    names = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+    saved = {n: os.environ.get(n) for n in names}
+    for n in names:
+        os.environ.setdefault(n, "1")
+    try:
+        yield
+    finally:
+        for n, v in saved.items():
+            if v is None:
+                os.environ.pop(n, None)
+            else:
+                os.environ[n] = v
+
+
+class _Worker:
+    def __init__(self, ctx):
+        self.conn, child = ctx.Pipe(duplex=True)
+        with _single_threaded_children():
+            self.process = ctx.Process(target=_worker_main, args=(child,), daemon=True)
+            self.process.start()
+        child.close()
+        self.task: tuple[int, EpisodeSpec, float] | None = None
+
+    def send(self, index: int, spec: EpisodeSpec) -> None:
+        self.task = (index, spec, time.monotonic())
+        self.conn.send((index, spec))
+
+    def kill(self) -> int | None:
+        self.process.kill()
+        self.process.join(5)
+        with contextlib.suppress(OSError):
+            self.conn.close()
+        return self.process.exitcode
+
+    def stop(self) -> None:
+        with contextlib.suppress(OSError, BrokenPipeError):
+            self.conn.send(None)
+        self.process.join(5)
+        if self.process.is_alive():
+            self.kill()
+
+
+def _process_backend(specs: list[EpisodeSpec], workers: int) -> Iterator[dict]:
+    import multiprocessing as mp
+    from multiprocessing.connection import wait
+
+    ctx = mp.get_context("spawn")
+    pending = list(enumerate(specs))[::-1]
+    pool = [_Worker(ctx) for _ in range(min(workers, len(specs)))]
+    try:
+        while pending or any(w.task for w in pool):
+            for w in pool:
+                if w.task is None and pending:
+                    w.send(*pending.pop())
+            busy = [w for w in pool if w.task is not None]
+            ready = wait([w.conn for w in busy], timeout=0.5)
+            for k, w in enumerate(pool):
+                if w.task is None:
+                    continue
+                _, spec, started = w.task
+                lost = None
+                if w.conn in ready:
+                    try:
+                        _, record = w.conn.recv()
+                    except (EOFError, OSError):  # the process is gone (segfault, os._exit, killed)
+                        code = w.kill()
+                        lost = f"the worker process died (exit code {code}) while running the episode"
+                    else:
+                        w.task = None
+                        yield record
+                        continue
+                elif time.monotonic() - started > spec.timeout_s + KILL_GRACE_S:
+                    w.kill()
+                    lost = f"exceeded the per-episode wall-time limit of {spec.timeout_s:g} s; the worker was killed"
+                if lost is not None:
+                    pool[k] = _Worker(ctx)
+                    yield failed_record(spec, lost, time.monotonic() - started)
+    finally:
+        for w in pool:
+            if w.task is None:
+                w.stop()
+            else:
+                w.kill()
+
+
+def require_ray():
+    """Import Ray, or raise ``RuntimeError`` saying how to install it."""
+    try:
+        import ray
+    except ImportError:
+        raise RuntimeError(
+            "--backend ray needs Ray, which is not installed: pip install 'hunt-gym[ray]' (or pip install ray)"
+        ) from None
+    return ray
+
+
+def _ray_backend(specs: list[EpisodeSpec], workers: int, address: str | None) -> Iterator[dict]:
+    ray = require_ray()
+    started_here = not ray.is_initialized()
+    if started_here:
+        options = dict(include_dashboard=False, log_to_driver=False, configure_logging=False)
+        if address:
+            ray.init(address=address, **options)
+        else:
+            ray.init(num_cpus=max(1, workers), **options)
+    task = ray.remote(num_cpus=1, max_retries=0)(run_episode)
+    pending = list(specs)[::-1]
+    in_flight: dict[Any, tuple[EpisodeSpec, float]] = {}
+    try:
+        while pending or in_flight:
+            while pending and len(in_flight) < max(1, workers):
+                spec = pending.pop()
+                in_flight[task.remote(spec)] = (spec, time.monotonic())
+            ready, _ = ray.wait(list(in_flight), num_returns=1, timeout=0.5)
+            for ref in ready:
+                spec, started = in_flight.pop(ref)
+                try:
+                    yield ray.get(ref)
+                except ray.exceptions.RayError as exc:
+                    yield failed_record(
+                        spec, f"Ray task failed: {type(exc).__name__}: {exc}", time.monotonic() - started
+                    )
+            now = time.monotonic()
+            for ref, (spec, started) in list(in_flight.items()):
+                if now - started > spec.timeout_s + KILL_GRACE_S:
+                    ray.cancel(ref, force=True)
+                    del in_flight[ref]
+                    yield failed_record(
+                        spec,
+                        f"exceeded the per-episode wall-time limit of {spec.timeout_s:g} s; the Ray task was cancelled",
+                        now - started,
+                    )
+    finally:
+        for ref in in_flight:
+            with contextlib.suppress(Exception):
+                ray.cancel(ref, force=True)
+        if started_here:
+            ray.shutdown()
+
+
+def run_episodes(
+    specs: Iterable[EpisodeSpec],
+    *,
+    workers: int = 2,
+    backend: str = "process",
+    ray_address: str | None = None,
+    progress: bool = True,
+    desc: str = "episodes",
+) -> Iterator[dict]:
+    """Run episodes in parallel; yield their records as they finish (completion order).
+
+    :param specs: the episodes.
+    :param workers: parallel episodes (processes, or Ray tasks in flight); ``0`` runs
+        them in this process (no isolation; for debugging).
+    :param backend: ``"process"`` or ``"ray"``.
+    :param ray_address: a Ray cluster address (``"auto"``, ``"ray://host:10001"``);
+        ``None`` starts a local instance with ``workers`` CPUs.
+    :param progress: show a tqdm progress bar.
+    :param desc: the progress bar's label.
+    """
+    from tqdm.auto import tqdm
+
+    specs = list(specs)
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    if workers < 0:
+        raise ValueError(f"workers must be >= 0, got {workers!r}")
+    if backend == "ray":
+        require_ray()
+    if not specs:
+        return
+    if backend == "ray":
+        source = _ray_backend(specs, workers, ray_address)
+    elif workers == 0:
+        source = (run_episode(s) for s in specs)
+    else:
+        source = _process_backend(specs, workers)
+    counts = {"success": 0, "crash": 0, "timeout": 0, "failed": 0}
+    with tqdm(total=len(specs), desc=desc, disable=not progress, unit="ep", dynamic_ncols=True) as bar:
+        for record in source:
+            m = record.get("metrics") or {}
+            outcome = "failed" if record["status"] == "failed" else m.get("outcome") or "failed"
+            counts[outcome] += 1
+            bar.set_postfix(counts, refresh=False)
+            bar.update(1)
+            yield record

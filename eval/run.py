@@ -1,0 +1,206 @@
+"""Evaluate one policy on one environment over a seed suite.
+
+Usage::
+
+    python -m eval.run --env HuntForest-v0 --policy hunt --episodes 50 --suite test --out runs/forest-hunt
+    python -m eval.run --env HuntTraverse-v0 --policy hover --episodes 10 --env-kwargs '{"speed": 4}'
+    python -m eval.run ... --resume                 # continue an interrupted run
+
+Episodes run in worker processes (``--workers``, ``--backend process|ray``) with a
+progress bar; a policy that raises, returns NaN or overruns ``--episode-timeout`` gives a
+failed episode, not a failed run.  Outputs in ``--out``:
+
+==================================  ===================================================
+``config.json``                     these arguments and the seeds
+``episodes.jsonl``                  one record per episode (``eval.rollout``), each line
+                                    written and fsynced as the episode finishes
+``trajectories/seed-<seed>.npz``    per-step traces and the scene, for ``eval.report``
+``summary.json``                    rates, Wilson and bootstrap intervals, IQM of return
+==================================  ===================================================
+
+``--resume`` skips the seeds already in ``episodes.jsonl``: an interruption loses at most
+the episodes in flight.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import sys
+from dataclasses import dataclass, field
+
+from eval.cli import parse_args, to_config
+from eval.io import append_jsonl, read_jsonl, save_npz_atomic, write_json_atomic
+from eval.rollout import (
+    BACKENDS,
+    DEFAULT_EPISODE_TIMEOUT_S,
+    EpisodeSpec,
+    build_policy,
+    make_env,
+    require_ray,
+    run_episodes,
+)
+from eval.seeds import SUITES, suite_seeds
+from eval.summary import format_summary, summarize
+
+__all__ = ["Args", "main", "run", "IDENTITY_FIELDS"]
+
+#: Arguments that define what a run measures; ``--resume`` refuses a run that differs.
+IDENTITY_FIELDS = ("env", "env_kwargs", "policy", "safety_filter", "suite")
+
+
+@dataclass
+class Args:
+    env: str = "HuntForest-v0"
+    """environment id (one of hunt_env.ENV_IDS)"""
+    policy: str = "hunt"
+    """policy spec for policies.load: hunt, hover, random, module:Class, ppo:<zip>, ..."""
+    episodes: int = 50
+    """number of episodes: the first N seeds of the suite (after --seed-offset)"""
+    suite: str = "test"
+    """seed suite (eval.seeds): train, validation or test"""
+    seed_offset: int = 0
+    """start this many seeds into the suite"""
+    out: str | None = None
+    """output directory (default: runs/<env>-<policy>)"""
+    env_kwargs: dict = field(default_factory=dict)
+    """keyword arguments of gym.make as a JSON object, e.g. '{"speed": 4}'"""
+    safety_filter: bool = False
+    """wrap the policy in the CBF safety filter (policies.safety_filter.SafePolicy)"""
+    resume: bool = False
+    """continue the run in --out, skipping the seeds already in episodes.jsonl"""
+    workers: int = 2
+    """parallel episodes (worker processes or Ray tasks); 0 runs them in this process"""
+    backend: str = "process"
+    """where episodes run: process (local worker processes) or ray"""
+    ray_address: str | None = None
+    """Ray cluster address for --backend ray (default: start a local instance)"""
+    episode_timeout: float = DEFAULT_EPISODE_TIMEOUT_S
+    """per-episode wall-time limit [s]; an episode past it is recorded as failed"""
+    save_trajectories: bool = True
+    """store per-step traces and the scene (trajectories/*.npz) for eval.report"""
+    progress: bool = True
+    """show a progress bar"""
+
+    def __post_init__(self):
+        if self.suite not in SUITES:
+            raise ValueError(f"--suite must be one of {tuple(SUITES)}, got {self.suite!r}")
+        if self.episodes < 1:
+            raise ValueError(f"--episodes must be >= 1, got {self.episodes!r}")
+        if self.backend not in BACKENDS:
+            raise ValueError(f"--backend must be one of {BACKENDS}, got {self.backend!r}")
+        if self.workers < 0:
+            raise ValueError(f"--workers must be >= 0, got {self.workers!r}")
+        if not self.episode_timeout > 0:
+            raise ValueError(f"--episode-timeout must be > 0 s, got {self.episode_timeout!r}")
+        if self.out is None:
+            self.out = os.path.join("runs", f"{self.env}-{re.sub(r'[^A-Za-z0-9_.-]+', '_', self.policy)}")
+
+
+def _fail(message: str):
+    raise SystemExit(f"eval.run: {message}")
+
+
+def _preflight(args: Args) -> None:
+    """Fail fast, before any worker starts, on what would fail every episode."""
+    import policies
+
+    if args.backend == "ray":
+        try:
+            require_ray()
+        except RuntimeError as exc:
+            _fail(str(exc))
+    if args.safety_filter and not policies.safety_filter_available():
+        _fail("--safety-filter: the safety filter (policies/safety_filter.py) is not available in this install yet")
+    try:
+        env = make_env(args.env, args.env_kwargs)
+    except (ValueError, TypeError) as exc:
+        _fail(f"cannot make {args.env} with --env-kwargs {args.env_kwargs}: {exc}")
+    try:
+        build_policy(args.policy, env, args.safety_filter)
+    except ValueError as exc:
+        _fail(str(exc))
+    finally:
+        env.close()
+
+
+def _check_resume(args: Args, config_path: str, jsonl_path: str) -> None:
+    import json
+
+    has_records = os.path.exists(jsonl_path) and os.path.getsize(jsonl_path) > 0
+    if not args.resume:
+        if has_records:
+            _fail(
+                f"{args.out} already holds a run ({jsonl_path}); pass --resume to continue it or choose another --out"
+            )
+        return
+    if not os.path.exists(config_path):
+        return
+    with open(config_path) as f:
+        previous = json.load(f)
+    mine = to_config(args)
+    differ = [k for k in IDENTITY_FIELDS if previous.get(k) != mine[k]]
+    if differ:
+        detail = ", ".join(f"{k}: {previous.get(k)!r} there, {mine[k]!r} here" for k in differ)
+        _fail(f"--resume: {args.out} holds a different run ({detail}); choose another --out")
+
+
+def run(args: Args) -> dict:
+    """Run the evaluation described by ``args``; return the summary (also written)."""
+    _preflight(args)
+    os.makedirs(args.out, exist_ok=True)
+    config_path = os.path.join(args.out, "config.json")
+    jsonl_path = os.path.join(args.out, "episodes.jsonl")
+    _check_resume(args, config_path, jsonl_path)
+    seeds = suite_seeds(args.suite, args.episodes, args.seed_offset)
+    write_json_atomic(config_path, {**to_config(args), "seeds": seeds})
+
+    done = {r["seed"]: r for r in read_jsonl(jsonl_path, repair=True)}
+    todo = [s for s in seeds if s not in done]
+    if done and todo != seeds:
+        print(f"resuming: {len(seeds) - len(todo)} of {len(seeds)} episodes already in {jsonl_path}")
+    specs = [
+        EpisodeSpec(
+            args.env,
+            args.policy,
+            seed,
+            args.env_kwargs,
+            safety_filter=args.safety_filter,
+            timeout_s=args.episode_timeout,
+            record_trajectory=args.save_trajectories,
+        )
+        for seed in todo
+    ]
+    traj_dir = os.path.join(args.out, "trajectories")
+    for record in run_episodes(
+        specs,
+        workers=args.workers,
+        backend=args.backend,
+        ray_address=args.ray_address,
+        progress=args.progress,
+        desc=f"{args.env} {args.policy}",
+    ):
+        trajectory = record.pop("trajectory", None)
+        if trajectory is not None:
+            record["trajectory_file"] = os.path.join("trajectories", f"seed-{record['seed']}.npz")
+            save_npz_atomic(os.path.join(traj_dir, f"seed-{record['seed']}.npz"), trajectory)
+        append_jsonl(jsonl_path, [record])
+        done[record["seed"]] = record
+
+    summary = summarize(done[s] for s in seeds)
+    write_json_atomic(
+        os.path.join(args.out, "summary.json"), {"config": {**to_config(args), "seeds": seeds}, "summary": summary}
+    )
+    title = f"{args.env} | {args.policy}{' + safety filter' if args.safety_filter else ''} | {args.suite} seeds"
+    print(format_summary(summary, title))
+    print(f"\nwrote {jsonl_path}, {os.path.join(args.out, 'summary.json')}")
+    return summary
+
+
+def main(argv=None) -> dict:
+    """Entry point of ``python -m eval.run`` (``argv`` for tests)."""
+    return run(parse_args(Args, argv, description=__doc__, prog="python -m eval.run"))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

@@ -1,0 +1,186 @@
+"""Load a policy by name: ``policies.load(spec, env) -> Policy``.
+
+Specs:
+
+================  ==================================================================
+``hunt``          the HUNT expert (``controllers.hunt.HuntExpert.for_env(env)``)
+``hover``         hover in place (:class:`policies.baselines.HoverPolicy`)
+``random``        uniform random actions, seeded by ``reset(seed)``
+``<prefix>:<arg>`` a registered loader, e.g. ``ppo:<zip>`` once a module registers ``ppo``
+``module:Class``  a third party's class: ``Class.for_env(env)`` if it has one, else
+                  ``Class()``; it needs ``act(observation)``, the rest is supplied
+================  ==================================================================
+
+Adding a kind of policy is one entry, not an edit of :func:`load`: a named policy is a
+factory ``env -> Policy`` in :data:`NAMED_POLICIES`, a prefixed one a loader
+``(arg, env) -> Policy`` in :data:`LOADERS` (``register_loader("ppo", "policies.sb3:load_ppo")``;
+a ``"module:function"`` string is imported only when the spec is used, so listing a
+loader never imports torch).  Registered prefixes take precedence over ``module:Class``.
+
+``module:Class`` and checkpoint loaders run code from wherever they point: load only
+policies from a source you trust.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import inspect
+from typing import Any, Callable, Union
+
+from policies.base import Policy, as_policy
+
+__all__ = [
+    "NAMED_POLICIES",
+    "LOADERS",
+    "load",
+    "register_policy",
+    "register_loader",
+    "known_specs",
+    "safety_filter_available",
+    "with_safety_filter",
+]
+
+PolicyFactory = Callable[[Any], Policy]
+PathLoader = Callable[[str, Any], Policy]
+
+
+def _load_hunt(env) -> Policy:
+    from controllers.hunt import HuntExpert
+
+    return HuntExpert.for_env(env)
+
+
+def _load_hover(env) -> Policy:
+    from policies.baselines import HoverPolicy
+
+    return HoverPolicy.for_env(env)
+
+
+def _load_random(env) -> Policy:
+    from policies.baselines import RandomPolicy
+
+    return RandomPolicy.for_env(env)
+
+
+#: name -> factory ``env -> Policy`` (or a ``"module:function"`` string imported on use).
+NAMED_POLICIES: dict[str, Union[PolicyFactory, str]] = {
+    "hunt": _load_hunt,
+    "hover": _load_hover,
+    "random": _load_random,
+}
+
+#: prefix -> loader ``(arg, env) -> Policy`` for specs ``prefix:arg`` (``ppo``, ``bc``,
+#: ``dagger`` register here), or a ``"module:function"`` string imported on use.
+LOADERS: dict[str, Union[PathLoader, str]] = {}
+
+
+def register_policy(name: str, factory: Union[PolicyFactory, str], overwrite: bool = False) -> None:
+    """Make ``policies.load(name, env)`` call ``factory(env)``.
+
+    :param name: the spec, without a colon.
+    :param factory: ``env -> Policy``, or ``"module:function"`` imported on first use.
+    :param overwrite: replace an existing entry instead of raising.
+    """
+    if not name or ":" in name:
+        raise ValueError(f"a policy name must be non-empty and contain no ':', got {name!r}")
+    if name in NAMED_POLICIES and not overwrite:
+        raise ValueError(f"policy {name!r} is already registered")
+    NAMED_POLICIES[name] = factory
+
+
+def register_loader(prefix: str, loader: Union[PathLoader, str], overwrite: bool = False) -> None:
+    """Make ``policies.load(f"{prefix}:{arg}", env)`` call ``loader(arg, env)``.
+
+    :param prefix: e.g. ``"ppo"``; an identifier.
+    :param loader: ``(arg, env) -> Policy``, or ``"module:function"`` imported on first use.
+    :param overwrite: replace an existing entry instead of raising.
+    """
+    if not prefix.isidentifier():
+        raise ValueError(f"a loader prefix must be an identifier, got {prefix!r}")
+    if prefix in LOADERS and not overwrite:
+        raise ValueError(f"loader prefix {prefix!r} is already registered")
+    LOADERS[prefix] = loader
+
+
+def known_specs() -> list[str]:
+    """The spec forms :func:`load` accepts, for messages and ``--help``."""
+    return sorted(NAMED_POLICIES) + [f"{p}:<path>" for p in sorted(LOADERS)] + ["module:Class"]
+
+
+def _resolve(target: Union[Callable, str]) -> Callable:
+    if callable(target):
+        return target
+    module, _, attr = target.partition(":")
+    return getattr(importlib.import_module(module), attr)
+
+
+def _import_class(spec: str):
+    module_name, _, attr_path = spec.partition(":")
+    if not all(part.isidentifier() for part in module_name.split(".")) or not all(
+        part.isidentifier() for part in attr_path.split(".")
+    ):
+        raise ValueError(f"unknown policy spec {spec!r}; known: {', '.join(known_specs())}")
+    try:
+        obj = importlib.import_module(module_name)
+    except ImportError as exc:
+        raise ValueError(
+            f"policy spec {spec!r}: cannot import module {module_name!r} ({exc}); "
+            f"known specs: {', '.join(known_specs())}"
+        ) from exc
+    for part in attr_path.split("."):
+        if not hasattr(obj, part):
+            raise ValueError(f"policy spec {spec!r}: module {module_name!r} has no attribute {attr_path!r}")
+        obj = getattr(obj, part)
+    return obj
+
+
+def load(spec: str, env) -> Policy:
+    """Build the policy named by ``spec`` for ``env``.
+
+    :param spec: ``hunt``, ``hover``, ``random``, ``<prefix>:<arg>`` for a registered
+        loader, or ``module:Class`` (see the module docstring).
+    :param env: the environment the policy will fly (its published parameters and
+        spaces; a policy never reads the simulator).
+    :return: an object with ``reset``, ``act`` and ``predict``.
+    :raises ValueError: for an unknown spec, naming it and listing the known ones.
+    """
+    if not isinstance(spec, str) or not spec.strip():
+        raise ValueError(f"policy spec must be a non-empty string, got {spec!r}; known: {', '.join(known_specs())}")
+    spec = spec.strip()
+    if spec in NAMED_POLICIES:
+        return as_policy(_resolve(NAMED_POLICIES[spec])(env), name=spec)
+    if ":" not in spec:
+        raise ValueError(f"unknown policy spec {spec!r}; known: {', '.join(known_specs())}")
+    prefix, _, arg = spec.partition(":")
+    if prefix in LOADERS:
+        if not arg:
+            raise ValueError(f"policy spec {spec!r} needs an argument after '{prefix}:' (e.g. a checkpoint path)")
+        return as_policy(_resolve(LOADERS[prefix])(arg, env), name=spec)
+    cls = _import_class(spec)
+    factory = getattr(cls, "for_env", None)
+    obj = factory(env) if callable(factory) else cls()
+    return as_policy(obj, name=spec)
+
+
+def safety_filter_available() -> bool:
+    """Whether ``policies.safety_filter`` (the CBF safety filter) exists in this install."""
+    return importlib.util.find_spec("policies.safety_filter") is not None
+
+
+def with_safety_filter(policy: Policy, env) -> Policy:
+    """``policies.safety_filter.SafePolicy(policy)`` (passing ``env=env`` when it takes one).
+
+    :raises RuntimeError: if the safety filter is not available in this install.
+    """
+    if not safety_filter_available():
+        raise RuntimeError(
+            "the safety filter (policies/safety_filter.py) is not available in this install yet; "
+            "run without --safety-filter"
+        )
+    from policies.safety_filter import SafePolicy
+
+    params = inspect.signature(SafePolicy).parameters
+    if "env" in params:
+        return as_policy(SafePolicy(policy, env=env), name="SafePolicy")
+    return as_policy(SafePolicy(policy), name="SafePolicy")

@@ -1,0 +1,133 @@
+"""Per-episode metrics against hand-computed values on synthetic info sequences."""
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from eval.metrics import METRIC_KEYS, episode_metrics
+from hunt_env.frames import quat_from_euler
+
+TASK = SimpleNamespace(standoff_xy=3.0, standoff_z=1.0)
+G = 9.81
+
+
+def info(
+    t,
+    p,
+    v=(0, 0, 0),
+    a=(0, 0, 0),
+    yaw_deg=0.0,
+    pitch_deg=0.0,
+    phase="search",
+    termination=None,
+    clearance=3.0,
+    target=None,
+    target_v=None,
+):
+    return {
+        "t": float(t),
+        "p_W": np.array(p, float),
+        "v_W": np.array(v, float),
+        "a_W": np.array(a, float),
+        "q_W": quat_from_euler(0.0, math.radians(pitch_deg), math.radians(yaw_deg)),
+        "phase": phase,
+        "termination": termination,
+        "nearest_obstacle": float(clearance),
+        "target_p_W": None if target is None else np.array(target, float),
+        "target_v_W": None if target_v is None else np.array(target_v, float),
+        "start_yaw": 0.0,
+    }
+
+
+def test_search_episode_that_crashes():
+    infos = [
+        info(0, (0, 0, 2)),
+        info(1, (3, 4, 2), v=(3, 4, 0), yaw_deg=30, clearance=2.0),
+        info(2, (3, 4, 0), a=(0, 0, -G), pitch_deg=10, clearance=0.5, termination="floor"),
+    ]
+    m = episode_metrics(infos, TASK, rewards=[1.0, -50.0], step_ms=[1.0, 3.0])
+    assert set(m) == set(METRIC_KEYS)
+    assert (m["outcome"], m["success"], m["crash"], m["timeout"], m["termination"]) == (
+        "crash",
+        False,
+        True,
+        False,
+        "floor",
+    )
+    assert m["return"] == -49.0 and m["steps"] == 2 and m["duration_s"] == 2.0
+    assert m["distance_m"] == pytest.approx(5.0 + 2.0)
+    assert m["velocity_mean"] == pytest.approx(2.5) and m["velocity_max"] == pytest.approx(5.0)
+    assert m["effort_mean"] == pytest.approx(G / 2) and m["effort_max"] == pytest.approx(G)  # |a + g e_z|
+    assert m["pitch_mean_deg"] == pytest.approx(5.0) and m["pitch_max_deg"] == pytest.approx(10.0)
+    assert m["heading_error_mean_deg"] == pytest.approx(15.0) and m["heading_error_max_deg"] == pytest.approx(30.0)
+    # Course only where moving (> 0.5 m/s): the first step, atan2(4, 3).
+    assert m["course_error_mean_deg"] == pytest.approx(math.degrees(math.atan2(4, 3)))
+    assert m["min_clearance_m"] == 0.5
+    assert m["policy_ms_mean"] == 2.0 and m["policy_ms_max"] == 3.0 and m["policy_ms_p95"] == pytest.approx(2.9)
+    for k in (
+        "time_to_acquire_s",
+        "tracking_error_mean_m",
+        "lateral_error_mean_m",
+        "filter_intervention_rate",
+        "nmpc_failed",
+    ):
+        assert m[k] is None
+
+
+def test_tracking_errors_after_the_settling_time():
+    T, vT = (10, 0, 0), (1, 0, 0)
+    infos = [
+        info(0, (0, 0, 2)),
+        info(1, (1, 0, 2), yaw_deg=10, target=T, target_v=vT),
+        info(2, (2, 0, 2), yaw_deg=90, phase="track", target=T, target_v=vT),  # acquired at t = 2
+        info(3, (-10, 0, 5), yaw_deg=90, phase="track", target=T, target_v=vT),  # settling: not scored
+        # Scored from t = 4: d = p - target.
+        info(4, (7, 4, 1), phase="track", target=T, target_v=vT),  # d=(-3,4,1): |e| = |[5-3, 0]| = 2; lateral 4
+        info(5, (7, 0, 1), phase="track", target=T, target_v=(0, 0, 0)),  # |e| = 0; target still: no lateral
+        info(6, (6, 0, 1), phase="track", target=T, target_v=vT, termination="success"),  # |e| = 1; lateral 0
+    ]
+    m = episode_metrics(infos, TASK)
+    assert m["outcome"] == "success" and m["success"] and not m["crash"] and not m["timeout"]
+    assert m["time_to_acquire_s"] == 2.0
+    assert m["tracking_error_mean_m"] == pytest.approx(1.0)
+    assert m["tracking_error_p95_m"] == pytest.approx(1.9)  # percentile of [0, 1, 2]
+    assert m["lateral_error_mean_m"] == pytest.approx(2.0)
+    assert m["lateral_error_p95_m"] == pytest.approx(3.8)  # percentile of [0, 4]
+    # Heading error only while searching (the t = 1 step).
+    assert m["heading_error_mean_deg"] == pytest.approx(10.0) and m["heading_error_max_deg"] == pytest.approx(10.0)
+    assert m["course_error_mean_deg"] is None  # v = 0 throughout
+
+
+def test_vertical_standoff_and_lateral_geometry():
+    T = (0, 0, 0)
+    infos = [info(0, (0, 0, 5))] + [
+        info(1, (0, 5, 5), phase="track", target=T, target_v=(0, 2, 0)),  # along the target's travel
+        info(3, (4, 0, 2), phase="track", target=T, target_v=(0, 2, 0), termination="timeout"),
+    ]
+    m = episode_metrics(infos, TASK)
+    assert m["outcome"] == "timeout" and m["timeout"]
+    assert m["time_to_acquire_s"] == 1.0
+    # Only t = 3 is past the settle: e = [4 - 3, 2 - 1] -> |e| = sqrt(2); lateral |d_x| = 4.
+    assert m["tracking_error_mean_m"] == pytest.approx(math.sqrt(2.0))
+    assert m["lateral_error_mean_m"] == pytest.approx(4.0)
+
+
+def test_policy_and_filter_counters_and_unfinished_episode():
+    infos = [info(0, (0, 0, 2)), info(1, (0, 0, 2))]  # no termination: the episode did not finish
+    m = episode_metrics(
+        infos,
+        TASK,
+        policy_stats={"nmpc_failed": 4, "fallback_shift": 3, "fallback_brake": 1, "switches": 2},
+        filter_stats={"steps": 10, "interventions": 4, "mean_action_change": 0.05},
+    )
+    assert m["outcome"] is None and not (m["success"] or m["crash"] or m["timeout"])
+    assert (m["nmpc_failed"], m["nmpc_fallbacks"], m["nmpc_fallback_brake"]) == (4, 4, 1)
+    assert m["filter_intervention_rate"] == pytest.approx(0.4) and m["filter_mean_action_change"] == 0.05
+    m = episode_metrics(infos, TASK, filter_stats={"intervention_rate": 0.25, "steps": 8, "action_change_sum": 0.8})
+    assert m["filter_intervention_rate"] == 0.25 and m["filter_mean_action_change"] == pytest.approx(0.1)
+    only_reset = episode_metrics(infos[:1], TASK)
+    assert only_reset["steps"] == 0 and only_reset["distance_m"] == 0.0 and only_reset["velocity_mean"] is None
+    with pytest.raises(ValueError, match="infos is empty"):
+        episode_metrics([], TASK)
