@@ -103,7 +103,7 @@ HuntForestEnv.__doc__ = _doc(
     "HuntForest-v0",
     "Forest Search (paper): loiter below canopy at 2 m and 2 m/s with the camera facing\n"
     "    forward through a Poisson-disk forest (trunks 0.1-0.4 m, ~3.5 m spacing), find a\n"
-    "    mannequin standing 15-35 m ahead and hold a 3 m standoff, 1.1 m above its centre.",
+    "    mannequin standing 25-40 m ahead and hold a 3 m standoff, 1.1 m above its centre.",
     _SEARCH_REWARD,
     "Hovering at (0, 0, 2 m), heading +x (R's yaw anchor), motors at hover thrust.",
     _CRASH + "\n    Success: 3 s cumulated within 1 m of the standoff after acquisition. Limit 45 s.",

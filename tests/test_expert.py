@@ -73,8 +73,10 @@ def test_nan_observations_are_dropouts(forest):
 
 
 def test_failed_qp_falls_back_to_shifted_plan_then_brakes(forest):
+    from conftest import open_scene
+
     expert = HuntExpert.for_env(forest)
-    obs, _ = forest.reset(seed=2)
+    obs, _ = forest.reset(seed=2, options={"scene": open_scene()})  # no target: no mode switch
     expert.reset(2)
     for _ in range(10):
         obs, *_ = forest.step(expert.act(obs))

@@ -171,7 +171,7 @@ def test_forest_mannequin_placement():
         assert s.target is not None and s.target.kind == "mannequin"
         p = s.target.path.position(0.0)
         d, bearing = math.hypot(p[0], p[1]), math.atan2(p[1], p[0])
-        assert 15.0 <= d <= 35.0
+        assert 25.0 <= d <= 40.0
         assert abs(bearing) <= math.radians(25.0) + 1e-12
         assert p[2] == pytest.approx(TARGET_KINDS["mannequin"][2])
         xy, rh = trunks(s)

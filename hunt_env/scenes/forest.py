@@ -192,7 +192,7 @@ class ForestConfig:
     #: Margin of the episode bounds around the forest [m].
     bounds_margin: float = 2.0
     #: Target distance from the start [m] (HuntForest-v0's mannequin).
-    target_distance_range: tuple[float, float] = (15.0, 35.0)
+    target_distance_range: tuple[float, float] = (25.0, 40.0)
     #: Largest bearing of the target off +x [rad] (25 deg).
     target_max_bearing: float = math.radians(25.0)
     #: Least horizontal distance from the target centre to any trunk or bush surface [m].
@@ -240,7 +240,7 @@ class ForestConfig:
         return 1.0 / math.sqrt(self.density)
 
 
-#: HuntForest-v0's forest (3.5 m spacing, a mannequin 15-35 m ahead).
+#: HuntForest-v0's forest (3.5 m spacing, a mannequin 25-40 m ahead).
 FOREST_SEARCH = ForestConfig()
 #: HuntTraverse-v0's denser forest (2.75 m spacing, goal 60 m along +x).
 FOREST_TRAVERSE = ForestConfig(density=1.0 / 2.75**2)
@@ -269,7 +269,7 @@ def make_forest(
 
     :param rng: the only source of randomness; same generator state, same scene.
     :param config: forest parameters.
-    :param target_kind: ``"mannequin"`` (HuntForest-v0): a standing mannequin 15-35 m
+    :param target_kind: ``"mannequin"`` (HuntForest-v0): a standing mannequin 25-40 m
         ahead within +-25 deg of +x, at least ``target_clearance`` from every trunk and
         bush; ``None`` (HuntTraverse-v0): no target, ``meta["goal_distance"]`` set.
     :return: the :class:`Scene`; ``meta`` holds ``name``, ``density``, ``spacing``,

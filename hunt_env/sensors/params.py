@@ -108,7 +108,7 @@ class DetectorParams:
     reported when ``c >= min_confidence`` and it is not missed.
     """
 
-    range_scale: float = 40.0  # m
+    range_scale: float = 20.0  # m
     rate_scale: float = 4.0  # rad/s
     min_confidence: float = 0.15
     miss_rate: float = 0.05  # probability per frame of missing a visible target
