@@ -63,6 +63,8 @@ class HuntExpertConfig:
     :param free_space_clearance: depth beyond which a pixel counts as free [m].
     :param max_heading_offset: the free-space heading is held within this angle of the
         take-off heading [rad].
+    :param max_accel: ramp rate of the commanded loiter speed and deceleration of the
+        tracking approach [m/s^2].
     :param tau_up: loiter -> track when ``trace(P) <= tau_up`` [m^2].
     :param tau_down: track -> loiter when ``trace(P) >= tau_down`` [m^2].
     :param depth_stride: pixel stride of the point cloud.
@@ -79,7 +81,8 @@ class HuntExpertConfig:
     heading: str = "takeoff"
     detection_gain: float = 0.5
     free_space_clearance: float = 6.0
-    max_heading_offset: float = math.radians(30.0)
+    max_heading_offset: float = math.radians(15.0)
+    max_accel: float = 2.0
     tau_up: float = 1.5
     tau_down: float = 8.0
     depth_stride: int = 1
@@ -159,6 +162,7 @@ class HuntExpert:
         self.loiter = LoiterUKF(self._ukf_cfg)
         self.tracking = TrackingUKF(self.published.detector_camera, self._ukf_cfg)
         self._v_ground_R = np.zeros(3)
+        self._speed_ramp = 0.0
         self.mode = Mode.LOITER
         self.switch.reset(Mode.LOITER)
         self.nmpc.reset()
@@ -258,13 +262,15 @@ class HuntExpert:
         away, that asks the NMPC to cover the distance within its 2 s horizon, and the
         motor-thrust NMPC (no attitude bounds) answers with a near-flip.  Stage ``i``
         therefore aims at ``p + clip(p_standoff - p, v_a t_i)`` with the approach speed
-        ``v_a = speed + |v_target|`` (the loiter speed plus the target's own), and the
+        ``v_a = min(speed + |v_target|, sqrt(2 a_max d))`` (the loiter speed plus the
+        target's own, and slow enough to stop in the remaining distance ``d``), and the
         velocity reference is that approach; within reach it is the paper's reference.
         """
         goal = xref[:, 0:3]
         gap = goal[0] - p_RB
         dist = float(np.linalg.norm(gap))
-        v_a = speed + float(np.linalg.norm(self._v_target_R[:2]))
+        # approach speed, and no faster than lets the vehicle stop (relative) at the standoff
+        v_a = min(speed + float(np.linalg.norm(self._v_target_R[:2])), math.sqrt(2.0 * self.config.max_accel * dist))
         if dist < 1e-6 or v_a <= 0:
             return
         t = self.nmpc.node_times_s
@@ -370,7 +376,10 @@ class HuntExpert:
         t2 = time.perf_counter()
         if self.mode is Mode.LOITER:
             psi = self._loiter_heading(obs, est)
-            xref = loiter_reference(est.p_RB, altitude, speed, psi, self.nmpc.N, self._stage_dt)
+            # The commanded speed is ramped at max_accel (from hover, a step to 5 m/s
+            # made the NMPC pitch past 60 degrees); the reference is the paper's.
+            self._speed_ramp = min(speed, self._speed_ramp + self.config.max_accel * self.dt)
+            xref = loiter_reference(est.p_RB, altitude, self._speed_ramp, psi, self.nmpc.N, self._stage_dt)
         else:
             psi = track_heading(est.p_RB, psi_fallback=quat_yaw(est.q_RB))
             xref = track_reference(est.p_RB, d_xy, d_z, psi, self.nmpc.N)
