@@ -74,7 +74,8 @@ class HuntExpertConfig:
     :param target_velocity_tau: time constant of the target-velocity estimate [s]
         (see :meth:`HuntExpert._relative_velocity`).
     :param relative_velocity_sigma: sigma of the relative-velocity pseudo-measurement
-        fused by the tracking UKF each cycle [m/s].
+        fused by the tracking UKF each cycle [m/s]; it grows by ``gap_sigma_rate`` [m/s
+        per s] while no detection arrives.
     :param nmpc: NMPC settings (horizon 2 s, N = 10, K = 10, r_safe, lambda, weights).
     """
 
@@ -91,6 +92,7 @@ class HuntExpertConfig:
     min_confirmations: int = 5
     max_target_speed: float = 12.0
     relative_velocity_sigma: float = 0.3
+    gap_sigma_rate: float = 1.0
     nmpc: NmpcConfig = field(default_factory=NmpcConfig)
 
     def __post_init__(self):
@@ -172,6 +174,7 @@ class HuntExpert:
         self._psi_loiter = 0.0
         self._v_target_R = np.zeros(3)
         self._p_T_prev = None
+        self._since_detection = math.inf
         self._confirmed = 0
         self._last_det = None
         self._last_result = None
@@ -297,7 +300,7 @@ class HuntExpert:
         elif fresh:
             self._confirmed = self._confirmed + 1 if applied else 0
 
-    def _relative_velocity(self) -> np.ndarray:
+    def _relative_velocity(self, detected: bool) -> np.ndarray:
         """Body-minus-target velocity in R_t, fused by the tracking UKF each cycle.
 
         The tracking UKF (gyro-propagated, as the paper) learns the relative velocity
@@ -306,7 +309,8 @@ class HuntExpert:
         running on accelerometer and visual odometry and knows the vehicle's own
         velocity well.  The target's velocity is the slow part: the target's position
         over the ground is ``p_loiter - p_tracking`` (both in R's axes), and ``v_T`` is
-        its rate of change, low-passed with time constant ``target_velocity_tau``.  The
+        its rate of change over steps with a detection, low-passed with time constant
+        ``target_velocity_tau``.  The
         tracking UKF fuses ``v_loiter - v_T`` as a relative-velocity pseudo-measurement
         (:meth:`TrackingUKF.update_relative_velocity`).
         """
@@ -314,7 +318,10 @@ class HuntExpert:
         prev = self._p_T_prev
         self._p_T_prev = p_T
         confirmed = self._confirmed >= self.config.min_confirmations or self.mode is Mode.TRACK
-        if prev is not None and confirmed and np.linalg.norm(p_T - prev) < 3.0:  # skip re-acquisitions
+        # Only a detection says where the target went: between detections a change of
+        # p_T is the filters' own drift, and learning from it would call the vehicle's
+        # motion the target's.
+        if detected and prev is not None and confirmed and np.linalg.norm(p_T - prev) < 3.0:
             alpha = min(1.0, self.dt / self.config.target_velocity_tau)
             rate = (p_T - prev) / self.dt
             v_max = self.config.max_target_speed
@@ -351,8 +358,12 @@ class HuntExpert:
         self.loiter.step(obs, self.dt)
         applied = self.tracking.step(obs, self.dt, v_RB_prior=self.loiter.v_RB)
         self._count_confirmations(obs, applied["detection"])
+        self._since_detection = 0.0 if applied["detection"] else self._since_detection + self.dt
         if self.tracking.has_target:
-            self.tracking.update_relative_velocity(self._relative_velocity(), self.config.relative_velocity_sigma)
+            # Without detections the target's motion is unknown: the pseudo-measurement
+            # loosens with the gap so trace(P) grows as the paper's switch expects.
+            sigma = self.config.relative_velocity_sigma + self.config.gap_sigma_rate * self._since_detection
+            self.tracking.update_relative_velocity(self._relative_velocity(applied["detection"]), sigma)
         t1 = time.perf_counter()
         trace_P = self.tracking.confidence()
         if self.mode is Mode.LOITER and self._confirmed < self.config.min_confirmations:
