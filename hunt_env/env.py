@@ -259,7 +259,9 @@ class HuntEnv(gym.Env):
             structure = 0.5 if ground_range <= self.camera.far else 0.0
             median_depth = min(ground_range, self.camera.far)
         truth = self._truth(st, self._a_W)
-        self._velocity, valid_vo = self.odometry.read(truth, structure, median_depth, rng)
+        velocity, valid_vo = self.odometry.read(truth, structure, median_depth, rng)
+        if valid_vo:  # a dropout keeps the last good estimate; velocity_valid says it is stale
+            self._velocity = velocity
         self._velocity_valid = 1.0 if valid_vo else 0.0
         target_p, target_yaw = self._target_pose()
         he = self.scene.target.half_extents if self.scene.target is not None else None

@@ -26,8 +26,8 @@ _SPACES = """
     | gyro | (3,) | body rate [rad/s] (noise + bias) | -50 | 50 |
     | accel | (3,) | specific force in B [m/s^2], +g on z at rest | -200 | 200 |
     | altitude | (1,) | barometric altitude [m] (bias + noise) | -20 | 200 |
-    | velocity | (3,) | visual-odometry velocity in B [m/s], held between frames | -50 | 50 |
-    | velocity_valid | (1,) | 1 on a step with a fresh valid odometry estimate | 0 | 1 |
+    | velocity | (3,) | visual-odometry velocity in B [m/s], the last valid estimate | -50 | 50 |
+    | velocity_valid | (1,) | 1 on a step with a fresh valid estimate, 0 between frames or on a dropout | 0 | 1 |
     | depth | (H, W) | z-depth [m], 0 = no return; absent with ``depth=False`` | 0 | 20 |
     | detection | (7,) | valid, confidence, u, v, w, h [px of 320x240], depth [m] | 0 | see space |
     | command | (4,) | loiter altitude [m], speed [m/s], standoff d_xy [m], d_z [m] | 0 | 100 |
