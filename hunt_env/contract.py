@@ -11,7 +11,7 @@ key                shape      meaning (frame, unit)
 ``accel``          (3,)       specific force in B [m/s^2]; +g on z at rest
 ``altitude``       (1,)       barometric altitude above the take-off ground [m]
 ``velocity``       (3,)       visual-odometry velocity ``v_B`` in B [m/s]
-``velocity_valid`` (1,)       1 when ``velocity`` is a fresh valid estimate, else 0
+``velocity_valid`` (1,)       1 on a step with a fresh valid estimate, else 0
 ``depth``          (H, W)     z-depth image [m], 0 where there is no return
 ``detection``      (7,)       ``DETECTION_FIELDS`` in the detector image (pixels)
 ``command``        (4,)       ``COMMAND_FIELDS``: the task's set-points
