@@ -10,7 +10,7 @@ key                shape      meaning (frame, unit)
 ``gyro``           (3,)       body rate ``omega_B`` [rad/s] (noise + bias)
 ``accel``          (3,)       specific force in B [m/s^2]; +g on z at rest
 ``altitude``       (1,)       barometric altitude above the take-off ground [m]
-``velocity``       (3,)       visual-odometry velocity ``v_B`` in B [m/s]
+``velocity``       (3,)       visual-odometry velocity ``v_B`` in B [m/s], the last valid one
 ``velocity_valid`` (1,)       1 on a step with a fresh valid estimate, else 0
 ``depth``          (H, W)     z-depth image [m], 0 where there is no return
 ``detection``      (7,)       ``DETECTION_FIELDS`` in the detector image (pixels)
