@@ -6,7 +6,7 @@ and loading by name (:mod:`policies.registry`)::
     import gymnasium as gym, hunt_env, policies
 
     env = gym.make("HuntForest-v0")
-    policy = policies.load("hunt", env)        # or "hover", "random", "module:Class", ...
+    policy = policies.load("hunt", env)        # or "hover", "random", "dagger:<zip>", "module:Class", ...
     obs, info = env.reset(seed=0)
     policy.reset(0)
     action = policy.act(obs)
@@ -23,6 +23,10 @@ from policies.registry import (
     safety_filter_available,
     with_safety_filter,
 )
+
+# Learned policies: SB3 zips written by train/ (imported only when such a spec is used).
+for _prefix in ("ppo", "bc", "dagger"):
+    register_loader(_prefix, f"policies.learned:load_{_prefix}", overwrite=True)
 
 __all__ = [
     "Policy",
