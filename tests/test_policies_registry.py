@@ -98,11 +98,14 @@ def test_module_class_specs(env):
 
 
 def test_unknown_specs_name_the_value_and_the_known_ones(env):
-    for spec in ("expert", "no_such_module:Policy", f"{__name__}:Missing", "ppo:model.zip"):
+    for spec in ("expert", "no_such_module:Policy", f"{__name__}:Missing"):
         with pytest.raises(ValueError) as exc:
             policies.load(spec, env)
         msg = str(exc.value)
         assert repr(spec) in msg or spec in msg
+    # a registered prefix with a missing checkpoint names the file
+    with pytest.raises(ValueError, match="model.zip"):
+        policies.load("ppo:model.zip", env)
     with pytest.raises(ValueError, match=r"known: .*hover.*hunt.*random.*module:Class"):
         policies.load("expert", env)
 

@@ -50,8 +50,8 @@ def hover(action_type):
 
 def points(filt, pts):
     pts = np.atleast_2d(np.asarray(pts, dtype=float))
-    out = np.tile([0.0, 0.0, -1e3], (filt.K, 1))
-    real = np.zeros(filt.K, bool)
+    out = np.tile([0.0, 0.0, -1e3], (filt.n_points, 1))
+    real = np.zeros(filt.n_points, bool)
     out[: len(pts)] = pts
     real[: len(pts)] = True
     return out, real
@@ -80,7 +80,7 @@ def test_filtered_action_satisfies_every_feasible_row(filters, action_type):
         # Points where braking after the proposal is marginal (x0[3] metres ahead at
         # x0[3] m/s lies between "brake now" and "anything goes").
         centre = np.array([x0[3] * rng.uniform(0.8, 1.6), rng.normal(0, 0.4), rng.normal(0, 0.2)])
-        O, real = points(f, centre + rng.normal(0, 0.15, (f.K, 3)))
+        O, real = points(f, centre + rng.normal(0, 0.15, (f.n_points, 3)))
         # Proposals that push toward the points: nose down (ctbr pitch rate > 0, or the
         # rear motors above the front ones).
         push = np.array([0, 0, 0.3, 0]) if action_type == "ctbr" else np.array([-0.05, 0.05, 0.05, -0.05])
@@ -132,6 +132,21 @@ def test_infeasible_problem_brakes_and_says_so(action_type):
         env.close()
 
 
+@pytest.mark.parametrize("action_type", ["ctbr", "thrusts"])
+def test_ground_row_stops_a_descent_the_camera_cannot_see(filters, action_type):
+    """Forward camera, nothing in view, sinking at 1.5 m/s 0.9 m above the ground: the
+    barometric ground row adds thrust; without an altitude the proposal passes."""
+    f = filters[action_type]
+    O, real = points(f, np.zeros((0, 3)))
+    x0 = state(v=(0.0, 0.0, -1.5))
+    low = hover(action_type) - 0.1  # less than hover thrust
+    assert f.filter(low, x0, O, real).status == "pass"
+    r = f.filter(low, x0, O, real, altitude=0.9)
+    assert r.status in ("filtered", "infeasible")
+    assert np.mean(r.action) > np.mean(low) if action_type == "thrusts" else r.action[0] > low[0]
+    assert f.filter(low, x0, O, real, altitude=8.0).status == "pass"
+
+
 def test_brake_at_rest_is_hover_level_zero_rates(filters):
     np.testing.assert_allclose(filters["ctbr"].brake_action(state()), HOVER_CTBR, atol=1e-6)
     np.testing.assert_allclose(filters["thrusts"].brake_action(state()), hover("thrusts"), atol=1e-6)
@@ -175,11 +190,13 @@ def test_estimate_rotates_and_holds_velocity():
     est = OnboardEstimate(HuntEnv(task="HuntForest-v0", depth=False).published.camera, 0.02, SafetyFilterConfig())
     yaw90 = np.array([math.cos(math.pi / 4), 0, 0, math.sin(math.pi / 4)])
     obs = {"attitude": yaw90, "velocity": np.array([1.0, 0, 0]), "velocity_valid": np.ones(1), "gyro": np.zeros(3)}
-    x0, _, real = est.update(obs)
+    x0, pts, real, alt = est.update(obs)
     np.testing.assert_allclose(x0[3:6], [0.0, 1.0, 0.0], atol=1e-9)  # body x = R's y
-    assert not real.any()
-    obs = dict(obs, velocity=np.array([5.0, 5, 5]), velocity_valid=np.zeros(1))
-    x0, _, _ = est.update(obs)
+    assert real.sum() == 3 and alt is None  # only the unseen-space points
+    np.testing.assert_allclose(pts[real][0], [-1.5, 0.0, 0.0], atol=1e-9)  # left of a heading along +y
+    obs = dict(obs, velocity=np.array([5.0, 5, 5]), velocity_valid=np.zeros(1), altitude=np.array([2.0]))
+    x0, _, _, alt = est.update(obs)
+    assert alt == 2.0
     np.testing.assert_allclose(x0[3:6], [0.0, 1.0, 0.0], atol=1e-9)  # held
 
 

@@ -1,0 +1,156 @@
+"""Benchmark: student inference vs the expert's step on the same observations, and the
+safety filter's QP.
+
+::
+
+    python -m policies.bench --json
+    python -m policies.bench --student checkpoints/dagger_forest_ctbr.zip --steps 400 --json
+
+One process, torch single-threaded (``torch.set_num_threads(1)``).  The observations are
+those of one episode flown by the expert (``HuntForest-v0``, the student's action type),
+recorded first; then, on exactly those observations:
+
+* ``expert_step_ms``: ``HuntExpert.act`` (UKFs, obstacles, NMPC-CBF), replayed in order
+  so its filters see a consistent stream;
+* ``student_infer_ms``: the student's network, batch 1, on the flattened, normalised
+  observation (``LearnedPolicy.policy_action``);
+* ``student_act_ms``: the whole ``LearnedPolicy.act`` (Dict -> flatten -> network -> action);
+* ``filter_median_ms``: the OSQP update + solve of :class:`policies.safety_filter.SafetyFilter`
+  (``benchmark_filter``: states near obstacles, every call a QP);
+  ``filter_step_median_ms``: the whole filter step (look-ahead rows + QP).
+
+Medians; ``*_p95_ms`` alongside.  Without a student zip a freshly initialised student of
+the shipped architecture stands in (inference time does not depend on the weights).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+
+import numpy as np
+
+__all__ = ["run", "main"]
+
+DEFAULT_STUDENT = os.path.join("checkpoints", "dagger_forest_ctbr.zip")
+
+
+def _ms(samples) -> tuple[float, float]:
+    a = np.asarray(samples, dtype=float) * 1e3
+    return float(np.median(a)), float(np.percentile(a, 95))
+
+
+def _student(path: str | None, env):
+    from policies.learned import LearnedPolicy, build_sb3_policy, load_learned
+
+    if path and os.path.exists(path):
+        return load_learned(path, env), path
+    from policies.learned import flat_observation_info, hover_offset
+
+    obs_dim, grid, action_type = flat_observation_info(env)
+    meta = {
+        "obs_dim": obs_dim,
+        "depth_grid": list(grid) if grid else None,
+        "action_dim": 4,
+        "action_type": action_type,
+        "net_arch": {"pi": [256, 256], "vf": [64, 64]},
+        "activation": "relu",
+        "obs_norm": {"mean": [0.0] * obs_dim, "var": [1.0] * obs_dim, "epsilon": 1e-8, "clip": 10.0},
+        "action_offset": hover_offset(env.unwrapped.published).tolist(),
+    }
+    return LearnedPolicy(build_sb3_policy(meta), meta, env), "untrained stand-in (256, 256)"
+
+
+def run(student: str | None = DEFAULT_STUDENT, steps: int = 400, action_type: str | None = None, seed: int = 1_000_000) -> dict:
+    """Run the benchmark (module docstring) and return its figures."""
+    import gymnasium as gym
+    import torch as th
+
+    import hunt_env  # noqa: F401
+    from controllers.hunt import HuntExpert
+    from policies.learned import read_meta
+    from policies.safety_filter import benchmark_filter
+
+    th.set_num_threads(1)
+    if action_type is None:
+        meta = read_meta(student) if student and os.path.exists(student) else None
+        action_type = (meta or {}).get("action_type", "ctbr")
+    env = gym.make("HuntForest-v0", action_type=action_type)
+    try:
+        expert = HuntExpert.for_env(env)
+        obs, _ = env.reset(seed=seed)
+        expert.reset(seed)
+        record = []
+        for _ in range(steps):
+            record.append(obs)
+            obs, _, term, trunc, _ = env.step(expert.act(obs))
+            if term or trunc:
+                break
+        # Expert, replayed on the recorded stream.
+        expert.reset(seed)
+        t_expert = []
+        for o in record:
+            t0 = time.perf_counter()
+            expert.act(o)
+            t_expert.append(time.perf_counter() - t0)
+        pol, student_desc = _student(student, env)
+        flats = [pol.flatten(o) for o in record]
+        for f in flats[:20]:  # warm-up
+            pol.policy_action(f)
+        t_infer, t_act = [], []
+        for o, f in zip(record, flats):
+            t0 = time.perf_counter()
+            pol.policy_action(f)
+            t1 = time.perf_counter()
+            pol.act(o)
+            t2 = time.perf_counter()
+            t_infer.append(t1 - t0)
+            t_act.append(t2 - t1)
+    finally:
+        env.close()
+    flt = benchmark_filter(action_type, n=400)
+    e_med, e_p95 = _ms(t_expert)
+    s_med, s_p95 = _ms(t_infer)
+    a_med, a_p95 = _ms(t_act)
+    return {
+        "student_infer_ms": s_med,
+        "student_infer_p95_ms": s_p95,
+        "student_act_ms": a_med,
+        "student_act_p95_ms": a_p95,
+        "expert_step_ms": e_med,
+        "expert_step_p95_ms": e_p95,
+        "speedup_expert_over_student": e_med / s_med if s_med > 0 else None,
+        "filter_median_ms": flt["filter_median_ms"],
+        "filter_p95_ms": flt["filter_p95_ms"],
+        "filter_step_median_ms": flt["filter_step_median_ms"],
+        "filter_statuses": flt["statuses"],
+        "steps": len(record),
+        "action_type": action_type,
+        "student": student_desc,
+        "torch_threads": th.get_num_threads(),
+        "machine": f"{platform.machine()} {platform.processor() or ''} {os.cpu_count()} cpus, Python {sys.version.split()[0]}".strip(),
+    }
+
+
+def main(argv=None) -> dict:
+    p = argparse.ArgumentParser(prog="python -m policies.bench", description=__doc__.split("\n\n")[0])
+    p.add_argument("--student", default=DEFAULT_STUDENT, help=f"student zip (default {DEFAULT_STUDENT})")
+    p.add_argument("--steps", type=int, default=400, help="observations recorded and replayed (default 400)")
+    p.add_argument("--action-type", default=None, choices=("thrusts", "ctbr"), help="default: the student's")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    a = p.parse_args(argv)
+    out = run(a.student, a.steps, a.action_type)
+    if a.json:
+        print(json.dumps(out))
+    else:
+        for k, v in out.items():
+            print(f"{k:32s} {v}")
+    return out
+
+
+if __name__ == "__main__":
+    main()

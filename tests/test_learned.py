@@ -1,0 +1,155 @@
+"""Learned-policy loading: a saved student reloads and predicts identically, through
+``policies.load`` and through SB3 itself; bad checkpoints fail saying which part is bad;
+loading a ``hunt_gym.json`` zip unpickles nothing."""
+
+from __future__ import annotations
+
+import os
+import zipfile
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import hunt_env
+from policies import registry
+from policies.learned import CheckpointError, LearnedPolicy, load_learned, read_meta, register
+from train.common import obs_norm_dict, policy_meta
+from train.distill import make_student, save_student
+
+
+@pytest.fixture(scope="module")
+def env():
+    e = gym.make("HuntForest-v0", action_type="ctbr")
+    yield e
+    e.close()
+
+
+@pytest.fixture(scope="module")
+def saved(env, tmp_path_factory):
+    """A small random student with non-trivial normalisation, saved to a zip."""
+    import torch as th
+
+    th.manual_seed(0)
+    flat = hunt_env.FlattenHuntObservation(env)
+    dim = flat.observation_space.shape[0]
+    model = make_student(dim, (32, 32), (16,), "relu")
+    rng = np.random.default_rng(0)
+    norm = obs_norm_dict(rng.normal(0, 0.1, dim), rng.uniform(0.5, 2.0, dim))
+    meta = policy_meta("bc", "HuntForest-v0", {"action_type": "ctbr"}, env, {"pi": [32, 32], "vf": [16]}, "relu", norm, {"test": True})
+    path = str(tmp_path_factory.mktemp("learned") / "student.zip")
+    save_student(model, path, meta)
+    return path, model, meta
+
+
+def observations(env, n=5):
+    obs, _ = env.reset(seed=1_000_003)
+    out = [obs]
+    for _ in range(n - 1):
+        obs, *_ = env.step(np.array([-0.5, 0.0, 0.0, 0.0], np.float32))
+        out.append(obs)
+    return out
+
+
+def test_saved_student_reloads_and_predicts_identically(env, saved):
+    path, model, meta = saved
+    in_memory = LearnedPolicy(model.policy, meta, env)
+    reloaded = load_learned(path, env)
+    obs = observations(env)
+    for o in obs:
+        np.testing.assert_array_equal(in_memory.act(o), reloaded.act(o))
+    # The same numbers from SB3's own loader: PPO.load(...).predict on normalised inputs.
+    from stable_baselines3 import PPO
+
+    sb3 = PPO.load(path, device="cpu")
+    for o in obs:
+        x = reloaded.normalize(reloaded.flatten(o))
+        a, _ = sb3.predict(x, deterministic=True)
+        expect = np.clip(np.clip(a, -1, 1) + reloaded.offset, -1, 1)
+        np.testing.assert_allclose(reloaded.act(o), expect, atol=1e-6)
+    # SB3 predict shape through the Policy interface.
+    batched = {k: np.asarray(v)[None] for k, v in obs[0].items()}
+    a, state = reloaded.predict(batched)
+    assert a.shape == (1, 4) and state is None
+
+
+def test_loaders_registered_and_used_by_policies_load(env, saved):
+    path, _, _ = saved
+    before = dict(registry.LOADERS)
+    try:
+        register()
+        for prefix in ("ppo", "bc", "dagger"):
+            assert prefix in registry.LOADERS
+        import policies
+
+        pol = policies.load(f"bc:{path}", env)
+        assert pol.act(observations(env, 1)[0]).shape == (4,)
+    finally:
+        registry.LOADERS.clear()
+        registry.LOADERS.update(before)
+
+
+def test_loading_unpickles_nothing(env, saved, monkeypatch):
+    import pickle
+
+    from stable_baselines3.common import save_util
+
+    path, _, _ = saved
+
+    def forbidden(*a, **k):
+        raise AssertionError("the loader unpickled something")
+
+    monkeypatch.setattr(save_util, "json_to_data", forbidden)
+    monkeypatch.setattr(pickle, "loads", forbidden)
+    monkeypatch.setattr(pickle, "load", forbidden)
+    assert load_learned(path, env).act(observations(env, 1)[0]).shape == (4,)
+
+
+def test_action_space_mismatch_is_named(saved):
+    path, _, _ = saved
+    other = gym.make("HuntForest-v0", action_type="thrusts")
+    try:
+        with pytest.raises(CheckpointError, match="action space mismatch.*ctbr"):
+            load_learned(path, other)
+    finally:
+        other.close()
+
+
+def test_observation_space_mismatch_is_named(saved):
+    path, _, _ = saved
+    other = gym.make("HuntForest-v0", action_type="ctbr", depth=False)
+    try:
+        with pytest.raises(CheckpointError, match="observation space mismatch"):
+            load_learned(path, other)
+    finally:
+        other.close()
+
+
+def test_unreadable_files_are_named(saved, tmp_path, env):
+    path, _, _ = saved
+    with pytest.raises(CheckpointError, match="unreadable.*no such file"):
+        load_learned(str(tmp_path / "missing.zip"), env)
+    junk = tmp_path / "junk.zip"
+    junk.write_bytes(b"not a zip at all")
+    with pytest.raises(CheckpointError, match="unreadable"):
+        load_learned(str(junk), env)
+    truncated = tmp_path / "truncated.zip"
+    data = open(path, "rb").read()
+    truncated.write_bytes(data[: len(data) // 2])
+    with pytest.raises(CheckpointError, match="unreadable"):
+        load_learned(str(truncated), env)
+    # A zip without SB3's policy.pth.
+    other = tmp_path / "other.zip"
+    with zipfile.ZipFile(other, "w") as z:
+        z.writestr("hello.txt", "hi")
+    with pytest.raises(CheckpointError, match="no policy.pth"):
+        load_learned(str(other), env)
+
+
+def test_metadata_describes_the_policy(saved):
+    path, _, _ = saved
+    meta = read_meta(path)
+    assert meta["format"] == "hunt-gym-policy/1"
+    assert meta["action_type"] == "ctbr" and meta["obs_dim"] == 4 + 3 + 3 + 1 + 3 + 1 + 7 + 4 + 12 * 16
+    np.testing.assert_allclose(meta["action_offset"], [-0.5, 0, 0, 0], atol=1e-6)
+    assert os.path.getsize(path) < 200_000

@@ -1,0 +1,99 @@
+"""train.ppo: a 256-step run completes with its outputs, resume continues the step
+count, the saved policy reloads and predicts as SB3 does, and bad checkpoints fail
+saying which part is bad."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import hunt_env  # noqa: F401
+from policies.learned import load_learned
+from train.ppo import main
+
+COMMON = [
+    "--env", "HuntForest-v0", "--action-type", "ctbr", "--env-kwargs", json.dumps({"time_limit": 2}),
+    "--n-steps", "64", "--batch-size", "64", "--n-epochs", "1", "--checkpoint-freq", "128",
+    "--curve-bin", "64", "--no-progress-bar", "--no-tensorboard",
+]  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    out = str(tmp_path_factory.mktemp("ppo"))
+    result = main([*COMMON, "--total-timesteps", "256", "--n-envs", "2", "--out", out])
+    return out, result
+
+
+def test_256_step_run_completes_with_its_outputs(run_dir):
+    out, result = run_dir
+    assert result["num_timesteps"] == 256
+    for name in ("model.zip", "model_vecnormalize.pkl", "config.json", "episodes.csv", "learning_curve.csv", "result.json"):
+        assert os.path.exists(os.path.join(out, name)), name
+    assert sorted(os.listdir(os.path.join(out, "checkpoints"))) == [
+        "ppo_128_steps.zip",
+        "ppo_128_steps_vecnormalize.pkl",
+        "ppo_256_steps.zip",
+        "ppo_256_steps_vecnormalize.pkl",
+    ]
+    assert json.load(open(os.path.join(out, "config.json")))["total_timesteps"] == 256
+    assert not [f for f in os.listdir(out) if f.startswith(".")]  # no temp files
+
+
+def test_resume_continues_the_step_count(run_dir, tmp_path):
+    out, _ = run_dir
+    ckpt = os.path.join(out, "checkpoints", "ppo_128_steps.zip")
+    result = main([*COMMON, "--total-timesteps", "320", "--n-envs", "1", "--out", str(tmp_path), "--resume", ckpt])
+    assert result["num_timesteps"] >= 320
+    assert os.path.exists(os.path.join(tmp_path, "checkpoints", "ppo_256_steps.zip"))
+
+
+def test_saved_policy_reloads_and_predicts_like_sb3(run_dir):
+    import pickle
+
+    from stable_baselines3 import PPO
+
+    out, _ = run_dir
+    env = gym.make("HuntForest-v0", action_type="ctbr")
+    try:
+        pol = load_learned(os.path.join(out, "model.zip"), env)
+        sb3 = PPO.load(os.path.join(out, "model.zip"), device="cpu")
+        with open(os.path.join(out, "model_vecnormalize.pkl"), "rb") as fh:
+            vn = pickle.load(fh)
+        obs, _ = env.reset(seed=1_000_001)
+        flat = hunt_env.FlattenHuntObservation(env).observation(obs)
+        a, _ = sb3.predict(vn.normalize_obs(flat), deterministic=True)
+        np.testing.assert_allclose(pol.act(obs), np.clip(np.clip(a, -1, 1) + pol.offset, -1, 1), atol=1e-5)
+        again = load_learned(os.path.join(out, "model.zip"), env)
+        np.testing.assert_array_equal(pol.act(obs), again.act(obs))
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--action-type", "thrusts"], "action space mismatch"),
+        (["--env-kwargs", json.dumps({"time_limit": 2, "depth": False})], "observation space mismatch"),
+    ],
+)
+def test_mismatched_checkpoint_fails_saying_which(run_dir, tmp_path, extra, message):
+    out, _ = run_dir
+    ckpt = os.path.join(out, "checkpoints", "ppo_128_steps.zip")
+    with pytest.raises(SystemExit, match=message):
+        main([*COMMON, *extra, "--total-timesteps", "320", "--out", str(tmp_path), "--resume", ckpt])
+
+
+def test_corrupt_checkpoint_fails_saying_unreadable(run_dir, tmp_path):
+    out, _ = run_dir
+    bad = tmp_path / "bad.zip"
+    data = open(os.path.join(out, "model.zip"), "rb").read()
+    bad.write_bytes(data[:1000])
+    with pytest.raises(SystemExit, match="unreadable"):
+        main([*COMMON, "--total-timesteps", "320", "--out", str(tmp_path / "o"), "--resume", str(bad)])
+    with pytest.raises(SystemExit, match="unreadable"):
+        main([*COMMON, "--total-timesteps", "320", "--out", str(tmp_path / "o"), "--init-from", str(tmp_path / "none.zip")])

@@ -1,0 +1,76 @@
+"""Model selection for the training commands: fly a policy on *validation* seeds.
+
+::
+
+    python -m train.evaluate --policy dagger:checkpoints/dagger_forest_ctbr.zip \
+        --env HuntForest-v0 --action-type ctbr --episodes 10 --compare-filter --out eval.json
+
+The one rollout loop (:func:`eval.rollout.run_episode`) in ``--workers`` processes, on
+the first ``--episodes`` seeds of the ``validation`` suite (never ``test``: the
+leaderboard's held-out seeds are for ``eval``).  ``--compare-filter`` flies the same
+seeds again behind :class:`policies.safety_filter.SafePolicy` and reports both.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+
+from eval.cli import parse_args, to_config
+from train.common import evaluate, summarise, write_json
+
+__all__ = ["Args", "main"]
+
+
+@dataclass
+class Args:
+    policy: str = "hunt"
+    """policies.load spec (ppo:<zip>, bc:<zip>, dagger:<zip>, hunt, ...)"""
+    env: str = "HuntForest-v0"
+    """environment id"""
+    action_type: str = "ctbr"
+    """thrusts or ctbr"""
+    env_kwargs: dict = field(default_factory=dict)
+    """further gym.make keywords, a JSON object"""
+    episodes: int = 10
+    """validation seeds"""
+    offset: int = 0
+    """offset into the validation suite"""
+    safety_filter: bool = False
+    """fly behind the safety filter"""
+    compare_filter: bool = False
+    """fly the same seeds without and with the filter"""
+    workers: int = 2
+    """processes"""
+    out: str | None = None
+    """write the summary (and the per-episode outcomes) to this JSON file"""
+
+    def __post_init__(self):
+        if self.episodes < 1:
+            raise ValueError(f"--episodes must be >= 1, got {self.episodes}")
+
+
+def main(argv=None) -> dict:
+    args = parse_args(Args, argv, description=__doc__.split("\n\n")[0], prog="python -m train.evaluate")
+    kwargs = {**args.env_kwargs, "action_type": args.action_type}
+    settings = [False, True] if args.compare_filter else [args.safety_filter]
+    result: dict = {"config": to_config(args)}
+    for filt in settings:
+        t0 = time.perf_counter()
+        recs = evaluate(args.policy, args.env, kwargs, args.episodes, safety_filter=filt, workers=args.workers, offset=args.offset)
+        summary = summarise(recs)
+        summary["wall_s"] = time.perf_counter() - t0
+        summary["outcomes"] = {r["seed"]: (r["metrics"] or {}).get("termination") or r["error"] for r in recs}
+        result["filtered" if filt else "unfiltered"] = summary
+    if args.compare_filter:
+        raw, safe = result["unfiltered"]["collisions"], result["filtered"]["collisions"]
+        result["collision_reduction"] = (raw - safe) / raw if raw else None
+    if args.out:
+        write_json(args.out, result)
+    print(json.dumps(result, default=str))
+    return result
+
+
+if __name__ == "__main__":
+    main()

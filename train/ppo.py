@@ -1,0 +1,388 @@
+"""PPO (stable-baselines3) on the flattened observation of a ``Hunt*-v0`` environment.
+
+::
+
+    python -m train.ppo --env HuntForest-v0 --action-type ctbr --total-timesteps 100000 \
+        --out checkpoints/ppo_forest_ctbr
+    python -m train.ppo ... --resume checkpoints/ppo_forest_ctbr/checkpoints/ppo_50000_steps.zip
+    python -m train.ppo ... --init-from checkpoints/dagger_forest_ctbr.zip   # fine-tune a student
+
+Reads top to bottom: arguments, the vectorised environment (``SubprocVecEnv``,
+hover-centred actions, :class:`hunt_env.FlattenHuntObservation`, training seeds only,
+``Monitor``, ``VecNormalize``), the model (fresh, a resumed checkpoint, or a distilled
+student), callbacks (atomic checkpoints, the learning curve), ``learn``, and the outputs.
+
+Outputs in ``--out``: ``config.json`` (this run's arguments), ``model.zip`` (the final
+policy, loadable as ``ppo:<out>/model.zip``, with ``hunt_gym.json`` inside),
+``model_vecnormalize.pkl`` (SB3's VecNormalize, for resuming), ``checkpoints/`` (every
+``--checkpoint-freq`` steps, each zip with its ``_vecnormalize.pkl``, written to a
+temporary file and renamed, so an interrupted run never leaves a half-written one),
+``episodes.csv`` (every training episode: steps, return, success, termination),
+``learning_curve.csv`` and ``learning_curve.png`` (success rate and mean return of the
+training episodes in bins of steps), and ``tb/`` (TensorBoard logs, when tensorboard is
+installed).
+
+``--resume`` continues the step count of a checkpoint (``reset_num_timesteps=False``)
+up to ``--total-timesteps``.  A checkpoint for another observation or action space, or
+an unreadable file, fails with a message saying which.
+"""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+import json
+import os
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from eval.cli import parse_args, to_config
+from policies.learned import CheckpointError, check_compatible, read_meta
+from train.common import (
+    atomic_path,
+    env_factory,
+    evaluate,
+    obs_norm_dict,
+    policy_meta,
+    set_torch_threads,
+    summarise,
+    write_json,
+    write_policy_zip,
+)
+
+__all__ = ["Args", "main", "build_model", "learning_curve"]
+
+
+@dataclass
+class Args:
+    env: str = "HuntForest-v0"
+    """environment id"""
+    action_type: str = "ctbr"
+    """thrusts or ctbr"""
+    env_kwargs: dict = field(default_factory=dict)
+    """further gym.make keywords, a JSON object"""
+    total_timesteps: int = 100_000
+    """environment steps in all (a resumed run continues up to this)"""
+    n_envs: int = 2
+    """parallel environments (SubprocVecEnv; 1 = DummyVecEnv)"""
+    n_steps: int = 1024
+    """rollout steps per environment and update"""
+    batch_size: int = 256
+    """minibatch size"""
+    n_epochs: int = 10
+    """epochs per update"""
+    learning_rate: float = 3e-4
+    """Adam learning rate"""
+    gamma: float = 0.99
+    """discount"""
+    gae_lambda: float = 0.95
+    """GAE lambda"""
+    clip_range: float = 0.2
+    """PPO clip range"""
+    ent_coef: float = 0.0
+    """entropy bonus"""
+    log_std_init: float = -1.0
+    """initial log standard deviation of the Gaussian (std 0.37)"""
+    net_arch: tuple[int, ...] = (64, 64)
+    """actor hidden layers (ignored with --init-from: the student's)"""
+    vf_arch: tuple[int, ...] = (64, 64)
+    """critic hidden layers (ignored with --init-from)"""
+    activation: str = "tanh"
+    """relu or tanh (ignored with --init-from)"""
+    norm_reward: bool = True
+    """VecNormalize also normalises rewards"""
+    seed: int = 0
+    """seed of PPO and of the training-seed draws"""
+    checkpoint_freq: int = 25_000
+    """steps between checkpoints (0: none)"""
+    curve_bin: int = 5_000
+    """steps per learning-curve bin"""
+    resume: str | None = None
+    """continue from this checkpoint zip"""
+    init_from: str | None = None
+    """start from a distilled student's zip (train.distill)"""
+    out: str = "runs/ppo"
+    """output folder"""
+    tensorboard: bool = True
+    """TensorBoard logs in <out>/tb when tensorboard is installed"""
+    progress_bar: bool = True
+    """SB3's progress bar (needs tqdm and rich)"""
+    torch_threads: int = 1
+    """torch threads of the learner"""
+    eval_episodes: int = 0
+    """evaluate the final policy on this many validation seeds (0: skip)"""
+    verbose: int = 0
+    """SB3 verbosity"""
+
+    def __post_init__(self):
+        if self.action_type not in ("thrusts", "ctbr"):
+            raise ValueError(f"--action-type must be thrusts or ctbr, got {self.action_type!r}")
+        if self.activation not in ("relu", "tanh"):
+            raise ValueError(f"--activation must be relu or tanh, got {self.activation!r}")
+        for name in ("total_timesteps", "n_envs", "n_steps", "batch_size", "n_epochs", "curve_bin"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
+        if self.resume and self.init_from:
+            raise ValueError("--resume and --init-from exclude each other")
+        if "action_type" in self.env_kwargs:
+            raise ValueError("give the action type with --action-type, not in --env-kwargs")
+
+    @property
+    def gym_kwargs(self) -> dict:
+        return {**self.env_kwargs, "action_type": self.action_type}
+
+
+# --------------------------------------------------------------------------- helpers
+def _vecnormalize_path(zip_path: str) -> str:
+    return os.path.splitext(zip_path)[0] + "_vecnormalize.pkl"
+
+
+def _validate_checkpoint(path: str, probe_env, what: str) -> dict | None:
+    """Readable and made for this observation and action space, else SystemExit with
+    the reason (which of the three)."""
+    try:
+        meta = read_meta(path)
+        if meta is not None:
+            check_compatible(meta, probe_env, path)
+        return meta
+    except CheckpointError as exc:
+        raise SystemExit(f"{what}: {exc}") from None
+
+
+def _save_checkpoint(model, path: str, meta_fn) -> None:
+    """Policy zip (with hunt_gym.json) and its VecNormalize, each written atomically."""
+    write_policy_zip(model, path, meta_fn(model))
+    venv = model.get_vec_normalize_env()
+    if venv is not None:
+        with atomic_path(_vecnormalize_path(path), suffix=".pkl") as tmp:
+            venv.save(tmp)
+
+
+def _make_callbacks(args: Args, meta_fn, episodes_csv: str):
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class AtomicCheckpoint(BaseCallback):
+        """SB3's CheckpointCallback, but temp file + rename, and hunt_gym.json inside."""
+
+        def __init__(self, freq: int, folder: str):
+            super().__init__()
+            self.freq, self.folder = freq, folder
+            self._next = None
+
+        def _on_step(self) -> bool:
+            if self.freq <= 0:
+                return True
+            if self._next is None:
+                self._next = (self.num_timesteps // self.freq + 1) * self.freq
+            if self.num_timesteps >= self._next:
+                path = os.path.join(self.folder, f"ppo_{self.num_timesteps}_steps.zip")
+                _save_checkpoint(self.model, path, meta_fn)
+                self._next += self.freq
+            return True
+
+    class EpisodeLog(BaseCallback):
+        """One CSV row per finished training episode (Monitor's ``episode`` info)."""
+
+        def _on_training_start(self) -> None:
+            new = not os.path.exists(episodes_csv)
+            self._fh = open(episodes_csv, "a", newline="")
+            self._w = csv.writer(self._fh)
+            if new:
+                self._w.writerow(["timesteps", "return", "length", "is_success", "termination", "wall_s"])
+
+        def _on_step(self) -> bool:
+            for info in self.locals.get("infos", []):
+                ep = info.get("episode")
+                if ep is not None:
+                    self._w.writerow(
+                        [self.num_timesteps, f"{ep['r']:.3f}", ep["l"], int(bool(info.get("is_success"))), info.get("termination"), f"{ep['t']:.1f}"]
+                    )
+            return True
+
+        def _on_rollout_end(self) -> None:
+            self._fh.flush()
+
+        def _on_training_end(self) -> None:
+            self._fh.close()
+
+    return [AtomicCheckpoint(args.checkpoint_freq, os.path.join(args.out, "checkpoints")), EpisodeLog()]
+
+
+def learning_curve(episodes_csv: str, bin_steps: int, csv_out: str, png_out: str | None) -> list[dict]:
+    """Success rate and mean return of the training episodes per bin of ``bin_steps``
+    (by the step at which each episode ended); CSV and, with matplotlib, a PNG."""
+    rows = []
+    with open(episodes_csv) as fh:
+        for r in csv.DictReader(fh):
+            rows.append((int(r["timesteps"]), float(r["return"]), int(r["is_success"]), r["termination"]))
+    curve = []
+    if rows:
+        top = max(t for t, *_ in rows)
+        for lo in range(0, top + 1, bin_steps):
+            b = [x for x in rows if lo < x[0] <= lo + bin_steps]
+            if not b:
+                continue
+            curve.append(
+                {
+                    "timesteps": min(lo + bin_steps, top),  # the last bin ends where training did
+                    "episodes": len(b),
+                    "success_rate": float(np.mean([x[2] for x in b])),
+                    "mean_return": float(np.mean([x[1] for x in b])),
+                    "crash_rate": float(np.mean([x[3] not in ("success", "timeout") for x in b])),
+                }
+            )
+    with atomic_path(csv_out) as tmp:
+        with open(tmp, "w", newline="") as fh:
+            w = csv.DictWriter(fh, ["timesteps", "episodes", "success_rate", "mean_return", "crash_rate"])
+            w.writeheader()
+            w.writerows(curve)
+    if png_out and curve and importlib.util.find_spec("matplotlib"):
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        t = [c["timesteps"] for c in curve]
+        fig, ax = plt.subplots(1, 2, figsize=(9, 3.2))
+        ax[0].plot(t, [c["mean_return"] for c in curve], marker="o")
+        ax[0].set(xlabel="environment steps", ylabel="mean episode return", title="return")
+        ax[1].plot(t, [c["success_rate"] for c in curve], marker="o", label="success")
+        ax[1].plot(t, [c["crash_rate"] for c in curve], marker="x", label="crash")
+        ax[1].set(xlabel="environment steps", ylabel="rate", ylim=(-0.05, 1.05), title="training episodes")
+        ax[1].legend()
+        fig.tight_layout()
+        with atomic_path(png_out, suffix=".png") as tmp:
+            fig.savefig(tmp, dpi=90)
+        plt.close(fig)
+    return curve
+
+
+def build_model(args: Args, venv, student_meta: dict | None = None):
+    """A fresh PPO, or one whose policy is the student's (``--init-from``)."""
+    import torch as th
+    from stable_baselines3 import PPO
+
+    if student_meta is not None:
+        net_arch = dict(student_meta["net_arch"])
+        activation = student_meta["activation"]
+    else:
+        net_arch = {"pi": list(args.net_arch), "vf": list(args.vf_arch)}
+        activation = args.activation
+    tb = os.path.join(args.out, "tb") if args.tensorboard and importlib.util.find_spec("tensorboard") else None
+    model = PPO(
+        "MlpPolicy",
+        venv,
+        n_steps=args.n_steps,
+        batch_size=args.batch_size,
+        n_epochs=args.n_epochs,
+        learning_rate=args.learning_rate,
+        gamma=args.gamma,
+        gae_lambda=args.gae_lambda,
+        clip_range=args.clip_range,
+        ent_coef=args.ent_coef,
+        policy_kwargs=dict(
+            net_arch=net_arch,
+            activation_fn={"relu": th.nn.ReLU, "tanh": th.nn.Tanh}[activation],
+            log_std_init=args.log_std_init,
+        ),
+        tensorboard_log=tb,
+        seed=args.seed,
+        device="cpu",
+        verbose=args.verbose,
+    )
+    return model, net_arch, activation
+
+
+# --------------------------------------------------------------------------- main
+def main(argv=None) -> dict:
+    args = parse_args(Args, argv, description=__doc__.split("\n\n")[0], prog="python -m train.ppo")
+    import gymnasium as gym
+    import torch as th
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.save_util import load_from_zip_file
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
+
+    import hunt_env  # noqa: F401
+
+    set_torch_threads(args.torch_threads)
+    t_start = time.perf_counter()
+    os.makedirs(os.path.join(args.out, "checkpoints"), exist_ok=True)
+    config = to_config(args)
+    write_json(os.path.join(args.out, "config.json"), config)
+    probe = gym.make(args.env, **args.gym_kwargs)
+
+    # Checkpoints are checked before any worker process starts.
+    resume_meta = _validate_checkpoint(args.resume, probe, "--resume") if args.resume else None
+    student_meta = _validate_checkpoint(args.init_from, probe, "--init-from") if args.init_from else None
+    if args.init_from and student_meta is None:
+        raise SystemExit(f"--init-from: {args.init_from!r} has no {'hunt_gym.json'}; it is not a train.distill student")
+
+    fns = [env_factory(args.env, args.gym_kwargs, rank, args.seed, "train.ppo") for rank in range(args.n_envs)]
+    venv = SubprocVecEnv(fns, start_method="spawn") if args.n_envs > 1 else DummyVecEnv(fns)
+    try:
+        if args.resume:
+            vn_path = _vecnormalize_path(args.resume)
+            venv = VecNormalize.load(vn_path, venv) if os.path.exists(vn_path) else VecNormalize(venv, norm_reward=args.norm_reward)
+            try:
+                model = PPO.load(args.resume, env=venv, device="cpu")
+            except (ValueError, KeyError, RuntimeError) as exc:
+                raise SystemExit(f"--resume: unreadable checkpoint {args.resume!r}: {exc}") from None
+            net_arch, activation = (resume_meta or {}).get("net_arch"), (resume_meta or {}).get("activation", args.activation)
+            if args.tensorboard and importlib.util.find_spec("tensorboard"):
+                model.tensorboard_log = os.path.join(args.out, "tb")
+        else:
+            venv = VecNormalize(venv, norm_obs=True, norm_reward=args.norm_reward, clip_obs=10.0, gamma=args.gamma)
+            model, net_arch, activation = build_model(args, venv, student_meta)
+            if student_meta is not None:
+                _, params, _ = load_from_zip_file(args.init_from, load_data=False, device="cpu")
+                state = params["policy"]
+                state["log_std"] = th.full_like(model.policy.log_std, args.log_std_init)
+                model.policy.load_state_dict(state)
+                norm = student_meta.get("obs_norm")
+                if norm:  # the student's input statistics, then PPO's running update
+                    venv.obs_rms.mean = np.asarray(norm["mean"], np.float64)
+                    venv.obs_rms.var = np.asarray(norm["var"], np.float64)
+                    venv.obs_rms.count = 1e4
+
+        def meta_fn(m):
+            vn = m.get_vec_normalize_env()
+            norm = obs_norm_dict(vn.obs_rms.mean, vn.obs_rms.var, vn.epsilon, vn.clip_obs) if vn is not None else None
+            return policy_meta(
+                "ppo", args.env, args.gym_kwargs, probe, net_arch, activation, norm, {**config, "num_timesteps": m.num_timesteps}
+            )
+
+        episodes_csv = os.path.join(args.out, "episodes.csv")
+        callbacks = _make_callbacks(args, meta_fn, episodes_csv)
+        remaining = args.total_timesteps - model.num_timesteps
+        progress = args.progress_bar and all(importlib.util.find_spec(m) for m in ("tqdm", "rich"))
+        if remaining > 0:
+            model.learn(
+                total_timesteps=remaining,
+                callback=callbacks,
+                reset_num_timesteps=not bool(args.resume),
+                progress_bar=progress,
+                tb_log_name="ppo",
+            )
+        final = os.path.join(args.out, "model.zip")
+        _save_checkpoint(model, final, meta_fn)
+    finally:
+        venv.close()
+    result = {"model": final, "num_timesteps": int(model.num_timesteps), "wall_s": time.perf_counter() - t_start}
+    if os.path.exists(episodes_csv):
+        curve = learning_curve(
+            episodes_csv, args.curve_bin, os.path.join(args.out, "learning_curve.csv"), os.path.join(args.out, "learning_curve.png")
+        )
+        result["curve_end"] = curve[-1] if curve else None
+    if args.eval_episodes:
+        recs = evaluate(f"ppo:{os.path.abspath(final)}", args.env, args.gym_kwargs, args.eval_episodes, workers=args.n_envs)
+        result["validation"] = summarise(recs)
+    write_json(os.path.join(args.out, "result.json"), result)
+    print(json.dumps(result, default=str))
+    probe.close()
+    return result
+
+
+if __name__ == "__main__":
+    main()
