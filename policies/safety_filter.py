@@ -16,10 +16,14 @@ solution and solved once more (two SQP iterations at most).
 The points: the expert's own TTC selection
 (:func:`controllers.hunt.obstacles.select_obstacles_by_ttc`, shared code) for K = 10
 points, ranked with ``r_safe = 0`` and ``ttc_max = 2 s`` (below), plus the 4 nearest
-points of the frame and of the points selected over the last 1.5 s (moved with the
-body: a trunk inside the camera's 0.3 m near range or turned out of view is still
-there), and 3 virtual points 1.5 m left, right and behind for the space the forward
-camera has not seen: K = 17 point rows, plus the ground (below).
+points of the frame and of the points selected over the last 3 s within 3 m (moved
+with the body: a trunk inside the camera's 0.3 m near range or turned out of view is
+still there), and 3 virtual points 1.5 m left, right and behind for the space the
+forward camera has not seen (unseen is occupied: it bounds the sideways and backward
+speed to about 1.9 m/s): K = 17 point rows.  One more row keeps the barometric height
+above ``ground_clearance`` (0.5 m; the forward camera does not see the ground under
+the vehicle), and three optional rows (``fov_half_angle``, off by default) keep the
+horizontal velocity inside the camera's field of view.
 With the paper's ranking alone, points already inside ``r_safe`` rank by a negative
 TTC (the barely approaching, tangential ones first), a slow drift toward far points
 fills all ten with far points, and on a wall the ten cluster above-ahead while

@@ -153,3 +153,18 @@ def test_metadata_describes_the_policy(saved):
     assert meta["action_type"] == "ctbr" and meta["obs_dim"] == 4 + 3 + 3 + 1 + 3 + 1 + 7 + 4 + 12 * 16
     np.testing.assert_allclose(meta["action_offset"], [-0.5, 0, 0, 0], atol=1e-6)
     assert os.path.getsize(path) < 200_000
+
+
+def test_bench_reports_the_figures():
+    import torch as th
+
+    from policies.bench import run
+
+    threads = th.get_num_threads()
+    try:
+        out = run(student=None, steps=15)
+    finally:
+        th.set_num_threads(threads)
+    for key in ("student_infer_ms", "expert_step_ms", "filter_median_ms", "student_act_ms"):
+        assert out[key] > 0, key
+    assert out["steps"] == 15 and out["torch_threads"] == 1
