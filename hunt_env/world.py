@@ -442,11 +442,11 @@ class World:
         pb.changeVisualShape(body, -1, rgbaColor=rgba, physicsClientId=self.client)
         self._body_shown[body] = shown
 
-    def render_depth(self, cam: CameraParams, p_WC: np.ndarray, R_WC: np.ndarray) -> np.ndarray:
-        """Metric z-depth image (H, W) [m] of the camera at ``p_WC``, ``R_WC``; 0 = no return."""
+    def _camera_image(self, cam: CameraParams, p_WC: np.ndarray, R_WC: np.ndarray, **kw):
+        """Cull, then one ``getCameraImage`` of the camera at ``p_WC``, ``R_WC``."""
         self._cull(cam, p_WC, R_WC)
         view, proj = self._view_projection(cam, p_WC, R_WC)
-        _, _, _, zbuf, _ = pb.getCameraImage(
+        return pb.getCameraImage(
             cam.width,
             cam.height,
             view,
@@ -454,7 +454,12 @@ class World:
             renderer=self._renderer,
             flags=pb.ER_NO_SEGMENTATION_MASK,
             physicsClientId=self.client,
+            **kw,
         )
+
+    def render_depth(self, cam: CameraParams, p_WC: np.ndarray, R_WC: np.ndarray) -> np.ndarray:
+        """Metric z-depth image (H, W) [m] of the camera at ``p_WC``, ``R_WC``; 0 = no return."""
+        zbuf = self._camera_image(cam, p_WC, R_WC)[3]
         zbuf = np.asarray(zbuf, dtype=np.float64).reshape(cam.height, cam.width)
         n, f = cam.near, cam.far
         # OpenGL depth buffer in [0, 1] -> eye-space z-depth.
@@ -464,19 +469,7 @@ class World:
 
     def render_rgb(self, cam: CameraParams, p_WC: np.ndarray, R_WC: np.ndarray) -> np.ndarray:
         """RGB image (H, W, 3) uint8 from a camera pose in W."""
-        self._cull(cam, p_WC, R_WC)
-        view, proj = self._view_projection(cam, p_WC, R_WC)
-        _, _, rgba, _, _ = pb.getCameraImage(
-            cam.width,
-            cam.height,
-            view,
-            proj,
-            renderer=self._renderer,
-            flags=pb.ER_NO_SEGMENTATION_MASK,
-            lightDirection=[0.4, -0.6, 1.0],
-            shadow=0,
-            physicsClientId=self.client,
-        )
+        rgba = self._camera_image(cam, p_WC, R_WC, lightDirection=[0.4, -0.6, 1.0], shadow=0)[2]
         return np.asarray(rgba, dtype=np.uint8).reshape(cam.height, cam.width, 4)[:, :, :3].copy()
 
     def first_hits(self, p_from: np.ndarray, p_to: np.ndarray) -> np.ndarray:
