@@ -51,6 +51,7 @@ import re
 import sys
 import time
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -61,7 +62,7 @@ from eval.seeds import suite_seeds
 from eval.stats import bootstrap_ci
 from eval.summary import fmt_ci, fmt_value, summarize
 
-__all__ = ["Args", "Suite", "SUITES", "PAPER_TABLE_I", "SWEEP_ENVS", "discover_policies", "main", "build_leaderboard"]
+__all__ = ["Args", "Suite", "SUITES", "PAPER_TABLE_I", "SWEEP_ENVS", "discover_policies", "entry_for", "Entry", "main", "build_leaderboard"]
 
 
 @dataclass(frozen=True)
@@ -155,38 +156,77 @@ class Args:
 
 
 # --------------------------------------------------------------------------- the cells
-def discover_policies(checkpoints: str) -> list[tuple[str, tuple[str, ...] | None]]:
+class Entry(NamedTuple):
+    """One policy of the board: its spec, the environments it runs on (``None``: every
+    one) and the ``gym.make`` keywords it needs (a checkpoint's ``action_type``)."""
+
+    spec: str
+    envs: tuple[str, ...] | None = None
+    env_kwargs: dict = {}
+
+
+def discover_policies(checkpoints: str) -> list[Entry]:
     """``hunt``, ``hover``, ``random`` and every shipped checkpoint with a loader.
 
-    A checkpoint is a ``.zip`` under ``checkpoints`` whose first folder (``dagger/x.zip``)
-    or leading name token (``dagger-forest.zip``, ``ppo_forest.zip``) is a registered
-    loader prefix (``policies.LOADERS``); an environment id in its path restricts it to
-    that environment.
-
-    :return: ``[(spec, env_ids or None for every env)]``.
+    A checkpoint is a ``.zip`` under ``checkpoints`` whose first folder or file name has a
+    registered loader prefix (``policies.LOADERS``) as its leading token (``dagger/x.zip``,
+    ``dagger-forest.zip``, ``ppo_forest_ctbr/model.zip``).  Its metadata
+    (``policies.learned.read_meta``, no torch needed) restricts it to the environment it
+    was trained on and gives the ``action_type`` its cells are made with; a plain SB3 zip
+    without metadata runs where an environment id appears in its path, else everywhere.
+    Other training keywords are not carried over: the board scores every policy on the
+    same tasks.
     """
     import hunt_env
     import policies
+    from policies.learned import CheckpointError, read_meta
 
-    found: list[tuple[str, tuple[str, ...] | None]] = [(p, None) for p in BASELINES]
+    def leading(name: str) -> str:
+        return re.split(r"[-_.]", name, maxsplit=1)[0]
+
+    found = [Entry(p) for p in BASELINES]
     for path in sorted(glob.glob(os.path.join(checkpoints, "**", "*.zip"), recursive=True)):
         rel = os.path.relpath(path, checkpoints)
         parts = rel.split(os.sep)
-        token = re.split(r"[-_.]", parts[-1], maxsplit=1)[0]
-        prefix = (
-            parts[0]
-            if len(parts) > 1 and parts[0] in policies.LOADERS
-            else token if token in policies.LOADERS else None
-        )
+        prefix = next((leading(part) for part in (parts[0], parts[-1]) if leading(part) in policies.LOADERS), None)
         if prefix is None:
             print(
                 f"eval.leaderboard: {path}: no registered loader for it (known: {sorted(policies.LOADERS)}), skipped",
                 file=sys.stderr,
             )
             continue
-        envs = tuple(e for e in hunt_env.ENV_IDS if e in rel) or None
-        found.append((f"{prefix}:{path}", envs))
+        try:
+            meta = read_meta(path) or {}
+        except CheckpointError as exc:
+            print(f"eval.leaderboard: {exc}, skipped", file=sys.stderr)
+            continue
+        if meta.get("env_id") in hunt_env.ENV_IDS:
+            envs = (meta["env_id"],)
+        else:
+            envs = tuple(e for e in hunt_env.ENV_IDS if e in rel) or None
+        found.append(Entry(f"{prefix}:{path}", envs, _needed_kwargs(meta)))
     return found
+
+
+def _needed_kwargs(meta: dict) -> dict:
+    """The ``gym.make`` keywords a checkpoint cannot run without: its ``action_type``."""
+    action_type = meta.get("action_type", "thrusts")
+    return {"action_type": action_type} if action_type != "thrusts" else {}
+
+
+def entry_for(spec: str) -> Entry:
+    """A ``--policies`` spec as an :class:`Entry` on every environment, with the keywords
+    its checkpoint needs when it names one (``bc:checkpoints/bc_forest_ctbr.zip``)."""
+    import policies
+    from policies.learned import CheckpointError, read_meta
+
+    prefix, _, arg = spec.partition(":")
+    if prefix in policies.LOADERS and arg.endswith(".zip") and os.path.isfile(arg):
+        try:
+            return Entry(spec, None, _needed_kwargs(read_meta(arg) or {}))
+        except CheckpointError as exc:
+            raise SystemExit(f"eval.leaderboard: --policies {spec!r}: {exc}") from None
+    return Entry(spec)
 
 
 @dataclass(frozen=True)
@@ -215,7 +255,7 @@ class Cell:
         return [EpisodeSpec(self.env, self.policy, s, self.env_kwargs, self.safety_filter, timeout_s) for s in seeds]
 
 
-def _plan(args: Args, suite: Suite, policies_for: list[tuple[str, tuple[str, ...] | None]], filters: tuple[bool, ...]):
+def _plan(args: Args, suite: Suite, entries: list[Entry], filters: tuple[bool, ...]):
     """Board cells and sweep cells (``{(env, label): [(speed, cell)]}``)."""
     import hunt_env
     from hunt_env.tasks import TASKS
@@ -224,17 +264,17 @@ def _plan(args: Args, suite: Suite, policies_for: list[tuple[str, tuple[str, ...
     speeds = tuple(args.speeds) or suite.speeds
 
     def applicable(env):
-        return [(p, f) for p, only in policies_for if only is None or env in only for f in filters]
+        return [(p, f) for p in entries if p.envs is None or env in p.envs for f in filters]
 
-    board = [Cell.make(e, p, f, args.env_kwargs) for e in envs for p, f in applicable(e)]
+    board = [Cell.make(e, p.spec, f, {**args.env_kwargs, **p.env_kwargs}) for e in envs for p, f in applicable(e)]
     sweep: dict[tuple[str, str], list[tuple[float, Cell]]] = {}
     for env in (e for e in SWEEP_ENVS if e in envs):
         for p, f in applicable(env):
             for s in speeds:
-                kw = dict(args.env_kwargs)
+                kw = {**args.env_kwargs, **p.env_kwargs}
                 if abs(s - TASKS[env].speed) > 1e-9:  # at the task's own speed the board cell is the point
                     kw["speed"] = float(s)
-                cell = Cell.make(env, p, f, kw)
+                cell = Cell.make(env, p.spec, f, kw)
                 sweep.setdefault((env, cell.label), []).append((float(s), cell))
     return board, sweep
 
@@ -576,7 +616,7 @@ def build_leaderboard(args: Args, argv: list[str] | None = None) -> dict:
     seeds = suite_seeds("test", episodes)
     filters = (False, True) if args.safety_filter and policies.safety_filter_available() else (False,)
     discovered = discover_policies(args.checkpoints)
-    policy_list = [(p, None) for p in args.policies] if args.policies else discovered
+    policy_list = [entry_for(p) for p in args.policies] if args.policies else discovered
     board, sweep = _plan(args, suite, policy_list, filters)
 
     specs: dict[str, EpisodeSpec] = {}

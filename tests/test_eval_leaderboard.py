@@ -71,3 +71,52 @@ def test_tiny_leaderboard_writes_all_pages_and_reproduces(tmp_path):
     resumed = _load(out)
     resumed.pop("timings")
     assert resumed == first
+
+
+def test_discovered_checkpoints_run_where_and_how_they_were_trained():
+    """Shipped students are ctbr policies for one task each: the board makes their cells
+    with that action type, on that task only (PPO's ``<name>/model.zip`` layout too)."""
+    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    entries = {}
+    for e in leaderboard.discover_policies(os.path.join(here, "checkpoints")):
+        prefix, _, path = e.spec.partition(":")
+        entries[f"{prefix}:{os.path.relpath(path, here)}" if path else prefix] = e
+    assert entries["hunt"] == leaderboard.Entry("hunt", None, {})
+    assert entries["bc:checkpoints/bc_forest_ctbr.zip"].envs == ("HuntForest-v0",)
+    assert entries["dagger:checkpoints/dagger_traverse_ctbr.zip"].envs == ("HuntTraverse-v0",)
+    ppo = entries["ppo:checkpoints/ppo_forest_ctbr/model.zip"]
+    assert ppo.envs == ("HuntForest-v0",) and ppo.env_kwargs == {"action_type": "ctbr"}
+    assert len(entries) == 3 + 5
+
+
+def test_discovery_skips_unknown_and_corrupt_zips(tmp_path, capsys):
+    (tmp_path / "notes.zip").write_bytes(b"not a zip")
+    (tmp_path / "bc_broken.zip").write_bytes(b"not a zip either")
+    entries = leaderboard.discover_policies(str(tmp_path))
+    assert [e.spec for e in entries] == ["hunt", "hover", "random"]
+    err = capsys.readouterr().err
+    assert "notes.zip: no registered loader" in err and "bc_broken.zip" in err and "skipped" in err
+
+
+def test_policies_flag_carries_the_checkpoint_action_type():
+    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    spec = "bc:" + os.path.join(here, "checkpoints", "bc_traverse_ctbr.zip")
+    assert leaderboard.entry_for(spec).env_kwargs == {"action_type": "ctbr"}
+    assert leaderboard.entry_for("hover") == leaderboard.Entry("hover")
+
+
+def test_student_cells_run_with_their_action_type(tmp_path):
+    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    spec = "dagger:" + os.path.join(here, "checkpoints", "dagger_traverse_ctbr.zip")
+    out = str(tmp_path / "board")
+    content = leaderboard.main(
+        ["--envs", "HuntTraverse-v0", "--policies", spec, "--episodes", "1", "--speeds", "2",
+         "--env-kwargs", json.dumps({"time_limit": 1.0}), "--workers", "1", "--no-progress",
+         "--no-safety-filter", "--out", out]
+    )
+    (cell,) = content["board"]
+    assert cell["env_kwargs"] == {"action_type": "ctbr", "time_limit": 1.0}
+    (record,) = read_jsonl(os.path.join(out, "episodes.jsonl"))
+    assert record.get("error") is None, record.get("error")
+    assert record["status"] == "ok" and record["metrics"]["steps"] == 50
+    assert record["metrics"]["distance_m"] > 0.3  # it flies (1 s from hover)
