@@ -151,8 +151,10 @@ class Args:
         if self.workers < 0:
             raise ValueError(f"--workers must be >= 0, got {self.workers!r}")
         if self.checkpoints is None:
-            here = os.path.join(os.getcwd(), "checkpoints")
-            self.checkpoints = here if os.path.isdir(here) else os.path.join(_REPO_ROOT, "checkpoints")
+            # Relative where it can be, so that specs, keys and leaderboard.json read the
+            # same in every clone ("bc:checkpoints/bc_forest_ctbr.zip").
+            here = "checkpoints"
+            self.checkpoints = here if os.path.isdir(here) else os.path.relpath(os.path.join(_REPO_ROOT, "checkpoints"))
 
 
 # --------------------------------------------------------------------------- the cells
