@@ -421,7 +421,7 @@ def _document(board, summaries, overall, sweep_rows, table_i, meta) -> _Doc:
         f"per cell ({meta['seed_range']}), "
         f"environment keywords {json.dumps(meta['env_kwargs']) if meta['env_kwargs'] else 'as registered'}; "
         f"safety filter {'included' if meta['filter_available'] else 'not available yet (policies/safety_filter.py)'}. "
-        f"Command: `{meta['command']}`; {meta['episode_count']} episodes, wall time {meta['wall_s']:.0f} s "
+        f"Command: `{meta['command']}`; {meta['episode_count']} episodes, {_wall_text(meta['invocations'])} "
         f"on this machine ({meta['workers']} workers)."
     )
     doc.p(
@@ -597,6 +597,35 @@ def _document(board, summaries, overall, sweep_rows, table_i, meta) -> _Doc:
     return doc
 
 
+def _earlier_invocations(out: str) -> list[dict]:
+    """Wall times of the invocations that ran this folder's episodes before a ``--resume``
+    (from the previous ``leaderboard.json``; ``[]`` when there is none)."""
+    try:
+        with open(os.path.join(out, "leaderboard.json")) as f:
+            timings = json.load(f).get("timings") or {}
+    except (OSError, ValueError):
+        return []
+    if "invocations" in timings:
+        return list(timings["invocations"])
+    if "wall_s" in timings:  # a board written before invocations were recorded
+        keep = ("generated", "wall_s", "episodes_run")
+        return [{"command": None, **{k: timings.get(k) for k in keep}}]
+    return []
+
+
+def _wall_text(invocations: list[dict]) -> str:
+    """``wall time 4047 s``, or, after a ``--resume``, the total and each invocation's share."""
+    if len(invocations) == 1:
+        return f"wall time {invocations[0]['wall_s']:.0f} s"
+    total = sum(i["wall_s"] for i in invocations)
+    parts = ", ".join(
+        f"{i['wall_s']:.0f} s running {i['episodes_run']} episodes"
+        + (f" (`{i['command']}`)" if i.get("command") else " (an earlier invocation)")
+        for i in invocations
+    )
+    return f"wall time {total:.0f} s over {len(invocations)} invocations: {parts}"
+
+
 def _timing(summary: dict, key: str) -> str:
     m = summary["timings"][key]
     return fmt_value(m["mean"], 2) if m["n"] else "-"
@@ -626,6 +655,7 @@ def build_leaderboard(args: Args, argv: list[str] | None = None) -> dict:
         for s in cell.specs(seeds, args.episode_timeout):
             specs.setdefault(s.key, s)
     os.makedirs(args.out, exist_ok=True)
+    earlier = _earlier_invocations(args.out) if args.resume else []
     write_json_atomic(os.path.join(args.out, "config.json"), {**to_config(args), "seeds": seeds, "episodes": episodes})
     jsonl = os.path.join(args.out, "episodes.jsonl")
     records: dict[str, dict] = {}
@@ -702,8 +732,12 @@ def build_leaderboard(args: Args, argv: list[str] | None = None) -> dict:
             {"env": c.env, "label": c.label, "env_kwargs": c.env_kwargs, **summaries[c]["timings"]} for c in all_cells
         ],
     }
-    content["timings"] = _round(json.loads(dumps(timings)))
     command = "python -m eval.leaderboard" + ("" if not argv else " " + " ".join(_quote(a) for a in argv))
+    invocations = earlier + [
+        {"command": command, "generated": timings["generated"], "wall_s": wall_s, "episodes_run": len(todo)}
+    ]
+    timings["invocations"] = invocations
+    content["timings"] = _round(json.loads(dumps(timings)))
     meta = {
         "suite": suite.name,
         "episodes": episodes,
@@ -712,7 +746,7 @@ def build_leaderboard(args: Args, argv: list[str] | None = None) -> dict:
         "filter_available": len(filters) == 2,
         "command": command,
         "episode_count": len(specs),
-        "wall_s": wall_s,
+        "invocations": invocations,
         "workers": args.workers,
     }
     doc = _document(board, summaries, overall, sweep_rows, table_i, meta)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import io
 import math
+import os
 
 import matplotlib
 
@@ -26,7 +27,7 @@ from matplotlib.patches import Circle, Polygon  # noqa: E402
 
 from hunt_env.frames import quat_yaw, wrap_angle  # noqa: E402
 
-__all__ = ["plot_episode", "plot_speed_sweep", "plot_success_bars", "to_png", "MODE_COLOURS"]
+__all__ = ["plot_episode", "plot_speed_sweep", "plot_success_bars", "short_label", "to_png", "MODE_COLOURS"]
 
 MODE_COLOURS = {"loiter": "#1f77b4", "search": "#1f77b4", "track": "#d62728"}
 #: By obstacle kind code (index in hunt_env.scenes.base.OBSTACLE_KINDS): cylinder (trunk),
@@ -189,14 +190,46 @@ def plot_episode(tr: dict, record: dict) -> Figure:
     return fig
 
 
+def short_label(label: str) -> str:
+    """A board label for figures: a checkpoint spec by its file name
+    (``bc:checkpoints/bc_forest_ctbr.zip + filter`` -> ``bc_forest_ctbr + filter``; a
+    ``<name>/model.zip`` by its folder)."""
+    spec, plus, rest = label.partition(" + ")
+    prefix, colon, path = spec.partition(":")
+    if colon and path.endswith(".zip"):
+        stem = os.path.splitext(os.path.basename(path))[0]
+        if stem == "model" and os.path.dirname(path):
+            stem = os.path.basename(os.path.dirname(path))
+        spec = stem if stem.startswith(prefix) else f"{prefix}:{stem}"
+    return spec + plus + rest
+
+
+def _policy_styles(labels) -> dict[str, dict]:
+    """One colour per policy, solid without the safety filter and dashed with it."""
+    colours = matplotlib.rcParams["axes.prop_cycle"].by_key()["color"]
+    bases = list(dict.fromkeys(label.removesuffix(" + filter") for label in labels))
+    return {
+        label: {
+            "color": colours[bases.index(label.removesuffix(" + filter")) % len(colours)],
+            "ls": "--" if label.endswith(" + filter") else "-",
+            "marker": "s" if label.endswith(" + filter") else "o",
+        }
+        for label in labels
+    }
+
+
 def plot_speed_sweep(curves: dict[str, dict[str, list[dict]]]) -> Figure:
-    """Success rate (Wilson 95% interval bars) against commanded speed.
+    """Success rate (Wilson 95% interval bars) against commanded speed: one colour per
+    policy, dashed with the safety filter; the legend below the panels.
 
     :param curves: ``{env_id: {label: [{"speed", "rate", "ci"}, ...]}}``.
     """
     envs = list(curves)
-    fig = Figure(figsize=(5.2 * max(1, len(envs)), 3.8), layout="constrained")
+    labels = list(dict.fromkeys(label for env in envs for label in curves[env]))
+    styles = _policy_styles(labels)
+    fig = Figure(figsize=(5.2 * max(1, len(envs)), 4.6 + 0.16 * len(labels)), layout="constrained")
     axes = fig.subplots(1, max(1, len(envs)), squeeze=False)[0]
+    handles: dict[str, object] = {}
     for ax, env_id in zip(axes, envs):
         n = len(curves[env_id])
         for k, (label, points) in enumerate(curves[env_id].items()):
@@ -204,51 +237,55 @@ def plot_speed_sweep(curves: dict[str, dict[str, list[dict]]]) -> Figure:
             if not pts:
                 continue
             # Policies side by side at each speed, so equal rates do not hide each other.
-            s = np.array([q["speed"] for q in pts]) + (k - (n - 1) / 2) * 0.12
+            s = np.array([q["speed"] for q in pts]) + (k - (n - 1) / 2) * 0.05
             r = np.array([q["rate"] for q in pts])
             err = np.array([[q["rate"] - q["ci"][0], q["ci"][1] - q["rate"]] for q in pts]).T
-            ax.errorbar(s, r, yerr=err, marker="o", ms=5, capsize=3, lw=1.5, elinewidth=0.8, label=label)
+            handles[label] = ax.errorbar(
+                s, r, yerr=err, ms=4.5, capsize=2.5, lw=1.4, elinewidth=0.7, label=short_label(label), **styles[label]
+            )
         ax.set_title(f"{env_id}: success (Wilson 95% CI)", fontsize=10)
         ax.set_xlabel("commanded speed [m/s]")
         ax.set_ylabel("success rate")
         ax.set_ylim(-0.03, 1.03)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8, loc="best")
+    if handles:
+        fig.legend(
+            list(handles.values()), [short_label(lb) for lb in handles], loc="outside lower center",
+            ncols=min(4, len(handles)), fontsize=8, frameon=False,
+        )
     return fig
 
 
+_OUTCOME_COLOURS = {"success": "#2ca02c", "crash": "#d62728", "timeout / failed": "#bdbdbd"}
+
+
 def plot_success_bars(cells: list[dict]) -> Figure:
-    """Outcome shares per environment, one stacked bar per policy: success (solid), crash
-    (hatched), timeout or failed (outlined).
+    """Outcome shares, one panel per environment with a horizontal bar per policy that
+    ran there: success (green), crash (red), timeout or failed (grey).
 
     :param cells: ``[{"env", "label", "success", "crash"}]`` (rates in [0, 1]).
     """
     envs = list(dict.fromkeys(c["env"] for c in cells))
-    labels = list(dict.fromkeys(c["label"] for c in cells))
-    fig = Figure(figsize=(max(6.0, 1.9 * len(envs)), 3.8), layout="constrained")
-    ax = fig.subplots()
-    width = 0.8 / max(1, len(labels))
-    x = np.arange(len(envs))
-    by = {(c["env"], c["label"]): c for c in cells}
-    colours = matplotlib.rcParams["axes.prop_cycle"].by_key()["color"]
-    for k, label in enumerate(labels):
-        colour = colours[k % len(colours)]
-        xs = x + (k - (len(labels) - 1) / 2) * width
-        succ = np.array([by.get((e, label), {}).get("success") or 0.0 for e in envs])
-        crash = np.array([by.get((e, label), {}).get("crash") or 0.0 for e in envs])
-        rest = np.where([(e, label) in by for e in envs], 1.0 - succ - crash, 0.0)
-        ax.bar(xs, succ, width * 0.9, color=colour, label=label)
-        ax.bar(xs, crash, width * 0.9, bottom=succ, color=colour, alpha=0.35, hatch="//")
-        ax.bar(xs, rest, width * 0.9, bottom=succ + crash, facecolor="white", edgecolor=colour)
-    for kw, name in (
-        ({"color": "grey"}, "success"),
-        ({"color": "grey", "alpha": 0.35, "hatch": "//"}, "crash"),
-        ({"facecolor": "white", "edgecolor": "grey"}, "timeout / failed"),
-    ):
-        ax.bar([0], [0], width * 0.9, label=name, **kw)  # legend keys of the three segments
-    ax.set_xticks(x, envs, fontsize=8)
-    ax.set_ylabel("share of episodes")
-    ax.set_ylim(0, 1.05)
-    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
-    ax.grid(axis="y", alpha=0.3)
+    rows = {e: [c for c in cells if c["env"] == e] for e in envs}
+    heights = [max(1, len(rows[e])) for e in envs]
+    fig = Figure(figsize=(7.5, 0.9 * len(envs) + 0.24 * sum(heights)), layout="constrained")
+    axes = fig.subplots(max(1, len(envs)), 1, squeeze=False, sharex=True, height_ratios=heights or None)[:, 0]
+    for ax, env_id in zip(axes, envs):
+        y = np.arange(len(rows[env_id]))[::-1]
+        succ = np.array([c.get("success") or 0.0 for c in rows[env_id]])
+        crash = np.array([c.get("crash") or 0.0 for c in rows[env_id]])
+        rest = np.clip(1.0 - succ - crash, 0.0, 1.0)
+        left = np.zeros_like(succ)
+        for share, name in ((succ, "success"), (crash, "crash"), (rest, "timeout / failed")):
+            ax.barh(y, share, 0.8, left=left, color=_OUTCOME_COLOURS[name], label=name)
+            left = left + share
+        for yi, si in zip(y, succ):
+            ax.text(0.01, yi, f"{si:.2f}", va="center", ha="left", fontsize=7)
+        ax.set_yticks(y, [short_label(c["label"]) for c in rows[env_id]], fontsize=8)
+        ax.set_title(env_id, fontsize=9, loc="left")
+        ax.set_xlim(0, 1)
+        ax.grid(axis="x", alpha=0.3)
+    axes[-1].set_xlabel("share of episodes")
+    handles, names = axes[0].get_legend_handles_labels()
+    fig.legend(handles, names, loc="outside upper center", ncols=3, fontsize=8, frameon=False)
     return fig

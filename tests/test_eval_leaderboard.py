@@ -69,8 +69,14 @@ def test_tiny_leaderboard_writes_all_pages_and_reproduces(tmp_path):
     leaderboard.main(TINY + ["--out", out, "--resume"])
     assert len(read_jsonl(os.path.join(out, "episodes.jsonl"))) == 8
     resumed = _load(out)
-    resumed.pop("timings")
+    # The wall time of the run that made the episodes survives the resume.
+    runs = resumed.pop("timings")["invocations"]
+    assert [r["episodes_run"] for r in runs] == [8, 0]
+    assert runs[1]["command"].endswith("--resume") and runs[0]["wall_s"] > runs[1]["wall_s"] > 0
     assert resumed == first
+    with open(os.path.join(out, "leaderboard.md")) as f:
+        header = f.read().split("\n\n")[1]
+    assert f"over 2 invocations: {runs[0]['wall_s']:.0f} s running 8 episodes" in header
 
 
 def test_discovered_checkpoints_run_where_and_how_they_were_trained():
@@ -120,3 +126,13 @@ def test_student_cells_run_with_their_action_type(tmp_path):
     assert record.get("error") is None, record.get("error")
     assert record["status"] == "ok" and record["metrics"]["steps"] == 50
     assert record["metrics"]["distance_m"] > 0.3  # it flies (1 s from hover)
+
+
+def test_figure_labels_name_checkpoints_by_file():
+    from eval.plots import short_label
+
+    assert short_label("bc:checkpoints/bc_forest_ctbr.zip + filter") == "bc_forest_ctbr + filter"
+    assert short_label("ppo:checkpoints/ppo_forest_ctbr/model.zip") == "ppo_forest_ctbr"
+    assert short_label("ppo:runs/forest.zip") == "ppo:forest"
+    assert short_label("hunt + filter") == "hunt + filter"
+    assert short_label("mypkg.pilots:Pilot") == "mypkg.pilots:Pilot"
