@@ -15,19 +15,16 @@ the CBF safety filter once ``policies.safety_filter`` exists.  On top of the boa
 * the HUNT expert's simulated Table I columns (velocity, effort, pitch: mean of the
   per-episode mean and max) beside the paper's field values.
 
-Suites (``--episodes``/``--speeds`` override them).  Sizes for the three baselines; the
-safety filter doubles the cells (filtered episodes cost ~1.3x):
+Suites (``--episodes``/``--speeds`` override them).  Episode counts with the three
+baselines and the five shipped checkpoints (each on its own task), with and without the
+safety filter; wall times measured with 2 worker processes on 2 cores:
 
-============  ==============  ==================  ========================================
+============  ==============  ==================  ====================================
 suite         seeds per cell  sweep speeds [m/s]  episodes, wall time on 2 cores
-============  ==============  ==================  ========================================
-``short``     2               2, 4, 8             54 unfiltered: 75 s measured (free cores);
-                                                  108 with the filter: 404 s measured on a
-                                                  shared machine (load ~7), ~3 min free
-``standard``  20              2, 4, 6, 8          660 unfiltered (~15 min), 1320 with the
-                                                  filter (~35 min): estimated on free cores
-                                                  from the short suite's per-cell times
-============  ==============  ==================  ========================================
+============  ==============  ==================  ====================================
+``short``     2               2, 4, 8             168 episodes, 339 s (6 min)
+``standard``  20              2, 4, 6, 8          2120 episodes, 4047 s (67 min)
+============  ==============  ==================  ====================================
 
 A sweep point at the task's own speed (2 m/s for both) is the board cell itself.  Each
 shipped checkpoint adds its cells.
