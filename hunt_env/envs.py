@@ -137,7 +137,8 @@ HuntPursuitEnv.__doc__ = _doc(
     "    that drives an irregular path through the streets at up to 10 m/s; pursue it at\n"
     "    an 8 m standoff, 9 m above it.",
     _SEARCH_REWARD,
-    "Hovering at (0, 0, 12 m), heading +x; the ATV starts 20-30 m ahead.",
+    "Hovering at (0, 0, 12 m), heading +x; the ATV is parked 20-30 m ahead on the\n"
+    "    flight street and pulls away from rest after 5 s (``AtvPathConfig.start_delay``).",
     _CRASH + "\n    Success: 15 s cumulated within 2 m of the standoff after acquisition. Limit 60 s.",
 )
 

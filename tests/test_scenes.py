@@ -254,7 +254,13 @@ def test_atv_path_dynamics_and_streets():
         assert np.allclose(p[:, 2], half[2])
         v = np.linalg.norm(np.diff(p, axis=0), axis=1) / dt
         a = np.linalg.norm(p[2:] - 2 * p[1:-1] + p[:-2], axis=1) / dt**2
-        vmax, amax, vmin = max(vmax, v.max()), max(amax, a.max()), min(vmin, v.min())
+        # parked for start_delay, then pulls away from rest within the acceleration bound
+        parked = int(round(cfg.start_delay / dt))
+        assert cfg.start_delay == 5.0 and np.all(v[:parked] == 0.0) and 0.0 < v[parked] < 1.0
+        assert np.all(path.velocity(2.0) == 0.0) and path.yaw(2.0) == pytest.approx(path.yaws[0])
+        assert v[parked + int(5.0 / dt)] > 2.5  # moving 5 s later
+        vmax, amax = max(vmax, v.max()), max(amax, a.max())
+        vmin = min(vmin, v[parked + int(round(2.0 / dt)) :].min())  # 2 s after pulling away
         assert v.max() - v.min() > 4.0  # the speed profile varies
         # starts 20-30 m ahead on the flight street, heading roughly +x
         assert 20.0 <= p[0, 0] <= 30.0 and abs(p[0, 1]) <= cfg.max_offset + 1e-9

@@ -137,6 +137,10 @@ class AtvPathConfig:
 
     #: Length of the sampled path [s].
     duration: float = 120.0
+    #: Time the ATV stays parked at its start before it pulls away from rest [s]: long
+    #: enough for the vehicle to climb to its loiter altitude and see it (an ATV driving
+    #: off at 10 m/s from t = 0 along the flight street is never seen by a 5 m/s search).
+    start_delay: float = 5.0
     #: Sample rate of the path [Hz].
     rate: float = 20.0
     #: The random speed profile's range [m/s]; the top is a hard limit.
@@ -164,6 +168,7 @@ class AtvPathConfig:
                 raise ValueError(f"{name} must be in [{lo}, {hi}], got {v!r}")
 
         check("duration", self.duration, 1.0, 1200.0)
+        check("start_delay", self.start_delay, 0.0, 0.5 * self.duration)
         check("rate", self.rate, 5.0, 200.0)
         check_range("speed_range", self.speed_range, 0.5, 20.0)
         check("max_accel", self.max_accel, 0.5, 10.0)
@@ -313,15 +318,23 @@ def make_atv_path(
     a_share = _ACCEL_SHARE * c.max_accel
     v = np.minimum(v, np.sqrt(a_share / np.maximum(kappa, 1e-9)))
     v = np.minimum(v, v_max)
-    # longitudinal limit |v dv/ds| <= a: forward (acceleration) then backward (braking)
+    # longitudinal limit |v dv/ds| <= a: forward (acceleration) then backward (braking),
+    # from rest at the start
     v2 = v**2
+    v2[0] = 0.0
     v2 = np.minimum.accumulate(v2 - 2 * a_share * s) + 2 * a_share * s
     v2 = np.minimum.accumulate((v2 + 2 * a_share * s)[::-1])[::-1] - 2 * a_share * s
-    v = np.sqrt(np.maximum(v2, 0.25))
+    v = np.sqrt(np.maximum(v2, 0.0))
+    v[1:] = np.maximum(v[1:], 1e-3)  # only the start is at rest (keeps ds / v finite)
 
     t = np.concatenate([[0.0], np.cumsum(ds / (0.5 * (v[:-1] + v[1:])))])
     times = np.arange(int(round(c.duration * c.rate)) + 1) / c.rate
-    s_k = np.interp(times, t, s)
+    tau = times - c.start_delay
+    s_k = np.interp(tau, t, s)  # parked at s = 0 until start_delay
+    # The first dense step leaves rest at constant acceleration (the piecewise-linear s(t)
+    # would hold its mean speed there and jump at its end).
+    first = (tau > 0.0) & (tau < t[1])
+    s_k[first] = np.minimum(0.5 * (v[1] ** 2 / (2.0 * s[1])) * tau[first] ** 2, s[1])
     xy = np.stack([np.interp(s_k, s, path[:, 0]), np.interp(s_k, s, path[:, 1])], axis=1)
     heading_pt = np.concatenate([heading_seg[:1], 0.5 * (heading_seg[:-1] + heading_seg[1:]), heading_seg[-1:]])
     yaw = np.interp(s_k, s, heading_pt)
