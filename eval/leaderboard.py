@@ -22,7 +22,7 @@ safety filter; wall times measured with 2 worker processes on 2 cores:
 ============  ==============  ==================  ====================================
 suite         seeds per cell  sweep speeds [m/s]  episodes, wall time on 2 cores
 ============  ==============  ==================  ====================================
-``short``     2               2, 4, 8             168 episodes, 339 s (6 min)
+``short``     2               2, 4, 8             168 episodes, 295-339 s (5-6 min)
 ``standard``  20              2, 4, 6, 8          2120 episodes, 4047 s (67 min)
 ============  ==============  ==================  ====================================
 
