@@ -15,11 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hunt_env.frames import quat_rotate, quat_to_rotmat, quat_yaw, wrap_angle
-from hunt_env.vehicle import (
-    VehicleParams,
-    allocation_matrix,
-    thrust_to_normalized,
-)
+from hunt_env.vehicle import VehicleParams, rate_controller, thrust_to_normalized
 
 __all__ = ["CascadeConfig", "CascadeController"]
 
@@ -64,7 +60,6 @@ class CascadeController:
         self.vehicle = vehicle
         self.action_type = action_type
         self.config = config or CascadeConfig()
-        self._A_inv = np.linalg.inv(allocation_matrix(vehicle))
         self._v_R = np.zeros(3)
 
     @classmethod
@@ -103,9 +98,6 @@ class CascadeController:
             a0 = collective / (4.0 * veh.max_motor_thrust) * 2.0 - 1.0
             rates = omega_cmd / np.asarray(veh.max_body_rate)
             return np.clip(np.concatenate([[a0], rates]), -1.0, 1.0).astype(np.float32)
-        omega = np.asarray(obs["gyro"], dtype=float)
-        J = veh.inertia_matrix
-        tau = J @ (np.asarray(veh.rate_gain) * (omega_cmd - omega)) + np.cross(omega, J @ omega)
-        f = self._A_inv @ np.concatenate([[collective], tau])
-        f = np.clip(f, 0.0, veh.max_motor_thrust)
+        # thrusts: the same onboard rate loop the environment runs for ctbr, on the gyro
+        f = rate_controller(veh, collective, omega_cmd, np.asarray(obs["gyro"], dtype=float))
         return np.clip(thrust_to_normalized(veh, f), -1.0, 1.0).astype(np.float32)
