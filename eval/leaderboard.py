@@ -54,7 +54,7 @@ import numpy as np
 
 from eval.cli import parse_args, to_config
 from eval.io import append_jsonl, dumps, read_jsonl, write_bytes_atomic, write_json_atomic, write_text_atomic
-from eval.rollout import BACKENDS, DEFAULT_EPISODE_TIMEOUT_S, EpisodeSpec, require_ray, run_episodes
+from eval.rollout import EpisodeSpec, RolloutOptions, require_ray, run_episodes
 from eval.seeds import suite_seeds
 from eval.stats import bootstrap_ci
 from eval.summary import fmt_ci, fmt_value, summarize
@@ -97,7 +97,7 @@ BASELINES = ("hunt", "hover", "random")
 
 
 @dataclass
-class Args:
+class Args(RolloutOptions):
     suite: str = "short"
     """short (a few minutes on 2 cores) or standard (the full board)"""
     out: str = "leaderboard"
@@ -116,22 +116,13 @@ class Args:
     """folder of shipped checkpoints, <prefix>/*.zip or <prefix>-*.zip (default: ./checkpoints, else the repo's)"""
     safety_filter: bool = True
     """also run every policy with the safety filter when policies.safety_filter exists"""
-    workers: int = 2
-    """parallel episodes (worker processes or Ray tasks); 0 runs them in this process"""
-    backend: str = "process"
-    """where episodes run: process (local worker processes) or ray"""
-    ray_address: str | None = None
-    """Ray cluster address for --backend ray (default: start a local instance)"""
-    episode_timeout: float = DEFAULT_EPISODE_TIMEOUT_S
-    """per-episode wall-time limit [s]; an episode past it is recorded as failed"""
     resume: bool = False
     """reuse the episodes already in <out>/episodes.jsonl (otherwise it starts afresh)"""
-    progress: bool = True
-    """show a progress bar"""
 
     def __post_init__(self):
         import hunt_env
 
+        super().__post_init__()
         if self.suite not in SUITES:
             raise ValueError(f"--suite must be one of {tuple(SUITES)}, got {self.suite!r}")
         bad = [e for e in self.envs if e not in hunt_env.ENV_IDS]
@@ -143,10 +134,6 @@ class Args:
             raise ValueError(f"--speeds must lie in [0.1, 20] m/s, got {self.speeds!r}")
         if "speed" in self.env_kwargs:
             raise ValueError("--env-kwargs may not set 'speed': the sweep sets it (use --speeds)")
-        if self.backend not in BACKENDS:
-            raise ValueError(f"--backend must be one of {BACKENDS}, got {self.backend!r}")
-        if self.workers < 0:
-            raise ValueError(f"--workers must be >= 0, got {self.workers!r}")
         if self.checkpoints is None:
             # Relative where it can be, so that specs, keys and leaderboard.json read the
             # same in every clone ("bc:checkpoints/bc_forest_ctbr.zip").

@@ -56,10 +56,38 @@ __all__ = [
     "require_ray",
     "BACKENDS",
     "DEFAULT_EPISODE_TIMEOUT_S",
+    "RolloutOptions",
 ]
 
 BACKENDS = ("process", "ray")
 DEFAULT_EPISODE_TIMEOUT_S = 600.0
+
+
+@dataclass
+class RolloutOptions:
+    """Where and how episodes run: the command-line options ``eval.run`` and
+    ``eval.leaderboard`` share (their ``Args`` derive from it)."""
+
+    workers: int = 2
+    """parallel episodes (worker processes or Ray tasks); 0 runs them in this process"""
+    backend: str = "process"
+    """where episodes run: process (local worker processes) or ray"""
+    ray_address: str | None = None
+    """Ray cluster address for --backend ray (default: start a local instance)"""
+    episode_timeout: float = DEFAULT_EPISODE_TIMEOUT_S
+    """per-episode wall-time limit [s]; an episode past it is recorded as failed"""
+    progress: bool = True
+    """show a progress bar"""
+
+    def __post_init__(self):
+        if self.backend not in BACKENDS:
+            raise ValueError(f"--backend must be one of {BACKENDS}, got {self.backend!r}")
+        if self.workers < 0:
+            raise ValueError(f"--workers must be >= 0, got {self.workers!r}")
+        if not self.episode_timeout > 0:
+            raise ValueError(f"--episode-timeout must be > 0 s, got {self.episode_timeout!r}")
+
+
 #: A worker is killed this long after its episode's wall-time limit (the in-episode
 #: alarm should have ended it; this catches a policy stuck inside C code).
 KILL_GRACE_S = 15.0

@@ -32,9 +32,8 @@ from dataclasses import dataclass, field
 from eval.cli import parse_args, to_config
 from eval.io import append_jsonl, read_jsonl, save_npz_atomic, write_json_atomic
 from eval.rollout import (
-    BACKENDS,
-    DEFAULT_EPISODE_TIMEOUT_S,
     EpisodeSpec,
+    RolloutOptions,
     build_policy,
     make_env,
     require_ray,
@@ -50,7 +49,7 @@ IDENTITY_FIELDS = ("env", "env_kwargs", "policy", "safety_filter", "suite")
 
 
 @dataclass
-class Args:
+class Args(RolloutOptions):
     env: str = "HuntForest-v0"
     """environment id (one of hunt_env.ENV_IDS)"""
     policy: str = "hunt"
@@ -69,30 +68,15 @@ class Args:
     """wrap the policy in the CBF safety filter (policies.safety_filter.SafePolicy)"""
     resume: bool = False
     """continue the run in --out, skipping the seeds already in episodes.jsonl"""
-    workers: int = 2
-    """parallel episodes (worker processes or Ray tasks); 0 runs them in this process"""
-    backend: str = "process"
-    """where episodes run: process (local worker processes) or ray"""
-    ray_address: str | None = None
-    """Ray cluster address for --backend ray (default: start a local instance)"""
-    episode_timeout: float = DEFAULT_EPISODE_TIMEOUT_S
-    """per-episode wall-time limit [s]; an episode past it is recorded as failed"""
     save_trajectories: bool = True
     """store per-step traces and the scene (trajectories/*.npz) for eval.report"""
-    progress: bool = True
-    """show a progress bar"""
 
     def __post_init__(self):
+        super().__post_init__()
         if self.suite not in SUITES:
             raise ValueError(f"--suite must be one of {tuple(SUITES)}, got {self.suite!r}")
         if self.episodes < 1:
             raise ValueError(f"--episodes must be >= 1, got {self.episodes!r}")
-        if self.backend not in BACKENDS:
-            raise ValueError(f"--backend must be one of {BACKENDS}, got {self.backend!r}")
-        if self.workers < 0:
-            raise ValueError(f"--workers must be >= 0, got {self.workers!r}")
-        if not self.episode_timeout > 0:
-            raise ValueError(f"--episode-timeout must be > 0 s, got {self.episode_timeout!r}")
         if self.out is None:
             self.out = os.path.join("runs", f"{self.env}-{re.sub(r'[^A-Za-z0-9_.-]+', '_', self.policy)}")
 

@@ -3,6 +3,8 @@
 import json
 import os
 
+import pytest
+
 from eval import leaderboard
 from eval.io import read_jsonl
 
@@ -136,3 +138,19 @@ def test_figure_labels_name_checkpoints_by_file():
     assert short_label("ppo:runs/forest.zip") == "ppo:forest"
     assert short_label("hunt + filter") == "hunt + filter"
     assert short_label("mypkg.pilots:Pilot") == "mypkg.pilots:Pilot"
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--episode-timeout", "0"], "--episode-timeout must be > 0 s, got 0.0"),
+        (["--workers", "-1"], "--workers must be >= 0, got -1"),
+        (["--backend", "slurm"], "--backend must be one of ('process', 'ray'), got 'slurm'"),
+        (["--suite", "huge"], "--suite must be one of ('short', 'standard'), got 'huge'"),
+    ],
+)
+def test_bad_arguments_name_themselves(argv, message, capsys):
+    """The rollout options eval.run and eval.leaderboard share are checked in one place."""
+    with pytest.raises(SystemExit) as exc:
+        leaderboard.main(argv)
+    assert exc.value.code == 2 and message in capsys.readouterr().err
