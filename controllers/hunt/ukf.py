@@ -41,6 +41,7 @@ the Cholesky factorisation, Joseph form for the linear updates).
 from __future__ import annotations
 
 import math
+from abc import ABC, abstractmethod
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -331,7 +332,7 @@ class UKFConfig:
 # ---------------------------------------------------------------------------------------
 
 
-class _ManifoldUKF:
+class _ManifoldUKF(ABC):
     """Sigma points, manifold mean, predict/update machinery shared by both filters."""
 
     def __init__(self, config: UKFConfig | None = None):
@@ -474,11 +475,13 @@ class _ManifoldUKF:
 
     # ---- predict -----------------------------------------------------------------------
 
+    @abstractmethod
     def _propagate(self, X, dt: float, imu):
-        raise NotImplementedError
+        """Sigma points ``X`` propagated over ``dt`` [s] by the filter's process model."""
 
+    @abstractmethod
     def _process_noise_diag(self, dt: float) -> list:
-        raise NotImplementedError
+        """Diagonal of the error-state process noise over ``dt`` [s]."""
 
     def _process_noise(self, dt: float) -> np.ndarray:
         """Additive error-state process noise over dt [s] (diagonal, cached per dt)."""
