@@ -105,3 +105,16 @@ def test_atomic_path_leaves_nothing_on_failure(tmp_path):
             open(tmp, "wb").write(b"half")
             raise RuntimeError("interrupted")
     assert not target.exists() and os.listdir(tmp_path) == []
+
+
+def test_training_and_evaluation_commands_share_the_task_checks():
+    from train import evaluate, ppo
+
+    for cls in (Args, ppo.Args, evaluate.Args):
+        with pytest.raises(ValueError, match="--action-type must be thrusts or ctbr, got 'rpm'"):
+            cls(action_type="rpm")
+        with pytest.raises(ValueError, match="not in --env-kwargs"):
+            cls(env_kwargs={"action_type": "thrusts"})
+        with pytest.raises(ValueError, match="--env must be one of HuntForest-v0"):
+            cls(env="HuntJungle-v0")
+        assert cls(env="HuntTraverse-v0", env_kwargs={"speed": 4.0}).gym_kwargs == {"speed": 4.0, "action_type": "ctbr"}

@@ -12,6 +12,7 @@ import json
 import os
 import time
 import zipfile
+from dataclasses import dataclass, field
 from typing import Any, Callable, Iterator, Mapping, Sequence
 
 import gymnasium as gym
@@ -21,6 +22,7 @@ from gymnasium import spaces
 from policies.learned import FORMAT, META_NAME, hover_offset
 
 __all__ = [
+    "TaskOptions",
     "HoverOffsetAction",
     "TrainSeeds",
     "hover_offset",
@@ -36,6 +38,35 @@ __all__ = [
     "summarise",
     "set_torch_threads",
 ]
+
+
+@dataclass
+class TaskOptions:
+    """The task a training or evaluation command flies: the command-line options
+    ``train.ppo``, ``train.distill`` and ``train.evaluate`` share (their ``Args`` derive
+    from it)."""
+
+    env: str = "HuntForest-v0"
+    """environment id"""
+    action_type: str = "ctbr"
+    """thrusts or ctbr"""
+    env_kwargs: dict = field(default_factory=dict)
+    """further gym.make keywords, a JSON object, e.g. {"time_limit": 2}"""
+
+    def __post_init__(self):
+        import hunt_env
+
+        if self.env not in hunt_env.ENV_IDS:
+            raise ValueError(f"--env must be one of {', '.join(hunt_env.ENV_IDS)}, got {self.env!r}")
+        if self.action_type not in ("thrusts", "ctbr"):
+            raise ValueError(f"--action-type must be thrusts or ctbr, got {self.action_type!r}")
+        if "action_type" in self.env_kwargs:
+            raise ValueError("give the action type with --action-type, not in --env-kwargs")
+
+    @property
+    def gym_kwargs(self) -> dict:
+        """``gym.make`` keywords: ``env_kwargs`` with the action type."""
+        return {**self.env_kwargs, "action_type": self.action_type}
 
 
 class HoverOffsetAction(gym.ActionWrapper):

@@ -54,12 +54,13 @@ import json
 import math
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from eval.cli import parse_args, to_config
 from train.common import (
+    TaskOptions,
     atomic_path,
     evaluate,
     hover_offset,
@@ -78,17 +79,11 @@ DATASET_FORMAT = "hunt-gym-dataset/1"
 
 
 @dataclass
-class Args:
+class Args(TaskOptions):
     method: str = "bc"
     """bc or dagger"""
-    env: str = "HuntForest-v0"
-    """environment id"""
     expert: str = "hunt"
     """policies.load spec of the expert"""
-    action_type: str = "ctbr"
-    """thrusts or ctbr (ctbr labels come from the expert's first NMPC step)"""
-    env_kwargs: dict = field(default_factory=dict)
-    """further gym.make keywords, a JSON object, e.g. {"time_limit": 2}"""
     episodes: int = 25
     """expert episodes (the BC data; DAgger's round 0)"""
     dagger_rounds: int = 3
@@ -139,10 +134,9 @@ class Args:
     """progress bars"""
 
     def __post_init__(self):
+        super().__post_init__()
         if self.method not in ("bc", "dagger"):
             raise ValueError(f"--method must be bc or dagger, got {self.method!r}")
-        if self.action_type not in ("thrusts", "ctbr"):
-            raise ValueError(f"--action-type must be thrusts or ctbr, got {self.action_type!r}")
         if self.activation not in ("relu", "tanh"):
             raise ValueError(f"--activation must be relu or tanh, got {self.activation!r}")
         if self.episodes < 1 and self.dataset is None:
@@ -152,12 +146,6 @@ class Args:
         for name in ("dagger_rounds", "dagger_episodes", "workers", "epochs", "dagger_epochs", "seed_offset"):
             if getattr(self, name) < 0:
                 raise ValueError(f"--{name.replace('_', '-')} must be >= 0, got {getattr(self, name)}")
-        if "action_type" in self.env_kwargs:
-            raise ValueError("give the action type with --action-type, not in --env-kwargs")
-
-    @property
-    def gym_kwargs(self) -> dict:
-        return {**self.env_kwargs, "action_type": self.action_type}
 
     @property
     def run_name(self) -> str:

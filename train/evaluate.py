@@ -15,24 +15,18 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from eval.cli import parse_args, to_config
-from train.common import evaluate, summarise, write_json
+from train.common import TaskOptions, evaluate, summarise, write_json
 
 __all__ = ["Args", "main"]
 
 
 @dataclass
-class Args:
+class Args(TaskOptions):
     policy: str = "hunt"
     """policies.load spec (ppo:<zip>, bc:<zip>, dagger:<zip>, hunt, ...)"""
-    env: str = "HuntForest-v0"
-    """environment id"""
-    action_type: str = "ctbr"
-    """thrusts or ctbr"""
-    env_kwargs: dict = field(default_factory=dict)
-    """further gym.make keywords, a JSON object"""
     episodes: int = 10
     """validation seeds"""
     offset: int = 0
@@ -47,13 +41,14 @@ class Args:
     """write the summary (and the per-episode outcomes) to this JSON file"""
 
     def __post_init__(self):
+        super().__post_init__()
         if self.episodes < 1:
             raise ValueError(f"--episodes must be >= 1, got {self.episodes}")
 
 
 def main(argv=None) -> dict:
     args = parse_args(Args, argv, description=__doc__.split("\n\n")[0], prog="python -m train.evaluate")
-    kwargs = {**args.env_kwargs, "action_type": args.action_type}
+    kwargs = args.gym_kwargs
     settings = [False, True] if args.compare_filter else [args.safety_filter]
     result: dict = {"config": to_config(args)}
     for filt in settings:

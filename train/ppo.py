@@ -34,13 +34,14 @@ import importlib.util
 import json
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from eval.cli import parse_args, to_config
 from policies.learned import CheckpointError, check_compatible, read_meta
 from train.common import (
+    TaskOptions,
     atomic_path,
     env_factory,
     evaluate,
@@ -56,13 +57,7 @@ __all__ = ["Args", "main", "build_model", "learning_curve"]
 
 
 @dataclass
-class Args:
-    env: str = "HuntForest-v0"
-    """environment id"""
-    action_type: str = "ctbr"
-    """thrusts or ctbr"""
-    env_kwargs: dict = field(default_factory=dict)
-    """further gym.make keywords, a JSON object"""
+class Args(TaskOptions):
     total_timesteps: int = 100_000
     """environment steps in all (a resumed run continues up to this)"""
     n_envs: int = 2
@@ -117,8 +112,7 @@ class Args:
     """SB3 verbosity"""
 
     def __post_init__(self):
-        if self.action_type not in ("thrusts", "ctbr"):
-            raise ValueError(f"--action-type must be thrusts or ctbr, got {self.action_type!r}")
+        super().__post_init__()
         if self.activation not in ("relu", "tanh"):
             raise ValueError(f"--activation must be relu or tanh, got {self.activation!r}")
         for name in ("total_timesteps", "n_envs", "n_steps", "batch_size", "n_epochs", "curve_bin"):
@@ -126,12 +120,6 @@ class Args:
                 raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
         if self.resume and self.init_from:
             raise ValueError("--resume and --init-from exclude each other")
-        if "action_type" in self.env_kwargs:
-            raise ValueError("give the action type with --action-type, not in --env-kwargs")
-
-    @property
-    def gym_kwargs(self) -> dict:
-        return {**self.env_kwargs, "action_type": self.action_type}
 
 
 # --------------------------------------------------------------------------- helpers
