@@ -100,17 +100,13 @@ def representative_problems(seed: int = 0) -> list[BenchProblem]:
     x_fast[V_RB] = [8.0, 0.0, 0.0]
     return [
         BenchProblem("hover", hover_state([0.0, 0.0, 1.0]), hold_position=True),
-        BenchProblem("forward_2ms", hover_state([0.0, 0.0, 1.0]), speed=2.0,
-                     obstacles_RO=_corridor(rng)),
+        BenchProblem("forward_2ms", hover_state([0.0, 0.0, 1.0]), speed=2.0, obstacles_RO=_corridor(rng)),
         BenchProblem("forward_8ms", x_fast, speed=8.0, obstacles_RO=_corridor(rng)),
-        BenchProblem("yaw_step", hover_state([0.0, 0.0, 1.0]), yaw=math.pi / 2,
-                     hold_position=True),
+        BenchProblem("yaw_step", hover_state([0.0, 0.0, 1.0]), yaw=math.pi / 2, hold_position=True),
     ]
 
 
-def reference_trajectory(
-    nmpc: NmpcCbf, x: np.ndarray, problem: BenchProblem, p_start: np.ndarray
-) -> np.ndarray:
+def reference_trajectory(nmpc: NmpcCbf, x: np.ndarray, problem: BenchProblem, p_start: np.ndarray) -> np.ndarray:
     """Reference (N+1, 13) at the NMPC's node times: constant velocity from the current
     position (or the start position when holding), 1 m altitude, pure yaw, zero rate."""
     t = nmpc.node_times_s
@@ -197,9 +193,10 @@ class IpoptReference:
         )
         w = ca.vertcat(ca.vec(X), ca.vec(U), S)
         nlp = {"x": w, "p": ca.vertcat(x0, ca.vec(Xr), ca.vec(O)), "f": J, "g": ca.vertcat(*g)}
-        opts = {"ipopt": {"print_level": 0, "tol": tol, "max_iter": max_iter,
-                          "acceptable_tol": 1e-6, "sb": "yes"},
-                "print_time": False}
+        opts = {
+            "ipopt": {"print_level": 0, "tol": tol, "max_iter": max_iter, "acceptable_tol": 1e-6, "sb": "yes"},
+            "print_time": False,
+        }
         self.solver = ca.nlpsol("nmpc_ipopt", "ipopt", nlp, opts)
         self.lbg = np.concatenate([np.ravel(a) for a in lbg])
         self.ubg = np.concatenate([np.ravel(a) for a in ubg])
@@ -209,7 +206,7 @@ class IpoptReference:
         iu = slice(NX * (N + 1), NX * (N + 1) + NU * N)
         self.lbw[iu] = 0.0
         self.ubw[iu] = params.max_motor_thrust
-        self.lbw[NX * (N + 1) + NU * N:] = 0.0
+        self.lbw[NX * (N + 1) + NU * N :] = 0.0
         self._iu = iu
         self._step = [
             qmodel.discrete_dynamics(params, float(dt) / max(1, int(math.ceil(dt / cfg.integration_step_s - 1e-9))), 1)
@@ -242,7 +239,7 @@ class IpoptReference:
             s[j] = max(0.0, worst)
             if cfg.node_constraints:
                 h = self._cbf.cbf(X[j + 1], U[j], O, cfg.r_safe, cfg.cbf_rate)["h"]
-                s[N + j] = max(0.0, -cfg.cbf_rate**2 * h.min())
+                s[N + j] = max(0.0, -(cfg.cbf_rate**2) * h.min())
         return s
 
     def plan_cost(self, x0, U, xref, O) -> float:
@@ -336,8 +333,7 @@ def bench_nmpc(
             status_count[res.status.value] += 1
 
         while len(times) < n:
-            times.extend(_closed_loop(nmpc, model, problem, min(episode_steps, n - len(times)),
-                                      on_step=count))
+            times.extend(_closed_loop(nmpc, model, problem, min(episode_steps, n - len(times)), on_step=count))
         times = np.asarray(times[:n]) * 1e3
         failed += status_count[NmpcStatus.FAILED.value]
 
@@ -495,8 +491,7 @@ def closed_loop_metrics(
     model = QuadrotorModel(params)
 
     def run(x0, speed, seconds, obstacles=None, yaw=0.0, hold=False):
-        problem = BenchProblem("m", x0, speed=speed, yaw=yaw, obstacles_RO=obstacles,
-                               hold_position=hold)
+        problem = BenchProblem("m", x0, speed=speed, yaw=yaw, obstacles_RO=obstacles, hold_position=hold)
         nmpc.reset()
         x, f = x0.copy(), nmpc.u_hover.copy()
         p_start = x[P_RB].copy()
@@ -511,8 +506,11 @@ def closed_loop_metrics(
             log.append((x.copy(), res.status))
         X = np.array([entry[0] for entry in log])
         failed = sum(entry[1] is NmpcStatus.FAILED for entry in log)
-        dmin = (float(np.min(np.linalg.norm(X[:, None, P_RB] - obstacles[None], axis=2)))
-                if obstacles is not None else float("inf"))
+        dmin = (
+            float(np.min(np.linalg.norm(X[:, None, P_RB] - obstacles[None], axis=2)))
+            if obstacles is not None
+            else float("inf")
+        )
         return X, {"failed": failed, "max_rate": float(np.abs(X[:, 10:13]).max()), "min_distance": dmin}
 
     out = {}
@@ -521,9 +519,13 @@ def closed_loop_metrics(
     vx = X[:, 3]
     late = np.nonzero(np.abs(vx - 2.0) > 0.1)[0]
     pitch = [math.degrees(quat_to_euler(q)[1]) for q in X[:, Q_RB]]
-    out["step"] = {**m, "overshoot": float(vx.max() - 2.0), "final_speed": float(vx[-1]),
-                   "settle_s": float(t(X)[late[-1]]) if late.size else 0.0,
-                   "max_pitch_deg": float(np.max(np.abs(pitch)))}
+    out["step"] = {
+        **m,
+        "overshoot": float(vx.max() - 2.0),
+        "final_speed": float(vx[-1]),
+        "settle_s": float(t(X)[late[-1]]) if late.size else 0.0,
+        "max_pitch_deg": float(np.max(np.abs(pitch))),
+    }
     wall = np.array([[3.0, y, z] for y in np.linspace(-1.0, 1.0, 5) for z in (0.8, 1.2)])
     x0 = hover_state([0.0, 0.0, 1.0])
     x0[V_RB] = [2.0, 0.0, 0.0]
@@ -531,15 +533,22 @@ def closed_loop_metrics(
     worst = {"failed": 0, "max_rate": 0.0, "min_distance": float("inf")}
     for seed in range(corridor_seeds):
         rng = np.random.default_rng(seed)
-        obstacles = np.stack([rng.uniform(2.0, 6.0, 10),
-                              rng.uniform(0.7, 2.0, 10) * rng.choice([-1.0, 1.0], 10),
-                              1.0 + rng.uniform(-0.5, 0.5, 10)], axis=1)
+        obstacles = np.stack(
+            [
+                rng.uniform(2.0, 6.0, 10),
+                rng.uniform(0.7, 2.0, 10) * rng.choice([-1.0, 1.0], 10),
+                1.0 + rng.uniform(-0.5, 0.5, 10),
+            ],
+            axis=1,
+        )
         x0 = hover_state([0.0, 0.0, 1.0])
         x0[V_RB] = [8.0, 0.0, 0.0]
         m = run(x0, 8.0, 1.5, obstacles)[1]
-        worst = {"failed": worst["failed"] + m["failed"],
-                 "max_rate": max(worst["max_rate"], m["max_rate"]),
-                 "min_distance": min(worst["min_distance"], m["min_distance"])}
+        worst = {
+            "failed": worst["failed"] + m["failed"],
+            "max_rate": max(worst["max_rate"], m["max_rate"]),
+            "min_distance": min(worst["min_distance"], m["min_distance"]),
+        }
     out["corridor_8ms"] = worst
     X, m = run(hover_state([0.0, 0.0, 1.0]), 0.0, 2.0, yaw=math.pi / 2, hold=True)
     yaw_err = np.abs([quat_to_euler(q)[2] - math.pi / 2 for q in X[:, Q_RB]])

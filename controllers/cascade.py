@@ -63,7 +63,7 @@ class CascadeController:
         self._v_R = np.zeros(3)
 
     @classmethod
-    def for_env(cls, env, **kw) -> "CascadeController":
+    def for_env(cls, env, **kw) -> CascadeController:
         pub = env.unwrapped.published
         return cls(pub.vehicle, pub.action_type, CascadeConfig(**kw) if kw else None)
 

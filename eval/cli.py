@@ -26,7 +26,8 @@ import json
 import textwrap
 import types
 import typing
-from typing import Any, Sequence, TypeVar
+from collections.abc import Sequence
+from typing import Any, TypeVar
 
 __all__ = ["parse_args", "field_docs", "to_config"]
 
@@ -117,7 +118,9 @@ def parse_args(
         shown = (
             json.dumps(default)
             if isinstance(default, dict)
-            else ",".join(map(str, default)) if isinstance(default, tuple) else default
+            else ",".join(map(str, default))
+            if isinstance(default, tuple)
+            else default
         )
         parser.add_argument(
             flag,

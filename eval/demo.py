@@ -54,7 +54,10 @@ def main(argv=None):
     clear = min(i["nearest_obstacle"] for i in infos)
     travelled = float(np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1)))
     print(f"{args.env}, seed {args.seed}, pilot: {name}")
-    print(f"  flew {last['t']:.1f} s ({wall:.1f} s wall), {travelled:.1f} m, mean speed {v.mean():.2f} m/s, max {v.max():.2f} m/s")
+    print(
+        f"  flew {last['t']:.1f} s ({wall:.1f} s wall), {travelled:.1f} m, "
+        f"mean speed {v.mean():.2f} m/s, max {v.max():.2f} m/s"
+    )
     print(f"  closest obstacle {clear:.2f} m, final phase {last['phase']}, end: {last['termination'] or 'cut'}")
     if last.get("target_p_W") is not None:
         d = last["target_p_W"] - last["p_W"]

@@ -36,8 +36,22 @@ SETTLE_S = 3.0
 
 
 def _run(out: str, env: str, episodes: int, env_kwargs: dict | None = None, workers: int = 2) -> dict:
-    argv = ["--env", env, "--policy", "hunt", "--episodes", str(episodes), "--suite", "test", "--out", out,
-            "--workers", str(workers), "--resume", "--no-progress"]
+    argv = [
+        "--env",
+        env,
+        "--policy",
+        "hunt",
+        "--episodes",
+        str(episodes),
+        "--suite",
+        "test",
+        "--out",
+        out,
+        "--workers",
+        str(workers),
+        "--resume",
+        "--no-progress",
+    ]
     if env_kwargs:
         argv += ["--env-kwargs", json.dumps(env_kwargs)]
     run_main(argv)
@@ -158,9 +172,16 @@ def main(argv=None) -> dict:
     res: dict = {}
     d = lambda name: os.path.join(args.out, name)  # noqa: E731
     s = _run(d("forest"), "HuntForest-v0", n, workers=args.workers)
-    res["forest"] = {"rates": _rates(s), "collisions": sum(r["metrics"].get("crash", False) for r in _episodes(d("forest"))), "table1": table_one(s)}
+    res["forest"] = {
+        "rates": _rates(s),
+        "collisions": sum(r["metrics"].get("crash", False) for r in _episodes(d("forest"))),
+        "table1": table_one(s),
+    }
     s = _run(d("traverse"), "HuntTraverse-v0", n, workers=args.workers)
-    res["traverse"] = {"rates": _rates(s), "collisions": sum(r["metrics"].get("crash", False) for r in _episodes(d("traverse")))}
+    res["traverse"] = {
+        "rates": _rates(s),
+        "collisions": sum(r["metrics"].get("crash", False) for r in _episodes(d("traverse"))),
+    }
     res["traverse_sweep"] = {}
     for v in (2, 4, 6, 8):
         s = _run(d(f"traverse-{v}ms"), "HuntTraverse-v0", n_sweep, {"speed": v}, workers=args.workers)

@@ -14,7 +14,8 @@ import json
 import math
 import os
 import tempfile
-from typing import Any, Iterable
+from collections.abc import Iterable
+from typing import Any
 
 import numpy as np
 
@@ -45,7 +46,7 @@ def to_jsonable(x: Any) -> Any:
     if isinstance(x, (float, np.floating)):
         x = float(x)
         return x if math.isfinite(x) else None
-    if hasattr(x, "value") and isinstance(getattr(x, "value"), str):  # enums (modes)
+    if hasattr(x, "value") and isinstance(x.value, str):  # enums (modes)
         return x.value
     return x
 

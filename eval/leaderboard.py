@@ -59,7 +59,18 @@ from eval.seeds import suite_seeds
 from eval.stats import bootstrap_ci
 from eval.summary import fmt_ci, fmt_value, summarize
 
-__all__ = ["Args", "Suite", "SUITES", "PAPER_TABLE_I", "SWEEP_ENVS", "discover_policies", "entry_for", "Entry", "main", "build_leaderboard"]
+__all__ = [
+    "Args",
+    "Suite",
+    "SUITES",
+    "PAPER_TABLE_I",
+    "SWEEP_ENVS",
+    "discover_policies",
+    "entry_for",
+    "Entry",
+    "main",
+    "build_leaderboard",
+]
 
 
 @dataclass(frozen=True)
@@ -226,7 +237,7 @@ class Cell:
     kwargs_json: str = "{}"
 
     @staticmethod
-    def make(env: str, policy: str, safety_filter: bool, env_kwargs: dict) -> "Cell":
+    def make(env: str, policy: str, safety_filter: bool, env_kwargs: dict) -> Cell:
         return Cell(env, policy, safety_filter, json.dumps(env_kwargs, sort_keys=True))
 
     @property

@@ -41,7 +41,8 @@ Definitions (W world frame, z up, ``g = 9.81 m/s^2``):
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 

@@ -19,13 +19,13 @@ import matplotlib
 
 matplotlib.use("Agg")
 
-import numpy as np  # noqa: E402
-from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
-from matplotlib.collections import LineCollection, PatchCollection  # noqa: E402
-from matplotlib.figure import Figure  # noqa: E402
-from matplotlib.patches import Circle, Polygon  # noqa: E402
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.collections import LineCollection, PatchCollection
+from matplotlib.figure import Figure
+from matplotlib.patches import Circle, Polygon
 
-from hunt_env.frames import quat_yaw, wrap_angle  # noqa: E402
+from hunt_env.frames import quat_yaw, wrap_angle
 
 __all__ = ["plot_episode", "plot_speed_sweep", "plot_success_bars", "short_label", "to_png", "MODE_COLOURS"]
 
@@ -250,8 +250,12 @@ def plot_speed_sweep(curves: dict[str, dict[str, list[dict]]]) -> Figure:
         ax.grid(alpha=0.3)
     if handles:
         fig.legend(
-            list(handles.values()), [short_label(lb) for lb in handles], loc="outside lower center",
-            ncols=min(4, len(handles)), fontsize=8, frameon=False,
+            list(handles.values()),
+            [short_label(lb) for lb in handles],
+            loc="outside lower center",
+            ncols=min(4, len(handles)),
+            fontsize=8,
+            frameon=False,
         )
     return fig
 

@@ -39,8 +39,9 @@ import threading
 import time
 import traceback
 from collections import OrderedDict
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
-from typing import Any, Iterable, Iterator, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -157,7 +158,7 @@ def build_policy(spec: str, env, safety_filter: bool = False):
     return policies.with_safety_filter(policy, env) if safety_filter else policy
 
 
-_ENVS: "OrderedDict[str, Any]" = OrderedDict()
+_ENVS: OrderedDict[str, Any] = OrderedDict()
 
 
 def _cached_env(spec: EpisodeSpec):

@@ -20,8 +20,8 @@ seeds they were given), which refuse ``test`` seeds.
 from __future__ import annotations
 
 import numbers
+from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Iterable
 
 __all__ = ["SeedSuite", "SUITES", "suite_seeds", "suite_of", "training_seeds", "check_training_seeds"]
 

@@ -16,7 +16,7 @@ Everything is seeded: the same values give the same intervals.
 from __future__ import annotations
 
 import math
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 from scipy import stats as _st

@@ -19,7 +19,7 @@ defined (``n`` says how many).
 from __future__ import annotations
 
 import math
-from typing import Iterable
+from collections.abc import Iterable
 
 import numpy as np
 

@@ -95,7 +95,7 @@ class CameraParams:
     def q_BC(self) -> np.ndarray:
         return rotmat_to_quat(self.R_BC)
 
-    def scaled(self, width: int, height: int) -> "CameraParams":
+    def scaled(self, width: int, height: int) -> CameraParams:
         """The same camera (same field of view and mount) at another resolution."""
         return CameraParams(width, height, self.fov_h, self.fov_v, self.near, self.far, self.pitch, self.p_BC)
 

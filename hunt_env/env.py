@@ -12,7 +12,7 @@ from gymnasium import spaces
 from hunt_env.camera import MOUNTS, CameraParams
 from hunt_env.clearance import Clearance
 from hunt_env.contract import DETECTOR_IMAGE_SIZE
-from hunt_env.frames import quat_from_yaw, quat_to_rotmat
+from hunt_env.frames import quat_from_yaw
 from hunt_env.scenes.base import Scene
 from hunt_env.sensors.attitude import AttitudeSensor
 from hunt_env.sensors.barometer import Barometer
@@ -202,7 +202,9 @@ class HuntEnv(gym.Env):
         self.world = World(self.vehicle, physics_freq, gui=(render_mode == "human"), renderer=renderer)
         self._sensor_rng = np.random.default_rng()
         self.scene = None
-        self._chase_cam = CameraParams(width=320, height=240, fov_h=math.radians(80), fov_v=math.radians(64), near=0.1, far=150.0)
+        self._chase_cam = CameraParams(
+            width=320, height=240, fov_h=math.radians(80), fov_v=math.radians(64), near=0.1, far=150.0
+        )
 
     # ------------------------------------------------------------------ helpers
     def _transform_scene(self, scene):
@@ -229,7 +231,12 @@ class HuntEnv(gym.Env):
         corners = np.array([[x0, y0, 0], [x1, y0, 0], [x0, y1, 0], [x1, y1, 0]]) @ R.T + off
         bounds = (corners[:, 0].min(), corners[:, 0].max(), corners[:, 1].min(), corners[:, 1].max())
         return dc_replace(
-            scene, obstacles=obstacles, target=target, start=tf(scene.start), start_yaw=scene.start_yaw + dyaw, bounds=bounds
+            scene,
+            obstacles=obstacles,
+            target=target,
+            start=tf(scene.start),
+            start_yaw=scene.start_yaw + dyaw,
+            bounds=bounds,
         )
 
     def _truth(self, st, a_W) -> Truth:

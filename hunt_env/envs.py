@@ -44,7 +44,7 @@ _ARGS = """
     | keyword | type | default | meaning |
     |---------|------|---------|---------|
     | ctrl_freq | float | 50 | control rate [Hz], 10..500 (the paper runs 200) |
-    | physics_freq | float | auto | physics rate [Hz], >= 240, an integer multiple of ctrl_freq (default: the smallest such, 250 at 50 Hz, 400 at 200 Hz) |
+    | physics_freq | float | auto | physics rate [Hz], >= 240, a multiple of ctrl_freq (default 250 at 50 Hz) |
     | action_type | str | "thrusts" | "thrusts" or "ctbr" |
     | depth | bool | True | render the depth camera (False drops the ``depth`` key) |
     | depth_resolution | (int, int) | (64, 48) | (width 16..320, height 12..240) |

@@ -109,9 +109,7 @@ def quat_rotate(q_AB: np.ndarray, v_B: np.ndarray) -> np.ndarray:
     a, b, c = v_B
     # t = 2 u x v, result = v + w t + u x t (scalar form: numpy's cross is slow on 3-vectors)
     tx, ty, tz = 2.0 * (y * c - z * b), 2.0 * (z * a - x * c), 2.0 * (x * b - y * a)
-    return np.array(
-        [a + w * tx + (y * tz - z * ty), b + w * ty + (z * tx - x * tz), c + w * tz + (x * ty - y * tx)]
-    )
+    return np.array([a + w * tx + (y * tz - z * ty), b + w * ty + (z * tx - x * tz), c + w * tz + (x * ty - y * tx)])
 
 
 def quat_from_yaw(psi: float) -> np.ndarray:
@@ -155,9 +153,7 @@ def quat_from_rotvec(phi: np.ndarray) -> np.ndarray:
     phi = np.asarray(phi, dtype=float)
     angle = float(np.linalg.norm(phi))
     if angle < 1e-12:
-        return np.array([1.0, 0.5 * phi[0], 0.5 * phi[1], 0.5 * phi[2]]) / math.sqrt(
-            1.0 + 0.25 * angle * angle
-        )
+        return np.array([1.0, 0.5 * phi[0], 0.5 * phi[1], 0.5 * phi[2]]) / math.sqrt(1.0 + 0.25 * angle * angle)
     s = math.sin(angle / 2) / angle
     return np.array([math.cos(angle / 2), s * phi[0], s * phi[1], s * phi[2]])
 

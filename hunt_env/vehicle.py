@@ -89,13 +89,9 @@ class VehicleParams:
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"VehicleParams.{name} must be > 0, got {value!r}")
         if not self.thrust_to_weight > 1.0:
-            raise ValueError(
-                f"VehicleParams.thrust_to_weight must be > 1 to hover, got {self.thrust_to_weight!r}"
-            )
+            raise ValueError(f"VehicleParams.thrust_to_weight must be > 1 to hover, got {self.thrust_to_weight!r}")
         if not 0.0 < self.core_mass_fraction < 1.0:
-            raise ValueError(
-                f"VehicleParams.core_mass_fraction must be in (0, 1), got {self.core_mass_fraction!r}"
-            )
+            raise ValueError(f"VehicleParams.core_mass_fraction must be in (0, 1), got {self.core_mass_fraction!r}")
         for name in ("body_drag", "max_body_rate", "rate_gain", "core_size"):
             value = getattr(self, name)
             if len(value) != 3 or min(value) < 0:

@@ -26,7 +26,7 @@ import numpy as np
 import pybullet as pb
 
 from hunt_env.camera import CameraParams
-from hunt_env.frames import quat_from_xyzw, quat_to_rotmat, quat_to_xyzw
+from hunt_env.frames import quat_from_xyzw, quat_to_xyzw
 from hunt_env.scenes.base import Obstacle, Scene
 from hunt_env.vehicle import VehicleParams, motor_positions
 
@@ -73,12 +73,85 @@ def _icosphere_mesh(radius: float):
     """Icosahedron (20 faces): a cheap visual shape for a crown or a bush."""
     t = (1.0 + math.sqrt(5.0)) / 2.0
     v = np.array(
-        [[-1, t, 0], [1, t, 0], [-1, -t, 0], [1, -t, 0], [0, -1, t], [0, 1, t],
-         [0, -1, -t], [0, 1, -t], [t, 0, -1], [t, 0, 1], [-t, 0, -1], [-t, 0, 1]], dtype=float
+        [
+            [-1, t, 0],
+            [1, t, 0],
+            [-1, -t, 0],
+            [1, -t, 0],
+            [0, -1, t],
+            [0, 1, t],
+            [0, -1, -t],
+            [0, 1, -t],
+            [t, 0, -1],
+            [t, 0, 1],
+            [-t, 0, -1],
+            [-t, 0, 1],
+        ],
+        dtype=float,
     )
     v *= radius / np.linalg.norm(v[0])
-    f = [0, 11, 5, 0, 5, 1, 0, 1, 7, 0, 7, 10, 0, 10, 11, 1, 5, 9, 5, 11, 4, 11, 10, 2, 10, 7, 6,
-         7, 1, 8, 3, 9, 4, 3, 4, 2, 3, 2, 6, 3, 6, 8, 3, 8, 9, 4, 9, 5, 2, 4, 11, 6, 2, 10, 8, 6, 7, 9, 8, 1]
+    f = [
+        0,
+        11,
+        5,
+        0,
+        5,
+        1,
+        0,
+        1,
+        7,
+        0,
+        7,
+        10,
+        0,
+        10,
+        11,
+        1,
+        5,
+        9,
+        5,
+        11,
+        4,
+        11,
+        10,
+        2,
+        10,
+        7,
+        6,
+        7,
+        1,
+        8,
+        3,
+        9,
+        4,
+        3,
+        4,
+        2,
+        3,
+        2,
+        6,
+        3,
+        6,
+        8,
+        3,
+        8,
+        9,
+        4,
+        9,
+        5,
+        2,
+        4,
+        11,
+        6,
+        2,
+        10,
+        8,
+        6,
+        7,
+        9,
+        8,
+        1,
+    ]
     return v.tolist(), f
 
 
@@ -177,7 +250,7 @@ class World:
                 self._egl_plugin = plugin
                 self._renderer = pb.ER_BULLET_HARDWARE_OPENGL
             else:
-                warnings.warn("EGL rendering does not work here; using the TinyRenderer", RuntimeWarning)
+                warnings.warn("EGL rendering does not work here; using the TinyRenderer", RuntimeWarning, stacklevel=2)
         elif renderer not in ("tiny", "egl"):
             raise ValueError(f"renderer must be 'tiny' or 'egl', got {renderer!r}")
 
@@ -245,9 +318,7 @@ class World:
             )
         elif kind == "box" or kind == "target":
             col = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=list(size), physicsClientId=c)
-            vis = pb.createVisualShape(
-                pb.GEOM_BOX, halfExtents=list(size), rgbaColor=_COLORS[kind], physicsClientId=c
-            )
+            vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=list(size), rgbaColor=_COLORS[kind], physicsClientId=c)
         elif kind == "sphere":
             col = pb.createCollisionShape(pb.GEOM_SPHERE, radius=size[0], physicsClientId=c)
             v, idx = _icosphere_mesh(size[0])

@@ -29,7 +29,7 @@ class HoverPolicy(PolicyBase):
         self.controller = controller
 
     @classmethod
-    def for_env(cls, env) -> "HoverPolicy":
+    def for_env(cls, env) -> HoverPolicy:
         """Build from the environment's published parameters (either action type)."""
         from controllers.cascade import CascadeController
 
@@ -59,7 +59,7 @@ class RandomPolicy(PolicyBase):
         self.reset(seed)
 
     @classmethod
-    def for_env(cls, env, seed: int | None = None) -> "RandomPolicy":
+    def for_env(cls, env, seed: int | None = None) -> RandomPolicy:
         space = env.action_space
         return cls(space.low, space.high, seed)
 

@@ -65,7 +65,9 @@ def _student(path: str | None, env):
     return LearnedPolicy(build_sb3_policy(meta), meta, env), "untrained stand-in (256, 256)"
 
 
-def run(student: str | None = DEFAULT_STUDENT, steps: int = 400, action_type: str | None = None, seed: int = 1_000_000) -> dict:
+def run(
+    student: str | None = DEFAULT_STUDENT, steps: int = 400, action_type: str | None = None, seed: int = 1_000_000
+) -> dict:
     """Run the benchmark (module docstring) and return its figures."""
     import gymnasium as gym
     import torch as th
@@ -132,7 +134,9 @@ def run(student: str | None = DEFAULT_STUDENT, steps: int = 400, action_type: st
         "action_type": action_type,
         "student": student_desc,
         "torch_threads": th.get_num_threads(),
-        "machine": f"{platform.machine()} {platform.processor() or ''} {os.cpu_count()} cpus, Python {sys.version.split()[0]}".strip(),
+        "machine": (
+            f"{platform.machine()} {platform.processor() or ''} {os.cpu_count()} cpus, Python {sys.version.split()[0]}"
+        ).strip(),
     }
 
 

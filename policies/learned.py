@@ -97,7 +97,9 @@ def read_meta(path: str) -> dict | None:
     except (zipfile.BadZipFile, OSError, EOFError, ValueError, UnicodeDecodeError) as exc:
         raise CheckpointError(f"unreadable checkpoint {path!r}: {type(exc).__name__}: {exc}") from None
     if meta.get("format") != FORMAT:
-        raise CheckpointError(f"unreadable checkpoint {path!r}: {META_NAME} has format {meta.get('format')!r}, expected {FORMAT!r}")
+        raise CheckpointError(
+            f"unreadable checkpoint {path!r}: {META_NAME} has format {meta.get('format')!r}, expected {FORMAT!r}"
+        )
     return meta
 
 
@@ -197,7 +199,9 @@ class LearnedPolicy(PolicyBase):
         norm = meta.get("obs_norm")
         if norm:
             self._mean = np.asarray(norm["mean"], dtype=np.float32)
-            self._inv_std = (1.0 / np.sqrt(np.asarray(norm["var"], dtype=np.float64) + float(norm["epsilon"]))).astype(np.float32)
+            self._inv_std = (1.0 / np.sqrt(np.asarray(norm["var"], dtype=np.float64) + float(norm["epsilon"]))).astype(
+                np.float32
+            )
             self._clip = float(norm["clip"])
         else:
             self._mean = None
@@ -281,7 +285,8 @@ def _load_plain_sb3(path: str, env) -> LearnedPolicy:
         obs_env, _, _ = flat_observation_info(env)
         if obs_env != obs_dim:
             raise CheckpointError(
-                f"observation space mismatch: {path!r} expects {obs_dim}-long observations, this environment gives {obs_env}"
+                f"observation space mismatch: {path!r} expects {obs_dim}-long observations, "
+                f"this environment gives {obs_env}"
             )
     return LearnedPolicy(policy, meta, env)
 

@@ -26,7 +26,8 @@ from __future__ import annotations
 import importlib
 import importlib.util
 import inspect
-from typing import Any, Callable, Union
+from collections.abc import Callable
+from typing import Any
 
 from policies.base import Policy, as_policy
 
@@ -64,7 +65,7 @@ def _load_random(env) -> Policy:
 
 
 #: name -> factory ``env -> Policy`` (or a ``"module:function"`` string imported on use).
-NAMED_POLICIES: dict[str, Union[PolicyFactory, str]] = {
+NAMED_POLICIES: dict[str, PolicyFactory | str] = {
     "hunt": _load_hunt,
     "hover": _load_hover,
     "random": _load_random,
@@ -72,10 +73,10 @@ NAMED_POLICIES: dict[str, Union[PolicyFactory, str]] = {
 
 #: prefix -> loader ``(arg, env) -> Policy`` for specs ``prefix:arg`` (``ppo``, ``bc``,
 #: ``dagger`` register here), or a ``"module:function"`` string imported on use.
-LOADERS: dict[str, Union[PathLoader, str]] = {}
+LOADERS: dict[str, PathLoader | str] = {}
 
 
-def register_policy(name: str, factory: Union[PolicyFactory, str], overwrite: bool = False) -> None:
+def register_policy(name: str, factory: PolicyFactory | str, overwrite: bool = False) -> None:
     """Make ``policies.load(name, env)`` call ``factory(env)``.
 
     :param name: the spec, without a colon.
@@ -89,7 +90,7 @@ def register_policy(name: str, factory: Union[PolicyFactory, str], overwrite: bo
     NAMED_POLICIES[name] = factory
 
 
-def register_loader(prefix: str, loader: Union[PathLoader, str], overwrite: bool = False) -> None:
+def register_loader(prefix: str, loader: PathLoader | str, overwrite: bool = False) -> None:
     """Make ``policies.load(f"{prefix}:{arg}", env)`` call ``loader(arg, env)``.
 
     :param prefix: e.g. ``"ppo"``; an identifier.
@@ -108,7 +109,7 @@ def known_specs() -> list[str]:
     return sorted(NAMED_POLICIES) + [f"{p}:<path>" for p in sorted(LOADERS)] + ["module:Class"]
 
 
-def _resolve(target: Union[Callable, str]) -> Callable:
+def _resolve(target: Callable | str) -> Callable:
     if callable(target):
         return target
     module, _, attr = target.partition(":")

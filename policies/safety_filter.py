@@ -250,13 +250,30 @@ class SafetyFilterConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or int(value) != value or value < 1:
                 raise ValueError(f"SafetyFilterConfig.{name} must be an integer >= 1, got {value!r}")
-        for name in ("r_safe", "cbf_rate", "lookahead_s", "eps", "ttc_max", "memory_s", "memory_radius", "brake_k_v", "brake_k_vz", "brake_k_att"):
+        for name in (
+            "r_safe",
+            "cbf_rate",
+            "lookahead_s",
+            "eps",
+            "ttc_max",
+            "memory_s",
+            "memory_radius",
+            "brake_k_v",
+            "brake_k_vz",
+            "brake_k_att",
+        ):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"SafetyFilterConfig.{name} must be > 0, got {value!r}")
-        if self.unseen_distance is not None and not (np.isfinite(self.unseen_distance) and self.unseen_distance > self.r_safe):
-            raise ValueError(f"SafetyFilterConfig.unseen_distance must exceed r_safe or be None, got {self.unseen_distance!r}")
-        if self.ground_clearance is not None and not (np.isfinite(self.ground_clearance) and self.ground_clearance >= 0):
+        if self.unseen_distance is not None and not (
+            np.isfinite(self.unseen_distance) and self.unseen_distance > self.r_safe
+        ):
+            raise ValueError(
+                f"SafetyFilterConfig.unseen_distance must exceed r_safe or be None, got {self.unseen_distance!r}"
+            )
+        if self.ground_clearance is not None and not (
+            np.isfinite(self.ground_clearance) and self.ground_clearance >= 0
+        ):
             raise ValueError(f"SafetyFilterConfig.ground_clearance must be >= 0 or None, got {self.ground_clearance!r}")
         if not 0 < self.brake_max_tilt < math.pi / 2:
             raise ValueError(f"SafetyFilterConfig.brake_max_tilt must be in (0, pi/2) rad, got {self.brake_max_tilt!r}")
@@ -414,6 +431,7 @@ def lookahead_function(
         states.append(x)
         times.append(period_s + h * end)
     zero_u = ca.SX.zeros(NU)  # h and h_dot do not depend on the input
+
     def ground_psi(x):  # h_g = height above ground - clearance [m], psi_1 = h_g' + lam h_g
         return x[5] + lam * (ground[0] + x[2] - ground[1])
 
@@ -421,6 +439,7 @@ def lookahead_function(
     for k in range(K):
         h0, hd0, _, _ = terms(x0, zero_u, O[:, k], r, lam)
         psi_0.append(hd0 + lam * h0)
+
     def fov_rows(x):  # >= 0 inside the cone |v_left| <= c v_fwd + v0, v_fwd >= -v0
         v_f = fov[0] * x[3] + fov[1] * x[4]
         v_l = -fov[1] * x[3] + fov[0] * x[4]
@@ -694,7 +713,9 @@ class OnboardEstimate:
             # points already inside the radius get TTC <= 0 and the barely approaching,
             # tangential ones rank first) within ttc_max; beyond it by distance, so that a
             # slow drift toward far points never pushes the nearest ones out of the K.
-            sel = select_obstacles_by_ttc(pts, np.zeros(3), self.v_RB, K=cfg.n_obstacles, r_safe=0.0, ttc_max=cfg.ttc_max)
+            sel = select_obstacles_by_ttc(
+                pts, np.zeros(3), self.v_RB, K=cfg.n_obstacles, r_safe=0.0, ttc_max=cfg.ttc_max
+            )
             chosen = [sel.points_R[sel.is_real]]
             ages = [np.zeros(int(sel.is_real.sum()))]
             if cfg.n_nearest:
@@ -906,7 +927,7 @@ def benchmark_filter(
         # Points where braking after the proposal is marginal, so most calls solve a QP.
         centre = np.array([x0[3] * rng.uniform(1.05, 1.3), rng.normal(0, 0.3), 0.0])
         points = centre + rng.normal(0.0, 0.1, (K, 3))
-        proposal = (np.array([-0.5, 0.0, 0.3, 0.0]) if action_type == "ctbr" else np.array([-0.55, -0.45, -0.45, -0.55]))
+        proposal = np.array([-0.5, 0.0, 0.3, 0.0]) if action_type == "ctbr" else np.array([-0.55, -0.45, -0.45, -0.55])
         proposal = proposal + rng.normal(0, 0.03, 4)
         t0 = time.perf_counter()
         r = flt.filter(proposal, x0, points, np.ones(K, bool))

@@ -27,7 +27,10 @@ def _brute(scene, p):
 
 def test_clearance_matches_brute_force_on_mixed_scene():
     rng = np.random.default_rng(0)
-    obs = [Obstacle("cylinder", (x, y, 6.0), (r, 12.0)) for x, y, r in zip(rng.uniform(-20, 20, 60), rng.uniform(-20, 20, 60), rng.choice([0.1, 0.25, 0.4], 60))]
+    obs = [
+        Obstacle("cylinder", (x, y, 6.0), (r, 12.0))
+        for x, y, r in zip(rng.uniform(-20, 20, 60), rng.uniform(-20, 20, 60), rng.choice([0.1, 0.25, 0.4], 60))
+    ]
     obs += [Obstacle("box", (5.0, -3.0, 2.0), (2.0, 1.0, 2.0), yaw=0.6), Obstacle("sphere", (-4.0, 6.0, 1.0), (0.5,))]
     scene = Scene(tuple(obs), (-30, 30, -30, 30), (0, 0, 2))
     cl = Clearance(scene)

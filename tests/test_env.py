@@ -3,10 +3,10 @@
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import hover_action
 from gymnasium.utils.env_checker import check_env
 
 import hunt_env
-from conftest import hover_action
 from hunt_env.contract import OBSERVATION_KEYS
 from hunt_env.env import HuntEnv
 

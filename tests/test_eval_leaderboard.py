@@ -118,9 +118,24 @@ def test_student_cells_run_with_their_action_type(tmp_path):
     spec = "dagger:" + os.path.join(here, "checkpoints", "dagger_traverse_ctbr.zip")
     out = str(tmp_path / "board")
     content = leaderboard.main(
-        ["--envs", "HuntTraverse-v0", "--policies", spec, "--episodes", "1", "--speeds", "2",
-         "--env-kwargs", json.dumps({"time_limit": 1.0}), "--workers", "1", "--no-progress",
-         "--no-safety-filter", "--out", out]
+        [
+            "--envs",
+            "HuntTraverse-v0",
+            "--policies",
+            spec,
+            "--episodes",
+            "1",
+            "--speeds",
+            "2",
+            "--env-kwargs",
+            json.dumps({"time_limit": 1.0}),
+            "--workers",
+            "1",
+            "--no-progress",
+            "--no-safety-filter",
+            "--out",
+            out,
+        ]
     )
     (cell,) = content["board"]
     assert cell["env_kwargs"] == {"action_type": "ctbr", "time_limit": 1.0}

@@ -1,6 +1,5 @@
 """The HUNT expert in closed loop and under faults."""
 
-import math
 from dataclasses import replace
 
 import numpy as np
@@ -104,7 +103,9 @@ def test_two_agreeing_false_positives_do_not_switch(forest):
     det = np.array([1, 0.3, 160, 140, 20, 20, 6.0], np.float32)
     for k in range(20):
         o = dict(obs)
-        o["detection"] = det + np.array([0, 0, k % 2, 0, 0, 0, 0], np.float32) if k in (5, 6) else np.zeros(7, np.float32)
+        o["detection"] = (
+            det + np.array([0, 0, k % 2, 0, 0, 0, 0], np.float32) if k in (5, 6) else np.zeros(7, np.float32)
+        )
         expert.act(o)
     assert expert.mode is Mode.LOITER and expert.stats["switches"] == 0
 

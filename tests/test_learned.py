@@ -36,7 +36,9 @@ def saved(env, tmp_path_factory):
     model = make_student(dim, (32, 32), (16,), "relu")
     rng = np.random.default_rng(0)
     norm = obs_norm_dict(rng.normal(0, 0.1, dim), rng.uniform(0.5, 2.0, dim))
-    meta = policy_meta("bc", "HuntForest-v0", {"action_type": "ctbr"}, env, {"pi": [32, 32], "vf": [16]}, "relu", norm, {"test": True})
+    meta = policy_meta(
+        "bc", "HuntForest-v0", {"action_type": "ctbr"}, env, {"pi": [32, 32], "vf": [16]}, "relu", norm, {"test": True}
+    )
     path = str(tmp_path_factory.mktemp("learned") / "student.zip")
     save_student(model, path, meta)
     return path, model, meta

@@ -112,8 +112,9 @@ def test_rk4_sensitivities_equal_ad_of_rk4():
     x_sym, u_sym = ca.SX.sym("x", qm.NX), ca.SX.sym("u", qm.NU)
     for substeps in (1, 3):
         step = qm.discrete_dynamics(PARAMS, 0.13, substeps)
-        jac = ca.Function("j", [x_sym, u_sym], [ca.jacobian(step(x_sym, u_sym), x_sym),
-                                                ca.jacobian(step(x_sym, u_sym), u_sym)])
+        jac = ca.Function(
+            "j", [x_sym, u_sym], [ca.jacobian(step(x_sym, u_sym), x_sym), ca.jacobian(step(x_sym, u_sym), u_sym)]
+        )
         sens = qm.discrete_dynamics_sensitivities(PARAMS, substeps)
         x = random_state(rng)
         u = rng.uniform(0, 8, 4)
@@ -150,7 +151,8 @@ def test_cbf_terms_against_central_differences_along_the_dynamics(model):
         assert t["h"][0] == pytest.approx(np.sum((x[P_RB] - o) ** 2) - r_safe**2, rel=1e-12)
         assert t["h_dot"][0] == pytest.approx((t_plus["h"][0] - t_minus["h"][0]) / (2 * eps), rel=1e-6, abs=1e-6)
         assert t["h_ddot"][0] == pytest.approx(
-            (t_plus["h_dot"][0] - t_minus["h_dot"][0]) / (2 * eps), rel=1e-6, abs=1e-5)
+            (t_plus["h_dot"][0] - t_minus["h_dot"][0]) / (2 * eps), rel=1e-6, abs=1e-5
+        )
         psi = t["h_ddot"][0] + 2 * lam * t["h_dot"][0] + lam**2 * t["h"][0]
         assert t["psi"][0] == pytest.approx(psi, rel=1e-12)
 
@@ -162,8 +164,7 @@ def test_cbf_affine_and_linearization_agree_with_cbf_terms(model):
     terms = qm.cbf_terms(PARAMS)
     x_sym, u_sym, o_sym = ca.SX.sym("x", qm.NX), ca.SX.sym("u", qm.NU), ca.SX.sym("o", 3)
     psi_sym = terms(x_sym, u_sym, o_sym, r_safe, lam)[3]
-    ad = ca.Function("ad", [x_sym, u_sym, o_sym],
-                     [ca.jacobian(psi_sym, x_sym), ca.jacobian(psi_sym, u_sym)])
+    ad = ca.Function("ad", [x_sym, u_sym, o_sym], [ca.jacobian(psi_sym, x_sym), ca.jacobian(psi_sym, u_sym)])
     x = random_state(rng)
     u = rng.uniform(0.0, PARAMS.max_motor_thrust, 4)
     O = x[P_RB] + rng.uniform(-3, 3, (K, 3))

@@ -34,8 +34,9 @@ def model() -> QuadrotorModel:
     return QuadrotorModel(PARAMS)
 
 
-def forward_reference(nmpc: NmpcCbf, x: np.ndarray, speed: float, yaw: float = 0.0,
-                      altitude: float = 1.0) -> np.ndarray:
+def forward_reference(
+    nmpc: NmpcCbf, x: np.ndarray, speed: float, yaw: float = 0.0, altitude: float = 1.0
+) -> np.ndarray:
     """Constant-velocity reference from the current position at the NMPC's node times."""
     t = nmpc.node_times_s
     xr = np.zeros((nmpc.N + 1, 13))
@@ -121,8 +122,7 @@ def test_forward_reference_pitches_forward(nmpc):
 
 
 def test_closed_loop_reaches_two_metres_per_second(nmpc, model):
-    x, results = simulate(nmpc, model, hover_state([0.0, 0.0, 1.0]), 3.0,
-                          lambda x: forward_reference(nmpc, x, 2.0))
+    x, results = simulate(nmpc, model, hover_state([0.0, 0.0, 1.0]), 3.0, lambda x: forward_reference(nmpc, x, 2.0))
     assert np.all(np.isfinite(x))
     assert all(r.status is not NmpcStatus.FAILED for r in results)
     assert x[3] == pytest.approx(2.0, abs=0.3)
@@ -141,8 +141,7 @@ def test_keeps_out_of_r_safe_when_driving_at_a_wall(nmpc, model):
 
     x0 = hover_state([0.0, 0.0, 1.0])
     x0[V_RB] = [2.0, 0.0, 0.0]
-    x, results = simulate(nmpc, model, x0, 3.0, lambda x: forward_reference(nmpc, x, 2.0),
-                          wall, on_step=check)
+    x, results = simulate(nmpc, model, x0, 3.0, lambda x: forward_reference(nmpc, x, 2.0), wall, on_step=check)
     assert all(r.status is not NmpcStatus.FAILED for r in results)
     # The predicted trajectory stays outside r_safe (h >= 0 up to the QP's tolerance) ...
     assert min(h_min) > -1e-3
@@ -304,8 +303,7 @@ def test_slow_status_and_result_fields(nmpc):
     assert res.status is NmpcStatus.SLOW and res.status == "slow"
     # The reported cost is the objective of the returned plan (QP model, before the
     # quaternions are re-normalised).
-    assert res.cost == pytest.approx(slow.objective(res.states, res.inputs, xr, np.zeros(slow.n_slack)),
-                                     rel=1e-3)
+    assert res.cost == pytest.approx(slow.objective(res.states, res.inputs, xr, np.zeros(slow.n_slack)), rel=1e-3)
     assert res.solve_time_s > 0 and np.isfinite(res.cost) and res.cost >= 0
     assert res.max_slack == pytest.approx(0.0, abs=1e-9)
     np.testing.assert_allclose(res.u0, res.inputs[0])

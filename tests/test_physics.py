@@ -3,7 +3,6 @@
 import math
 
 import numpy as np
-
 from conftest import hover_action, open_scene
 
 

@@ -101,7 +101,7 @@ def test_detection_bias_turns_toward_the_box_side():
 
 def _wall_with_left_gap(gap=(6, 18), wall_depth=3.0, gap_depth=0.0):
     d = np.full((48, 64), wall_depth)
-    d[:, gap[0]:gap[1]] = gap_depth
+    d[:, gap[0] : gap[1]] = gap_depth
     return d
 
 

@@ -11,7 +11,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import hunt_env  # noqa: F401
+import hunt_env
 from controllers.cascade import CascadeController
 from hunt_env.env import HuntEnv
 from hunt_env.vehicle import VehicleParams, rate_controller

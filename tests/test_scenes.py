@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 import pytest
@@ -43,7 +43,7 @@ GENERATORS = {
 }
 
 
-@lru_cache(maxsize=None)
+@cache
 def scene(name: str, seed: int) -> Scene:
     return GENERATORS[name](np.random.default_rng(seed))
 
@@ -412,5 +412,7 @@ def test_every_forest_is_full():
 
     for spacing in (3.5, 2.75):
         density = 1.0 / spacing**2
-        counts = [len(sample_tree_positions(np.random.default_rng(s), density, (-10, 70), (-17, 17))) for s in range(60)]
+        counts = [
+            len(sample_tree_positions(np.random.default_rng(s), density, (-10, 70), (-17, 17))) for s in range(60)
+        ]
         assert min(counts) >= 0.8 * density * 80 * 34, (spacing, min(counts))

@@ -3,8 +3,8 @@
 import math
 
 import numpy as np
-
 from conftest import Obstacle, hover_action, mannequin_at, open_scene, wall
+
 from hunt_env.frames import quat_yaw
 from hunt_env.scenes.base import TARGET_KINDS, Scene
 

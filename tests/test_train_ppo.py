@@ -11,7 +11,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import hunt_env  # noqa: F401
+import hunt_env
 from policies.learned import load_learned
 from train.ppo import main
 
@@ -32,7 +32,14 @@ def run_dir(tmp_path_factory):
 def test_256_step_run_completes_with_its_outputs(run_dir):
     out, result = run_dir
     assert result["num_timesteps"] == 256
-    for name in ("model.zip", "model_vecnormalize.pkl", "config.json", "episodes.csv", "learning_curve.csv", "result.json"):
+    for name in (
+        "model.zip",
+        "model_vecnormalize.pkl",
+        "config.json",
+        "episodes.csv",
+        "learning_curve.csv",
+        "result.json",
+    ):
         assert os.path.exists(os.path.join(out, name)), name
     assert sorted(os.listdir(os.path.join(out, "checkpoints"))) == [
         "ppo_128_steps.zip",
@@ -96,4 +103,14 @@ def test_corrupt_checkpoint_fails_saying_unreadable(run_dir, tmp_path):
     with pytest.raises(SystemExit, match="unreadable"):
         main([*COMMON, "--total-timesteps", "320", "--out", str(tmp_path / "o"), "--resume", str(bad)])
     with pytest.raises(SystemExit, match="unreadable"):
-        main([*COMMON, "--total-timesteps", "320", "--out", str(tmp_path / "o"), "--init-from", str(tmp_path / "none.zip")])
+        main(
+            [
+                *COMMON,
+                "--total-timesteps",
+                "320",
+                "--out",
+                str(tmp_path / "o"),
+                "--init-from",
+                str(tmp_path / "none.zip"),
+            ]
+        )

@@ -121,7 +121,7 @@ def test_loiter_ukf_converges_and_keeps_P_spd_over_2000_steps():
     ukf = LoiterUKF(UKFConfig.from_sensor_params())
     ukf.reset(obs[0]["attitude"], obs[0]["altitude"][0], obs[0]["velocity"])
     assert np.allclose(ukf.p_RB, [0.0, 0.0, obs[0]["altitude"][0]])  # R_t anchored here
-    ev, ez, eyaw = [], [], []
+    ev, ez = [], []
     for k in range(1, len(obs)):
         flags = ukf.step(obs[k], DT)
         assert flags["predict"] and flags["attitude"] and flags["altitude"]
@@ -129,7 +129,7 @@ def test_loiter_ukf_converges_and_keeps_P_spd_over_2000_steps():
         ev.append(np.linalg.norm(ukf.v_RB - truth[k]["v"]))
         ez.append(ukf.p_RB[2] - truth[k]["p"][2])
     ev, ez = np.array(ev), np.array(ez)
-    after5 = ev[int(5.0 / DT):]
+    after5 = ev[int(5.0 / DT) :]
     # Speed up to ~3 m/s: VO sigma ~0.1 m/s per axis; the fused velocity is much better.
     assert np.sqrt(np.mean(after5**2)) < 0.08
     assert after5.max() < 0.25
@@ -207,8 +207,9 @@ def simulate_tracking(steps=600, seed=0, rng_dist=10.0, height=2.0, blind=None):
         ang = 0.15 * t
         p_B = p_T + np.array([-rng_dist * math.cos(ang), -rng_dist * math.sin(ang), height])
         d = p_T - p_B
-        q = quat_multiply(quat_from_yaw(math.atan2(d[1], d[0])),
-                          quat_from_euler(0.03 * math.sin(t), 0.04 * math.cos(0.7 * t), 0.0))
+        q = quat_multiply(
+            quat_from_yaw(math.atan2(d[1], d[0])), quat_from_euler(0.03 * math.sin(t), 0.04 * math.cos(0.7 * t), 0.0)
+        )
         return p_T, p_B, q
 
     truth, obs = [], []
@@ -228,11 +229,24 @@ def simulate_tracking(steps=600, seed=0, rng_dist=10.0, height=2.0, blind=None):
             if seen and not (blind is not None and blind[0] <= t < blind[1]):
                 z = p_CT[2]
                 detection = np.array(
-                    [1.0, math.exp(-z / det_p.range_scale), uv[0] + rng.normal(0, det_p.box_noise),
-                     uv[1] + rng.normal(0, det_p.box_noise), 20.0, 40.0,
-                     z + rng.normal(0, det_p.depth_noise * z * z)], np.float32)
-        obs.append({"gyro": w_B + b_g + rng.normal(0, SP.imu.gyro_noise, 3),
-                    "attitude": _attitude_reading(q, 0.0, rng), "detection": detection.copy()})
+                    [
+                        1.0,
+                        math.exp(-z / det_p.range_scale),
+                        uv[0] + rng.normal(0, det_p.box_noise),
+                        uv[1] + rng.normal(0, det_p.box_noise),
+                        20.0,
+                        40.0,
+                        z + rng.normal(0, det_p.depth_noise * z * z),
+                    ],
+                    np.float32,
+                )
+        obs.append(
+            {
+                "gyro": w_B + b_g + rng.normal(0, SP.imu.gyro_noise, 3),
+                "attitude": _attitude_reading(q, 0.0, rng),
+                "detection": detection.copy(),
+            }
+        )
         truth.append({"p_RB": p_B - p_T, "q": q})
     return truth, obs
 
@@ -253,13 +267,13 @@ def test_tracking_ukf_converges_on_a_moving_target_and_trace_follows_detections(
     # Held frames are not fused twice: ~30 Hz over the 10 s with detections (95 % seen).
     assert 255 < fused < 300
     # Converged on the moving, orbiting target (10 m away, depth sigma 1 m per frame).
-    assert np.sqrt(np.mean(err[i(2):i(8)] ** 2)) < 0.5
+    assert np.sqrt(np.mean(err[i(2) : i(8)] ** 2)) < 0.5
     # Trace falls while detections arrive...
     tr_acquired = tr[np.isfinite(tr)][0]
     assert 3.0 < tr_acquired < 6.0  # acquisition: 1 m sigma per axis on top of the detection
-    assert tr[i(0.5)] < 0.3 and np.median(tr[i(2):i(8)]) < 0.2
+    assert tr[i(0.5)] < 0.3 and np.median(tr[i(2) : i(8)]) < 0.2
     # ... and rises monotonically while they stop (4 s blind).
-    blind = tr[i(8.05):i(12)]
+    blind = tr[i(8.05) : i(12)]
     assert np.all(np.diff(blind) > 0)
     assert tr[i(9.5)] > 8.0 > tr[i(8.5)]  # crosses the default tau_down after ~1 s
     assert tr[i(11.9)] > 50.0

@@ -12,8 +12,9 @@ import json
 import os
 import time
 import zipfile
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Callable, Iterator, Mapping, Sequence
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -310,7 +311,10 @@ def evaluate(
     from eval.seeds import training_seeds
 
     seeds = training_seeds(n_episodes, suite="validation", offset=offset, caller="train evaluation")
-    specs = [EpisodeSpec(env_id, policy_spec, s, dict(env_kwargs), safety_filter=safety_filter, timeout_s=timeout_s) for s in seeds]
+    specs = [
+        EpisodeSpec(env_id, policy_spec, s, dict(env_kwargs), safety_filter=safety_filter, timeout_s=timeout_s)
+        for s in seeds
+    ]
     if workers <= 0:
         _init_eval_worker()
         records = [_run_spec(s) for s in specs]

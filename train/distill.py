@@ -170,7 +170,11 @@ def _worker_env(env_id: str, env_kwargs: dict, expert_spec: str):
             _WORKER["env"].close()
         env = gym.make(env_id, **env_kwargs)
         _WORKER.update(
-            key=key, env=env, flatten=hunt_env.FlattenHuntObservation(env), expert=policies.load(expert_spec, env), students={}
+            key=key,
+            env=env,
+            flatten=hunt_env.FlattenHuntObservation(env),
+            expert=policies.load(expert_spec, env),
+            students={},
         )
     return _WORKER["env"], _WORKER["flatten"], _WORKER["expert"]
 
@@ -446,7 +450,9 @@ def main(argv=None) -> dict:
             norm = obs_norm_dict(mean, var)
         else:
             x, norm = obs, None
-        losses = train_bc(policy, x, act, epochs, args.batch_size, args.lr, args.weight_decay, args.seed, args.progress, desc)
+        losses = train_bc(
+            policy, x, act, epochs, args.batch_size, args.lr, args.weight_decay, args.seed, args.progress, desc
+        )
         return losses, norm
 
     def round_summary(eps, rnd, beta, losses):
@@ -485,7 +491,14 @@ def main(argv=None) -> dict:
             seeds = training_seeds(args.dagger_episodes, offset=next_offset, caller="train.distill")
             next_offset += args.dagger_episodes
             tasks = [
-                {**base_task, "seed": s, "beta": beta, "round": rnd, "coin_seed": args.seed * 7919 + s, "student": os.path.abspath(zip_path)}
+                {
+                    **base_task,
+                    "seed": s,
+                    "beta": beta,
+                    "round": rnd,
+                    "coin_seed": args.seed * 7919 + s,
+                    "student": os.path.abspath(zip_path),
+                }
                 for s in seeds
             ]
             episodes += collect(tasks, args.workers, f"DAgger round {rnd} (beta {beta:.3f})", args.progress)
@@ -501,7 +514,12 @@ def main(argv=None) -> dict:
         history["validation"] = summarise(recs)
         history["validation_seeds"] = [r["seed"] for r in recs]
     write_json(os.path.join(args.out, f"{name}_history.json"), history)
-    print(json.dumps({"student": zip_path, "dataset": data_path, **{k: history[k] for k in history if k != "rounds"}}, default=str))
+    print(
+        json.dumps(
+            {"student": zip_path, "dataset": data_path, **{k: history[k] for k in history if k != "rounds"}},
+            default=str,
+        )
+    )
     for r in history["rounds"]:
         print(json.dumps(r))
     probe.close()

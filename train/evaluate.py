@@ -53,7 +53,9 @@ def main(argv=None) -> dict:
     result: dict = {"config": to_config(args)}
     for filt in settings:
         t0 = time.perf_counter()
-        recs = evaluate(args.policy, args.env, kwargs, args.episodes, safety_filter=filt, workers=args.workers, offset=args.offset)
+        recs = evaluate(
+            args.policy, args.env, kwargs, args.episodes, safety_filter=filt, workers=args.workers, offset=args.offset
+        )
         summary = summarise(recs)
         summary["wall_s"] = time.perf_counter() - t0
         summary["outcomes"] = {r["seed"]: (r["metrics"] or {}).get("termination") or r["error"] for r in recs}

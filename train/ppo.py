@@ -185,7 +185,14 @@ def _make_callbacks(args: Args, meta_fn, episodes_csv: str):
                 ep = info.get("episode")
                 if ep is not None:
                     self._w.writerow(
-                        [self.num_timesteps, f"{ep['r']:.3f}", ep["l"], int(bool(info.get("is_success"))), info.get("termination"), f"{ep['t']:.1f}"]
+                        [
+                            self.num_timesteps,
+                            f"{ep['r']:.3f}",
+                            ep["l"],
+                            int(bool(info.get("is_success"))),
+                            info.get("termination"),
+                            f"{ep['t']:.1f}",
+                        ]
                     )
             return True
 
@@ -312,12 +319,19 @@ def main(argv=None) -> dict:
     try:
         if args.resume:
             vn_path = _vecnormalize_path(args.resume)
-            venv = VecNormalize.load(vn_path, venv) if os.path.exists(vn_path) else VecNormalize(venv, norm_reward=args.norm_reward)
+            venv = (
+                VecNormalize.load(vn_path, venv)
+                if os.path.exists(vn_path)
+                else VecNormalize(venv, norm_reward=args.norm_reward)
+            )
             try:
                 model = PPO.load(args.resume, env=venv, device="cpu")
             except (ValueError, KeyError, RuntimeError) as exc:
                 raise SystemExit(f"--resume: unreadable checkpoint {args.resume!r}: {exc}") from None
-            net_arch, activation = (resume_meta or {}).get("net_arch"), (resume_meta or {}).get("activation", args.activation)
+            net_arch, activation = (
+                (resume_meta or {}).get("net_arch"),
+                (resume_meta or {}).get("activation", args.activation),
+            )
             if args.tensorboard and importlib.util.find_spec("tensorboard"):
                 model.tensorboard_log = os.path.join(args.out, "tb")
         else:
@@ -338,7 +352,14 @@ def main(argv=None) -> dict:
             vn = m.get_vec_normalize_env()
             norm = obs_norm_dict(vn.obs_rms.mean, vn.obs_rms.var, vn.epsilon, vn.clip_obs) if vn is not None else None
             return policy_meta(
-                "ppo", args.env, args.gym_kwargs, probe, net_arch, activation, norm, {**config, "num_timesteps": m.num_timesteps}
+                "ppo",
+                args.env,
+                args.gym_kwargs,
+                probe,
+                net_arch,
+                activation,
+                norm,
+                {**config, "num_timesteps": m.num_timesteps},
             )
 
         episodes_csv = os.path.join(args.out, "episodes.csv")
@@ -360,11 +381,16 @@ def main(argv=None) -> dict:
     result = {"model": final, "num_timesteps": int(model.num_timesteps), "wall_s": time.perf_counter() - t_start}
     if os.path.exists(episodes_csv):
         curve = learning_curve(
-            episodes_csv, args.curve_bin, os.path.join(args.out, "learning_curve.csv"), os.path.join(args.out, "learning_curve.png")
+            episodes_csv,
+            args.curve_bin,
+            os.path.join(args.out, "learning_curve.csv"),
+            os.path.join(args.out, "learning_curve.png"),
         )
         result["curve_end"] = curve[-1] if curve else None
     if args.eval_episodes:
-        recs = evaluate(f"ppo:{os.path.abspath(final)}", args.env, args.gym_kwargs, args.eval_episodes, workers=args.n_envs)
+        recs = evaluate(
+            f"ppo:{os.path.abspath(final)}", args.env, args.gym_kwargs, args.eval_episodes, workers=args.n_envs
+        )
         result["validation"] = summarise(recs)
     write_json(os.path.join(args.out, "result.json"), result)
     print(json.dumps(result, default=str))

@@ -141,7 +141,7 @@ class HuntExpert:
         self.reset()
 
     @classmethod
-    def for_env(cls, env, config: HuntExpertConfig | None = None, **overrides) -> "HuntExpert":
+    def for_env(cls, env, config: HuntExpertConfig | None = None, **overrides) -> HuntExpert:
         """Build from ``env.unwrapped.published`` (published parameters only).
 
         HuntTraverse-v0 defaults to the free-space heading (the paper's dense-forest
@@ -184,7 +184,14 @@ class HuntExpert:
         self.last_obstacles = np.zeros((0, 3))
         self.last_status = "none"
         self.timings_ms: dict[str, float] = {}
-        self.stats = {"steps": 0, "switches": 0, "nmpc_failed": 0, "nmpc_slow": 0, "fallback_shift": 0, "fallback_brake": 0}
+        self.stats = {
+            "steps": 0,
+            "switches": 0,
+            "nmpc_failed": 0,
+            "nmpc_slow": 0,
+            "fallback_shift": 0,
+            "fallback_brake": 0,
+        }
 
     @property
     def predicted_states(self) -> np.ndarray | None:
@@ -232,7 +239,9 @@ class HuntExpert:
             return
         self._last_depth = depth
         pts = depth_to_points_R(depth, self.camera, est.q_RB, np.zeros(3), stride=self.config.depth_stride)
-        sel = select_obstacles_by_ttc(pts, np.zeros(3), v_R, K=self.config.nmpc.n_obstacles, r_safe=self.config.nmpc.r_safe)
+        sel = select_obstacles_by_ttc(
+            pts, np.zeros(3), v_R, K=self.config.nmpc.n_obstacles, r_safe=self.config.nmpc.r_safe
+        )
         self._offsets_R = sel.points_R[sel.is_real]
 
     def _world_velocity_R(self, obs: dict, est) -> np.ndarray:
@@ -255,7 +264,9 @@ class HuntExpert:
             self._psi_loiter = 0.0
         det = obs.get("detection")
         if det is not None and det[0] > 0.5 and cfg.detection_gain > 0:
-            return detection_biased_heading(self._psi_loiter, det, self.published.detector_camera, est.q_RB, cfg.detection_gain)
+            return detection_biased_heading(
+                self._psi_loiter, det, self.published.detector_camera, est.q_RB, cfg.detection_gain
+            )
         return self._psi_loiter
 
     def _limit_approach(self, xref: np.ndarray, p_RB: np.ndarray, speed: float) -> None:
@@ -351,7 +362,9 @@ class HuntExpert:
         self.stats["steps"] += 1
         cmd = obs.get("command")
         altitude, speed, d_xy, d_z = (
-            (float(c) for c in cmd) if cmd is not None else (self.task.altitude, self.task.speed, self.task.standoff_xy, self.task.standoff_z)
+            (float(c) for c in cmd)
+            if cmd is not None
+            else (self.task.altitude, self.task.speed, self.task.standoff_xy, self.task.standoff_z)
         )
 
         # Estimation: both filters run; the tracking filter's trace(P) drives the switch.

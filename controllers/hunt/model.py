@@ -149,9 +149,7 @@ def quadrotor_dynamics(params: VehicleParams) -> ca.Function:
     """
     x = ca.SX.sym("x", NX)
     u = ca.SX.sym("u", NU)
-    return ca.Function(
-        "quadrotor_dynamics", [x, u], [_dynamics_expr(params, x, u)], ["x", "u"], ["xdot"]
-    )
+    return ca.Function("quadrotor_dynamics", [x, u], [_dynamics_expr(params, x, u)], ["x", "u"], ["xdot"])
 
 
 def quadrotor_acceleration(params: VehicleParams) -> ca.Function:
@@ -161,14 +159,10 @@ def quadrotor_acceleration(params: VehicleParams) -> ca.Function:
     """
     x = ca.SX.sym("x", NX)
     u = ca.SX.sym("u", NU)
-    return ca.Function(
-        "quadrotor_acceleration", [x, u], [_acceleration_expr(params, x, u)], ["x", "u"], ["a_RB"]
-    )
+    return ca.Function("quadrotor_acceleration", [x, u], [_acceleration_expr(params, x, u)], ["x", "u"], ["a_RB"])
 
 
-def discrete_dynamics(
-    params: VehicleParams, dt: float | None, substeps: int = 1
-) -> ca.Function:
+def discrete_dynamics(params: VehicleParams, dt: float | None, substeps: int = 1) -> ca.Function:
     """Explicit RK4 discretisation of :func:`quadrotor_dynamics` with a zero-order-hold input.
 
     :param params: published vehicle parameters.
@@ -211,15 +205,11 @@ def discrete_dynamics_sensitivities(params: VehicleParams, substeps: int = 1) ->
         ``dt`` [s] the whole interval.
     """
     if int(substeps) != substeps or substeps < 1:
-        raise ValueError(
-            f"discrete_dynamics_sensitivities: substeps must be an integer >= 1, got {substeps!r}"
-        )
+        raise ValueError(f"discrete_dynamics_sensitivities: substeps must be an integer >= 1, got {substeps!r}")
     xs = ca.SX.sym("x", NX)
     us = ca.SX.sym("u", NU)
     f_expr = _dynamics_expr(params, xs, us)
-    f_jac = ca.Function(
-        "f_jac", [xs, us], [f_expr, ca.jacobian(f_expr, xs), ca.jacobian(f_expr, us)]
-    )
+    f_jac = ca.Function("f_jac", [xs, us], [f_expr, ca.jacobian(f_expr, xs), ca.jacobian(f_expr, us)])
     x = ca.SX.sym("x", NX)
     u = ca.SX.sym("u", NU)
     dt = ca.SX.sym("dt")
@@ -298,9 +288,7 @@ def cbf_affine(params: VehicleParams) -> ca.Function:
     G = ca.jacobian(psi, u)
     c = ca.substitute(psi, u, ca.SX.zeros(NU))
     G = ca.substitute(G, u, ca.SX.zeros(NU))  # already independent of u; makes it explicit
-    return ca.Function(
-        "cbf_affine", [x, o, r, lam], [c, G], ["x", "o_RO", "r_safe", "lam"], ["c", "G"]
-    )
+    return ca.Function("cbf_affine", [x, o, r, lam], [c, G], ["x", "o_RO", "r_safe", "lam"], ["c", "G"])
 
 
 def cbf_linearization(params: VehicleParams, n_points: int) -> ca.Function:
@@ -331,12 +319,7 @@ def cbf_linearization(params: VehicleParams, n_points: int) -> ca.Function:
     Ja_u = ca.jacobian(a, u)
     v = x[V_RB]
     D = ca.repmat(x[P_RB], 1, K) - O
-    psi = (
-        2 * ca.dot(v, v)
-        + 2 * (D.T @ a)
-        + 4 * lam * (D.T @ v)
-        + lam**2 * (ca.sum1(D * D).T - r**2)
-    )
+    psi = 2 * ca.dot(v, v) + 2 * (D.T @ a) + 4 * lam * (D.T @ v) + lam**2 * (ca.sum1(D * D).T - r**2)
     dpsi_dx_t = 2 * (Ja_x.T @ D) + ca.vertcat(
         ca.repmat(2 * a + 4 * lam * v, 1, K) + 2 * lam**2 * D,
         ca.repmat(4 * v, 1, K) + 4 * lam * D,
@@ -423,10 +406,7 @@ class QuadrotorModel:
         o = np.atleast_2d(np.asarray(obstacles_RO, dtype=float))
         fn = self._mapped(self._cbf_terms_map, self.f_cbf_terms, o.shape[0])
         out = fn(x, u, o.T, r_safe, lam)
-        return {
-            name: np.asarray(val).ravel()
-            for name, val in zip(("h", "h_dot", "h_ddot", "psi"), out)
-        }
+        return {name: np.asarray(val).ravel() for name, val in zip(("h", "h_dot", "h_ddot", "psi"), out)}
 
     def cbf_affine(
         self, x: np.ndarray, obstacles_RO: np.ndarray, r_safe: float, lam: float

@@ -136,9 +136,7 @@ def geometric_time_grid(horizon_s: float, n: int, first_s: float) -> np.ndarray:
     ``first_s = horizon_s / n`` gives the uniform grid (``r = 1``).
     """
     if first_s * n > horizon_s * (1 + 1e-9):
-        raise ValueError(
-            f"first interval {first_s} s times {n} exceeds the horizon {horizon_s} s"
-        )
+        raise ValueError(f"first interval {first_s} s times {n} exceeds the horizon {horizon_s} s")
     if abs(first_s * n - horizon_s) < 1e-12 * horizon_s:
         return np.full(n, horizon_s / n)
     lo, hi = 1.0, 10.0
@@ -235,8 +233,16 @@ class NmpcConfig:
     codegen: bool = True
 
     def __post_init__(self):
-        for name in ("horizon_s", "r_safe", "cbf_rate", "control_period_s",
-                     "first_interval_s", "integration_step_s", "r_thrust", "slow_solve_s"):
+        for name in (
+            "horizon_s",
+            "r_safe",
+            "cbf_rate",
+            "control_period_s",
+            "first_interval_s",
+            "integration_step_s",
+            "r_thrust",
+            "slow_solve_s",
+        ):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"NmpcConfig.{name} must be a finite number > 0, got {value!r}")
@@ -265,21 +271,20 @@ class NmpcConfig:
         if not isinstance(self.solver, str) or not (
             self.solver in QP_SOLVERS or (self.solver.startswith("casadi:") and len(self.solver) > 7)
         ):
-            raise ValueError(
-                f"NmpcConfig.solver must be one of {QP_SOLVERS} or 'casadi:<plugin>', got {self.solver!r}"
-            )
+            raise ValueError(f"NmpcConfig.solver must be one of {QP_SOLVERS} or 'casadi:<plugin>', got {self.solver!r}")
         if not isinstance(self.weight_by_interval, bool):
             raise ValueError(f"NmpcConfig.weight_by_interval must be a bool, got {self.weight_by_interval!r}")
         if not isinstance(self.rate_constraints, bool):
             raise ValueError(f"NmpcConfig.rate_constraints must be a bool, got {self.rate_constraints!r}")
         if self.body_rate_limit is not None:
-            object.__setattr__(
-                self, "body_rate_limit", _triple("body_rate_limit", self.body_rate_limit, positive=True)
-            )
+            object.__setattr__(self, "body_rate_limit", _triple("body_rate_limit", self.body_rate_limit, positive=True))
             if len(self.body_rate_limit) != 3:
                 raise ValueError(f"NmpcConfig.body_rate_limit needs 3 entries, got {self.body_rate_limit!r}")
-        if not (isinstance(self.rate_slack_scale, (int, float)) and math.isfinite(self.rate_slack_scale)
-                and self.rate_slack_scale > 0):
+        if not (
+            isinstance(self.rate_slack_scale, (int, float))
+            and math.isfinite(self.rate_slack_scale)
+            and self.rate_slack_scale > 0
+        ):
             raise ValueError(f"NmpcConfig.rate_slack_scale must be a finite number > 0, got {self.rate_slack_scale!r}")
         if not isinstance(self.node_constraints, bool):
             raise ValueError(f"NmpcConfig.node_constraints must be a bool, got {self.node_constraints!r}")
@@ -390,9 +395,7 @@ class _CompiledFunction:
         self._res = (dptr * max(1, sz_res.value))()
         self._arg[0] = self.inp.ctypes.data_as(dptr)
         self._res[0] = self.out.ctypes.data_as(dptr)
-        self._fn.argtypes = [
-            ctypes.POINTER(dptr), ctypes.POINTER(dptr), ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int
-        ]
+        self._fn.argtypes = [ctypes.POINTER(dptr), ctypes.POINTER(dptr), ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
         self._fn.restype = ctypes.c_int
         self._iw_p = self._iw.ctypes.data
         self._w_p = self._w.ctypes.data
@@ -452,7 +455,7 @@ def _compile(fn: ca.Function) -> Path | None:
             os.replace(tmp_lib, lib)  # atomic: concurrent builders never see half a file
         return lib
     except (OSError, subprocess.SubprocessError) as exc:
-        warnings.warn(f"NMPC code generation failed ({exc}); using the CasADi virtual machine")
+        warnings.warn(f"NMPC code generation failed ({exc}); using the CasADi virtual machine", stacklevel=2)
         return None
 
 
@@ -494,9 +497,7 @@ class _DaqpBackend:
             # multiplier is negative (DAQP's sign convention for a lower bound).
             self._sense[self._lam > 1e-9] = 1
             self._sense[self._lam < -1e-9] = 3
-        x, _, flag, info = self._solve(
-            P, q, C, self._bu, self._bl, self._sense, iter_limit=self._max_iter
-        )
+        x, _, flag, info = self._solve(P, q, C, self._bu, self._bl, self._sense, iter_limit=self._max_iter)
         ok = flag in (1, 2)  # optimal / soft-optimal
         self._lam = np.asarray(info["lam"]).copy() if ok else None
         return np.asarray(x), int(info["iterations"]), ok
@@ -560,8 +561,19 @@ class _OsqpBackend:
         Pc, Ac = self._csc(P, C)
         if self._solver is None:
             s = self._osqp.OSQP()
-            s.setup(Pc, q, Ac, l, u, verbose=False, max_iter=self._max_iter * 20,
-                    eps_abs=1e-5, eps_rel=1e-5, polishing=True, warm_starting=True)
+            s.setup(
+                Pc,
+                q,
+                Ac,
+                l,
+                u,
+                verbose=False,
+                max_iter=self._max_iter * 20,
+                eps_abs=1e-5,
+                eps_rel=1e-5,
+                polishing=True,
+                warm_starting=True,
+            )
             self._solver = s
         else:
             self._solver.update(Px=Pc.data, Ax=Ac.data, q=q, l=l, u=u)
@@ -593,8 +605,7 @@ class _CasadiConicBackend:
         self._x0 = None
 
     def solve(self, P, q, C, lbc, lbz, ubz):
-        args = dict(h=P, g=q, a=C, lba=_finite_inactive_rows(lbc), uba=np.full(self._nc, np.inf),
-                    lbx=lbz, ubx=ubz)
+        args = dict(h=P, g=q, a=C, lba=_finite_inactive_rows(lbc), uba=np.full(self._nc, np.inf), lbx=lbz, ubx=ubz)
         if self._x0 is not None:
             args["x0"] = self._x0
         sol = self._solver(**args)
@@ -615,7 +626,7 @@ def make_qp_backend(name: str, nz: int, nc: int, max_iterations: int):
             return _DaqpBackend(nz, nc, max_iter)
         except ImportError:
             # The same solver ships inside casadi; its interface costs ~1.2 ms per call.
-            warnings.warn("the daqp package is missing (pip install daqp); using casadi:daqp")
+            warnings.warn("the daqp package is missing (pip install daqp); using casadi:daqp", stacklevel=2)
             return _CasadiConicBackend(nz, nc, max_iter, "daqp")
     if name == "piqp":
         return _PiqpBackend(nz, nc, max_iter)
@@ -672,9 +683,9 @@ class NmpcCbf:
         node_scale = np.concatenate([[0.0], scale])  # x_0 is fixed: its cost is constant
         node_scale[-1] *= cfg.terminal_factor
         #: Residual weights per node (N+1, 12): p (3), v (3), attitude error (3), omega (3).
-        self.residual_weights = node_scale[:, None] * np.concatenate(
-            [cfg.q_position, cfg.q_velocity, cfg.q_attitude, cfg.q_rate]
-        )[None, :]
+        self.residual_weights = (
+            node_scale[:, None] * np.concatenate([cfg.q_position, cfg.q_velocity, cfg.q_attitude, cfg.q_rate])[None, :]
+        )
         #: Input weight diagonals per interval (N, 4).
         self.input_weights = np.repeat(scale[:, None] * cfg.r_thrust, NU, axis=1)
         #: Slack penalties per slack variable: N CBF slacks, then N node slacks.
@@ -684,7 +695,8 @@ class NmpcCbf:
         self.slack_weights_l2 = np.tile(cfg.slack_l2 * scale, reps)
         #: Body-rate bounds (3,) [rad/s] of the soft state bounds, or ``None``.
         self.body_rate_limit = (
-            None if not cfg.rate_constraints
+            None
+            if not cfg.rate_constraints
             else np.asarray(cfg.body_rate_limit or self.params.max_body_rate, dtype=float)
         )
 
@@ -696,7 +708,7 @@ class NmpcCbf:
             try:
                 self._lin = _CompiledFunction(lib, lin.name(), n_in, n_out)
             except (OSError, AttributeError) as exc:  # unloadable cache entry
-                warnings.warn(f"cannot load {lib} ({exc}); using the CasADi virtual machine")
+                warnings.warn(f"cannot load {lib} ({exc}); using the CasADi virtual machine", stacklevel=2)
         #: True when the linearisation runs as compiled C, False on the CasADi VM.
         self.compiled = self._lin is not None
         if self._lin is None:
@@ -704,8 +716,12 @@ class NmpcCbf:
         o = 0
         self._views = {}
         for name, shape in (
-            ("F", (N, NX)), ("A", (N, NX, NX)), ("B", (N, NX, NU)),
-            ("psi", (N, K)), ("Px", (N, K, NX)), ("Pu", (N, K, NU)),
+            ("F", (N, NX)),
+            ("A", (N, NX, NX)),
+            ("B", (N, NX, NU)),
+            ("psi", (N, K)),
+            ("Px", (N, K, NX)),
+            ("Pu", (N, K, NU)),
         ):
             size = int(np.prod(shape))
             self._views[name] = (slice(o, o + size), shape)
@@ -736,12 +752,12 @@ class NmpcCbf:
         self._P[slack_idx, slack_idx] = 2.0 * self.slack_weights_l2
         self._C = np.zeros((self.nc, self.nz))
         for j in range(N):
-            self._C[j * K:(j + 1) * K, nu + j] = 1.0
+            self._C[j * K : (j + 1) * K, nu + j] = 1.0
             if cfg.node_constraints:
-                self._C[N * K + j * K:N * K + (j + 1) * K, nu + N + j] = 1.0
+                self._C[N * K + j * K : N * K + (j + 1) * K, nu + N + j] = 1.0
             if cfg.rate_constraints:
                 r0 = self.n_obstacle_rows + 6 * j
-                self._C[r0:r0 + 6, nu + j] = 1.0
+                self._C[r0 : r0 + 6, nu + j] = 1.0
         self._lbz = np.zeros(self.nz)
         self._ubz = np.full(self.nz, _INF)
         self._Gam = np.zeros((N + 1, NX, nu))
@@ -940,8 +956,8 @@ class NmpcCbf:
         d = L["F"] - X[1:]
         for j in range(N):
             if j:
-                Gam[j + 1, :, :NU * j] = A[j] @ Gam[j, :, :NU * j]
-            Gam[j + 1, :, NU * j:NU * (j + 1)] = B[j]
+                Gam[j + 1, :, : NU * j] = A[j] @ Gam[j, :, : NU * j]
+            Gam[j + 1, :, NU * j : NU * (j + 1)] = B[j]
             c[j + 1] = A[j] @ c[j] + d[j]
         if not (np.all(np.isfinite(Gam)) and np.abs(Gam).max() < _MAX_SENSITIVITY):
             return False, 0, None, None  # the linearisation point has blown up
@@ -974,7 +990,7 @@ class NmpcCbf:
         Px, Pu = L["Px"], L["Pu"]
         Cu = np.matmul(Px, Gam[:N])  # (N, K, 4N)
         for j in range(N):
-            Cu[j, :, NU * j:NU * (j + 1)] += Pu[j]
+            Cu[j, :, NU * j : NU * (j + 1)] += Pu[j]
         C = self._C
         nk = N * K
         C[:nk, :nu] = Cu.reshape(nk, nu)
@@ -985,8 +1001,8 @@ class NmpcCbf:
             lam2 = cfg.cbf_rate**2
             D = X[1:, None, P_RB] - O[None, :, :]  # (N, K, 3)
             h = np.einsum("jki,jki->jk", D, D) - cfg.r_safe**2
-            C[nk:2 * nk, :nu] = (2.0 * lam2 * np.matmul(D, Gam[1:, P_RB, :])).reshape(nk, nu)
-            lbc[nk:2 * nk] = -lam2 * (h + 2.0 * np.einsum("jki,ji->jk", D, c[1:, P_RB])).reshape(-1)
+            C[nk : 2 * nk, :nu] = (2.0 * lam2 * np.matmul(D, Gam[1:, P_RB, :])).reshape(nk, nu)
+            lbc[nk : 2 * nk] = -lam2 * (h + 2.0 * np.einsum("jki,ji->jk", D, c[1:, P_RB])).reshape(-1)
         if cfg.rate_constraints:
             # Soft bounds |omega_j| <= omega_max at nodes 1..N (paper: x_min <= x <= x_max),
             # scaled so 1 rad/s of excess costs rate_slack_scale units of CBF slack.
@@ -1001,8 +1017,8 @@ class NmpcCbf:
             lb_rate[:, 3:] = -cw * (self.body_rate_limit + w_pred)
         if not active.all():
             inactive = np.tile(~active, self.n_obstacle_rows // K)
-            C[:self.n_obstacle_rows][inactive, :nu] = 0.0
-            lbc[:self.n_obstacle_rows][inactive] = -_INF
+            C[: self.n_obstacle_rows][inactive, :nu] = 0.0
+            lbc[: self.n_obstacle_rows][inactive] = -_INF
 
         lbz, ubz = self._lbz, self._ubz
         lbz[:nu] = -U.reshape(-1)
@@ -1013,7 +1029,7 @@ class NmpcCbf:
         try:
             z, iters, ok = self._qp.solve(P, qv, C, lbc, lbz, ubz)
         except Exception as exc:  # a QP library error is a failed solve, never a crash
-            warnings.warn(f"NMPC QP solver raised {exc!r}")
+            warnings.warn(f"NMPC QP solver raised {exc!r}", stacklevel=2)
             z, iters, ok = None, 0, False
         if not ok or z is None or not np.all(np.isfinite(z)):
             return False, iters, None, None
@@ -1022,8 +1038,7 @@ class NmpcCbf:
         du = z[:nu]
         r = r0.reshape(-1) + R2 @ du  # weighted residuals of the new iterate
         e_u = (U - self.u_hover).reshape(-1) + du
-        cost = float(r @ r + rw @ (e_u * e_u) + self.slack_weights_l1 @ s
-                     + self.slack_weights_l2 @ (s * s))
+        cost = float(r @ r + rw @ (e_u * e_u) + self.slack_weights_l1 @ s + self.slack_weights_l2 @ (s * s))
         U_new = np.clip(U + z[:nu].reshape(N, NU), 0.0, self.u_max)
         X_new = X + c
         X_new[1:] += (Gam[1:].reshape(N * NX, nu) @ z[:nu]).reshape(N, NX)

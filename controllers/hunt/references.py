@@ -186,9 +186,7 @@ def camera_ray_heading(ray_C, camera: CameraParams, q_RB, min_horizontal: float 
     return math.atan2(r_R[1], r_R[0])
 
 
-def detection_biased_heading(
-    psi_loiter: float, detection, camera: CameraParams, q_RB, gain: float = 0.5
-) -> float:
+def detection_biased_heading(psi_loiter: float, detection, camera: CameraParams, q_RB, gain: float = 0.5) -> float:
     """Loiter heading bent toward a (low-confidence) detection (paper: "Low-confidence
     detections bias the heading toward the projected center of the bounding box").
 
@@ -278,9 +276,7 @@ def free_space_heading(
             missing = large
     free = ((missing > 0) | (d >= clearance)).astype(np.uint8)
     # connectedComponentsWithStats with the Spaghetti labelling (fastest at this size).
-    n, labels, stats, _ = cv2.connectedComponentsWithStatsWithAlgorithm(
-        free, 8, cv2.CV_32S, cv2.CCL_SPAGHETTI
-    )
+    n, labels, stats, _ = cv2.connectedComponentsWithStatsWithAlgorithm(free, 8, cv2.CV_32S, cv2.CCL_SPAGHETTI)
     if n <= 1:
         return None
     k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))

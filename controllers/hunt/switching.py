@@ -76,8 +76,7 @@ class ModeSwitch:
     :param initial: starting mode.
     """
 
-    def __init__(self, tau_up: float = TAU_UP_DEFAULT, tau_down: float = TAU_DOWN_DEFAULT,
-                 initial: Mode = Mode.LOITER):
+    def __init__(self, tau_up: float = TAU_UP_DEFAULT, tau_down: float = TAU_DOWN_DEFAULT, initial: Mode = Mode.LOITER):
         self.config = ModeSwitchConfig(tau_up, tau_down)
         self._initial = Mode(initial)
         self.mode = self._initial

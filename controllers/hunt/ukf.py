@@ -254,21 +254,45 @@ class UKFConfig:
         if not self.alpha**2 * (ERROR_STATE_DIM + self.kappa) > 0.0:
             raise ValueError(f"UKFConfig.kappa must keep alpha^2 (n + kappa) > 0, got {self.kappa!r}")
         positive = (
-            "gravity", "accel_noise", "gyro_noise", "baro_noise", "attitude_tilt_noise",
-            "attitude_yaw_noise", "vo_base", "box_noise", "sigma_p0_z", "sigma_p0_xy",
-            "sigma_v0", "sigma_v0_measured", "sigma_theta0", "sigma_bp0", "sigma_ba0",
-            "sigma_bg0", "track_sigma_v0", "gate_chi2", "max_position_var",
-            "jitter", "process_noise_inflation", "vo_default_depth",
+            "gravity",
+            "accel_noise",
+            "gyro_noise",
+            "baro_noise",
+            "attitude_tilt_noise",
+            "attitude_yaw_noise",
+            "vo_base",
+            "box_noise",
+            "sigma_p0_z",
+            "sigma_p0_xy",
+            "sigma_v0",
+            "sigma_v0_measured",
+            "sigma_theta0",
+            "sigma_bp0",
+            "sigma_ba0",
+            "sigma_bg0",
+            "track_sigma_v0",
+            "gate_chi2",
+            "max_position_var",
+            "jitter",
+            "process_noise_inflation",
+            "vo_default_depth",
         )
         for name in positive:
             v = getattr(self, name)
             if not v > 0.0:
                 raise ValueError(f"UKFConfig.{name} must be > 0, got {v!r}")
         non_negative = (
-            "accel_bias_walk", "gyro_bias_walk", "baro_bias_walk", "vo_per_speed", "vo_per_depth",
+            "accel_bias_walk",
+            "gyro_bias_walk",
+            "baro_bias_walk",
+            "vo_per_speed",
+            "vo_per_depth",
             "attitude_yaw_drift_walk",
-            "detection_depth_noise", "track_accel_walk_xy", "track_accel_walk_z",
-            "track_sigma_p0", "min_detection_confidence",
+            "detection_depth_noise",
+            "track_accel_walk_xy",
+            "track_accel_walk_z",
+            "track_sigma_p0",
+            "min_detection_confidence",
         )
         for name in non_negative:
             v = getattr(self, name)
@@ -277,8 +301,9 @@ class UKFConfig:
         for name in ("max_gate_rejections", "imu_hold_steps"):
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= (1 if name == "max_gate_rejections" else 0)):
-                raise ValueError(f"UKFConfig.{name} must be a non-negative integer (>= 1 for "
-                                 f"max_gate_rejections), got {v!r}")
+                raise ValueError(
+                    f"UKFConfig.{name} must be a non-negative integer (>= 1 for max_gate_rejections), got {v!r}"
+                )
 
     @classmethod
     def from_sensor_params(
@@ -288,7 +313,7 @@ class UKFConfig:
         noise_scale: float = 1.0,
         min_noise_scale: float = 0.1,
         **overrides,
-    ) -> "UKFConfig":
+    ) -> UKFConfig:
         """Noise covariances from the published sensor data sheets.
 
         :param sensors: the environment's sensor parameters.
@@ -399,7 +424,7 @@ class _ManifoldUKF(ABC):
     def _restore(self, snap):
         self.p_RB, self.v_RB, self.q_RB, self.b_p, self.b_a, self.b_g, self._P, self._L = snap
 
-    def _carry_attitude_and_biases(self, other: "_ManifoldUKF"):
+    def _carry_attitude_and_biases(self, other: _ManifoldUKF):
         """Copy attitude, biases and their joint covariance block from another filter."""
         idx = np.r_[6:16]
         self.q_RB = other.q_RB.copy()
@@ -699,8 +724,13 @@ class LoiterUKF(_ManifoldUKF):
         self._set_state([0.0, 0.0, alt], v_RB, q, 0.0, np.zeros(3), np.zeros(3))
         sv = c.sigma_v0_measured if v_ok else c.sigma_v0
         P = np.diag(
-            [c.sigma_p0_xy**2] * 2 + [c.sigma_p0_z**2] + [sv**2] * 3 + [c.sigma_theta0**2] * 3
-            + [c.sigma_bp0**2] + [c.sigma_ba0**2] * 3 + [c.sigma_bg0**2] * 3
+            [c.sigma_p0_xy**2] * 2
+            + [c.sigma_p0_z**2]
+            + [sv**2] * 3
+            + [c.sigma_theta0**2] * 3
+            + [c.sigma_bp0**2]
+            + [c.sigma_ba0**2] * 3
+            + [c.sigma_bg0**2] * 3
         )
         self._set_covariance(P)
         self._attitude_initialised = q_ok
@@ -873,16 +903,18 @@ class TrackingUKF(_ManifoldUKF):
         self._p_BC = np.asarray(self.camera.p_BC, dtype=float)
         c = self.config
         self.P = np.diag(
-            [c.max_position_var] * 3 + [c.track_sigma_v0**2] * 3 + [c.sigma_theta0**2] * 3
-            + [c.sigma_bp0**2] + [c.sigma_ba0**2] * 3 + [c.sigma_bg0**2] * 3
+            [c.max_position_var] * 3
+            + [c.track_sigma_v0**2] * 3
+            + [c.sigma_theta0**2] * 3
+            + [c.sigma_bp0**2]
+            + [c.sigma_ba0**2] * 3
+            + [c.sigma_bg0**2] * 3
         )
         self.has_target = False
         self._last_detection = None
         self._gate_rejections = 0
 
-    def reset(
-        self, q_RB, p_RB, v_RB=None, carry_from: _ManifoldUKF | None = None, p_cov=None
-    ) -> None:
+    def reset(self, q_RB, p_RB, v_RB=None, carry_from: _ManifoldUKF | None = None, p_cov=None) -> None:
         """Acquire a target: body position ``p_RB`` [m] relative to it, in R.
 
         :param q_RB: attitude observation (4,), or None to keep the current attitude.

@@ -71,7 +71,7 @@ class TargetPath:
         return (self.positions[k + 1] - self.positions[k]) / dt
 
     @staticmethod
-    def stationary(p_W, yaw: float = 0.0) -> "TargetPath":
+    def stationary(p_W, yaw: float = 0.0) -> TargetPath:
         return TargetPath(np.zeros(1), np.asarray(p_W, dtype=float)[None, :], np.array([yaw]))
 
 

@@ -18,8 +18,8 @@ quantisation: the world builds one body per target kind.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 from scipy.ndimage import maximum_filter1d

@@ -27,7 +27,5 @@ class AttitudeSensor:
         p, s = self.params, self.scale
         self.yaw_drift += rng.normal(0.0, p.yaw_drift_walk * s * np.sqrt(dt))
         q_RW = quat_from_yaw(self.yaw_drift - truth.psi0)
-        noise = quat_from_rotvec(
-            rng.normal(0.0, 1.0, 3) * np.array([p.tilt_noise, p.tilt_noise, p.yaw_noise]) * s
-        )
+        noise = quat_from_rotvec(rng.normal(0.0, 1.0, 3) * np.array([p.tilt_noise, p.tilt_noise, p.yaw_noise]) * s)
         return quat_normalize(quat_multiply(quat_multiply(q_RW, truth.q_WB), noise))

@@ -99,8 +99,8 @@ class TargetDetector:
         out = np.zeros(len(DETECTION_FIELDS), dtype=np.float32)
         if visible > 0:
             distance = float(box[4])
-            conf = visible * math.exp(-distance / p.range_scale) * math.exp(
-                -float(np.linalg.norm(omega_B)) / p.rate_scale
+            conf = (
+                visible * math.exp(-distance / p.range_scale) * math.exp(-float(np.linalg.norm(omega_B)) / p.rate_scale)
             )
             if conf >= p.min_confidence and rng.random() >= p.miss_rate:
                 noisy = box.copy()
@@ -112,7 +112,13 @@ class TargetDetector:
         if rng.random() < p.false_positive_rate:
             w, h = rng.uniform(4, 40, 2)
             out[0], out[1] = 1.0, rng.uniform(p.min_confidence, 0.4)
-            out[2:] = [rng.uniform(w / 2, cam.width - w / 2), rng.uniform(h / 2, cam.height - h / 2), w, h, rng.uniform(2.0, cam.far)]
+            out[2:] = [
+                rng.uniform(w / 2, cam.width - w / 2),
+                rng.uniform(h / 2, cam.height - h / 2),
+                w,
+                h,
+                rng.uniform(2.0, cam.far),
+            ]
         return out
 
 
