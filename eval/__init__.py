@@ -12,7 +12,7 @@ metrics, confidence intervals, plots and a report.
 ``eval.stats``      stratified bootstrap CIs, Wilson intervals, IQM
 ``eval.summary``    per-cell summaries of episode records
 ``eval.seeds``      the disjoint train / validation / test seed suites
-``eval.plots``      the figures; ``eval.io`` atomic output files; ``eval.cli`` dataclass
-                    command lines; ``eval.demo`` the one-episode demo
+``eval.plots``      the figures; ``eval.io`` atomic output files; ``eval.demo`` the
+                    one-episode demo (command lines: ``hunt_env.cli``)
 ==================  ==================================================================
 """

@@ -52,12 +52,12 @@ from typing import NamedTuple
 
 import numpy as np
 
-from eval.cli import parse_args, to_config
 from eval.io import append_jsonl, dumps, read_jsonl, write_bytes_atomic, write_json_atomic, write_text_atomic
 from eval.rollout import EpisodeSpec, RolloutOptions, require_ray, run_episodes
 from eval.seeds import suite_seeds
 from eval.stats import bootstrap_ci
 from eval.summary import fmt_ci, fmt_value, summarize
+from hunt_env.cli import parse_args, to_config
 
 __all__ = [
     "Args",

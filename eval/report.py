@@ -21,8 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from eval.cli import parse_args
 from eval.io import read_jsonl, write_bytes_atomic
+from hunt_env.cli import parse_args
 
 __all__ = ["Args", "main", "report"]
 

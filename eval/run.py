@@ -29,7 +29,6 @@ import re
 import sys
 from dataclasses import dataclass, field
 
-from eval.cli import parse_args, to_config
 from eval.io import append_jsonl, read_jsonl, save_npz_atomic, write_json_atomic
 from eval.rollout import (
     EpisodeSpec,
@@ -41,6 +40,7 @@ from eval.rollout import (
 )
 from eval.seeds import SUITES, suite_seeds
 from eval.summary import format_summary, summarize
+from hunt_env.cli import parse_args, to_config
 
 __all__ = ["Args", "main", "run", "IDENTITY_FIELDS"]
 

@@ -58,7 +58,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from eval.cli import parse_args, to_config
+from hunt_env.cli import parse_args, to_config
 from train.common import (
     TaskOptions,
     atomic_path,

@@ -17,7 +17,7 @@ import json
 import time
 from dataclasses import dataclass
 
-from eval.cli import parse_args, to_config
+from hunt_env.cli import parse_args, to_config
 from train.common import TaskOptions, evaluate, summarise, write_json
 
 __all__ = ["Args", "main"]

@@ -38,7 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from eval.cli import parse_args, to_config
+from hunt_env.cli import parse_args, to_config
 from policies.learned import CheckpointError, check_compatible, read_meta
 from train.common import (
     TaskOptions,

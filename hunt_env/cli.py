@@ -1,4 +1,5 @@
-"""Command lines from argument dataclasses (CleanRL's style without a dependency).
+"""Command lines from argument dataclasses (CleanRL's style without a dependency), for every
+entry point of the package (it lives in the bottom floor so that ``hunt_env`` scripts use it too).
 
 Each entry point declares a dataclass whose fields carry a one-line docstring under them;
 :func:`parse_args` mirrors it on the command line (``snake_case`` -> ``--kebab-case``,
