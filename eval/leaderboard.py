@@ -629,8 +629,6 @@ def _timing(summary: dict, key: str) -> str:
 # --------------------------------------------------------------------------- the run
 def build_leaderboard(args: Args, argv: list[str] | None = None) -> dict:
     """Run (or resume) every cell and write the three pages; return the JSON content."""
-    import policies
-
     t0 = time.perf_counter()
     if args.backend == "ray":
         try:
@@ -640,7 +638,7 @@ def build_leaderboard(args: Args, argv: list[str] | None = None) -> dict:
     suite = SUITES[args.suite]
     episodes = args.episodes or suite.episodes
     seeds = suite_seeds("test", episodes)
-    filters = (False, True) if args.safety_filter and policies.safety_filter_available() else (False,)
+    filters = (False, True) if args.safety_filter else (False,)
     discovered = discover_policies(args.checkpoints)
     policy_list = [entry_for(p) for p in args.policies] if args.policies else discovered
     board, sweep = _plan(args, suite, policy_list, filters)

@@ -87,15 +87,11 @@ def _fail(message: str):
 
 def _preflight(args: Args) -> None:
     """Fail fast, before any worker starts, on what would fail every episode."""
-    import policies
-
     if args.backend == "ray":
         try:
             require_ray()
         except RuntimeError as exc:
             _fail(str(exc))
-    if args.safety_filter and not policies.safety_filter_available():
-        _fail("--safety-filter: the safety filter (policies/safety_filter.py) is not available in this install yet")
     try:
         env = make_env(args.env, args.env_kwargs)
     except (ValueError, TypeError) as exc:

@@ -146,12 +146,6 @@ def test_bad_arguments_are_clear(tmp_path, capsys):
 
 
 def test_safety_filter_flag(tmp_path):
-    import policies
-
-    if not policies.safety_filter_available():
-        with pytest.raises(SystemExit, match="safety filter .* not available"):
-            _run(tmp_path, "x", "--safety-filter")
-        return
     out, summary = _run(tmp_path, "safe", "--safety-filter", policy="hunt", episodes=1)
     (record,) = read_jsonl(os.path.join(out, "episodes.jsonl"))
     assert record["status"] == "ok" and record["safety_filter"]
