@@ -48,6 +48,11 @@ ACTION_DIM = 4
 _MOTORS = 4  # the collective of ctbr is the sum of four motor thrusts
 
 
+def _is_symbolic(x) -> bool:
+    """Whether ``x`` is a CasADi symbol or matrix (without importing CasADi)."""
+    return type(x).__module__.startswith("casadi")
+
+
 def _scaled(a_part, scale) -> Any:
     """``a_part * scale`` elementwise, for a NumPy array or a CasADi symbol ``a_part``."""
     if isinstance(a_part, np.ndarray):
@@ -109,7 +114,8 @@ class Thrusts(ActionType):
         return 0.5 * (a + 1.0) * vehicle.max_motor_thrust
 
     def from_command(self, vehicle: VehicleParams, command) -> np.ndarray:
-        return 2.0 * np.asarray(command, dtype=float) / vehicle.max_motor_thrust - 1.0
+        f = command if _is_symbolic(command) else np.asarray(command, dtype=float)
+        return 2.0 * f / vehicle.max_motor_thrust - 1.0
 
     def hover(self, vehicle: VehicleParams) -> np.ndarray:
         return self.from_command(vehicle, np.full(ACTION_DIM, vehicle.hover_thrust)).astype(np.float32)

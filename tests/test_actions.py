@@ -70,6 +70,15 @@ def test_casadi_symbols_map_like_numpy():
     np.testing.assert_allclose(back, a, atol=1e-12)
 
 
+def test_thrusts_map_casadi_symbols_both_ways():
+    f_sym = ca.SX.sym("f", 4)
+    t = ACTIONS["thrusts"]
+    fn = ca.Function("m", [f_sym], [t.from_command(VEH, f_sym)])
+    f = np.array([1.0, 2.5, 4.0, 7.25])
+    np.testing.assert_array_equal(np.asarray(fn(f), dtype=float).ravel(), t.from_command(VEH, f))
+    np.testing.assert_allclose(t.to_command(VEH, t.from_command(VEH, f)), f, rtol=1e-12)
+
+
 def test_unknown_action_type_names_the_choices():
     with pytest.raises(ValueError, match=r"action_type must be one of \('thrusts', 'ctbr'\), got 'velocityx'"):
         action_type("velocityx")
