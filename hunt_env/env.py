@@ -3,17 +3,19 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from hunt_env import actions
 from hunt_env.camera import MOUNTS, CameraParams
 from hunt_env.clearance import Clearance
 from hunt_env.contract import DETECTOR_IMAGE_SIZE
-from hunt_env.frames import quat_from_yaw
-from hunt_env.scenes.base import Scene
+from hunt_env.frames import quat_from_yaw, rotz
+from hunt_env.scenes.base import Obstacle, Scene, Target, TargetPath
 from hunt_env.sensors.attitude import AttitudeSensor
 from hunt_env.sensors.barometer import Barometer
 from hunt_env.sensors.depth import DepthCamera
@@ -22,14 +24,27 @@ from hunt_env.sensors.imu import Imu
 from hunt_env.sensors.odometry import VisualOdometry
 from hunt_env.sensors.params import DetectorParams, SensorParams
 from hunt_env.sensors.truth import Truth
-from hunt_env.tasks import TASKS, TaskSpec, build_scene, make_task, with_overrides
-from hunt_env.vehicle import VehicleParams, normalized_to_thrust, rate_controller
+from hunt_env.tasks import TASKS, TaskSpec, build_scene, check_setpoint, make_task, with_overrides
+from hunt_env.validation import check_in_range
+from hunt_env.vehicle import VehicleParams
 from hunt_env.world import World
 
-__all__ = ["HuntEnv", "PublishedParams", "ACTION_TYPES"]
+__all__ = ["HuntEnv", "PublishedParams"]
 
-ACTION_TYPES = ("thrusts", "ctbr")
 _TILT_LIMIT = math.radians(85.0)
+#: Below this height of the body centre [m] the vehicle is on the floor (a crash).
+_FLOOR_HEIGHT = 0.05
+#: The physics runs at the smallest multiple of the control rate at or above this [Hz].
+_MIN_PHYSICS_FREQ = 240.0
+_RENDERERS = ("tiny", "egl")
+
+#: The ``rgb_array`` chase view: its camera, and where it sits relative to the body:
+#: ``_CHASE_BACK`` metres behind along the heading and ``_CHASE_UP`` above, looking at the
+#: point ``_CHASE_AHEAD`` metres ahead of the body.
+_CHASE_CAMERA = CameraParams(width=320, height=240, fov_h=math.radians(80), fov_v=math.radians(64), near=0.1, far=150.0)
+_CHASE_BACK = 4.0
+_CHASE_UP = 1.5
+_CHASE_AHEAD = 3.0
 
 
 class PublishedParams:
@@ -53,14 +68,68 @@ class PublishedParams:
         return f"PublishedParams(task={self.task.name}, ctrl_freq={self.ctrl_freq}, action_type={self.action_type})"
 
 
-def _check_range(name, value, lo, hi, kind=float):
-    try:
-        ok = lo <= kind(value) <= hi and np.isfinite(float(value))
-    except (TypeError, ValueError):
-        ok = False
-    if not ok:
-        raise ValueError(f"{name} must be in [{lo}, {hi}], got {value!r}")
-    return kind(value)
+def _rates(ctrl_freq, physics_freq) -> tuple[float, float, int]:
+    """Checked control and physics rates [Hz] and the physics substeps per control step."""
+    ctrl_freq = check_in_range("ctrl_freq", ctrl_freq, 10.0, 500.0)
+    if physics_freq is None:  # smallest multiple of the control rate at or above 240 Hz
+        physics_freq = ctrl_freq * math.ceil(_MIN_PHYSICS_FREQ / ctrl_freq - 1e-9)
+    physics_freq = check_in_range("physics_freq", physics_freq, _MIN_PHYSICS_FREQ, 2000.0)
+    ratio = physics_freq / ctrl_freq
+    if abs(ratio - round(ratio)) > 1e-9:
+        raise ValueError(
+            f"physics_freq ({physics_freq:g} Hz) must be an integer multiple of ctrl_freq ({ctrl_freq:g} Hz)"
+        )
+    return ctrl_freq, physics_freq, int(round(ratio))
+
+
+def _depth_size(depth_resolution) -> tuple[int, int]:
+    """Checked ``(width, height)`` of the depth image [px]."""
+    if not (isinstance(depth_resolution, (tuple, list)) and len(depth_resolution) == 2):
+        raise ValueError(f"depth_resolution must be (width, height), got {depth_resolution!r}")
+    w = check_in_range("depth_resolution width", depth_resolution[0], 16, 320, int)
+    h = check_in_range("depth_resolution height", depth_resolution[1], 12, 240, int)
+    return w, h
+
+
+def _task_spec(task: str, camera_mount, density, **setpoints) -> TaskSpec:
+    """The registered task ``task`` with the keyword overrides (checked) applied."""
+    if density is not None:
+        density = check_in_range("density", density, 1e-3, 1.0)
+    setpoints = {k: check_setpoint(k, v) for k, v in setpoints.items() if v is not None}
+    base = TASKS[task]
+    scene_options = dict(base.scene_options)
+    if density is not None:
+        if base.scene != "forest":
+            raise ValueError(f"density applies to forest tasks only, {task} has a {base.scene} scene")
+        scene_options["density"] = density
+    return with_overrides(base, camera_mount=camera_mount, scene_options=scene_options, **setpoints)
+
+
+def _detector_params(miss_rate, false_positive_rate) -> DetectorParams:
+    rates = {"miss_rate": miss_rate, "false_positive_rate": false_positive_rate}
+    return DetectorParams(**{k: check_in_range(k, v, 0.0, 1.0) for k, v in rates.items() if v is not None})
+
+
+def _observation_space(camera: CameraParams, depth: bool) -> spaces.Dict:
+    """The Dict observation space (see the environments' documentation)."""
+    obs = {
+        "attitude": spaces.Box(-1.0, 1.0, (4,), np.float32),
+        "gyro": spaces.Box(-50.0, 50.0, (3,), np.float32),
+        "accel": spaces.Box(-200.0, 200.0, (3,), np.float32),
+        "altitude": spaces.Box(-20.0, 200.0, (1,), np.float32),
+        "velocity": spaces.Box(-50.0, 50.0, (3,), np.float32),
+        "velocity_valid": spaces.Box(0.0, 1.0, (1,), np.float32),
+    }
+    if depth:
+        obs["depth"] = spaces.Box(0.0, camera.far, (camera.height, camera.width), np.float32)
+    W_det, H_det = DETECTOR_IMAGE_SIZE
+    obs["detection"] = spaces.Box(
+        np.zeros(7, np.float32),
+        np.array([1, 1, W_det, H_det, W_det, H_det, 100.0], np.float32),
+        dtype=np.float32,
+    )
+    obs["command"] = spaces.Box(0.0, 100.0, (4,), np.float32)
+    return spaces.Dict(obs)
 
 
 class HuntEnv(gym.Env):
@@ -93,68 +162,32 @@ class HuntEnv(gym.Env):
     ):
         if task not in TASKS:
             raise ValueError(f"task must be one of {tuple(TASKS)}, got {task!r}")
-        ctrl_freq = _check_range("ctrl_freq", ctrl_freq, 10.0, 500.0)
-        if physics_freq is None:  # smallest multiple of the control rate at or above 240 Hz
-            physics_freq = ctrl_freq * math.ceil(240.0 / ctrl_freq - 1e-9)
-        physics_freq = _check_range("physics_freq", physics_freq, 240.0, 2000.0)
-        ratio = physics_freq / ctrl_freq
-        if abs(ratio - round(ratio)) > 1e-9:
-            raise ValueError(
-                f"physics_freq ({physics_freq:g} Hz) must be an integer multiple of ctrl_freq ({ctrl_freq:g} Hz)"
-            )
-        if renderer not in ("tiny", "egl"):
+        ctrl_freq, physics_freq, self.substeps = _rates(ctrl_freq, physics_freq)
+        if renderer not in _RENDERERS:
             raise ValueError(f"renderer must be 'tiny' or 'egl', got {renderer!r}")
-        if action_type not in ACTION_TYPES:
-            raise ValueError(f"action_type must be one of {ACTION_TYPES}, got {action_type!r}")
+        self._action = actions.action_type(action_type)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         if camera_mount is not None and camera_mount not in MOUNTS:
             raise ValueError(f"camera_mount must be one of {tuple(MOUNTS)}, got {camera_mount!r}")
-        if not (isinstance(depth_resolution, (tuple, list)) and len(depth_resolution) == 2):
-            raise ValueError(f"depth_resolution must be (width, height), got {depth_resolution!r}")
-        w = _check_range("depth_resolution width", depth_resolution[0], 16, 320, int)
-        h = _check_range("depth_resolution height", depth_resolution[1], 12, 240, int)
-        depth_rate = _check_range("depth_rate", depth_rate, 1.0, ctrl_freq)
-        noise_scale = _check_range("noise_scale", noise_scale, 0.0, 10.0)
-        if density is not None:
-            density = _check_range("density", density, 1e-3, 1.0)
-        if speed is not None:
-            speed = _check_range("speed", speed, 0.1, 20.0)
-        if altitude is not None:
-            altitude = _check_range("altitude", altitude, 0.5, 50.0)
-        if time_limit is not None:
-            time_limit = _check_range("time_limit", time_limit, 1.0, 3600.0)
-        if hold_time is not None:
-            hold_time = _check_range("hold_time", hold_time, 0.0, 3600.0)
-        det_kw = {}
-        if miss_rate is not None:
-            det_kw["miss_rate"] = _check_range("miss_rate", miss_rate, 0.0, 1.0)
-        if false_positive_rate is not None:
-            det_kw["false_positive_rate"] = _check_range("false_positive_rate", false_positive_rate, 0.0, 1.0)
-
-        base = TASKS[task]
-        scene_options = dict(base.scene_options)
-        if density is not None:
-            if base.scene != "forest":
-                raise ValueError(f"density applies to forest tasks only, {task} has a {base.scene} scene")
-            scene_options["density"] = density
-        self.spec_task = with_overrides(
-            base,
-            speed=speed,
-            altitude=altitude,
-            time_limit=time_limit,
-            hold_time=hold_time,
-            camera_mount=camera_mount,
-            scene_options=scene_options,
+        w, h = _depth_size(depth_resolution)
+        depth_rate = check_in_range("depth_rate", depth_rate, 1.0, ctrl_freq)
+        noise_scale = check_in_range("noise_scale", noise_scale, 0.0, 10.0)
+        self.spec_task = _task_spec(
+            task, camera_mount, density, speed=speed, altitude=altitude, time_limit=time_limit, hold_time=hold_time
         )
+        sensors = SensorParams(detector=_detector_params(miss_rate, false_positive_rate))
+        # Test hook: rigidly translate (x, y) and rotate (yaw) the whole scene and the
+        # take-off pose; observations must not change (nothing global reaches them).
+        if len(world_offset) != 3:
+            raise ValueError(f"world_offset must be (dx, dy, dyaw), got {world_offset!r}")
+        self._offset = tuple(float(v) for v in world_offset)
+
         self.vehicle = vehicle if vehicle is not None else VehicleParams()
-        sensors = SensorParams(detector=DetectorParams(**det_kw))
-        pitch = MOUNTS[self.spec_task.camera_mount]
-        self.camera = CameraParams(width=w, height=h, pitch=pitch)
+        self.camera = CameraParams(width=w, height=h, pitch=MOUNTS[self.spec_task.camera_mount])
         self.detector_camera = self.camera.scaled(*DETECTOR_IMAGE_SIZE)
         self.ctrl_freq, self.physics_freq = ctrl_freq, physics_freq
         self.ctrl_dt = 1.0 / ctrl_freq
-        self.substeps = int(round(ratio))
         self.depth_enabled = bool(depth)
         self.depth_rate = depth_rate
         self.action_type = action_type
@@ -164,58 +197,30 @@ class HuntEnv(gym.Env):
             self.vehicle, self.camera, self.detector_camera, sensors, ctrl_freq, depth_rate, action_type, self.spec_task
         )
         self.published.depth_enabled = self.depth_enabled
-        # Test hook: rigidly translate (x, y) and rotate (yaw) the whole scene and the
-        # take-off pose; observations must not change (nothing global reaches them).
-        if len(world_offset) != 3:
-            raise ValueError(f"world_offset must be (dx, dy, dyaw), got {world_offset!r}")
-        self._offset = tuple(float(v) for v in world_offset)
+        self._make_sensors(sensors, noise_scale)
+        self.task = make_task(self.spec_task, self.ctrl_dt)
 
+        self.action_space = self._action.space()
+        self.observation_space = _observation_space(self.camera, self.depth_enabled)
+        self._obs_bounds = {k: (s.low, s.high) for k, s in self.observation_space.spaces.items()}
+
+        self.world = World(self.vehicle, physics_freq, gui=(render_mode == "human"), renderer=renderer)
+        self._sensor_rng = np.random.default_rng()
+        self.scene = None
+
+    def _make_sensors(self, sensors: SensorParams, noise_scale: float) -> None:
         self.imu = Imu(sensors.imu, noise_scale, self.vehicle.gravity)
         self.attitude_sensor = AttitudeSensor(sensors.attitude, noise_scale)
         self.barometer = Barometer(sensors.barometer, noise_scale)
         self.odometry = VisualOdometry(sensors.odometry, noise_scale)
         self.depth_camera = DepthCamera(self.camera, sensors.depth, noise_scale)
         self.detector = TargetDetector(self.detector_camera, sensors.detector, noise_scale)
-        self.task = make_task(self.spec_task, self.ctrl_dt)
-
-        self.action_space = spaces.Box(-1.0, 1.0, (4,), dtype=np.float32)
-        obs = {
-            "attitude": spaces.Box(-1.0, 1.0, (4,), np.float32),
-            "gyro": spaces.Box(-50.0, 50.0, (3,), np.float32),
-            "accel": spaces.Box(-200.0, 200.0, (3,), np.float32),
-            "altitude": spaces.Box(-20.0, 200.0, (1,), np.float32),
-            "velocity": spaces.Box(-50.0, 50.0, (3,), np.float32),
-            "velocity_valid": spaces.Box(0.0, 1.0, (1,), np.float32),
-        }
-        if self.depth_enabled:
-            obs["depth"] = spaces.Box(0.0, self.camera.far, (h, w), np.float32)
-        W_det, H_det = DETECTOR_IMAGE_SIZE
-        obs["detection"] = spaces.Box(
-            np.zeros(7, np.float32),
-            np.array([1, 1, W_det, H_det, W_det, H_det, 100.0], np.float32),
-            dtype=np.float32,
-        )
-        obs["command"] = spaces.Box(0.0, 100.0, (4,), np.float32)
-        self.observation_space = spaces.Dict(obs)
-        self._obs_bounds = {k: (s.low, s.high) for k, s in obs.items()}
-
-        self.world = World(self.vehicle, physics_freq, gui=(render_mode == "human"), renderer=renderer)
-        self._sensor_rng = np.random.default_rng()
-        self.scene = None
-        self._chase_cam = CameraParams(
-            width=320, height=240, fov_h=math.radians(80), fov_v=math.radians(64), near=0.1, far=150.0
-        )
 
     # ------------------------------------------------------------------ helpers
     def _transform_scene(self, scene):
         dx, dy, dyaw = self._offset
         if dx == dy == dyaw == 0.0:
             return scene
-        from dataclasses import replace as dc_replace
-
-        from hunt_env.frames import rotz
-        from hunt_env.scenes.base import Obstacle, Target, TargetPath
-
         R = rotz(dyaw)
         off = np.array([dx, dy, 0.0])
 
@@ -230,7 +235,7 @@ class HuntEnv(gym.Env):
         x0, x1, y0, y1 = scene.bounds
         corners = np.array([[x0, y0, 0], [x1, y0, 0], [x0, y1, 0], [x1, y1, 0]]) @ R.T + off
         bounds = (corners[:, 0].min(), corners[:, 0].max(), corners[:, 1].min(), corners[:, 1].max())
-        return dc_replace(
+        return replace(
             scene,
             obstacles=obstacles,
             target=target,
@@ -384,15 +389,6 @@ class HuntEnv(gym.Env):
         obs = self._observe(st)
         return obs, self._info(st)
 
-    def _motor_commands(self, action: np.ndarray):
-        """Motor thrust commands [N] (thrusts) or an onboard rate loop (ctbr)."""
-        veh = self.vehicle
-        if self.action_type == "thrusts":
-            return normalized_to_thrust(veh, action), None
-        collective = 0.5 * (action[0] + 1.0) * 4.0 * veh.max_motor_thrust
-        omega_cmd = action[1:4] * np.asarray(veh.max_body_rate)
-        return None, lambda omega_B: rate_controller(veh, collective, omega_cmd, omega_B)
-
     def step(self, action):
         if self.scene is None:
             raise RuntimeError("call reset() before step()")
@@ -403,7 +399,7 @@ class HuntEnv(gym.Env):
         if bad.size:
             raise ValueError(f"action[{int(bad[0])}] is {a[bad[0]]!r}; actions must be finite")
         a = np.clip(a, -1.0, 1.0)
-        f_cmd, rate_loop = self._motor_commands(a)
+        f_cmd, rate_loop = self._action.motor_commands(self.vehicle, a)
         v_prev = self._state.v_WB
         touched = False
         for _ in range(self.substeps):
@@ -418,17 +414,7 @@ class HuntEnv(gym.Env):
         self._collided = touched
         obs = self._observe(st)
 
-        reason = None
-        x0, x1, y0, y1 = self.scene.bounds
-        R_WB = st.R_WB
-        if touched:
-            reason = "floor" if self.world.ground in self.world.contact_bodies() else "collision"
-        elif R_WB[2, 2] < math.cos(_TILT_LIMIT):
-            reason = "flip"
-        elif st.p_WB[2] < 0.05:
-            reason = "floor"
-        elif not (x0 <= st.p_WB[0] <= x1 and y0 <= st.p_WB[1] <= y1) or st.p_WB[2] > self.scene.ceiling:
-            reason = "out_of_bounds"
+        reason = self._crash_reason(st, touched)
         if reason is not None:
             outcome = self.task.crash()
             outcome.reason = reason
@@ -442,19 +428,32 @@ class HuntEnv(gym.Env):
         info = self._info(st, outcome)
         return obs, float(outcome.reward), bool(outcome.terminated), bool(truncated), info
 
+    def _crash_reason(self, st, touched: bool) -> str | None:
+        """``"floor"``, ``"collision"``, ``"flip"``, ``"out_of_bounds"`` or ``None``."""
+        x0, x1, y0, y1 = self.scene.bounds
+        if touched:
+            return "floor" if self.world.ground in self.world.contact_bodies() else "collision"
+        if st.R_WB[2, 2] < math.cos(_TILT_LIMIT):
+            return "flip"
+        if st.p_WB[2] < _FLOOR_HEIGHT:
+            return "floor"
+        if not (x0 <= st.p_WB[0] <= x1 and y0 <= st.p_WB[1] <= y1) or st.p_WB[2] > self.scene.ceiling:
+            return "out_of_bounds"
+        return None
+
     def render(self):
         if self.render_mode != "rgb_array" or self.scene is None:
             return None
         st = self._state
         yaw = math.atan2(st.R_WB[1, 0], st.R_WB[0, 0])
         back = np.array([math.cos(yaw), math.sin(yaw), 0.0])
-        p_cam = st.p_WB - 4.0 * back + np.array([0.0, 0.0, 1.5])
-        z_C = st.p_WB + 3.0 * back - p_cam
+        p_cam = st.p_WB - _CHASE_BACK * back + np.array([0.0, 0.0, _CHASE_UP])
+        z_C = st.p_WB + _CHASE_AHEAD * back - p_cam
         z_C /= np.linalg.norm(z_C)
         x_C = np.cross(z_C, [0.0, 0.0, 1.0])
         x_C /= np.linalg.norm(x_C)
         y_C = np.cross(z_C, x_C)
-        return self.world.render_rgb(self._chase_cam, p_cam, np.column_stack([x_C, y_C, z_C]))
+        return self.world.render_rgb(_CHASE_CAMERA, p_cam, np.column_stack([x_C, y_C, z_C]))
 
     def close(self):
         if getattr(self, "world", None) is not None:

@@ -19,10 +19,37 @@ import numpy as np
 
 from hunt_env.camera import MOUNTS
 from hunt_env.scenes.base import Scene
+from hunt_env.validation import check_in_range
+from hunt_env.vehicle import STANDARD_GRAVITY
 
-__all__ = ["TaskSpec", "SearchTask", "TraverseTask", "TASKS", "make_task", "StepOutcome"]
+__all__ = [
+    "TaskSpec",
+    "SearchTask",
+    "TraverseTask",
+    "TASKS",
+    "make_task",
+    "StepOutcome",
+    "SETPOINT_LIMITS",
+    "check_setpoint",
+]
 
 SCENE_KINDS = ("forest", "urban", "canopy")
+
+#: Accepted ``(min, max, unit)`` of the task set-points, as ``gym.make`` keywords and as
+#: :class:`TaskSpec` fields.
+SETPOINT_LIMITS = {
+    "altitude": (0.5, 50.0, "m"),
+    "speed": (0.1, 20.0, "m/s"),
+    "time_limit": (1.0, 3600.0, "s"),
+    "hold_time": (0.0, 3600.0, "s"),
+}
+
+
+def check_setpoint(name: str, value) -> float:
+    """``float(value)`` when it lies in the set-point's :data:`SETPOINT_LIMITS`; a
+    ``ValueError`` naming the set-point otherwise."""
+    lo, hi, unit = SETPOINT_LIMITS[name]
+    return check_in_range(name, value, lo, hi, unit=unit)
 
 
 @dataclass(frozen=True)
@@ -65,12 +92,8 @@ class TaskSpec:
             raise ValueError(f"TaskSpec.scene must be one of {SCENE_KINDS}, got {self.scene!r}")
         if self.camera_mount not in MOUNTS:
             raise ValueError(f"camera_mount must be one of {tuple(MOUNTS)}, got {self.camera_mount!r}")
-        if not 0.5 <= self.altitude <= 50.0:
-            raise ValueError(f"altitude must be in [0.5, 50] m, got {self.altitude!r}")
-        if not 0.0 < self.speed <= 20.0:
-            raise ValueError(f"speed must be in (0, 20] m/s, got {self.speed!r}")
-        if not 1.0 <= self.time_limit <= 3600.0:
-            raise ValueError(f"time_limit must be in [1, 3600] s, got {self.time_limit!r}")
+        for name in SETPOINT_LIMITS:
+            check_setpoint(name, getattr(self, name))
         if self.standoff_xy <= 0 or self.standoff_tolerance <= 0:
             raise ValueError(
                 f"standoff_xy and standoff_tolerance must be > 0, got {self.standoff_xy!r}, {self.standoff_tolerance!r}"
@@ -81,6 +104,20 @@ class TaskSpec:
         """The ``command`` observation: ``[altitude, speed, standoff_xy, standoff_z]``."""
         return np.array([self.altitude, self.speed, self.standoff_xy, self.standoff_z], dtype=np.float32)
 
+
+_URBAN_SEARCH = TaskSpec(
+    "HuntUrban-v0",
+    "urban",
+    "down45",
+    altitude=12.0,
+    speed=5.0,
+    time_limit=45.0,
+    target_kind="car",
+    standoff_xy=10.0,
+    standoff_z=10.0,
+    hold_time=3.0,
+    standoff_tolerance=1.5,
+)
 
 #: The registered tasks.  Forest: 2 m and 2 m/s, forward camera (paper, Forest Search);
 #: urban: 12 m and 5 m/s, camera 45 deg down (Urban Search / Pursuit); canopy: 12 m and
@@ -98,25 +135,11 @@ TASKS = {
         standoff_z=1.1,
         hold_time=3.0,
     ),
-    "HuntUrban-v0": TaskSpec(
-        "HuntUrban-v0",
-        "urban",
-        "down45",
-        altitude=12.0,
-        speed=5.0,
-        time_limit=45.0,
-        target_kind="car",
-        standoff_xy=10.0,
-        standoff_z=10.0,
-        hold_time=3.0,
-        standoff_tolerance=1.5,
-    ),
-    "HuntPursuit-v0": TaskSpec(
-        "HuntPursuit-v0",
-        "urban",
-        "down45",
-        altitude=12.0,
-        speed=5.0,
+    "HuntUrban-v0": _URBAN_SEARCH,
+    # Urban Pursuit: the urban search's city and loiter, a moving target
+    "HuntPursuit-v0": replace(
+        _URBAN_SEARCH,
+        name="HuntPursuit-v0",
         time_limit=60.0,
         target_kind="mannequin_atv",
         standoff_xy=8.0,
@@ -170,17 +193,24 @@ class StepOutcome:
     phase: str
 
 
+#: The control period [s] the reward weights are stated for; other rates rescale them.
+REWARD_PERIOD = 0.02
+
+
 class _Task:
     """Shared reward terms; subclasses decide phases and success."""
 
-    #: Reward weights (per 20 ms of flight; rescaled for other control rates).
+    #: Reward weights (per :data:`REWARD_PERIOD` of flight; rescaled for other control rates).
     crash_penalty = 50.0
     effort_weight = 0.02
+    #: Loiter: penalty per metre of altitude error, the error capped at ``altitude_error_cap`` [m].
+    altitude_weight = 0.3
+    altitude_error_cap = 3.0
 
     def __init__(self, spec: TaskSpec, ctrl_dt: float):
         self.spec = spec
         self.dt = ctrl_dt
-        self.scale = ctrl_dt / 0.02
+        self.scale = ctrl_dt / REWARD_PERIOD
         self.phase = "search"
 
     def reset(self, scene: Scene, start_yaw: float) -> None:
@@ -192,11 +222,11 @@ class _Task:
     def _loiter_reward(self, p_W, v_W) -> float:
         s = self.spec
         progress = float(np.clip(v_W @ self.heading / s.speed, -1.0, 1.0))
-        altitude = min(abs(p_W[2] - s.altitude), 3.0)
-        return progress - 0.3 * altitude
+        altitude = min(abs(p_W[2] - s.altitude), self.altitude_error_cap)
+        return progress - self.altitude_weight * altitude
 
     def _effort(self, a_W) -> float:
-        return self.effort_weight * float(a_W @ a_W) / 9.81**2
+        return self.effort_weight * float(a_W @ a_W) / STANDARD_GRAVITY**2
 
     def crash(self) -> StepOutcome:
         return StepOutcome(-self.crash_penalty, True, False, None, self.phase)
@@ -206,11 +236,15 @@ class SearchTask(_Task):
     """Loiter, acquire the target, hold the standoff for ``hold_time`` seconds.
 
     Reward per step: loiter progress and altitude terms while searching; a one-off
-    ``acquire_bonus`` on acquisition; ``1 - 0.3 * (|d_xy error| + |d_z error|)`` while
-    tracking; minus a small effort term; ``-crash_penalty`` on a crash.
+    ``acquire_bonus`` on acquisition; ``1 - standoff_weight * min(|d_xy error| + |d_z
+    error|, standoff_error_cap)`` while tracking; minus a small effort term;
+    ``-crash_penalty`` on a crash.
     """
 
     acquire_bonus = 10.0
+    #: Tracking: penalty per metre of standoff error, the error capped at ``standoff_error_cap`` [m].
+    standoff_weight = 0.3
+    standoff_error_cap = 5.0
 
     def reset(self, scene: Scene, start_yaw: float) -> None:
         super().reset(scene, start_yaw)
@@ -232,7 +266,7 @@ class SearchTask(_Task):
             reward += self._loiter_reward(p_W, v_W) * self.scale
         else:
             e_xy, e_z = self.standoff_errors(p_W, target_W)
-            reward += (1.0 - 0.3 * min(abs(e_xy) + abs(e_z), 5.0)) * self.scale
+            reward += (1.0 - self.standoff_weight * min(abs(e_xy) + abs(e_z), self.standoff_error_cap)) * self.scale
             if abs(e_xy) <= s.standoff_tolerance and abs(e_z) <= s.standoff_tolerance:
                 self.held += self.dt
         reward -= self._effort(a_W) * self.scale

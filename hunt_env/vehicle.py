@@ -28,6 +28,7 @@ import numpy as np
 
 __all__ = [
     "VehicleParams",
+    "STANDARD_GRAVITY",
     "allocation_matrix",
     "motor_positions",
     "mix",
@@ -38,6 +39,10 @@ __all__ = [
 ]
 
 _SPIN = np.array([1.0, -1.0, 1.0, -1.0])
+
+#: Standard gravitational acceleration [m/s^2]: the default of ``VehicleParams.gravity``
+#: and the unit ``g`` of the package's normalised accelerations.
+STANDARD_GRAVITY = 9.81
 
 
 @dataclass(frozen=True)
@@ -62,7 +67,7 @@ class VehicleParams:
     """
 
     mass: float = 1.2
-    gravity: float = 9.81
+    gravity: float = STANDARD_GRAVITY
     thrust_to_weight: float = 4.0
     motor_span: float = 0.25
     prop_radius: float = 0.0635

@@ -42,18 +42,9 @@ from hunt_env.scenes.forest import (
     trunk_radius_quantiles,
 )
 from hunt_env.scenes.urban import CityBlockConfig, Corridor, make_city_blocks, urban_size_catalogue
+from hunt_env.validation import check_in_range, check_pair
 
 __all__ = ["CanopyConfig", "make_canopy", "canopy_size_catalogue"]
-
-
-def _check_range(name: str, value, lo: float, hi: float) -> None:
-    if len(value) != 2 or not (lo <= value[0] <= value[1] <= hi):
-        raise ValueError(f"{name} must be a pair (a, b) with {lo} <= a <= b <= {hi}, got {value!r}")
-
-
-def _check_scalar(name: str, value, lo: float, hi: float) -> None:
-    if not (lo <= value <= hi):
-        raise ValueError(f"{name} must be in [{lo}, {hi}], got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -97,20 +88,20 @@ class CanopyConfig:
     bounds_margin: float = 5.0
 
     def __post_init__(self):
-        _check_range("forest_x_range", self.forest_x_range, -100.0, 500.0)
+        check_pair("forest_x_range", self.forest_x_range, -100.0, 500.0)
         if not (self.forest_x_range[0] <= 0.0 and self.forest_x_range[1] >= 20.0):
             raise ValueError(f"forest_x_range must contain [0, 20] m, got {self.forest_x_range!r}")
-        _check_scalar("city_length", self.city_length, 50.0, 500.0)
-        _check_scalar("forest_half_width", self.forest_half_width, 5.0, 100.0)
-        _check_scalar("city_half_width", self.city_half_width, 30.0, 200.0)
-        _check_scalar("density", self.density, 0.005, 0.08)
+        check_in_range("city_length", self.city_length, 50.0, 500.0)
+        check_in_range("forest_half_width", self.forest_half_width, 5.0, 100.0)
+        check_in_range("city_half_width", self.city_half_width, 30.0, 200.0)
+        check_in_range("density", self.density, 0.005, 0.08)
         expected = self.density * (self.forest_x_range[1] - self.forest_x_range[0]) * 2 * self.forest_half_width
         if expected > 400:
             raise ValueError(f"density {self.density!r} gives ~{expected:.0f} trees; density * area must be <= 400")
-        _check_scalar("trunk_radius_median", self.trunk_radius_median, *TRUNK_RADIUS_LIMITS)
-        _check_scalar("trunk_radius_sigma", self.trunk_radius_sigma, 0.0, 1.0)
-        _check_range("crown_radius_range", self.crown_radius_range, 0.5, 5.0)
-        _check_range("crown_height_range", self.crown_height_range, 3.0, 30.0)
+        check_in_range("trunk_radius_median", self.trunk_radius_median, *TRUNK_RADIUS_LIMITS)
+        check_in_range("trunk_radius_sigma", self.trunk_radius_sigma, 0.0, 1.0)
+        check_pair("crown_radius_range", self.crown_radius_range, 0.5, 5.0)
+        check_pair("crown_height_range", self.crown_height_range, 3.0, 30.0)
         if self.crown_height_range[0] < self.crown_radius_range[1] + 1.0:
             raise ValueError(
                 f"crown_height_range[0] must be >= crown_radius_range[1] + 1 = {self.crown_radius_range[1] + 1.0} m "
@@ -118,9 +109,9 @@ class CanopyConfig:
             )
         if not isinstance(self.blocks, CityBlockConfig):
             raise ValueError(f"blocks must be a CityBlockConfig, got {type(self.blocks).__name__}")
-        _check_scalar("altitude", self.altitude, 2.0, 50.0)
-        _check_scalar("corridor_half_width", self.corridor_half_width, 0.0, 20.0)
-        _check_scalar("corridor_max_height", self.corridor_max_height, 0.0, self.altitude)
+        check_in_range("altitude", self.altitude, 2.0, 50.0)
+        check_in_range("corridor_half_width", self.corridor_half_width, 0.0, 20.0)
+        check_in_range("corridor_max_height", self.corridor_max_height, 0.0, self.altitude)
         if self.corridor_max_height < 2 * self.crown_radius_range[1] + 2.0:
             raise ValueError(
                 f"corridor_max_height must be >= 2 * crown_radius_range[1] + 2 = "
@@ -128,10 +119,10 @@ class CanopyConfig:
                 f"got {self.corridor_max_height!r}"
             )
         x_end = self.forest_x_range[1] + self.city_length
-        _check_scalar("goal_distance", self.goal_distance, 1.0, x_end)
+        check_in_range("goal_distance", self.goal_distance, 1.0, x_end)
         if not self.altitude < self.ceiling <= 200.0:
             raise ValueError(f"ceiling must be in (altitude={self.altitude}, 200] m, got {self.ceiling!r}")
-        _check_scalar("bounds_margin", self.bounds_margin, 0.0, 50.0)
+        check_in_range("bounds_margin", self.bounds_margin, 0.0, 50.0)
 
     @property
     def city_x_range(self) -> tuple[float, float]:

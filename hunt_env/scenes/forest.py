@@ -45,6 +45,7 @@ from scipy.stats import qmc
 
 from hunt_env.scenes.base import Obstacle, Scene
 from hunt_env.scenes.targets import place_ahead, stationary_target
+from hunt_env.validation import check_in_range, check_pair
 
 __all__ = [
     "RADIUS_STEP",
@@ -151,17 +152,6 @@ def trunk_radius_quantiles(u: np.ndarray, median: float, sigma: float) -> np.nda
     return np.clip(quantise(np.clip(raw, lo, hi), RADIUS_STEP), lo, hi)
 
 
-def _check_range(name: str, value, lo: float, hi: float) -> None:
-    """``value`` is a pair ``(a, b)`` with ``lo <= a <= b <= hi``."""
-    if len(value) != 2 or not (lo <= value[0] <= value[1] <= hi):
-        raise ValueError(f"{name} must be a pair (a, b) with {lo} <= a <= b <= {hi}, got {value!r}")
-
-
-def _check_scalar(name: str, value, lo: float, hi: float) -> None:
-    if not (lo <= value <= hi):
-        raise ValueError(f"{name} must be in [{lo}, {hi}], got {value!r}")
-
-
 @dataclass(frozen=True)
 class ForestConfig:
     """A below-canopy forest ahead of the take-off point (defaults: the paper's Forest Search).
@@ -201,38 +191,38 @@ class ForestConfig:
     goal_distance: float = 60.0
 
     def __post_init__(self):
-        _check_scalar("density", self.density, 0.01, 0.25)
-        _check_range("x_range", self.x_range, -100.0, 500.0)
+        check_in_range("density", self.density, 0.01, 0.25)
+        check_pair("x_range", self.x_range, -100.0, 500.0)
         if not self.x_range[0] <= -self.clear_radius or self.x_range[1] < 20.0:
             raise ValueError(f"x_range must contain [-clear_radius, 20] m, got {self.x_range!r}")
-        _check_scalar("half_width", self.half_width, 5.0, 200.0)
+        check_in_range("half_width", self.half_width, 5.0, 200.0)
         expected = self.density * (self.x_range[1] - self.x_range[0]) * 2 * self.half_width
         if expected > MAX_TRUNKS:
             raise ValueError(
                 f"density {self.density!r} over a {self.x_range!r} x +-{self.half_width!r} m forest gives "
                 f"~{expected:.0f} trunks; density * area must be <= {MAX_TRUNKS}"
             )
-        _check_scalar("trunk_radius_median", self.trunk_radius_median, *TRUNK_RADIUS_LIMITS)
-        _check_scalar("trunk_radius_sigma", self.trunk_radius_sigma, 0.0, 1.0)
-        _check_range("trunk_height_range", self.trunk_height_range, 3.0, 40.0)
-        _check_scalar("undergrowth", self.undergrowth, 0.0, 1.0)
-        _check_scalar("clear_radius", self.clear_radius, 0.0, 10.0)
-        _check_scalar("altitude", self.altitude, 0.5, 10.0)
+        check_in_range("trunk_radius_median", self.trunk_radius_median, *TRUNK_RADIUS_LIMITS)
+        check_in_range("trunk_radius_sigma", self.trunk_radius_sigma, 0.0, 1.0)
+        check_pair("trunk_height_range", self.trunk_height_range, 3.0, 40.0)
+        check_in_range("undergrowth", self.undergrowth, 0.0, 1.0)
+        check_in_range("clear_radius", self.clear_radius, 0.0, 10.0)
+        check_in_range("altitude", self.altitude, 0.5, 10.0)
         if not self.altitude < self.ceiling < self.trunk_height_range[0]:
             raise ValueError(
                 f"ceiling must be in (altitude, trunk_height_range[0]) = ({self.altitude}, "
                 f"{self.trunk_height_range[0]}) m, got {self.ceiling!r}"
             )
-        _check_scalar("bounds_margin", self.bounds_margin, 0.0, 50.0)
-        _check_range("target_distance_range", self.target_distance_range, 3.0, self.x_range[1])
-        _check_scalar("target_max_bearing", self.target_max_bearing, 0.0, math.pi / 2)
+        check_in_range("bounds_margin", self.bounds_margin, 0.0, 50.0)
+        check_pair("target_distance_range", self.target_distance_range, 3.0, self.x_range[1])
+        check_in_range("target_max_bearing", self.target_max_bearing, 0.0, math.pi / 2)
         if self.target_distance_range[1] * math.sin(self.target_max_bearing) > self.half_width:
             raise ValueError(
                 f"target_max_bearing {self.target_max_bearing!r} rad at {self.target_distance_range[1]} m "
                 f"leaves the forest's half_width {self.half_width} m"
             )
-        _check_scalar("target_clearance", self.target_clearance, 0.0, 5.0)
-        _check_scalar("goal_distance", self.goal_distance, 1.0, self.x_range[1])
+        check_in_range("target_clearance", self.target_clearance, 0.0, 5.0)
+        check_in_range("goal_distance", self.goal_distance, 1.0, self.x_range[1])
 
     @property
     def spacing(self) -> float:

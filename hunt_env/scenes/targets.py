@@ -25,6 +25,7 @@ import numpy as np
 from scipy.ndimage import maximum_filter1d
 
 from hunt_env.scenes.base import TARGET_KINDS, Target, TargetPath
+from hunt_env.validation import check_in_range, check_pair
 
 __all__ = [
     "sample_ahead",
@@ -159,29 +160,21 @@ class AtvPathConfig:
     wander_wavelength_range: tuple[float, float] = (40.0, 120.0)
 
     def __post_init__(self):
-        def check_range(name, v, lo, hi):
-            if len(v) != 2 or not (lo <= v[0] <= v[1] <= hi):
-                raise ValueError(f"{name} must be a pair (a, b) with {lo} <= a <= b <= {hi}, got {v!r}")
-
-        def check(name, v, lo, hi):
-            if not (lo <= v <= hi):
-                raise ValueError(f"{name} must be in [{lo}, {hi}], got {v!r}")
-
-        check("duration", self.duration, 1.0, 1200.0)
-        check("start_delay", self.start_delay, 0.0, 0.5 * self.duration)
-        check("rate", self.rate, 5.0, 200.0)
-        check_range("speed_range", self.speed_range, 0.5, 20.0)
-        check("max_accel", self.max_accel, 0.5, 10.0)
-        check_range("speed_knot_spacing", self.speed_knot_spacing, 5.0, 500.0)
-        check_range("turn_radius_range", self.turn_radius_range, 3.0, 20.0)
-        check("straight_probability", self.straight_probability, 0.0, 1.0)
-        check("max_offset", self.max_offset, 0.0, 3.0)
+        check_in_range("duration", self.duration, 1.0, 1200.0)
+        check_in_range("start_delay", self.start_delay, 0.0, 0.5 * self.duration)
+        check_in_range("rate", self.rate, 5.0, 200.0)
+        check_pair("speed_range", self.speed_range, 0.5, 20.0)
+        check_in_range("max_accel", self.max_accel, 0.5, 10.0)
+        check_pair("speed_knot_spacing", self.speed_knot_spacing, 5.0, 500.0)
+        check_pair("turn_radius_range", self.turn_radius_range, 3.0, 20.0)
+        check_in_range("straight_probability", self.straight_probability, 0.0, 1.0)
+        check_in_range("max_offset", self.max_offset, 0.0, 3.0)
         if self.max_offset >= self.turn_radius_range[0] - 1.0:
             raise ValueError(
                 f"max_offset must be below turn_radius_range[0] - 1 = {self.turn_radius_range[0] - 1.0} m, "
                 f"got {self.max_offset!r}"
             )
-        check_range("wander_wavelength_range", self.wander_wavelength_range, 10.0, 1000.0)
+        check_pair("wander_wavelength_range", self.wander_wavelength_range, 10.0, 1000.0)
 
 
 #: Dense arc-length step of the path geometry [m]; small enough that linear interpolation

@@ -34,6 +34,7 @@ import numpy as np
 from hunt_env.scenes.base import TARGET_KINDS, Obstacle, Scene, Target
 from hunt_env.scenes.forest import LENGTH_STEP, quantise
 from hunt_env.scenes.targets import AtvPathConfig, StreetGrid, make_atv_path, place_ahead, stationary_target
+from hunt_env.validation import check_in_range, check_pair
 
 __all__ = [
     "CONTAINER_20FT",
@@ -52,16 +53,6 @@ __all__ = [
 #: ISO container half extents [m] (length, width, height): 20 ft and 40 ft.
 CONTAINER_20FT = (3.03, 1.22, 1.295)
 CONTAINER_40FT = (6.095, 1.22, 1.295)
-
-
-def _check_range(name: str, value, lo: float, hi: float) -> None:
-    if len(value) != 2 or not (lo <= value[0] <= value[1] <= hi):
-        raise ValueError(f"{name} must be a pair (a, b) with {lo} <= a <= b <= {hi}, got {value!r}")
-
-
-def _check_scalar(name: str, value, lo: float, hi: float) -> None:
-    if not (lo <= value <= hi):
-        raise ValueError(f"{name} must be in [{lo}, {hi}], got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -108,8 +99,8 @@ class CityBlockConfig:
     lot_size: float = 14.0
 
     def __post_init__(self):
-        _check_range("block_size_range", self.block_size_range, 10.0, 200.0)
-        _check_range("street_width_range", self.street_width_range, 6.0, 40.0)
+        check_pair("block_size_range", self.block_size_range, 10.0, 200.0)
+        check_pair("street_width_range", self.street_width_range, 6.0, 40.0)
         if not self.footprint_sizes or any(
             not (8.0 <= f <= 20.0) or abs(f - round(f)) > 1e-9 for f in self.footprint_sizes
         ):
@@ -118,11 +109,11 @@ class CityBlockConfig:
             raise ValueError(f"footprint_sizes must be increasing, got {self.footprint_sizes!r}")
         if not (1.0 <= self.storey_height <= 6.0) or abs(self.storey_height - round(self.storey_height)) > 1e-9:
             raise ValueError(f"storey_height must be whole metres in [1, 6], got {self.storey_height!r}")
-        _check_range("height_range", self.height_range, self.storey_height, 100.0)
-        _check_scalar("tall_fraction", self.tall_fraction, 0.0, 1.0)
-        _check_scalar("empty_lot_fraction", self.empty_lot_fraction, 0.0, 1.0)
-        _check_scalar("setback", self.setback, 0.0, 5.0)
-        _check_scalar("lot_size", self.lot_size, self.footprint_sizes[0] + 2 * self.setback, 100.0)
+        check_pair("height_range", self.height_range, self.storey_height, 100.0)
+        check_in_range("tall_fraction", self.tall_fraction, 0.0, 1.0)
+        check_in_range("empty_lot_fraction", self.empty_lot_fraction, 0.0, 1.0)
+        check_in_range("setback", self.setback, 0.0, 5.0)
+        check_in_range("lot_size", self.lot_size, self.footprint_sizes[0] + 2 * self.setback, 100.0)
         if self.footprint_sizes[0] + 2 * self.setback > self.block_size_range[0]:
             raise ValueError(
                 f"setback {self.setback!r} m leaves no room for a {self.footprint_sizes[0]} m building "
@@ -397,26 +388,26 @@ class UrbanConfig:
             raise ValueError(f"blocks must be a CityBlockConfig, got {type(self.blocks).__name__}")
         if not isinstance(self.atv, AtvPathConfig):
             raise ValueError(f"atv must be an AtvPathConfig, got {type(self.atv).__name__}")
-        _check_range("x_range", self.x_range, -200.0, 1000.0)
+        check_pair("x_range", self.x_range, -200.0, 1000.0)
         if not (self.x_range[0] <= -5.0 and self.x_range[1] >= 100.0):
             raise ValueError(f"x_range must contain [-5, 100] m, got {self.x_range!r}")
-        _check_scalar("half_width", self.half_width, 30.0, 500.0)
-        _check_scalar("altitude", self.altitude, 2.0, 50.0)
+        check_in_range("half_width", self.half_width, 30.0, 500.0)
+        check_in_range("altitude", self.altitude, 2.0, 50.0)
         if not self.altitude < self.ceiling <= 200.0:
             raise ValueError(f"ceiling must be in (altitude={self.altitude}, 200] m, got {self.ceiling!r}")
-        _check_scalar("bounds_margin", self.bounds_margin, 0.0, 50.0)
-        _check_scalar("corridor_length", self.corridor_length, 0.0, self.x_range[1])
-        _check_scalar("corridor_half_width", self.corridor_half_width, 0.0, 50.0)
-        _check_scalar("corridor_max_height", self.corridor_max_height, 0.0, self.altitude)
+        check_in_range("bounds_margin", self.bounds_margin, 0.0, 50.0)
+        check_in_range("corridor_length", self.corridor_length, 0.0, self.x_range[1])
+        check_in_range("corridor_half_width", self.corridor_half_width, 0.0, 50.0)
+        check_in_range("corridor_max_height", self.corridor_max_height, 0.0, self.altitude)
         if not isinstance(self.compound_blocks, int) or not 0 <= self.compound_blocks <= 4:
             raise ValueError(f"compound_blocks must be an int in [0, 4], got {self.compound_blocks!r}")
-        _check_range("compound_x_range", self.compound_x_range, self.x_range[0], self.x_range[1])
-        _check_scalar("compound_depth", self.compound_depth, 10.0, 100.0)
-        _check_range("aisle_range", self.aisle_range, 1.5, 10.0)
-        _check_range("car_distance_range", self.car_distance_range, 5.0, self.x_range[1])
-        _check_scalar("car_max_bearing", self.car_max_bearing, 0.0, math.pi / 2)
-        _check_range("atv_start_range", self.atv_start_range, 0.0, self.x_range[1] - 40.0)
-        _check_scalar("goal_distance", self.goal_distance, 1.0, self.x_range[1])
+        check_pair("compound_x_range", self.compound_x_range, self.x_range[0], self.x_range[1])
+        check_in_range("compound_depth", self.compound_depth, 10.0, 100.0)
+        check_pair("aisle_range", self.aisle_range, 1.5, 10.0)
+        check_pair("car_distance_range", self.car_distance_range, 5.0, self.x_range[1])
+        check_in_range("car_max_bearing", self.car_max_bearing, 0.0, math.pi / 2)
+        check_pair("atv_start_range", self.atv_start_range, 0.0, self.x_range[1] - 40.0)
+        check_in_range("goal_distance", self.goal_distance, 1.0, self.x_range[1])
 
 
 def _car_spot_checker(layout: CityLayout, clearance: float):
