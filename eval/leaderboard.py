@@ -8,7 +8,7 @@ Usage::
 
 Cells are every registered environment x every available policy (``hunt``, ``hover``,
 ``random`` and the checkpoints shipped under ``--checkpoints``), each with and without
-the CBF safety filter once ``policies.safety_filter`` exists.  On top of the board:
+the CBF safety filter (``--no-safety-filter``: without only).  On top of the board:
 
 * success against commanded speed (env keyword ``speed``) on HuntTraverse-v0 and
   HuntForest-v0 for every policy, the figure of the high-speed-flight literature;
@@ -33,30 +33,38 @@ Outputs in ``--out``: ``leaderboard.md`` (with ``success_rates.png`` and
 ``speed_sweep.png`` beside it), ``leaderboard.html`` (self-contained: the plots embedded
 as base64 PNG), ``leaderboard.json`` (same seeds, same numbers: wall-clock figures live
 under its ``timings`` key only), ``episodes.jsonl`` (every episode; ``--resume`` reuses
-them) and ``config.json``.
+them) and ``config.json``.  The pages are laid out by :mod:`eval.board_page`.
+
+The board records its command as it was typed in the working folder, except ``--out``:
+an absolute ``--out`` inside the working folder is recorded relative to it (``--out
+/home/me/hunt-gym/leaderboard/x`` typed in ``/home/me/hunt-gym`` reads ``--out
+leaderboard/x``), so that a board made in a clone reads the same in every clone.  One
+outside the working folder is recorded as given: make a board to be shipped in the
+repository (``docs/leaderboard/``) with an ``--out`` inside it.
 """
 
 from __future__ import annotations
 
-import base64
 import datetime
 import glob
-import html
 import json
 import os
 import re
 import sys
 import time
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import ClassVar
 
 import numpy as np
 
-from eval.io import append_jsonl, dumps, read_jsonl, write_bytes_atomic, write_json_atomic, write_text_atomic
-from eval.rollout import EpisodeSpec, RolloutOptions, require_ray, run_episodes
+from eval.board_page import PAGE_TITLE, BoardRun, board_page
+from eval.io import append_jsonl, dumps, read_jsonl, write_json_atomic, write_text_atomic
+from eval.options import EvalOptions
+from eval.paper import PAPER_TABLE_I, TABLE_I_COLUMNS
+from eval.rollout import EpisodeSpec, require_ray, run_episodes
 from eval.seeds import suite_seeds
 from eval.stats import bootstrap_ci
-from eval.summary import fmt_ci, fmt_value, summarize
+from eval.summary import summarize
 from hunt_env.cli import parse_args, to_config
 
 __all__ = [
@@ -64,6 +72,7 @@ __all__ = [
     "Suite",
     "SUITES",
     "PAPER_TABLE_I",
+    "TABLE_I_COLUMNS",
     "SWEEP_ENVS",
     "discover_policies",
     "entry_for",
@@ -92,23 +101,20 @@ SUITES = {
     "standard": Suite("standard", episodes=20, speeds=(2.0, 4.0, 6.0, 8.0)),
 }
 SWEEP_ENVS = ("HuntTraverse-v0", "HuntForest-v0")
-
-#: Paper Table I (field data): velocity [m/s], effort [m/s^2], pitch [deg], mean and max.
-#: Forest Search velocities are starred in the paper: GPS under canopy is unreliable.
-TABLE_I_COLUMNS = ("velocity_mean", "velocity_max", "effort_mean", "effort_max", "pitch_mean_deg", "pitch_max_deg")
-PAPER_TABLE_I = {
-    "Urban Search": ("HuntUrban-v0", (8.85, 12.8, 10.31, 22.35, 2.00, 15.30)),
-    "Urban Pursuit": ("HuntPursuit-v0", (7.72, 11.4, 10.69, 15.49, 6.03, 19.74)),
-    "Forest Search": ("HuntForest-v0", (6.52, 9.50, 10.63, 31.11, 1.90, 11.31)),
-}
-_PAPER_STARRED = {("Forest Search", "velocity_mean"), ("Forest Search", "velocity_max")}
+#: Commanded speeds the sweep accepts [m/s].
+SWEEP_SPEED_RANGE = (0.1, 20.0)
+#: Two speeds closer than this are the same sweep point [m/s].
+_SPEED_TOLERANCE = 1e-9
+#: Significant digits of the figures in ``leaderboard.json``.
+JSON_SIGNIFICANT_DIGITS = 6
 EXPERT = "hunt"
 _REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 BASELINES = ("hunt", "hover", "random")
+PROG = "python -m eval.leaderboard"
 
 
 @dataclass
-class Args(RolloutOptions):
+class Args(EvalOptions):
     suite: str = "short"
     """short (a few minutes on 2 cores) or standard (the full board)"""
     out: str = "leaderboard"
@@ -121,28 +127,23 @@ class Args(RolloutOptions):
     """test seeds per cell (default: the suite's)"""
     speeds: tuple[float, ...] = ()
     """commanded speeds of the sweep [m/s], comma-separated (default: the suite's)"""
-    env_kwargs: dict = field(default_factory=dict)
-    """gym.make keywords for every cell as a JSON object (e.g. '{"time_limit": 5}' for a smoke test)"""
     checkpoints: str | None = None
     """folder of shipped checkpoints, <prefix>/*.zip or <prefix>-*.zip (default: ./checkpoints, else the repo's)"""
     safety_filter: bool = True
-    """also run every policy with the safety filter when policies.safety_filter exists"""
-    resume: bool = False
-    """reuse the episodes already in <out>/episodes.jsonl (otherwise it starts afresh)"""
+    """also run every policy with the CBF safety filter"""
+
+    SUITE_NAMES: ClassVar[tuple[str, ...]] = tuple(SUITES)
 
     def __post_init__(self):
         import hunt_env
 
         super().__post_init__()
-        if self.suite not in SUITES:
-            raise ValueError(f"--suite must be one of {tuple(SUITES)}, got {self.suite!r}")
         bad = [e for e in self.envs if e not in hunt_env.ENV_IDS]
         if bad:
             raise ValueError(f"--envs: unknown environment(s) {bad}; registered: {', '.join(hunt_env.ENV_IDS)}")
-        if self.episodes is not None and self.episodes < 1:
-            raise ValueError(f"--episodes must be >= 1, got {self.episodes!r}")
-        if any(not 0.1 <= s <= 20.0 for s in self.speeds):
-            raise ValueError(f"--speeds must lie in [0.1, 20] m/s, got {self.speeds!r}")
+        lo, hi = SWEEP_SPEED_RANGE
+        if any(not lo <= s <= hi for s in self.speeds):
+            raise ValueError(f"--speeds must lie in [{lo:g}, {hi:g}] m/s, got {self.speeds!r}")
         if "speed" in self.env_kwargs:
             raise ValueError("--env-kwargs may not set 'speed': the sweep sets it (use --speeds)")
         if self.checkpoints is None:
@@ -153,13 +154,14 @@ class Args(RolloutOptions):
 
 
 # --------------------------------------------------------------------------- the cells
-class Entry(NamedTuple):
+@dataclass(frozen=True)
+class Entry:
     """One policy of the board: its spec, the environments it runs on (``None``: every
     one) and the ``gym.make`` keywords it needs (a checkpoint's ``action_type``)."""
 
     spec: str
     envs: tuple[str, ...] | None = None
-    env_kwargs: dict = {}
+    env_kwargs: dict = field(default_factory=dict)
 
 
 def discover_policies(checkpoints: str) -> list[Entry]:
@@ -269,7 +271,7 @@ def _plan(args: Args, suite: Suite, entries: list[Entry], filters: tuple[bool, .
         for p, f in applicable(env):
             for s in speeds:
                 kw = {**args.env_kwargs, **p.env_kwargs}
-                if abs(s - TASKS[env].speed) > 1e-9:  # at the task's own speed the board cell is the point
+                if abs(s - TASKS[env].speed) > _SPEED_TOLERANCE:  # at the task's own speed the board cell is the point
                     kw["speed"] = float(s)
                 cell = Cell.make(env, p.spec, f, kw)
                 sweep.setdefault((env, cell.label), []).append((float(s), cell))
@@ -277,7 +279,7 @@ def _plan(args: Args, suite: Suite, entries: list[Entry], filters: tuple[bool, .
 
 
 # --------------------------------------------------------------------------- the numbers
-def _round(x, sig: int = 6):
+def _round(x, sig: int = JSON_SIGNIFICANT_DIGITS):
     """Floats to ``sig`` significant digits (a compact, stable JSON)."""
     if isinstance(x, dict):
         return {k: _round(v, sig) for k, v in x.items()}
@@ -322,276 +324,7 @@ def _table_i(summaries: dict[Cell, dict], board: list[Cell]) -> list[dict]:
     return rows
 
 
-# --------------------------------------------------------------------------- the page
-class _Doc:
-    """Blocks rendered both as Markdown (images as files) and self-contained HTML."""
-
-    def __init__(self):
-        self.blocks: list[tuple] = []
-
-    def h(self, level: int, text: str):
-        self.blocks.append(("h", level, text))
-
-    def p(self, text: str):
-        self.blocks.append(("p", text))
-
-    def table(self, header: list[str], rows: list[list[str]]):
-        self.blocks.append(("table", header, rows))
-
-    def image(self, filename: str, png: bytes, alt: str):
-        self.blocks.append(("img", filename, png, alt))
-
-    def markdown(self, out_dir: str) -> str:
-        lines = []
-        for b in self.blocks:
-            if b[0] == "h":
-                lines += ["#" * b[1] + " " + b[2], ""]
-            elif b[0] == "p":
-                lines += [b[1], ""]
-            elif b[0] == "table":
-                lines.append("| " + " | ".join(b[1]) + " |")
-                lines.append("|" + "|".join("---" for _ in b[1]) + "|")
-                lines += ["| " + " | ".join(r) + " |" for r in b[2]]
-                lines.append("")
-            else:
-                write_bytes_atomic(os.path.join(out_dir, b[1]), b[2])
-                lines += [f"![{b[3]}]({b[1]})", ""]
-        return "\n".join(lines)
-
-    def html(self, title: str) -> str:
-        def inline(text: str) -> str:  # the little Markdown the text uses: `code`, **bold**
-            text = html.escape(text)
-            text = re.sub(r"`([^`]+)`", r"<code>\1</code>", text)
-            return re.sub(r"\*\*([^*]+)\*\*", r"<b>\1</b>", text)
-
-        body = []
-        for b in self.blocks:
-            if b[0] == "h":
-                body.append(f"<h{b[1]}>{inline(b[2])}</h{b[1]}>")
-            elif b[0] == "p":
-                body.append(f"<p>{inline(b[1])}</p>")
-            elif b[0] == "table":
-                head = "".join(f"<th>{inline(c)}</th>" for c in b[1])
-                rows = "".join("<tr>" + "".join(f"<td>{inline(c)}</td>" for c in r) + "</tr>" for r in b[2])
-                body.append(f"<table><thead><tr>{head}</tr></thead><tbody>{rows}</tbody></table>")
-            else:
-                data = base64.b64encode(b[2]).decode("ascii")
-                body.append(f'<p><img alt="{html.escape(b[3])}" src="data:image/png;base64,{data}"></p>')
-        style = (
-            "body{font-family:system-ui,sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;color:#222}"
-            "table{border-collapse:collapse;margin:0.5em 0 1.5em;font-size:0.85em}"
-            "th,td{border:1px solid #ccc;padding:3px 7px;text-align:right}th{background:#f3f3f3}"
-            "td:first-child,th:first-child{text-align:left}img{max-width:100%}code{background:#f3f3f3;padding:0 3px}"
-        )
-        return (
-            f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8"><title>{html.escape(title)}</title>'
-            f"<style>{style}</style></head><body>\n" + "\n".join(body) + "\n</body></html>\n"
-        )
-
-
-def _with_ci(value, ci, digits: int = 2) -> str:
-    """``value [lo, hi]``, or the value alone where there is no interval."""
-    return fmt_value(value, digits) + ("" if ci is None else f" {fmt_ci(ci, digits)}")
-
-
-def _rate(summary: dict, key: str) -> str:
-    r = summary["rates"][key]
-    return _with_ci(r["rate"], r["ci"])
-
-
-def _mean(summary: dict, key: str, digits: int = 2, ci: bool = True) -> str:
-    m = summary["metrics"][key]
-    if not m["n"]:
-        return "-"
-    return _with_ci(m["mean"], m["ci"] if ci else None, digits)
-
-
-def _document(board, summaries, overall, sweep_rows, table_i, meta) -> _Doc:
-    from eval.plots import plot_speed_sweep, plot_success_bars, to_png
-
-    doc = _Doc()
-    doc.h(1, "HUNT Gym leaderboard")
-    doc.p(
-        f"Suite `{meta['suite']}`: {meta['episodes']} held-out `test` seed{'s' if meta['episodes'] != 1 else ''} "
-        f"per cell ({meta['seed_range']}), "
-        f"environment keywords {json.dumps(meta['env_kwargs']) if meta['env_kwargs'] else 'as registered'}; "
-        f"safety filter {'included' if meta['filter_available'] else 'not available yet (policies/safety_filter.py)'}. "
-        f"Command: `{meta['command']}`; {meta['episode_count']} episodes, {_wall_text(meta['invocations'])} "
-        f"on this machine ({meta['workers']} workers)."
-    )
-    doc.p(
-        "Policies: `hunt` is the HUNT expert (UKF, NMPC with CBF constraints, loiter/track switching); "
-        "`hover` holds position from onboard observables (no progress, a floor for safety); `random` flies "
-        "uniform random motor commands; `<prefix>:<path>` are shipped checkpoints; `+ filter` wears the CBF "
-        "safety filter."
-    )
-    doc.p(
-        "Rates: Wilson 95% intervals.  Means: 95% percentile-bootstrap intervals over episodes "
-        "(`scipy.stats.bootstrap`), over the finished episodes where the metric is defined.  "
-        "Return: interquartile mean.  Definitions: `eval/metrics.py`."
-    )
-    doc.h(2, "Overall (mean over tasks)")
-    doc.table(
-        ["policy", "tasks", "success [95% stratified bootstrap CI]", "crash [95% CI]"],
-        [
-            [
-                o["policy"] + (" + filter" if o["safety_filter"] else ""),
-                str(len(o["envs"])),
-                _with_ci(o["success"]["mean"], o["success"]["ci"]),
-                _with_ci(o["crash"]["mean"], o["crash"]["ci"]),
-            ]
-            for o in overall
-        ],
-    )
-    bars = [
-        {
-            "env": c.env,
-            "label": c.label,
-            "success": summaries[c]["rates"]["success"]["rate"],
-            "crash": summaries[c]["rates"]["crash"]["rate"],
-        }
-        for c in board
-    ]
-    doc.image("success_rates.png", to_png(plot_success_bars(bars)), "success and crash rates per task")
-
-    for env in dict.fromkeys(c.env for c in board):
-        cells = [c for c in board if c.env == env]
-        doc.h(2, env)
-        doc.table(
-            [
-                "policy",
-                "success",
-                "crash",
-                "timeout",
-                "failed",
-                "return (IQM)",
-                "time to acquire [s]",
-                "tracking error [m]",
-                "lateral error [m]",
-            ],
-            [
-                [
-                    c.label,
-                    _rate(s, "success"),
-                    _rate(s, "crash"),
-                    _rate(s, "timeout"),
-                    str(s["rates"]["failed"]["count"]),
-                    _with_ci(s["return_iqm"]["value"], s["return_iqm"]["ci"], 1),
-                    _mean(s, "time_to_acquire_s"),
-                    _mean(s, "tracking_error_mean_m"),
-                    _mean(s, "lateral_error_mean_m"),
-                ]
-                for c in cells
-                for s in [summaries[c]]
-            ],
-        )
-        doc.table(
-            [
-                "policy",
-                "distance [m]",
-                "min clearance [m]",
-                "velocity mean / max [m/s]",
-                "effort mean / max [m/s^2]",
-                "pitch mean / max [deg]",
-                "heading error [deg]",
-                "course error [deg]",
-                "filter interventions",
-                "NMPC fallbacks",
-            ],
-            [
-                [
-                    c.label,
-                    _mean(s, "distance_m", 1, False),
-                    _mean(s, "min_clearance_m"),
-                    f"{_mean(s, 'velocity_mean', 2, False)} / {_mean(s, 'velocity_max', 2, False)}",
-                    f"{_mean(s, 'effort_mean', 2, False)} / {_mean(s, 'effort_max', 2, False)}",
-                    f"{_mean(s, 'pitch_mean_deg', 1, False)} / {_mean(s, 'pitch_max_deg', 1, False)}",
-                    _mean(s, "heading_error_mean_deg", 1, False),
-                    _mean(s, "course_error_mean_deg", 1, False),
-                    _mean(s, "filter_intervention_rate", 2, False),
-                    _mean(s, "nmpc_fallbacks", 1, False),
-                ]
-                for c in cells
-                for s in [summaries[c]]
-            ],
-        )
-        errors = [(c.label, e) for c in cells for e in summaries[c]["errors"]]
-        if errors:
-            doc.p(
-                "Failed episodes: " + "; ".join(f"{label}, seed {e['seed']}: {e['error']}" for label, e in errors[:10])
-            )
-
-    if sweep_rows:
-        doc.h(2, "Success against commanded speed")
-        speeds = sorted({q["speed"] for curves in sweep_rows.values() for pts in curves.values() for q in pts})
-        doc.table(
-            ["task", "policy"] + [f"{s:g} m/s" for s in speeds],
-            [
-                [env, label]
-                + [next((_with_ci(q["rate"], q["ci"]) for q in pts if q["speed"] == s), "-") for s in speeds]
-                for env, curves in sweep_rows.items()
-                for label, pts in curves.items()
-            ],
-        )
-        doc.image("speed_sweep.png", to_png(plot_speed_sweep(sweep_rows)), "success rate against commanded speed")
-
-    doc.h(2, "HUNT expert: simulation beside the paper's Table I (field data)")
-    doc.p(
-        "**Simulation**: the expert (`hunt`, no filter) on the matching task with its registered set-points, "
-        "mean over episodes of each episode's mean and max (95% bootstrap CI).  **Field**: the paper's Table I, "
-        "measured on the real vehicle.  Velocity is |v_W|; effort is the specific force |a_W + g e_z| "
-        "(hovering reads g); "
-        "pitch is |pitch|.  The two are different experiments (scenes, targets, speeds after acquisition): "
-        "read them as orders of magnitude, not as a reproduction."
-    )
-    header = [
-        "mission",
-        "source",
-        "velocity mean [m/s]",
-        "velocity max",
-        "effort mean [m/s^2]",
-        "effort max",
-        "pitch mean [deg]",
-        "pitch max",
-    ]
-    rows = []
-    for row in table_i:
-        sim = row["simulation"]
-        if sim is None:
-            rows.append([row["mission"], f"simulation ({row['env']}): not run"] + ["-"] * len(TABLE_I_COLUMNS))
-        else:
-            n = sim[TABLE_I_COLUMNS[0]]["n"]
-            rows.append(
-                [row["mission"], f"simulation ({row['env']}, {n} episode{'s' if n != 1 else ''})"]
-                + [_with_ci(sim[k]["mean"], sim[k]["ci"]) for k in TABLE_I_COLUMNS]
-            )
-        rows.append(
-            [row["mission"], "field (paper Table I)"]
-            + [
-                fmt_value(v, 2) + ("*" if (row["mission"], k) in _PAPER_STARRED else "")
-                for k, v in row["paper"].items()
-            ]
-        )
-    doc.table(header, rows)
-    doc.p("\\* GPS velocity under canopy is unreliable due to signal degradation (paper).")
-
-    doc.h(2, "Timings (this machine; not reproducible)")
-    doc.table(
-        ["task", "policy", "policy step [ms] mean", "p95", "episode wall time [s]"],
-        [
-            [
-                c.env,
-                c.label,
-                _timing(summaries[c], "policy_ms_mean"),
-                _timing(summaries[c], "policy_ms_p95"),
-                _timing(summaries[c], "wall_s"),
-            ]
-            for c in board
-        ],
-    )
-    return doc
-
-
+# --------------------------------------------------------------------------- the run
 def _earlier_invocations(out: str) -> list[dict]:
     """Wall times of the invocations that ran this folder's episodes before a ``--resume``
     (from the previous ``leaderboard.json``; ``[]`` when there is none)."""
@@ -608,48 +341,10 @@ def _earlier_invocations(out: str) -> list[dict]:
     return []
 
 
-def _wall_text(invocations: list[dict]) -> str:
-    """``wall time 4047 s``, or, after a ``--resume``, the total and each invocation's share."""
-    if len(invocations) == 1:
-        return f"wall time {invocations[0]['wall_s']:.0f} s"
-    total = sum(i["wall_s"] for i in invocations)
-    parts = ", ".join(
-        f"{i['wall_s']:.0f} s running {i['episodes_run']} episodes"
-        + (f" (`{i['command']}`)" if i.get("command") else " (an earlier invocation)")
-        for i in invocations
-    )
-    return f"wall time {total:.0f} s over {len(invocations)} invocations: {parts}"
-
-
-def _timing(summary: dict, key: str) -> str:
-    m = summary["timings"][key]
-    return fmt_value(m["mean"], 2) if m["n"] else "-"
-
-
-# --------------------------------------------------------------------------- the run
-def build_leaderboard(args: Args, argv: list[str] | None = None) -> dict:
-    """Run (or resume) every cell and write the three pages; return the JSON content."""
-    t0 = time.perf_counter()
-    if args.backend == "ray":
-        try:
-            require_ray()
-        except RuntimeError as exc:
-            raise SystemExit(f"eval.leaderboard: {exc}") from None
-    suite = SUITES[args.suite]
-    episodes = args.episodes or suite.episodes
-    seeds = suite_seeds("test", episodes)
-    filters = (False, True) if args.safety_filter else (False,)
-    discovered = discover_policies(args.checkpoints)
-    policy_list = [entry_for(p) for p in args.policies] if args.policies else discovered
-    board, sweep = _plan(args, suite, policy_list, filters)
-
-    specs: dict[str, EpisodeSpec] = {}
-    for cell in board + [c for pts in sweep.values() for _, c in pts]:
-        for s in cell.specs(seeds, args.episode_timeout):
-            specs.setdefault(s.key, s)
-    os.makedirs(args.out, exist_ok=True)
-    earlier = _earlier_invocations(args.out) if args.resume else []
-    write_json_atomic(os.path.join(args.out, "config.json"), {**to_config(args), "seeds": seeds, "episodes": episodes})
+def _run_missing(args: Args, specs: dict[str, EpisodeSpec], board_cells: int) -> tuple[dict[str, dict], int]:
+    """Every episode's record: those already in ``<out>/episodes.jsonl`` on a ``--resume``,
+    the others run now (appended as they finish).  Returns the records by key and how many
+    episodes ran."""
     jsonl = os.path.join(args.out, "episodes.jsonl")
     records: dict[str, dict] = {}
     if args.resume:
@@ -658,7 +353,7 @@ def build_leaderboard(args: Args, argv: list[str] | None = None) -> dict:
         os.remove(jsonl)
     todo = [s for k, s in specs.items() if k not in records]
     print(
-        f"eval.leaderboard: {len(board)} board cells, {len(specs)} episodes ({len(todo)} to run), "
+        f"eval.leaderboard: {board_cells} board cells, {len(specs)} episodes ({len(todo)} to run), "
         f"{args.workers} workers"
     )
     for record in run_episodes(
@@ -671,13 +366,14 @@ def build_leaderboard(args: Args, argv: list[str] | None = None) -> dict:
     ):
         append_jsonl(jsonl, [record])
         records[record["key"]] = record
+    return records, len(todo)
 
-    all_cells = list(dict.fromkeys(board + [c for pts in sweep.values() for _, c in pts]))
-    summaries = {c: _cell_summary(c, records, seeds, args.episode_timeout) for c in all_cells}
-    overall = _overall(board, records, seeds, args.episode_timeout)
-    sweep_rows: dict[str, dict[str, list[dict]]] = {}
+
+def _sweep_rows(sweep: dict[tuple[str, str], list[tuple[float, Cell]]], summaries: dict[Cell, dict]) -> dict:
+    """``{env: {label: [{speed, rate, ci, episodes}]}}``: the success rate along each sweep."""
+    rows: dict[str, dict[str, list[dict]]] = {}
     for (env, label), pts in sweep.items():
-        sweep_rows.setdefault(env, {})[label] = [
+        rows.setdefault(env, {})[label] = [
             {
                 "speed": s,
                 "rate": summaries[c]["rates"]["success"]["rate"],
@@ -686,19 +382,66 @@ def build_leaderboard(args: Args, argv: list[str] | None = None) -> dict:
             }
             for s, c in pts
         ]
+    return rows
+
+
+def _cell_entry(cell: Cell, summary: dict) -> dict:
+    """A board cell in ``leaderboard.json``: what it ran and its summary without timings."""
+    return {
+        "env": cell.env,
+        "policy": cell.policy,
+        "safety_filter": cell.safety_filter,
+        "env_kwargs": cell.env_kwargs,
+        "summary": {k: v for k, v in summary.items() if k != "timings"},
+    }
+
+
+def _timings(args: Args, all_cells: list[Cell], summaries: dict[Cell, dict], wall_s: float, episodes_run: int):
+    """The wall-clock figures of ``leaderboard.json`` (not reproducible), without the
+    invocation history."""
+    return {
+        "generated": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "wall_s": wall_s,
+        "episodes_run": episodes_run,
+        "workers": args.workers,
+        "backend": args.backend,
+        "cells": [
+            {"env": c.env, "label": c.label, "env_kwargs": c.env_kwargs, **summaries[c]["timings"]} for c in all_cells
+        ],
+    }
+
+
+def build_leaderboard(args: Args, argv: list[str] | None = None) -> dict:
+    """Run (or resume) every cell and write the three pages; return the JSON content."""
+    t0 = time.perf_counter()
+    if args.backend == "ray":
+        try:
+            require_ray()
+        except RuntimeError as exc:
+            raise SystemExit(f"eval.leaderboard: {exc}") from None
+    suite = SUITES[args.suite]
+    episodes = args.episodes or suite.episodes
+    seeds = suite_seeds("test", episodes)
+    filters = (False, True) if args.safety_filter else (False,)
+    entries = [entry_for(p) for p in args.policies] if args.policies else discover_policies(args.checkpoints)
+    board, sweep = _plan(args, suite, entries, filters)
+    all_cells = list(dict.fromkeys(board + [c for pts in sweep.values() for _, c in pts]))
+    specs: dict[str, EpisodeSpec] = {}
+    for cell in all_cells:
+        for s in cell.specs(seeds, args.episode_timeout):
+            specs.setdefault(s.key, s)
+
+    os.makedirs(args.out, exist_ok=True)
+    earlier = _earlier_invocations(args.out) if args.resume else []
+    config = {**to_config(args), "out": recorded_out(args.out), "seeds": seeds, "episodes": episodes}
+    write_json_atomic(os.path.join(args.out, "config.json"), config)
+    records, episodes_run = _run_missing(args, specs, len(board))
+
+    summaries = {c: _cell_summary(c, records, seeds, args.episode_timeout) for c in all_cells}
+    overall = _overall(board, records, seeds, args.episode_timeout)
+    sweep_rows = _sweep_rows(sweep, summaries)
     table_i = _table_i(summaries, board)
     wall_s = time.perf_counter() - t0
-
-    def cell_entry(c: Cell) -> dict:
-        s = {k: v for k, v in summaries[c].items() if k != "timings"}
-        return {
-            "env": c.env,
-            "policy": c.policy,
-            "safety_filter": c.safety_filter,
-            "env_kwargs": c.env_kwargs,
-            "summary": s,
-        }
-
     content = {
         "suite": {
             "name": suite.name,
@@ -709,45 +452,61 @@ def build_leaderboard(args: Args, argv: list[str] | None = None) -> dict:
         "seeds": seeds,
         "env_kwargs": dict(args.env_kwargs),
         "safety_filter_available": len(filters) == 2,
-        "board": [cell_entry(c) for c in board],
+        "board": [_cell_entry(c, summaries[c]) for c in board],
         "overall": overall,
         "speed_sweep": sweep_rows,
         "table_i": table_i,
     }
     content = _round(json.loads(dumps(content)))
-    timings = {
-        "generated": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-        "wall_s": wall_s,
-        "episodes_run": len(todo),
-        "workers": args.workers,
-        "backend": args.backend,
-        "cells": [
-            {"env": c.env, "label": c.label, "env_kwargs": c.env_kwargs, **summaries[c]["timings"]} for c in all_cells
-        ],
-    }
-    command = "python -m eval.leaderboard" + ("" if not argv else " " + " ".join(_quote(a) for a in argv))
+    timings = _timings(args, all_cells, summaries, wall_s, episodes_run)
+    command = recorded_command(argv)
     invocations = earlier + [
-        {"command": command, "generated": timings["generated"], "wall_s": wall_s, "episodes_run": len(todo)}
+        {"command": command, "generated": timings["generated"], "wall_s": wall_s, "episodes_run": episodes_run}
     ]
     timings["invocations"] = invocations
     content["timings"] = _round(json.loads(dumps(timings)))
-    meta = {
-        "suite": suite.name,
-        "episodes": episodes,
-        "seed_range": f"{seeds[0]}..{seeds[-1]}",
-        "env_kwargs": args.env_kwargs,
-        "filter_available": len(filters) == 2,
-        "command": command,
-        "episode_count": len(specs),
-        "invocations": invocations,
-        "workers": args.workers,
-    }
-    doc = _document(board, summaries, overall, sweep_rows, table_i, meta)
+    run = BoardRun(
+        suite=suite.name,
+        episodes=episodes,
+        seed_range=f"{seeds[0]}..{seeds[-1]}",
+        env_kwargs=args.env_kwargs,
+        safety_filter=len(filters) == 2,
+        command=command,
+        episode_count=len(specs),
+        invocations=invocations,
+        workers=args.workers,
+    )
+    page = board_page(run, board, summaries, overall, sweep_rows, table_i)
     write_json_atomic(os.path.join(args.out, "leaderboard.json"), content)
-    write_text_atomic(os.path.join(args.out, "leaderboard.md"), doc.markdown(args.out))
-    write_text_atomic(os.path.join(args.out, "leaderboard.html"), doc.html("HUNT Gym leaderboard"))
+    write_text_atomic(os.path.join(args.out, "leaderboard.md"), page.markdown(args.out))
+    write_text_atomic(os.path.join(args.out, "leaderboard.html"), page.html(PAGE_TITLE))
     print(f"wrote {args.out}/leaderboard.md, leaderboard.html, leaderboard.json in {wall_s:.0f} s")
     return content
+
+
+# --------------------------------------------------------------------------- the command
+def recorded_out(out: str, cwd: str | None = None) -> str:
+    """``--out`` as the board records it: relative to the working folder ``cwd`` (default:
+    the current one) when it is an absolute path inside it, otherwise as given."""
+    cwd = os.path.abspath(os.getcwd() if cwd is None else cwd)
+    if not os.path.isabs(out):
+        return out
+    path = os.path.normpath(out)
+    if os.path.commonpath([path, cwd]) != cwd:
+        return out
+    return os.path.relpath(path, cwd)
+
+
+def recorded_command(argv: list[str] | None, cwd: str | None = None) -> str:
+    """The command line as a user types it in the working folder: ``argv`` quoted for a
+    POSIX shell, with ``--out`` as :func:`recorded_out` gives it."""
+    args = list(argv or [])
+    for k, arg in enumerate(args):
+        if arg.startswith("--out="):
+            args[k] = "--out=" + recorded_out(arg[len("--out=") :], cwd)
+        elif k > 0 and args[k - 1] == "--out":
+            args[k] = recorded_out(arg, cwd)
+    return PROG + "".join(" " + _quote(a) for a in args)
 
 
 def _quote(arg: str) -> str:
@@ -757,7 +516,7 @@ def _quote(arg: str) -> str:
 def main(argv=None) -> dict:
     """Entry point of ``python -m eval.leaderboard`` (``argv`` for tests)."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    return build_leaderboard(parse_args(Args, argv, description=__doc__, prog="python -m eval.leaderboard"), argv)
+    return build_leaderboard(parse_args(Args, argv, description=__doc__, prog=PROG), argv)
 
 
 if __name__ == "__main__":

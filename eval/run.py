@@ -27,17 +27,12 @@ from __future__ import annotations
 import os
 import re
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from typing import ClassVar
 
 from eval.io import append_jsonl, read_jsonl, save_npz_atomic, write_json_atomic
-from eval.rollout import (
-    EpisodeSpec,
-    RolloutOptions,
-    build_policy,
-    make_env,
-    require_ray,
-    run_episodes,
-)
+from eval.options import EvalOptions
+from eval.rollout import EpisodeSpec, build_policy, make_env, require_ray, run_episodes
 from eval.seeds import SUITES, suite_seeds
 from eval.summary import format_summary, summarize
 from hunt_env.cli import parse_args, to_config
@@ -49,7 +44,7 @@ IDENTITY_FIELDS = ("env", "env_kwargs", "policy", "safety_filter", "suite")
 
 
 @dataclass
-class Args(RolloutOptions):
+class Args(EvalOptions):
     env: str = "HuntForest-v0"
     """environment id (one of hunt_env.ENV_IDS)"""
     policy: str = "hunt"
@@ -62,21 +57,15 @@ class Args(RolloutOptions):
     """start this many seeds into the suite"""
     out: str | None = None
     """output directory (default: runs/<env>-<policy>)"""
-    env_kwargs: dict = field(default_factory=dict)
-    """keyword arguments of gym.make as a JSON object, e.g. '{"speed": 4}'"""
     safety_filter: bool = False
     """wrap the policy in the CBF safety filter (policies.safety_filter.SafePolicy)"""
-    resume: bool = False
-    """continue the run in --out, skipping the seeds already in episodes.jsonl"""
     save_trajectories: bool = True
     """store per-step traces and the scene (trajectories/*.npz) for eval.report"""
 
+    SUITE_NAMES: ClassVar[tuple[str, ...]] = tuple(SUITES)
+
     def __post_init__(self):
         super().__post_init__()
-        if self.suite not in SUITES:
-            raise ValueError(f"--suite must be one of {tuple(SUITES)}, got {self.suite!r}")
-        if self.episodes < 1:
-            raise ValueError(f"--episodes must be >= 1, got {self.episodes!r}")
         if self.out is None:
             self.out = os.path.join("runs", f"{self.env}-{re.sub(r'[^A-Za-z0-9_.-]+', '_', self.policy)}")
 
