@@ -50,7 +50,8 @@ import numpy as np
 
 from controllers.hunt import model as qmodel
 from controllers.hunt.model import NU, NX, P_RB, Q_RB, V_RB, QuadrotorModel, hover_state
-from controllers.hunt.nmpc import NmpcCbf, NmpcConfig, NmpcStatus, make_qp_backend
+from controllers.hunt.nmpc import NmpcCbf, NmpcConfig, NmpcStatus
+from controllers.hunt.qp import make_qp_backend
 from hunt_env.frames import quat_to_euler
 from hunt_env.vehicle import VehicleParams, motor_lag_step
 

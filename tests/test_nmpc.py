@@ -1,4 +1,5 @@
-"""Tests of the NMPC-CBF controller (controllers/hunt/nmpc.py)."""
+"""Tests of the NMPC-CBF controller (controllers/hunt/nmpc.py) and its parts: code
+generation (codegen.py), the linearisation (linearization.py), the QP back ends (qp.py)."""
 
 from __future__ import annotations
 
@@ -285,9 +286,9 @@ def test_virtual_machine_fallback_matches_compiled_code(nmpc):
 
 
 def test_no_compiler_falls_back_to_the_virtual_machine(monkeypatch):
-    import controllers.hunt.nmpc as nmpc_module
+    import controllers.hunt.codegen as codegen_module
 
-    monkeypatch.setattr(nmpc_module.shutil, "which", lambda name: None)
+    monkeypatch.setattr(codegen_module.shutil, "which", lambda name: None)
     vm = NmpcCbf(PARAMS, NmpcConfig())
     assert not vm.compiled
     x = hover_state([0.0, 0.0, 1.0])
@@ -320,3 +321,54 @@ def test_bench_nmpc_smoke():
     assert np.isfinite(out["ipopt_median_ms"])
     assert abs(out["cost_gap"]) < 0.05
     assert set(out["per_problem"]) == {"forward_2ms"}
+
+
+# ------------------------------------------------------------------ parts
+
+
+def _small_qp():
+    """``min 0.5 z'Pz + q'z`` s.t. ``-1 <= z <= 1``, ``C z >= lbc``, one row inactive."""
+    rng = np.random.default_rng(3)
+    M = rng.normal(size=(4, 4))
+    P = M @ M.T + np.eye(4)
+    q = rng.normal(size=4) * 3.0
+    C = rng.normal(size=(3, 4))
+    C[2] = 0.0
+    from controllers.hunt.qp import QP_INF
+
+    lbc = np.array([0.5, -0.2, -QP_INF])
+    return P, q, C, lbc, -np.ones(4), np.ones(4)
+
+
+@pytest.mark.parametrize("name", ["daqp", "osqp", "casadi:qrqp"])
+def test_qp_backends_agree_and_warm_start(name):
+    from controllers.hunt.qp import make_qp_backend
+
+    P, q, C, lbc, lbz, ubz = _small_qp()
+    reference, _, ok_ref = make_qp_backend("daqp", 4, 3, 100).solve(P, q, C, lbc, lbz, ubz)
+    backend = make_qp_backend(name, 4, 3, 100)
+    for _ in range(2):  # the second call runs from the first one's warm start
+        z, iters, ok = backend.solve(P, q, C, lbc, lbz, ubz)
+        assert ok_ref and ok and isinstance(iters, int)
+        np.testing.assert_allclose(z, reference, atol=1e-4)
+    assert np.all(C[:2] @ z >= lbc[:2] - 1e-5) and np.all(np.abs(z) <= 1 + 1e-6)
+    backend.reset()
+
+
+def test_load_function_compiled_and_virtual_machine_agree(tmp_path, monkeypatch):
+    import casadi as ca
+
+    from controllers.hunt.codegen import CompiledFunction, VmFunction, cache_dir, load_function
+
+    monkeypatch.setenv("HUNT_GYM_CACHE", str(tmp_path / "cache"))
+    z = ca.SX.sym("z", 3)
+    fn = ca.Function("hunt_test_fn", [z], [ca.vertcat(ca.sin(z[0]) * z[1], z[2] ** 2)])
+    compiled, vm = load_function(fn), load_function(fn, codegen=False)
+    assert isinstance(compiled, CompiledFunction) and isinstance(vm, VmFunction)
+    assert [p.suffix for p in cache_dir().iterdir()] == [".so"]
+    for f in (compiled, vm):
+        f.inp[:] = [0.3, 2.0, -1.5]
+    np.testing.assert_allclose(compiled(), [math.sin(0.3) * 2.0, 2.25], rtol=1e-14)
+    np.testing.assert_allclose(vm(), compiled(), rtol=1e-14)
+    again = load_function(fn)  # from the cache: no second library
+    assert isinstance(again, CompiledFunction) and len(list(cache_dir().iterdir())) == 1

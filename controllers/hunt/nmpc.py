@@ -62,13 +62,14 @@ harsher (12.1 vs 7.2 rad/s peak rate in the 8 m/s corridor).  Measured table:
 
 Solution method: real-time-iteration SQP (Gauss-Newton), one QP per call.  The previous
 solution, shifted in time by the control period (interpolated on the grid), is the
-linearisation point.  One CasADi function (C generated and compiled with gcc once,
-cached under :func:`cache_dir` by a hash of the generated source; the CasADi virtual
-machine when no compiler works) returns stage end points, Jacobians and CBF rows; numpy
-condenses the multiple-shooting QP onto the inputs and slacks (``4N + 2N = 60``
-variables, ``2 N K + 6 N = 260`` rows) and DAQP solves it, warm-started with the previous
-active set.  The solver was chosen by measurement (``NMPC_SOLVERS.md``): DAQP 0.3 ms per
-QP (median), the next best (qpOASES or DAQP through CasADi, PIQP) 1.4-1.6 ms; a whole
+linearisation point.  One CasADi function (:mod:`controllers.hunt.linearization`: C
+generated and compiled with gcc once, cached under :func:`controllers.hunt.codegen.cache_dir`
+by a hash of the generated source; the CasADi virtual machine when no compiler works)
+returns stage end points, Jacobians and CBF rows; numpy condenses the multiple-shooting
+QP onto the inputs and slacks (``4N + 2N = 60`` variables, ``2 N K + 6 N = 260`` rows) and
+DAQP (:mod:`controllers.hunt.qp`) solves it, warm-started with the previous active set.
+The solver was chosen by measurement (``NMPC_SOLVERS.md``): DAQP 0.3 ms per QP (median),
+the next best (qpOASES or DAQP through CasADi, PIQP) 1.4-1.6 ms; a whole
 solve takes 0.7 ms median, 1.3 ms p99 on one core.
 
 Usage::
@@ -82,24 +83,17 @@ Usage::
 
 from __future__ import annotations
 
-import ctypes
 import enum
-import hashlib
 import math
-import os
-import shutil
-import subprocess
-import tempfile
 import time
 import warnings
 from dataclasses import dataclass
-from pathlib import Path
 
-import casadi as ca
 import numpy as np
 
-from controllers.hunt import model as qmodel
+from controllers.hunt.linearization import NmpcLinearization
 from controllers.hunt.model import NU, NX, OMEGA_B, P_RB, Q_RB, V_RB
+from controllers.hunt.qp import QP_INF, QP_SOLVERS, make_qp_backend
 from hunt_env.vehicle import VehicleParams
 
 __all__ = [
@@ -108,26 +102,19 @@ __all__ = [
     "NmpcResult",
     "NmpcCbf",
     "geometric_time_grid",
-    "cache_dir",
-    "QP_SOLVERS",
-    "make_qp_backend",
     "attitude_error_map",
 ]
 
-#: QP back ends of :class:`NmpcCbf` (all on the condensed dense QP), from their PyPI
-#: packages.  ``"casadi:<plugin>"`` uses CasADi's ``conic`` interface with that plugin
-#: (``qpoases``, ``daqp``, ``proxqp``, ``piqp``, ``osqp``, ``qrqp``; see NMPC_SOLVERS.md).
-QP_SOLVERS = ("daqp", "piqp", "osqp")
-
-_INF = 1e30  # DAQP's infinity
 _FAR_M = 1.0e3  # padding obstacle points sit this far above the vehicle [m]
 _MAX_SENSITIVITY = 1.0e6  # |d x_j / d u| beyond this means a diverged linearisation point
+_GRID_TOL = 1e-9  # relative slack of "first interval times N fits in the horizon"
+_UNIFORM_TOL = 1e-12  # relative: first interval times N this close to the horizon is the uniform grid
+_RATE_ROWS = 6  # rate-bound rows per node: upper and lower bound on each body axis
 
-
-def cache_dir() -> Path:
-    """Compile cache: ``$HUNT_GYM_CACHE`` or ``~/.cache/hunt_gym``."""
-    root = os.environ.get("HUNT_GYM_CACHE")
-    return Path(root) if root else Path.home() / ".cache" / "hunt_gym"
+# Residuals per node (12,): position and velocity, attitude error vec(q_ref^-1 (x) q), body rate.
+_N_RESIDUALS = 12
+_R_PV, _R_ATT, _R_OMEGA = slice(0, 6), slice(6, 9), slice(9, 12)
+_PV = slice(P_RB.start, V_RB.stop)  # position and velocity, adjacent in the state
 
 
 def geometric_time_grid(horizon_s: float, n: int, first_s: float) -> np.ndarray:
@@ -135,9 +122,9 @@ def geometric_time_grid(horizon_s: float, n: int, first_s: float) -> np.ndarray:
 
     ``first_s = horizon_s / n`` gives the uniform grid (``r = 1``).
     """
-    if first_s * n > horizon_s * (1 + 1e-9):
+    if first_s * n > horizon_s * (1 + _GRID_TOL):
         raise ValueError(f"first interval {first_s} s times {n} exceeds the horizon {horizon_s} s")
-    if abs(first_s * n - horizon_s) < 1e-12 * horizon_s:
+    if abs(first_s * n - horizon_s) < _UNIFORM_TOL * horizon_s:
         return np.full(n, horizon_s / n)
     lo, hi = 1.0, 10.0
     for _ in range(200):  # bisection on the growth ratio
@@ -148,12 +135,30 @@ def geometric_time_grid(horizon_s: float, n: int, first_s: float) -> np.ndarray:
     return dt * (horizon_s / dt.sum())
 
 
-def _triple(name: str, value, *, positive: bool) -> tuple[float, ...]:
+def _triple(name: str, value, *, positive: bool) -> tuple[float, float, float]:
+    """``value`` as three finite floats (> 0 or >= 0), or a ValueError naming the field."""
     arr = np.asarray(value, dtype=float).ravel()
     if not np.all(np.isfinite(arr)) or (np.any(arr <= 0) if positive else np.any(arr < 0)):
         bound = "> 0" if positive else ">= 0"
         raise ValueError(f"NmpcConfig.{name} must be finite and {bound}, got {value!r}")
+    if arr.size != 3:
+        raise ValueError(f"NmpcConfig.{name} needs 3 entries, got {value!r}")
     return tuple(float(a) for a in arr)
+
+
+# Fields of NmpcConfig that must be finite numbers > 0.
+_POSITIVE_FIELDS = (
+    "horizon_s",
+    "r_safe",
+    "cbf_rate",
+    "control_period_s",
+    "first_interval_s",
+    "integration_step_s",
+    "r_thrust",
+    "slow_solve_s",
+    "rate_slack_scale",
+)
+_CASADI_PREFIX = "casadi:"  # NmpcConfig.solver "casadi:<plugin>"
 
 
 @dataclass(frozen=True)
@@ -233,16 +238,7 @@ class NmpcConfig:
     codegen: bool = True
 
     def __post_init__(self):
-        for name in (
-            "horizon_s",
-            "r_safe",
-            "cbf_rate",
-            "control_period_s",
-            "first_interval_s",
-            "integration_step_s",
-            "r_thrust",
-            "slow_solve_s",
-        ):
+        for name in _POSITIVE_FIELDS:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"NmpcConfig.{name} must be a finite number > 0, got {value!r}")
@@ -256,40 +252,24 @@ class NmpcConfig:
             value = getattr(self, name)
             if not (isinstance(value, int) and value >= 1):
                 raise ValueError(f"NmpcConfig.{name} must be an integer >= 1, got {value!r}")
-        object.__setattr__(self, "q_position", _triple("q_position", self.q_position, positive=False))
-        object.__setattr__(self, "q_velocity", _triple("q_velocity", self.q_velocity, positive=False))
-        object.__setattr__(self, "q_rate", _triple("q_rate", self.q_rate, positive=False))
-        object.__setattr__(self, "q_attitude", _triple("q_attitude", self.q_attitude, positive=False))
+        for name in ("weight_by_interval", "rate_constraints", "node_constraints", "codegen"):
+            value = getattr(self, name)
+            if not isinstance(value, bool):
+                raise ValueError(f"NmpcConfig.{name} must be a bool, got {value!r}")
         for name in ("q_position", "q_velocity", "q_attitude", "q_rate"):
-            if len(getattr(self, name)) != 3:
-                raise ValueError(f"NmpcConfig.{name} needs 3 entries, got {getattr(self, name)!r}")
-        if self.first_interval_s * self.n_intervals > self.horizon_s * (1 + 1e-9):
+            object.__setattr__(self, name, _triple(name, getattr(self, name), positive=False))
+        if self.body_rate_limit is not None:
+            object.__setattr__(self, "body_rate_limit", _triple("body_rate_limit", self.body_rate_limit, positive=True))
+        if self.first_interval_s * self.n_intervals > self.horizon_s * (1 + _GRID_TOL):
             raise ValueError(
                 f"NmpcConfig.first_interval_s={self.first_interval_s} s is longer than "
                 f"horizon_s / n_intervals = {self.horizon_s / self.n_intervals} s"
             )
         if not isinstance(self.solver, str) or not (
-            self.solver in QP_SOLVERS or (self.solver.startswith("casadi:") and len(self.solver) > 7)
+            self.solver in QP_SOLVERS
+            or (self.solver.startswith(_CASADI_PREFIX) and len(self.solver) > len(_CASADI_PREFIX))
         ):
             raise ValueError(f"NmpcConfig.solver must be one of {QP_SOLVERS} or 'casadi:<plugin>', got {self.solver!r}")
-        if not isinstance(self.weight_by_interval, bool):
-            raise ValueError(f"NmpcConfig.weight_by_interval must be a bool, got {self.weight_by_interval!r}")
-        if not isinstance(self.rate_constraints, bool):
-            raise ValueError(f"NmpcConfig.rate_constraints must be a bool, got {self.rate_constraints!r}")
-        if self.body_rate_limit is not None:
-            object.__setattr__(self, "body_rate_limit", _triple("body_rate_limit", self.body_rate_limit, positive=True))
-            if len(self.body_rate_limit) != 3:
-                raise ValueError(f"NmpcConfig.body_rate_limit needs 3 entries, got {self.body_rate_limit!r}")
-        if not (
-            isinstance(self.rate_slack_scale, (int, float))
-            and math.isfinite(self.rate_slack_scale)
-            and self.rate_slack_scale > 0
-        ):
-            raise ValueError(f"NmpcConfig.rate_slack_scale must be a finite number > 0, got {self.rate_slack_scale!r}")
-        if not isinstance(self.node_constraints, bool):
-            raise ValueError(f"NmpcConfig.node_constraints must be a bool, got {self.node_constraints!r}")
-        if not isinstance(self.codegen, bool):
-            raise ValueError(f"NmpcConfig.codegen must be a bool, got {self.codegen!r}")
 
     @property
     def time_grid_s(self) -> np.ndarray:
@@ -330,316 +310,6 @@ class NmpcResult:
     max_slack: float
 
 
-# --------------------------------------------------------------------------------------
-# Linearisation function: built once, compiled once.
-# --------------------------------------------------------------------------------------
-
-
-def _build_linearization(params: VehicleParams, cfg: NmpcConfig) -> ca.Function:
-    """``lin(z) -> out``, flat in and out so the compiled call is one buffer each.
-
-    ``z = [vec X (13 x N+1), vec U (4 x N), vec O (3 x K)]`` (column-major, i.e. numpy
-    ``X`` of shape (N+1, 13) row-major).  ``out`` is, in numpy row-major terms:
-    ``F (N,13)`` the stage end points ``f_j(x_j, u_j)``, ``A (N,13,13)``, ``B (N,13,4)``,
-    ``psi (N,K)``, ``Px (N,K,13)``, ``Pu (N,K,4)`` (``d psi / d x``, ``d psi / d u``).
-
-    Interval ``j`` takes ``m_j = ceil(dt_j / integration_step_s)`` RK4 steps of one SX
-    function (step plus exact Jacobians); an MX wrapper chains them
-    (``A = A_m ... A_1``, ``B = A_m (... B_1) + B_m``), so the generated C holds the step
-    once and compiles in seconds whatever the grid.
-    """
-    N, K = cfg.n_intervals, cfg.n_obstacles
-    rk4 = qmodel.discrete_dynamics_sensitivities(params, 1)
-    cbf = qmodel.cbf_linearization(params, K)
-    X = ca.MX.sym("X", NX, N + 1)
-    U = ca.MX.sym("U", NU, N)
-    O = ca.MX.sym("O", 3, K)
-    dts = cfg.time_grid_s
-    cols = [[] for _ in range(6)]
-    for j in range(N):
-        xj, uj = X[:, j], U[:, j]
-        sub = max(1, int(math.ceil(dts[j] / cfg.integration_step_s - 1e-9)))
-        h = float(dts[j]) / sub
-        xk, A, B = rk4(xj, uj, h)
-        for _ in range(sub - 1):
-            xk, Ai, Bi = rk4(xk, uj, h)
-            A = ca.mtimes(Ai, A)
-            B = ca.mtimes(Ai, B) + Bi
-        psi, Px, Pu = cbf(xj, uj, O, cfg.r_safe, cfg.cbf_rate)
-        for col, val in zip(cols, (xk, A.T, B.T, psi, Px.T, Pu.T)):
-            col.append(val)
-    out = ca.vertcat(*[ca.vec(ca.horzcat(*col)) for col in cols])
-    z = ca.vertcat(ca.vec(X), ca.vec(U), ca.vec(O))
-    return ca.Function("hunt_nmpc_lin", [z], [out], ["z"], ["out"])
-
-
-class _CompiledFunction:
-    """A code-generated single-input, single-output, dense CasADi function called by ctypes.
-
-    Bypasses CasADi's Python call path (tens of microseconds) with preallocated buffers.
-    """
-
-    def __init__(self, lib_path: Path, name: str, n_in: int, n_out: int):
-        self._lib = ctypes.CDLL(str(lib_path))
-        self._fn = getattr(self._lib, name)
-        work = getattr(self._lib, name + "_work")
-        ci = ctypes.c_longlong
-        sz_arg, sz_res, sz_iw, sz_w = ci(), ci(), ci(), ci()
-        work(ctypes.byref(sz_arg), ctypes.byref(sz_res), ctypes.byref(sz_iw), ctypes.byref(sz_w))
-        self.inp = np.zeros(n_in)
-        self.out = np.zeros(n_out)
-        self._iw = np.zeros(max(1, sz_iw.value), dtype=np.int64)
-        self._w = np.zeros(max(1, sz_w.value))
-        dptr = ctypes.POINTER(ctypes.c_double)
-        self._arg = (dptr * max(1, sz_arg.value))()
-        self._res = (dptr * max(1, sz_res.value))()
-        self._arg[0] = self.inp.ctypes.data_as(dptr)
-        self._res[0] = self.out.ctypes.data_as(dptr)
-        self._fn.argtypes = [ctypes.POINTER(dptr), ctypes.POINTER(dptr), ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
-        self._fn.restype = ctypes.c_int
-        self._iw_p = self._iw.ctypes.data
-        self._w_p = self._w.ctypes.data
-
-    def __call__(self) -> np.ndarray:
-        if self._fn(self._arg, self._res, self._iw_p, self._w_p, 0) != 0:
-            raise RuntimeError("compiled NMPC linearisation returned an error")
-        return self.out
-
-
-class _VmFunction:
-    """The same function evaluated by CasADi's SX virtual machine (no compiler needed)."""
-
-    def __init__(self, fn: ca.Function):
-        self._fn = fn.expand() if fn.is_a("MXFunction") else fn
-        self.inp = np.zeros(fn.size1_in(0))
-        self.out = np.zeros(fn.size1_out(0))
-
-    def __call__(self) -> np.ndarray:
-        self.out[:] = np.asarray(self._fn(self.inp)).ravel()
-        return self.out
-
-
-_CFLAGS = ("-O2", "-fPIC", "-shared")
-
-
-def _compile(fn: ca.Function) -> Path | None:
-    """Generate C for ``fn`` and compile it once into :func:`cache_dir`.
-
-    The cache key is a hash of the generated source and the compiler flags, so a changed
-    model, grid or CBF setting never loads a stale library.  Returns ``None`` (and the
-    caller uses the CasADi virtual machine) when no compiler is found or compiling fails.
-    """
-    gcc = shutil.which("gcc") or shutil.which("cc")
-    if gcc is None:
-        return None
-    root = cache_dir()
-    try:
-        root.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(dir=root) as tmp:
-            src_name = f"{fn.name()}.c"
-            cg = ca.CodeGenerator(src_name, {"with_header": False, "casadi_int": "long long int"})
-            cg.add(fn)
-            cg.generate(tmp + os.sep)
-            src = Path(tmp) / src_name
-            key = hashlib.sha256(src.read_bytes() + " ".join(_CFLAGS).encode()).hexdigest()[:16]
-            lib = root / f"{fn.name()}_{key}.so"
-            if lib.exists():
-                return lib
-            tmp_lib = Path(tmp) / (lib.name + ".tmp")
-            subprocess.run(
-                [gcc, *_CFLAGS, "-o", str(tmp_lib), str(src)],
-                check=True,
-                capture_output=True,
-                timeout=600,
-            )
-            os.replace(tmp_lib, lib)  # atomic: concurrent builders never see half a file
-        return lib
-    except (OSError, subprocess.SubprocessError) as exc:
-        warnings.warn(f"NMPC code generation failed ({exc}); using the CasADi virtual machine", stacklevel=2)
-        return None
-
-
-# --------------------------------------------------------------------------------------
-# Dense QP back ends: min 0.5 z'Pz + q'z  s.t. lbz <= z <= ubz, lbc <= C z (<= +inf)
-# --------------------------------------------------------------------------------------
-
-
-def _finite_inactive_rows(lbc: np.ndarray) -> np.ndarray:
-    """Inactive rows are zero rows with bound ``-_INF`` (DAQP's infinity); give them the
-    harmless finite bound -1 (``0 >= -1``) for solvers that dislike two infinite bounds."""
-    return np.where(lbc <= -0.5 * _INF, -1.0, lbc)
-
-
-class _DaqpBackend:
-    def __init__(self, nz: int, nc: int, max_iter: int):
-        import daqp
-
-        self._solve = daqp.solve
-        self._max_iter = max_iter
-        self._nz, self._nc = nz, nc
-        self._bu = np.empty(nz + nc)
-        self._bl = np.empty(nz + nc)
-        self._sense = np.zeros(nz + nc, dtype=np.int32)
-        self._lam: np.ndarray | None = None
-
-    def reset(self):
-        self._lam = None
-
-    def solve(self, P, q, C, lbc, lbz, ubz):
-        nz = self._nz
-        self._bu[:nz] = ubz
-        self._bu[nz:] = _INF
-        self._bl[:nz] = lbz
-        self._bl[nz:] = lbc
-        self._sense[:] = 0
-        if self._lam is not None:
-            # Previous active set as warm start: ACTIVE (1), plus LOWER (2) where the
-            # multiplier is negative (DAQP's sign convention for a lower bound).
-            self._sense[self._lam > 1e-9] = 1
-            self._sense[self._lam < -1e-9] = 3
-        x, _, flag, info = self._solve(P, q, C, self._bu, self._bl, self._sense, iter_limit=self._max_iter)
-        ok = flag in (1, 2)  # optimal / soft-optimal
-        self._lam = np.asarray(info["lam"]).copy() if ok else None
-        return np.asarray(x), int(info["iterations"]), ok
-
-
-class _PiqpBackend:
-    def __init__(self, nz: int, nc: int, max_iter: int):
-        import piqp
-
-        self._piqp = piqp
-        self._nz, self._nc = nz, nc
-        self._max_iter = max_iter
-        self._solver = None
-
-    def reset(self):
-        self._solver = None
-
-    def solve(self, P, q, C, lbc, lbz, ubz):
-        piqp = self._piqp
-        h_u = np.full(self._nc, np.inf)
-        lbc = _finite_inactive_rows(lbc)
-        if self._solver is None:
-            s = piqp.DenseSolver()
-            s.settings.verbose = False
-            s.settings.max_iter = self._max_iter
-            s.setup(P, q, None, None, C, lbc, h_u, lbz, ubz)
-            self._solver = s
-        else:
-            self._solver.update(P=P, c=q, G=C, h_l=lbc, h_u=h_u, x_l=lbz, x_u=ubz)
-        status = self._solver.solve()
-        ok = status == piqp.PIQP_SOLVED
-        info = self._solver.result.info
-        return np.asarray(self._solver.result.x).copy(), int(info.iter), ok
-
-
-class _OsqpBackend:
-    def __init__(self, nz: int, nc: int, max_iter: int):
-        import osqp
-        import scipy.sparse as sp
-
-        self._osqp, self._sp = osqp, sp
-        self._nz, self._nc = nz, nc
-        self._max_iter = max_iter
-        self._solver = None
-
-    def reset(self):
-        self._solver = None
-
-    def _csc(self, P, C):
-        sp = self._sp
-        # Dense patterns (explicit zeros kept) so updates never change the sparsity.
-        Pu = np.triu(P) + np.triu(np.full_like(P, 1e-300))
-        Pc = sp.csc_matrix(Pu)
-        Afull = np.vstack([np.eye(self._nz), C])
-        Ac = sp.csc_matrix(Afull + np.where(Afull == 0, 1e-300, 0))
-        return Pc, Ac
-
-    def solve(self, P, q, C, lbc, lbz, ubz):
-        l = np.concatenate([lbz, lbc])
-        u = np.concatenate([ubz, np.full(self._nc, np.inf)])
-        Pc, Ac = self._csc(P, C)
-        if self._solver is None:
-            s = self._osqp.OSQP()
-            s.setup(
-                Pc,
-                q,
-                Ac,
-                l,
-                u,
-                verbose=False,
-                max_iter=self._max_iter * 20,
-                eps_abs=1e-5,
-                eps_rel=1e-5,
-                polishing=True,
-                warm_starting=True,
-            )
-            self._solver = s
-        else:
-            self._solver.update(Px=Pc.data, Ax=Ac.data, q=q, l=l, u=u)
-        res = self._solver.solve()
-        ok = res.info.status_val in (1, 2)  # solved / solved inaccurate
-        return np.asarray(res.x).copy(), int(res.info.iter), ok
-
-
-class _CasadiConicBackend:
-    def __init__(self, nz: int, nc: int, max_iter: int, plugin: str):
-        self._nz, self._nc = nz, nc
-        H = ca.Sparsity.dense(nz, nz)
-        A = ca.Sparsity.dense(nc, nz)
-        opts = {"error_on_fail": False, "verbose": False}
-        plugin_opts = {
-            "qrqp": {"print_iter": False, "print_header": False, "max_iter": max_iter},
-            "qpoases": {"printLevel": "none", "nWSR": max_iter * 5},
-            "osqp": {"osqp": {"verbose": False, "max_iter": max_iter * 20}},
-            "hpipm": {"hpipm": {"iter_max": max_iter}},
-            "proxqp": {"proxqp": {"max_iter": max_iter}},
-            "daqp": {"daqp": {"iter_limit": max_iter}},
-            "piqp": {"piqp": {"max_iter": max_iter}},
-        }
-        opts.update(plugin_opts.get(plugin, {}))
-        self._solver = ca.conic("nmpc_qp", plugin, {"h": H, "a": A}, opts)
-        self._x0 = None
-
-    def reset(self):
-        self._x0 = None
-
-    def solve(self, P, q, C, lbc, lbz, ubz):
-        args = dict(h=P, g=q, a=C, lba=_finite_inactive_rows(lbc), uba=np.full(self._nc, np.inf), lbx=lbz, ubx=ubz)
-        if self._x0 is not None:
-            args["x0"] = self._x0
-        sol = self._solver(**args)
-        stats = self._solver.stats()
-        ok = bool(stats.get("success", False))
-        x = np.asarray(sol["x"]).ravel()
-        self._x0 = x if ok else None
-        return x, int(stats.get("iter_count", stats.get("n_call_solver", 0)) or 0), ok
-
-
-def make_qp_backend(name: str, nz: int, nc: int, max_iterations: int):
-    """A dense QP back end: ``backend.solve(P, q, C, lbc, lbz, ubz) -> (z, iterations, ok)``
-    for ``min 0.5 z'Pz + q'z  s.t.  lbz <= z <= ubz,  C z >= lbc``; ``backend.reset()``
-    drops its warm start.  ``name`` as :attr:`NmpcConfig.solver`."""
-    max_iter = max_iterations
-    if name == "daqp":
-        try:
-            return _DaqpBackend(nz, nc, max_iter)
-        except ImportError:
-            # The same solver ships inside casadi; its interface costs ~1.2 ms per call.
-            warnings.warn("the daqp package is missing (pip install daqp); using casadi:daqp", stacklevel=2)
-            return _CasadiConicBackend(nz, nc, max_iter, "daqp")
-    if name == "piqp":
-        return _PiqpBackend(nz, nc, max_iter)
-    if name == "osqp":
-        return _OsqpBackend(nz, nc, max_iter)
-    return _CasadiConicBackend(nz, nc, max_iter, name.split(":", 1)[1])
-
-
-# --------------------------------------------------------------------------------------
-# The controller.
-# --------------------------------------------------------------------------------------
-
-
 _ERR_INDEX = np.array([1, 0, 3, 2, 2, 3, 0, 1, 3, 2, 1, 0])
 _ERR_SIGN = np.array([-1, 1, 1, -1, -1, -1, 1, 1, -1, 1, -1, 1], dtype=float)
 
@@ -670,15 +340,32 @@ class NmpcCbf:
         self.params = params if params is not None else VehicleParams()
         self.config = config if config is not None else NmpcConfig()
         cfg = self.config
-        N, K = cfg.n_intervals, cfg.n_obstacles
-        self.N, self.K = N, K
+        self.N, self.K = cfg.n_intervals, cfg.n_obstacles
         #: Shooting interval lengths (N,) [s] and node times (N+1,) [s].
         self.dt_s = cfg.time_grid_s
         self.node_times_s = np.concatenate([[0.0], np.cumsum(self.dt_s)])
         self.u_hover = np.full(NU, self.params.hover_thrust)
         self.u_max = self.params.max_motor_thrust
+        self._init_weights()
+        self._lin = NmpcLinearization(
+            self.params,
+            self.dt_s,
+            self.K,
+            cfg.integration_step_s,
+            cfg.r_safe,
+            cfg.cbf_rate,
+            codegen=cfg.codegen,
+        )
+        #: True when the linearisation runs as compiled C, False on the CasADi VM.
+        self.compiled = self._lin.compiled
+        self._init_qp()
+        self._shift_cache: dict[float, tuple] = {}
+        self._X: np.ndarray | None = None
+        self._U: np.ndarray | None = None
 
-        # Weights: the time integral on the non-uniform grid (module docstring).
+    def _init_weights(self) -> None:
+        """Cost weights and bounds: the time integral on the non-uniform grid (module docstring)."""
+        cfg, N = self.config, self.N
         scale = self.dt_s / (cfg.horizon_s / N) if cfg.weight_by_interval else np.ones(N)
         node_scale = np.concatenate([[0.0], scale])  # x_0 is fixed: its cost is constant
         node_scale[-1] *= cfg.terminal_factor
@@ -699,46 +386,22 @@ class NmpcCbf:
             if not cfg.rate_constraints
             else np.asarray(cfg.body_rate_limit or self.params.max_body_rate, dtype=float)
         )
+        self._sqrt_w = np.sqrt(self.residual_weights[1:])  # (N, 12)
 
-        lin = _build_linearization(self.params, cfg)
-        n_in, n_out = lin.size1_in(0), lin.size1_out(0)
-        lib = _compile(lin) if cfg.codegen else None
-        self._lin = None
-        if lib is not None:
-            try:
-                self._lin = _CompiledFunction(lib, lin.name(), n_in, n_out)
-            except (OSError, AttributeError) as exc:  # unloadable cache entry
-                warnings.warn(f"cannot load {lib} ({exc}); using the CasADi virtual machine", stacklevel=2)
-        #: True when the linearisation runs as compiled C, False on the CasADi VM.
-        self.compiled = self._lin is not None
-        if self._lin is None:
-            self._lin = _VmFunction(lin)
-        o = 0
-        self._views = {}
-        for name, shape in (
-            ("F", (N, NX)),
-            ("A", (N, NX, NX)),
-            ("B", (N, NX, NU)),
-            ("psi", (N, K)),
-            ("Px", (N, K, NX)),
-            ("Pu", (N, K, NU)),
-        ):
-            size = int(np.prod(shape))
-            self._views[name] = (slice(o, o + size), shape)
-            o += size
-        if o != n_out:
-            raise RuntimeError("NMPC linearisation layout mismatch")
-        self._in_X = slice(0, NX * (N + 1))
-        self._in_U = slice(NX * (N + 1), NX * (N + 1) + NU * N)
-        self._in_O = slice(NX * (N + 1) + NU * N, n_in)
+    def _init_qp(self) -> None:
+        """The QP's layout, its constant entries, its buffers and its back end.
 
-        # QP variables z = [delta u (4N), s (N), sigma (N)]; rows, all "C z >= lbc":
-        #   psi_k(x_j, u_j) + s_j >= 0                       j < N, k < K
-        #   lambda^2 h_k(x_{j+1}) + sigma_j >= 0             (node_constraints)
-        #   c_w (omega_max -/+ omega_{j+1}) + s_j >= 0       (rate_constraints)
-        self.nz = NU * N + self.n_slack
+        Variables ``z = [delta u (4N), s (N), sigma (N)]``; rows, all ``C z >= lbc``::
+
+            psi_k(x_j, u_j) + s_j >= 0                       j < N, k < K
+            lambda^2 h_k(x_{j+1}) + sigma_j >= 0             (node_constraints)
+            c_w (omega_max -/+ omega_{j+1}) + s_j >= 0       (rate_constraints)
+        """
+        cfg, N, K = self.config, self.N, self.K
+        nu = NU * N
+        self.nz = nu + self.n_slack
         self.n_node_rows = N * K if cfg.node_constraints else 0
-        self.n_rate_rows = 6 * N if cfg.rate_constraints else 0
+        self.n_rate_rows = _RATE_ROWS * N if cfg.rate_constraints else 0
         self.n_obstacle_rows = N * K + self.n_node_rows
         self.nc = self.n_obstacle_rows + self.n_rate_rows
         self._qp = make_qp_backend(cfg.solver, self.nz, self.nc, cfg.max_qp_iterations)
@@ -746,7 +409,6 @@ class NmpcCbf:
         self.record_qp = False
         #: ``(P, q, C, lbc, lbz, ubz)`` of the last QP when :attr:`record_qp` is set.
         self.last_qp: tuple | None = None
-        nu = NU * N
         self._P = np.zeros((self.nz, self.nz))
         slack_idx = np.arange(nu, self.nz)
         self._P[slack_idx, slack_idx] = 2.0 * self.slack_weights_l2
@@ -756,16 +418,12 @@ class NmpcCbf:
             if cfg.node_constraints:
                 self._C[N * K + j * K : N * K + (j + 1) * K, nu + N + j] = 1.0
             if cfg.rate_constraints:
-                r0 = self.n_obstacle_rows + 6 * j
-                self._C[r0 : r0 + 6, nu + j] = 1.0
+                r0 = self.n_obstacle_rows + _RATE_ROWS * j
+                self._C[r0 : r0 + _RATE_ROWS, nu + j] = 1.0
         self._lbz = np.zeros(self.nz)
-        self._ubz = np.full(self.nz, _INF)
+        self._ubz = np.full(self.nz, QP_INF)
         self._Gam = np.zeros((N + 1, NX, nu))
         self._diag_u = np.arange(nu)
-        self._sqrt_w = np.sqrt(self.residual_weights[1:])  # (N, 12)
-        self._shift_cache: dict[float, tuple] = {}
-        self._X: np.ndarray | None = None
-        self._U: np.ndarray | None = None
 
     # ---------------------------------------------------------------- warm start
     def reset(self) -> None:
@@ -844,10 +502,10 @@ class NmpcCbf:
     def residuals(self, X: np.ndarray, xref: np.ndarray) -> np.ndarray:
         """Unweighted state residuals (N+1, 12): position, velocity, attitude error
         ``vec(q_ref^-1 (x) q)``, body rate (the cost is ``sum residual_weights * r^2``)."""
-        r = np.empty((X.shape[0], 12))
-        r[:, 0:6] = X[:, 0:6] - xref[:, 0:6]
-        r[:, 6:9] = np.einsum("mij,mj->mi", attitude_error_map(xref[:, Q_RB]), X[:, Q_RB])
-        r[:, 9:12] = X[:, OMEGA_B] - xref[:, OMEGA_B]
+        r = np.empty((X.shape[0], _N_RESIDUALS))
+        r[:, _R_PV] = X[:, _PV] - xref[:, _PV]
+        r[:, _R_ATT] = np.einsum("mij,mj->mi", attitude_error_map(xref[:, Q_RB]), X[:, Q_RB])
+        r[:, _R_OMEGA] = X[:, OMEGA_B] - xref[:, OMEGA_B]
         return r
 
     def objective(self, X: np.ndarray, U: np.ndarray, xref: np.ndarray, slack=None) -> float:
@@ -870,13 +528,9 @@ class NmpcCbf:
         return xr
 
     def linearize(self, X: np.ndarray, U: np.ndarray, O: np.ndarray) -> dict[str, np.ndarray]:
-        """Stage end points, Jacobians and CBF rows at (X, U) for K points O (K,3)."""
-        lin = self._lin
-        lin.inp[self._in_X] = X.ravel()
-        lin.inp[self._in_U] = U.ravel()
-        lin.inp[self._in_O] = O.ravel()
-        out = lin()
-        return {name: out[s].reshape(shape) for name, (s, shape) in self._views.items()}
+        """Stage end points, Jacobians and CBF rows at (X, U) for K points O (K,3)
+        (:class:`controllers.hunt.linearization.NmpcLinearization`)."""
+        return self._lin(X, U, O)
 
     # ---------------------------------------------------------------- solve
     def solve(self, x0, xref, obstacles_RO=None, shift_s: float | None = None) -> NmpcResult:
@@ -939,17 +593,28 @@ class NmpcCbf:
         :return: ``(ok, qp_iterations, slack (n_slack,), cost)``; the cost is the QP model's
             objective of the new iterate (quaternions before re-normalisation).
         """
-        cfg = self.config
-        N, K = self.N, self.K
-        nu = NU * N
         X, U = self._X, self._U
         xr = self.align_reference(xref, X)
         L = self.linearize(X, U, O)
         if not np.all(np.isfinite(self._lin.out)):
             return False, 0, None, None
-        A, B = L["A"], L["B"]
+        c = self._condense(x0, X, L)
+        if c is None:
+            return False, 0, None, None  # the linearisation point has blown up
+        qv, R2, r0, Xp = self._cost_terms(X, U, xr, c)
+        lbc = self._constraint_rows(X, O, active, L, c, Xp)
+        z, iters, ok = self._solve_qp(qv, lbc, U)
+        if not ok:
+            return False, iters, None, None
+        s, cost = self._take_step(X, U, c, z, r0, R2)
+        return True, iters, s, cost
 
-        # Condense: delta x_j = Gam_j delta u + c_j (delta x_0 = x0 - X_0, gaps d_j).
+    def _condense(self, x0, X, L) -> np.ndarray | None:
+        """Condense the shooting gaps: ``delta x_j = Gam_j delta u + c_j`` (``delta x_0 =
+        x0 - X_0``, gaps ``d_j``).  Fills :attr:`_Gam` and returns ``c`` (N+1, 13), or
+        ``None`` when the sensitivities are not finite or diverge."""
+        N = self.N
+        A, B = L["A"], L["B"]
         Gam = self._Gam
         c = np.empty((N + 1, NX))
         c[0] = x0 - X[0]
@@ -960,24 +625,30 @@ class NmpcCbf:
             Gam[j + 1, :, NU * j : NU * (j + 1)] = B[j]
             c[j + 1] = A[j] @ c[j] + d[j]
         if not (np.all(np.isfinite(Gam)) and np.abs(Gam).max() < _MAX_SENSITIVITY):
-            return False, 0, None, None  # the linearisation point has blown up
+            return None
+        return c
 
-        # Weighted residuals at nodes 1..N: r = S_j (x_j - xref_j), linear in delta u.
+    def _cost_terms(self, X, U, xr, c):
+        """Fill the QP's Hessian :attr:`_P` and return ``(q, R2, r0, Xp)``: the gradient,
+        the weighted residuals at nodes 1..N, ``r = S_j (x_j - xref_j) = r0 + R2 du``
+        (linear in ``delta u``), and the predicted states ``Xp`` at ``delta u = 0``."""
+        cfg, N = self.config, self.N
+        nu = NU * N
         E = attitude_error_map(xr[1:, Q_RB])  # (N, 3, 4)
         sw = self._sqrt_w
-        Xp = X[1:] + c[1:]  # predicted states at delta u = 0
-        Gt = Gam[1:]
-        R = np.empty((N, 12, nu))
-        R[:, 0:6] = Gt[:, 0:6]
-        R[:, 6:9] = np.matmul(E, Gt[:, Q_RB])
-        R[:, 9:12] = Gt[:, OMEGA_B]
+        Xp = X[1:] + c[1:]
+        Gt = self._Gam[1:]
+        R = np.empty((N, _N_RESIDUALS, nu))
+        R[:, _R_PV] = Gt[:, _PV]
+        R[:, _R_ATT] = np.matmul(E, Gt[:, Q_RB])
+        R[:, _R_OMEGA] = Gt[:, OMEGA_B]
         R *= sw[:, :, None]
-        r0 = np.empty((N, 12))
-        r0[:, 0:6] = Xp[:, 0:6] - xr[1:, 0:6]
-        r0[:, 6:9] = np.einsum("mij,mj->mi", E, Xp[:, Q_RB])
-        r0[:, 9:12] = Xp[:, OMEGA_B] - xr[1:, OMEGA_B]
+        r0 = np.empty((N, _N_RESIDUALS))
+        r0[:, _R_PV] = Xp[:, _PV] - xr[1:, _PV]
+        r0[:, _R_ATT] = np.einsum("mij,mj->mi", E, Xp[:, Q_RB])
+        r0[:, _R_OMEGA] = Xp[:, OMEGA_B] - xr[1:, OMEGA_B]
         r0 *= sw
-        R2 = R.reshape(N * 12, nu)
+        R2 = R.reshape(N * _N_RESIDUALS, nu)
         rw = self.input_weights.reshape(-1)
         P = self._P
         P[:nu, :nu] = 2.0 * (R2.T @ R2)
@@ -985,7 +656,14 @@ class NmpcCbf:
         qv = np.empty(self.nz)
         qv[:nu] = 2.0 * (R2.T @ r0.reshape(-1) + rw * (U - self.u_hover).reshape(-1))
         qv[nu:] = self.slack_weights_l1
+        return qv, R2, r0, Xp
 
+    def _constraint_rows(self, X, O, active, L, c, Xp) -> np.ndarray:
+        """Fill the QP's constraint matrix :attr:`_C` (CBF, node and rate rows) and return
+        their lower bounds ``lbc`` (inactive obstacle rows zeroed, bound ``-QP_INF``)."""
+        cfg, N, K = self.config, self.N, self.K
+        nu = NU * N
+        Gam = self._Gam
         # CBF rows: psi + Px (c_j + Gam_j du) + Pu du_j + s_j >= 0.
         Px, Pu = L["Px"], L["Pu"]
         Cu = np.matmul(Px, Gam[:N])  # (N, K, 4N)
@@ -997,7 +675,7 @@ class NmpcCbf:
         lbc = np.empty(self.nc)
         lbc[:nk] = -(L["psi"] + np.einsum("jkn,jn->jk", Px, c[:N])).reshape(-1)
         if cfg.node_constraints:
-            # lambda^2 h(x_j) at nodes 1..N, h = |p - o|^2 - r_safe^2 (qmodel.cbf_terms).
+            # lambda^2 h(x_j) at nodes 1..N, h = |p - o|^2 - r_safe^2 (controllers.hunt.model.cbf_terms).
             lam2 = cfg.cbf_rate**2
             D = X[1:, None, P_RB] - O[None, :, :]  # (N, K, 3)
             h = np.einsum("jki,jki->jk", D, D) - cfg.r_safe**2
@@ -1007,33 +685,45 @@ class NmpcCbf:
             # Soft bounds |omega_j| <= omega_max at nodes 1..N (paper: x_min <= x <= x_max),
             # scaled so 1 rad/s of excess costs rate_slack_scale units of CBF slack.
             cw = cfg.rate_slack_scale
+            Gt = Gam[1:]
             w_pred = Xp[:, OMEGA_B]
             r_start = self.n_obstacle_rows
-            rows = C[r_start:, :nu].reshape(N, 6, nu)
+            rows = C[r_start:, :nu].reshape(N, _RATE_ROWS, nu)
             rows[:, :3, :] = -cw * Gt[:, OMEGA_B, :]
             rows[:, 3:, :] = cw * Gt[:, OMEGA_B, :]
-            lb_rate = lbc[r_start:].reshape(N, 6)
+            lb_rate = lbc[r_start:].reshape(N, _RATE_ROWS)
             lb_rate[:, :3] = -cw * (self.body_rate_limit - w_pred)
             lb_rate[:, 3:] = -cw * (self.body_rate_limit + w_pred)
         if not active.all():
             inactive = np.tile(~active, self.n_obstacle_rows // K)
             C[: self.n_obstacle_rows][inactive, :nu] = 0.0
-            lbc[: self.n_obstacle_rows][inactive] = -_INF
+            lbc[: self.n_obstacle_rows][inactive] = -QP_INF
+        return lbc
 
+    def _solve_qp(self, qv, lbc, U):
+        """Input bounds ``0 <= U + du <= u_max``, then the QP: ``(z, iterations, ok)``;
+        a back end that raises is a failed solve (warned), never a crash."""
+        nu = NU * self.N
+        P, C = self._P, self._C
         lbz, ubz = self._lbz, self._ubz
         lbz[:nu] = -U.reshape(-1)
         ubz[:nu] = self.u_max - U.reshape(-1)
-
         if self.record_qp:
             self.last_qp = (P.copy(), qv.copy(), C.copy(), lbc.copy(), lbz.copy(), ubz.copy())
         try:
             z, iters, ok = self._qp.solve(P, qv, C, lbc, lbz, ubz)
         except Exception as exc:  # a QP library error is a failed solve, never a crash
-            warnings.warn(f"NMPC QP solver raised {exc!r}", stacklevel=2)
+            warnings.warn(f"NMPC QP solver raised {exc!r}", stacklevel=3)
             z, iters, ok = None, 0, False
-        if not ok or z is None or not np.all(np.isfinite(z)):
-            return False, iters, None, None
+        ok = ok and z is not None and bool(np.all(np.isfinite(z)))
+        return z, iters, ok
 
+    def _take_step(self, X, U, c, z, r0, R2):
+        """Apply the QP step ``z`` to the linearisation point (stored in place):
+        ``(slack (n_slack,), cost)`` of the new iterate."""
+        N = self.N
+        nu = NU * N
+        rw = self.input_weights.reshape(-1)
         s = np.maximum(z[nu:], 0.0)
         du = z[:nu]
         r = r0.reshape(-1) + R2 @ du  # weighted residuals of the new iterate
@@ -1041,10 +731,10 @@ class NmpcCbf:
         cost = float(r @ r + rw @ (e_u * e_u) + self.slack_weights_l1 @ s + self.slack_weights_l2 @ (s * s))
         U_new = np.clip(U + z[:nu].reshape(N, NU), 0.0, self.u_max)
         X_new = X + c
-        X_new[1:] += (Gam[1:].reshape(N * NX, nu) @ z[:nu]).reshape(N, NX)
+        X_new[1:] += (self._Gam[1:].reshape(N * NX, nu) @ z[:nu]).reshape(N, NX)
         X_new[:, Q_RB] /= np.linalg.norm(X_new[:, Q_RB], axis=1, keepdims=True)
         self._X, self._U = X_new, U_new
-        return True, iters, s, cost
+        return s, cost
 
     def _failed(self, x0: np.ndarray, t_start: float, iters: int = 0) -> NmpcResult:
         """Failed solve: keep a usable (shifted or hover) input, drop the warm start."""
