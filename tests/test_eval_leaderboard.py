@@ -1,11 +1,12 @@
 """eval.leaderboard on a tiny suite: the three pages, reproducible numbers, resume."""
 
+import dataclasses
 import json
 import os
 
 import pytest
 
-from eval import leaderboard
+from eval import board_page, leaderboard
 from eval.io import read_jsonl
 
 TINY = [
@@ -169,3 +170,132 @@ def test_bad_arguments_name_themselves(argv, message, capsys):
     with pytest.raises(SystemExit) as exc:
         leaderboard.main(argv)
     assert exc.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_recorded_command_reads_as_typed_in_the_working_folder(tmp_path):
+    """An absolute --out inside the working folder is recorded relative to it; one outside
+    it, and every other argument, as given."""
+    cwd = str(tmp_path / "clone")
+    inside = os.path.join(cwd, "leaderboard", "standard")
+    record = leaderboard.recorded_command
+    assert record(["--suite", "standard", "--out", inside], cwd) == (
+        "python -m eval.leaderboard --suite standard --out leaderboard/standard"
+    )
+    assert (
+        record([f"--out={inside}/", "--resume"], cwd)
+        == "python -m eval.leaderboard --out=leaderboard/standard --resume"
+    )
+    assert record(["--out", "/elsewhere/board"], cwd) == "python -m eval.leaderboard --out /elsewhere/board"
+    assert record(["--out", cwd + "-other/board"], cwd).endswith(f"--out {cwd}-other/board")
+    assert record(["--out", "runs/x", "--env-kwargs", '{"time_limit": 5}'], cwd) == (
+        "python -m eval.leaderboard --out runs/x --env-kwargs '{\"time_limit\": 5}'"
+    )
+    assert record([], cwd) == record(None, cwd) == "python -m eval.leaderboard"
+    assert leaderboard.recorded_out(cwd, cwd) == "."
+
+
+def test_entries_do_not_share_their_keywords():
+    a, b = leaderboard.Entry("hunt"), leaderboard.Entry("hover")
+    assert a.env_kwargs == b.env_kwargs == {} and a.env_kwargs is not b.env_kwargs
+
+
+def _synthetic_board():
+    """Two cells of one task, one of them with a failed episode, summarised as the board does."""
+    from eval.metrics import METRIC_KEYS
+    from eval.summary import summarize
+
+    def record(seed, outcome, status="ok"):
+        m = dict.fromkeys(METRIC_KEYS)
+        m.update({k: outcome == k for k in ("success", "crash", "timeout")})
+        m.update(outcome=outcome, termination=outcome, distance_m=10.0 + seed, velocity_mean=2.0, velocity_max=3.5)
+        m.update({"return": 5.0 * seed, "min_clearance_m": 0.75, "policy_ms_mean": 1.5})
+        rec = {"seed": seed, "status": status, "wall_s": 2.0, "metrics": m if status == "ok" else None}
+        return {**rec, "error": "RuntimeError: <boom> & more"} if status == "failed" else rec
+
+    hunt = leaderboard.Cell.make("HuntForest-v0", "hunt", False, {})
+    safe = leaderboard.Cell.make("HuntForest-v0", "hunt", True, {})
+    summaries = {
+        hunt: summarize([record(1, "success"), record(2, "success")]),
+        safe: summarize([record(1, "crash"), record(2, None, "failed")]),
+    }
+    overall = [
+        {"policy": "hunt", "safety_filter": f, "envs": ["HuntForest-v0"], "success": rate, "crash": rate}
+        for f, rate in ((False, {"mean": 1.0, "ci": None}), (True, {"mean": 0.0, "ci": [0.0, 0.5]}))
+    ]
+    sweep_rows = {"HuntForest-v0": {"hunt": [{"speed": 2.0, "rate": 1.0, "ci": [0.3, 1.0], "episodes": 2}]}}
+    table_i = [
+        {
+            "mission": "Forest Search",
+            "env": "HuntForest-v0",
+            "paper": dict(zip(leaderboard.TABLE_I_COLUMNS, leaderboard.PAPER_TABLE_I["Forest Search"][1])),
+            "simulation": None,
+        }
+    ]
+    run = board_page.BoardRun(
+        suite="short",
+        episodes=1,
+        seed_range="2000000..2000000",
+        env_kwargs={"time_limit": 2.0},
+        safety_filter=True,
+        command="python -m eval.leaderboard --out leaderboard/x",
+        episode_count=4,
+        invocations=[
+            {"command": None, "wall_s": 30.2, "episodes_run": 4},
+            {"command": "c2", "wall_s": 1.0, "episodes_run": 0},
+        ],
+        workers=2,
+    )
+    return run, [hunt, safe], summaries, overall, sweep_rows, table_i
+
+
+def test_board_page_renders_markdown_and_html(tmp_path):
+    run, board, summaries, overall, sweep_rows, table_i = _synthetic_board()
+    page = board_page.board_page(run, board, summaries, overall, sweep_rows, table_i)
+    md = page.markdown(str(tmp_path))
+    lines = md.split("\n")
+    assert lines[0] == "# HUNT Gym leaderboard"
+    assert lines[2].startswith("Suite `short`: 1 held-out `test` seed per cell (2000000..2000000), ")
+    assert 'environment keywords {"time_limit": 2.0}; safety filter included.' in lines[2]
+    assert "Command: `python -m eval.leaderboard --out leaderboard/x`; 4 episodes, " in lines[2]
+    assert "wall time 31 s over 2 invocations: 30 s running 4 episodes (an earlier invocation), " in lines[2]
+    assert lines[2].endswith("1 s running 0 episodes (`c2`) on this machine (2 workers).")
+    assert (
+        "| hunt | 1 | 1.00 | 1.00 |" in lines
+        and "| hunt + filter | 1 | 0.00 [0.00, 0.50] | 0.00 [0.00, 0.50] |" in lines
+    )
+    assert "## HuntForest-v0" in lines and "## Success against commanded speed" in lines
+    row = next(line for line in lines if line.startswith("| hunt | 1.00 ["))
+    assert row.split(" | ")[4:6] == ["0", "7.5 [5.0, 10.0]"]  # failed count, return IQM with its CI
+    assert "| hunt + filter | 11.0 | 0.75 | 2.00 / 3.50 | - / - | - / - | - | - | - | - |" in lines
+    assert "Failed episodes: hunt + filter, seed 2: RuntimeError: <boom> & more" in lines
+    assert "| HuntForest-v0 | hunt | 1.00 [0.30, 1.00] |" in lines
+    assert "| Forest Search | simulation (HuntForest-v0): not run | - | - | - | - | - | - |" in lines
+    assert "| Forest Search | field (paper Table I) | 6.52* | 9.50* | 10.63 | 31.11 | 1.90 | 11.31 |" in lines
+    assert "\\* GPS velocity under canopy is unreliable due to signal degradation (paper)." in lines
+    assert "| HuntForest-v0 | hunt + filter | 1.50 | - | 2.00 |" in lines
+    assert "![success and crash rates per task](success_rates.png)" in lines
+    assert "![success rate against commanded speed](speed_sweep.png)" in lines
+    for png in ("success_rates.png", "speed_sweep.png"):
+        with open(tmp_path / png, "rb") as f:
+            assert f.read(8) == b"\x89PNG\r\n\x1a\n"
+
+    doc = page.html("HUNT Gym leaderboard")
+    assert doc.startswith(
+        '<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8"><title>HUNT Gym leaderboard</title>'
+    )
+    assert doc.endswith("\n</body></html>\n") and doc.count("data:image/png;base64,") == 2
+    assert "<h1>HUNT Gym leaderboard</h1>" in doc and "<h2>HuntForest-v0</h2>" in doc
+    assert "Suite <code>short</code>: 1 held-out <code>test</code> seed per cell" in doc
+    assert "RuntimeError: &lt;boom&gt; &amp; more" in doc and "<boom>" not in doc
+    assert "<b>Simulation</b>: the expert (<code>hunt</code>, no filter)" in doc
+    assert "<tr><td>Forest Search</td><td>field (paper Table I)</td><td>6.52*</td>" in doc
+
+
+def test_board_page_says_when_the_filter_did_not_run(tmp_path):
+    run, board, summaries, overall, sweep_rows, table_i = _synthetic_board()
+    run = dataclasses.replace(run, safety_filter=False, env_kwargs={}, invocations=run.invocations[:1])
+    md = board_page.board_page(run, board[:1], summaries, overall[:1], {}, table_i).markdown(str(tmp_path))
+    header = md.split("\n")[2]
+    assert "environment keywords as registered; safety filter not run (`--no-safety-filter`)." in header
+    assert "4 episodes, wall time 30 s on this machine" in header
+    assert "Success against commanded speed" not in md and not os.path.exists(tmp_path / "speed_sweep.png")
