@@ -16,7 +16,7 @@ recorded first; then, on exactly those observations:
   observation (``LearnedPolicy.policy_action``);
 * ``student_act_ms``: the whole ``LearnedPolicy.act`` (Dict -> flatten -> network -> action);
 * ``filter_median_ms``: the OSQP update + solve of :class:`policies.safety_filter.SafetyFilter`
-  (``benchmark_filter``: states near obstacles, every call a QP);
+  (:func:`benchmark_filter`: states near obstacles, every call a QP);
   ``filter_step_median_ms``: the whole filter step (look-ahead rows + QP).
 
 Medians; ``*_p95_ms`` alongside.  Without a student zip a freshly initialised student of
@@ -25,18 +25,24 @@ the shipped architecture stands in (inference time does not depend on the weight
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import platform
 import sys
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["run", "main"]
+from hunt_env import actions
+from hunt_env.cli import parse_args
+
+__all__ = ["Args", "run", "benchmark_filter", "main"]
 
 DEFAULT_STUDENT = os.path.join("checkpoints", "dagger_forest_ctbr.zip")
+#: The filter benchmark's proposals: pitching toward the points (ctbr), or the rear
+#: motors above the front ones (thrusts).
+_FILTER_PROPOSALS = {"ctbr": (-0.5, 0.0, 0.3, 0.0), "thrusts": (-0.55, -0.45, -0.45, -0.55)}
 
 
 def _ms(samples) -> tuple[float, float]:
@@ -49,7 +55,7 @@ def _student(path: str | None, env):
 
     if path and os.path.exists(path):
         return load_learned(path, env), path
-    from policies.learned import flat_observation_info, hover_offset
+    from policies.learned import flat_observation_info
 
     obs_dim, grid, action_type = flat_observation_info(env)
     meta = {
@@ -60,7 +66,7 @@ def _student(path: str | None, env):
         "net_arch": {"pi": [256, 256], "vf": [64, 64]},
         "activation": "relu",
         "obs_norm": {"mean": [0.0] * obs_dim, "var": [1.0] * obs_dim, "epsilon": 1e-8, "clip": 10.0},
-        "action_offset": hover_offset(env.unwrapped.published).tolist(),
+        "action_offset": actions.hover_action(action_type, env.unwrapped.published.vehicle).tolist(),
     }
     return LearnedPolicy(build_sb3_policy(meta), meta, env), "untrained stand-in (256, 256)"
 
@@ -75,7 +81,6 @@ def run(
     import hunt_env  # noqa: F401
     from controllers.hunt import HuntExpert
     from policies.learned import read_meta
-    from policies.safety_filter import benchmark_filter
 
     th.set_num_threads(1)
     if action_type is None:
@@ -140,13 +145,65 @@ def run(
     }
 
 
+def benchmark_filter(action_type: str = "ctbr", n: int = 500, seed: int = 0, config=None) -> dict:
+    """Median and p95 of the safety filter on random states near obstacles (every call
+    solves a QP).
+
+    :param config: a :class:`policies.safety_filter.SafetyFilterConfig` (``None``: defaults).
+    :return: ``{"filter_median_ms" (OSQP update + solve), "filter_p95_ms",
+        "filter_step_median_ms" (rows + QP, the whole :meth:`SafetyFilter.filter`),
+        "statuses": {status: count}}``.
+    """
+    from controllers.hunt.model import NX, Q_RB, V_RB
+    from hunt_env.vehicle import VehicleParams
+    from policies.safety_filter import SafetyFilter
+
+    rng = np.random.default_rng(seed)
+    flt = SafetyFilter(VehicleParams(), action_type, config)
+    K = flt.n_points
+    qp_ms, step_ms, statuses = [], [], {}
+    for _ in range(n):
+        x0 = np.zeros(NX)
+        x0[V_RB] = [rng.uniform(1.5, 3.0), rng.normal(0, 0.3), rng.normal(0, 0.2)]
+        x0[Q_RB] = [1.0, 0.0, 0.0, 0.0]
+        # Points where braking after the proposal is marginal, so most calls solve a QP.
+        centre = np.array([x0[V_RB][0] * rng.uniform(1.05, 1.3), rng.normal(0, 0.3), 0.0])
+        points = centre + rng.normal(0.0, 0.1, (K, 3))
+        proposal = np.array(_FILTER_PROPOSALS[action_type]) + rng.normal(0, 0.03, 4)
+        t0 = time.perf_counter()
+        r = flt.filter(proposal, x0, points, np.ones(K, bool))
+        step_ms.append(1e3 * (time.perf_counter() - t0))
+        statuses[r.status] = statuses.get(r.status, 0) + 1
+        if r.solve_ms > 0:
+            qp_ms.append(r.solve_ms)
+    return {
+        "filter_median_ms": float(np.median(qp_ms)) if qp_ms else float("nan"),
+        "filter_p95_ms": float(np.percentile(qp_ms, 95)) if qp_ms else float("nan"),
+        "filter_step_median_ms": float(np.median(step_ms)),
+        "statuses": statuses,
+    }
+
+
+@dataclass
+class Args:
+    student: str = DEFAULT_STUDENT
+    """student zip"""
+    steps: int = 400
+    """observations recorded and replayed"""
+    action_type: str | None = None
+    """thrusts or ctbr (default: the student's)"""
+    json: bool = False
+    """print one JSON object"""
+
+    def __post_init__(self):
+        if self.action_type is not None:
+            actions.action_type(self.action_type, what="--action-type")
+        if self.steps < 1:
+            raise ValueError(f"--steps must be >= 1, got {self.steps}")
+
+
 def main(argv=None) -> dict:
-    p = argparse.ArgumentParser(prog="python -m policies.bench", description=__doc__.split("\n\n")[0])
-    p.add_argument("--student", default=DEFAULT_STUDENT, help=f"student zip (default {DEFAULT_STUDENT})")
-    p.add_argument("--steps", type=int, default=400, help="observations recorded and replayed (default 400)")
-    p.add_argument("--action-type", default=None, choices=("thrusts", "ctbr"), help="default: the student's")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
-    a = p.parse_args(argv)
+    a = parse_args(Args, argv, description=__doc__.split("\n\n")[0], prog="python -m policies.bench")
     out = run(a.student, a.steps, a.action_type)
     if a.json:
         print(json.dumps(out))

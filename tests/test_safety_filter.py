@@ -13,17 +13,19 @@ import pytest
 
 import hunt_env
 from controllers.cascade import CascadeController
+from controllers.hunt.model import NX, OMEGA_B, Q_RB, V_RB
+from hunt_env.actions import ACTIONS
 from hunt_env.env import HuntEnv
 from hunt_env.vehicle import VehicleParams, rate_controller
 from policies.base import Policy
+from policies.bench import benchmark_filter
 from policies.safety_filter import (
     OnboardEstimate,
     SafePolicy,
     SafetyFilter,
     SafetyFilterConfig,
     SafetyFilterWrapper,
-    _onboard_rate_loop,
-    benchmark_filter,
+    onboard_rate_loop,
 )
 from tests.conftest import open_scene, wall
 
@@ -37,15 +39,17 @@ def filters():
 
 
 def state(v=(0.0, 0.0, 0.0), omega=(0.0, 0.0, 0.0)):
-    x = np.zeros(13)
-    x[3:6] = v
-    x[6] = 1.0
-    x[10:13] = omega
+    x = np.zeros(NX)
+    x[V_RB] = v
+    x[Q_RB] = (1.0, 0.0, 0.0, 0.0)
+    x[OMEGA_B] = omega
     return x
 
 
 def hover(action_type):
-    return HOVER_CTBR.copy() if action_type == "ctbr" else np.full(4, 2 * VEH.hover_thrust / VEH.max_motor_thrust - 1)
+    if action_type == "ctbr":
+        return HOVER_CTBR.copy()
+    return ACTIONS["thrusts"].from_command(VEH, np.full(4, VEH.hover_thrust))
 
 
 def points(filt, pts):
@@ -126,7 +130,7 @@ def test_infeasible_problem_brakes_and_says_so(action_type):
             assert r.action[2] < -0.1
         else:
             assert r.action[0] + r.action[3] > r.action[1] + r.action[2]  # front motors up
-        pol._stats.add(r, pol.config.change_tol)
+        pol.observation_filter.stats.add(r, pol.config.change_tol)
         assert pol.filter_stats["infeasible"] == 1 and pol.filter_stats["brakes"] == 1
     finally:
         env.close()
@@ -166,14 +170,14 @@ def test_instant_cbf_reaches_only_collective_thrust():
 
 def test_lookahead_rate_loop_matches_the_onboard_controller():
     rng = np.random.default_rng(0)
-    x = ca.SX.sym("x", 13)
+    x = ca.SX.sym("x", NX)
     a = ca.SX.sym("a", 4)
-    fn = ca.Function("f", [x, a], [_onboard_rate_loop(VEH, x, a)])
+    fn = ca.Function("f", [x, a], [onboard_rate_loop(VEH, x, a)])
     for _ in range(5):
         xs = state(omega=rng.normal(0, 0.5, 3))
         act = np.array([-0.5, *rng.normal(0, 0.05, 3)])
-        collective = 0.5 * (act[0] + 1.0) * 4 * VEH.max_motor_thrust
-        ref = rate_controller(VEH, collective, act[1:] * np.asarray(VEH.max_body_rate), xs[10:13])
+        collective, omega_cmd = ACTIONS["ctbr"].to_command(VEH, act)
+        ref = rate_controller(VEH, collective, omega_cmd, xs[OMEGA_B])
         np.testing.assert_allclose(np.asarray(fn(xs, act)).ravel(), ref, rtol=1e-9, atol=1e-9)
 
 
@@ -191,13 +195,13 @@ def test_estimate_rotates_and_holds_velocity():
     yaw90 = np.array([math.cos(math.pi / 4), 0, 0, math.sin(math.pi / 4)])
     obs = {"attitude": yaw90, "velocity": np.array([1.0, 0, 0]), "velocity_valid": np.ones(1), "gyro": np.zeros(3)}
     x0, pts, real, alt = est.update(obs)
-    np.testing.assert_allclose(x0[3:6], [0.0, 1.0, 0.0], atol=1e-9)  # body x = R's y
+    np.testing.assert_allclose(x0[V_RB], [0.0, 1.0, 0.0], atol=1e-9)  # body x = R's y
     assert real.sum() == 3 and alt is None  # only the unseen-space points
     np.testing.assert_allclose(pts[real][0], [-1.5, 0.0, 0.0], atol=1e-9)  # left of a heading along +y
     obs = dict(obs, velocity=np.array([5.0, 5, 5]), velocity_valid=np.zeros(1), altitude=np.array([2.0]))
     x0, _, _, alt = est.update(obs)
     assert alt == 2.0
-    np.testing.assert_allclose(x0[3:6], [0.0, 1.0, 0.0], atol=1e-9)  # held
+    np.testing.assert_allclose(x0[V_RB], [0.0, 1.0, 0.0], atol=1e-9)  # held
 
 
 class lambda_policy:

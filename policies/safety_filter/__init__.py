@@ -1,0 +1,48 @@
+"""OSQP CBF safety filter for learned actions (paper: Collision Avoidance, as a filter).
+
+Each step the filter admits the proposed action only if braking right after it keeps
+the vehicle in the safe set (clearance from the obstacle points, the ground, optionally
+the camera's field of view); otherwise it returns the nearest action that does, or the
+brake.  The modules, in the order data flows through them:
+
+=========================================  ===================================================
+:mod:`~policies.safety_filter.estimate`    :class:`OnboardEstimate`: state and obstacle points
+                                           from the observation alone
+:mod:`~policies.safety_filter.model`       the CasADi brake, onboard rate loop and look-ahead
+                                           barrier rows (why a look-ahead, what the brake is)
+:mod:`~policies.safety_filter.qp`          :class:`SafetyFilter`: the QP on those rows (OSQP)
+:mod:`~policies.safety_filter.policy`      :class:`SafePolicy`: any policy wearing the filter
+:mod:`~policies.safety_filter.wrapper`     :class:`SafetyFilterWrapper`: the Gymnasium wrapper
+:mod:`~policies.safety_filter.config`      :class:`SafetyFilterConfig`, :class:`FilterResult`
+=========================================  ===================================================
+
+Usage::
+
+    env = gym.make("HuntForest-v0", action_type="ctbr")
+    safe = SafePolicy(policies.load("bc:checkpoints/bc_forest_ctbr.zip", env), env)
+    safe.reset(0); a = safe.act(obs); safe.filter_stats, safe.last_change
+
+    env = FlattenHuntObservation(SafetyFilterWrapper(gym.make("HuntForest-v0")))  # RL side
+
+The filter's timings: ``python -m policies.bench`` (:func:`policies.bench.benchmark_filter`).
+"""
+
+from policies.safety_filter.config import FORMULATIONS, FilterResult, SafetyFilterConfig
+from policies.safety_filter.estimate import OnboardEstimate
+from policies.safety_filter.model import brake_function, lookahead_function, onboard_rate_loop
+from policies.safety_filter.policy import SafePolicy
+from policies.safety_filter.qp import SafetyFilter
+from policies.safety_filter.wrapper import SafetyFilterWrapper
+
+__all__ = [
+    "FORMULATIONS",
+    "SafetyFilterConfig",
+    "FilterResult",
+    "SafetyFilter",
+    "OnboardEstimate",
+    "SafePolicy",
+    "SafetyFilterWrapper",
+    "lookahead_function",
+    "brake_function",
+    "onboard_rate_loop",
+]

@@ -1,0 +1,176 @@
+"""Settings of the safety filter and the result of one filter step."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+__all__ = ["FORMULATIONS", "DEFAULT_WEIGHTS", "N_UNSEEN", "SafetyFilterConfig", "FilterResult"]
+
+FORMULATIONS = ("lookahead", "instant")
+#: QP cost weights per input.  A unit of normalised ctbr collective is 2 g of thrust, a
+#: unit of rate 6 rad/s; unweighted, the QP buys safety with collective (climbs, dives).
+DEFAULT_WEIGHTS = {"ctbr": (10.0, 1.0, 1.0, 1.0), "thrusts": (1.0, 1.0, 1.0, 1.0)}
+#: Virtual points (left, right, behind) standing for the space the forward camera has not seen.
+N_UNSEEN = 3
+
+
+@dataclass(frozen=True)
+class SafetyFilterConfig:
+    """Settings of the filter (SI units; defaults from the expert's NMPC where shared).
+
+    :param n_obstacles: points of least time to collision per step (the NMPC's 10).
+    :param n_nearest: nearest points added to them: K = ``n_obstacles + n_nearest`` rows.
+        The TTC ranking alone fills all ten with one cluster (on a wall, the points
+        above-ahead while climbing) and can drop the point straight ahead.
+    :param r_safe: safety radius [m] (the NMPC's 0.6 m: 0.19 m collision radius plus
+        margin for depth noise and estimator drift).
+    :param cbf_rate: barrier rate ``lam`` [1/s] (the NMPC's 3).
+    :param formulation: ``lookahead`` (default) or ``instant``
+        (:mod:`policies.safety_filter.model`).
+    :param lookahead_s: look-ahead ``T`` [s]: one control period of the action, then
+        the brake.
+    :param lookahead_steps: RK4 steps of the brake phase.
+    :param check_points: times along the look-ahead where the condition is checked.
+    :param brake_k_v: horizontal velocity gain of the brake [1/s].
+    :param brake_k_vz: vertical velocity gain of the brake [1/s].
+    :param brake_k_att: attitude gain of the brake [1/s].
+    :param brake_max_tilt: tilt limit of the brake [rad].
+    :param depth_stride: pixel stride of the point cloud.
+    :param fov_half_angle: the horizontal velocity is kept in a cone of this half angle
+        about the heading (the depth camera's is 43.5 deg), ``|v_left| <= tan(a) v_fwd +
+        fov_speed`` and ``v_fwd >= -fov_speed``: the vehicle does not fly fast where its
+        camera has not looked.  ``None`` (default): off.  On 20 validation seeds of
+        HuntForest-v0, 35 deg cut the BC student's collisions from 3 to 1 but raised the
+        PPO policy's from 2 to 8 (it flies sideways and spins; the extra rows conflict
+        with the obstacle rows and the linearisation fails), so it is opt-in.
+    :param fov_speed: speed allowed outside the cone [m/s].
+    :param ground_clearance: the ground is a barrier this far below the body [m], from the
+        barometric altitude (``None``: no ground row).  The forward camera does not see
+        the ground under the vehicle.
+    :param memory_s: how long a point stays a candidate for the nearest rows after it
+        was last selected [s] (moved by ``-v dt`` meanwhile).
+    :param memory_radius: only points nearer than this are remembered [m].
+    :param unseen_distance: virtual points this far to the left, right and back of the
+        body (horizontal, at the current heading) stand for the space the forward camera
+        has not seen: unseen is treated as occupied, which bounds the speed toward it
+        (about ``lam (D^2 - r_safe^2) / (2 D)``, 1.9 m/s at 1.5 m).  ``None``: off.
+    :param ttc_max: TTC horizon of the point selection [s]; points further in time rank
+        by distance.
+    :param weights: QP cost ``sum_i w_i (u_i - u_l,i)^2``; ``None``: 10 on the ctbr
+        collective (a unit is 2 g), 1 elsewhere.
+    :param sqp_iterations: linearisations per step: a step larger than
+        ``relinearise_change`` is re-linearised at the solution and solved again.
+    :param relinearise_change: see ``sqp_iterations`` (normalised units).
+    :param change_tol: an action change above this (2-norm, normalised units) counts as
+        an intervention.
+    :param residual_tol: largest accepted constraint violation of a returned solution,
+        in normalised action units (rows are unit-norm); worse is a solver failure.
+    :param margin: the QP aims this far inside each row, so that OSQP's tolerance never
+        lands a solution on the wrong side.
+    :param eps: OSQP's absolute and relative tolerances.
+    :param max_iter: OSQP's iteration limit.
+    """
+
+    n_obstacles: int = 10
+    n_nearest: int = 4
+    r_safe: float = 0.6
+    cbf_rate: float = 3.0
+    formulation: str = "lookahead"
+    lookahead_s: float = 0.5
+    lookahead_steps: int = 8
+    check_points: int = 8
+    brake_k_v: float = 2.5
+    brake_k_vz: float = 3.0
+    brake_k_att: float = 8.0
+    brake_max_tilt: float = math.radians(35.0)
+    depth_stride: int = 1
+    ttc_max: float = 2.0
+    ground_clearance: float | None = 0.5
+    memory_s: float = 3.0
+    unseen_distance: float | None = 1.5
+    fov_half_angle: float | None = None
+    fov_speed: float = 0.5
+    memory_radius: float = 3.0
+    weights: tuple[float, float, float, float] | None = None
+    sqp_iterations: int = 2
+    relinearise_change: float = 0.1
+    change_tol: float = 1e-6
+    residual_tol: float = 1e-6
+    margin: float = 1e-5
+    eps: float = 1e-6
+    max_iter: int = 1000
+
+    def __post_init__(self):
+        if self.formulation not in FORMULATIONS:
+            raise ValueError(f"SafetyFilterConfig.formulation must be one of {FORMULATIONS}, got {self.formulation!r}")
+        if isinstance(self.n_nearest, bool) or int(self.n_nearest) != self.n_nearest or self.n_nearest < 0:
+            raise ValueError(f"SafetyFilterConfig.n_nearest must be an integer >= 0, got {self.n_nearest!r}")
+        if self.weights is not None and (len(self.weights) != 4 or min(self.weights) <= 0):
+            raise ValueError(f"SafetyFilterConfig.weights must be 4 positive numbers, got {self.weights!r}")
+        for name in ("n_obstacles", "lookahead_steps", "sqp_iterations", "check_points"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or int(value) != value or value < 1:
+                raise ValueError(f"SafetyFilterConfig.{name} must be an integer >= 1, got {value!r}")
+        for name in (
+            "r_safe",
+            "cbf_rate",
+            "lookahead_s",
+            "eps",
+            "ttc_max",
+            "memory_s",
+            "memory_radius",
+            "brake_k_v",
+            "brake_k_vz",
+            "brake_k_att",
+        ):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"SafetyFilterConfig.{name} must be > 0, got {value!r}")
+        if self.unseen_distance is not None and not (
+            np.isfinite(self.unseen_distance) and self.unseen_distance > self.r_safe
+        ):
+            raise ValueError(
+                f"SafetyFilterConfig.unseen_distance must exceed r_safe or be None, got {self.unseen_distance!r}"
+            )
+        if self.ground_clearance is not None and not (
+            np.isfinite(self.ground_clearance) and self.ground_clearance >= 0
+        ):
+            raise ValueError(f"SafetyFilterConfig.ground_clearance must be >= 0 or None, got {self.ground_clearance!r}")
+        if not 0 < self.brake_max_tilt < math.pi / 2:
+            raise ValueError(f"SafetyFilterConfig.brake_max_tilt must be in (0, pi/2) rad, got {self.brake_max_tilt!r}")
+        for name in ("change_tol", "residual_tol", "margin"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"SafetyFilterConfig.{name} must be >= 0, got {getattr(self, name)!r}")
+
+    @property
+    def n_unseen(self) -> int:
+        """Virtual points standing for the space the forward camera does not see."""
+        return 0 if self.unseen_distance is None else N_UNSEEN
+
+    @property
+    def n_rows(self) -> int:
+        """K, the point rows of the QP: TTC points, nearest points, unseen-space points."""
+        return int(self.n_obstacles) + int(self.n_nearest) + self.n_unseen
+
+
+class FilterResult(NamedTuple):
+    """One filter step.
+
+    :param action: the action to apply (4,), float32, in ``[-1, 1]``.
+    :param status: ``pass`` (proposal already safe, returned unchanged), ``filtered``
+        (QP solution), ``infeasible`` (brake) or ``solver_failed`` (brake).
+    :param change: ``|action - proposal|_2`` in normalised units.
+    :param residual: smallest ``G_k u - b_k`` over the active rows at the returned
+        action (>= 0 means every constraint holds; ``inf`` without active rows).
+    :param solve_ms: time in OSQP's update and solve [ms] (0 when no QP was needed).
+    """
+
+    action: np.ndarray
+    status: str
+    change: float
+    residual: float
+    solve_ms: float

@@ -1,0 +1,136 @@
+"""The filter's onboard estimate: state and obstacle points from the observation alone.
+
+Only the observation is read: ``q_RB`` (``attitude``), ``v_RB = R(q_RB) v_B`` from the
+visual-odometry velocity (the last valid one is held), ``omega_B`` from the gyro,
+``p_RB = 0`` (the filter works in R axes centred on the body), and obstacle points from
+each new depth frame (:func:`controllers.hunt.obstacles.depth_to_points_R`), kept as
+body offsets between frames and moved by ``-v_RB dt`` as the expert does.  No depth key
+(``depth=False``) means no obstacle rows: the filter only clips.
+
+The points: the expert's own TTC selection
+(:func:`controllers.hunt.obstacles.select_obstacles_by_ttc`, shared code) for K = 10
+points, ranked with ``r_safe = 0`` and ``ttc_max = 2 s``, plus the 4 nearest points of
+the frame and of the points selected over the last 3 s within 3 m (moved with the body:
+a trunk inside the camera's 0.3 m near range or turned out of view is still there), and
+3 virtual points 1.5 m left, right and behind for the space the forward camera has not
+seen (unseen is occupied: it bounds the sideways and backward speed to about 1.9 m/s):
+K = 17 point rows.  With the paper's ranking alone, points already inside ``r_safe``
+rank by a negative TTC (the barely approaching, tangential ones first), a slow drift
+toward far points fills all ten with far points, and on a wall the ten cluster
+above-ahead while climbing; each of these let the point straight ahead drop out in tests.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from controllers.hunt.model import NX, OMEGA_B, Q_RB, V_RB
+from controllers.hunt.obstacles import depth_to_points_R, select_obstacles_by_ttc
+from hunt_env.frames import quat_rotate, quat_to_rotmat
+from policies.safety_filter.config import N_UNSEEN, SafetyFilterConfig
+
+__all__ = ["OnboardEstimate"]
+
+#: A padded (not real) point: far below, never near the body [m].
+_PADDING_POINT = (0.0, 0.0, -1.0e3)
+_LEVEL = (1.0, 0.0, 0.0, 0.0)
+#: Readings above this count as true in the observation's validity flags.
+_VALID = 0.5
+
+
+class OnboardEstimate:
+    """The filter's state from the observation alone (module docstring).
+
+    :param camera: the depth camera's :class:`hunt_env.camera.CameraParams`.
+    :param dt: control period [s].
+    :param config: filter settings (K, r_safe, depth stride).
+    """
+
+    def __init__(self, camera, dt: float, config: SafetyFilterConfig):
+        self.camera = camera
+        self.dt = float(dt)
+        self.config = config
+        self.reset()
+
+    def reset(self) -> None:
+        self.v_RB = np.zeros(3)
+        self.offsets_R = np.zeros((0, 3))
+        self.ages_s = np.zeros(0)
+        self._last_depth = None
+
+    def update(self, obs: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray, float | None]:
+        """``(x0 (13,), points_R (K, 3), is_real (K,), altitude [m] or None)``."""
+        q = np.asarray(obs["attitude"], dtype=float)
+        n = float(np.linalg.norm(q))
+        q = q / n if np.isfinite(n) and n > 1e-6 else np.array(_LEVEL)
+        v_B = np.asarray(obs["velocity"], dtype=float)
+        valid = np.asarray(obs.get("velocity_valid", [0.0]), dtype=float).reshape(-1)[0]
+        if valid > _VALID and np.all(np.isfinite(v_B)):
+            self.v_RB = quat_rotate(q, v_B)
+        gyro = np.asarray(obs.get("gyro", np.zeros(3)), dtype=float)
+        x0 = np.zeros(NX)
+        x0[V_RB] = self.v_RB
+        x0[Q_RB] = q
+        x0[OMEGA_B] = np.where(np.isfinite(gyro), gyro, 0.0)
+        # Between depth frames the body-relative offsets move opposite to the body.
+        if len(self.offsets_R):
+            self.offsets_R = self.offsets_R - self.v_RB * self.dt
+            self.ages_s = self.ages_s + self.dt
+        depth = obs.get("depth")
+        if depth is not None and not (self._last_depth is not None and np.array_equal(depth, self._last_depth)):
+            self._last_depth = np.array(depth, copy=True)
+            self._select_points(depth, q)
+        points, is_real = self._point_rows(q)
+        alt = obs.get("altitude")
+        alt = float(np.asarray(alt, dtype=float).reshape(-1)[0]) if alt is not None else None
+        return x0, points, is_real, (alt if alt is not None and np.isfinite(alt) else None)
+
+    def _select_points(self, depth: np.ndarray, q: np.ndarray) -> None:
+        """The offsets of a new depth frame: its TTC points, then the nearest of the
+        frame's and the remembered points."""
+        cfg = self.config
+        d = np.where(np.isfinite(depth), depth, 0.0)
+        pts = depth_to_points_R(d, self.camera, q, np.zeros(3), stride=cfg.depth_stride)
+        # Ranked by pure time to contact (r_safe = 0 in the ranking: with r_safe in it,
+        # points already inside the radius get TTC <= 0 and the barely approaching,
+        # tangential ones rank first) within ttc_max; beyond it by distance, so that a
+        # slow drift toward far points never pushes the nearest ones out of the K.
+        sel = select_obstacles_by_ttc(pts, np.zeros(3), self.v_RB, K=cfg.n_obstacles, r_safe=0.0, ttc_max=cfg.ttc_max)
+        chosen = [sel.points_R[sel.is_real]]
+        ages = [np.zeros(int(sel.is_real.sum()))]
+        if cfg.n_nearest:
+            # The nearest points of this frame and of the remembered ones: a trunk
+            # closer than the camera's near range (0.3 m) or turned out of view
+            # is still there.
+            keep = (self.ages_s < cfg.memory_s) & (np.linalg.norm(self.offsets_R, axis=1) < cfg.memory_radius)
+            cand = np.concatenate([pts, self.offsets_R[keep]])
+            cand_age = np.concatenate([np.zeros(len(pts)), self.ages_s[keep]])
+            if len(cand):
+                dist = np.einsum("ij,ij->i", cand, cand)
+                k = min(cfg.n_nearest, len(cand))
+                idx = np.argpartition(dist, k - 1)[:k] if len(cand) > k else np.arange(len(cand))
+                chosen.append(cand[idx])
+                ages.append(cand_age[idx])
+        self.offsets_R = np.concatenate(chosen)
+        self.ages_s = np.concatenate(ages)
+
+    def _point_rows(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(points_R (K, 3), is_real (K,))``: the offsets, padding, then the unseen-space
+        points left, right and back of the current heading, at body height."""
+        cfg = self.config
+        K = cfg.n_rows
+        points = np.tile(np.array(_PADDING_POINT), (K, 1))
+        is_real = np.zeros(K, dtype=bool)
+        m = min(K - cfg.n_unseen, len(self.offsets_R))
+        points[:m] = self.offsets_R[:m]
+        is_real[:m] = True
+        if cfg.n_unseen:
+            R = quat_to_rotmat(q)
+            fwd = np.array([R[0, 0], R[1, 0], 0.0])
+            nf = np.linalg.norm(fwd)
+            fwd = fwd / nf if nf > 1e-6 else np.array([1.0, 0.0, 0.0])
+            left = np.array([-fwd[1], fwd[0], 0.0])
+            D = cfg.unseen_distance
+            points[K - N_UNSEEN :] = [D * left, -D * left, -D * fwd]
+            is_real[K - N_UNSEEN :] = True
+        return points, is_real

@@ -1,0 +1,269 @@
+"""The filter's QP: the action nearest the proposal that the barrier rows admit.
+
+Given a proposed action ``u_l`` (normalised, ``[-1, 1]^4``), the onboard estimate and the
+obstacle points, solve::
+
+    min_u  sum_i w_i (u_i - u_l,i)^2
+    s.t.   G_k u >= b_k          for the K obstacle points, the ground and the field of view
+           -1 <= u <= 1          (actuator bounds of the normalised action)
+
+with OSQP, set up once (fixed sparsity: dense barrier rows plus the identity) and only
+re-parameterised (``q``, ``A`` values, ``l``) and warm-started each step.  ``w = 1``
+except 10 on the ``ctbr`` collective (a unit of it is 2 g of thrust: unweighted, the QP
+buys safety by climbing or diving).  A step larger than 0.1 is re-linearised at the
+solution and solved once more (two SQP iterations at most).  The rows ``G_k``, ``b_k``
+come from :func:`policies.safety_filter.model.lookahead_function` (or, for
+``formulation="instant"``, the paper's condition at the instant).
+
+Infeasible problems: a violated row no input reaches, OSQP's primal-infeasible status,
+or a failed or inaccurate solve (residual worse than ``residual_tol``) return the brake
+(:func:`policies.safety_filter.model.brake_function`), reported as ``infeasible`` or
+``solver_failed``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+from controllers.hunt.model import NU, NX, Q_RB, QuadrotorModel
+from hunt_env import actions
+from hunt_env.frames import quat_to_rotmat
+from hunt_env.vehicle import VehicleParams
+from policies.safety_filter.config import DEFAULT_WEIGHTS, FilterResult, SafetyFilterConfig
+from policies.safety_filter.model import N_EXTRA_ROWS, N_FOV_ROWS, brake_function, lookahead_function
+
+__all__ = ["SafetyFilter", "PRIMAL_INFEASIBLE"]
+
+#: OSQP's statuses that prove the rows have no common solution (then the filter brakes).
+PRIMAL_INFEASIBLE = (
+    osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE,
+    osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE,
+)
+#: OSQP's infeasibility tolerances (absolute, for both certificates).
+_EPS_INFEASIBLE = 1e-5
+#: The ground row's height above the ground when there is no altitude: far above, inactive [m].
+_NO_GROUND_HEIGHT = 1e3
+#: The cone's half angle when the field of view is off (any value: its rows are inactive) [rad].
+_NO_FOV_HALF_ANGLE = 0.5
+
+
+class SafetyFilter:
+    """The QP of the module docstring, built once and re-parameterised each call.
+
+    :param vehicle: published vehicle parameters.
+    :param action_type: ``thrusts`` or ``ctbr``.
+    :param config: settings.
+    :param period_s: control period [s] (the action is held this long in the look-ahead).
+    """
+
+    def __init__(
+        self,
+        vehicle: VehicleParams,
+        action_type: str = "thrusts",
+        config: SafetyFilterConfig | None = None,
+        period_s: float = 0.02,
+    ):
+        actions.action_type(action_type, what="SafetyFilter: action_type")
+        self.vehicle = vehicle
+        self.action_type = action_type
+        self.config = cfg = config or SafetyFilterConfig()
+        if cfg.formulation == "instant" and action_type == "ctbr":
+            raise ValueError(
+                "SafetyFilter: formulation='instant' has no authority over body rates (ctbr); use 'lookahead'"
+            )
+        self.n_points = cfg.n_rows
+        self.K = K = cfg.n_rows + N_EXTRA_ROWS  # QP rows: the points, the ground, the field of view
+        # Velocity-level rows (field of view) keep psi(t_j) >= min(0, decay psi(0)).
+        self._floored = np.zeros(K, dtype=bool)
+        self._floored[-N_FOV_ROWS:] = True
+        self.period_s = float(period_s)
+        if cfg.formulation == "lookahead":
+            self._rows = lookahead_function(vehicle, action_type, self.period_s, cfg)
+            self._decays = np.exp(-cfg.cbf_rate * self._rows.check_times_s)
+        else:
+            self._model = QuadrotorModel(vehicle)
+        self._brake_fn = brake_function(vehicle, action_type, cfg)
+        self._weights = np.asarray(
+            cfg.weights if cfg.weights is not None else DEFAULT_WEIGHTS[action_type], dtype=float
+        )
+        self._setup_qp()
+        self.last_rows: tuple[np.ndarray, np.ndarray] | None = None
+
+    def _setup_qp(self) -> None:
+        """OSQP with the fixed sparsity: K dense rows over the 4 inputs, then the identity (bounds)."""
+        cfg, K = self.config, self.K
+        rows = np.concatenate([np.tile(np.arange(K), NU), K + np.arange(NU)])
+        cols = np.concatenate([np.repeat(np.arange(NU), K), np.arange(NU)])
+        self._A = sp.csc_matrix((np.ones(rows.size), (rows, cols)), shape=(K + NU, NU))
+        self._A.sort_indices()
+        self._Ax = np.ones((NU, K + 1))
+        self._l = np.concatenate([np.full(K, -np.inf), -np.ones(NU)])
+        self._u = np.concatenate([np.full(K, np.inf), np.ones(NU)])
+        self._solver = osqp.OSQP()
+        self._solver.setup(
+            sp.csc_matrix(np.diag(2.0 * self._weights)),
+            np.zeros(NU),
+            self._A,
+            self._l,
+            self._u,
+            verbose=False,
+            warm_starting=True,
+            polishing=False,
+            eps_abs=cfg.eps,
+            eps_rel=cfg.eps,
+            eps_prim_inf=_EPS_INFEASIBLE,
+            eps_dual_inf=_EPS_INFEASIBLE,
+            max_iter=int(cfg.max_iter),
+        )
+
+    # ------------------------------------------------------------------ rows
+    def constraint_rows(
+        self,
+        x0: np.ndarray,
+        proposal: np.ndarray,
+        points_R: np.ndarray,
+        is_real: np.ndarray,
+        altitude: float | None = None,
+    ):
+        """The CBF rows ``(G (K, 4), b (K,))``, ``G u >= b``, unit-norm rows; rows of
+        padded points are zero with ``b = -inf``.  A row with no authority keeps
+        ``G = 0`` and its ``b`` (``b > 0`` then means infeasible)."""
+        cfg = self.config
+        O = np.asarray(points_R, dtype=float).reshape(self.n_points, 3)
+        use_ground = (
+            cfg.formulation == "lookahead"
+            and cfg.ground_clearance is not None
+            and altitude is not None
+            and bool(np.isfinite(altitude))
+        )
+        use_fov = cfg.formulation == "lookahead" and cfg.fov_half_angle is not None
+        real = np.concatenate(
+            [np.asarray(is_real, dtype=bool).reshape(self.n_points), [use_ground], [use_fov] * N_FOV_ROWS]
+        )
+        if cfg.formulation == "lookahead":
+            G, b = self._lookahead_rows(x0, proposal, O, altitude if use_ground else None)
+        else:
+            G, b = self._instant_rows(x0, O)
+        norm = np.linalg.norm(G, axis=1)
+        live = norm > 1e-9
+        G = np.where(live[:, None], G / np.where(live, norm, 1.0)[:, None], 0.0)
+        b = np.where(live, b / np.where(live, norm, 1.0), b)
+        G[~real] = 0.0
+        b = np.where(real, b, -np.inf)
+        return G, b
+
+    def _lookahead_rows(self, x0, proposal, O, altitude):
+        """The look-ahead's rows linearised at ``proposal`` (unnormalised)."""
+        cfg = self.config
+        ground = [float(altitude) if altitude is not None else _NO_GROUND_HEIGHT, float(cfg.ground_clearance or 0.0)]
+        R = quat_to_rotmat(np.asarray(x0[Q_RB], dtype=float))
+        fwd = np.array([R[0, 0], R[1, 0]])
+        nf = float(np.linalg.norm(fwd))
+        fwd = fwd / nf if nf > 1e-6 else np.array([1.0, 0.0])
+        fov = [fwd[0], fwd[1], math.tan(cfg.fov_half_angle or _NO_FOV_HALF_ANGLE), cfg.fov_speed]
+        psi_t, dpsi, psi_0, _ = self._rows(x0, proposal, O.T, cfg.r_safe, cfg.cbf_rate, ground, fov)
+        J = self._decays.size
+        psi_t = np.asarray(psi_t, dtype=float).reshape(J, self.K)
+        G_all = np.asarray(dpsi, dtype=float).reshape(J, self.K, NU)
+        # psi_1(t_j) >= exp(-lam t_j) psi_1(0); per point the time with least slack
+        # (in action-space distance) at the linearisation point becomes its row.
+        bound = self._decays[:, None] * np.asarray(psi_0, dtype=float).reshape(1, self.K)
+        bound = np.where(self._floored[None, :], np.minimum(bound, 0.0), bound)
+        slack = psi_t - bound
+        dist = slack / np.maximum(np.linalg.norm(G_all, axis=2), 1e-12)
+        j = np.argmin(dist, axis=0)
+        idx = np.arange(self.K)
+        G = G_all[j, idx]
+        return G, G @ proposal - slack[j, idx]
+
+    def _instant_rows(self, x0, O):
+        """The paper's condition at the instant, ``psi = c + Gf f(u)`` (no ground row)."""
+        c, Gf = self._model.cbf_affine(x0, O, self.config.r_safe, self.config.cbf_rate)
+        # The thrust map is affine, f(u) = f(0) + df_du u:  G u >= b.
+        thrusts = actions.ACTIONS["thrusts"]
+        f_0 = thrusts.to_command(self.vehicle, np.zeros(NU))
+        df_du = thrusts.to_command(self.vehicle, np.ones(NU)) - f_0
+        G = np.vstack([Gf * df_du, np.zeros((N_EXTRA_ROWS, NU))])
+        b = np.append(-(c + Gf @ f_0), [-np.inf] * N_EXTRA_ROWS)
+        return G, b
+
+    # ------------------------------------------------------------------ filter
+    def filter(
+        self,
+        proposal: np.ndarray,
+        x0: np.ndarray,
+        points_R: np.ndarray,
+        is_real: np.ndarray,
+        altitude: float | None = None,
+    ) -> FilterResult:
+        """Filter one proposed action.
+
+        :param proposal: normalised action (4,); clipped to the bounds first.
+        :param x0: the estimate ``[p_RB, v_RB, q_RB, omega_B]`` (13,) in R.
+        :param points_R: obstacle points (K, 3) [m] in R, e.g. ``select_obstacles_by_ttc``.
+        :param is_real: which points are real (K,); padded ones are ignored.
+        :param altitude: height of the body above the ground [m] (barometer) for the
+            ground row; ``None`` leaves the ground out.
+        """
+        cfg = self.config
+        u_l = np.clip(np.nan_to_num(np.asarray(proposal, dtype=float).reshape(NU)), -1.0, 1.0)
+        x0 = np.asarray(x0, dtype=float).reshape(NX)
+        G, b = self.constraint_rows(x0, u_l, points_R, is_real, altitude)
+        self.last_rows = (G, b)
+        active = np.isfinite(b)
+        residual0 = float(np.min(G[active] @ u_l - b[active])) if active.any() else math.inf
+        if residual0 >= 0.0:
+            return FilterResult(u_l.astype(np.float32), "pass", 0.0, residual0, 0.0)
+        solve_ms = 0.0
+        u_lin = u_l
+        for iteration in range(int(cfg.sqp_iterations)):
+            dead = active & ~np.any(G != 0.0, axis=1)
+            if np.any(b[dead] > 0.0):  # a violated row no input reaches
+                return self._brake(u_l, x0, "infeasible", residual0, solve_ms)
+            t0 = time.perf_counter()
+            res = self._solve(u_l, G, b, active & ~dead)
+            solve_ms += 1e3 * (time.perf_counter() - t0)
+            if res.info.status_val in PRIMAL_INFEASIBLE:
+                return self._brake(u_l, x0, "infeasible", residual0, solve_ms)
+            u = None if res.x is None else np.asarray(res.x, dtype=float)
+            if u is None or not np.all(np.isfinite(u)):
+                return self._brake(u_l, x0, "solver_failed", residual0, solve_ms)
+            u = np.clip(u, -1.0, 1.0)
+            residual = float(np.min(G[active] @ u - b[active]))
+            if residual < -cfg.residual_tol:
+                return self._brake(u_l, x0, "solver_failed", residual, solve_ms)
+            if iteration + 1 == cfg.sqp_iterations or np.linalg.norm(u - u_lin) < cfg.relinearise_change:
+                break
+            # A large step: re-linearise at the solution (one more SQP iteration) unless
+            # the solution already satisfies the rows linearised at itself.
+            G2, b2 = self.constraint_rows(x0, u, points_R, is_real, altitude)
+            if float(np.min(G2[active] @ u - b2[active])) >= 0.0:
+                break
+            G, b, u_lin = G2, b2, u
+            self.last_rows = (G, b)
+        change = float(np.linalg.norm(u - u_l))
+        return FilterResult(u.astype(np.float32), "filtered", change, residual, solve_ms)
+
+    def _solve(self, u_l: np.ndarray, G: np.ndarray, b: np.ndarray, rows: np.ndarray):
+        """One OSQP solve nearest ``u_l`` subject to the ``rows`` of ``G u >= b``."""
+        l = self._l.copy()
+        l[: self.K] = np.where(rows, b + self.config.margin, -np.inf)
+        # Ax in CSC order: per input column, the K CBF rows then its bound row.
+        self._Ax[:, : self.K] = G.T
+        self._solver.update(q=-2.0 * self._weights * u_l, Ax=self._Ax.reshape(-1), l=l)
+        return self._solver.solve(raise_error=False)
+
+    def brake_action(self, x0: np.ndarray) -> np.ndarray:
+        """The brake (:mod:`policies.safety_filter.model`) at the estimate ``x0``, clipped to the bounds."""
+        a = np.asarray(self._brake_fn(np.asarray(x0, dtype=float))).ravel()
+        a = np.where(np.isfinite(a), a, 0.0)
+        return np.clip(a, -1.0, 1.0).astype(np.float32)
+
+    def _brake(self, u_l, x0, status, residual, solve_ms) -> FilterResult:
+        a = self.brake_action(x0)
+        return FilterResult(a, status, float(np.linalg.norm(a - u_l)), residual, solve_ms)
