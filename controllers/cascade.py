@@ -14,10 +14,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hunt_env import actions
 from hunt_env.frames import quat_rotate, quat_to_rotmat, quat_yaw, wrap_angle
-from hunt_env.vehicle import VehicleParams, rate_controller, thrust_to_normalized
+from hunt_env.vehicle import VehicleParams, rate_controller
 
 __all__ = ["CascadeConfig", "CascadeController"]
+
+_FLAG_SET = 0.5  # the observation's velocity_valid flag is 0 or 1
 
 
 @dataclass(frozen=True)
@@ -52,13 +55,13 @@ class CascadeController:
     """Velocity -> attitude -> body-rate cascade producing either action type.
 
     :param vehicle: published vehicle parameters.
-    :param action_type: ``"thrusts"`` or ``"ctbr"``.
+    :param action_type: ``"thrusts"`` or ``"ctbr"`` (:mod:`hunt_env.actions`).
     :param config: gains.
     """
 
     def __init__(self, vehicle: VehicleParams, action_type: str = "thrusts", config: CascadeConfig | None = None):
         self.vehicle = vehicle
-        self.action_type = action_type
+        self.action_type = actions.action_type(action_type, "CascadeController action_type").name
         self.config = config or CascadeConfig()
         self._v_R = np.zeros(3)
 
@@ -74,7 +77,7 @@ class CascadeController:
         cfg, veh = self.config, self.vehicle
         q_RB = np.asarray(obs["attitude"], dtype=float)
         altitude_cmd, speed_cmd = float(obs["command"][0]), float(obs["command"][1]) * cfg.speed_scale
-        if obs["velocity_valid"][0] > 0.5:
+        if obs["velocity_valid"][0] > _FLAG_SET:
             self._v_R = quat_rotate(q_RB, np.asarray(obs["velocity"], dtype=float))
         v_R = self._v_R
         # Desired acceleration in R: velocity loop horizontally, altitude loop vertically.
@@ -95,9 +98,9 @@ class CascadeController:
         omega_cmd = cfg.k_att * (R_RB.T @ e_tilt)
         omega_cmd[2] = cfg.k_yaw * float(wrap_angle(0.0 - quat_yaw(q_RB)))
         if self.action_type == "ctbr":
-            a0 = collective / (4.0 * veh.max_motor_thrust) * 2.0 - 1.0
-            rates = omega_cmd / np.asarray(veh.max_body_rate)
-            return np.clip(np.concatenate([[a0], rates]), -1.0, 1.0).astype(np.float32)
-        # thrusts: the same onboard rate loop the environment runs for ctbr, on the gyro
-        f = rate_controller(veh, collective, omega_cmd, np.asarray(obs["gyro"], dtype=float))
-        return np.clip(thrust_to_normalized(veh, f), -1.0, 1.0).astype(np.float32)
+            a = actions.ACTIONS["ctbr"].from_command(veh, (collective, omega_cmd))
+        else:
+            # thrusts: the same onboard rate loop the environment runs for ctbr, on the gyro
+            f = rate_controller(veh, collective, omega_cmd, np.asarray(obs["gyro"], dtype=float))
+            a = actions.ACTIONS["thrusts"].from_command(veh, f)
+        return np.clip(a, -1.0, 1.0).astype(np.float32)

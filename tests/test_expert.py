@@ -135,3 +135,32 @@ def test_reset_returns_to_a_fresh_expert(forest):
     a = _fly(forest, reused, 2.0, seed=6)
     b = _fly(forest, HuntExpert.for_env(forest), 2.0, seed=6)
     np.testing.assert_array_equal(a[-1]["p_W"], b[-1]["p_W"])
+
+
+def test_actions_map_the_plan_through_hunt_env_actions(forest):
+    from hunt_env.actions import ACTIONS
+
+    expert = HuntExpert.for_env(forest)
+    obs, _ = forest.reset(seed=7)
+    expert.reset(7)
+    a = expert.act(obs)
+    res, veh = expert._last_result, forest.vehicle
+    np.testing.assert_array_equal(a, ACTIONS["thrusts"].from_command(veh, res.u0).astype(np.float32))
+    expert.published.action_type = "ctbr"
+    try:
+        ctbr = expert._to_action(res.u0, expert._clean(obs))
+    finally:
+        expert.published.action_type = "thrusts"
+    collective, omega_B = ACTIONS["ctbr"].to_command(veh, ctbr.astype(float))
+    assert collective == pytest.approx(float(np.sum(res.u0)), rel=1e-6)
+    np.testing.assert_allclose(omega_B, res.states[1, 10:13], rtol=1e-6, atol=1e-6)
+    # Brake fallback without a usable observation: the hover thrust.
+    hover = expert._to_action(None, {})
+    np.testing.assert_allclose(ACTIONS["thrusts"].to_command(veh, hover.astype(float)), veh.hover_thrust, rtol=1e-6)
+
+
+def test_cascade_rejects_an_unknown_action_type(forest):
+    from controllers.cascade import CascadeController
+
+    with pytest.raises(ValueError, match="action_type"):
+        CascadeController(forest.vehicle, "velocity")

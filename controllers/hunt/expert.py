@@ -34,6 +34,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from controllers.cascade import CascadeConfig, CascadeController
+from controllers.hunt.model import OMEGA_B, P_RB, V_RB
 from controllers.hunt.nmpc import NmpcCbf, NmpcConfig, NmpcStatus
 from controllers.hunt.obstacles import depth_to_points_R, select_obstacles_by_ttc
 from controllers.hunt.references import (
@@ -45,12 +46,19 @@ from controllers.hunt.references import (
 )
 from controllers.hunt.switching import Mode, ModeSwitch
 from controllers.hunt.ukf import LoiterUKF, TrackingUKF, UKFConfig
+from hunt_env.actions import ACTIONS
+from hunt_env.contract import DETECTION_FIELDS
 from hunt_env.frames import quat_rotate, quat_yaw, wrap_angle
-from hunt_env.vehicle import thrust_to_normalized
 
 __all__ = ["HuntExpertConfig", "HuntExpert", "HEADING_MODES"]
 
 HEADING_MODES = ("takeoff", "free_space")
+
+_FLAG_SET = 0.5  # observation flags (velocity_valid, detection valid) are 0 or 1
+_HEADING_SMOOTHING = 0.2  # low-pass gain per step on the free-space heading
+_MAX_TARGET_JUMP_M = 3.0  # a larger step of the target's ground position is a filter jump, not motion
+_MIN_APPROACH_M = 1e-6  # closer to the standoff than this: the reference is the paper's
+_IDENTITY_Q = np.array([1.0, 0.0, 0.0, 0.0])
 
 
 @dataclass(frozen=True)
@@ -110,8 +118,10 @@ class HuntExpertConfig:
             raise ValueError("HuntExpertConfig.detection_gain and max_fallback_s must be >= 0")
 
 
-def _finite(x) -> bool:
-    return x is not None and bool(np.all(np.isfinite(x)))
+def _flag_set(entry) -> bool:
+    """Whether an observation flag (``velocity_valid``, or ``detection`` by its valid
+    field) is present and set."""
+    return entry is not None and bool(entry[0] > _FLAG_SET)
 
 
 class HuntExpert:
@@ -210,7 +220,7 @@ class HuntExpert:
             elif np.all(np.isfinite(a)):
                 out[k] = a
             elif k == "detection":
-                out[k] = np.zeros(7)
+                out[k] = np.zeros(len(DETECTION_FIELDS))
             else:
                 out[k] = None
         if out.get("velocity") is None or out.get("velocity_valid") is None:
@@ -219,10 +229,10 @@ class HuntExpert:
 
     def _start(self, obs: dict) -> None:
         q = obs.get("attitude")
-        q = q if q is not None else np.array([1.0, 0, 0, 0])
+        q = q if q is not None else _IDENTITY_Q.copy()
         alt = obs.get("altitude")
         alt = float(alt[0]) if alt is not None else float(self.task.altitude)
-        self.loiter.reset(q, alt, obs.get("velocity") if obs.get("velocity_valid", [0])[0] > 0.5 else None)
+        self.loiter.reset(q, alt, obs.get("velocity") if _flag_set(obs.get("velocity_valid")) else None)
         self.tracking.drop_target()
         self._psi_loiter = 0.0
         self._started = True
@@ -247,7 +257,7 @@ class HuntExpert:
     def _world_velocity_R(self, obs: dict, est) -> np.ndarray:
         """Body velocity over the ground in R axes (VO), for moving obstacle offsets."""
         v = obs.get("velocity")
-        if v is not None and obs.get("velocity_valid") is not None and obs["velocity_valid"][0] > 0.5:
+        if v is not None and _flag_set(obs.get("velocity_valid")):
             self._v_ground_R = quat_rotate(est.q_RB, v)
         return self._v_ground_R
 
@@ -259,11 +269,12 @@ class HuntExpert:
                 # Held within max_heading_offset of the take-off heading (the mission's
                 # direction) and low-passed: the free-space point jumps between gaps.
                 psi = float(np.clip(wrap_angle(psi), -cfg.max_heading_offset, cfg.max_heading_offset))
-                self._psi_loiter = float(wrap_angle(self._psi_loiter + 0.2 * wrap_angle(psi - self._psi_loiter)))
+                step = _HEADING_SMOOTHING * wrap_angle(psi - self._psi_loiter)
+                self._psi_loiter = float(wrap_angle(self._psi_loiter + step))
         else:
             self._psi_loiter = 0.0
         det = obs.get("detection")
-        if det is not None and det[0] > 0.5 and cfg.detection_gain > 0:
+        if _flag_set(det) and cfg.detection_gain > 0:
             return detection_biased_heading(
                 self._psi_loiter, det, self.published.detector_camera, est.q_RB, cfg.detection_gain
             )
@@ -280,18 +291,18 @@ class HuntExpert:
         target's own, and slow enough to stop in the remaining distance ``d``), and the
         velocity reference is that approach; within reach it is the paper's reference.
         """
-        goal = xref[:, 0:3]
+        goal = xref[:, P_RB]
         gap = goal[0] - p_RB
         dist = float(np.linalg.norm(gap))
         # approach speed, and no faster than lets the vehicle stop (relative) at the standoff
         v_a = min(speed + float(np.linalg.norm(self._v_target_R[:2])), math.sqrt(2.0 * self.config.max_accel * dist))
-        if dist < 1e-6 or v_a <= 0:
+        if dist < _MIN_APPROACH_M or v_a <= 0:
             return
         t = self.nmpc.node_times_s
         reach = np.minimum(1.0, v_a * t / dist)[:, None]
-        xref[:, 0:3] = p_RB + reach * gap
+        xref[:, P_RB] = p_RB + reach * gap
         moving = (v_a * t < dist)[:, None]
-        xref[:, 3:6] = np.where(moving, gap / dist * v_a, 0.0)
+        xref[:, V_RB] = np.where(moving, gap / dist * v_a, 0.0)
 
     def _count_confirmations(self, obs: dict, applied: bool) -> None:
         """Count consecutive fresh detections the tracking filter accepted.
@@ -303,7 +314,7 @@ class HuntExpert:
         frames) neither count nor break the run.
         """
         det = obs.get("detection")
-        fresh = det is not None and det[0] > 0.5 and (self._last_det is None or not np.array_equal(det, self._last_det))
+        fresh = _flag_set(det) and (self._last_det is None or not np.array_equal(det, self._last_det))
         if det is not None:
             self._last_det = det
         if not self.tracking.has_target:
@@ -332,7 +343,7 @@ class HuntExpert:
         # Only a detection says where the target went: between detections a change of
         # p_T is the filters' own drift, and learning from it would call the vehicle's
         # motion the target's.
-        if detected and prev is not None and confirmed and np.linalg.norm(p_T - prev) < 3.0:
+        if detected and prev is not None and confirmed and np.linalg.norm(p_T - prev) < _MAX_TARGET_JUMP_M:
             alpha = min(1.0, self.dt / self.config.target_velocity_tau)
             rate = (p_T - prev) / self.dt
             v_max = self.config.max_target_speed
@@ -342,8 +353,9 @@ class HuntExpert:
             self._v_target_R = self._v_target_R + alpha * (rate - self._v_target_R)
         return self.loiter.v_RB - self._v_target_R
 
-    def _fallback(self, obs: dict) -> np.ndarray:
-        """Shifted previous plan while it lasts, then brake and hover."""
+    def _fallback(self) -> np.ndarray | None:
+        """Motor thrusts (4,) [N] of the shifted previous plan while it lasts; ``None``
+        after that: brake and hover (:meth:`_to_action` asks the cascade)."""
         res = self._last_result
         if res is not None and self._since_ok <= self.config.max_fallback_s:
             k = int(np.searchsorted(self.nmpc.node_times_s, self._since_ok, side="right") - 1)
@@ -389,7 +401,7 @@ class HuntExpert:
             self._p_T_prev = None
             if self.mode is Mode.LOITER:
                 # R_t re-anchored here: gravity, the current heading, p = (0, 0, altitude).
-                v = obs.get("velocity") if obs["velocity_valid"][0] > 0.5 else None
+                v = obs.get("velocity") if _flag_set(obs["velocity_valid"]) else None
                 alt = obs["altitude"][0] if obs.get("altitude") is not None else altitude
                 self.loiter.reset(self.loiter.q_RB, float(alt), v, carry_from=self.loiter)
                 self._psi_loiter = quat_yaw(self.loiter.q_RB)
@@ -430,7 +442,7 @@ class HuntExpert:
             self.stats["nmpc_failed"] += 1
             self._since_ok += self.dt
             self.last_status = "failed"
-            u = self._fallback(obs)
+            u = self._fallback()
         action = self._to_action(u, obs)
         t5 = time.perf_counter()
         self.timings_ms = {
@@ -442,25 +454,28 @@ class HuntExpert:
         }
         return action
 
-    def _to_action(self, u, obs) -> np.ndarray:
+    def _to_action(self, u: np.ndarray | None, obs: dict) -> np.ndarray:
+        """The normalised action of motor thrusts ``u`` (4,) [N] (``None``: the cascade's
+        brake-and-hover command) for the environment's action type; ``ctbr`` takes the
+        collective of ``u`` and the plan's body rate at its first node."""
         veh = self.vehicle
+        thrusts = ACTIONS["thrusts"]
         if u is None:  # brake and hover, from the observation alone
             brake_obs = {k: v for k, v in obs.items() if v is not None}
             brake_obs.setdefault("command", np.array([self.task.altitude, 0.0, 0.0, 0.0]))
             try:
                 a = self._brake.act(brake_obs)
             except (KeyError, TypeError, ValueError, IndexError):
-                a = thrust_to_normalized(veh, np.full(4, veh.hover_thrust))
-            u = 0.5 * (np.asarray(a, dtype=float) + 1.0) * veh.max_motor_thrust
+                a = thrusts.from_command(veh, np.full(4, veh.hover_thrust))
+            u = thrusts.to_command(veh, np.asarray(a, dtype=float))
         u = np.clip(np.asarray(u, dtype=float), 0.0, veh.max_motor_thrust)
         if self.published.action_type == "ctbr":
-            collective = float(np.sum(u))
             res = self._last_result
-            omega = res.states[1, 10:13] if res is not None else np.zeros(3)
-            a0 = collective / (4.0 * veh.max_motor_thrust) * 2.0 - 1.0
-            rates = np.asarray(omega) / np.asarray(veh.max_body_rate)
-            return np.clip(np.concatenate([[a0], rates]), -1.0, 1.0).astype(np.float32)
-        return np.clip(thrust_to_normalized(veh, u), -1.0, 1.0).astype(np.float32)
+            omega_B = res.states[1, OMEGA_B] if res is not None else np.zeros(3)
+            a = ACTIONS["ctbr"].from_command(veh, (float(np.sum(u)), omega_B))
+        else:
+            a = thrusts.from_command(veh, u)
+        return np.clip(a, -1.0, 1.0).astype(np.float32)
 
     # ------------------------------------------------------------------ SB3 shape
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
