@@ -20,7 +20,6 @@ from policies.registry import (
     load,
     register_loader,
     register_policy,
-    safety_filter_available,
     with_safety_filter,
 )
 
@@ -38,6 +37,5 @@ __all__ = [
     "known_specs",
     "NAMED_POLICIES",
     "LOADERS",
-    "safety_filter_available",
     "with_safety_filter",
 ]

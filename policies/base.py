@@ -1,4 +1,4 @@
-"""The one policy interface of the package (DESIGN.md, "Interfaces other parts rely on").
+"""The one policy interface of the package (``docs/ARCHITECTURE.md``, the policies floor).
 
 A policy is anything with::
 

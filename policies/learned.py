@@ -1,6 +1,6 @@
 """Learned policies: SB3 PPO zips from ``train.ppo`` and ``train.distill``, as Policies.
 
-Specs (registered by :func:`register`): ``ppo:<zip>``, ``bc:<zip>``, ``dagger:<zip>``.
+Specs (registered by :mod:`policies` on import): ``ppo:<zip>``, ``bc:<zip>``, ``dagger:<zip>``.
 All three are the same file format, a stable-baselines3 ``PPO`` zip (so a distilled
 student can be fine-tuned by PPO) with one extra member, ``hunt_gym.json``:
 
@@ -15,7 +15,8 @@ key                 meaning
 ``obs_dim``         length of the :class:`hunt_env.FlattenHuntObservation` vector
 ``depth_grid``      its pooled depth grid (rows, cols); ``null`` without depth
 ``action_offset``   the policy outputs ``a_pol``; the env gets
-                    ``clip(clip(a_pol, -1, 1) + action_offset, -1, 1)`` (hover-centred)
+                    ``clip(clip(a_pol, -1, 1) + action_offset, -1, 1)`` (hover-centred:
+                    :func:`hunt_env.actions.hover_action`)
 ``net_arch``        ``{"pi": [...], "vf": [...]}`` and ``activation`` (``relu``/``tanh``)
 ``obs_norm``        ``{"mean", "var", "epsilon", "clip"}``: ``clip((x - mean) /
                     sqrt(var + epsilon), -clip, clip)`` (VecNormalize's statistics),
@@ -41,7 +42,6 @@ from __future__ import annotations
 import json
 import os
 import zipfile
-from typing import Any
 
 import numpy as np
 
@@ -58,9 +58,7 @@ __all__ = [
     "load_ppo",
     "load_bc",
     "load_dagger",
-    "register",
     "flat_observation_info",
-    "hover_offset",
 ]
 
 META_NAME = "hunt_gym.json"
@@ -137,16 +135,6 @@ def check_compatible(meta: dict, env, path: str = "checkpoint") -> None:
             f"({meta.get('action_dim', 4)}), this environment takes action_type={action_type!r} ({act_dim}); "
             f"make it with gym.make(..., action_type={meta['action_type']!r})"
         )
-
-
-def hover_offset(published) -> np.ndarray:
-    """The normalised action that hovers a level vehicle (4,): the ``action_offset`` that
-    makes a policy output of zero mean "hover" (hover-centred actions)."""
-    veh = published.vehicle
-    if published.action_type == "ctbr":
-        collective = 4.0 * veh.hover_thrust / (4.0 * veh.max_motor_thrust) * 2.0 - 1.0
-        return np.array([collective, 0.0, 0.0, 0.0], dtype=np.float32)
-    return np.full(4, 2.0 * veh.hover_thrust / veh.max_motor_thrust - 1.0, dtype=np.float32)
 
 
 # --------------------------------------------------------------------------- the policy
@@ -291,14 +279,12 @@ def _load_plain_sb3(path: str, env) -> LearnedPolicy:
     return LearnedPolicy(policy, meta, env)
 
 
-def load_learned(path: str, env=None, method: str | None = None) -> LearnedPolicy:
+def load_learned(path: str, env=None) -> LearnedPolicy:
     """Load a policy zip (module docstring) for ``env``.
 
     :param path: the ``.zip``.
     :param env: the environment it will fly (checked against the checkpoint); ``None``
         skips the check (and ``act`` then needs flattened observations).
-    :param method: expected ``method`` (``ppo``/``bc``/``dagger``); a different one is
-        accepted (a PPO fine-tuned student is still a policy) but recorded.
     :raises CheckpointError: unreadable file, or observation / action space mismatch.
     """
     from stable_baselines3.common.save_util import load_from_zip_file
@@ -317,14 +303,14 @@ def load_learned(path: str, env=None, method: str | None = None) -> LearnedPolic
         raise
     except Exception as exc:  # a truncated or mismatched state dict
         raise CheckpointError(f"unreadable checkpoint {path!r}: {type(exc).__name__}: {exc}") from None
-    out = LearnedPolicy(policy, meta, env)
-    out.requested_method = method
-    return out
+    return LearnedPolicy(policy, meta, env)
 
 
 def _load_spec(prefix: str, arg: str, env) -> LearnedPolicy:
+    """``load_learned(arg, env)``; errors name the spec ``prefix:arg``.  Any method's zip
+    loads under any of the three prefixes (a PPO fine-tuned student is still a policy)."""
     try:
-        return load_learned(arg, env, prefix)
+        return load_learned(arg, env)
     except CheckpointError as exc:  # name the spec the user wrote
         raise CheckpointError(f"policy spec {prefix + ':' + arg!r}: {exc}") from None
 
@@ -342,19 +328,3 @@ def load_bc(arg: str, env) -> LearnedPolicy:
 def load_dagger(arg: str, env) -> LearnedPolicy:
     """Loader of ``dagger:<zip>``."""
     return _load_spec("dagger", arg, env)
-
-
-def register(overwrite: bool = True) -> None:
-    """Register ``ppo:``, ``bc:`` and ``dagger:`` with :mod:`policies.registry` (imported
-    lazily, so listing them never imports torch)."""
-    from policies.registry import LOADERS, register_loader
-
-    for prefix in ("ppo", "bc", "dagger"):
-        if prefix in LOADERS and not overwrite:
-            continue
-        register_loader(prefix, f"policies.learned:load_{prefix}", overwrite=True)
-
-
-def describe(path: str) -> dict[str, Any]:
-    """The metadata of a checkpoint (for ``--help`` texts and reports)."""
-    return read_meta(path) or {"format": "plain SB3 zip"}

@@ -13,7 +13,7 @@ Specs:
 
 Adding a kind of policy is one entry, not an edit of :func:`load`: a named policy is a
 factory ``env -> Policy`` in :data:`NAMED_POLICIES`, a prefixed one a loader
-``(arg, env) -> Policy`` in :data:`LOADERS` (``register_loader("ppo", "policies.sb3:load_ppo")``;
+``(arg, env) -> Policy`` in :data:`LOADERS` (``register_loader("ppo", "policies.learned:load_ppo")``;
 a ``"module:function"`` string is imported only when the spec is used, so listing a
 loader never imports torch).  Registered prefixes take precedence over ``module:Class``.
 
@@ -24,8 +24,6 @@ policies from a source you trust.
 from __future__ import annotations
 
 import importlib
-import importlib.util
-import inspect
 from collections.abc import Callable
 from typing import Any
 
@@ -38,7 +36,6 @@ __all__ = [
     "register_policy",
     "register_loader",
     "known_specs",
-    "safety_filter_available",
     "with_safety_filter",
 ]
 
@@ -164,24 +161,9 @@ def load(spec: str, env) -> Policy:
     return as_policy(obj, name=spec)
 
 
-def safety_filter_available() -> bool:
-    """Whether ``policies.safety_filter`` (the CBF safety filter) exists in this install."""
-    return importlib.util.find_spec("policies.safety_filter") is not None
-
-
 def with_safety_filter(policy: Policy, env) -> Policy:
-    """``policies.safety_filter.SafePolicy(policy)`` (passing ``env=env`` when it takes one).
-
-    :raises RuntimeError: if the safety filter is not available in this install.
-    """
-    if not safety_filter_available():
-        raise RuntimeError(
-            "the safety filter (policies/safety_filter.py) is not available in this install yet; "
-            "run without --safety-filter"
-        )
+    """``policy`` wearing the safety filter: :class:`policies.safety_filter.SafePolicy`
+    for ``env``'s published parameters."""
     from policies.safety_filter import SafePolicy
 
-    params = inspect.signature(SafePolicy).parameters
-    if "env" in params:
-        return as_policy(SafePolicy(policy, env=env), name="SafePolicy")
-    return as_policy(SafePolicy(policy), name="SafePolicy")
+    return as_policy(SafePolicy(policy, env=env), name="SafePolicy")

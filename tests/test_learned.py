@@ -13,7 +13,7 @@ import pytest
 
 import hunt_env
 from policies import registry
-from policies.learned import CheckpointError, LearnedPolicy, load_learned, read_meta, register
+from policies.learned import CheckpointError, LearnedPolicy, load_learned, read_meta
 from train.common import obs_norm_dict, policy_meta
 from train.distill import make_student, save_student
 
@@ -76,19 +76,14 @@ def test_saved_student_reloads_and_predicts_identically(env, saved):
 
 
 def test_loaders_registered_and_used_by_policies_load(env, saved):
-    path, _, _ = saved
-    before = dict(registry.LOADERS)
-    try:
-        register()
-        for prefix in ("ppo", "bc", "dagger"):
-            assert prefix in registry.LOADERS
-        import policies
+    import policies
 
-        pol = policies.load(f"bc:{path}", env)
-        assert pol.act(observations(env, 1)[0]).shape == (4,)
-    finally:
-        registry.LOADERS.clear()
-        registry.LOADERS.update(before)
+    path, _, _ = saved
+    for prefix in ("ppo", "bc", "dagger"):
+        assert prefix in registry.LOADERS
+        assert registry.LOADERS[prefix] == f"policies.learned:load_{prefix}"  # imported on use
+    pol = policies.load(f"bc:{path}", env)
+    assert pol.act(observations(env, 1)[0]).shape == (4,)
 
 
 def test_loading_unpickles_nothing(env, saved, monkeypatch):

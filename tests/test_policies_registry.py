@@ -7,6 +7,7 @@ import pytest
 import hunt_env  # noqa: F401  (registers the ids)
 import policies
 from policies.base import Policy, PolicyAdapter
+from policies.safety_filter import SafePolicy
 
 
 @pytest.fixture(scope="module")
@@ -144,13 +145,10 @@ def test_register_policy_name(env):
         policies.NAMED_POLICIES.pop("zeros", None)
 
 
-def test_with_safety_filter_wraps_or_says_it_is_missing(env):
+def test_with_safety_filter_wraps_the_policy(env):
     hover = policies.load("hover", env)
-    if not policies.safety_filter_available():
-        with pytest.raises(RuntimeError, match="not available"):
-            policies.with_safety_filter(hover, env)
-        return
     safe = policies.with_safety_filter(hover, env)
+    assert isinstance(safe, SafePolicy) and safe.policy is hover
     obs, _ = env.reset(seed=0)
     safe.reset(0)
     a = safe.act(obs)
