@@ -6,7 +6,13 @@ id and keywords, policy spec, seed, safety filter) and returns its record::
     {"key", "env", "env_kwargs", "policy", "safety_filter", "seed",
      "status": "ok" | "failed", "error": None | one line, "traceback": None | text,
      "metrics": eval.metrics.episode_metrics(...), "wall_s",
-     "trajectory": {name: array} (only with record_trajectory; the writer stores it)}
+     "trajectory": {name: array} (only with record_trajectory; the writer stores it),
+     "episode_data": policy.episode_data() (only when the policy has one and the
+                     episode ended normally)}
+
+A policy that gathers data while it flies (``train.labelling``: the expert's labels for
+distillation) hands it out through an ``episode_data()`` method, found on the policy or
+on what it wraps; the loop stays the one loop.
 
 It never raises for what a policy does: an exception in loading, ``reset`` or ``act``,
 a non-finite or misshaped action, or running past the per-episode wall-time limit ends
@@ -39,7 +45,7 @@ import threading
 import time
 import traceback
 from collections import OrderedDict
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -81,12 +87,26 @@ class RolloutOptions:
     """show a progress bar"""
 
     def __post_init__(self):
+        post_init = getattr(super(), "__post_init__", None)
+        if post_init is not None:  # the other options of a command deriving from several
+            post_init()
         if self.backend not in BACKENDS:
             raise ValueError(f"--backend must be one of {BACKENDS}, got {self.backend!r}")
         if self.workers < 0:
             raise ValueError(f"--workers must be >= 0, got {self.workers!r}")
         if not self.episode_timeout > 0:
             raise ValueError(f"--episode-timeout must be > 0 s, got {self.episode_timeout!r}")
+
+    def run(self, specs: Iterable[EpisodeSpec], desc: str = "episodes") -> Iterator[dict]:
+        """:func:`run_episodes` with these options."""
+        return run_episodes(
+            specs,
+            workers=self.workers,
+            backend=self.backend,
+            ray_address=self.ray_address,
+            progress=self.progress,
+            desc=desc,
+        )
 
 
 #: A worker is killed this long after its episode's wall-time limit (the in-episode
@@ -106,6 +126,10 @@ class EpisodeSpec:
     :param safety_filter: wrap the policy in ``policies.safety_filter.SafePolicy``.
     :param timeout_s: per-episode wall-time limit [s].
     :param record_trajectory: return the per-step trace and the scene for plots.
+    :param policy_factory: builds the policy, ``policy_factory(env)``, in place of
+        ``policies.load(policy, env)``; ``policy`` then only names it (in the record and
+        the key).  It travels to the worker that runs the episode, so it must pickle: a
+        module-level function or an instance of a module-level class.
     """
 
     env_id: str
@@ -115,8 +139,11 @@ class EpisodeSpec:
     safety_filter: bool = False
     timeout_s: float = DEFAULT_EPISODE_TIMEOUT_S
     record_trajectory: bool = False
+    policy_factory: Callable[[Any], Any] | None = None
 
     def __post_init__(self):
+        if self.policy_factory is not None and not callable(self.policy_factory):
+            raise ValueError(f"EpisodeSpec.policy_factory must be callable, got {self.policy_factory!r}")
         if not isinstance(self.seed, (int, np.integer)) or isinstance(self.seed, bool) or self.seed < 0:
             raise ValueError(f"EpisodeSpec.seed must be a non-negative integer, got {self.seed!r}")
         if not self.timeout_s > 0:
@@ -150,11 +177,12 @@ def make_env(env_id: str, env_kwargs: Mapping[str, Any] | None = None):
     return gym.make(env_id, **dict(env_kwargs or {}))
 
 
-def build_policy(spec: str, env, safety_filter: bool = False):
-    """``policies.load(spec, env)``, wrapped in the safety filter when asked."""
+def build_policy(spec: str, env, safety_filter: bool = False, factory: Callable[[Any], Any] | None = None):
+    """``policies.load(spec, env)`` (or ``factory(env)`` when given), wrapped in the
+    safety filter when asked."""
     import policies
 
-    policy = policies.load(spec, env)
+    policy = policies.as_policy(factory(env), name=spec) if factory is not None else policies.load(spec, env)
     return policies.with_safety_filter(policy, env) if safety_filter else policy
 
 
@@ -310,14 +338,14 @@ def run_episode(spec: EpisodeSpec) -> dict:
     rewards: list[float] = []
     step_ms: list[float] = []
     trace = _Trace() if spec.record_trajectory else None
-    policy = env = env_key = None
+    policy = env = env_key = episode_data = None
     stage = "making the environment"
     error = tb = None
     try:
         with _alarm(spec.timeout_s):
             env_key, env = _cached_env(spec)
             stage = "loading the policy"
-            policy = build_policy(spec.policy, env, spec.safety_filter)
+            policy = build_policy(spec.policy, env, spec.safety_filter, spec.policy_factory)
             stage = "env.reset"
             obs, info = env.reset(seed=int(spec.seed))
             infos.append(info)
@@ -344,6 +372,8 @@ def run_episode(spec: EpisodeSpec) -> dict:
                     break
                 if time.perf_counter() > deadline:
                     raise EpisodeTimeout()
+            stage = "policy.episode_data"
+            episode_data = _episode_data(policy)
     except EpisodeTimeout:
         t_sim = infos[-1]["t"] if infos else 0.0
         error = (
@@ -368,7 +398,15 @@ def run_episode(spec: EpisodeSpec) -> dict:
     if trace is not None and infos:
         command = np.asarray(env.unwrapped.spec_task.command, dtype=float)  # altitude, speed, d_xy, d_z
         record["trajectory"] = {**trace.arrays(), **_scene_arrays(env.unwrapped.scene), "command": command}
+    if episode_data is not None:
+        record["episode_data"] = episode_data
     return record
+
+
+def _episode_data(policy):
+    """What the policy gathered during the episode (``episode_data()``), or ``None``."""
+    method = unwrap_attr(policy, "episode_data")
+    return method() if callable(method) else None
 
 
 def _copy(d):

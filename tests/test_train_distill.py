@@ -1,16 +1,17 @@
 """train.distill: BC drives its loss down on a synthetic dataset, the dataset format
-round-trips, one tiny DAgger round completes with expert-shadowed labels, and training
-never draws a test seed."""
+round-trips (and an interrupted write leaves nothing), one tiny DAgger round completes
+with expert-shadowed labels, and training never draws a test seed."""
 
 from __future__ import annotations
 
 import json
 import os
+import re
 
 import numpy as np
 import pytest
 
-from train.common import TrainSeeds, atomic_path
+from train.common import TrainSeeds, write_policy_zip
 from train.distill import Args, load_dataset, main, make_student, save_dataset, train_bc
 
 
@@ -98,12 +99,44 @@ def test_training_refuses_test_seeds():
         env.close()
 
 
-def test_atomic_path_leaves_nothing_on_failure(tmp_path):
-    target = tmp_path / "x.bin"
+def _tiny_episodes():
+    return [
+        {
+            "obs": np.zeros((2, 3), np.float32),
+            "actions": np.zeros((2, 4), np.float32),
+            "expert_acted": np.ones(2, np.uint8),
+            "seed": 1,
+            "round": 0,
+            "beta": 1.0,
+            "return": 0.0,
+            "success": False,
+            "termination": "timeout",
+            "steps": 2,
+        }
+    ]
+
+
+def test_an_interrupted_dataset_write_leaves_nothing(tmp_path, monkeypatch):
+    def half_then_interrupted(f, **arrays):
+        f.write(b"half")
+        raise RuntimeError("interrupted")
+
+    monkeypatch.setattr(np, "savez_compressed", half_then_interrupted)
+    target = tmp_path / "d.npz"
     with pytest.raises(RuntimeError):
-        with atomic_path(str(target)) as tmp:
-            open(tmp, "wb").write(b"half")
+        save_dataset(str(target), _tiny_episodes(), {"env_id": "HuntForest-v0"})
+    assert not target.exists() and os.listdir(tmp_path) == []
+
+
+def test_an_interrupted_student_write_leaves_nothing(tmp_path):
+    class Interrupted:
+        def save(self, f):
+            f.write(b"half")
             raise RuntimeError("interrupted")
+
+    target = tmp_path / "s.zip"
+    with pytest.raises(RuntimeError):
+        write_policy_zip(Interrupted(), str(target), {})
     assert not target.exists() and os.listdir(tmp_path) == []
 
 
@@ -111,7 +144,7 @@ def test_training_and_evaluation_commands_share_the_task_checks():
     from train import evaluate, ppo
 
     for cls in (Args, ppo.Args, evaluate.Args):
-        with pytest.raises(ValueError, match="--action-type must be thrusts or ctbr, got 'rpm'"):
+        with pytest.raises(ValueError, match=re.escape("--action-type must be one of ('thrusts', 'ctbr'), got 'rpm'")):
             cls(action_type="rpm")
         with pytest.raises(ValueError, match="not in --env-kwargs"):
             cls(env_kwargs={"action_type": "thrusts"})

@@ -1,18 +1,17 @@
-"""Shared pieces of the training entry points: environments, seeds, atomic files, the
-policy zip (SB3 PPO zip plus ``hunt_gym.json``) and evaluation on validation seeds.
+"""Shared pieces of the training entry points: their common options, the training
+environment and its seeds, the policy zip (SB3 PPO zip plus ``hunt_gym.json``) and
+evaluation on validation seeds through the one rollout loop (:mod:`eval.rollout`).
 
 ``train.ppo`` and ``train.distill`` each read top to bottom in their own file; what they
-both need lives here, once.
+both need lives here, once.  Files are written with :mod:`eval.io`'s atomic writers.
 """
 
 from __future__ import annotations
 
-import contextlib
-import json
-import os
-import time
+import io
+import pickle
 import zipfile
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -20,25 +19,29 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from policies.learned import FORMAT, META_NAME, hover_offset
+from eval.io import dumps, write_bytes_atomic
+from eval.rollout import EpisodeSpec, RolloutOptions, make_env
+from hunt_env.actions import action_type, hover_action
+from policies.learned import FORMAT, META_NAME
 
 __all__ = [
     "TaskOptions",
+    "TrainOptions",
     "HoverOffsetAction",
     "TrainSeeds",
-    "hover_offset",
-    "make_env",
+    "training_env",
     "env_factory",
-    "atomic_path",
-    "write_json",
     "policy_meta",
     "obs_norm_dict",
     "write_policy_zip",
+    "write_vecnormalize",
     "ppo_for_spaces",
     "evaluate",
     "summarise",
     "set_torch_threads",
 ]
+
+ACTIVATIONS = ("relu", "tanh")
 
 
 @dataclass
@@ -57,10 +60,12 @@ class TaskOptions:
     def __post_init__(self):
         import hunt_env
 
+        post_init = getattr(super(), "__post_init__", None)
+        if post_init is not None:  # the other options of a command deriving from several
+            post_init()
         if self.env not in hunt_env.ENV_IDS:
             raise ValueError(f"--env must be one of {', '.join(hunt_env.ENV_IDS)}, got {self.env!r}")
-        if self.action_type not in ("thrusts", "ctbr"):
-            raise ValueError(f"--action-type must be thrusts or ctbr, got {self.action_type!r}")
+        action_type(self.action_type, what="--action-type")
         if "action_type" in self.env_kwargs:
             raise ValueError("give the action type with --action-type, not in --env-kwargs")
 
@@ -70,8 +75,41 @@ class TaskOptions:
         return {**self.env_kwargs, "action_type": self.action_type}
 
 
+@dataclass
+class TrainOptions(TaskOptions):
+    """What ``train.ppo`` and ``train.distill`` share beyond the task: the network, the
+    seed, the outputs and the final validation."""
+
+    net_arch: tuple[int, ...] = (64, 64)
+    """actor hidden layers"""
+    vf_arch: tuple[int, ...] = (64, 64)
+    """critic hidden layers"""
+    activation: str = "tanh"
+    """relu or tanh"""
+    batch_size: int = 256
+    """minibatch size"""
+    seed: int = 0
+    """seed of the learner and of its random draws"""
+    out: str = "runs"
+    """output folder"""
+    torch_threads: int = 1
+    """torch threads of the learner"""
+    eval_episodes: int = 0
+    """evaluate the final policy on this many validation seeds at the end (0: skip)"""
+
+    def __post_init__(self):
+        super().__post_init__()
+        if self.activation not in ACTIVATIONS:
+            raise ValueError(f"--activation must be relu or tanh, got {self.activation!r}")
+        if self.batch_size < 1:
+            raise ValueError(f"--batch-size must be >= 1, got {self.batch_size}")
+        if self.eval_episodes < 0:
+            raise ValueError(f"--eval-episodes must be >= 0, got {self.eval_episodes}")
+
+
 class HoverOffsetAction(gym.ActionWrapper):
-    """``env.step(clip(a + hover_offset, -1, 1))``: a learner's zero action hovers.
+    """Steps the environment with ``clip(a + hover, -1, 1)``: a learner's zero action
+    hovers (``hunt_env.actions.hover_action``).
 
     PPO's initial Gaussian is centred on zero; centred on the raw action space it would
     command half of full thrust (two g) and leave through the ceiling.
@@ -79,7 +117,8 @@ class HoverOffsetAction(gym.ActionWrapper):
 
     def __init__(self, env: gym.Env):
         super().__init__(env)
-        self.offset = hover_offset(env.unwrapped.published)
+        published = env.unwrapped.published
+        self.offset = hover_action(published.action_type, published.vehicle)
         self.action_space = spaces.Box(-1.0, 1.0, (4,), np.float32)
 
     def action(self, action):
@@ -111,68 +150,28 @@ class TrainSeeds(gym.Wrapper):
         return self.env.reset(seed=int(seed), options=options)
 
 
-def make_env(env_id: str, env_kwargs: Mapping[str, Any] | None = None, hover_centred: bool = True):
-    """``gym.make`` + :class:`HoverOffsetAction` (optional) +
+def training_env(env_id: str, env_kwargs: Mapping[str, Any] | None = None) -> gym.Env:
+    """What a learner steps: :func:`eval.rollout.make_env` + :class:`HoverOffsetAction` +
     :class:`hunt_env.FlattenHuntObservation`."""
     import hunt_env
 
-    env = gym.make(env_id, **dict(env_kwargs or {}))
-    if hover_centred:
-        env = HoverOffsetAction(env)
-    return hunt_env.FlattenHuntObservation(env)
+    return hunt_env.FlattenHuntObservation(HoverOffsetAction(make_env(env_id, env_kwargs)))
 
 
 def env_factory(env_id: str, env_kwargs: Mapping[str, Any], rank: int, seed: int, caller: str) -> Callable[[], gym.Env]:
-    """A picklable thunk for ``SubprocVecEnv``: flattened, hover-centred, training seeds,
+    """A picklable thunk for ``SubprocVecEnv``: :func:`training_env` on training seeds,
     ``Monitor`` recording ``is_success`` and the termination reason."""
 
     def thunk():
         from stable_baselines3.common.monitor import Monitor
 
-        env = make_env(env_id, env_kwargs)
-        env = TrainSeeds(env, rng_seed=seed * 1000 + rank, caller=caller)
+        env = TrainSeeds(training_env(env_id, env_kwargs), rng_seed=seed * 1000 + rank, caller=caller)
         return Monitor(env, info_keywords=("is_success", "termination"))
 
     return thunk
 
 
-# --------------------------------------------------------------------------- files
-@contextlib.contextmanager
-def atomic_path(path: str, suffix: str | None = None) -> Iterator[str]:
-    """Yield a temporary path beside ``path``; on success it is renamed onto ``path``
-    (``os.replace``, atomic on one file system), on failure removed.  An interrupted
-    write never leaves a half-written ``path``."""
-    directory = os.path.dirname(os.path.abspath(path)) or "."
-    os.makedirs(directory, exist_ok=True)
-    base = os.path.basename(path)
-    ext = suffix if suffix is not None else os.path.splitext(base)[1]
-    tmp = os.path.join(directory, f".{base}.tmp-{os.getpid()}-{time.monotonic_ns()}{ext}")
-    try:
-        yield tmp
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-
-
-def write_json(path: str, obj: Any) -> None:
-    """Write ``obj`` as indented JSON, atomically."""
-    with atomic_path(path) as tmp:
-        with open(tmp, "w") as fh:
-            json.dump(obj, fh, indent=2, sort_keys=True, default=_json_default)
-            fh.write("\n")
-
-
-def _json_default(o):
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    if isinstance(o, tuple):
-        return list(o)
-    return str(o)
-
-
+# --------------------------------------------------------------------------- the policy zip
 def obs_norm_dict(mean, var, epsilon: float = 1e-8, clip: float = 10.0) -> dict:
     """Observation statistics in the ``hunt_gym.json`` layout (VecNormalize's formula)."""
     return {
@@ -200,17 +199,17 @@ def policy_meta(
     """
     from policies.learned import flat_observation_info
 
-    obs_dim, grid, action_type = flat_observation_info(probe_env)
+    obs_dim, grid, action_name = flat_observation_info(probe_env)
     return {
         "format": FORMAT,
         "method": method,
         "env_id": env_id,
         "env_kwargs": dict(env_kwargs),
-        "action_type": action_type,
+        "action_type": action_name,
         "obs_dim": obs_dim,
         "depth_grid": list(grid) if grid else None,
         "action_dim": 4,
-        "action_offset": hover_offset(probe_env.unwrapped.published).tolist(),
+        "action_offset": hover_action(action_name, probe_env.unwrapped.published.vehicle).tolist(),
         "net_arch": {"pi": list(net_arch["pi"]), "vf": list(net_arch["vf"])},
         "activation": activation,
         "log_std_init": float(log_std_init),
@@ -223,10 +222,17 @@ def write_policy_zip(model, path: str, meta: dict) -> None:
     """``model.save`` plus ``hunt_gym.json`` inside the zip, written atomically."""
     if not path.endswith(".zip"):
         raise ValueError(f"policy path must end with .zip, got {path!r}")
-    with atomic_path(path, suffix=".zip") as tmp:
-        model.save(tmp)
-        with zipfile.ZipFile(tmp, "a", compression=zipfile.ZIP_DEFLATED) as archive:
-            archive.writestr(META_NAME, json.dumps(meta, indent=2, default=_json_default))
+    buffer = io.BytesIO()
+    model.save(buffer)
+    with zipfile.ZipFile(buffer, "a", compression=zipfile.ZIP_DEFLATED) as archive:
+        archive.writestr(META_NAME, dumps(meta, indent=2))
+    write_bytes_atomic(path, buffer.getvalue())
+
+
+def write_vecnormalize(venv, path: str) -> None:
+    """SB3's ``VecNormalize.save`` (a pickle of the wrapper, without the environments it
+    wraps), written atomically; ``VecNormalize.load`` reads it."""
+    write_bytes_atomic(path, pickle.dumps(venv))
 
 
 class _SpacesEnv(gym.Env):
@@ -272,57 +278,35 @@ def set_torch_threads(n: int) -> None:
 
 
 # --------------------------------------------------------------------------- evaluation
-def _init_eval_worker():
-    import os as _os
-
-    _os.environ.setdefault("OMP_NUM_THREADS", "1")
-    import torch as th
-
-    th.set_num_threads(1)
-    from policies.learned import register
-
-    register()
-
-
-def _run_spec(spec):
-    from eval.rollout import run_episode
-
-    return run_episode(spec)
-
-
 def evaluate(
     policy_spec: str,
     env_id: str,
     env_kwargs: Mapping[str, Any],
     n_episodes: int,
     safety_filter: bool = False,
-    workers: int = 2,
+    options: RolloutOptions | None = None,
     offset: int = 0,
-    timeout_s: float = 600.0,
 ) -> list[dict]:
-    """Fly ``policy_spec`` on the first ``n_episodes`` *validation* seeds with the one
-    rollout loop (:func:`eval.rollout.run_episode`) in ``workers`` processes.
+    """Fly ``policy_spec`` on the first ``n_episodes`` *validation* seeds through the one
+    rollout loop (:func:`eval.rollout.run_episodes`).
 
-    :return: the episode records (seed order).
+    :param options: workers, backend, per-episode timeout, progress bar (default
+        :class:`eval.rollout.RolloutOptions`).
+    :return: the episode records (seed order); a failed episode is a record with
+        ``status="failed"``.
     """
-    import multiprocessing as mp
-
-    from eval.rollout import EpisodeSpec
     from eval.seeds import training_seeds
 
+    options = options or RolloutOptions()
     seeds = training_seeds(n_episodes, suite="validation", offset=offset, caller="train evaluation")
     specs = [
-        EpisodeSpec(env_id, policy_spec, s, dict(env_kwargs), safety_filter=safety_filter, timeout_s=timeout_s)
+        EpisodeSpec(
+            env_id, policy_spec, s, dict(env_kwargs), safety_filter=safety_filter, timeout_s=options.episode_timeout
+        )
         for s in seeds
     ]
-    if workers <= 0:
-        _init_eval_worker()
-        records = [_run_spec(s) for s in specs]
-    else:
-        ctx = mp.get_context("spawn")
-        with ctx.Pool(min(workers, len(specs)), initializer=_init_eval_worker) as pool:
-            records = pool.map(_run_spec, specs, chunksize=1)
-    return sorted(records, key=lambda r: r["seed"])
+    desc = f"validation {policy_spec}" + (" + filter" if safety_filter else "")
+    return sorted(options.run(specs, desc=desc), key=lambda r: r["seed"])
 
 
 def summarise(records: Sequence[dict]) -> dict:

@@ -7,19 +7,24 @@
     python -m train.distill --method dagger --env HuntForest-v0 --expert hunt --action-type ctbr \
         --episodes 20 --dagger-rounds 3 --dagger-episodes 10 --out checkpoints --name dagger_forest_ctbr
 
-Reads top to bottom: arguments, data collection (parallel worker processes, a progress
-bar), the dataset on disk, BC, DAgger rounds, the student saved as an SB3 PPO zip.
+Reads top to bottom: arguments, data collection (the one rollout loop,
+:func:`eval.rollout.run_episodes`: worker processes or a Ray cluster with ``--backend
+ray``, a per-episode timeout, a progress bar), the dataset on disk, BC, DAgger rounds,
+the student saved as an SB3 PPO zip.
 
 The HumanCompatibleAI ``imitation`` library, the usual choice, pins gymnasium ~0.29 and
 stable-baselines3 ~2.2.1, so it cannot be installed beside gymnasium 1.x: BC and DAgger
 are implemented here on SB3's own ``ActorCriticPolicy``.
 
 Data collection.  Every episode is one training seed (``eval.seeds``, test seeds are
-refused).  The expert flies (``beta = 1``) or shadows the rollout: at every step it
-receives the observation (so its UKFs, mode switch and NMPC warm start stay
-consistent) and its action is the label; with probability ``beta`` the expert's action
-is executed, otherwise the student's (DAgger).  ``beta`` of round ``i >= 1`` is
-``beta0 * beta_decay^(i-1)``; round 0 is the expert's own data.
+refused), flown by :class:`train.labelling.LabellingPolicy` in the rollout loop.  The
+expert flies (``beta = 1``) or shadows the rollout: at every step it receives the
+observation (so its UKFs, mode switch and NMPC warm start stay consistent) and its
+action is the label; with probability ``beta`` the expert's action is executed,
+otherwise the student's (DAgger).  ``beta`` of round ``i >= 1`` is
+``beta0 * beta_decay^(i-1)``; round 0 is the expert's own data.  An episode that fails
+(an exception, a non-finite action, the wall-time limit, a lost worker) is reported and
+left out of the dataset; the run goes on.
 
 Dataset (``--dataset-out``, default ``<out>/<name>_data.npz``; ``np.savez_compressed``,
 written atomically):
@@ -42,7 +47,7 @@ array                shape      meaning
 ===================  =========  ===========================================================
 
 Training: the actor mean of an SB3 ``ActorCriticPolicy`` (MLP, hover-centred outputs:
-the label is ``a_expert - hover_offset``) regresses the labels with MSE, inputs
+the label is ``a_expert - hover``, ``hunt_env.actions.hover_action``) regresses the labels with MSE, inputs
 normalised with the dataset's mean and variance (the same statistics a VecNormalize
 would hold; saved in the zip).  DAgger retrains on the aggregate after every round,
 warm-started from the previous student.
@@ -53,33 +58,40 @@ from __future__ import annotations
 import json
 import math
 import os
+import sys
 import time
 from dataclasses import dataclass
 
 import numpy as np
 
+from eval.io import save_npz_atomic, write_json_atomic
+from eval.rollout import EpisodeSpec, RolloutOptions, make_env, require_ray
+from hunt_env.actions import hover_action
 from hunt_env.cli import parse_args, to_config
 from train.common import (
-    TaskOptions,
-    atomic_path,
+    TrainOptions,
     evaluate,
-    hover_offset,
     obs_norm_dict,
     policy_meta,
     ppo_for_spaces,
     set_torch_threads,
     summarise,
-    write_json,
     write_policy_zip,
 )
+from train.labelling import Labelling
 
 __all__ = ["Args", "collect", "train_bc", "make_student", "save_student", "load_dataset", "save_dataset", "main"]
 
 DATASET_FORMAT = "hunt-gym-dataset/1"
+METHODS = ("bc", "dagger")
+#: DAgger's coin of round >= 1 is seeded ``seed * COIN_SEED_STRIDE + episode seed``.
+COIN_SEED_STRIDE = 7919
+#: Floor on the input variance: constant inputs (the command) must not blow up noise.
+MIN_INPUT_VAR = 1e-4
 
 
 @dataclass
-class Args(TaskOptions):
+class Args(TrainOptions, RolloutOptions):
     method: str = "bc"
     """bc or dagger"""
     expert: str = "hunt"
@@ -94,26 +106,18 @@ class Args(TaskOptions):
     """expert probability of DAgger round 1"""
     beta_decay: float = 0.5
     """beta of round i is beta0 * beta_decay^(i-1)"""
-    workers: int = 2
-    """data-collection processes (0: in this process)"""
     seed_offset: int = 0
     """first training seed used (offset into the train suite)"""
     epochs: int = 40
     """BC epochs on the expert data"""
     dagger_epochs: int = 20
     """epochs after each DAgger round (warm-started)"""
-    batch_size: int = 256
-    """minibatch size"""
     lr: float = 1e-3
     """Adam learning rate"""
     weight_decay: float = 0.0
     """Adam weight decay"""
     net_arch: tuple[int, ...] = (256, 256)
-    """actor hidden layers"""
-    vf_arch: tuple[int, ...] = (64, 64)
-    """critic hidden layers (untrained here; for PPO fine-tuning)"""
     activation: str = "relu"
-    """relu or tanh"""
     normalize: bool = True
     """normalise inputs with the dataset statistics"""
     dataset: str | None = None
@@ -124,26 +128,16 @@ class Args(TaskOptions):
     """where the dataset is written (default <out>/<name>_data.npz)"""
     name: str | None = None
     """output name (default <method>_<env>_<action_type>)"""
-    torch_threads: int = 1
-    """torch threads for training"""
-    seed: int = 0
-    """seed of torch, minibatches and the beta coin"""
-    eval_episodes: int = 0
-    """evaluate the student on this many validation seeds at the end (0: skip)"""
-    progress: bool = True
-    """progress bars"""
 
     def __post_init__(self):
         super().__post_init__()
-        if self.method not in ("bc", "dagger"):
+        if self.method not in METHODS:
             raise ValueError(f"--method must be bc or dagger, got {self.method!r}")
-        if self.activation not in ("relu", "tanh"):
-            raise ValueError(f"--activation must be relu or tanh, got {self.activation!r}")
         if self.episodes < 1 and self.dataset is None:
             raise ValueError(f"--episodes must be >= 1, got {self.episodes}")
         if not 0.0 <= self.beta0 <= 1.0 or not 0.0 <= self.beta_decay <= 1.0:
             raise ValueError("--beta0 and --beta-decay must be in [0, 1]")
-        for name in ("dagger_rounds", "dagger_episodes", "workers", "epochs", "dagger_epochs", "seed_offset"):
+        for name in ("dagger_rounds", "dagger_episodes", "epochs", "dagger_epochs", "seed_offset"):
             if getattr(self, name) < 0:
                 raise ValueError(f"--{name.replace('_', '-')} must be >= 0, got {getattr(self, name)}")
 
@@ -154,113 +148,61 @@ class Args(TaskOptions):
 
 
 # --------------------------------------------------------------------------- collection
-_WORKER: dict = {}
+def collect(
+    args: Args, seeds, rnd: int, beta: float, student: str | None = None, desc: str = "episodes"
+) -> tuple[list[dict], list[dict]]:
+    """Fly one round's episodes through the rollout loop (:func:`eval.rollout.run_episodes`
+    with ``args``' workers, backend and timeout), labelled by ``args.expert``.
 
-
-def _worker_env(env_id: str, env_kwargs: dict, expert_spec: str):
-    """Per-process environment, flattener and expert, built once and reused."""
-    key = json.dumps([env_id, env_kwargs, expert_spec], sort_keys=True)
-    if _WORKER.get("key") != key:
-        import gymnasium as gym
-
-        import hunt_env
-        import policies
-
-        if "env" in _WORKER:
-            _WORKER["env"].close()
-        env = gym.make(env_id, **env_kwargs)
-        _WORKER.update(
-            key=key,
-            env=env,
-            flatten=hunt_env.FlattenHuntObservation(env),
-            expert=policies.load(expert_spec, env),
-            students={},
+    :param seeds: the episodes' training seeds.
+    :param rnd: the DAgger round (0: the expert flies every step).
+    :param beta: probability that the expert's action is executed.
+    :param student: ``policies.load`` spec of the student (rounds >= 1).
+    :return: ``(episodes, failed)``: the dataset's episodes in seed order (layout of
+        :func:`save_dataset`), and ``{"seed", "error"}`` of each failed episode (reported
+        on stderr, left out of the dataset).
+    """
+    specs = []
+    for s in seeds:
+        coin_seed = s if rnd == 0 else args.seed * COIN_SEED_STRIDE + s
+        labelling = Labelling(args.expert, student, beta, coin_seed)
+        specs.append(
+            EpisodeSpec(
+                args.env,
+                labelling.name,
+                s,
+                args.gym_kwargs,
+                timeout_s=args.episode_timeout,
+                policy_factory=labelling,
+            )
         )
-    return _WORKER["env"], _WORKER["flatten"], _WORKER["expert"]
+    by_seed = {r["seed"]: r for r in args.run(specs, desc=desc)}
+    episodes, failed = [], []
+    for s in seeds:
+        record = by_seed[int(s)]
+        if record["status"] != "ok" or "episode_data" not in record:
+            failed.append({"seed": int(s), "error": record["error"]})
+            print(f"{desc}: episode seed {s} failed and is left out: {record['error']}", file=sys.stderr)
+            continue
+        episodes.append(_dataset_episode(record, rnd, beta))
+    return episodes, failed
 
 
-def _worker_student(path: str, env):
-    from policies.learned import load_learned
-
-    key = (path, os.path.getmtime(path))
-    cache = _WORKER["students"]
-    if key not in cache:
-        cache.clear()
-        cache[key] = load_learned(path, env)
-    return cache[key]
-
-
-def rollout_episode(task: dict) -> dict:
-    """One episode: the expert shadows every step and labels it; with probability
-    ``beta`` its action is executed, else the student's.  Picklable for workers."""
-    import torch as th
-
-    th.set_num_threads(1)
-    env, flatten, expert = _worker_env(task["env_id"], task["env_kwargs"], task["expert"])
-    student = _worker_student(task["student"], env) if task.get("student") else None
-    rng = np.random.default_rng(task["coin_seed"])
-    obs, info = env.reset(seed=int(task["seed"]))
-    expert.reset(int(task["seed"]))
-    if student is not None:
-        student.reset(int(task["seed"]))
-    rows_obs, rows_act, rows_expert = [], [], []
-    ret, steps = 0.0, 0
-    while True:
-        label = np.asarray(expert.act(obs), dtype=np.float32)  # every observation reaches the expert
-        rows_obs.append(flatten.observation(obs))
-        rows_act.append(label)
-        use_expert = student is None or rng.random() < task["beta"]
-        action = label if use_expert else np.asarray(student.act(obs), dtype=np.float32)
-        rows_expert.append(use_expert)
-        obs, reward, terminated, truncated, info = env.step(action)
-        ret += float(reward)
-        steps += 1
-        if terminated or truncated:
-            break
+def _dataset_episode(record: dict, rnd: int, beta: float) -> dict:
+    """One episode in the layout of :func:`save_dataset`, from its rollout record."""
+    data, m = record["episode_data"], record["metrics"]
     return {
-        "obs": np.asarray(rows_obs, np.float32),
-        "actions": np.asarray(rows_act, np.float32),
-        "expert_acted": np.asarray(rows_expert, np.uint8),
-        "seed": int(task["seed"]),
-        "round": int(task["round"]),
-        "beta": float(task["beta"]),
-        "return": ret,
-        "success": bool(info.get("is_success", False)),
-        "termination": str(info.get("termination")),
-        "steps": steps,
+        "obs": data["obs"],
+        "actions": data["actions"],
+        "expert_acted": data["expert_acted"],
+        "seed": int(record["seed"]),
+        "round": int(rnd),
+        "beta": float(beta),
+        "return": float(m["return"]),
+        "success": bool(m["success"]),
+        "termination": str(m["termination"]),
+        "steps": int(m["steps"]),
     }
-
-
-def collect(tasks: list[dict], workers: int, desc: str, progress: bool = True) -> list[dict]:
-    """Run ``tasks`` (:func:`rollout_episode`) in ``workers`` spawn processes with a
-    progress bar; results in task order."""
-    from tqdm.auto import tqdm
-
-    results: list[dict | None] = [None] * len(tasks)
-    bar = tqdm(total=len(tasks), desc=desc, unit="ep", disable=not progress)
-    if workers <= 0:
-        for i, t in enumerate(tasks):
-            results[i] = rollout_episode(t)
-            bar.update()
-    else:
-        import multiprocessing as mp
-
-        os.environ.setdefault("OMP_NUM_THREADS", "1")
-        ctx = mp.get_context("spawn")
-        with ctx.Pool(min(workers, len(tasks))) as pool:
-            done = 0
-            for i, r in pool.imap_unordered(_indexed_rollout, list(enumerate(tasks))):
-                results[i] = r
-                done += 1
-                bar.update()
-                bar.set_postfix(success=f"{sum(x['success'] for x in results if x) / done:.2f}")
-    bar.close()
-    return results  # type: ignore[return-value]
-
-
-def _indexed_rollout(item):
-    i, task = item
-    return i, rollout_episode(task)
 
 
 # --------------------------------------------------------------------------- dataset
@@ -281,8 +223,7 @@ def save_dataset(path: str, episodes: list[dict], meta: dict) -> None:
         "ep_termination": np.array([e["termination"] for e in episodes]),
         "meta": np.array(json.dumps({"format": DATASET_FORMAT, **meta})),
     }
-    with atomic_path(path, suffix=".npz") as tmp:
-        np.savez_compressed(tmp, **arrays)
+    save_npz_atomic(path, arrays)
 
 
 def load_dataset(path: str) -> tuple[dict, dict]:
@@ -378,8 +319,7 @@ def save_student(model, path: str, meta: dict) -> None:
 
 def _norm_stats(obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     mean = obs.mean(axis=0, dtype=np.float64)
-    # A floor on the variance: constant inputs (the command) must not blow up noise.
-    var = np.maximum(obs.var(axis=0, dtype=np.float64), 1e-4)
+    var = np.maximum(obs.var(axis=0, dtype=np.float64), MIN_INPUT_VAR)
     return mean, var
 
 
@@ -388,62 +328,62 @@ def _normalise(obs, mean, var, clip=10.0):
 
 
 # --------------------------------------------------------------------------- main
-def main(argv=None) -> dict:
-    args = parse_args(Args, argv, description=__doc__.split("\n\n")[0], prog="python -m train.distill")
-    import gymnasium as gym
+class _Distillation:
+    """One run's outputs and student: the paths, the dataset's meta, the model, fitting
+    and saving (the steps :func:`main` calls in order)."""
 
-    import hunt_env  # noqa: F401
-    from eval.seeds import training_seeds
+    def __init__(self, args: Args):
+        from policies.learned import flat_observation_info
 
-    set_torch_threads(args.torch_threads)
-    t_start = time.perf_counter()
-    name = args.run_name
-    os.makedirs(args.out, exist_ok=True)
-    zip_path = os.path.join(args.out, f"{name}.zip")
-    data_path = args.dataset_out or os.path.join(args.out, f"{name}_data.npz")
-    config = to_config(args)
-    write_json(os.path.join(args.out, f"{name}_config.json"), config)
+        self.args = args
+        name = args.run_name
+        os.makedirs(args.out, exist_ok=True)
+        self.zip_path = os.path.join(args.out, f"{name}.zip")
+        self.data_path = args.dataset_out or os.path.join(args.out, f"{name}_data.npz")
+        self.history_path = os.path.join(args.out, f"{name}_history.json")
+        self.config = to_config(args)
+        write_json_atomic(os.path.join(args.out, f"{name}_config.json"), self.config)
+        self.probe = make_env(args.env, args.gym_kwargs)
+        published = self.probe.unwrapped.published
+        self.offset = hover_action(published.action_type, published.vehicle)
+        obs_dim, grid, _ = flat_observation_info(self.probe)
+        self.dataset_meta = {
+            "env_id": args.env,
+            "env_kwargs": args.gym_kwargs,
+            "action_type": args.action_type,
+            "obs_dim": obs_dim,
+            "depth_grid": list(grid) if grid else None,
+            "expert": args.expert,
+        }
+        self.model = make_student(obs_dim, args.net_arch, args.vf_arch, args.activation)
 
-    probe = gym.make(args.env, **args.gym_kwargs)
-    offset = hover_offset(probe.unwrapped.published)
-    base_task = {"env_id": args.env, "env_kwargs": args.gym_kwargs, "expert": args.expert}
+    def expert_data(self) -> tuple[list[dict], list[dict], int]:
+        """Round 0: the expert's episodes (collected, or read from ``--dataset``), the
+        failed ones, and the offset of the next training seed."""
+        from eval.seeds import training_seeds
 
-    # Round 0: the expert's own data.
-    if args.dataset:
-        arrays, dmeta = load_dataset(args.dataset)
-        if dmeta.get("env_id") != args.env or dmeta.get("action_type") != args.action_type:
-            raise SystemExit(
-                f"--dataset {args.dataset} holds {dmeta.get('env_id')} / {dmeta.get('action_type')} data, "
-                f"not {args.env} / {args.action_type}"
-            )
-        episodes = _episodes_from_arrays(arrays)
-        next_offset = args.seed_offset + max(len(episodes), args.episodes)
-    else:
+        args = self.args
+        if args.dataset:
+            arrays, meta = load_dataset(args.dataset)
+            if meta.get("env_id") != args.env or meta.get("action_type") != args.action_type:
+                raise SystemExit(
+                    f"--dataset {args.dataset} holds {meta.get('env_id')} / {meta.get('action_type')} data, "
+                    f"not {args.env} / {args.action_type}"
+                )
+            episodes = _episodes_from_arrays(arrays)
+            return episodes, [], args.seed_offset + max(len(episodes), args.episodes)
         seeds = training_seeds(args.episodes, offset=args.seed_offset, caller="train.distill")
-        tasks = [{**base_task, "seed": s, "beta": 1.0, "round": 0, "coin_seed": s, "student": None} for s in seeds]
-        episodes = collect(tasks, args.workers, f"expert {args.env}", args.progress)
-        next_offset = args.seed_offset + args.episodes
-    from policies.learned import flat_observation_info
+        episodes, failed = collect(args, seeds, 0, 1.0, desc=f"expert {args.env}")
+        if not episodes:
+            raise SystemExit(f"no expert episode completed; the first failure: {failed[0]['error']}")
+        return episodes, failed, args.seed_offset + args.episodes
 
-    obs_dim, grid, _ = flat_observation_info(probe)
-    dmeta = {
-        "env_id": args.env,
-        "env_kwargs": args.gym_kwargs,
-        "action_type": args.action_type,
-        "obs_dim": obs_dim,
-        "depth_grid": list(grid) if grid else None,
-        "expert": args.expert,
-    }
-    save_dataset(data_path, episodes, dmeta)
-
-    model = make_student(obs_dim, args.net_arch, args.vf_arch, args.activation)
-    policy = model.policy
-    history: dict = {"rounds": []}
-
-    def fit(eps: list[dict], epochs: int, desc: str):
-        obs = np.concatenate([e["obs"] for e in eps])
+    def fit(self, episodes: list[dict], epochs: int, desc: str) -> tuple[list[float], dict | None]:
+        """Train the student on ``episodes``; ``(losses, observation statistics)``."""
+        args = self.args
+        obs = np.concatenate([e["obs"] for e in episodes])
         # Policy-space labels, clipped to the Box that SB3 clips the policy's output to.
-        act = np.clip(np.concatenate([e["actions"] for e in eps]) - offset, -1.0, 1.0)
+        act = np.clip(np.concatenate([e["actions"] for e in episodes]) - self.offset, -1.0, 1.0)
         if args.normalize:
             mean, var = _norm_stats(obs)
             x = _normalise(obs, mean, var)
@@ -451,78 +391,89 @@ def main(argv=None) -> dict:
         else:
             x, norm = obs, None
         losses = train_bc(
-            policy, x, act, epochs, args.batch_size, args.lr, args.weight_decay, args.seed, args.progress, desc
+            self.model.policy,
+            x,
+            act,
+            epochs,
+            args.batch_size,
+            args.lr,
+            args.weight_decay,
+            args.seed,
+            args.progress,
+            desc,
         )
         return losses, norm
 
-    def round_summary(eps, rnd, beta, losses):
-        mine = [e for e in eps if e["round"] == rnd]
-        return {
-            "round": rnd,
-            "beta": beta,
-            "episodes": len(mine),
-            "samples": int(sum(len(e["obs"]) for e in mine)),
-            "success_rate": float(np.mean([e["success"] for e in mine])) if mine else math.nan,
-            "terminations": sorted({e["termination"] for e in mine}),
-            "final_loss": losses[-1] if losses else math.nan,
-            "total_samples": int(sum(len(e["obs"]) for e in eps)),
-        }
+    def save(self, norm: dict | None, method: str) -> None:
+        """The student zip, with its ``hunt_gym.json``."""
+        args = self.args
+        net_arch = {"pi": args.net_arch, "vf": args.vf_arch}
+        meta = policy_meta(method, args.env, args.gym_kwargs, self.probe, net_arch, args.activation, norm, self.config)
+        save_student(self.model, self.zip_path, meta)
 
-    def save(norm, method):
-        meta = policy_meta(
-            method,
-            args.env,
-            args.gym_kwargs,
-            probe,
-            {"pi": args.net_arch, "vf": args.vf_arch},
-            args.activation,
-            norm,
-            config,
-        )
-        save_student(model, zip_path, meta)
 
-    losses, norm = fit(episodes, args.epochs, "BC")
-    history["rounds"].append(round_summary(episodes, 0, 1.0, losses))
-    save(norm, "bc" if args.method == "bc" else "dagger")
+def _round_summary(episodes: list[dict], failed: list[dict], rnd: int, beta: float, losses: list[float]) -> dict:
+    mine = [e for e in episodes if e["round"] == rnd]
+    return {
+        "round": rnd,
+        "beta": beta,
+        "episodes": len(mine),
+        "failed": len(failed),
+        "samples": int(sum(len(e["obs"]) for e in mine)),
+        "success_rate": float(np.mean([e["success"] for e in mine])) if mine else math.nan,
+        "terminations": sorted({e["termination"] for e in mine}),
+        "final_loss": losses[-1] if losses else math.nan,
+        "total_samples": int(sum(len(e["obs"]) for e in episodes)),
+    }
 
-    if args.method == "dagger":
-        for rnd in range(1, args.dagger_rounds + 1):
-            beta = args.beta0 * args.beta_decay ** (rnd - 1)
-            seeds = training_seeds(args.dagger_episodes, offset=next_offset, caller="train.distill")
-            next_offset += args.dagger_episodes
-            tasks = [
-                {
-                    **base_task,
-                    "seed": s,
-                    "beta": beta,
-                    "round": rnd,
-                    "coin_seed": args.seed * 7919 + s,
-                    "student": os.path.abspath(zip_path),
-                }
-                for s in seeds
-            ]
-            episodes += collect(tasks, args.workers, f"DAgger round {rnd} (beta {beta:.3f})", args.progress)
-            save_dataset(data_path, episodes, dmeta)
-            losses, norm = fit(episodes, args.dagger_epochs, f"DAgger fit {rnd}")
-            history["rounds"].append(round_summary(episodes, rnd, beta, losses))
-            save(norm, "dagger")
 
-    history["wall_s"] = time.perf_counter() - t_start
-    if args.eval_episodes:
-        spec = f"{args.method}:{os.path.abspath(zip_path)}"
-        recs = evaluate(spec, args.env, args.gym_kwargs, args.eval_episodes, workers=args.workers)
-        history["validation"] = summarise(recs)
-        history["validation_seeds"] = [r["seed"] for r in recs]
-    write_json(os.path.join(args.out, f"{name}_history.json"), history)
-    print(
-        json.dumps(
-            {"student": zip_path, "dataset": data_path, **{k: history[k] for k in history if k != "rounds"}},
-            default=str,
-        )
-    )
+def _dagger_rounds(run: _Distillation, episodes: list[dict], next_offset: int, history: dict) -> None:
+    """DAgger: each round flies the current student with the expert shadowing, adds the
+    episodes to the dataset and retrains (warm-started)."""
+    from eval.seeds import training_seeds
+
+    args = run.args
+    student = f"{args.method}:{os.path.abspath(run.zip_path)}"
+    for rnd in range(1, args.dagger_rounds + 1):
+        beta = args.beta0 * args.beta_decay ** (rnd - 1)
+        seeds = training_seeds(args.dagger_episodes, offset=next_offset, caller="train.distill")
+        next_offset += args.dagger_episodes
+        new, failed = collect(args, seeds, rnd, beta, student, desc=f"DAgger round {rnd} (beta {beta:.3f})")
+        episodes += new
+        save_dataset(run.data_path, episodes, run.dataset_meta)
+        losses, norm = run.fit(episodes, args.dagger_epochs, f"DAgger fit {rnd}")
+        history["rounds"].append(_round_summary(episodes, failed, rnd, beta, losses))
+        run.save(norm, "dagger")
+
+
+def main(argv=None) -> dict:
+    args = parse_args(Args, argv, description=__doc__.split("\n\n")[0], prog="python -m train.distill")
+    if args.backend == "ray":
+        require_ray()  # before any output is written
+    set_torch_threads(args.torch_threads)
+    t_start = time.perf_counter()
+    run = _Distillation(args)
+    try:
+        episodes, failed, next_offset = run.expert_data()
+        save_dataset(run.data_path, episodes, run.dataset_meta)
+        losses, norm = run.fit(episodes, args.epochs, "BC")
+        history: dict = {"rounds": [_round_summary(episodes, failed, 0, 1.0, losses)]}
+        run.save(norm, "bc" if args.method == "bc" else "dagger")
+        if args.method == "dagger":
+            _dagger_rounds(run, episodes, next_offset, history)
+        history["wall_s"] = time.perf_counter() - t_start
+        if args.eval_episodes:
+            spec = f"{args.method}:{os.path.abspath(run.zip_path)}"
+            records = evaluate(spec, args.env, args.gym_kwargs, args.eval_episodes, options=args)
+            history["validation"] = summarise(records)
+            history["validation_seeds"] = [r["seed"] for r in records]
+    finally:
+        run.probe.close()
+    write_json_atomic(run.history_path, history)
+    summary = {"student": run.zip_path, "dataset": run.data_path, **{k: history[k] for k in history if k != "rounds"}}
+    print(json.dumps(summary, default=str))
     for r in history["rounds"]:
         print(json.dumps(r))
-    probe.close()
     return history
 
 

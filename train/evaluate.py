@@ -5,8 +5,9 @@
     python -m train.evaluate --policy dagger:checkpoints/dagger_forest_ctbr.zip \
         --env HuntForest-v0 --action-type ctbr --episodes 10 --compare-filter --out eval.json
 
-The one rollout loop (:func:`eval.rollout.run_episode`) in ``--workers`` processes, on
-the first ``--episodes`` seeds of the ``validation`` suite (never ``test``: the
+The one rollout loop (:func:`eval.rollout.run_episodes`: ``--workers`` processes, or a
+Ray cluster with ``--backend ray``), on the first ``--episodes`` seeds of the
+``validation`` suite (never ``test``: the
 leaderboard's held-out seeds are for ``eval``).  ``--compare-filter`` flies the same
 seeds again behind :class:`policies.safety_filter.SafePolicy` and reports both.
 """
@@ -17,14 +18,16 @@ import json
 import time
 from dataclasses import dataclass
 
+from eval.io import write_json_atomic
+from eval.rollout import RolloutOptions
 from hunt_env.cli import parse_args, to_config
-from train.common import TaskOptions, evaluate, summarise, write_json
+from train.common import TaskOptions, evaluate, summarise
 
 __all__ = ["Args", "main"]
 
 
 @dataclass
-class Args(TaskOptions):
+class Args(TaskOptions, RolloutOptions):
     policy: str = "hunt"
     """policies.load spec (ppo:<zip>, bc:<zip>, dagger:<zip>, hunt, ...)"""
     episodes: int = 10
@@ -35,8 +38,6 @@ class Args(TaskOptions):
     """fly behind the safety filter"""
     compare_filter: bool = False
     """fly the same seeds without and with the filter"""
-    workers: int = 2
-    """processes"""
     out: str | None = None
     """write the summary (and the per-episode outcomes) to this JSON file"""
 
@@ -54,7 +55,7 @@ def main(argv=None) -> dict:
     for filt in settings:
         t0 = time.perf_counter()
         recs = evaluate(
-            args.policy, args.env, kwargs, args.episodes, safety_filter=filt, workers=args.workers, offset=args.offset
+            args.policy, args.env, kwargs, args.episodes, safety_filter=filt, options=args, offset=args.offset
         )
         summary = summarise(recs)
         summary["wall_s"] = time.perf_counter() - t0
@@ -64,7 +65,7 @@ def main(argv=None) -> dict:
         raw, safe = result["unfiltered"]["collisions"], result["filtered"]["collisions"]
         result["collision_reduction"] = (raw - safe) / raw if raw else None
     if args.out:
-        write_json(args.out, result)
+        write_json_atomic(args.out, result)
     print(json.dumps(result, default=str))
     return result
 

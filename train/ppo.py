@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import csv
 import importlib.util
+import io
 import json
 import os
 import time
@@ -38,34 +39,33 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from eval.io import write_bytes_atomic, write_json_atomic, write_text_atomic
+from eval.rollout import RolloutOptions, make_env
 from hunt_env.cli import parse_args, to_config
 from policies.learned import CheckpointError, check_compatible, read_meta
 from train.common import (
-    TaskOptions,
-    atomic_path,
+    TrainOptions,
     env_factory,
     evaluate,
     obs_norm_dict,
     policy_meta,
     set_torch_threads,
     summarise,
-    write_json,
     write_policy_zip,
+    write_vecnormalize,
 )
 
 __all__ = ["Args", "main", "build_model", "learning_curve"]
 
 
 @dataclass
-class Args(TaskOptions):
+class Args(TrainOptions):
     total_timesteps: int = 100_000
     """environment steps in all (a resumed run continues up to this)"""
     n_envs: int = 2
     """parallel environments (SubprocVecEnv; 1 = DummyVecEnv)"""
     n_steps: int = 1024
     """rollout steps per environment and update"""
-    batch_size: int = 256
-    """minibatch size"""
     n_epochs: int = 10
     """epochs per update"""
     learning_rate: float = 3e-4
@@ -80,16 +80,8 @@ class Args(TaskOptions):
     """entropy bonus"""
     log_std_init: float = -1.0
     """initial log standard deviation of the Gaussian (std 0.37)"""
-    net_arch: tuple[int, ...] = (64, 64)
-    """actor hidden layers (ignored with --init-from: the student's)"""
-    vf_arch: tuple[int, ...] = (64, 64)
-    """critic hidden layers (ignored with --init-from)"""
-    activation: str = "tanh"
-    """relu or tanh (ignored with --init-from)"""
     norm_reward: bool = True
     """VecNormalize also normalises rewards"""
-    seed: int = 0
-    """seed of PPO and of the training-seed draws"""
     checkpoint_freq: int = 25_000
     """steps between checkpoints (0: none)"""
     curve_bin: int = 5_000
@@ -97,25 +89,20 @@ class Args(TaskOptions):
     resume: str | None = None
     """continue from this checkpoint zip"""
     init_from: str | None = None
-    """start from a distilled student's zip (train.distill)"""
+    """start from a distilled student's zip (train.distill); its network replaces --net-arch,
+    --vf-arch and --activation"""
     out: str = "runs/ppo"
     """output folder"""
     tensorboard: bool = True
     """TensorBoard logs in <out>/tb when tensorboard is installed"""
     progress_bar: bool = True
     """SB3's progress bar (needs tqdm and rich)"""
-    torch_threads: int = 1
-    """torch threads of the learner"""
-    eval_episodes: int = 0
-    """evaluate the final policy on this many validation seeds (0: skip)"""
     verbose: int = 0
     """SB3 verbosity"""
 
     def __post_init__(self):
         super().__post_init__()
-        if self.activation not in ("relu", "tanh"):
-            raise ValueError(f"--activation must be relu or tanh, got {self.activation!r}")
-        for name in ("total_timesteps", "n_envs", "n_steps", "batch_size", "n_epochs", "curve_bin"):
+        for name in ("total_timesteps", "n_envs", "n_steps", "n_epochs", "curve_bin"):
             if getattr(self, name) < 1:
                 raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
         if self.resume and self.init_from:
@@ -144,8 +131,7 @@ def _save_checkpoint(model, path: str, meta_fn) -> None:
     write_policy_zip(model, path, meta_fn(model))
     venv = model.get_vec_normalize_env()
     if venv is not None:
-        with atomic_path(_vecnormalize_path(path), suffix=".pkl") as tmp:
-            venv.save(tmp)
+        write_vecnormalize(venv, _vecnormalize_path(path))
 
 
 def _make_callbacks(args: Args, meta_fn, episodes_csv: str):
@@ -228,11 +214,11 @@ def learning_curve(episodes_csv: str, bin_steps: int, csv_out: str, png_out: str
                     "crash_rate": float(np.mean([x[3] not in ("success", "timeout") for x in b])),
                 }
             )
-    with atomic_path(csv_out) as tmp:
-        with open(tmp, "w", newline="") as fh:
-            w = csv.DictWriter(fh, ["timesteps", "episodes", "success_rate", "mean_return", "crash_rate"])
-            w.writeheader()
-            w.writerows(curve)
+    text = io.StringIO(newline="")
+    w = csv.DictWriter(text, ["timesteps", "episodes", "success_rate", "mean_return", "crash_rate"])
+    w.writeheader()
+    w.writerows(curve)
+    write_text_atomic(csv_out, text.getvalue())
     if png_out and curve and importlib.util.find_spec("matplotlib"):
         import matplotlib
 
@@ -248,8 +234,9 @@ def learning_curve(episodes_csv: str, bin_steps: int, csv_out: str, png_out: str
         ax[1].set(xlabel="environment steps", ylabel="rate", ylim=(-0.05, 1.05), title="training episodes")
         ax[1].legend()
         fig.tight_layout()
-        with atomic_path(png_out, suffix=".png") as tmp:
-            fig.savefig(tmp, dpi=90)
+        png = io.BytesIO()
+        fig.savefig(png, format="png", dpi=90)
+        write_bytes_atomic(png_out, png.getvalue())
         plt.close(fig)
     return curve
 
@@ -290,94 +277,111 @@ def build_model(args: Args, venv, student_meta: dict | None = None):
     return model, net_arch, activation
 
 
+def _resume(args: Args, venv, resume_meta: dict | None):
+    """The ``--resume`` checkpoint on ``venv``, with the VecNormalize saved beside it (a
+    fresh one when there is none): ``(venv, model, net_arch, activation)``."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    vn_path = _vecnormalize_path(args.resume)
+    venv = (
+        VecNormalize.load(vn_path, venv)
+        if os.path.exists(vn_path)
+        else VecNormalize(venv, norm_reward=args.norm_reward)
+    )
+    try:
+        model = PPO.load(args.resume, env=venv, device="cpu")
+    except (ValueError, KeyError, RuntimeError) as exc:
+        raise SystemExit(f"--resume: unreadable checkpoint {args.resume!r}: {exc}") from None
+    net_arch = (resume_meta or {}).get("net_arch")
+    activation = (resume_meta or {}).get("activation", args.activation)
+    if args.tensorboard and importlib.util.find_spec("tensorboard"):
+        model.tensorboard_log = os.path.join(args.out, "tb")
+    return venv, model, net_arch, activation
+
+
+def _start(args: Args, venv, student_meta: dict | None):
+    """A fresh model on a fresh VecNormalize, or (``--init-from``) one whose policy and
+    input statistics are the student's: ``(venv, model, net_arch, activation)``."""
+    import torch as th
+    from stable_baselines3.common.save_util import load_from_zip_file
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    venv = VecNormalize(venv, norm_obs=True, norm_reward=args.norm_reward, clip_obs=10.0, gamma=args.gamma)
+    model, net_arch, activation = build_model(args, venv, student_meta)
+    if student_meta is not None:
+        _, params, _ = load_from_zip_file(args.init_from, load_data=False, device="cpu")
+        state = params["policy"]
+        state["log_std"] = th.full_like(model.policy.log_std, args.log_std_init)
+        model.policy.load_state_dict(state)
+        norm = student_meta.get("obs_norm")
+        if norm:  # the student's input statistics, then PPO's running update
+            venv.obs_rms.mean = np.asarray(norm["mean"], np.float64)
+            venv.obs_rms.var = np.asarray(norm["var"], np.float64)
+            venv.obs_rms.count = 1e4
+    return venv, model, net_arch, activation
+
+
+def _meta_function(args: Args, probe, config: dict, net_arch, activation: str):
+    """``model -> hunt_gym.json`` of a checkpoint (its VecNormalize's statistics, steps)."""
+
+    def meta_fn(m):
+        vn = m.get_vec_normalize_env()
+        norm = obs_norm_dict(vn.obs_rms.mean, vn.obs_rms.var, vn.epsilon, vn.clip_obs) if vn is not None else None
+        train_config = {**config, "num_timesteps": m.num_timesteps}
+        return policy_meta("ppo", args.env, args.gym_kwargs, probe, net_arch, activation, norm, train_config)
+
+    return meta_fn
+
+
+def _learn(args: Args, model, meta_fn, episodes_csv: str) -> None:
+    """``model.learn`` up to ``--total-timesteps`` with the checkpoint and episode-log callbacks."""
+    remaining = args.total_timesteps - model.num_timesteps
+    progress = args.progress_bar and all(importlib.util.find_spec(m) for m in ("tqdm", "rich"))
+    if remaining > 0:
+        model.learn(
+            total_timesteps=remaining,
+            callback=_make_callbacks(args, meta_fn, episodes_csv),
+            reset_num_timesteps=not bool(args.resume),
+            progress_bar=progress,
+            tb_log_name="ppo",
+        )
+
+
 # --------------------------------------------------------------------------- main
 def main(argv=None) -> dict:
     args = parse_args(Args, argv, description=__doc__.split("\n\n")[0], prog="python -m train.ppo")
-    import gymnasium as gym
-    import torch as th
-    from stable_baselines3 import PPO
-    from stable_baselines3.common.save_util import load_from_zip_file
-    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
-
-    import hunt_env  # noqa: F401
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
     set_torch_threads(args.torch_threads)
     t_start = time.perf_counter()
     os.makedirs(os.path.join(args.out, "checkpoints"), exist_ok=True)
     config = to_config(args)
-    write_json(os.path.join(args.out, "config.json"), config)
-    probe = gym.make(args.env, **args.gym_kwargs)
-
-    # Checkpoints are checked before any worker process starts.
-    resume_meta = _validate_checkpoint(args.resume, probe, "--resume") if args.resume else None
-    student_meta = _validate_checkpoint(args.init_from, probe, "--init-from") if args.init_from else None
-    if args.init_from and student_meta is None:
-        raise SystemExit(f"--init-from: {args.init_from!r} has no {'hunt_gym.json'}; it is not a train.distill student")
-
-    fns = [env_factory(args.env, args.gym_kwargs, rank, args.seed, "train.ppo") for rank in range(args.n_envs)]
-    venv = SubprocVecEnv(fns, start_method="spawn") if args.n_envs > 1 else DummyVecEnv(fns)
+    write_json_atomic(os.path.join(args.out, "config.json"), config)
+    probe = make_env(args.env, args.gym_kwargs)
     try:
-        if args.resume:
-            vn_path = _vecnormalize_path(args.resume)
-            venv = (
-                VecNormalize.load(vn_path, venv)
-                if os.path.exists(vn_path)
-                else VecNormalize(venv, norm_reward=args.norm_reward)
-            )
-            try:
-                model = PPO.load(args.resume, env=venv, device="cpu")
-            except (ValueError, KeyError, RuntimeError) as exc:
-                raise SystemExit(f"--resume: unreadable checkpoint {args.resume!r}: {exc}") from None
-            net_arch, activation = (
-                (resume_meta or {}).get("net_arch"),
-                (resume_meta or {}).get("activation", args.activation),
-            )
-            if args.tensorboard and importlib.util.find_spec("tensorboard"):
-                model.tensorboard_log = os.path.join(args.out, "tb")
-        else:
-            venv = VecNormalize(venv, norm_obs=True, norm_reward=args.norm_reward, clip_obs=10.0, gamma=args.gamma)
-            model, net_arch, activation = build_model(args, venv, student_meta)
-            if student_meta is not None:
-                _, params, _ = load_from_zip_file(args.init_from, load_data=False, device="cpu")
-                state = params["policy"]
-                state["log_std"] = th.full_like(model.policy.log_std, args.log_std_init)
-                model.policy.load_state_dict(state)
-                norm = student_meta.get("obs_norm")
-                if norm:  # the student's input statistics, then PPO's running update
-                    venv.obs_rms.mean = np.asarray(norm["mean"], np.float64)
-                    venv.obs_rms.var = np.asarray(norm["var"], np.float64)
-                    venv.obs_rms.count = 1e4
+        # Checkpoints are checked before any worker process starts.
+        resume_meta = _validate_checkpoint(args.resume, probe, "--resume") if args.resume else None
+        student_meta = _validate_checkpoint(args.init_from, probe, "--init-from") if args.init_from else None
+        if args.init_from and student_meta is None:
+            raise SystemExit(f"--init-from: {args.init_from!r} has no hunt_gym.json; it is not a train.distill student")
 
-        def meta_fn(m):
-            vn = m.get_vec_normalize_env()
-            norm = obs_norm_dict(vn.obs_rms.mean, vn.obs_rms.var, vn.epsilon, vn.clip_obs) if vn is not None else None
-            return policy_meta(
-                "ppo",
-                args.env,
-                args.gym_kwargs,
-                probe,
-                net_arch,
-                activation,
-                norm,
-                {**config, "num_timesteps": m.num_timesteps},
-            )
-
-        episodes_csv = os.path.join(args.out, "episodes.csv")
-        callbacks = _make_callbacks(args, meta_fn, episodes_csv)
-        remaining = args.total_timesteps - model.num_timesteps
-        progress = args.progress_bar and all(importlib.util.find_spec(m) for m in ("tqdm", "rich"))
-        if remaining > 0:
-            model.learn(
-                total_timesteps=remaining,
-                callback=callbacks,
-                reset_num_timesteps=not bool(args.resume),
-                progress_bar=progress,
-                tb_log_name="ppo",
-            )
-        final = os.path.join(args.out, "model.zip")
-        _save_checkpoint(model, final, meta_fn)
+        fns = [env_factory(args.env, args.gym_kwargs, rank, args.seed, "train.ppo") for rank in range(args.n_envs)]
+        venv = SubprocVecEnv(fns, start_method="spawn") if args.n_envs > 1 else DummyVecEnv(fns)
+        try:
+            if args.resume:
+                venv, model, net_arch, activation = _resume(args, venv, resume_meta)
+            else:
+                venv, model, net_arch, activation = _start(args, venv, student_meta)
+            meta_fn = _meta_function(args, probe, config, net_arch, activation)
+            episodes_csv = os.path.join(args.out, "episodes.csv")
+            _learn(args, model, meta_fn, episodes_csv)
+            final = os.path.join(args.out, "model.zip")
+            _save_checkpoint(model, final, meta_fn)
+        finally:
+            venv.close()
     finally:
-        venv.close()
+        probe.close()
     result = {"model": final, "num_timesteps": int(model.num_timesteps), "wall_s": time.perf_counter() - t_start}
     if os.path.exists(episodes_csv):
         curve = learning_curve(
@@ -388,13 +392,11 @@ def main(argv=None) -> dict:
         )
         result["curve_end"] = curve[-1] if curve else None
     if args.eval_episodes:
-        recs = evaluate(
-            f"ppo:{os.path.abspath(final)}", args.env, args.gym_kwargs, args.eval_episodes, workers=args.n_envs
-        )
+        options = RolloutOptions(workers=args.n_envs, progress=args.progress_bar)
+        recs = evaluate(f"ppo:{os.path.abspath(final)}", args.env, args.gym_kwargs, args.eval_episodes, options=options)
         result["validation"] = summarise(recs)
-    write_json(os.path.join(args.out, "result.json"), result)
+    write_json_atomic(os.path.join(args.out, "result.json"), result)
     print(json.dumps(result, default=str))
-    probe.close()
     return result
 
 
