@@ -1,49 +1,67 @@
 """The embedded default job: one short HuntForest-v0 episode, summarised and recorded.
 
-``python -m eval.demo`` flies seed 0 of HuntForest-v0 with the HUNT expert when it is
-available (the cascade reference controller otherwise), prints what happened and writes
+``python -m eval.demo`` flies seed 0 of HuntForest-v0 with the HUNT expert (``--policy
+cascade``: the cascade reference controller), prints what happened and writes
 ``demo/forest.gif`` (chase view, onboard depth inset).
 """
 
 from __future__ import annotations
 
-import argparse
 import math
+import sys
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
+from hunt_env.cli import parse_args
+
+#: The pilots the demo can fly.
+PILOTS = ("hunt", "cascade")
+
+
+@dataclass
+class Args:
+    env: str = "HuntForest-v0"
+    """environment id (one of hunt_env.ENV_IDS)"""
+    seed: int = 0
+    """episode seed"""
+    policy: str = "hunt"
+    """pilot: hunt (the HUNT expert) or cascade (the reference controller)"""
+    seconds: float = 20.0
+    """longest flight recorded [s]"""
+    out: str = "demo/forest.gif"
+    """the GIF written (chase view, onboard depth inset)"""
+
+    def __post_init__(self):
+        if self.policy not in PILOTS:
+            raise ValueError(f"--policy must be one of {PILOTS}, got {self.policy!r}")
+        if not self.seconds > 0:
+            raise ValueError(f"--seconds must be > 0, got {self.seconds!r}")
+
 
 def make_pilot(env, name: str):
+    """The pilot ``name`` (one of :data:`PILOTS`) for ``env``."""
     if name == "hunt":
-        try:
-            from controllers.hunt import HuntExpert
-        except ImportError:
-            name = "cascade"
-        else:
-            pilot = HuntExpert.for_env(env)
-            return pilot, "hunt"
+        from controllers.hunt import HuntExpert
+
+        return HuntExpert.for_env(env)
     from controllers.cascade import CascadeController
 
-    return CascadeController.for_env(env), "cascade"
+    return CascadeController.for_env(env)
 
 
 def main(argv=None):
+    """Entry point of ``python -m eval.demo`` (``argv`` for tests)."""
     import gymnasium as gym
 
     import hunt_env  # noqa: F401
     from hunt_env.record import record_episode
 
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--env", default="HuntForest-v0")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--policy", default="hunt", choices=["hunt", "cascade"])
-    ap.add_argument("--seconds", type=float, default=20.0)
-    ap.add_argument("--out", default="demo/forest.gif")
-    args = ap.parse_args(argv)
+    args = parse_args(Args, argv, description=__doc__, prog="python -m eval.demo")
 
     env = gym.make(args.env, render_mode="rgb_array")
-    pilot, name = make_pilot(env, args.policy)
+    pilot = make_pilot(env, args.policy)
     pilot.reset(args.seed)
     t0 = time.perf_counter()
     frames, infos = record_episode(env, pilot.act, args.out, seed=args.seed, max_seconds=args.seconds)
@@ -53,7 +71,7 @@ def main(argv=None):
     v = np.array([np.linalg.norm(i["v_W"]) for i in infos])
     clear = min(i["nearest_obstacle"] for i in infos)
     travelled = float(np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1)))
-    print(f"{args.env}, seed {args.seed}, pilot: {name}")
+    print(f"{args.env}, seed {args.seed}, pilot: {args.policy}")
     print(
         f"  flew {last['t']:.1f} s ({wall:.1f} s wall), {travelled:.1f} m, "
         f"mean speed {v.mean():.2f} m/s, max {v.max():.2f} m/s"
@@ -67,4 +85,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    main(sys.argv[1:])

@@ -23,16 +23,49 @@ reads the saved trajectories for the figures that need the expert's own mode:
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import os
+import sys
+from dataclasses import dataclass
 
 import numpy as np
 
+from eval.metrics import MOVING_SPEED
+from eval.paper import TABLE_I_COLUMNS
 from eval.run import main as run_main
+from hunt_env.cli import parse_args
+from hunt_env.frames import quat_yaw, wrap_angle
 
+#: Time after the expert's first switch to tracking before its errors count [s].
 SETTLE_S = 3.0
+#: The paper's displacement tolerance while tracking, per component [m].
+DISPLACEMENT_TOLERANCE_M = 0.5
+#: Half the paper's pursuit corridor (1.2 m wide) [m].
+PURSUIT_HALF_CORRIDOR_M = 0.6
+#: Canopy: time from the start in hover before the flight counts as steady [s].
+CANOPY_STEADY_AFTER_S = 5.0
+#: Episodes per item: (Forest and Traverse, every other item), full and ``--quick``.
+EPISODES = (50, 10)
+QUICK_EPISODES = (5, 5)
+#: Commanded speeds of the Traverse sweep [m/s].
+TRAVERSE_SWEEP_SPEEDS = (2, 4, 6, 8)
+#: Urban Search keywords: hold the target 12 s (the displacement window) within 60 s.
+URBAN_KWARGS = {"hold_time": 12.0, "time_limit": 60.0}
+
+
+@dataclass
+class Args:
+    out: str = "runs/quality"
+    """output directory (one eval.run folder per item, and quality.json)"""
+    quick: bool = False
+    """5 episodes per item"""
+    workers: int = 2
+    """parallel episodes of each eval.run"""
+
+    def __post_init__(self):
+        if self.workers < 0:
+            raise ValueError(f"--workers must be >= 0, got {self.workers!r}")
 
 
 def _run(out: str, env: str, episodes: int, env_kwargs: dict | None = None, workers: int = 2) -> dict:
@@ -96,7 +129,9 @@ def displacement_errors(out: str) -> dict:
         "norm_p95_m": float(np.percentile(norm, 95)),
         "xy_abs_p95_m": float(np.percentile(np.abs(e_xy), 95)),
         "z_abs_p95_m": float(np.percentile(np.abs(e_z), 95)),
-        "within_0.5m_fraction": float(np.mean((np.abs(e_xy) <= 0.5) & (np.abs(e_z) <= 0.5))),
+        "within_0.5m_fraction": float(
+            np.mean((np.abs(e_xy) <= DISPLACEMENT_TOLERANCE_M) & (np.abs(e_z) <= DISPLACEMENT_TOLERANCE_M))
+        ),
     }
 
 
@@ -112,7 +147,7 @@ def lateral_errors(out: str) -> dict:
         k = np.clip(np.searchsorted(tt, t) - 1, 0, len(tt) - 2)
         vel = (tp[k + 1] - tp[k]) / (tt[k + 1] - tt[k])[:, None]
         speed = np.hypot(vel[:, 0], vel[:, 1])
-        moving = speed > 0.5
+        moving = speed > MOVING_SPEED
         u = vel[moving, :2] / speed[moving, None]
         d = (tr["p_W"][m] - tr["target_p_W"][m])[moving, :2]
         lat.append(np.abs(d[:, 0] * -u[:, 1] + d[:, 1] * u[:, 0]))
@@ -124,7 +159,7 @@ def lateral_errors(out: str) -> dict:
         "mean_m": float(lat.mean()),
         "p95_m": float(np.percentile(lat, 95)),
         "max_m": float(lat.max()),
-        "within_0.6m_fraction": float(np.mean(lat <= 0.6)),
+        "within_0.6m_fraction": float(np.mean(lat <= PURSUIT_HALF_CORRIDOR_M)),
     }
 
 
@@ -132,11 +167,10 @@ def canopy_figures(out: str) -> dict:
     speeds, heading = [], []
     for _, tr in _trajectories(out):
         v = np.hypot(tr["v_W"][:, 0], tr["v_W"][:, 1])
-        steady = tr["t"] >= 5.0  # after the start from hover
+        steady = tr["t"] >= CANOPY_STEADY_AFTER_S
         speeds.append(v[steady])
-        q = tr["q_W"][steady]
-        yaw = np.arctan2(2 * (q[:, 0] * q[:, 3] + q[:, 1] * q[:, 2]), 1 - 2 * (q[:, 2] ** 2 + q[:, 3] ** 2))
-        heading.append(np.degrees(np.abs((yaw - float(tr["start_yaw"]) + np.pi) % (2 * np.pi) - np.pi)))
+        yaw = np.array([quat_yaw(q) for q in tr["q_W"][steady]])
+        heading.append(np.degrees(np.abs(wrap_angle(yaw - float(tr["start_yaw"])))))
     speeds, heading = np.concatenate(speeds), np.concatenate(heading)
     return {
         "speed_mean": float(speeds.mean()),
@@ -149,8 +183,7 @@ def canopy_figures(out: str) -> dict:
 
 def table_one(summary: dict) -> dict:
     m = summary["summary"]["metrics"]
-    keys = ("velocity_mean", "velocity_max", "effort_mean", "effort_max", "pitch_mean_deg", "pitch_max_deg")
-    return {k: (m[k]["mean"] if isinstance(m.get(k), dict) else m.get(k)) for k in keys}
+    return {k: (m[k]["mean"] if isinstance(m.get(k), dict) else m.get(k)) for k in TABLE_I_COLUMNS}
 
 
 def _rates(summary: dict) -> dict:
@@ -161,45 +194,46 @@ def _rates(summary: dict) -> dict:
     return out
 
 
-def main(argv=None) -> dict:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--out", default="runs/quality")
-    ap.add_argument("--quick", action="store_true", help="5 episodes per item")
-    ap.add_argument("--workers", type=int, default=2)
-    args = ap.parse_args(argv)
-    n = 5 if args.quick else 50
-    n_sweep = 5 if args.quick else 10
-    res: dict = {}
-    d = lambda name: os.path.join(args.out, name)  # noqa: E731
-    s = _run(d("forest"), "HuntForest-v0", n, workers=args.workers)
-    res["forest"] = {
-        "rates": _rates(s),
-        "collisions": sum(r["metrics"].get("crash", False) for r in _episodes(d("forest"))),
-        "table1": table_one(s),
-    }
-    s = _run(d("traverse"), "HuntTraverse-v0", n, workers=args.workers)
-    res["traverse"] = {
-        "rates": _rates(s),
-        "collisions": sum(r["metrics"].get("crash", False) for r in _episodes(d("traverse"))),
-    }
-    res["traverse_sweep"] = {}
-    for v in (2, 4, 6, 8):
-        s = _run(d(f"traverse-{v}ms"), "HuntTraverse-v0", n_sweep, {"speed": v}, workers=args.workers)
-        res["traverse_sweep"][v] = _rates(s)
-    s = _run(d("urban"), "HuntUrban-v0", n_sweep, {"hold_time": 12.0, "time_limit": 60.0}, workers=args.workers)
-    res["urban"] = {"rates": _rates(s), "displacement": displacement_errors(d("urban")), "table1": table_one(s)}
-    s = _run(d("pursuit"), "HuntPursuit-v0", n_sweep, workers=args.workers)
-    res["pursuit"] = {"rates": _rates(s), "lateral": lateral_errors(d("pursuit")), "table1": table_one(s)}
-    s = _run(d("canopy"), "HuntCanopy-v0", n_sweep, workers=args.workers)
-    res["canopy"] = {"rates": _rates(s), **canopy_figures(d("canopy"))}
-    os.makedirs(args.out, exist_ok=True)
-    tmp = os.path.join(args.out, "quality.json.tmp")
+def _collisions(out: str) -> int:
+    return sum(r["metrics"].get("crash", False) for r in _episodes(out))
+
+
+def _write_json(path: str, res: dict) -> None:
+    tmp = path + ".tmp"
     with open(tmp, "w") as f:
         json.dump(res, f, indent=2, default=lambda x: None if isinstance(x, float) and math.isnan(x) else str(x))
-    os.replace(tmp, os.path.join(args.out, "quality.json"))
+    os.replace(tmp, path)
+
+
+def main(argv=None) -> dict:
+    """Entry point of ``python -m eval.expert_quality`` (``argv`` for tests)."""
+    args = parse_args(Args, argv, description=__doc__, prog="python -m eval.expert_quality")
+    n, n_item = QUICK_EPISODES if args.quick else EPISODES
+    res: dict = {}
+
+    def run(name: str, env: str, episodes: int, env_kwargs: dict | None = None) -> tuple[str, dict]:
+        out = os.path.join(args.out, name)
+        return out, _run(out, env, episodes, env_kwargs, workers=args.workers)
+
+    out, s = run("forest", "HuntForest-v0", n)
+    res["forest"] = {"rates": _rates(s), "collisions": _collisions(out), "table1": table_one(s)}
+    out, s = run("traverse", "HuntTraverse-v0", n)
+    res["traverse"] = {"rates": _rates(s), "collisions": _collisions(out)}
+    res["traverse_sweep"] = {}
+    for v in TRAVERSE_SWEEP_SPEEDS:
+        _, s = run(f"traverse-{v}ms", "HuntTraverse-v0", n_item, {"speed": v})
+        res["traverse_sweep"][v] = _rates(s)
+    out, s = run("urban", "HuntUrban-v0", n_item, URBAN_KWARGS)
+    res["urban"] = {"rates": _rates(s), "displacement": displacement_errors(out), "table1": table_one(s)}
+    out, s = run("pursuit", "HuntPursuit-v0", n_item)
+    res["pursuit"] = {"rates": _rates(s), "lateral": lateral_errors(out), "table1": table_one(s)}
+    out, s = run("canopy", "HuntCanopy-v0", n_item)
+    res["canopy"] = {"rates": _rates(s), **canopy_figures(out)}
+    os.makedirs(args.out, exist_ok=True)
+    _write_json(os.path.join(args.out, "quality.json"), res)
     print(json.dumps(res, indent=2, default=str))
     return res
 
 
 if __name__ == "__main__":
-    main()
+    main(sys.argv[1:])

@@ -37,10 +37,11 @@ them) and ``config.json``.  The pages are laid out by :mod:`eval.board_page`.
 
 The board records its command as it was typed in the working folder, except ``--out``:
 an absolute ``--out`` inside the working folder is recorded relative to it (``--out
-/home/me/hunt-gym/leaderboard/x`` typed in ``/home/me/hunt-gym`` reads ``--out
-leaderboard/x``), so that a board made in a clone reads the same in every clone.  One
-outside the working folder is recorded as given: make a board to be shipped in the
-repository (``docs/leaderboard/``) with an ``--out`` inside it.
+~/hunt-gym/leaderboard/x`` typed in ``~/hunt-gym`` reads ``--out leaderboard/x``), so
+that a board made in a clone reads the same in every clone (``config.json`` records
+``out`` the same way).  One outside the working folder is recorded as given: make a
+board to be shipped in the repository (``docs/leaderboard/``) with an ``--out`` inside
+it.
 """
 
 from __future__ import annotations
