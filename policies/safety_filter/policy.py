@@ -20,7 +20,7 @@ from policies.safety_filter.config import FilterResult, SafetyFilterConfig
 from policies.safety_filter.estimate import OnboardEstimate
 from policies.safety_filter.qp import SafetyFilter
 
-__all__ = ["FilterStats", "ObservationFilter", "SafePolicy"]
+__all__ = ["FilterStats", "ObservationFilter", "FilterReadout", "SafePolicy"]
 
 #: Statuses that replace the proposal by the brake.
 _BRAKE_STATUSES = ("infeasible", "solver_failed")
@@ -91,6 +91,30 @@ class ObservationFilter:
         return r
 
 
+class FilterReadout:
+    """What a filtered policy or environment exposes of its :attr:`observation_filter`:
+    the :class:`SafetyFilter`, the :class:`OnboardEstimate`, the latest
+    :class:`FilterResult` and the episode's ``filter_stats``."""
+
+    observation_filter: ObservationFilter
+
+    @property
+    def safety_filter(self) -> SafetyFilter:
+        return self.observation_filter.safety_filter
+
+    @property
+    def estimate(self) -> OnboardEstimate:
+        return self.observation_filter.estimate
+
+    @property
+    def last_result(self) -> FilterResult | None:
+        return self.observation_filter.last_result
+
+    @property
+    def filter_stats(self) -> dict[str, Any]:
+        return dict(self.observation_filter.stats.d)
+
+
 def _published_of(policy, env, published):
     if published is not None:
         return published
@@ -102,7 +126,7 @@ def _published_of(policy, env, published):
     return pub
 
 
-class SafePolicy(PolicyBase):
+class SafePolicy(FilterReadout, PolicyBase):
     """Any policy wearing the safety filter: ``act`` filters the wrapped policy's action.
 
     :param policy: the wrapped policy (anything with ``act``).
@@ -115,8 +139,8 @@ class SafePolicy(PolicyBase):
     ``mean_action_change`` (mean ``|a_filtered - a_proposed|_2``), ``max_action_change``,
     ``infeasible``, ``solver_failed``, ``brakes``, ``qp_solves``, ``solve_ms_sum``.
     ``last_change``, ``last_status``, ``last_result`` and ``last_proposal`` describe the
-    latest step; ``filter`` is the :class:`SafetyFilter`, ``estimate`` the
-    :class:`OnboardEstimate`.
+    latest step; ``filter`` (or ``safety_filter``) is the :class:`SafetyFilter`,
+    ``estimate`` the :class:`OnboardEstimate`.
     """
 
     def __init__(self, policy, env=None, config: SafetyFilterConfig | None = None, published=None):
@@ -135,19 +159,8 @@ class SafePolicy(PolicyBase):
 
     @property
     def filter(self) -> SafetyFilter:
+        """The :class:`SafetyFilter` (as ``safety_filter``)."""
         return self.observation_filter.safety_filter
-
-    @property
-    def estimate(self) -> OnboardEstimate:
-        return self.observation_filter.estimate
-
-    @property
-    def last_result(self) -> FilterResult | None:
-        return self.observation_filter.last_result
-
-    @property
-    def filter_stats(self) -> dict[str, Any]:
-        return dict(self.observation_filter.stats.d)
 
     @property
     def mode(self):

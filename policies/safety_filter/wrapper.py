@@ -1,29 +1,28 @@
-"""The safety filter as a Gymnasium action wrapper, for the RL side::
+"""The safety filter as a Gymnasium action wrapper, for the RL side.
 
-env = FlattenHuntObservation(SafetyFilterWrapper(gym.make("HuntForest-v0")))
+Usage::
+
+    env = FlattenHuntObservation(SafetyFilterWrapper(gym.make("HuntForest-v0")))
 """
 
 from __future__ import annotations
 
-from typing import Any
-
 import gymnasium as gym
 import numpy as np
 
-from policies.safety_filter.config import FilterResult, SafetyFilterConfig
-from policies.safety_filter.estimate import OnboardEstimate
-from policies.safety_filter.policy import ObservationFilter
-from policies.safety_filter.qp import SafetyFilter
+from policies.safety_filter.config import SafetyFilterConfig
+from policies.safety_filter.policy import FilterReadout, ObservationFilter
 
 __all__ = ["SafetyFilterWrapper"]
 
 
-class SafetyFilterWrapper(gym.ActionWrapper):
+class SafetyFilterWrapper(FilterReadout, gym.ActionWrapper):
     """The safety filter as a Gymnasium action wrapper around a ``Hunt*-v0`` env (Dict
     observation; put :class:`hunt_env.FlattenHuntObservation` outside it).
 
     ``info["safety_filter"]`` carries ``status``, ``change`` and the proposed action;
-    ``filter_stats`` the episode's counters (as :class:`policies.safety_filter.SafePolicy`).
+    ``filter_stats`` the episode's counters (as :class:`policies.safety_filter.SafePolicy`);
+    ``safety_filter``, ``estimate`` and ``last_result`` as :class:`FilterReadout`.
     """
 
     def __init__(self, env: gym.Env, config: SafetyFilterConfig | None = None):
@@ -31,22 +30,6 @@ class SafetyFilterWrapper(gym.ActionWrapper):
         self.config = config or SafetyFilterConfig()
         self.observation_filter = ObservationFilter(env.unwrapped.published, self.config)
         self._obs = None
-
-    @property
-    def safety_filter(self) -> SafetyFilter:
-        return self.observation_filter.safety_filter
-
-    @property
-    def estimate(self) -> OnboardEstimate:
-        return self.observation_filter.estimate
-
-    @property
-    def last_result(self) -> FilterResult | None:
-        return self.observation_filter.last_result
-
-    @property
-    def filter_stats(self) -> dict[str, Any]:
-        return dict(self.observation_filter.stats.d)
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
