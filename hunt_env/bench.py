@@ -5,6 +5,7 @@ Usage::
     python -m hunt_env.bench                 # every id, depth on and off, a table
     python -m hunt_env.bench --json          # one JSON object per line
     python -m hunt_env.bench --env HuntForest-v0 --seconds 20 --resets 1000
+    python -m hunt_env.bench --env HuntForest-v0,HuntUrban-v0
 
 The vehicle hovers on the motors' hover thrust with sensor noise on (the camera sees a
 steady view of the scene, as in flight); each configuration runs in its own process so
@@ -15,12 +16,14 @@ depth at 30 Hz and 50 Hz control >= 15x real time, depth off >= 60x, reset <= 50
 
 from __future__ import annotations
 
-import argparse
 import json
 import multiprocessing as mp
 import os
 import platform
 import time
+from dataclasses import dataclass
+
+from hunt_env.cli import parse_args
 
 
 def _rss_mb() -> float:
@@ -36,13 +39,13 @@ def measure(env_id: str, depth: bool, seconds: float, resets: int, ctrl_freq: fl
     import numpy as np
 
     import hunt_env  # noqa: F401
+    from hunt_env.actions import hover_action
     from hunt_env.env import HuntEnv
     from hunt_env.envs import ENV_CLASSES
 
     rss_start = _rss_mb()
     env = ENV_CLASSES[env_id](depth=depth, ctrl_freq=ctrl_freq)
-    veh = env.vehicle
-    hover = np.full(4, 2 * veh.hover_thrust / veh.max_motor_thrust - 1, dtype=np.float32)
+    hover = hover_action(env.action_type, env.vehicle)
     env.reset(seed=0)
     n = int(seconds * ctrl_freq)
     t0 = time.perf_counter()
@@ -83,15 +86,33 @@ def _worker(args, queue):
     queue.put(measure(*args))
 
 
+@dataclass
+class Args:
+    env: tuple[str, ...] = ()
+    """environment ids, comma-separated (default: all)"""
+    seconds: float = 10.0
+    """simulated seconds per configuration"""
+    resets: int = 100
+    """resets timed after the flight"""
+    json: bool = False
+    """one JSON object per line"""
+
+    def __post_init__(self):
+        from hunt_env import ENV_IDS
+
+        unknown = [e for e in self.env if e not in ENV_IDS]
+        if unknown:
+            raise ValueError(f"--env must name ids of {ENV_IDS}, got {unknown}")
+        if not self.seconds > 0:
+            raise ValueError(f"--seconds must be > 0, got {self.seconds!r}")
+        if self.resets < 0:
+            raise ValueError(f"--resets must be >= 0, got {self.resets!r}")
+
+
 def main(argv=None) -> None:
     from hunt_env import ENV_IDS
 
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--env", action="append", help="environment id (repeatable; default: all)")
-    ap.add_argument("--seconds", type=float, default=10.0, help="simulated seconds per configuration")
-    ap.add_argument("--resets", type=int, default=100, help="resets timed after the flight")
-    ap.add_argument("--json", action="store_true", help="one JSON object per line")
-    args = ap.parse_args(argv)
+    args = parse_args(Args, argv, description=__doc__, prog="python -m hunt_env.bench")
     ctx = mp.get_context("spawn")
     rows = []
     for env_id in args.env or ENV_IDS:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from hunt_env.env import HuntEnv
+from hunt_env.tasks import REWARD_PERIOD, TASKS, SearchTask, TaskSpec, TraverseTask
 
 _SPACES = """
     ## Action Space
@@ -68,6 +69,7 @@ _ARGS = """
 
 
 def _doc(env_id: str, description: str, rewards: str, start: str, end: str) -> str:
+    """The environment's documentation in Gymnasium's sections."""
     return (
         f"\n    ## Description\n\n    {description}\n"
         + _SPACES
@@ -78,106 +80,102 @@ def _doc(env_id: str, description: str, rewards: str, start: str, end: str) -> s
     )
 
 
-_SEARCH_REWARD = (
-    "Per 20 ms step: while searching, ``clip(v . e_psi0 / speed, -1, 1) - 0.3 min(|z - "
-    "altitude|, 3)``;\n    +10 once on acquisition; while tracking, ``1 - 0.3 min(|e_xy| + "
-    "|e_z|, 5)`` with the standoff errors;\n    minus ``0.02 |a|^2 / g^2``; -50 on a crash."
-)
-_TRAVERSE_REWARD = (
-    "Per 20 ms step: ``clip(v . e_psi0 / speed, -1, 1) - 0.3 min(|z - altitude|, 3) - "
-    "0.02 |a|^2 / g^2``;\n    -50 on a crash."
-)
+def _reward_docs() -> tuple[str, str]:
+    """The search and the traverse reward, written out from the task classes' weights."""
+    t, s = TraverseTask, SearchTask
+    step = f"Per {REWARD_PERIOD * 1000:g} ms step"
+    loiter = f"clip(v . e_psi0 / speed, -1, 1) - {t.altitude_weight:g} min(|z - altitude|, {t.altitude_error_cap:g})"
+    effort = f"{t.effort_weight:g} |a|^2 / g^2"
+    crash = f"-{t.crash_penalty:g} on a crash."
+    search = (
+        f"{step}: while searching, ``{loiter}``;\n    +{s.acquire_bonus:g} once on acquisition; while tracking, "
+        f"``1 - {s.standoff_weight:g} min(|e_xy| + |e_z|, {s.standoff_error_cap:g})`` with the standoff errors;\n"
+        f"    minus ``{effort}``; {crash}"
+    )
+    traverse = f"{step}: ``{loiter} - {effort}``;\n    {crash}"
+    return search, traverse
+
+
+_SEARCH_REWARD, _TRAVERSE_REWARD = _reward_docs()
 _CRASH = (
     "Termination: 1. collision with a tree, building, container, target or the ground; "
     "2. flip (tilt > 85 deg);\n    3. leaving the scene bounds or ceiling; 4. success."
     "  Truncation: the time limit."
 )
+_HOVER_START = "Hovering at (0, 0, {altitude:g} m), heading +x, motors at hover thrust."
 
 
-class HuntForestEnv(HuntEnv):
+def _success_doc(spec: TaskSpec) -> str:
+    if spec.target_kind is not None:
+        rule = f"{spec.hold_time:g} s cumulated within {spec.standoff_tolerance:g} m of the standoff after acquisition."
+    else:
+        rule = f"{spec.goal_distance:g} m travelled along +x."
+    return f"{_CRASH}\n    Success: {rule} Limit {spec.time_limit:g} s."
+
+
+class _TaskEnv(HuntEnv):
+    """A registered ``Hunt*-v0`` environment: :class:`HuntEnv` with its task fixed.
+
+    A subclass names its id (and, where the default does not say it, its starting state)
+    as class keywords; its docstring is the Description section of the documentation
+    built here from the task's :class:`~hunt_env.tasks.TaskSpec`.
+    """
+
+    env_id: str = ""
+
+    def __init_subclass__(cls, env_id: str, start: str | None = None, **kwargs):
+        super().__init_subclass__(**kwargs)
+        spec = TASKS[env_id]
+        cls.env_id = env_id
+        cls.__doc__ = _doc(
+            env_id,
+            cls.__doc__ or "",
+            _SEARCH_REWARD if spec.target_kind is not None else _TRAVERSE_REWARD,
+            start or _HOVER_START.format(altitude=spec.altitude),
+            _success_doc(spec),
+        )
+
     def __init__(self, **kwargs):
-        super().__init__(task="HuntForest-v0", **kwargs)
+        super().__init__(task=self.env_id, **kwargs)
 
 
-HuntForestEnv.__doc__ = _doc(
-    "HuntForest-v0",
-    "Forest Search (paper): loiter below canopy at 2 m and 2 m/s with the camera facing\n"
-    "    forward through a Poisson-disk forest (trunks 0.1-0.4 m, ~3.5 m spacing), find a\n"
-    "    mannequin standing 25-40 m ahead and hold a 3 m standoff, 1.1 m above its centre.",
-    _SEARCH_REWARD,
-    "Hovering at (0, 0, 2 m), heading +x (R's yaw anchor), motors at hover thrust.",
-    _CRASH + "\n    Success: 3 s cumulated within 1 m of the standoff after acquisition. Limit 45 s.",
-)
+class HuntForestEnv(
+    _TaskEnv,
+    env_id="HuntForest-v0",
+    start="Hovering at (0, 0, 2 m), heading +x (R's yaw anchor), motors at hover thrust.",
+):
+    """Forest Search (paper): loiter below canopy at 2 m and 2 m/s with the camera facing
+    forward through a Poisson-disk forest (trunks 0.1-0.4 m, ~3.5 m spacing), find a
+    mannequin standing 25-40 m ahead and hold a 3 m standoff, 1.1 m above its centre."""
 
 
-class HuntUrbanEnv(HuntEnv):
-    def __init__(self, **kwargs):
-        super().__init__(task="HuntUrban-v0", **kwargs)
+class HuntUrbanEnv(_TaskEnv, env_id="HuntUrban-v0"):
+    """Urban Search (paper): loiter at 12 m and 5 m/s over city blocks and a container
+    compound with the camera 45 deg down, acquire a stationary car wreckage 35-70 m
+    ahead and hold a 10 m horizontal standoff, 10 m above it."""
 
 
-HuntUrbanEnv.__doc__ = _doc(
-    "HuntUrban-v0",
-    "Urban Search (paper): loiter at 12 m and 5 m/s over city blocks and a container\n"
-    "    compound with the camera 45 deg down, acquire a stationary car wreckage 35-70 m\n"
-    "    ahead and hold a 10 m horizontal standoff, 10 m above it.",
-    _SEARCH_REWARD,
-    "Hovering at (0, 0, 12 m), heading +x, motors at hover thrust.",
-    _CRASH + "\n    Success: 3 s cumulated within 1.5 m of the standoff after acquisition. Limit 45 s.",
-)
-
-
-class HuntPursuitEnv(HuntEnv):
-    def __init__(self, **kwargs):
-        super().__init__(task="HuntPursuit-v0", **kwargs)
-
-
-HuntPursuitEnv.__doc__ = _doc(
-    "HuntPursuit-v0",
-    "Urban Pursuit (paper): as Urban Search, but the target is a mannequin on an ATV\n"
-    "    that drives an irregular path through the streets at up to 10 m/s; pursue it at\n"
-    "    an 8 m standoff, 9 m above it.",
-    _SEARCH_REWARD,
-    "Hovering at (0, 0, 12 m), heading +x; the ATV is parked 20-30 m ahead on the\n"
+class HuntPursuitEnv(
+    _TaskEnv,
+    env_id="HuntPursuit-v0",
+    start="Hovering at (0, 0, 12 m), heading +x; the ATV is parked 20-30 m ahead on the\n"
     "    flight street and pulls away from rest after 5 s (``AtvPathConfig.start_delay``).",
-    _CRASH + "\n    Success: 15 s cumulated within 2 m of the standoff after acquisition. Limit 60 s.",
-)
+):
+    """Urban Pursuit (paper): as Urban Search, but the target is a mannequin on an ATV
+    that drives an irregular path through the streets at up to 10 m/s; pursue it at
+    an 8 m standoff, 9 m above it."""
 
 
-class HuntTraverseEnv(HuntEnv):
-    def __init__(self, **kwargs):
-        super().__init__(task="HuntTraverse-v0", **kwargs)
+class HuntTraverseEnv(_TaskEnv, env_id="HuntTraverse-v0"):
+    """Dense-forest traversal (paper, Safely Traversing Dense Unknown Forests): no target;
+    fly 60 m along the take-off heading at 2 m and 2 m/s through a denser forest
+    (~2.75 m spacing) without touching anything."""
 
 
-HuntTraverseEnv.__doc__ = _doc(
-    "HuntTraverse-v0",
-    "Dense-forest traversal (paper, Safely Traversing Dense Unknown Forests): no target;\n"
-    "    fly 60 m along the take-off heading at 2 m and 2 m/s through a denser forest\n"
-    "    (~2.75 m spacing) without touching anything.",
-    _TRAVERSE_REWARD,
-    "Hovering at (0, 0, 2 m), heading +x, motors at hover thrust.",
-    _CRASH + "\n    Success: 60 m travelled along +x. Limit 60 s.",
-)
+class HuntCanopyEnv(_TaskEnv, env_id="HuntCanopy-v0"):
+    """Loitering transition flight (paper): no target; fly at 12 m and 4 m/s with the
+    camera 45 deg down over a forest canopy that gives way to city blocks, holding
+    speed and heading from onboard observables only."""
 
 
-class HuntCanopyEnv(HuntEnv):
-    def __init__(self, **kwargs):
-        super().__init__(task="HuntCanopy-v0", **kwargs)
-
-
-HuntCanopyEnv.__doc__ = _doc(
-    "HuntCanopy-v0",
-    "Loitering transition flight (paper): no target; fly at 12 m and 4 m/s with the\n"
-    "    camera 45 deg down over a forest canopy that gives way to city blocks, holding\n"
-    "    speed and heading from onboard observables only.",
-    _TRAVERSE_REWARD,
-    "Hovering at (0, 0, 12 m), heading +x, motors at hover thrust.",
-    _CRASH + "\n    Success: 150 m travelled along +x. Limit 60 s.",
-)
-
-ENV_CLASSES = {
-    "HuntForest-v0": HuntForestEnv,
-    "HuntUrban-v0": HuntUrbanEnv,
-    "HuntPursuit-v0": HuntPursuitEnv,
-    "HuntTraverse-v0": HuntTraverseEnv,
-    "HuntCanopy-v0": HuntCanopyEnv,
-}
+ENV_CLASSES = {cls.env_id: cls for cls in (HuntForestEnv, HuntUrbanEnv, HuntPursuitEnv, HuntTraverseEnv, HuntCanopyEnv)}

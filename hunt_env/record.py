@@ -11,12 +11,15 @@ one) and an ``act(observation)`` method; the default holds hover thrust.
 
 from __future__ import annotations
 
-import argparse
 import importlib
 import os
 import tempfile
+from dataclasses import dataclass
 
 import numpy as np
+
+from hunt_env.actions import hover_action
+from hunt_env.cli import parse_args
 
 
 def _depth_inset(depth: np.ndarray, far: float, height: int) -> np.ndarray:
@@ -84,9 +87,10 @@ def record_episode(env, act, path: str, seed: int = 0, max_seconds: float | None
 
 
 def load_actor(spec: str | None, env):
+    """``act(obs) -> action`` of the policy ``module:Class``, or the hover action for ``None``."""
     if spec is None:
-        veh = env.unwrapped.vehicle
-        hover = np.full(4, 2 * veh.hover_thrust / veh.max_motor_thrust - 1, dtype=np.float32)
+        base = env.unwrapped
+        hover = hover_action(base.action_type, base.vehicle)
         return lambda obs: hover
     if ":" not in spec:
         raise ValueError(f"--policy must be module:Class, got {spec!r}")
@@ -98,18 +102,32 @@ def load_actor(spec: str | None, env):
     return policy.act
 
 
+@dataclass
+class Args:
+    env: str = "HuntForest-v0"
+    """environment id"""
+    seed: int = 0
+    """episode seed"""
+    out: str = "episode.gif"
+    """output video, .gif or .mp4"""
+    policy: str | None = None
+    """module:Class (default: hover thrust)"""
+    seconds: float | None = None
+    """cut the episode at this many seconds (default: the task's time limit)"""
+
+    def __post_init__(self):
+        if os.path.splitext(self.out)[1].lower() not in (".gif", ".mp4"):
+            raise ValueError(f"--out must end in .gif or .mp4, got {self.out!r}")
+        if self.seconds is not None and not self.seconds > 0:
+            raise ValueError(f"--seconds must be > 0, got {self.seconds!r}")
+
+
 def main(argv=None):
     import gymnasium as gym
 
     import hunt_env  # noqa: F401
 
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--env", default="HuntForest-v0")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", default="episode.gif")
-    ap.add_argument("--policy", default=None, help="module:Class (default: hover thrust)")
-    ap.add_argument("--seconds", type=float, default=None, help="cut the episode at this many seconds")
-    args = ap.parse_args(argv)
+    args = parse_args(Args, argv, description=__doc__, prog="python -m hunt_env.record")
     env = gym.make(args.env, render_mode="rgb_array")
     _, infos = record_episode(env, load_actor(args.policy, env), args.out, args.seed, args.seconds)
     last = infos[-1]

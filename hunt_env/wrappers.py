@@ -6,9 +6,17 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from hunt_env.camera import CameraParams
 from hunt_env.contract import DETECTOR_IMAGE_SIZE
+from hunt_env.vehicle import STANDARD_GRAVITY
 
-__all__ = ["FlattenHuntObservation", "min_pool"]
+__all__ = ["FlattenHuntObservation", "min_pool", "OBSERVATION_SCALES", "DETECTION_DEPTH_SCALE"]
+
+#: What :class:`FlattenHuntObservation` divides each observation by, to bring it to order 1:
+#: body rate [rad/s], specific force [m/s^2] (in g), altitude [m], velocity [m/s], command.
+OBSERVATION_SCALES = {"gyro": 10.0, "accel": STANDARD_GRAVITY, "altitude": 10.0, "velocity": 10.0, "command": 10.0}
+#: ... and the detection's depth [m] (its box is divided by the detector image size).
+DETECTION_DEPTH_SCALE = 20.0
 
 
 def min_pool(depth: np.ndarray, shape: tuple[int, int], far: float) -> np.ndarray:
@@ -26,11 +34,12 @@ def min_pool(depth: np.ndarray, shape: tuple[int, int], far: float) -> np.ndarra
 class FlattenHuntObservation(gym.ObservationWrapper):
     """Flatten the Dict observation into one float32 vector for MLP policies.
 
-    Layout: attitude (4), gyro / 10 (3), accel / g (3), altitude / 10 (1), velocity / 10
-    (3), velocity_valid (1), detection (7: valid, confidence, u / 320, v / 240, w / 320,
-    h / 240, depth / 20), command / 10 (4), then, when the depth camera is on, the
-    min-pooled ``depth_grid`` (default 12 rows x 16 columns) as ``1 - depth / far``
-    (0 = nothing within range, 1 = touching), row-major.
+    Layout: attitude (4), gyro / {gyro:g} (3), accel / {accel:g} (3), altitude / {altitude:g} (1),
+    velocity / {velocity:g} (3), velocity_valid (1), detection (7: valid, confidence,
+    u / {W}, v / {H}, w / {W}, h / {H}, depth / {depth:g}), command / {command:g} (4), then,
+    when the depth camera is on, the min-pooled ``depth_grid`` (default 12 rows x 16
+    columns) as ``1 - depth / far`` (0 = nothing within range, 1 = touching), row-major.
+    The divisors are :data:`OBSERVATION_SCALES` and :data:`DETECTION_DEPTH_SCALE`.
 
     :param env: a ``Hunt*-v0`` environment.
     :param depth_grid: (rows, cols) of the pooled depth.
@@ -42,7 +51,7 @@ class FlattenHuntObservation(gym.ObservationWrapper):
         if not isinstance(space, spaces.Dict) or "attitude" not in space.spaces:
             raise ValueError("FlattenHuntObservation needs a Hunt*-v0 Dict observation space")
         self.has_depth = "depth" in space.spaces
-        self.far = float(space["depth"].high.max()) if self.has_depth else 20.0
+        self.far = float(space["depth"].high.max()) if self.has_depth else CameraParams.far
         if self.has_depth:
             h, w = space["depth"].shape
             if not (1 <= depth_grid[0] <= h and 1 <= depth_grid[1] <= w):
@@ -51,20 +60,27 @@ class FlattenHuntObservation(gym.ObservationWrapper):
         n = 4 + 3 + 3 + 1 + 3 + 1 + 7 + 4 + (depth_grid[0] * depth_grid[1] if self.has_depth else 0)
         self.observation_space = spaces.Box(-np.inf, np.inf, (n,), np.float32)
         W, H = DETECTOR_IMAGE_SIZE
-        self._det_scale = np.array([1, 1, 1 / W, 1 / H, 1 / W, 1 / H, 1 / 20.0], np.float32)
+        self._det_scale = np.array([1, 1, 1 / W, 1 / H, 1 / W, 1 / H, 1 / DETECTION_DEPTH_SCALE], np.float32)
 
     def observation(self, obs):
+        scale = OBSERVATION_SCALES
         parts = [
             obs["attitude"],
-            obs["gyro"] / 10.0,
-            obs["accel"] / 9.81,
-            obs["altitude"] / 10.0,
-            obs["velocity"] / 10.0,
+            obs["gyro"] / scale["gyro"],
+            obs["accel"] / scale["accel"],
+            obs["altitude"] / scale["altitude"],
+            obs["velocity"] / scale["velocity"],
             obs["velocity_valid"],
             obs["detection"] * self._det_scale,
-            obs["command"] / 10.0,
+            obs["command"] / scale["command"],
         ]
         if self.has_depth:
             pooled = min_pool(obs["depth"], self.depth_grid, self.far)
             parts.append((1.0 - pooled / self.far).reshape(-1))
         return np.concatenate(parts).astype(np.float32)
+
+
+if FlattenHuntObservation.__doc__:  # None under python -OO
+    FlattenHuntObservation.__doc__ = FlattenHuntObservation.__doc__.format(
+        **OBSERVATION_SCALES, depth=DETECTION_DEPTH_SCALE, W=DETECTOR_IMAGE_SIZE[0], H=DETECTOR_IMAGE_SIZE[1]
+    )

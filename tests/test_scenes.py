@@ -10,7 +10,7 @@ from functools import cache
 import numpy as np
 import pytest
 
-from hunt_env.scenes.base import TARGET_KINDS, Scene
+from hunt_env.scenes.base import TARGET_KINDS, Obstacle, Scene
 from hunt_env.scenes.canopy import CanopyConfig, canopy_size_catalogue, make_canopy
 from hunt_env.scenes.forest import (
     FOREST_SEARCH,
@@ -57,12 +57,10 @@ def signature(s: Scene):
     return (s.obstacles, s.bounds, s.start, s.start_yaw, s.ceiling, target)
 
 
-def top(ob) -> float:
-    if ob.kind == "cylinder":
-        return ob.position[2] + ob.size[1] / 2
-    if ob.kind == "box":
-        return ob.position[2] + ob.size[2]
-    return ob.position[2] + ob.size[0]
+def test_obstacle_top_is_its_highest_point():
+    assert Obstacle("cylinder", (1.0, 2.0, 6.0), (0.2, 12.0)).top == 12.0  # centre at half height
+    assert Obstacle("box", (0.0, 0.0, 4.5), (6.0, 4.0, 4.5)).top == 9.0
+    assert Obstacle("sphere", (3.0, 0.0, 8.0), (2.5,)).top == 10.5
 
 
 def footprint(ob):
@@ -201,8 +199,8 @@ def test_urban_buildings_containers_and_corridor():
             fx0, fx1, fy0, fy1 = footprint(ob)
             meets = fx1 >= cx0 and fx0 <= cx1 and fy1 >= -hw and fy0 <= hw
             if meets:
-                assert top(ob) <= hmax + 1e-9
-            elif top(ob) > 12.0:
+                assert ob.top <= hmax + 1e-9
+            elif ob.top > 12.0:
                 tall_off_corridor += 1
             if ob.size in (CONTAINER_20FT, CONTAINER_40FT):
                 n_containers += 1
@@ -217,7 +215,7 @@ def test_urban_buildings_containers_and_corridor():
         assert s.meta["n_containers"] == n_containers
         # the flight line itself (12 m, the first 100 m) is open sky above every roof
         line = np.stack([np.linspace(0, 100, 201), np.zeros(201)], axis=1)
-        fp = np.array([box_footprint(o) for o in s.obstacles if top(o) > 9.0 + 1e-9])
+        fp = np.array([box_footprint(o) for o in s.obstacles if o.top > 9.0 + 1e-9])
         assert rect_distance(line, fp).min() >= hw
     assert tall_off_corridor >= 10  # the city stays realistic off the corridor
 
@@ -290,7 +288,7 @@ def test_canopy_corridor_and_layout():
         for ob in s.obstacles:
             fx0, fx1, fy0, fy1 = footprint(ob)
             if fy1 >= -hw and fy0 <= hw:
-                assert top(ob) <= hmax + 1e-9
+                assert ob.top <= hmax + 1e-9
             if ob.kind == "sphere":
                 n_crowns += 1
                 assert 1.5 <= ob.size[0] <= 3.0 and ob.position[0] + ob.size[0] <= 80.0
@@ -302,7 +300,7 @@ def test_canopy_corridor_and_layout():
         assert 100 <= n_crowns <= 250 and n_boxes >= 10
         assert s.meta["goal_distance"] == 150.0
         # level flight at 12 m along y = 0 clears everything by >= 2.5 m vertically
-        assert max(top(o) for o in s.obstacles if footprint(o)[2] <= 0.0 <= footprint(o)[3]) <= 9.5 + 1e-9
+        assert max(o.top for o in s.obstacles if footprint(o)[2] <= 0.0 <= footprint(o)[3]) <= 9.5 + 1e-9
 
 
 # ----------------------------------------------------------------------------- pooling

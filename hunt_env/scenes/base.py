@@ -42,6 +42,15 @@ class Obstacle:
         if len(self.size) != expected:
             raise ValueError(f"Obstacle.size of a {self.kind} has {expected} entries, got {self.size!r}")
 
+    @property
+    def top(self) -> float:
+        """Height of the obstacle's highest point [m]."""
+        if self.kind == "cylinder":
+            return self.position[2] + self.size[1] / 2
+        if self.kind == "box":
+            return self.position[2] + self.size[2]
+        return self.position[2] + self.size[0]
+
 
 @dataclass(frozen=True)
 class TargetPath:

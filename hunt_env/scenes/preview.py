@@ -13,14 +13,15 @@ the low-airspace corridor and the goal distance where the scene has them.
 
 from __future__ import annotations
 
-import argparse
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
+from hunt_env.cli import parse_args
 from hunt_env.scenes.base import Scene
 
-__all__ = ["SCENES", "make_scene", "draw_scene", "main"]
+__all__ = ["SCENES", "make_scene", "draw_scene", "main", "Args"]
 
 
 def _forest(rng):
@@ -64,28 +65,20 @@ def make_scene(name: str, seed: int) -> Scene:
     return SCENES[name](np.random.default_rng(seed))
 
 
-def _top(ob) -> float:
-    if ob.kind == "cylinder":
-        return ob.position[2] + ob.size[1] / 2
-    if ob.kind == "box":
-        return ob.position[2] + ob.size[2]
-    return ob.position[2] + ob.size[0]
+def _rectangle_corners(x: float, y: float, hx: float, hy: float, yaw: float) -> list[tuple[float, float]]:
+    """Corners of a ``2 hx`` x ``2 hy`` rectangle centred on ``(x, y)``, rotated by ``yaw``."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    return [(x + c * u - s * v, y + s * u + c * v) for u, v in ((-hx, -hy), (hx, -hy), (hx, hy), (-hx, hy))]
 
 
-def draw_scene(scene: Scene, out: str | None = None, title: str | None = None):
-    """Draw ``scene`` top-down; save to ``out`` when given. Returns the figure."""
+def _draw_obstacles(ax, fig, scene: Scene) -> None:
+    """Footprints coloured by top height: trunks and boxes solid, crowns translucent."""
     import matplotlib
-
-    if out is not None:
-        matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.collections import PatchCollection
-    from matplotlib.patches import Circle, Polygon, Rectangle
+    from matplotlib.patches import Circle, Polygon
 
-    x0, x1, y0, y1 = scene.bounds
-    aspect = (y1 - y0) / (x1 - x0)
-    fig, ax = plt.subplots(figsize=(12, max(3.0, 12 * aspect) + 1.0))
-    tops = np.array([_top(o) for o in scene.obstacles]) if scene.obstacles else np.zeros(0)
+    tops = np.array([o.top for o in scene.obstacles]) if scene.obstacles else np.zeros(0)
     norm = matplotlib.colors.Normalize(vmin=0.0, vmax=max(1.0, float(tops.max()) if len(tops) else 1.0))
     cmap = plt.get_cmap("viridis")
 
@@ -99,10 +92,7 @@ def draw_scene(scene: Scene, out: str | None = None, title: str | None = None):
             crowns.append(Circle((x, y), ob.size[0]))
             crown_top.append(top)
         else:
-            hx, hy = ob.size[0], ob.size[1]
-            c, s = math.cos(ob.yaw), math.sin(ob.yaw)
-            corners = [(x + c * u - s * v, y + s * u + c * v) for u, v in ((-hx, -hy), (hx, -hy), (hx, hy), (-hx, hy))]
-            solid.append(Polygon(corners, closed=True))
+            solid.append(Polygon(_rectangle_corners(x, y, ob.size[0], ob.size[1], ob.yaw), closed=True))
             solid_top.append(top)
     if crowns:
         pc = PatchCollection(crowns, cmap=cmap, norm=norm, alpha=0.35, edgecolor="darkgreen", linewidth=0.3)
@@ -115,6 +105,12 @@ def draw_scene(scene: Scene, out: str | None = None, title: str | None = None):
     sm = plt.cm.ScalarMappable(norm=norm, cmap=cmap)
     fig.colorbar(sm, ax=ax, label="obstacle top [m]", fraction=0.03, pad=0.01)
 
+
+def _draw_layout(ax, scene: Scene) -> None:
+    """Episode bounds, the low-airspace corridor, the goal line, take-off and heading."""
+    from matplotlib.patches import Rectangle
+
+    x0, x1, y0, y1 = scene.bounds
     ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, edgecolor="red", linestyle="--", label="bounds"))
     corridor = scene.meta.get("corridor")
     if corridor is not None:
@@ -135,28 +131,45 @@ def draw_scene(scene: Scene, out: str | None = None, title: str | None = None):
         xytext=(sx, sy),
         arrowprops=dict(arrowstyle="->", color="blue", linewidth=2),
     )
-    if scene.target is not None:
-        path = scene.target.path
-        p = path.positions
-        if len(p) > 1:
-            ax.plot(p[:, 0], p[:, 1], color="red", linewidth=1.2, label=f"{scene.target.kind} path")
-        hx, hy, _ = scene.target.half_extents
-        yaw = float(path.yaws[0])
-        c, s = math.cos(yaw), math.sin(yaw)
-        corners = [
-            (p[0, 0] + c * u - s * v, p[0, 1] + s * u + c * v) for u, v in ((-hx, -hy), (hx, -hy), (hx, hy), (-hx, hy))
-        ]
-        ax.add_patch(Polygon(corners, closed=True, color="red"))
-        ax.plot(
-            p[0, 0],
-            p[0, 1],
-            marker="o",
-            markersize=9,
-            markerfacecolor="none",
-            color="red",
-            label=f"{scene.target.kind} start",
-        )
 
+
+def _draw_target(ax, scene: Scene) -> None:
+    """The target's path, its box at the start and a ring marking the start."""
+    from matplotlib.patches import Polygon
+
+    if scene.target is None:
+        return
+    path = scene.target.path
+    p = path.positions
+    if len(p) > 1:
+        ax.plot(p[:, 0], p[:, 1], color="red", linewidth=1.2, label=f"{scene.target.kind} path")
+    hx, hy, _ = scene.target.half_extents
+    ax.add_patch(Polygon(_rectangle_corners(p[0, 0], p[0, 1], hx, hy, float(path.yaws[0])), closed=True, color="red"))
+    ax.plot(
+        p[0, 0],
+        p[0, 1],
+        marker="o",
+        markersize=9,
+        markerfacecolor="none",
+        color="red",
+        label=f"{scene.target.kind} start",
+    )
+
+
+def draw_scene(scene: Scene, out: str | None = None, title: str | None = None):
+    """Draw ``scene`` top-down; save to ``out`` when given. Returns the figure."""
+    import matplotlib
+
+    if out is not None:
+        matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    x0, x1, y0, y1 = scene.bounds
+    aspect = (y1 - y0) / (x1 - x0)
+    fig, ax = plt.subplots(figsize=(12, max(3.0, 12 * aspect) + 1.0))
+    _draw_obstacles(ax, fig, scene)
+    _draw_layout(ax, scene)
+    _draw_target(ax, scene)
     ax.set_xlim(x0 - 2, x1 + 2)
     ax.set_ylim(y0 - 2, y1 + 2)
     ax.set_aspect("equal")
@@ -172,12 +185,22 @@ def draw_scene(scene: Scene, out: str | None = None, title: str | None = None):
     return fig
 
 
+@dataclass
+class Args:
+    scene: str = "forest"
+    """scene to draw: forest, traverse, urban, pursuit or canopy"""
+    seed: int = 0
+    """scene seed"""
+    out: str = "scene.png"
+    """output image path"""
+
+    def __post_init__(self):
+        if self.scene not in SCENES:
+            raise ValueError(f"--scene must be one of {tuple(SCENES)}, got {self.scene!r}")
+
+
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--scene", choices=tuple(SCENES), default="forest")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", default="scene.png", help="output image path")
-    args = parser.parse_args(argv)
+    args = parse_args(Args, argv, description=__doc__, prog="python -m hunt_env.scenes.preview")
     scene = make_scene(args.scene, args.seed)
     draw_scene(scene, out=args.out, title=f"{args.scene}, seed {args.seed}: {len(scene.obstacles)} obstacles")
     print(f"wrote {args.out}")
