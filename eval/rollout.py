@@ -1,4 +1,4 @@
-"""The one rollout loop, and the backends that run many episodes in worker processes.
+"""The one rollout loop, and running many episodes on a backend (:mod:`eval.backends`).
 
 :func:`run_episode` flies one episode described by an :class:`EpisodeSpec` (environment
 id and keywords, policy spec, seed, safety filter) and returns its record::
@@ -39,7 +39,6 @@ from __future__ import annotations
 import contextlib
 import json
 import math
-import os
 import signal
 import threading
 import time
@@ -51,6 +50,7 @@ from typing import Any
 
 import numpy as np
 
+from eval.trajectory import Trace, policy_mode, scene_arrays
 from policies.base import unwrap_attr
 
 __all__ = [
@@ -109,9 +109,6 @@ class RolloutOptions:
         )
 
 
-#: A worker is killed this long after its episode's wall-time limit (the in-episode
-#: alarm should have ended it; this catches a policy stuck inside C code).
-KILL_GRACE_S = 15.0
 _ENV_CACHE_SIZE = 2
 
 
@@ -230,90 +227,6 @@ def _alarm(seconds: float):
         signal.signal(signal.SIGALRM, previous)
 
 
-# --------------------------------------------------------------------------- trajectory
-def _scene_arrays(scene) -> dict[str, np.ndarray]:
-    """The scene as plain arrays: obstacles (kind code = index in
-    ``hunt_env.scenes.base.OBSTACLE_KINDS``, centre, size padded with NaN, yaw), bounds,
-    take-off pose and the target path."""
-    from hunt_env.scenes.base import OBSTACLE_KINDS
-
-    obs = scene.obstacles
-    size = np.full((len(obs), 3), np.nan)
-    for k, o in enumerate(obs):
-        size[k, : len(o.size)] = o.size
-    out = {
-        "obstacle_kind": np.array([OBSTACLE_KINDS.index(o.kind) for o in obs], dtype=np.int8),
-        "obstacle_position": np.array([o.position for o in obs], dtype=float).reshape(-1, 3),
-        "obstacle_size": size,
-        "obstacle_yaw": np.array([o.yaw for o in obs], dtype=float),
-        "bounds": np.asarray(scene.bounds, dtype=float),
-        "start_p_W": np.asarray(scene.start, dtype=float),
-        "start_yaw": np.array(float(scene.start_yaw)),
-    }
-    if scene.target is not None:
-        out["target_path_t"] = np.asarray(scene.target.path.times, dtype=float)
-        out["target_path_p_W"] = np.asarray(scene.target.path.positions, dtype=float).reshape(-1, 3)
-    return out
-
-
-def _mode_of(policy, phase: str) -> str:
-    mode = unwrap_attr(policy, "mode")
-    if mode is None:
-        return phase
-    return str(getattr(mode, "value", mode))
-
-
-class _Trace:
-    """Per-step trace for the report: ground truth, what the policy observed, its mode.
-
-    Row 0 is the reset state; row k the state after step k, with the reward of step k,
-    the action that led to it (NaN on row 0) and the policy's mode when it chose it.
-    """
-
-    def __init__(self):
-        self.rows: dict[str, list] = {
-            k: []
-            for k in (
-                "t",
-                "p_W",
-                "v_W",
-                "q_W",
-                "target_p_W",
-                "clearance",
-                "phase",
-                "mode",
-                "obs_yaw",
-                "obs_speed",
-                "reward",
-                "action",
-            )
-        }
-
-    def add(self, obs, info, mode: str, reward: float, action) -> None:
-        from hunt_env.frames import quat_yaw
-
-        r = self.rows
-        r["t"].append(info["t"])
-        r["p_W"].append(info["p_W"])
-        r["v_W"].append(info["v_W"])
-        r["q_W"].append(info["q_W"])
-        tp = info.get("target_p_W")
-        r["target_p_W"].append(tp if tp is not None else np.full(3, np.nan))
-        r["clearance"].append(info["nearest_obstacle"])
-        r["phase"].append(info["phase"])
-        r["mode"].append(mode)
-        r["obs_yaw"].append(quat_yaw(np.asarray(obs["attitude"], dtype=float)))
-        r["obs_speed"].append(float(np.linalg.norm(obs["velocity"])))
-        r["reward"].append(reward)
-        r["action"].append(np.full(4, np.nan) if action is None else np.asarray(action, dtype=float).reshape(4))
-
-    def arrays(self) -> dict[str, np.ndarray]:
-        out = {}
-        for k, v in self.rows.items():
-            out[k] = np.array(v, dtype=str) if k in ("phase", "mode") else np.asarray(v, dtype=float)
-        return out
-
-
 # --------------------------------------------------------------------------- one episode
 def _check_action(action, space, step: int) -> np.ndarray:
     a = np.asarray(action, dtype=np.float64)
@@ -337,7 +250,7 @@ def run_episode(spec: EpisodeSpec) -> dict:
     infos: list[dict] = []
     rewards: list[float] = []
     step_ms: list[float] = []
-    trace = _Trace() if spec.record_trajectory else None
+    trace = Trace() if spec.record_trajectory else None
     policy = env = env_key = episode_data = None
     stage = "making the environment"
     error = tb = None
@@ -356,7 +269,7 @@ def run_episode(spec: EpisodeSpec) -> dict:
             while True:
                 step = len(step_ms)
                 if trace is not None:
-                    trace.add(obs, info, _mode_of(policy, info["phase"]), rewards[-1] if rewards else 0.0, action)
+                    trace.add(obs, info, policy_mode(policy, info["phase"]), rewards[-1] if rewards else 0.0, action)
                 stage = f"policy.act at step {step}"
                 t0 = time.perf_counter()
                 raw = policy.act(obs)
@@ -368,7 +281,7 @@ def run_episode(spec: EpisodeSpec) -> dict:
                 rewards.append(float(reward))
                 if terminated or truncated:
                     if trace is not None:
-                        trace.add(obs, info, _mode_of(policy, info["phase"]), rewards[-1], action)
+                        trace.add(obs, info, policy_mode(policy, info["phase"]), rewards[-1], action)
                     break
                 if time.perf_counter() > deadline:
                     raise EpisodeTimeout()
@@ -397,7 +310,7 @@ def run_episode(spec: EpisodeSpec) -> dict:
     record = _record(spec, metrics, error, tb, time.perf_counter() - t_start)
     if trace is not None and infos:
         command = np.asarray(env.unwrapped.spec_task.command, dtype=float)  # altitude, speed, d_xy, d_z
-        record["trajectory"] = {**trace.arrays(), **_scene_arrays(env.unwrapped.scene), "command": command}
+        record["trajectory"] = {**trace.arrays(), **scene_arrays(env.unwrapped.scene), "command": command}
     if episode_data is not None:
         record["episode_data"] = episode_data
     return record
@@ -434,109 +347,7 @@ def failed_record(spec: EpisodeSpec, error: str, wall_s: float = math.nan) -> di
     return _record(spec, None, error, None, wall_s)
 
 
-# --------------------------------------------------------------------------- backends
-def _worker_main(conn) -> None:
-    """Worker process: receive ``(index, spec)``, send ``(index, record)``; ``None`` ends."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's: it stops the workers
-    while True:
-        try:
-            msg = conn.recv()
-        except (EOFError, OSError):
-            return
-        if msg is None:
-            return
-        index, spec = msg
-        conn.send((index, run_episode(spec)))
-
-
-@contextlib.contextmanager
-def _single_threaded_children():
-    """Worker processes use one BLAS/OpenMP thread each (``workers`` are the parallelism)."""
-    names = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
-    saved = {n: os.environ.get(n) for n in names}
-    for n in names:
-        os.environ.setdefault(n, "1")
-    try:
-        yield
-    finally:
-        for n, v in saved.items():
-            if v is None:
-                os.environ.pop(n, None)
-            else:
-                os.environ[n] = v
-
-
-class _Worker:
-    def __init__(self, ctx):
-        self.conn, child = ctx.Pipe(duplex=True)
-        with _single_threaded_children():
-            self.process = ctx.Process(target=_worker_main, args=(child,), daemon=True)
-            self.process.start()
-        child.close()
-        self.task: tuple[int, EpisodeSpec, float] | None = None
-
-    def send(self, index: int, spec: EpisodeSpec) -> None:
-        self.task = (index, spec, time.monotonic())
-        self.conn.send((index, spec))
-
-    def kill(self) -> int | None:
-        self.process.kill()
-        self.process.join(5)
-        with contextlib.suppress(OSError):
-            self.conn.close()
-        return self.process.exitcode
-
-    def stop(self) -> None:
-        with contextlib.suppress(OSError, BrokenPipeError):
-            self.conn.send(None)
-        self.process.join(5)
-        if self.process.is_alive():
-            self.kill()
-
-
-def _process_backend(specs: list[EpisodeSpec], workers: int) -> Iterator[dict]:
-    import multiprocessing as mp
-    from multiprocessing.connection import wait
-
-    ctx = mp.get_context("spawn")
-    pending = list(enumerate(specs))[::-1]
-    pool = [_Worker(ctx) for _ in range(min(workers, len(specs)))]
-    try:
-        while pending or any(w.task for w in pool):
-            for w in pool:
-                if w.task is None and pending:
-                    w.send(*pending.pop())
-            busy = [w for w in pool if w.task is not None]
-            ready = wait([w.conn for w in busy], timeout=0.5)
-            for k, w in enumerate(pool):
-                if w.task is None:
-                    continue
-                _, spec, started = w.task
-                lost = None
-                if w.conn in ready:
-                    try:
-                        _, record = w.conn.recv()
-                    except (EOFError, OSError):  # the process is gone (segfault, os._exit, killed)
-                        code = w.kill()
-                        lost = f"the worker process died (exit code {code}) while running the episode"
-                    else:
-                        w.task = None
-                        yield record
-                        continue
-                elif time.monotonic() - started > spec.timeout_s + KILL_GRACE_S:
-                    w.kill()
-                    lost = f"exceeded the per-episode wall-time limit of {spec.timeout_s:g} s; the worker was killed"
-                if lost is not None:
-                    pool[k] = _Worker(ctx)
-                    yield failed_record(spec, lost, time.monotonic() - started)
-    finally:
-        for w in pool:
-            if w.task is None:
-                w.stop()
-            else:
-                w.kill()
-
-
+# --------------------------------------------------------------------------- many episodes
 def require_ray():
     """Import Ray, or raise ``RuntimeError`` saying how to install it."""
     try:
@@ -546,50 +357,6 @@ def require_ray():
             "--backend ray needs Ray, which is not installed: pip install 'hunt-gym[ray]' (or pip install ray)"
         ) from None
     return ray
-
-
-def _ray_backend(specs: list[EpisodeSpec], workers: int, address: str | None) -> Iterator[dict]:
-    ray = require_ray()
-    started_here = not ray.is_initialized()
-    if started_here:
-        options = dict(include_dashboard=False, log_to_driver=False, configure_logging=False)
-        if address:
-            ray.init(address=address, **options)
-        else:
-            ray.init(num_cpus=max(1, workers), **options)
-    task = ray.remote(num_cpus=1, max_retries=0)(run_episode)
-    pending = list(specs)[::-1]
-    in_flight: dict[Any, tuple[EpisodeSpec, float]] = {}
-    try:
-        while pending or in_flight:
-            while pending and len(in_flight) < max(1, workers):
-                spec = pending.pop()
-                in_flight[task.remote(spec)] = (spec, time.monotonic())
-            ready, _ = ray.wait(list(in_flight), num_returns=1, timeout=0.5)
-            for ref in ready:
-                spec, started = in_flight.pop(ref)
-                try:
-                    yield ray.get(ref)
-                except ray.exceptions.RayError as exc:
-                    yield failed_record(
-                        spec, f"Ray task failed: {type(exc).__name__}: {exc}", time.monotonic() - started
-                    )
-            now = time.monotonic()
-            for ref, (spec, started) in list(in_flight.items()):
-                if now - started > spec.timeout_s + KILL_GRACE_S:
-                    ray.cancel(ref, force=True)
-                    del in_flight[ref]
-                    yield failed_record(
-                        spec,
-                        f"exceeded the per-episode wall-time limit of {spec.timeout_s:g} s; the Ray task was cancelled",
-                        now - started,
-                    )
-    finally:
-        for ref in in_flight:
-            with contextlib.suppress(Exception):
-                ray.cancel(ref, force=True)
-        if started_here:
-            ray.shutdown()
 
 
 def run_episodes(
@@ -624,11 +391,15 @@ def run_episodes(
     if not specs:
         return
     if backend == "ray":
-        source = _ray_backend(specs, workers, ray_address)
+        from eval.backends import ray_backend
+
+        source = ray_backend(specs, workers, ray_address)
     elif workers == 0:
         source = (run_episode(s) for s in specs)
     else:
-        source = _process_backend(specs, workers)
+        from eval.backends import process_backend
+
+        source = process_backend(specs, workers)
     counts = {"success": 0, "crash": 0, "timeout": 0, "failed": 0}
     with tqdm(total=len(specs), desc=desc, disable=not progress, unit="ep", dynamic_ncols=True) as bar:
         for record in source:
