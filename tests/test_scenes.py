@@ -12,6 +12,7 @@ import pytest
 
 from hunt_env.scenes.base import TARGET_KINDS, Obstacle, Scene
 from hunt_env.scenes.canopy import CanopyConfig, canopy_size_catalogue, make_canopy
+from hunt_env.scenes.city import CONTAINER_20FT, CONTAINER_40FT, CityBlockConfig, box_footprint, urban_size_catalogue
 from hunt_env.scenes.forest import (
     FOREST_SEARCH,
     FOREST_TRAVERSE,
@@ -24,15 +25,7 @@ from hunt_env.scenes.forest import (
     poisson_radius,
 )
 from hunt_env.scenes.targets import AtvPathConfig
-from hunt_env.scenes.urban import (
-    CONTAINER_20FT,
-    CONTAINER_40FT,
-    CityBlockConfig,
-    UrbanConfig,
-    box_footprint,
-    make_urban,
-    urban_size_catalogue,
-)
+from hunt_env.scenes.urban import UrbanConfig, make_urban
 
 GENERATORS = {
     "forest": lambda rng: make_forest(rng, FOREST_SEARCH, target_kind="mannequin"),

@@ -7,7 +7,7 @@ the next ~120 m; success is ``meta["goal_distance"]`` (150 m) along +x.
 Forest: trees placed like :mod:`hunt_env.scenes.forest` (saturated Poisson disk, same
 density-radius relation) with a trunk (vertical cylinder) topped by a crown (sphere,
 radius 1.5-3 m, centre 6-10 m up; the trunk reaches the crown centre). City: the block
-generator of :mod:`hunt_env.scenes.urban` (no container compound), its first north-south
+generator of :mod:`hunt_env.scenes.city` (no container compound), its first north-south
 street along the forest edge and an east-west street on the flight line ``y = 0``.
 Along the flight corridor (``|y| <= corridor_half_width``, 5 m, over the whole scene)
 every crown and roof stays at or below ``corridor_max_height`` (9.5 m): level flight at
@@ -15,7 +15,7 @@ every crown and roof stays at or below ``corridor_max_height`` (9.5 m): level fl
 
 Size quantisation (the world pools one collision shape per distinct ``(kind, size)``):
 trunk radii are multiples of 0.05 m, trunk heights (= crown centre heights) whole metres,
-crown radii multiples of 0.5 m, buildings as in :mod:`hunt_env.scenes.urban`: at most
+crown radii multiples of 0.5 m, buildings as in :mod:`hunt_env.scenes.city`: at most
 7 x 5 trunk shapes + 4 crown shapes + 144 building shapes (:func:`canopy_size_catalogue`).
 
 Obstacle counts with the defaults, over 30 seeds: 169-183 trees (a trunk and a crown
@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hunt_env.scenes.base import Obstacle, Scene
+from hunt_env.scenes.city import CityBlockConfig, Corridor, make_city_blocks, urban_size_catalogue
 from hunt_env.scenes.forest import (
     RADIUS_STEP,
     SPHERE_STEP,
@@ -41,7 +42,6 @@ from hunt_env.scenes.forest import (
     stratified_unit_samples,
     trunk_radius_quantiles,
 )
-from hunt_env.scenes.urban import CityBlockConfig, Corridor, make_city_blocks, urban_size_catalogue
 from hunt_env.validation import check_in_range, check_pair
 
 __all__ = ["CanopyConfig", "make_canopy", "canopy_size_catalogue"]
