@@ -47,15 +47,18 @@ from typing import Any
 import numpy as np
 
 from hunt_env.frames import quat_to_euler, wrap_angle
+from hunt_env.vehicle import STANDARD_GRAVITY
 
 __all__ = ["episode_metrics", "METRIC_KEYS", "TIMING_KEYS", "OUTCOMES", "SETTLE_S", "MOVING_SPEED", "GRAVITY"]
 
-GRAVITY = 9.81
+GRAVITY = STANDARD_GRAVITY
 #: Settling time after acquisition before tracking errors count [s].
 SETTLE_S = 2.0
 #: Speed above which a direction of travel is defined [m/s].
 MOVING_SPEED = 0.5
 OUTCOMES = ("success", "crash", "timeout")
+#: Slack on the settling window's start, so that a step at exactly ``SETTLE_S`` counts [s].
+_TIME_TOLERANCE_S = 1e-9
 
 #: Every metric :func:`episode_metrics` returns, in report order.
 METRIC_KEYS = (
@@ -158,6 +161,23 @@ def episode_metrics(
         raise ValueError("infos is empty: pass the reset info followed by one info per step")
     m: dict[str, Any] = dict.fromkeys(METRIC_KEYS)
     steps = list(infos[1:])
+    p_all = np.array([i["p_W"] for i in infos], dtype=float).reshape(-1, 3)
+    _outcome(m, infos, steps, p_all, rewards)
+    _counters(m, step_ms, policy_stats, filter_stats)
+    if not steps:
+        return m
+
+    t = np.array([i["t"] for i in steps], dtype=float)
+    phase = np.array([i["phase"] for i in steps])
+    _tracking(m, steps, t, p_all[1:], phase, task)
+    _flight(m, steps, phase, float(infos[0].get("start_yaw", 0.0)), gravity)
+    return m
+
+
+def _outcome(
+    m: dict, infos: Sequence[dict], steps: list[dict], p_all: np.ndarray, rewards: Sequence[float] | None
+) -> None:
+    """``outcome`` and its flags, ``termination``, ``steps``, ``duration_s``, ``return``, ``distance_m``."""
     last = infos[-1]
     termination = last.get("termination") if steps else None
     outcome = None
@@ -168,9 +188,11 @@ def episode_metrics(
         m[o] = outcome == o
     if rewards is not None:
         m["return"] = float(np.sum(rewards))
-    p_all = np.array([i["p_W"] for i in infos], dtype=float).reshape(-1, 3)
     m["distance_m"] = float(np.sum(np.linalg.norm(np.diff(p_all, axis=0), axis=1)))
 
+
+def _counters(m: dict, step_ms, policy_stats: dict | None, filter_stats: dict | None) -> None:
+    """The policy's step times, the filter's interventions and the expert's NMPC counters."""
     if step_ms is not None and len(step_ms):
         ms = np.asarray(step_ms, dtype=float)
         m.update(policy_ms_mean=_mean(ms), policy_ms_p95=_p95(ms), policy_ms_max=_max(ms))
@@ -179,38 +201,37 @@ def episode_metrics(
         m["nmpc_failed"] = int(policy_stats.get("nmpc_failed", 0))
         m["nmpc_fallbacks"] = int(policy_stats.get("fallback_shift", 0) + policy_stats.get("fallback_brake", 0))
         m["nmpc_fallback_brake"] = int(policy_stats.get("fallback_brake", 0))
-    if not steps:
-        return m
 
-    t = np.array([i["t"] for i in steps], dtype=float)
-    p = p_all[1:]
+
+def _tracking(m: dict, steps: list[dict], t: np.ndarray, p: np.ndarray, phase: np.ndarray, task: Any) -> None:
+    """Acquisition and tracking errors: ``time_to_acquire_s``, ``tracking_error_*``, ``lateral_error_*``."""
+    track = phase == "track"
+    if not track.any():
+        return
+    t_acq = float(t[track][0])
+    m["time_to_acquire_s"] = t_acq
+    p_T = _vectors(steps, "target_p_W")
+    v_T = _vectors(steps, "target_v_W")
+    window = track & (t >= t_acq + SETTLE_S - _TIME_TOLERANCE_S) & np.isfinite(p_T[:, 0])
+    d = p[window] - p_T[window]
+    e_xy = np.hypot(d[:, 0], d[:, 1]) - float(task.standoff_xy)
+    e_z = d[:, 2] - float(task.standoff_z)
+    err = np.hypot(e_xy, e_z)
+    m.update(tracking_error_mean_m=_mean(err), tracking_error_p95_m=_p95(err))
+    vt = v_T[window]
+    vt = np.where(np.isfinite(vt), vt, 0.0)
+    speed_T = np.hypot(vt[:, 0], vt[:, 1])
+    moving = speed_T > MOVING_SPEED
+    if moving.any():
+        u = vt[moving, :2] / speed_T[moving, None]
+        lateral = np.abs(d[moving, 0] * u[:, 1] - d[moving, 1] * u[:, 0])
+        m.update(lateral_error_mean_m=_mean(lateral), lateral_error_p95_m=_p95(lateral))
+
+
+def _flight(m: dict, steps: list[dict], phase: np.ndarray, start_yaw: float, gravity: float) -> None:
+    """Clearance, velocity, effort, pitch, heading and course errors."""
     v = np.array([i["v_W"] for i in steps], dtype=float).reshape(-1, 3)
     a = np.array([i["a_W"] for i in steps], dtype=float).reshape(-1, 3)
-    phase = np.array([i["phase"] for i in steps])
-    start_yaw = float(infos[0].get("start_yaw", 0.0))
-
-    # Acquisition and tracking errors.
-    track = phase == "track"
-    if track.any():
-        t_acq = float(t[track][0])
-        m["time_to_acquire_s"] = t_acq
-        p_T = _vectors(steps, "target_p_W")
-        v_T = _vectors(steps, "target_v_W")
-        window = track & (t >= t_acq + SETTLE_S - 1e-9) & np.isfinite(p_T[:, 0])
-        d = p[window] - p_T[window]
-        e_xy = np.hypot(d[:, 0], d[:, 1]) - float(task.standoff_xy)
-        e_z = d[:, 2] - float(task.standoff_z)
-        err = np.hypot(e_xy, e_z)
-        m.update(tracking_error_mean_m=_mean(err), tracking_error_p95_m=_p95(err))
-        vt = v_T[window]
-        vt = np.where(np.isfinite(vt), vt, 0.0)
-        speed_T = np.hypot(vt[:, 0], vt[:, 1])
-        moving = speed_T > MOVING_SPEED
-        if moving.any():
-            u = vt[moving, :2] / speed_T[moving, None]
-            lateral = np.abs(d[moving, 0] * u[:, 1] - d[moving, 1] * u[:, 0])
-            m.update(lateral_error_mean_m=_mean(lateral), lateral_error_p95_m=_p95(lateral))
-
     clearance = np.array([i["nearest_obstacle"] for i in steps], dtype=float)
     m["min_clearance_m"] = float(np.min(clearance))
     speed = np.linalg.norm(v, axis=1)
@@ -228,4 +249,3 @@ def episode_metrics(
     flying = search & (speed_xy > MOVING_SPEED)
     course = np.degrees(np.abs(wrap_angle(np.arctan2(v[flying, 1], v[flying, 0]) - start_yaw)))
     m.update(course_error_mean_deg=_mean(course), course_error_max_deg=_max(course))
-    return m

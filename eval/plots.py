@@ -25,6 +25,7 @@ from matplotlib.collections import LineCollection, PatchCollection
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Polygon
 
+from eval.metrics import MOVING_SPEED
 from hunt_env.frames import quat_yaw, wrap_angle
 
 __all__ = ["plot_episode", "plot_speed_sweep", "plot_success_bars", "short_label", "to_png", "MODE_COLOURS"]
@@ -77,6 +78,131 @@ def _mode_segments(ax, xy: np.ndarray, mode: np.ndarray, **kw) -> None:
     ax.add_collection(LineCollection(segs, colors=colours, **kw))
 
 
+#: Margin of the top-down view around the flight and the target [m].
+MAP_MARGIN_M = 6.0
+#: Length of the take-off heading arrow on the map [m].
+_HEADING_ARROW_M = 4.0
+#: Upper limit of the clearance axis [m] (open scenes would flatten the dips).
+_CLEARANCE_AXIS_MAX_M = 15.0
+#: Characters of a failed episode's error shown in the title.
+_TITLE_ERROR_CHARS = 140
+
+
+def _map_box(tr: dict, p: np.ndarray, target: np.ndarray) -> tuple[float, float, float, float]:
+    """A square ``(x0, x1, y0, y1)`` around the flight, the target's path and the target."""
+    pts = [p[:, :2]]
+    if "target_path_p_W" in tr:
+        pts.append(tr["target_path_p_W"][:, :2])
+    if np.isfinite(target).any():
+        pts.append(target[np.isfinite(target[:, 0]), :2])
+    allp = np.concatenate(pts)
+    lo, hi = allp.min(axis=0) - MAP_MARGIN_M, allp.max(axis=0) + MAP_MARGIN_M
+    span = max(hi - lo)
+    centre = 0.5 * (lo + hi)
+    return (centre[0] - span / 2, centre[0] + span / 2, centre[1] - span / 2, centre[1] + span / 2)
+
+
+def _map_panel(ax, tr: dict, mode: np.ndarray, start_yaw: float, m: dict) -> None:
+    """Top-down view around the flight and the target."""
+    p = tr["p_W"]
+    target = tr["target_p_W"]
+    box = _map_box(tr, p, target)
+    patches, colours = _obstacle_patches(tr, box)
+    if patches:
+        ax.add_collection(PatchCollection(patches, facecolors=colours, edgecolors="none", alpha=0.75, zorder=1))
+    _mode_segments(ax, p[:, :2], mode, linewidths=2.2, zorder=3)
+    ax.plot(*p[0, :2], marker="^", ms=10, color="k", zorder=4, label="take-off")
+    if m.get("outcome") == "crash":
+        ax.plot(
+            *p[-1, :2], marker="X", ms=12, color="#d62728", mec="k", zorder=5, label=f"crash ({m.get('termination')})"
+        )
+    if np.isfinite(target).any():
+        seen = target[np.isfinite(target[:, 0])]
+        ax.plot(seen[:, 0], seen[:, 1], "--", color="#ff7f0e", lw=1.5, zorder=2, label="target path")
+        ax.plot(*seen[-1, :2], marker="*", ms=16, color="#ff7f0e", mec="k", zorder=5, label="target")
+    heading = np.array([math.cos(start_yaw), math.sin(start_yaw)])
+    ax.annotate(
+        "",
+        xy=p[0, :2] + _HEADING_ARROW_M * heading,
+        xytext=p[0, :2],
+        arrowprops=dict(arrowstyle="->", color="k"),
+        zorder=4,
+    )
+    ax.plot([], [], color=MODE_COLOURS["loiter"], lw=2.2, label="flight: loiter / search")
+    ax.plot([], [], color=MODE_COLOURS["track"], lw=2.2, label="flight: track")
+    ax.set_xlim(box[0], box[1])
+    ax.set_ylim(box[2], box[3])
+    ax.set_aspect("equal")
+    ax.set_xlabel("x_W [m]")
+    ax.set_ylabel("y_W [m]")
+    ax.set_title("top-down (ground truth); trunks brown, buildings grey, crowns green", fontsize=9)
+    ax.legend(loc="best", fontsize=8, framealpha=0.85)
+
+
+def _speed_panel(ax, tr: dict) -> None:
+    """Speed: ground truth, what visual odometry reported, the command."""
+    t = tr["t"]
+    cmd_speed = float(tr["command"][1]) if "command" in tr else None
+    ax.plot(t, np.linalg.norm(tr["v_W"], axis=1), color="k", lw=1.5, label="|v| ground truth")
+    ax.plot(t, tr["obs_speed"], color="#1f77b4", lw=0.8, alpha=0.8, label="|v| observed (VO; 0 = dropout)")
+    if cmd_speed is not None:
+        ax.axhline(cmd_speed, color="#2ca02c", ls="--", lw=1, label=f"loiter command {cmd_speed:g} m/s")
+    ax.set_ylabel("speed [m/s]")
+    ax.legend(loc="best", fontsize=7, ncols=3)
+
+
+def _heading_panel(ax, tr: dict, start_yaw: float) -> None:
+    """Heading against the take-off heading: true body yaw, course, what the policy saw."""
+    t, v = tr["t"], tr["v_W"]
+    ax.plot(t, _wrap_deg(_yaw(tr["q_W"]) - start_yaw), color="k", lw=1.5, label="yaw, ground truth")
+    ax.plot(t, _wrap_deg(tr["obs_yaw"]), color="#1f77b4", lw=0.8, alpha=0.8, label="yaw observed (q_RB)")
+    moving = np.hypot(v[:, 0], v[:, 1]) > MOVING_SPEED
+    course = np.where(moving, _wrap_deg(np.arctan2(v[:, 1], v[:, 0]) - start_yaw), np.nan)
+    ax.plot(t, course, color="#ff7f0e", lw=0.8, alpha=0.8, label="course (ground truth)")
+    ax.axhline(0.0, color="#2ca02c", ls="--", lw=1, label="take-off heading")
+    ax.set_ylabel("heading [deg]")
+    ax.legend(loc="best", fontsize=7, ncols=2)
+
+
+def _mode_panel(ax, t: np.ndarray, mode: np.ndarray, phase: np.ndarray) -> None:
+    """Mode (policy's, or the task phase) and the task's phase."""
+    level = {"loiter": 0, "search": 0, "track": 1}
+    ax.step(t, [level.get(x, np.nan) for x in mode], where="post", color="#d62728", lw=1.5, label="policy mode")
+    ax.step(
+        t, [level.get(x, np.nan) + 0.04 for x in phase], where="post", color="k", lw=0.8, ls=":", label="task phase"
+    )
+    ax.set_yticks([0, 1], ["loiter / search", "track"])
+    ax.set_ylim(-0.3, 1.3)
+    ax.legend(loc="best", fontsize=7)
+
+
+def _clearance_panel(ax, t: np.ndarray, clearance: np.ndarray) -> None:
+    """Clearance over time, its minimum marked."""
+    ax.plot(t, clearance, color="k", lw=1.2)
+    ax.axhline(0.0, color="#d62728", lw=0.8)
+    k = int(np.argmin(clearance))
+    ax.plot(t[k], clearance[k], "o", color="#d62728", ms=5)
+    ax.annotate(
+        f"min {clearance[k]:.2f} m", (t[k], clearance[k]), textcoords="offset points", xytext=(5, 6), fontsize=8
+    )
+    top = min(float(np.nanmax(clearance)) + 0.5, _CLEARANCE_AXIS_MAX_M)
+    ax.set_ylim(bottom=min(-0.2, clearance.min() - 0.2), top=top)
+    ax.set_ylabel("clearance [m]")
+    ax.set_xlabel("t [s]")
+
+
+def _episode_title(record: dict, m: dict, t_end: float) -> str:
+    outcome = m.get("outcome") or record.get("status")
+    policy = record["policy"] + (" + filter" if record.get("safety_filter") else "")
+    title = f"{record['env']} | {policy} | seed {record['seed']} | {outcome}"
+    if m.get("termination") and m.get("termination") != outcome:
+        title += f" ({m['termination']})"
+    title += f" at t = {t_end:.1f} s"
+    if record.get("error"):
+        title += f"\n{record['error'][:_TITLE_ERROR_CHARS]}"
+    return title
+
+
 def plot_episode(tr: dict, record: dict) -> Figure:
     """Five panels for one episode.
 
@@ -84,11 +210,9 @@ def plot_episode(tr: dict, record: dict) -> Figure:
     :param record: its episode record (for the title).
     """
     t = tr["t"]
-    p, v = tr["p_W"], tr["v_W"]
     mode = np.asarray(tr["mode"]).astype(str)
     phase = np.asarray(tr["phase"]).astype(str)
     start_yaw = float(tr["start_yaw"])
-    cmd_speed = float(tr["command"][1]) if "command" in tr else None
     m = record.get("metrics") or {}
 
     fig = Figure(figsize=(13.5, 8.0), layout="constrained")
@@ -98,95 +222,12 @@ def plot_episode(tr: dict, record: dict) -> Figure:
     ax_head = fig.add_subplot(grid[1, 1], sharex=ax_speed)
     ax_mode = fig.add_subplot(grid[2, 1], sharex=ax_speed)
     ax_clear = fig.add_subplot(grid[3, 1], sharex=ax_speed)
-
-    # Top-down view around the flight and the target.
-    pts = [p[:, :2]]
-    if "target_path_p_W" in tr:
-        pts.append(tr["target_path_p_W"][:, :2])
-    target = tr["target_p_W"]
-    if np.isfinite(target).any():
-        pts.append(target[np.isfinite(target[:, 0]), :2])
-    allp = np.concatenate(pts)
-    lo, hi = allp.min(axis=0) - 6.0, allp.max(axis=0) + 6.0
-    span = max(hi - lo)
-    centre = 0.5 * (lo + hi)
-    box = (centre[0] - span / 2, centre[0] + span / 2, centre[1] - span / 2, centre[1] + span / 2)
-    patches, colours = _obstacle_patches(tr, box)
-    if patches:
-        ax_map.add_collection(PatchCollection(patches, facecolors=colours, edgecolors="none", alpha=0.75, zorder=1))
-    _mode_segments(ax_map, p[:, :2], mode, linewidths=2.2, zorder=3)
-    ax_map.plot(*p[0, :2], marker="^", ms=10, color="k", zorder=4, label="take-off")
-    if m.get("outcome") == "crash":
-        ax_map.plot(
-            *p[-1, :2], marker="X", ms=12, color="#d62728", mec="k", zorder=5, label=f"crash ({m.get('termination')})"
-        )
-    if np.isfinite(target).any():
-        seen = target[np.isfinite(target[:, 0])]
-        ax_map.plot(seen[:, 0], seen[:, 1], "--", color="#ff7f0e", lw=1.5, zorder=2, label="target path")
-        ax_map.plot(*seen[-1, :2], marker="*", ms=16, color="#ff7f0e", mec="k", zorder=5, label="target")
-    heading = np.array([math.cos(start_yaw), math.sin(start_yaw)])
-    ax_map.annotate(
-        "", xy=p[0, :2] + 4 * heading, xytext=p[0, :2], arrowprops=dict(arrowstyle="->", color="k"), zorder=4
-    )
-    ax_map.plot([], [], color=MODE_COLOURS["loiter"], lw=2.2, label="flight: loiter / search")
-    ax_map.plot([], [], color=MODE_COLOURS["track"], lw=2.2, label="flight: track")
-    ax_map.set_xlim(box[0], box[1])
-    ax_map.set_ylim(box[2], box[3])
-    ax_map.set_aspect("equal")
-    ax_map.set_xlabel("x_W [m]")
-    ax_map.set_ylabel("y_W [m]")
-    ax_map.set_title("top-down (ground truth); trunks brown, buildings grey, crowns green", fontsize=9)
-    ax_map.legend(loc="best", fontsize=8, framealpha=0.85)
-
-    # Speed: ground truth, what visual odometry reported, the command.
-    ax_speed.plot(t, np.linalg.norm(v, axis=1), color="k", lw=1.5, label="|v| ground truth")
-    ax_speed.plot(t, tr["obs_speed"], color="#1f77b4", lw=0.8, alpha=0.8, label="|v| observed (VO; 0 = dropout)")
-    if cmd_speed is not None:
-        ax_speed.axhline(cmd_speed, color="#2ca02c", ls="--", lw=1, label=f"loiter command {cmd_speed:g} m/s")
-    ax_speed.set_ylabel("speed [m/s]")
-    ax_speed.legend(loc="best", fontsize=7, ncols=3)
-
-    # Heading against the take-off heading: true body yaw, course, what the policy saw.
-    ax_head.plot(t, _wrap_deg(_yaw(tr["q_W"]) - start_yaw), color="k", lw=1.5, label="yaw, ground truth")
-    ax_head.plot(t, _wrap_deg(tr["obs_yaw"]), color="#1f77b4", lw=0.8, alpha=0.8, label="yaw observed (q_RB)")
-    moving = np.hypot(v[:, 0], v[:, 1]) > 0.5
-    course = np.where(moving, _wrap_deg(np.arctan2(v[:, 1], v[:, 0]) - start_yaw), np.nan)
-    ax_head.plot(t, course, color="#ff7f0e", lw=0.8, alpha=0.8, label="course (ground truth)")
-    ax_head.axhline(0.0, color="#2ca02c", ls="--", lw=1, label="take-off heading")
-    ax_head.set_ylabel("heading [deg]")
-    ax_head.legend(loc="best", fontsize=7, ncols=2)
-
-    # Mode (policy's, or the task phase) and the task's phase.
-    level = {"loiter": 0, "search": 0, "track": 1}
-    ax_mode.step(t, [level.get(x, np.nan) for x in mode], where="post", color="#d62728", lw=1.5, label="policy mode")
-    ax_mode.step(
-        t, [level.get(x, np.nan) + 0.04 for x in phase], where="post", color="k", lw=0.8, ls=":", label="task phase"
-    )
-    ax_mode.set_yticks([0, 1], ["loiter / search", "track"])
-    ax_mode.set_ylim(-0.3, 1.3)
-    ax_mode.legend(loc="best", fontsize=7)
-
-    clearance = tr["clearance"]
-    ax_clear.plot(t, clearance, color="k", lw=1.2)
-    ax_clear.axhline(0.0, color="#d62728", lw=0.8)
-    k = int(np.argmin(clearance))
-    ax_clear.plot(t[k], clearance[k], "o", color="#d62728", ms=5)
-    ax_clear.annotate(
-        f"min {clearance[k]:.2f} m", (t[k], clearance[k]), textcoords="offset points", xytext=(5, 6), fontsize=8
-    )
-    ax_clear.set_ylim(bottom=min(-0.2, clearance.min() - 0.2), top=min(float(np.nanmax(clearance)) + 0.5, 15.0))
-    ax_clear.set_ylabel("clearance [m]")
-    ax_clear.set_xlabel("t [s]")
-
-    outcome = m.get("outcome") or record.get("status")
-    policy = record["policy"] + (" + filter" if record.get("safety_filter") else "")
-    title = f"{record['env']} | {policy} | seed {record['seed']} | {outcome}"
-    if m.get("termination") and m.get("termination") != outcome:
-        title += f" ({m['termination']})"
-    title += f" at t = {t[-1]:.1f} s"
-    if record.get("error"):
-        title += f"\n{record['error'][:140]}"
-    fig.suptitle(title, fontsize=11)
+    _map_panel(ax_map, tr, mode, start_yaw, m)
+    _speed_panel(ax_speed, tr)
+    _heading_panel(ax_head, tr, start_yaw)
+    _mode_panel(ax_mode, t, mode, phase)
+    _clearance_panel(ax_clear, t, tr["clearance"])
+    fig.suptitle(_episode_title(record, m, t[-1]), fontsize=11)
     return fig
 
 
