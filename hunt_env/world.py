@@ -69,90 +69,28 @@ def _prism_mesh(radius: float, height: float, sides: int = 8):
     return verts, idx
 
 
+_GOLDEN = (1.0 + math.sqrt(5.0)) / 2.0
+# fmt: off
+#: The icosahedron's 12 vertices (unscaled) and 20 triangles (vertex indices).
+_ICOSAHEDRON_VERTICES = (
+    (-1, _GOLDEN, 0), (1, _GOLDEN, 0), (-1, -_GOLDEN, 0), (1, -_GOLDEN, 0),
+    (0, -1, _GOLDEN), (0, 1, _GOLDEN), (0, -1, -_GOLDEN), (0, 1, -_GOLDEN),
+    (_GOLDEN, 0, -1), (_GOLDEN, 0, 1), (-_GOLDEN, 0, -1), (-_GOLDEN, 0, 1),
+)
+_ICOSAHEDRON_FACES = (
+    (0, 11, 5), (0, 5, 1), (0, 1, 7), (0, 7, 10), (0, 10, 11),
+    (1, 5, 9), (5, 11, 4), (11, 10, 2), (10, 7, 6), (7, 1, 8),
+    (3, 9, 4), (3, 4, 2), (3, 2, 6), (3, 6, 8), (3, 8, 9),
+    (4, 9, 5), (2, 4, 11), (6, 2, 10), (8, 6, 7), (9, 8, 1),
+)
+# fmt: on
+
+
 def _icosphere_mesh(radius: float):
     """Icosahedron (20 faces): a cheap visual shape for a crown or a bush."""
-    t = (1.0 + math.sqrt(5.0)) / 2.0
-    v = np.array(
-        [
-            [-1, t, 0],
-            [1, t, 0],
-            [-1, -t, 0],
-            [1, -t, 0],
-            [0, -1, t],
-            [0, 1, t],
-            [0, -1, -t],
-            [0, 1, -t],
-            [t, 0, -1],
-            [t, 0, 1],
-            [-t, 0, -1],
-            [-t, 0, 1],
-        ],
-        dtype=float,
-    )
+    v = np.array(_ICOSAHEDRON_VERTICES, dtype=float)
     v *= radius / np.linalg.norm(v[0])
-    f = [
-        0,
-        11,
-        5,
-        0,
-        5,
-        1,
-        0,
-        1,
-        7,
-        0,
-        7,
-        10,
-        0,
-        10,
-        11,
-        1,
-        5,
-        9,
-        5,
-        11,
-        4,
-        11,
-        10,
-        2,
-        10,
-        7,
-        6,
-        7,
-        1,
-        8,
-        3,
-        9,
-        4,
-        3,
-        4,
-        2,
-        3,
-        2,
-        6,
-        3,
-        6,
-        8,
-        3,
-        8,
-        9,
-        4,
-        9,
-        5,
-        2,
-        4,
-        11,
-        6,
-        2,
-        10,
-        8,
-        6,
-        7,
-        9,
-        8,
-        1,
-    ]
-    return v.tolist(), f
+    return v.tolist(), [i for face in _ICOSAHEDRON_FACES for i in face]
 
 
 _GROUND_TILE = 20.0  # m

@@ -84,6 +84,9 @@ POISSON_CANDIDATES = 6
 
 #: Radius of an undergrowth bush [m] (one shape).
 UNDERGROWTH_RADIUS = 0.5
+#: Gap from a bush's centre to its host trunk's surface [m] and height of its centre [m].
+BUSH_GAP_RANGE = (0.3, 1.0)
+BUSH_HEIGHT_RANGE = (0.5, 1.5)
 
 #: Hard cap on the expected number of trunks (render time grows with it).
 MAX_TRUNKS = 800
@@ -252,6 +255,37 @@ def _surface_distance(p_xy: np.ndarray, centres: np.ndarray, radii: np.ndarray) 
     return float(np.min(np.hypot(*(centres - p_xy).T) - radii))
 
 
+def _undergrowth(rng, c: ForestConfig, centres: np.ndarray, radii: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Bush centres ``(M, 2)`` and heights ``(M,)`` [m]: beside randomly chosen trunks, at
+    low-branch height, inside the forest and outside the take-off zone."""
+    n_bush = int(round(c.undergrowth * len(centres)))
+    hosts = rng.choice(len(centres), size=n_bush, replace=False) if n_bush else np.zeros(0, dtype=int)
+    angle = rng.uniform(-math.pi, math.pi, n_bush)
+    gap = rng.uniform(*BUSH_GAP_RANGE, n_bush)
+    reach = radii[hosts] + gap
+    bushes = centres[hosts] + reach[:, None] * np.stack([np.cos(angle), np.sin(angle)], axis=1)
+    bush_z = rng.uniform(*BUSH_HEIGHT_RANGE, n_bush)
+    inside = (
+        (np.hypot(bushes[:, 0], bushes[:, 1]) >= c.clear_radius + UNDERGROWTH_RADIUS)
+        & (bushes[:, 0] >= c.x_range[0])
+        & (bushes[:, 0] <= c.x_range[1])
+        & (np.abs(bushes[:, 1]) <= c.half_width)
+    )
+    return bushes[inside], bush_z[inside]
+
+
+def _clear_of_trees(c: ForestConfig, centres: np.ndarray, radii: np.ndarray, bushes: np.ndarray):
+    """``is_free(p_xy, yaw)``: at least ``target_clearance`` from every trunk and bush surface."""
+
+    def is_free(p_xy, _yaw):
+        return (
+            _surface_distance(p_xy, centres, radii) >= c.target_clearance
+            and _surface_distance(p_xy, bushes, np.full(len(bushes), UNDERGROWTH_RADIUS)) >= c.target_clearance
+        )
+
+    return is_free
+
+
 def make_forest(
     rng: np.random.Generator, config: ForestConfig = FOREST_SEARCH, target_kind: str | None = None
 ) -> Scene:
@@ -279,32 +313,12 @@ def make_forest(
     keep = np.hypot(centres[:, 0], centres[:, 1]) >= c.clear_radius + radii
     centres, radii, heights = centres[keep], radii[keep], heights[keep]
 
-    # undergrowth: bushes beside randomly chosen trunks, at low-branch height
-    n_bush = int(round(c.undergrowth * len(centres)))
-    hosts = rng.choice(len(centres), size=n_bush, replace=False) if n_bush else np.zeros(0, dtype=int)
-    angle = rng.uniform(-math.pi, math.pi, n_bush)
-    gap = rng.uniform(0.3, 1.0, n_bush)  # bush centre to trunk surface [m]
-    reach = radii[hosts] + gap
-    bushes = centres[hosts] + reach[:, None] * np.stack([np.cos(angle), np.sin(angle)], axis=1)
-    bush_z = rng.uniform(0.5, 1.5, n_bush)
-    inside = (
-        (np.hypot(bushes[:, 0], bushes[:, 1]) >= c.clear_radius + UNDERGROWTH_RADIUS)
-        & (bushes[:, 0] >= c.x_range[0])
-        & (bushes[:, 0] <= c.x_range[1])
-        & (np.abs(bushes[:, 1]) <= c.half_width)
-    )
-    bushes, bush_z = bushes[inside], bush_z[inside]
-
+    bushes, bush_z = _undergrowth(rng, c, centres, radii)
     target = None
     if target_kind is not None:
-
-        def clear_of_trees(p_xy, _yaw):
-            return (
-                _surface_distance(p_xy, centres, radii) >= c.target_clearance
-                and _surface_distance(p_xy, bushes, np.full(len(bushes), UNDERGROWTH_RADIUS)) >= c.target_clearance
-            )
-
-        p_xy, yaw, found = place_ahead(rng, c.target_distance_range, c.target_max_bearing, clear_of_trees)
+        p_xy, yaw, found = place_ahead(
+            rng, c.target_distance_range, c.target_max_bearing, _clear_of_trees(c, centres, radii, bushes)
+        )
         if not found:
             # no natural gap: cut a clearing around the sampled spot
             d_trunk = np.hypot(*(centres - p_xy).T) - radii
