@@ -32,7 +32,7 @@ from typing import ClassVar
 
 from eval.io import append_jsonl, read_jsonl, save_npz_atomic, write_json_atomic
 from eval.options import EvalOptions
-from eval.rollout import EpisodeSpec, build_policy, make_env, require_ray, run_episodes
+from eval.rollout import EpisodeSpec, build_policy, make_env, require_ray
 from eval.seeds import SUITES, suite_seeds
 from eval.summary import format_summary, summarize
 from hunt_env.cli import parse_args, to_config
@@ -141,14 +141,7 @@ def run(args: Args) -> dict:
         for seed in todo
     ]
     traj_dir = os.path.join(args.out, "trajectories")
-    for record in run_episodes(
-        specs,
-        workers=args.workers,
-        backend=args.backend,
-        ray_address=args.ray_address,
-        progress=args.progress,
-        desc=f"{args.env} {args.policy}",
-    ):
+    for record in args.run(specs, desc=f"{args.env} {args.policy}"):
         trajectory = record.pop("trajectory", None)
         if trajectory is not None:
             record["trajectory_file"] = os.path.join("trajectories", f"seed-{record['seed']}.npz")

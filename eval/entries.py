@@ -1,0 +1,92 @@
+"""The policies a leaderboard runs: the baselines and the checkpoints shipped in a folder.
+
+An :class:`Entry` is one policy of the board: its ``policies.load`` spec, the tasks it
+runs on and the ``gym.make`` keywords it cannot run without.  :func:`discover_policies`
+finds them (the default board), :func:`entry_for` makes one from a ``--policies`` spec.
+"""
+
+from __future__ import annotations
+
+import glob
+import os
+import re
+import sys
+from dataclasses import dataclass, field
+
+__all__ = ["BASELINES", "Entry", "discover_policies", "entry_for"]
+
+BASELINES = ("hunt", "hover", "random")
+
+
+@dataclass(frozen=True)
+class Entry:
+    """One policy of the board: its spec, the environments it runs on (``None``: every
+    one) and the ``gym.make`` keywords it needs (a checkpoint's ``action_type``)."""
+
+    spec: str
+    envs: tuple[str, ...] | None = None
+    env_kwargs: dict = field(default_factory=dict)
+
+
+def discover_policies(checkpoints: str) -> list[Entry]:
+    """``hunt``, ``hover``, ``random`` and every shipped checkpoint with a loader.
+
+    A checkpoint is a ``.zip`` under ``checkpoints`` whose first folder or file name has a
+    registered loader prefix (``policies.LOADERS``) as its leading token (``dagger/x.zip``,
+    ``dagger-forest.zip``, ``ppo_forest_ctbr/model.zip``).  Its metadata
+    (``policies.learned.read_meta``, no torch needed) restricts it to the environment it
+    was trained on and gives the ``action_type`` its cells are made with; a plain SB3 zip
+    without metadata runs where an environment id appears in its path, else everywhere.
+    Other training keywords are not carried over: the board scores every policy on the
+    same tasks.
+    """
+    import hunt_env
+    import policies
+    from policies.learned import CheckpointError, read_meta
+
+    def leading(name: str) -> str:
+        return re.split(r"[-_.]", name, maxsplit=1)[0]
+
+    found = [Entry(p) for p in BASELINES]
+    for path in sorted(glob.glob(os.path.join(checkpoints, "**", "*.zip"), recursive=True)):
+        rel = os.path.relpath(path, checkpoints)
+        parts = rel.split(os.sep)
+        prefix = next((leading(part) for part in (parts[0], parts[-1]) if leading(part) in policies.LOADERS), None)
+        if prefix is None:
+            print(
+                f"eval.leaderboard: {path}: no registered loader for it (known: {sorted(policies.LOADERS)}), skipped",
+                file=sys.stderr,
+            )
+            continue
+        try:
+            meta = read_meta(path) or {}
+        except CheckpointError as exc:
+            print(f"eval.leaderboard: {exc}, skipped", file=sys.stderr)
+            continue
+        if meta.get("env_id") in hunt_env.ENV_IDS:
+            envs = (meta["env_id"],)
+        else:
+            envs = tuple(e for e in hunt_env.ENV_IDS if e in rel) or None
+        found.append(Entry(f"{prefix}:{path}", envs, _needed_kwargs(meta)))
+    return found
+
+
+def _needed_kwargs(meta: dict) -> dict:
+    """The ``gym.make`` keywords a checkpoint cannot run without: its ``action_type``."""
+    action_type = meta.get("action_type", "thrusts")
+    return {"action_type": action_type} if action_type != "thrusts" else {}
+
+
+def entry_for(spec: str) -> Entry:
+    """A ``--policies`` spec as an :class:`Entry` on every environment, with the keywords
+    its checkpoint needs when it names one (``bc:checkpoints/bc_forest_ctbr.zip``)."""
+    import policies
+    from policies.learned import CheckpointError, read_meta
+
+    prefix, _, arg = spec.partition(":")
+    if prefix in policies.LOADERS and arg.endswith(".zip") and os.path.isfile(arg):
+        try:
+            return Entry(spec, None, _needed_kwargs(read_meta(arg) or {}))
+        except CheckpointError as exc:
+            raise SystemExit(f"eval.leaderboard: --policies {spec!r}: {exc}") from None
+    return Entry(spec)
