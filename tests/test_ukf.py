@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from controllers.hunt import ukf as U
 from controllers.hunt.ukf import ERROR_STATE_DIM, LoiterUKF, TrackingUKF, UKFConfig
+from controllers.hunt.ukf import core as U
 from hunt_env.camera import CameraParams
 from hunt_env.frames import (
     quat_conjugate,
@@ -89,14 +89,14 @@ def test_batched_quaternion_maps_agree_with_frames():
     phi *= np.minimum(1.0, 3.0 / np.linalg.norm(phi, axis=1))[:, None]  # log is the shortest rotation
     phi[0] = 0.0
     phi[1] = [1e-10, -2e-10, 0.0]
-    q = U._quat_exp(phi)
+    q = U.batch_quat_exp(phi)
     for i in range(len(phi)):
         assert np.allclose(q[i], quat_from_rotvec(phi[i]), atol=1e-12)
-    assert np.allclose(U._quat_log(q), phi, atol=1e-9)
+    assert np.allclose(U.batch_quat_log(q), phi, atol=1e-9)
     v = rng.normal(0, 1, (20, 3))
     ref = np.array([quat_rotate(q[i], v[i]) for i in range(20)])
-    assert np.allclose(U._quat_rotate(q, v), ref, atol=1e-12)
-    prod = U._quat_mul(q[0:10], q[10:20])
+    assert np.array_equal(U.batch_quat_rotate(q, v), ref) and U.batch_quat_rotate(q, v).flags.c_contiguous
+    prod = U.batch_quat_multiply(q[0:10], q[10:20])
     assert np.allclose(prod[3], quat_multiply(q[3], q[13]), atol=1e-15)
 
 
@@ -219,7 +219,7 @@ def simulate_tracking(steps=600, seed=0, rng_dist=10.0, height=2.0, blind=None):
         t = k * DT
         p_T, p_B, q = pose(t)
         q_next = pose(t + DT)[2]
-        w_B = U._quat_log(quat_multiply(quat_conjugate(q), q_next)[None, :])[0] / DT
+        w_B = U.batch_quat_log(quat_multiply(quat_conjugate(q), q_next)[None, :])[0] / DT
         if t + 1e-9 >= next_frame:
             next_frame += 1.0 / 30.0
             detection = np.zeros(7, np.float32)
