@@ -19,13 +19,15 @@ Targets: NMPC median <= 1 ms and p99 <= 3 ms, expert step median <= 2 ms, cost g
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import platform
 import time
+from dataclasses import dataclass
 
 import numpy as np
+
+from hunt_env.cli import parse_args
 
 
 def record_observations(env_id: str = "HuntForest-v0", seed: int = 0, seconds: float = 15.0) -> list[dict]:
@@ -87,14 +89,28 @@ def replay(observations: list[dict], env_id: str = "HuntForest-v0") -> dict:
     }
 
 
+@dataclass(frozen=True)
+class Args:
+    """Command line of ``python -m controllers.bench``."""
+
+    json: bool = False
+    """print one JSON object"""
+    seconds: float = 15.0
+    """length of the recorded closed-loop run [s]"""
+    n: int = 400
+    """NMPC solves per representative problem"""
+
+    def __post_init__(self):
+        if not self.seconds > 0:
+            raise ValueError(f"--seconds must be > 0, got {self.seconds!r}")
+        if self.n < 1:
+            raise ValueError(f"--n must be >= 1, got {self.n!r}")
+
+
 def main(argv=None) -> None:
     from controllers.bench_nmpc import bench_nmpc
 
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--json", action="store_true", help="print one JSON object")
-    ap.add_argument("--seconds", type=float, default=15.0, help="length of the recorded closed-loop run [s]")
-    ap.add_argument("--n", type=int, default=400, help="NMPC solves per representative problem")
-    args = ap.parse_args(argv)
+    args = parse_args(Args, argv, description=__doc__, prog="python -m controllers.bench")
 
     observations = record_observations(seconds=args.seconds)
     out = replay(observations)
