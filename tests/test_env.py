@@ -3,10 +3,10 @@
 import gymnasium as gym
 import numpy as np
 import pytest
-from conftest import hover_action
 from gymnasium.utils.env_checker import check_env
 
 import hunt_env
+from hunt_env.actions import hover_action
 from hunt_env.contract import OBSERVATION_KEYS
 from hunt_env.env import HuntEnv
 
@@ -38,7 +38,7 @@ def _rollout(env, seed, n=40):
     obs, info = env.reset(seed=seed)
     out = [(obs, info)]
     for _ in range(n):
-        a = hover_action(env) + rng.uniform(-0.05, 0.05, 4).astype(np.float32)
+        a = hover_action(env.action_type, env.vehicle) + rng.uniform(-0.05, 0.05, 4).astype(np.float32)
         obs, r, term, trunc, info = env.step(a)
         out.append((obs, info, r))
         if term or trunc:
@@ -104,11 +104,96 @@ def test_observations_carry_no_global_pose():
         ({"render_mode": "ascii"}, "render_mode"),
         ({"miss_rate": 1.5}, "miss_rate"),
         ({"depth_rate": 100}, "depth_rate"),
+        ({"speed": -1}, r"^speed must be in \[0.1, 20.0\] m/s, got -1$"),
+        ({"altitude": 80.0}, r"^altitude must be in \[0.5, 50.0\] m, got 80.0$"),
+        ({"time_limit": "long"}, r"^time_limit must be in \[1.0, 3600.0\] s, got 'long'$"),
+        ({"action_type": "velocity"}, r"^action_type must be one of \('thrusts', 'ctbr'\), got 'velocity'$"),
     ],
 )
 def test_bad_configuration_names_the_keyword(kwargs, match):
     with pytest.raises(ValueError, match=match):
         HuntEnv("HuntForest-v0", **kwargs)
+
+
+def test_action_type_comes_from_the_action_module():
+    from hunt_env.actions import ACTIONS
+
+    for name in ("thrusts", "ctbr"):
+        env = HuntEnv("HuntForest-v0", action_type=name, depth=False)
+        try:
+            assert env.action_space == ACTIONS[name].space() and env.published.action_type == name
+            env.reset(seed=0)
+            for _ in range(25):  # the hover action of either type holds the vehicle up
+                _, _, term, _, info = env.step(hover_action(name, env.vehicle))
+            assert not term and abs(info["p_W"][2] - 2.0) < 0.1, info["p_W"]
+        finally:
+            env.close()
+
+
+def test_each_registered_env_documents_its_task():
+    from hunt_env.envs import ENV_CLASSES
+
+    for env_id, cls in ENV_CLASSES.items():
+        doc = cls.__doc__
+        assert cls.env_id == env_id and f'gym.make("{env_id}")' in doc
+        for section in ("Description", "Action Space", "Observation Space", "Rewards", "Starting State", "Episode End"):
+            assert f"## {section}" in doc, (env_id, section)
+        assert "0.3 min(|z - altitude|, 3)" in doc and "0.02 |a|^2 / g^2" in doc and "-50 on a crash" in doc
+    pursuit = ENV_CLASSES["HuntPursuit-v0"].__doc__
+    assert "+10 once on acquisition" in pursuit and "1 - 0.3 min(|e_xy| + |e_z|, 5)" in pursuit
+    assert "Success: 15 s cumulated within 2 m of the standoff after acquisition. Limit 60 s." in pursuit
+    canopy = ENV_CLASSES["HuntCanopy-v0"].__doc__
+    assert "Success: 150 m travelled along +x. Limit 60 s." in canopy and "Hovering at (0, 0, 12 m)" in canopy
+    assert "acquisition" not in canopy
+
+
+def test_flattened_observation_layout_and_scales():
+    env = hunt_env.FlattenHuntObservation(HuntEnv("HuntUrban-v0", depth=False))
+    try:
+        obs = {
+            "attitude": np.array([1.0, 0.0, 0.0, 0.0], np.float32),
+            "gyro": np.array([10.0, -5.0, 0.0], np.float32),
+            "accel": np.array([0.0, 0.0, 9.81], np.float32),
+            "altitude": np.array([12.0], np.float32),
+            "velocity": np.array([5.0, 0.0, -1.0], np.float32),
+            "velocity_valid": np.array([1.0], np.float32),
+            "detection": np.array([1.0, 0.5, 160.0, 120.0, 32.0, 24.0, 10.0], np.float32),
+            "command": np.array([12.0, 5.0, 10.0, 10.0], np.float32),
+        }
+        flat = env.observation(obs)
+        expected = [
+            1,
+            0,
+            0,
+            0,
+            1,
+            -0.5,
+            0,
+            0,
+            0,
+            1,
+            1.2,
+            0.5,
+            0,
+            -0.1,
+            1,
+            1,
+            0.5,
+            0.5,
+            0.5,
+            0.1,
+            0.1,
+            0.5,
+            1.2,
+            0.5,
+            1,
+            1,
+        ]
+        assert flat.dtype == np.float32 and flat.shape == (26,)
+        np.testing.assert_allclose(flat, expected, rtol=1e-6)
+        assert "accel / 9.81" in type(env).__doc__ and "depth / 20" in type(env).__doc__
+    finally:
+        env.close()
 
 
 def test_bad_task_and_density_on_urban():

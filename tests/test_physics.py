@@ -3,7 +3,9 @@
 import math
 
 import numpy as np
-from conftest import hover_action, open_scene
+from conftest import open_scene
+
+from hunt_env.actions import hover_action
 
 
 def _run(env, action, seconds):
@@ -18,7 +20,7 @@ def _run(env, action, seconds):
 def test_hover_thrust_holds_altitude(clean_env):
     env = clean_env()
     env.reset(seed=0, options={"scene": open_scene(altitude=3.0)})
-    infos = _run(env, hover_action(env), 3.0)
+    infos = _run(env, hover_action(env.action_type, env.vehicle), 3.0)
     z = np.array([i["p_W"][2] for i in infos])
     assert np.max(np.abs(z - 3.0)) < 1e-3
     assert np.linalg.norm(infos[-1]["v_W"]) < 1e-3
@@ -48,7 +50,7 @@ def test_free_fall(clean_env):
 def test_yaw_torque_sign(clean_env):
     env = clean_env()
     env.reset(seed=0, options={"scene": open_scene(altitude=3.0)})
-    a = hover_action(env) + np.array([0.05, -0.05, 0.05, -0.05], np.float32)
+    a = hover_action(env.action_type, env.vehicle) + np.array([0.05, -0.05, 0.05, -0.05], np.float32)
     infos = _run(env, a, 0.5)
     # spin-sign +1 motors (0, 2) above hover: positive yaw rate, no tilt, no climb
     assert infos[-1]["omega_B"][2] > 0.3

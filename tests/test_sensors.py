@@ -3,8 +3,9 @@
 import math
 
 import numpy as np
-from conftest import Obstacle, hover_action, mannequin_at, open_scene, wall
+from conftest import Obstacle, mannequin_at, open_scene, wall
 
+from hunt_env.actions import hover_action
 from hunt_env.frames import quat_yaw
 from hunt_env.scenes.base import TARGET_KINDS, Scene
 
@@ -12,7 +13,7 @@ from hunt_env.scenes.base import TARGET_KINDS, Scene
 def test_accelerometer_reads_plus_g_at_rest(clean_env):
     env = clean_env()
     obs, _ = env.reset(seed=0, options={"scene": open_scene()})
-    obs, *_ = env.step(hover_action(env))
+    obs, *_ = env.step(hover_action(env.action_type, env.vehicle))
     assert np.allclose(obs["accel"], [0, 0, env.vehicle.gravity], atol=1e-4)
     assert np.allclose(obs["gyro"], 0, atol=1e-6)
     assert math.isclose(obs["altitude"][0], 2.0, abs_tol=1e-4)
@@ -21,7 +22,7 @@ def test_accelerometer_reads_plus_g_at_rest(clean_env):
 def test_noisy_accelerometer_mean_and_spread(clean_env):
     env = clean_env(noise_scale=1.0)
     env.reset(seed=3, options={"scene": open_scene()})
-    a = np.array([env.step(hover_action(env))[0]["accel"] for _ in range(200)])
+    a = np.array([env.step(hover_action(env.action_type, env.vehicle))[0]["accel"] for _ in range(200)])
     p = env.published.sensors.imu
     assert abs(a[:, 2].mean() - env.vehicle.gravity) < 4 * p.accel_bias_init
     assert 0.7 * p.accel_noise < a[:, 2].std() < 1.3 * p.accel_noise

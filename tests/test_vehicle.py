@@ -3,15 +3,15 @@ import math
 import numpy as np
 import pytest
 
+from hunt_env.actions import ACTIONS
 from hunt_env.vehicle import (
+    STANDARD_GRAVITY,
     VehicleParams,
     allocation_matrix,
     mix,
     motor_lag_step,
     motor_positions,
-    normalized_to_thrust,
     rate_controller,
-    thrust_to_normalized,
 )
 
 
@@ -22,8 +22,10 @@ def test_paper_platform_numbers():
     pos = motor_positions(p)
     assert math.isclose(np.linalg.norm(pos[0] - pos[2]), 0.25, rel_tol=1e-12)
     assert math.isclose(4 * p.max_motor_thrust, 4 * 1.2 * 9.81, rel_tol=1e-12)
-    assert math.isclose(normalized_to_thrust(p, np.zeros(4))[0], p.max_motor_thrust / 2)
-    assert np.allclose(thrust_to_normalized(p, normalized_to_thrust(p, np.full(4, 0.3))), 0.3)
+    assert p.gravity == STANDARD_GRAVITY == 9.81
+    thrusts = ACTIONS["thrusts"]
+    assert math.isclose(thrusts.to_command(p, np.zeros(4))[0], p.max_motor_thrust / 2)
+    assert np.allclose(thrusts.from_command(p, thrusts.to_command(p, np.full(4, 0.3))), 0.3)
 
 
 def test_inertia_consistent_with_frame():

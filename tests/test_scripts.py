@@ -1,0 +1,52 @@
+"""The hunt_env scripts' command lines: ``hunt_env.bench``, ``hunt_env.record`` and
+``hunt_env.scenes.preview`` (the flags that README.md and BENCHMARKS.md use)."""
+
+import numpy as np
+import pytest
+
+from hunt_env import bench, record
+from hunt_env.actions import hover_action
+from hunt_env.cli import parse_args
+from hunt_env.env import HuntEnv
+from hunt_env.scenes import preview
+
+
+def test_bench_flags():
+    args = parse_args(bench.Args, ["--seconds", "20", "--resets", "1000", "--json"])
+    assert (args.env, args.seconds, args.resets, args.json) == ((), 20.0, 1000, True)
+    args = parse_args(bench.Args, ["--env", "HuntForest-v0,HuntUrban-v0"])
+    assert (args.env, args.seconds, args.resets, args.json) == (("HuntForest-v0", "HuntUrban-v0"), 10.0, 100, False)
+
+
+@pytest.mark.parametrize("argv", [["--env", "HuntMars-v0"], ["--seconds", "0"], ["--resets", "-1"]])
+def test_bench_bad_flags_are_usage_errors(argv, capsys):
+    with pytest.raises(SystemExit) as exc:
+        parse_args(bench.Args, argv)
+    assert exc.value.code == 2 and argv[0] in capsys.readouterr().err
+
+
+def test_record_flags_and_default_actor():
+    args = parse_args(record.Args, ["--env", "HuntUrban-v0", "--policy", "controllers.cascade:CascadeController"])
+    assert (args.env, args.seed, args.out, args.seconds) == ("HuntUrban-v0", 0, "episode.gif", None)
+    assert args.policy == "controllers.cascade:CascadeController"
+    with pytest.raises(SystemExit) as exc:
+        parse_args(record.Args, ["--out", "episode.png"])
+    assert exc.value.code == 2
+    env = HuntEnv("HuntForest-v0", action_type="ctbr", depth=False)
+    try:
+        act = record.load_actor(None, env)
+        np.testing.assert_array_equal(act({}), hover_action("ctbr", env.vehicle))
+        assert act({})[0] == pytest.approx(-0.5) and not np.any(act({})[1:])
+    finally:
+        env.close()
+
+
+def test_preview_command_writes_the_image(tmp_path, capsys):
+    args = parse_args(preview.Args, ["--scene", "urban", "--seed", "1"])
+    assert (args.scene, args.seed, args.out) == ("urban", 1, "scene.png")
+    with pytest.raises(SystemExit) as exc:
+        parse_args(preview.Args, ["--scene", "mars"])
+    assert exc.value.code == 2
+    out = tmp_path / "urban.png"
+    preview.main(["--scene", "urban", "--seed", "1", "--out", str(out)])
+    assert out.stat().st_size > 10_000 and f"wrote {out}" in capsys.readouterr().out
