@@ -49,7 +49,7 @@ import casadi as ca
 import numpy as np
 
 from controllers.hunt import model as qmodel
-from controllers.hunt.model import NU, NX, P_RB, Q_RB, V_RB, QuadrotorModel, hover_state
+from controllers.hunt.model import NU, NX, OMEGA_B, P_RB, Q_RB, V_RB, QuadrotorModel, hover_state
 from controllers.hunt.nmpc import NmpcCbf, NmpcConfig, NmpcStatus
 from controllers.hunt.qp import make_qp_backend
 from hunt_env.frames import quat_to_euler
@@ -64,6 +64,8 @@ __all__ = [
     "compare_qp_solvers",
     "closed_loop_metrics",
 ]
+
+_PV = slice(P_RB.start, V_RB.stop)  # position and velocity, adjacent in the state
 
 
 @dataclass(frozen=True)
@@ -165,7 +167,7 @@ class IpoptReference:
                     lbg.append([0.0])
                     ubg.append([np.inf])
             if nmpc.body_rate_limit is not None:
-                w = X[10:13, j + 1]
+                w = X[OMEGA_B, j + 1]
                 cw = cfg.rate_slack_scale
                 wmax = ca.DM(nmpc.body_rate_limit)
                 g.append(cw * (wmax - w) + S[j])
@@ -175,14 +177,14 @@ class IpoptReference:
         Wr = ca.DM(nmpc.residual_weights.T)  # (12, N+1)
         res = []
         for j in range(N + 1):
-            q, qr = X[6:10, j], Xr[6:10, j]
+            q, qr = X[Q_RB, j], Xr[Q_RB, j]
             # vec(conj(q_ref) (x) q): the NMPC's attitude error (nmpc.attitude_error_map).
             q_err = ca.vertcat(
                 qr[0] * q[1] - qr[1] * q[0] - qr[2] * q[3] + qr[3] * q[2],
                 qr[0] * q[2] + qr[1] * q[3] - qr[2] * q[0] - qr[3] * q[1],
                 qr[0] * q[3] - qr[1] * q[2] + qr[2] * q[1] - qr[3] * q[0],
             )
-            res.append(ca.vertcat(X[0:6, j] - Xr[0:6, j], q_err, X[10:13, j] - Xr[10:13, j]))
+            res.append(ca.vertcat(X[_PV, j] - Xr[_PV, j], q_err, X[OMEGA_B, j] - Xr[OMEGA_B, j]))
         Rs = ca.horzcat(*res)
         Wu = ca.DM(nmpc.input_weights.T)
         dU = U - ca.repmat(ca.DM(nmpc.u_hover), 1, N)
@@ -235,7 +237,7 @@ class IpoptReference:
         for j in range(N):
             worst = -self._cbf.cbf(X[j], U[j], O, cfg.r_safe, cfg.cbf_rate)["psi"].min()
             if self.nmpc.body_rate_limit is not None:
-                excess = np.abs(X[j + 1, 10:13]) - self.nmpc.body_rate_limit
+                excess = np.abs(X[j + 1, OMEGA_B]) - self.nmpc.body_rate_limit
                 worst = max(worst, cfg.rate_slack_scale * excess.max())
             s[j] = max(0.0, worst)
             if cfg.node_constraints:
@@ -512,7 +514,7 @@ def closed_loop_metrics(
             if obstacles is not None
             else float("inf")
         )
-        return X, {"failed": failed, "max_rate": float(np.abs(X[:, 10:13]).max()), "min_distance": dmin}
+        return X, {"failed": failed, "max_rate": float(np.abs(X[:, OMEGA_B]).max()), "min_distance": dmin}
 
     out = {}
     t = lambda X: 0.02 * (np.arange(len(X)) + 1)  # noqa: E731  (time of each logged state)

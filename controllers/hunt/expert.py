@@ -189,7 +189,6 @@ class HuntExpert:
         self._last_det = None
         self._last_result = None
         self._since_ok = math.inf
-        self._last_obs = {}
         self.last_reference = None
         self.last_obstacles = np.zeros((0, 3))
         self.last_status = "none"

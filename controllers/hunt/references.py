@@ -18,6 +18,7 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
+from controllers.hunt.model import NX, Q_RB
 from hunt_env.camera import CameraParams
 from hunt_env.contract import DETECTOR_IMAGE_SIZE
 from hunt_env.frames import quat_from_yaw, quat_normalize, quat_to_rotmat, wrap_angle
@@ -114,13 +115,13 @@ def loiter_reference(p_RB, altitude: float, speed: float, psi: float, N: int, dt
     psi = float(wrap_angle(_finite_scalar("psi", psi)))
     t = stage_times(N, dt_stages)
     c, s = math.cos(psi), math.sin(psi)
-    ref = np.zeros((t.size, 13))
+    ref = np.zeros((t.size, NX))
     ref[:, 0] = p[0] + t * v * c
     ref[:, 1] = p[1] + t * v * s
     ref[:, 2] = alt
     ref[:, 3] = v * c
     ref[:, 4] = v * s
-    ref[:, 6:10] = quat_from_yaw(psi)
+    ref[:, Q_RB] = quat_from_yaw(psi)
     return ref
 
 
@@ -164,10 +165,10 @@ def track_reference(p_RB, d_xy: float, d_z: float, psi_track: float, N: int, eps
         u = p[:2] / rho
     else:
         u = -np.array([math.cos(psi), math.sin(psi)])
-    ref = np.zeros((N + 1, 13))
+    ref = np.zeros((N + 1, NX))
     ref[:, 0:2] = d_xy * u
     ref[:, 2] = d_z
-    ref[:, 6:10] = quat_from_yaw(psi)
+    ref[:, Q_RB] = quat_from_yaw(psi)
     return ref
 
 
