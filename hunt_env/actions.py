@@ -34,6 +34,7 @@ from gymnasium import spaces
 from hunt_env.vehicle import VehicleParams, rate_controller
 
 __all__ = [
+    "ACTION_DIM",
     "ActionType",
     "Thrusts",
     "Ctbr",
