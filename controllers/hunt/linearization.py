@@ -9,6 +9,7 @@ evaluation; :class:`controllers.hunt.nmpc.NmpcCbf` calls it once per SQP iterati
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
@@ -18,19 +19,15 @@ from controllers.hunt.codegen import CompiledFunction, load_function
 from controllers.hunt.model import NU, NX
 from hunt_env.vehicle import VehicleParams
 
+if TYPE_CHECKING:
+    from controllers.hunt.nmpc import NmpcConfig
+
 __all__ = ["build_linearization", "NmpcLinearization"]
 
 _CEIL_TOL = 1e-9  # an interval within this many steps of a multiple takes no extra RK4 step
 
 
-def build_linearization(
-    params: VehicleParams,
-    dt_s: np.ndarray,
-    n_obstacles: int,
-    integration_step_s: float,
-    r_safe: float,
-    cbf_rate: float,
-) -> ca.Function:
+def build_linearization(params: VehicleParams, cfg: NmpcConfig) -> ca.Function:
     """``lin(z) -> out``, flat in and out so the compiled call is one buffer each.
 
     ``z = [vec X (13 x N+1), vec U (4 x N), vec O (3 x K)]`` (column-major, i.e. numpy
@@ -38,13 +35,13 @@ def build_linearization(
     ``F (N,13)`` the stage end points ``f_j(x_j, u_j)``, ``A (N,13,13)``, ``B (N,13,4)``,
     ``psi (N,K)``, ``Px (N,K,13)``, ``Pu (N,K,4)`` (``d psi / d x``, ``d psi / d u``).
 
-    Interval ``j`` (length ``dt_s[j]`` [s]) takes ``m_j = ceil(dt_j /
+    Interval ``j`` (length ``dt_j`` of ``cfg.time_grid_s``) takes ``m_j = ceil(dt_j /
     integration_step_s)`` RK4 steps of one SX function (step plus exact Jacobians); an MX
     wrapper chains them (``A = A_m ... A_1``, ``B = A_m (... B_1) + B_m``), so the
-    generated C holds the step once and compiles in seconds whatever the grid.  The CBF
-    rows use ``r_safe`` [m] and the barrier rate ``cbf_rate`` [1/s].
+    generated C holds the step once and compiles in seconds whatever the grid.
     """
-    N, K = len(dt_s), n_obstacles
+    N, K = cfg.n_intervals, cfg.n_obstacles
+    dt_s, integration_step_s = cfg.time_grid_s, cfg.integration_step_s
     rk4 = qmodel.discrete_dynamics_sensitivities(params, 1)
     cbf = qmodel.cbf_linearization(params, K)
     X = ca.MX.sym("X", NX, N + 1)
@@ -60,7 +57,7 @@ def build_linearization(
             xk, Ai, Bi = rk4(xk, uj, h)
             A = ca.mtimes(Ai, A)
             B = ca.mtimes(Ai, B) + Bi
-        psi, Px, Pu = cbf(xj, uj, O, r_safe, cbf_rate)
+        psi, Px, Pu = cbf(xj, uj, O, cfg.r_safe, cfg.cbf_rate)
         for col, val in zip(cols, (xk, A.T, B.T, psi, Px.T, Pu.T)):
             col.append(val)
     out = ca.vertcat(*[ca.vec(ca.horzcat(*col)) for col in cols])
@@ -72,29 +69,16 @@ class NmpcLinearization:
     """:func:`build_linearization`, compiled when possible, with named views of its output.
 
     :param params: vehicle parameters of the nominal model.
-    :param dt_s: shooting interval lengths (N,) [s].
-    :param n_obstacles: obstacle points K.
-    :param integration_step_s: longest RK4 step inside an interval [s].
-    :param r_safe: CBF safety radius [m].
-    :param cbf_rate: barrier rate lambda [1/s].
-    :param codegen: compile with gcc (cached) when available; otherwise, or when that
-        fails, the CasADi virtual machine evaluates it.
+    :param cfg: the NMPC's :class:`~controllers.hunt.nmpc.NmpcConfig` (grid, K, CBF
+        settings; ``codegen`` compiles with gcc, cached, when available, otherwise or when
+        that fails the CasADi virtual machine evaluates the function).
     """
 
-    def __init__(
-        self,
-        params: VehicleParams,
-        dt_s: np.ndarray,
-        n_obstacles: int,
-        integration_step_s: float,
-        r_safe: float,
-        cbf_rate: float,
-        codegen: bool = True,
-    ):
-        fn = build_linearization(params, dt_s, n_obstacles, integration_step_s, r_safe, cbf_rate)
-        N, K = len(dt_s), n_obstacles
+    def __init__(self, params: VehicleParams, cfg: NmpcConfig):
+        fn = build_linearization(params, cfg)
+        N, K = cfg.n_intervals, cfg.n_obstacles
         n_in, n_out = fn.size1_in(0), fn.size1_out(0)
-        self._fn = load_function(fn, codegen)
+        self._fn = load_function(fn, cfg.codegen)
         #: True when the linearisation runs as compiled C, False on the CasADi VM.
         self.compiled = isinstance(self._fn, CompiledFunction)
         o = 0

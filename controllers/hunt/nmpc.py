@@ -347,15 +347,7 @@ class NmpcCbf:
         self.u_hover = np.full(NU, self.params.hover_thrust)
         self.u_max = self.params.max_motor_thrust
         self._init_weights()
-        self._lin = NmpcLinearization(
-            self.params,
-            self.dt_s,
-            self.K,
-            cfg.integration_step_s,
-            cfg.r_safe,
-            cfg.cbf_rate,
-            codegen=cfg.codegen,
-        )
+        self._lin = NmpcLinearization(self.params, cfg)
         #: True when the linearisation runs as compiled C, False on the CasADi VM.
         self.compiled = self._lin.compiled
         self._init_qp()
