@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import pickle
 
 import gymnasium as gym
 import numpy as np
@@ -73,7 +74,8 @@ def _plain_dagger_episode(env_kwargs, seed, student_spec, beta, coin_seed):
 
 def test_a_dagger_round_through_the_rollout_loop_labels_as_a_plain_loop():
     seed, beta = 17, 0.5
-    args = Args(env_kwargs=SHORT, workers=1, progress=False, seed=3)  # a worker process: the labelling pickles
+    # In this process, as the plain loop: the comparison is bit for bit.
+    args = Args(env_kwargs=SHORT, workers=0, progress=False, seed=3)
     episodes, failed = collect(args, [seed], 1, beta, student="random", desc="test")
     assert failed == [] and len(episodes) == 1
     ep = episodes[0]
@@ -85,6 +87,14 @@ def test_a_dagger_round_through_the_rollout_loop_labels_as_a_plain_loop():
     assert ep["steps"] == len(labels) and ep["seed"] == seed and ep["round"] == 1 and ep["beta"] == beta
     assert ep["return"] == pytest.approx(ret, rel=1e-12)
     assert ep["termination"] == str(info["termination"]) and ep["success"] == info["is_success"]
+
+
+def test_a_labelling_travels_to_the_workers():
+    labelling = Labelling("hunt", "dagger:/tmp/s.zip", 0.25, 11)
+    assert pickle.loads(pickle.dumps(labelling)) == labelling
+    assert labelling.name == "label:hunt+dagger:/tmp/s.zip@beta=0.25,coin=11"
+    with pytest.raises(ValueError, match=r"beta must be in \[0, 1\], got 1.5"):
+        Labelling("hunt", beta=1.5)
 
 
 def test_the_episode_data_reaches_the_record_only_from_a_policy_that_has_it():
@@ -106,11 +116,11 @@ def test_the_episode_data_reaches_the_record_only_from_a_policy_that_has_it():
 
 
 def test_a_policy_that_raises_mid_episode_is_a_failed_episode_left_out(tmp_path, capsys):
-    out = str(tmp_path)
+    out = str(tmp_path)  # in a worker process: the labelling travels there
     hist = main(
         [
             "--expert", f"{__name__}:FailingExpert", "--env-kwargs", json.dumps({**SHORT, "depth": False}),
-            "--episodes", "2", "--epochs", "1", "--workers", "0", "--out", out, "--name", "f", "--no-progress",
+            "--episodes", "2", "--epochs", "1", "--workers", "1", "--out", out, "--name", "f", "--no-progress",
         ]
     )  # fmt: skip
     assert hist["rounds"][0]["episodes"] == 1 and hist["rounds"][0]["failed"] == 1
