@@ -33,8 +33,6 @@ __all__ = [
     "motor_positions",
     "mix",
     "motor_lag_step",
-    "normalized_to_thrust",
-    "thrust_to_normalized",
     "rate_controller",
 ]
 
@@ -171,16 +169,6 @@ def motor_lag_step(f: np.ndarray, f_cmd: np.ndarray, dt: float, time_constant: f
     """Exact discretisation of the first-order lag ``df/dt = (f_cmd - f) / tau``."""
     alpha = 1.0 - math.exp(-dt / time_constant)
     return f + alpha * (np.asarray(f_cmd) - f)
-
-
-def normalized_to_thrust(params: VehicleParams, a: np.ndarray) -> np.ndarray:
-    """Map the normalised action ``[-1, 1]`` to motor thrust ``[0, f_max]`` [N]."""
-    return 0.5 * (np.clip(a, -1.0, 1.0) + 1.0) * params.max_motor_thrust
-
-
-def thrust_to_normalized(params: VehicleParams, f: np.ndarray) -> np.ndarray:
-    """Inverse of :func:`normalized_to_thrust`."""
-    return 2.0 * np.asarray(f, dtype=float) / params.max_motor_thrust - 1.0
 
 
 def rate_controller(

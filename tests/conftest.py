@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 
 import hunt_env  # noqa: F401  (registers the ids)
@@ -38,9 +37,4 @@ def clean_env():
         e.close()
 
 
-def hover_action(env):
-    veh = env.vehicle
-    return np.full(4, 2 * veh.hover_thrust / veh.max_motor_thrust - 1, dtype=np.float32)
-
-
-__all__ = ["open_scene", "wall", "mannequin_at", "hover_action", "Obstacle", "Scene", "Target", "TargetPath"]
+__all__ = ["open_scene", "wall", "mannequin_at", "Obstacle", "Scene", "Target", "TargetPath"]
