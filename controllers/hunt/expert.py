@@ -35,7 +35,7 @@ import numpy as np
 
 from controllers.cascade import CascadeConfig, CascadeController
 from controllers.hunt.model import OMEGA_B, P_RB, V_RB
-from controllers.hunt.nmpc import NmpcCbf, NmpcConfig, NmpcStatus
+from controllers.hunt.nmpc import NmpcCbf, NmpcConfig, NmpcResult, NmpcStatus
 from controllers.hunt.obstacles import depth_to_points_R, select_obstacles_by_ttc
 from controllers.hunt.references import (
     detection_biased_heading,
@@ -377,48 +377,15 @@ class HuntExpert:
             if cmd is not None
             else (self.task.altitude, self.task.speed, self.task.standoff_xy, self.task.standoff_z)
         )
-
-        # Estimation: both filters run; the tracking filter's trace(P) drives the switch.
-        self.loiter.step(obs, self.dt)
-        applied = self.tracking.step(obs, self.dt, v_RB_prior=self.loiter.v_RB)
-        self._count_confirmations(obs, applied["detection"])
-        self._since_detection = 0.0 if applied["detection"] else self._since_detection + self.dt
-        if self.tracking.has_target:
-            # Without detections the target's motion is unknown: the pseudo-measurement
-            # loosens with the gap so trace(P) grows as the paper's switch expects.
-            sigma = self.config.relative_velocity_sigma + self.config.gap_sigma_rate * self._since_detection
-            self.tracking.update_relative_velocity(self._relative_velocity(applied["detection"]), sigma)
+        self._estimate(obs)
         t1 = time.perf_counter()
-        trace_P = self.tracking.confidence()
-        if self.mode is Mode.LOITER and self._confirmed < self.config.min_confirmations:
-            trace_P = math.inf  # not yet a confirmed track: no switch on a lucky pair
-        if self.switch.update(trace_P):
-            self.stats["switches"] += 1
-            self.mode = self.switch.mode
-            self.nmpc.reset()
-            self._last_result = None
-            self._p_T_prev = None
-            if self.mode is Mode.LOITER:
-                # R_t re-anchored here: gravity, the current heading, p = (0, 0, altitude).
-                v = obs.get("velocity") if _flag_set(obs["velocity_valid"]) else None
-                alt = obs["altitude"][0] if obs.get("altitude") is not None else altitude
-                self.loiter.reset(self.loiter.q_RB, float(alt), v, carry_from=self.loiter)
-                self._psi_loiter = quat_yaw(self.loiter.q_RB)
+        self._switch_mode(obs, altitude)
         est = self.loiter if self.mode is Mode.LOITER else self.tracking
 
         # Obstacles (depth rate) and the reference of the current mode.
         self._update_obstacles(obs, est)
         t2 = time.perf_counter()
-        if self.mode is Mode.LOITER:
-            psi = self._loiter_heading(obs, est)
-            # The commanded speed is ramped at max_accel (from hover, a step to 5 m/s
-            # made the NMPC pitch past 60 degrees); the reference is the paper's.
-            self._speed_ramp = min(speed, self._speed_ramp + self.config.max_accel * self.dt)
-            xref = loiter_reference(est.p_RB, altitude, self._speed_ramp, psi, self.nmpc.N, self._stage_dt)
-        else:
-            psi = track_heading(est.p_RB, psi_fallback=quat_yaw(est.q_RB))
-            xref = track_reference(est.p_RB, d_xy, d_z, psi, self.nmpc.N)
-            self._limit_approach(xref, est.p_RB, speed)
+        xref = self._reference(obs, est, altitude, speed, d_xy, d_z)
         t3 = time.perf_counter()
         obstacles_R = est.p_RB + self._offsets_R
         self.last_obstacles = obstacles_R
@@ -429,20 +396,7 @@ class HuntExpert:
         if np.all(np.isfinite(x0)) and np.all(np.isfinite(xref)):
             res = self.nmpc.solve(x0, xref, obstacles_R)
         t4 = time.perf_counter()
-        u = None
-        if res is not None and res.status is not NmpcStatus.FAILED and np.all(np.isfinite(res.u0)):
-            if res.status is NmpcStatus.SLOW:
-                self.stats["nmpc_slow"] += 1
-            self._last_result = res
-            self._since_ok = 0.0
-            self.last_status = res.status.value
-            u = res.u0
-        else:
-            self.stats["nmpc_failed"] += 1
-            self._since_ok += self.dt
-            self.last_status = "failed"
-            u = self._fallback()
-        action = self._to_action(u, obs)
+        action = self._to_action(self._accept(res), obs)
         t5 = time.perf_counter()
         self.timings_ms = {
             "ukf": 1e3 * (t1 - t0),
@@ -452,6 +406,67 @@ class HuntExpert:
             "total": 1e3 * (t5 - t0),
         }
         return action
+
+    def _estimate(self, obs: dict) -> None:
+        """Both filters run on this observation; the tracking filter also fuses the
+        relative-velocity pseudo-measurement while it holds a target."""
+        self.loiter.step(obs, self.dt)
+        applied = self.tracking.step(obs, self.dt, v_RB_prior=self.loiter.v_RB)
+        self._count_confirmations(obs, applied["detection"])
+        self._since_detection = 0.0 if applied["detection"] else self._since_detection + self.dt
+        if self.tracking.has_target:
+            # Without detections the target's motion is unknown: the pseudo-measurement
+            # loosens with the gap so trace(P) grows as the paper's switch expects.
+            sigma = self.config.relative_velocity_sigma + self.config.gap_sigma_rate * self._since_detection
+            self.tracking.update_relative_velocity(self._relative_velocity(applied["detection"]), sigma)
+
+    def _switch_mode(self, obs: dict, altitude: float) -> None:
+        """The tracking filter's trace(P) drives the loiter/track switch; on a switch the
+        plan restarts, and a return to loiter re-anchors R_t."""
+        trace_P = self.tracking.confidence()
+        if self.mode is Mode.LOITER and self._confirmed < self.config.min_confirmations:
+            trace_P = math.inf  # not yet a confirmed track: no switch on a lucky pair
+        if not self.switch.update(trace_P):
+            return
+        self.stats["switches"] += 1
+        self.mode = self.switch.mode
+        self.nmpc.reset()
+        self._last_result = None
+        self._p_T_prev = None
+        if self.mode is Mode.LOITER:
+            # R_t re-anchored here: gravity, the current heading, p = (0, 0, altitude).
+            v = obs.get("velocity") if _flag_set(obs["velocity_valid"]) else None
+            alt = obs["altitude"][0] if obs.get("altitude") is not None else altitude
+            self.loiter.reset(self.loiter.q_RB, float(alt), v, carry_from=self.loiter)
+            self._psi_loiter = quat_yaw(self.loiter.q_RB)
+
+    def _reference(self, obs: dict, est, altitude: float, speed: float, d_xy: float, d_z: float) -> np.ndarray:
+        """The NMPC reference (N + 1, 13) of the current mode from the estimate ``est``."""
+        if self.mode is Mode.LOITER:
+            psi = self._loiter_heading(obs, est)
+            # The commanded speed is ramped at max_accel (from hover, a step to 5 m/s
+            # made the NMPC pitch past 60 degrees); the reference is the paper's.
+            self._speed_ramp = min(speed, self._speed_ramp + self.config.max_accel * self.dt)
+            return loiter_reference(est.p_RB, altitude, self._speed_ramp, psi, self.nmpc.N, self._stage_dt)
+        psi = track_heading(est.p_RB, psi_fallback=quat_yaw(est.q_RB))
+        xref = track_reference(est.p_RB, d_xy, d_z, psi, self.nmpc.N)
+        self._limit_approach(xref, est.p_RB, speed)
+        return xref
+
+    def _accept(self, res: NmpcResult | None) -> np.ndarray | None:
+        """The motor thrusts (4,) [N] to fly: the first input of a usable NMPC result
+        ``res`` (kept as the plan to fall back on), else :meth:`_fallback`'s."""
+        if res is not None and res.status is not NmpcStatus.FAILED and np.all(np.isfinite(res.u0)):
+            if res.status is NmpcStatus.SLOW:
+                self.stats["nmpc_slow"] += 1
+            self._last_result = res
+            self._since_ok = 0.0
+            self.last_status = res.status.value
+            return res.u0
+        self.stats["nmpc_failed"] += 1
+        self._since_ok += self.dt
+        self.last_status = "failed"
+        return self._fallback()
 
     def _to_action(self, u: np.ndarray | None, obs: dict) -> np.ndarray:
         """The normalised action of motor thrusts ``u`` (4,) [N] (``None``: the cascade's
