@@ -44,6 +44,7 @@ import math
 import time
 from dataclasses import dataclass
 from dataclasses import replace as dataclass_replace
+from functools import partial
 
 import casadi as ca
 import numpy as np
@@ -88,24 +89,30 @@ class BenchProblem:
     hold_position: bool = False
 
 
-def _corridor(rng: np.random.Generator, k: int = 10) -> np.ndarray:
-    """k points 2-6 m ahead, 0.8-2 m beside the path, around the flight altitude."""
+def _corridor(rng: np.random.Generator, k: int = 10, side_min: float = 0.8) -> np.ndarray:
+    """k points 2-6 m ahead, ``side_min``-2 m beside the path, around the flight altitude."""
     ahead = rng.uniform(2.0, 6.0, k)
-    side = rng.uniform(0.8, 2.0, k) * rng.choice([-1.0, 1.0], k)
+    side = rng.uniform(side_min, 2.0, k) * rng.choice([-1.0, 1.0], k)
     up = 1.0 + rng.uniform(-0.5, 0.5, k)
     return np.stack([ahead, side, up], axis=1)
+
+
+def _start_state(forward_speed: float = 0.0) -> np.ndarray:
+    """Level hover state at 1 m altitude in R, moving at ``forward_speed`` along +x [m/s]."""
+    x = hover_state([0.0, 0.0, 1.0])
+    x[V_RB] = [forward_speed, 0.0, 0.0]
+    return x
 
 
 def representative_problems(seed: int = 0) -> list[BenchProblem]:
     """The four benchmark problems of the module docstring."""
     rng = np.random.default_rng(seed)
-    x_fast = hover_state([0.0, 0.0, 1.0])
-    x_fast[V_RB] = [8.0, 0.0, 0.0]
+    x_fast = _start_state(8.0)
     return [
-        BenchProblem("hover", hover_state([0.0, 0.0, 1.0]), hold_position=True),
-        BenchProblem("forward_2ms", hover_state([0.0, 0.0, 1.0]), speed=2.0, obstacles_RO=_corridor(rng)),
+        BenchProblem("hover", _start_state(), hold_position=True),
+        BenchProblem("forward_2ms", _start_state(), speed=2.0, obstacles_RO=_corridor(rng)),
         BenchProblem("forward_8ms", x_fast, speed=8.0, obstacles_RO=_corridor(rng)),
-        BenchProblem("yaw_step", hover_state([0.0, 0.0, 1.0]), yaw=math.pi / 2, hold_position=True),
+        BenchProblem("yaw_step", _start_state(), yaw=math.pi / 2, hold_position=True),
     ]
 
 
@@ -135,7 +142,6 @@ class IpoptReference:
 
     def __init__(self, nmpc: NmpcCbf, tol: float = 1e-8, max_iter: int = 1000):
         self.nmpc = nmpc
-        cfg = nmpc.config
         N, K = nmpc.N, nmpc.K
         params = nmpc.params
         X = ca.SX.sym("X", NX, N + 1)
@@ -144,56 +150,10 @@ class IpoptReference:
         x0 = ca.SX.sym("x0", NX)
         Xr = ca.SX.sym("Xr", NX, N + 1)
         O = ca.SX.sym("O", 3, K)
-        cbf = qmodel.cbf_terms(params)
-        g, lbg, ubg = [X[:, 0] - x0], [np.zeros(NX)], [np.zeros(NX)]
-        for j in range(N):
-            sub = max(1, int(math.ceil(nmpc.dt_s[j] / cfg.integration_step_s - 1e-9)))
-            step = qmodel.discrete_dynamics(params, float(nmpc.dt_s[j]) / sub, 1)
-            xk = X[:, j]
-            for _ in range(sub):
-                xk = step(xk, U[:, j])
-            g.append(X[:, j + 1] - xk)
-            lbg.append(np.zeros(NX))
-            ubg.append(np.zeros(NX))
-        for j in range(N):
-            for k in range(K):
-                psi = cbf(X[:, j], U[:, j], O[:, k], cfg.r_safe, cfg.cbf_rate)[3]
-                g.append(psi + S[j])
-                lbg.append([0.0])
-                ubg.append([np.inf])
-                if cfg.node_constraints:
-                    h = cbf(X[:, j + 1], U[:, j], O[:, k], cfg.r_safe, cfg.cbf_rate)[0]
-                    g.append(cfg.cbf_rate**2 * h + S[N + j])
-                    lbg.append([0.0])
-                    ubg.append([np.inf])
-            if nmpc.body_rate_limit is not None:
-                w = X[OMEGA_B, j + 1]
-                cw = cfg.rate_slack_scale
-                wmax = ca.DM(nmpc.body_rate_limit)
-                g.append(cw * (wmax - w) + S[j])
-                g.append(cw * (wmax + w) + S[j])
-                lbg.append(np.zeros(6))
-                ubg.append(np.full(6, np.inf))
-        Wr = ca.DM(nmpc.residual_weights.T)  # (12, N+1)
-        res = []
-        for j in range(N + 1):
-            q, qr = X[Q_RB, j], Xr[Q_RB, j]
-            # vec(conj(q_ref) (x) q): the NMPC's attitude error (nmpc.attitude_error_map).
-            q_err = ca.vertcat(
-                qr[0] * q[1] - qr[1] * q[0] - qr[2] * q[3] + qr[3] * q[2],
-                qr[0] * q[2] + qr[1] * q[3] - qr[2] * q[0] - qr[3] * q[1],
-                qr[0] * q[3] - qr[1] * q[2] + qr[2] * q[1] - qr[3] * q[0],
-            )
-            res.append(ca.vertcat(X[_PV, j] - Xr[_PV, j], q_err, X[OMEGA_B, j] - Xr[OMEGA_B, j]))
-        Rs = ca.horzcat(*res)
-        Wu = ca.DM(nmpc.input_weights.T)
-        dU = U - ca.repmat(ca.DM(nmpc.u_hover), 1, N)
-        J = (
-            ca.sum1(ca.sum2(Wr * Rs * Rs))
-            + ca.sum1(ca.sum2(Wu * dU * dU))
-            + ca.dot(ca.DM(nmpc.slack_weights_l1), S)
-            + ca.dot(ca.DM(nmpc.slack_weights_l2), S * S)
-        )
+        g, lbg, ubg = self._dynamics_rows(X, U, x0)
+        g_safe, lbg_safe, ubg_safe = self._safety_rows(X, U, S, O)
+        g, lbg, ubg = g + g_safe, lbg + lbg_safe, ubg + ubg_safe
+        J = self._objective(X, U, S, Xr)
         w = ca.vertcat(ca.vec(X), ca.vec(U), S)
         nlp = {"x": w, "p": ca.vertcat(x0, ca.vec(Xr), ca.vec(O)), "f": J, "g": ca.vertcat(*g)}
         opts = {
@@ -211,12 +171,83 @@ class IpoptReference:
         self.ubw[iu] = params.max_motor_thrust
         self.lbw[NX * (N + 1) + NU * N :] = 0.0
         self._iu = iu
+        self._subs = [self._substeps(dt) for dt in nmpc.dt_s]
         self._step = [
-            qmodel.discrete_dynamics(params, float(dt) / max(1, int(math.ceil(dt / cfg.integration_step_s - 1e-9))), 1)
-            for dt in nmpc.dt_s
+            qmodel.discrete_dynamics(params, float(dt) / sub, 1) for dt, sub in zip(nmpc.dt_s, self._subs, strict=True)
         ]
-        self._subs = [max(1, int(math.ceil(dt / cfg.integration_step_s - 1e-9))) for dt in nmpc.dt_s]
         self._cbf = QuadrotorModel(params)
+
+    def _substeps(self, dt: float) -> int:
+        """RK4 sub-steps of a stage of length ``dt`` [s], as the NMPC integrates it."""
+        return max(1, int(math.ceil(dt / self.nmpc.config.integration_step_s - 1e-9)))
+
+    def _dynamics_rows(self, X, U, x0) -> tuple[list, list, list]:
+        """``(g, lbg, ubg)`` of the initial-state and multiple-shooting equality rows."""
+        nmpc = self.nmpc
+        g, lbg, ubg = [X[:, 0] - x0], [np.zeros(NX)], [np.zeros(NX)]
+        for j in range(nmpc.N):
+            sub = self._substeps(nmpc.dt_s[j])
+            step = qmodel.discrete_dynamics(nmpc.params, float(nmpc.dt_s[j]) / sub, 1)
+            xk = X[:, j]
+            for _ in range(sub):
+                xk = step(xk, U[:, j])
+            g.append(X[:, j + 1] - xk)
+            lbg.append(np.zeros(NX))
+            ubg.append(np.zeros(NX))
+        return g, lbg, ubg
+
+    def _safety_rows(self, X, U, S, O) -> tuple[list, list, list]:
+        """``(g, lbg, ubg)`` of the slacked CBF, node and body-rate rows, stage by stage."""
+        nmpc = self.nmpc
+        cfg = nmpc.config
+        N = nmpc.N
+        cbf = qmodel.cbf_terms(nmpc.params)
+        g, lbg, ubg = [], [], []
+        for j in range(N):
+            for k in range(nmpc.K):
+                psi = cbf(X[:, j], U[:, j], O[:, k], cfg.r_safe, cfg.cbf_rate)[3]
+                g.append(psi + S[j])
+                lbg.append([0.0])
+                ubg.append([np.inf])
+                if cfg.node_constraints:
+                    h = cbf(X[:, j + 1], U[:, j], O[:, k], cfg.r_safe, cfg.cbf_rate)[0]
+                    g.append(cfg.cbf_rate**2 * h + S[N + j])
+                    lbg.append([0.0])
+                    ubg.append([np.inf])
+            if nmpc.body_rate_limit is not None:
+                w = X[OMEGA_B, j + 1]
+                cw = cfg.rate_slack_scale
+                wmax = ca.DM(nmpc.body_rate_limit)
+                g.append(cw * (wmax - w) + S[j])
+                g.append(cw * (wmax + w) + S[j])
+                lbg.append(np.zeros(6))
+                ubg.append(np.full(6, np.inf))
+        return g, lbg, ubg
+
+    def _objective(self, X, U, S, Xr):
+        """The NMPC's objective: weighted residuals, input deviation from hover, slack penalties."""
+        nmpc = self.nmpc
+        N = nmpc.N
+        Wr = ca.DM(nmpc.residual_weights.T)  # (12, N+1)
+        res = []
+        for j in range(N + 1):
+            q, qr = X[Q_RB, j], Xr[Q_RB, j]
+            # vec(conj(q_ref) (x) q): the NMPC's attitude error (nmpc.attitude_error_map).
+            q_err = ca.vertcat(
+                qr[0] * q[1] - qr[1] * q[0] - qr[2] * q[3] + qr[3] * q[2],
+                qr[0] * q[2] + qr[1] * q[3] - qr[2] * q[0] - qr[3] * q[1],
+                qr[0] * q[3] - qr[1] * q[2] + qr[2] * q[1] - qr[3] * q[0],
+            )
+            res.append(ca.vertcat(X[_PV, j] - Xr[_PV, j], q_err, X[OMEGA_B, j] - Xr[OMEGA_B, j]))
+        Rs = ca.horzcat(*res)
+        Wu = ca.DM(nmpc.input_weights.T)
+        dU = U - ca.repmat(ca.DM(nmpc.u_hover), 1, N)
+        return (
+            ca.sum1(ca.sum2(Wr * Rs * Rs))
+            + ca.sum1(ca.sum2(Wu * dU * dU))
+            + ca.dot(ca.DM(nmpc.slack_weights_l1), S)
+            + ca.dot(ca.DM(nmpc.slack_weights_l2), S * S)
+        )
 
     def rollout(self, x0: np.ndarray, U: np.ndarray) -> np.ndarray:
         """States (N+1, 13) of inputs U (N, 4) through the NMPC's discrete model."""
@@ -297,6 +328,51 @@ def _gap(J, J_ref) -> float:
     return float(np.sum(J - J_ref) / np.sum(J_ref))
 
 
+def _time_stats(times_ms: np.ndarray) -> dict:
+    """``median_ms``, ``p99_ms`` and ``max_ms`` of solve times [ms]."""
+    return {
+        "median_ms": float(np.median(times_ms)),
+        "p99_ms": float(np.percentile(times_ms, 99)),
+        "max_ms": float(times_ms.max()),
+    }
+
+
+def _timed_solves(nmpc, model, problem, n: int, episode_steps: int) -> tuple[np.ndarray, dict]:
+    """``(times [ms] (n,), count per status)`` of ``n`` solves in closed-loop episodes."""
+    times = []
+    status_count = {s.value: 0 for s in NmpcStatus}
+
+    def count(k, x, xref, O, res):
+        status_count[res.status.value] += 1
+
+    while len(times) < n:
+        times.extend(_closed_loop(nmpc, model, problem, min(episode_steps, n - len(times)), on_step=count))
+    return np.asarray(times[:n]) * 1e3, status_count
+
+
+def _cost_samples(nmpc, model, ipopt, problem, warmup_steps: int, gap_samples: int, ipopt_times: list) -> list:
+    """``(J_rti, J*, J_rti_rollout)`` at the gap samples of one closed loop (module
+    docstring); IPOPT's wall times [s] are appended to ``ipopt_times``."""
+    samples = []
+    sample_steps = {warmup_steps + 5 * i for i in range(gap_samples)}
+
+    def sample(k, x, xref, O, res):
+        if k in sample_steps and res.status is not NmpcStatus.FAILED:
+            J_rollout = ipopt.plan_cost(x, res.inputs, xref, O)
+            X_guess = ipopt.rollout(x, res.inputs)
+            _, U_opt, t_ip, ok = ipopt.solve(x, xref, O, X_guess, res.inputs)
+            if ok:
+                # Both plans scored by the same function (IPOPT's own f can sit a
+                # tolerance below zero through slightly negative slacks).
+                J_opt = ipopt.plan_cost(x, U_opt, xref, O)
+                samples.append((res.cost, J_opt, J_rollout))
+                ipopt_times.append(t_ip)
+
+    if sample_steps:
+        _closed_loop(nmpc, model, problem, max(sample_steps) + 1, on_step=sample)
+    return samples
+
+
 def bench_nmpc(
     problems: list[BenchProblem] | None = None,
     n: int = 500,
@@ -329,34 +405,9 @@ def bench_nmpc(
     all_times, per_problem, failed = [], {}, 0
     num, num_roll, den, ipopt_times = 0.0, 0.0, 0.0, []
     for problem in problems:
-        times = []
-        status_count = {s.value: 0 for s in NmpcStatus}
-
-        def count(k, x, xref, O, res):
-            status_count[res.status.value] += 1
-
-        while len(times) < n:
-            times.extend(_closed_loop(nmpc, model, problem, min(episode_steps, n - len(times)), on_step=count))
-        times = np.asarray(times[:n]) * 1e3
+        times, status_count = _timed_solves(nmpc, model, problem, n, episode_steps)
         failed += status_count[NmpcStatus.FAILED.value]
-
-        samples = []
-        sample_steps = {warmup_steps + 5 * i for i in range(gap_samples)}
-
-        def sample(k, x, xref, O, res):
-            if k in sample_steps and res.status is not NmpcStatus.FAILED:
-                J_rollout = ipopt.plan_cost(x, res.inputs, xref, O)
-                X_guess = ipopt.rollout(x, res.inputs)
-                _, U_opt, t_ip, ok = ipopt.solve(x, xref, O, X_guess, res.inputs)
-                if ok:
-                    # Both plans scored by the same function (IPOPT's own f can sit a
-                    # tolerance below zero through slightly negative slacks).
-                    J_opt = ipopt.plan_cost(x, U_opt, xref, O)
-                    samples.append((res.cost, J_opt, J_rollout))
-                    ipopt_times.append(t_ip)
-
-        if sample_steps:
-            _closed_loop(nmpc, model, problem, max(sample_steps) + 1, on_step=sample)
+        samples = _cost_samples(nmpc, model, ipopt, problem, warmup_steps, gap_samples, ipopt_times)
         J_rti = np.array([s[0] for s in samples])
         J_opt = np.array([s[1] for s in samples])
         J_roll = np.array([s[2] for s in samples])
@@ -364,9 +415,7 @@ def bench_nmpc(
         num_roll += float(np.sum(J_roll - J_opt))
         den += float(np.sum(J_opt))
         per_problem[problem.name] = {
-            "median_ms": float(np.median(times)),
-            "p99_ms": float(np.percentile(times, 99)),
-            "max_ms": float(times.max()),
+            **_time_stats(times),
             "statuses": status_count,
             "cost_rti": J_rti.tolist(),
             "cost_rti_rollout": J_roll.tolist(),
@@ -375,11 +424,8 @@ def bench_nmpc(
             "cost_gap_rollout": _gap(J_roll, J_opt),
         }
         all_times.append(times)
-    all_times = np.concatenate(all_times)
     return {
-        "median_ms": float(np.median(all_times)),
-        "p99_ms": float(np.percentile(all_times, 99)),
-        "max_ms": float(all_times.max()),
+        **_time_stats(np.concatenate(all_times)),
         "failed": failed,
         "ipopt_median_ms": float(np.median(ipopt_times) * 1e3) if ipopt_times else float("nan"),
         "cost_gap": num / den if den > 0 else float("nan"),
@@ -469,6 +515,74 @@ def compare_qp_solvers(
     return table
 
 
+def _run_scenario(nmpc, model, params, motor_lag, x0, speed, seconds, obstacles=None, yaw=0.0, hold=False):
+    """``(states (n, 13), metrics)`` of one closed loop of :func:`closed_loop_metrics`:
+    the NMPC at 50 Hz, the plant at 400 Hz (with the motor lag when ``motor_lag``)."""
+    problem = BenchProblem("m", x0, speed=speed, yaw=yaw, obstacles_RO=obstacles, hold_position=hold)
+    nmpc.reset()
+    x, f = x0.copy(), nmpc.u_hover.copy()
+    p_start = x[P_RB].copy()
+    log = []
+    for _ in range(int(round(seconds / 0.02))):
+        res = nmpc.solve(x, reference_trajectory(nmpc, x, problem, p_start), obstacles)
+        for _ in range(8):
+            f = motor_lag_step(f, res.u0, 1 / 400, params.motor_time_constant) if motor_lag else res.u0
+            x = model.step(x, f, 1 / 400)
+        if not np.all(np.isfinite(x)):
+            break
+        log.append((x.copy(), res.status))
+    X = np.array([entry[0] for entry in log])
+    failed = sum(entry[1] is NmpcStatus.FAILED for entry in log)
+    dmin = (
+        float(np.min(np.linalg.norm(X[:, None, P_RB] - obstacles[None], axis=2)))
+        if obstacles is not None
+        else float("inf")
+    )
+    return X, {"failed": failed, "max_rate": float(np.abs(X[:, OMEGA_B]).max()), "min_distance": dmin}
+
+
+def _log_times(X: np.ndarray) -> np.ndarray:
+    """Time [s] of each logged state of :func:`_run_scenario` (one per 50 Hz step)."""
+    return 0.02 * (np.arange(len(X)) + 1)
+
+
+def _step_response(run) -> dict:
+    """The ``step`` scenario of :func:`closed_loop_metrics`."""
+    X, m = run(_start_state(), 2.0, 3.0)
+    vx = X[:, 3]
+    late = np.nonzero(np.abs(vx - 2.0) > 0.1)[0]
+    pitch = [math.degrees(quat_to_euler(q)[1]) for q in X[:, Q_RB]]
+    return {
+        **m,
+        "overshoot": float(vx.max() - 2.0),
+        "final_speed": float(vx[-1]),
+        "settle_s": float(_log_times(X)[late[-1]]) if late.size else 0.0,
+        "max_pitch_deg": float(np.max(np.abs(pitch))),
+    }
+
+
+def _worst_corridor(run, seeds: int) -> dict:
+    """The ``corridor_8ms`` scenario of :func:`closed_loop_metrics` over ``seeds`` seeds."""
+    worst = {"failed": 0, "max_rate": 0.0, "min_distance": float("inf")}
+    for seed in range(seeds):
+        obstacles = _corridor(np.random.default_rng(seed), 10, side_min=0.7)
+        m = run(_start_state(8.0), 8.0, 1.5, obstacles)[1]
+        worst = {
+            "failed": worst["failed"] + m["failed"],
+            "max_rate": max(worst["max_rate"], m["max_rate"]),
+            "min_distance": min(worst["min_distance"], m["min_distance"]),
+        }
+    return worst
+
+
+def _yaw_step(run) -> dict:
+    """The ``yaw_step`` scenario of :func:`closed_loop_metrics`."""
+    X, m = run(_start_state(), 0.0, 2.0, yaw=math.pi / 2, hold=True)
+    yaw_err = np.abs([quat_to_euler(q)[2] - math.pi / 2 for q in X[:, Q_RB]])
+    late = np.nonzero(yaw_err > math.radians(5.0))[0]
+    return {**m, "settle_s": float(_log_times(X)[late[-1]]) if late.size else 0.0}
+
+
 def closed_loop_metrics(
     config: NmpcConfig | None = None,
     params: VehicleParams | None = None,
@@ -491,70 +605,11 @@ def closed_loop_metrics(
     """
     params = params if params is not None else VehicleParams()
     nmpc = NmpcCbf(params, config if config is not None else NmpcConfig())
-    model = QuadrotorModel(params)
-
-    def run(x0, speed, seconds, obstacles=None, yaw=0.0, hold=False):
-        problem = BenchProblem("m", x0, speed=speed, yaw=yaw, obstacles_RO=obstacles, hold_position=hold)
-        nmpc.reset()
-        x, f = x0.copy(), nmpc.u_hover.copy()
-        p_start = x[P_RB].copy()
-        log = []
-        for _ in range(int(round(seconds / 0.02))):
-            res = nmpc.solve(x, reference_trajectory(nmpc, x, problem, p_start), obstacles)
-            for _ in range(8):
-                f = motor_lag_step(f, res.u0, 1 / 400, params.motor_time_constant) if motor_lag else res.u0
-                x = model.step(x, f, 1 / 400)
-            if not np.all(np.isfinite(x)):
-                break
-            log.append((x.copy(), res.status))
-        X = np.array([entry[0] for entry in log])
-        failed = sum(entry[1] is NmpcStatus.FAILED for entry in log)
-        dmin = (
-            float(np.min(np.linalg.norm(X[:, None, P_RB] - obstacles[None], axis=2)))
-            if obstacles is not None
-            else float("inf")
-        )
-        return X, {"failed": failed, "max_rate": float(np.abs(X[:, OMEGA_B]).max()), "min_distance": dmin}
-
-    out = {}
-    t = lambda X: 0.02 * (np.arange(len(X)) + 1)  # noqa: E731  (time of each logged state)
-    X, m = run(hover_state([0.0, 0.0, 1.0]), 2.0, 3.0)
-    vx = X[:, 3]
-    late = np.nonzero(np.abs(vx - 2.0) > 0.1)[0]
-    pitch = [math.degrees(quat_to_euler(q)[1]) for q in X[:, Q_RB]]
-    out["step"] = {
-        **m,
-        "overshoot": float(vx.max() - 2.0),
-        "final_speed": float(vx[-1]),
-        "settle_s": float(t(X)[late[-1]]) if late.size else 0.0,
-        "max_pitch_deg": float(np.max(np.abs(pitch))),
-    }
+    run = partial(_run_scenario, nmpc, QuadrotorModel(params), params, motor_lag)
     wall = np.array([[3.0, y, z] for y in np.linspace(-1.0, 1.0, 5) for z in (0.8, 1.2)])
-    x0 = hover_state([0.0, 0.0, 1.0])
-    x0[V_RB] = [2.0, 0.0, 0.0]
-    out["wall"] = run(x0, 2.0, 4.0, wall)[1]
-    worst = {"failed": 0, "max_rate": 0.0, "min_distance": float("inf")}
-    for seed in range(corridor_seeds):
-        rng = np.random.default_rng(seed)
-        obstacles = np.stack(
-            [
-                rng.uniform(2.0, 6.0, 10),
-                rng.uniform(0.7, 2.0, 10) * rng.choice([-1.0, 1.0], 10),
-                1.0 + rng.uniform(-0.5, 0.5, 10),
-            ],
-            axis=1,
-        )
-        x0 = hover_state([0.0, 0.0, 1.0])
-        x0[V_RB] = [8.0, 0.0, 0.0]
-        m = run(x0, 8.0, 1.5, obstacles)[1]
-        worst = {
-            "failed": worst["failed"] + m["failed"],
-            "max_rate": max(worst["max_rate"], m["max_rate"]),
-            "min_distance": min(worst["min_distance"], m["min_distance"]),
-        }
-    out["corridor_8ms"] = worst
-    X, m = run(hover_state([0.0, 0.0, 1.0]), 0.0, 2.0, yaw=math.pi / 2, hold=True)
-    yaw_err = np.abs([quat_to_euler(q)[2] - math.pi / 2 for q in X[:, Q_RB]])
-    late = np.nonzero(yaw_err > math.radians(5.0))[0]
-    out["yaw_step"] = {**m, "settle_s": float(t(X)[late[-1]]) if late.size else 0.0}
-    return out
+    return {
+        "step": _step_response(run),
+        "wall": run(_start_state(2.0), 2.0, 4.0, wall)[1],
+        "corridor_8ms": _worst_corridor(run, corridor_seeds),
+        "yaw_step": _yaw_step(run),
+    }
