@@ -20,14 +20,21 @@ from policies.safety_filter.config import FilterResult, SafetyFilterConfig
 from policies.safety_filter.estimate import OnboardEstimate
 from policies.safety_filter.qp import SafetyFilter
 
-__all__ = ["FilterStats", "ObservationFilter", "FilterReadout", "SafePolicy"]
+__all__ = ["FILTER_STATUSES", "FilterStats", "ObservationFilter", "FilterReadout", "SafePolicy"]
 
+#: The statuses of a :class:`FilterResult`, each counted per step in :class:`FilterStats`.
+FILTER_STATUSES = ("pass", "filtered", "infeasible", "solver_failed")
 #: Statuses that replace the proposal by the brake.
 _BRAKE_STATUSES = ("infeasible", "solver_failed")
 
 
 class FilterStats:
-    """An episode's filter counters (``d``; keys in :class:`SafePolicy`)."""
+    """An episode's filter counters (``d``; keys in :class:`SafePolicy`).
+
+    Besides the totals, ``d`` counts the steps of each :class:`FilterResult` status
+    (:data:`FILTER_STATUSES`: ``pass``, ``filtered``, ``infeasible``, ``solver_failed``);
+    they add up to ``steps``.  A status outside that tuple is counted under its own name.
+    """
 
     def __init__(self):
         self.d = {
@@ -37,8 +44,7 @@ class FilterStats:
             "action_change_sum": 0.0,
             "mean_action_change": 0.0,
             "max_action_change": 0.0,
-            "infeasible": 0,
-            "solver_failed": 0,
+            **dict.fromkeys(FILTER_STATUSES, 0),
             "brakes": 0,
             "qp_solves": 0,
             "solve_ms_sum": 0.0,
@@ -51,8 +57,8 @@ class FilterStats:
         d["interventions"] += int(r.change > change_tol or r.status in _BRAKE_STATUSES)
         d["action_change_sum"] += r.change
         d["max_action_change"] = max(d["max_action_change"], r.change)
+        d[r.status] = d.get(r.status, 0) + 1
         if r.status in _BRAKE_STATUSES:
-            d[r.status] += 1
             d["brakes"] += 1
         if r.solve_ms > 0:
             d["qp_solves"] += 1
@@ -137,7 +143,8 @@ class SafePolicy(FilterReadout, PolicyBase):
 
     ``filter_stats``: ``steps``, ``interventions``, ``intervention_rate``,
     ``mean_action_change`` (mean ``|a_filtered - a_proposed|_2``), ``max_action_change``,
-    ``infeasible``, ``solver_failed``, ``brakes``, ``qp_solves``, ``solve_ms_sum``.
+    ``pass``, ``filtered``, ``infeasible``, ``solver_failed`` (steps of each status; they
+    add up to ``steps``), ``brakes``, ``qp_solves``, ``solve_ms_sum``.
     ``last_change``, ``last_status``, ``last_result`` and ``last_proposal`` describe the
     latest step; ``filter`` (or ``safety_filter``) is the :class:`SafetyFilter`,
     ``estimate`` the :class:`OnboardEstimate`.
