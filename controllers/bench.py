@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hunt_env.cli import parse_args
+from hunt_env.validation import check_at_least, check_positive
 
 
 def record_observations(env_id: str = "HuntForest-v0", seed: int = 0, seconds: float = 15.0) -> list[dict]:
@@ -101,10 +102,8 @@ class Args:
     """NMPC solves per representative problem"""
 
     def __post_init__(self):
-        if not self.seconds > 0:
-            raise ValueError(f"--seconds must be > 0, got {self.seconds!r}")
-        if self.n < 1:
-            raise ValueError(f"--n must be >= 1, got {self.n!r}")
+        check_positive("--seconds", self.seconds)
+        check_at_least("--n", self.n, 1)
 
 
 def main(argv=None) -> None:

@@ -16,6 +16,7 @@ import numpy as np
 
 from hunt_env import actions
 from hunt_env.frames import quat_rotate, quat_to_rotmat, quat_yaw, wrap_angle
+from hunt_env.validation import check_at_least, check_positive
 from hunt_env.vehicle import VehicleParams, rate_controller
 
 __all__ = ["CascadeConfig", "CascadeController"]
@@ -45,10 +46,8 @@ class CascadeConfig:
 
     def __post_init__(self):
         for name in ("k_v", "k_z", "k_vz", "k_att", "k_yaw", "max_tilt"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"CascadeConfig.{name} must be > 0, got {getattr(self, name)!r}")
-        if self.speed_scale < 0:
-            raise ValueError(f"CascadeConfig.speed_scale must be >= 0, got {self.speed_scale!r}")
+            check_positive(f"CascadeConfig.{name}", getattr(self, name))
+        check_at_least("CascadeConfig.speed_scale", self.speed_scale, 0)
 
 
 class CascadeController:

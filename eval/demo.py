@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hunt_env.cli import parse_args
+from hunt_env.validation import check_choice, check_positive
 
 #: The pilots the demo can fly.
 PILOTS = ("hunt", "cascade")
@@ -34,10 +35,8 @@ class Args:
     """the GIF written (chase view, onboard depth inset)"""
 
     def __post_init__(self):
-        if self.policy not in PILOTS:
-            raise ValueError(f"--policy must be one of {PILOTS}, got {self.policy!r}")
-        if not self.seconds > 0:
-            raise ValueError(f"--seconds must be > 0, got {self.seconds!r}")
+        check_choice("--policy", self.policy, PILOTS)
+        check_positive("--seconds", self.seconds)
 
 
 def make_pilot(env, name: str):

@@ -36,6 +36,7 @@ from eval.paper import TABLE_I_COLUMNS
 from eval.run import main as run_main
 from hunt_env.cli import parse_args
 from hunt_env.frames import quat_yaw, wrap_angle
+from hunt_env.validation import check_at_least
 
 #: Time after the expert's first switch to tracking before its errors count [s].
 SETTLE_S = 3.0
@@ -64,8 +65,7 @@ class Args:
     """parallel episodes of each eval.run"""
 
     def __post_init__(self):
-        if self.workers < 0:
-            raise ValueError(f"--workers must be >= 0, got {self.workers!r}")
+        check_at_least("--workers", self.workers, 0)
 
 
 def _run(out: str, env: str, episodes: int, env_kwargs: dict | None = None, workers: int = 2) -> dict:

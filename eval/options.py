@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from typing import ClassVar
 
 from eval.rollout import RolloutOptions
+from hunt_env.validation import check_at_least, check_choice
 
 __all__ = ["EvalOptions"]
 
@@ -38,7 +39,6 @@ class EvalOptions(RolloutOptions):
 
     def __post_init__(self):
         super().__post_init__()
-        if self.suite not in self.SUITE_NAMES:
-            raise ValueError(f"--suite must be one of {self.SUITE_NAMES}, got {self.suite!r}")
-        if self.episodes is not None and self.episodes < 1:
-            raise ValueError(f"--episodes must be >= 1, got {self.episodes!r}")
+        check_choice("--suite", self.suite, self.SUITE_NAMES)
+        if self.episodes is not None:
+            check_at_least("--episodes", self.episodes, 1)

@@ -23,6 +23,7 @@ import numpy as np
 
 from eval.io import read_jsonl, write_bytes_atomic
 from hunt_env.cli import parse_args
+from hunt_env.validation import check_at_least
 
 __all__ = ["Args", "main", "report"]
 
@@ -41,8 +42,7 @@ class Args:
     """resolution of the PNGs"""
 
     def __post_init__(self):
-        if self.max_episodes < 1:
-            raise ValueError(f"--max-episodes must be >= 1, got {self.max_episodes!r}")
+        check_at_least("--max-episodes", self.max_episodes, 1)
         if self.out is None:
             self.out = os.path.join(self.run, "plots")
 

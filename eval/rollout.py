@@ -51,6 +51,7 @@ from typing import Any
 import numpy as np
 
 from eval.trajectory import Trace, policy_mode, scene_arrays
+from hunt_env.validation import check_at_least, check_choice, check_positive
 from policies.base import unwrap_attr
 
 __all__ = [
@@ -90,12 +91,9 @@ class RolloutOptions:
         post_init = getattr(super(), "__post_init__", None)
         if post_init is not None:  # the other options of a command deriving from several
             post_init()
-        if self.backend not in BACKENDS:
-            raise ValueError(f"--backend must be one of {BACKENDS}, got {self.backend!r}")
-        if self.workers < 0:
-            raise ValueError(f"--workers must be >= 0, got {self.workers!r}")
-        if not self.episode_timeout > 0:
-            raise ValueError(f"--episode-timeout must be > 0 s, got {self.episode_timeout!r}")
+        check_choice("--backend", self.backend, BACKENDS)
+        check_at_least("--workers", self.workers, 0)
+        check_positive("--episode-timeout", self.episode_timeout, unit="s")
 
     def run(self, specs: Iterable[EpisodeSpec], desc: str = "episodes") -> Iterator[dict]:
         """:func:`run_episodes` with these options."""
@@ -143,8 +141,7 @@ class EpisodeSpec:
             raise ValueError(f"EpisodeSpec.policy_factory must be callable, got {self.policy_factory!r}")
         if not isinstance(self.seed, (int, np.integer)) or isinstance(self.seed, bool) or self.seed < 0:
             raise ValueError(f"EpisodeSpec.seed must be a non-negative integer, got {self.seed!r}")
-        if not self.timeout_s > 0:
-            raise ValueError(f"EpisodeSpec.timeout_s must be > 0, got {self.timeout_s!r}")
+        check_positive("EpisodeSpec.timeout_s", self.timeout_s)
         object.__setattr__(self, "env_kwargs", dict(self.env_kwargs))
 
     @property
@@ -169,8 +166,7 @@ def make_env(env_id: str, env_kwargs: Mapping[str, Any] | None = None):
 
     import hunt_env
 
-    if env_id not in hunt_env.ENV_IDS:
-        raise ValueError(f"env must be one of {hunt_env.ENV_IDS}, got {env_id!r}")
+    check_choice("env", env_id, hunt_env.ENV_IDS)
     return gym.make(env_id, **dict(env_kwargs or {}))
 
 
@@ -382,10 +378,8 @@ def run_episodes(
     from tqdm.auto import tqdm
 
     specs = list(specs)
-    if backend not in BACKENDS:
-        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
-    if workers < 0:
-        raise ValueError(f"workers must be >= 0, got {workers!r}")
+    check_choice("backend", backend, BACKENDS)
+    check_at_least("workers", workers, 0)
     if backend == "ray":
         require_ray()
     if not specs:

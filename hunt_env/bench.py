@@ -24,6 +24,7 @@ import time
 from dataclasses import dataclass
 
 from hunt_env.cli import parse_args
+from hunt_env.validation import check_at_least, check_positive
 
 
 def _rss_mb() -> float:
@@ -103,10 +104,8 @@ class Args:
         unknown = [e for e in self.env if e not in ENV_IDS]
         if unknown:
             raise ValueError(f"--env must name ids of {ENV_IDS}, got {unknown}")
-        if not self.seconds > 0:
-            raise ValueError(f"--seconds must be > 0, got {self.seconds!r}")
-        if self.resets < 0:
-            raise ValueError(f"--resets must be >= 0, got {self.resets!r}")
+        check_positive("--seconds", self.seconds)
+        check_at_least("--resets", self.resets, 0)
 
 
 def main(argv=None) -> None:

@@ -25,7 +25,7 @@ from hunt_env.sensors.odometry import VisualOdometry
 from hunt_env.sensors.params import DetectorParams, SensorParams
 from hunt_env.sensors.truth import Truth
 from hunt_env.tasks import TASKS, TaskSpec, build_scene, check_setpoint, make_task, with_overrides
-from hunt_env.validation import check_in_range
+from hunt_env.validation import check_choice, check_in_range
 from hunt_env.vehicle import VehicleParams
 from hunt_env.world import World
 
@@ -160,16 +160,15 @@ class HuntEnv(gym.Env):
         vehicle: VehicleParams | None = None,
         world_offset: tuple[float, float, float] = (0.0, 0.0, 0.0),
     ):
-        if task not in TASKS:
-            raise ValueError(f"task must be one of {tuple(TASKS)}, got {task!r}")
+        check_choice("task", task, tuple(TASKS))
         ctrl_freq, physics_freq, self.substeps = _rates(ctrl_freq, physics_freq)
         if renderer not in _RENDERERS:
             raise ValueError(f"renderer must be 'tiny' or 'egl', got {renderer!r}")
         self._action = actions.action_type(action_type)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
-        if camera_mount is not None and camera_mount not in MOUNTS:
-            raise ValueError(f"camera_mount must be one of {tuple(MOUNTS)}, got {camera_mount!r}")
+        if camera_mount is not None:
+            check_choice("camera_mount", camera_mount, tuple(MOUNTS))
         w, h = _depth_size(depth_resolution)
         depth_rate = check_in_range("depth_rate", depth_rate, 1.0, ctrl_freq)
         noise_scale = check_in_range("noise_scale", noise_scale, 0.0, 10.0)

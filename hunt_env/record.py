@@ -20,6 +20,7 @@ import numpy as np
 
 from hunt_env.actions import hover_action
 from hunt_env.cli import parse_args
+from hunt_env.validation import check_positive
 
 
 def _depth_inset(depth: np.ndarray, far: float, height: int) -> np.ndarray:
@@ -118,8 +119,8 @@ class Args:
     def __post_init__(self):
         if os.path.splitext(self.out)[1].lower() not in (".gif", ".mp4"):
             raise ValueError(f"--out must end in .gif or .mp4, got {self.out!r}")
-        if self.seconds is not None and not self.seconds > 0:
-            raise ValueError(f"--seconds must be > 0, got {self.seconds!r}")
+        if self.seconds is not None:
+            check_positive("--seconds", self.seconds)
 
 
 def main(argv=None):

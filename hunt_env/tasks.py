@@ -19,7 +19,7 @@ import numpy as np
 
 from hunt_env.camera import MOUNTS
 from hunt_env.scenes.base import Scene
-from hunt_env.validation import check_in_range
+from hunt_env.validation import check_choice, check_in_range
 from hunt_env.vehicle import STANDARD_GRAVITY
 
 __all__ = [
@@ -88,10 +88,8 @@ class TaskSpec:
     acquire_confidence: float = 0.4
 
     def __post_init__(self):
-        if self.scene not in SCENE_KINDS:
-            raise ValueError(f"TaskSpec.scene must be one of {SCENE_KINDS}, got {self.scene!r}")
-        if self.camera_mount not in MOUNTS:
-            raise ValueError(f"camera_mount must be one of {tuple(MOUNTS)}, got {self.camera_mount!r}")
+        check_choice("TaskSpec.scene", self.scene, SCENE_KINDS)
+        check_choice("camera_mount", self.camera_mount, tuple(MOUNTS))
         for name in SETPOINT_LIMITS:
             check_setpoint(name, getattr(self, name))
         if self.standoff_xy <= 0 or self.standoff_tolerance <= 0:

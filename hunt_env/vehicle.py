@@ -26,6 +26,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hunt_env.validation import check_positive
+
 __all__ = [
     "VehicleParams",
     "STANDARD_GRAVITY",
@@ -89,8 +91,7 @@ class VehicleParams:
             "motor_time_constant": self.motor_time_constant,
         }
         for name, value in positive.items():
-            if not (np.isfinite(value) and value > 0):
-                raise ValueError(f"VehicleParams.{name} must be > 0, got {value!r}")
+            check_positive(f"VehicleParams.{name}", value, finite=True)
         if not self.thrust_to_weight > 1.0:
             raise ValueError(f"VehicleParams.thrust_to_weight must be > 1 to hover, got {self.thrust_to_weight!r}")
         if not 0.0 < self.core_mass_fraction < 1.0:

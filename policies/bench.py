@@ -36,6 +36,7 @@ import numpy as np
 
 from hunt_env import actions
 from hunt_env.cli import parse_args
+from hunt_env.validation import check_at_least
 
 __all__ = ["Args", "run", "benchmark_filter", "main"]
 
@@ -198,8 +199,7 @@ class Args:
     def __post_init__(self):
         if self.action_type is not None:
             actions.action_type(self.action_type, what="--action-type")
-        if self.steps < 1:
-            raise ValueError(f"--steps must be >= 1, got {self.steps}")
+        check_at_least("--steps", self.steps, 1)
 
 
 def main(argv=None) -> dict:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from hunt_env.tasks import SETPOINT_LIMITS, TASKS, check_setpoint, with_overrides
-from hunt_env.validation import check_in_range, check_pair
+from hunt_env.validation import check_at_least, check_choice, check_in_range, check_pair, check_positive
 
 
 def test_check_in_range_returns_the_converted_value():
@@ -37,6 +37,46 @@ def test_check_pair():
     for bad in [(70.0, -10.0), (-200.0, 0.0), (1.0, 2.0, 3.0), (1.0,)]:
         with pytest.raises(ValueError, match=r"^x_range must be a pair \(a, b\) with -100.0 <= a <= b <= 500.0, got "):
             check_pair("x_range", bad, -100.0, 500.0)
+
+
+def test_check_positive_returns_the_value():
+    assert check_positive("--seconds", 2.5) == 2.5
+    assert check_positive("dt", np.float64(1e-9), finite=True) == 1e-9
+    assert check_positive("ttc_max", math.inf) == math.inf  # infinite passes unless finite
+
+
+@pytest.mark.parametrize("value", [0, -1.0, math.nan])
+def test_check_positive_refuses_with_todays_message(value):
+    with pytest.raises(ValueError) as exc:
+        check_positive("--seconds", value)
+    assert str(exc.value) == f"--seconds must be > 0, got {value!r}"
+
+
+def test_check_positive_names_the_unit_and_refuses_infinity_when_finite():
+    with pytest.raises(ValueError, match=r"^--episode-timeout must be > 0 s, got 0$"):
+        check_positive("--episode-timeout", 0, unit="s")
+    with pytest.raises(ValueError, match=r"^discrete_dynamics: dt must be > 0 \[s\], got inf$"):
+        check_positive("discrete_dynamics: dt", math.inf, unit="[s]", finite=True)
+
+
+def test_check_at_least():
+    assert check_at_least("--n", 1, 1) == 1
+    assert check_at_least("--resets", 0, 0) == 0
+    assert check_at_least("beta", math.inf, 0) == math.inf
+    for value, lo in [(0, 1), (-1, 0), (math.nan, 0)]:
+        with pytest.raises(ValueError) as exc:
+            check_at_least("--workers", value, lo)
+        assert str(exc.value) == f"--workers must be >= {lo}, got {value!r}"
+    with pytest.raises(ValueError, match=r"^margin must be >= 0, got inf$"):
+        check_at_least("margin", math.inf, 0, finite=True)
+
+
+def test_check_choice():
+    assert check_choice("--backend", "ray", ("local", "ray")) == "ray"
+    for value in ["Ray", None, ["local"]]:
+        with pytest.raises(ValueError) as exc:
+            check_choice("--backend", value, ("local", "ray"))
+        assert str(exc.value) == f"--backend must be one of ('local', 'ray'), got {value!r}"
 
 
 def test_setpoints_have_one_set_of_limits():

@@ -22,6 +22,7 @@ from gymnasium import spaces
 from eval.io import dumps, write_bytes_atomic
 from eval.rollout import EpisodeSpec, RolloutOptions, make_env
 from hunt_env.actions import action_type, hover_action
+from hunt_env.validation import check_at_least
 from policies.learned import FORMAT, META_NAME
 
 __all__ = [
@@ -101,10 +102,8 @@ class TrainOptions(TaskOptions):
         super().__post_init__()
         if self.activation not in ACTIVATIONS:
             raise ValueError(f"--activation must be relu or tanh, got {self.activation!r}")
-        if self.batch_size < 1:
-            raise ValueError(f"--batch-size must be >= 1, got {self.batch_size}")
-        if self.eval_episodes < 0:
-            raise ValueError(f"--eval-episodes must be >= 0, got {self.eval_episodes}")
+        check_at_least("--batch-size", self.batch_size, 1)
+        check_at_least("--eval-episodes", self.eval_episodes, 0)
 
 
 class HoverOffsetAction(gym.ActionWrapper):

@@ -68,6 +68,7 @@ from eval.io import save_npz_atomic, write_json_atomic
 from eval.rollout import EpisodeSpec, RolloutOptions, make_env, require_ray
 from hunt_env.actions import hover_action
 from hunt_env.cli import parse_args, to_config
+from hunt_env.validation import check_at_least
 from train.common import (
     TrainOptions,
     evaluate,
@@ -133,13 +134,12 @@ class Args(TrainOptions, RolloutOptions):
         super().__post_init__()
         if self.method not in METHODS:
             raise ValueError(f"--method must be bc or dagger, got {self.method!r}")
-        if self.episodes < 1 and self.dataset is None:
-            raise ValueError(f"--episodes must be >= 1, got {self.episodes}")
+        if self.dataset is None:
+            check_at_least("--episodes", self.episodes, 1)
         if not 0.0 <= self.beta0 <= 1.0 or not 0.0 <= self.beta_decay <= 1.0:
             raise ValueError("--beta0 and --beta-decay must be in [0, 1]")
         for name in ("dagger_rounds", "dagger_episodes", "epochs", "dagger_epochs", "seed_offset"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"--{name.replace('_', '-')} must be >= 0, got {getattr(self, name)}")
+            check_at_least(f"--{name.replace('_', '-')}", getattr(self, name), 0)
 
     @property
     def run_name(self) -> str:

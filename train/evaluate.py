@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from eval.io import write_json_atomic
 from eval.rollout import RolloutOptions
 from hunt_env.cli import parse_args, to_config
+from hunt_env.validation import check_at_least
 from train.common import TaskOptions, evaluate, summarise
 
 __all__ = ["Args", "main"]
@@ -43,8 +44,7 @@ class Args(TaskOptions, RolloutOptions):
 
     def __post_init__(self):
         super().__post_init__()
-        if self.episodes < 1:
-            raise ValueError(f"--episodes must be >= 1, got {self.episodes}")
+        check_at_least("--episodes", self.episodes, 1)
 
 
 def main(argv=None) -> dict:

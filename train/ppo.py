@@ -42,6 +42,7 @@ import numpy as np
 from eval.io import write_bytes_atomic, write_json_atomic, write_text_atomic
 from eval.rollout import RolloutOptions, make_env
 from hunt_env.cli import parse_args, to_config
+from hunt_env.validation import check_at_least
 from policies.learned import CheckpointError, check_compatible, read_meta
 from train.common import (
     TrainOptions,
@@ -103,8 +104,7 @@ class Args(TrainOptions):
     def __post_init__(self):
         super().__post_init__()
         for name in ("total_timesteps", "n_envs", "n_steps", "n_epochs", "curve_bin"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
+            check_at_least(f"--{name.replace('_', '-')}", getattr(self, name), 1)
         if self.resume and self.init_from:
             raise ValueError("--resume and --init-from exclude each other")
 

@@ -49,6 +49,7 @@ from controllers.hunt.ukf import LoiterUKF, TrackingUKF, UKFConfig
 from hunt_env.actions import ACTIONS
 from hunt_env.contract import DETECTION_FIELDS
 from hunt_env.frames import quat_rotate, quat_yaw, wrap_angle
+from hunt_env.validation import check_at_least, check_choice, check_positive
 
 __all__ = ["HuntExpertConfig", "HuntExpert", "HEADING_MODES"]
 
@@ -104,16 +105,13 @@ class HuntExpertConfig:
     nmpc: NmpcConfig = field(default_factory=NmpcConfig)
 
     def __post_init__(self):
-        if self.heading not in HEADING_MODES:
-            raise ValueError(f"HuntExpertConfig.heading must be one of {HEADING_MODES}, got {self.heading!r}")
+        check_choice("HuntExpertConfig.heading", self.heading, HEADING_MODES)
         if not 0 < self.tau_up < self.tau_down:
             raise ValueError(
                 f"HuntExpertConfig needs 0 < tau_up < tau_down, got tau_up={self.tau_up!r}, tau_down={self.tau_down!r}"
             )
-        if self.depth_stride < 1:
-            raise ValueError(f"HuntExpertConfig.depth_stride must be >= 1, got {self.depth_stride!r}")
-        if not self.target_velocity_tau > 0:
-            raise ValueError(f"HuntExpertConfig.target_velocity_tau must be > 0, got {self.target_velocity_tau!r}")
+        check_at_least("HuntExpertConfig.depth_stride", self.depth_stride, 1)
+        check_positive("HuntExpertConfig.target_velocity_tau", self.target_velocity_tau)
         if self.detection_gain < 0 or self.max_fallback_s < 0:
             raise ValueError("HuntExpertConfig.detection_gain and max_fallback_s must be >= 0")
 

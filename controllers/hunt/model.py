@@ -65,6 +65,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
+from hunt_env.validation import check_positive
 from hunt_env.vehicle import VehicleParams, allocation_matrix
 
 __all__ = [
@@ -174,8 +175,8 @@ def discrete_dynamics(params: VehicleParams, dt: float | None, substeps: int = 1
     """
     if int(substeps) != substeps or substeps < 1:
         raise ValueError(f"discrete_dynamics: substeps must be an integer >= 1, got {substeps!r}")
-    if dt is not None and not (np.isfinite(dt) and dt > 0):
-        raise ValueError(f"discrete_dynamics: dt must be > 0 [s], got {dt!r}")
+    if dt is not None:
+        check_positive("discrete_dynamics: dt", dt, unit="[s]", finite=True)
     x = ca.SX.sym("x", NX)
     u = ca.SX.sym("u", NU)
     h_sym = ca.SX.sym("dt") if dt is None else None

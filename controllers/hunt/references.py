@@ -22,6 +22,7 @@ from controllers.hunt.model import NX, Q_RB
 from hunt_env.camera import CameraParams
 from hunt_env.contract import DETECTOR_IMAGE_SIZE
 from hunt_env.frames import quat_from_yaw, quat_normalize, quat_to_rotmat, wrap_angle
+from hunt_env.validation import check_at_least, check_positive
 
 __all__ = [
     "REFERENCE_FIELDS",
@@ -155,8 +156,7 @@ def track_reference(p_RB, d_xy: float, d_z: float, psi_track: float, N: int, eps
     """
     p = _vec3("p_RB", p_RB)
     d_xy = _finite_scalar("d_xy", d_xy)
-    if d_xy < 0:
-        raise ValueError(f"d_xy must be >= 0, got {d_xy!r}")
+    check_at_least("d_xy", d_xy, 0)
     d_z = _finite_scalar("d_z", d_z)
     psi = float(wrap_angle(_finite_scalar("psi_track", psi_track)))
     N = _check_N(N)
@@ -257,8 +257,7 @@ def free_space_heading(
     :param hole_size: size of the holes that are completed [px] (odd, >= 1; 1 = off).
     :param min_area: smallest usable free component [px].
     """
-    if not (math.isfinite(clearance) and clearance > 0):
-        raise ValueError(f"clearance must be > 0, got {clearance!r}")
+    check_positive("clearance", clearance, finite=True)
     if not (isinstance(hole_size, (int, np.integer)) and hole_size >= 1 and hole_size % 2 == 1):
         raise ValueError(f"hole_size must be an odd integer >= 1, got {hole_size!r}")
     d = np.array(depth, dtype=np.float32)

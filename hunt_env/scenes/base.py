@@ -11,6 +11,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hunt_env.validation import check_choice
+
 __all__ = ["Obstacle", "TargetPath", "Target", "Scene", "OBSTACLE_KINDS", "TARGET_KINDS"]
 
 #: ``cylinder``: size = (radius, height), position = centre.
@@ -36,8 +38,7 @@ class Obstacle:
     yaw: float = 0.0
 
     def __post_init__(self):
-        if self.kind not in OBSTACLE_KINDS:
-            raise ValueError(f"Obstacle.kind must be one of {OBSTACLE_KINDS}, got {self.kind!r}")
+        check_choice("Obstacle.kind", self.kind, OBSTACLE_KINDS)
         expected = {"cylinder": 2, "box": 3, "sphere": 1}[self.kind]
         if len(self.size) != expected:
             raise ValueError(f"Obstacle.size of a {self.kind} has {expected} entries, got {self.size!r}")
@@ -92,8 +93,7 @@ class Target:
     path: TargetPath
 
     def __post_init__(self):
-        if self.kind not in TARGET_KINDS:
-            raise ValueError(f"Target.kind must be one of {tuple(TARGET_KINDS)}, got {self.kind!r}")
+        check_choice("Target.kind", self.kind, tuple(TARGET_KINDS))
 
     @property
     def half_extents(self) -> tuple[float, float, float]:

@@ -20,6 +20,7 @@ import numpy as np
 
 from hunt_env.cli import parse_args
 from hunt_env.scenes.base import Scene
+from hunt_env.validation import check_choice
 
 __all__ = ["SCENES", "make_scene", "draw_scene", "main", "Args"]
 
@@ -60,8 +61,7 @@ SCENES = {"forest": _forest, "traverse": _traverse, "urban": _urban, "pursuit": 
 
 def make_scene(name: str, seed: int) -> Scene:
     """The default scene ``name`` for ``seed``."""
-    if name not in SCENES:
-        raise ValueError(f"scene must be one of {tuple(SCENES)}, got {name!r}")
+    check_choice("scene", name, tuple(SCENES))
     return SCENES[name](np.random.default_rng(seed))
 
 
@@ -195,8 +195,7 @@ class Args:
     """output image path"""
 
     def __post_init__(self):
-        if self.scene not in SCENES:
-            raise ValueError(f"--scene must be one of {tuple(SCENES)}, got {self.scene!r}")
+        check_choice("--scene", self.scene, tuple(SCENES))
 
 
 def main(argv=None) -> None:

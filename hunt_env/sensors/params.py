@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, fields
 
+from hunt_env.validation import check_at_least
+
 __all__ = [
     "ImuParams",
     "AttitudeParams",
@@ -23,8 +25,8 @@ __all__ = [
 def _check_non_negative(obj):
     for f in fields(obj):
         v = getattr(obj, f.name)
-        if isinstance(v, (int, float)) and not v >= 0:
-            raise ValueError(f"{type(obj).__name__}.{f.name} must be >= 0, got {v!r}")
+        if isinstance(v, (int, float)):
+            check_at_least(f"{type(obj).__name__}.{f.name}", v, 0)
 
 
 @dataclass(frozen=True)

@@ -11,6 +11,7 @@ import math
 from dataclasses import dataclass, fields
 
 from hunt_env.sensors.params import SensorParams
+from hunt_env.validation import check_at_least, check_positive
 from hunt_env.vehicle import VehicleParams
 
 __all__ = ["UKFConfig", "STATE_DIM", "ERROR_STATE_DIM", "DP", "DV", "DTH", "DBP", "DBA", "DBG"]
@@ -155,12 +156,11 @@ class UKFConfig:
             elif f.name in _MAY_BE_ZERO:
                 if not (v >= 0.0 and math.isfinite(v)):
                     raise ValueError(f"UKFConfig.{f.name} must be finite and >= 0, got {v!r}")
-            elif f.name not in _OWN_CHECKS and not v > 0.0:
-                raise ValueError(f"UKFConfig.{f.name} must be > 0, got {v!r}")
+            elif f.name not in _OWN_CHECKS:
+                check_positive(f"UKFConfig.{f.name}", v)
         if not 0.0 < self.alpha <= 1.0:
             raise ValueError(f"UKFConfig.alpha must be in (0, 1], got {self.alpha!r}")
-        if not self.beta >= 0.0:
-            raise ValueError(f"UKFConfig.beta must be >= 0, got {self.beta!r}")
+        check_at_least("UKFConfig.beta", self.beta, 0)
         if not self.alpha**2 * (ERROR_STATE_DIM + self.kappa) > 0.0:
             raise ValueError(f"UKFConfig.kappa must keep alpha^2 (n + kappa) > 0, got {self.kappa!r}")
 
