@@ -240,6 +240,7 @@ _FLIGHT_HEADER = [
     "heading error [deg]",
     "course error [deg]",
     "filter interventions",
+    "filter infeasible",
     "NMPC fallbacks",
 ]
 
@@ -269,6 +270,7 @@ def _flight_row(label: str, s: dict) -> list[str]:
         _mean(s, "heading_error_mean_deg", 1, False),
         _mean(s, "course_error_mean_deg", 1, False),
         _mean(s, "filter_intervention_rate", 2, False),
+        _mean(s, "filter_infeasible_rate", 2, False),
         _mean(s, "nmpc_fallbacks", 1, False),
     ]
 

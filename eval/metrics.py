@@ -34,6 +34,10 @@ Definitions (W world frame, z up, ``g = 9.81 m/s^2``):
   reproducible, kept apart from the other figures by the leaderboard).
 * ``filter_intervention_rate``, ``filter_mean_action_change``: from a safety-filtered
   policy's ``filter_stats`` (``interventions / steps`` and ``mean_action_change``).
+* ``filter_infeasible_rate``: share of filter steps where no action was admissible and
+  the brake flew; ``filter_pass``, ``filter_filtered``, ``filter_infeasible``,
+  ``filter_solver_failed``: the filter's steps per status
+  (:data:`policies.safety_filter.policy.FILTER_STATUSES`).
 * ``nmpc_failed`` (failed solves), ``nmpc_fallbacks`` (steps flown on a fallback:
   shifted previous plan or brake), ``nmpc_fallback_brake`` (of which braking): from the
   expert's ``stats``.
@@ -48,6 +52,7 @@ import numpy as np
 
 from hunt_env.frames import quat_to_euler, wrap_angle
 from hunt_env.vehicle import STANDARD_GRAVITY
+from policies.safety_filter.policy import FILTER_STATUSES
 
 __all__ = ["episode_metrics", "METRIC_KEYS", "TIMING_KEYS", "OUTCOMES", "SETTLE_S", "MOVING_SPEED", "GRAVITY"]
 
@@ -92,6 +97,8 @@ METRIC_KEYS = (
     "policy_ms_max",
     "filter_intervention_rate",
     "filter_mean_action_change",
+    "filter_infeasible_rate",
+    *(f"filter_{status}" for status in FILTER_STATUSES),
     "nmpc_failed",
     "nmpc_fallbacks",
     "nmpc_fallback_brake",
@@ -197,6 +204,11 @@ def _counters(m: dict, step_ms, policy_stats: dict | None, filter_stats: dict | 
         ms = np.asarray(step_ms, dtype=float)
         m.update(policy_ms_mean=_mean(ms), policy_ms_p95=_p95(ms), policy_ms_max=_max(ms))
     m["filter_intervention_rate"], m["filter_mean_action_change"] = _filter_figures(filter_stats)
+    if filter_stats and all(s in filter_stats for s in FILTER_STATUSES):
+        for status in FILTER_STATUSES:
+            m[f"filter_{status}"] = int(filter_stats[status])
+        steps = sum(m[f"filter_{s}"] for s in FILTER_STATUSES)
+        m["filter_infeasible_rate"] = m["filter_infeasible"] / steps if steps else None
     if policy_stats is not None and "nmpc_failed" in policy_stats:
         m["nmpc_failed"] = int(policy_stats.get("nmpc_failed", 0))
         m["nmpc_fallbacks"] = int(policy_stats.get("fallback_shift", 0) + policy_stats.get("fallback_brake", 0))

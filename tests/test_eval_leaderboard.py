@@ -204,11 +204,11 @@ def _synthetic_board():
     from eval.metrics import METRIC_KEYS
     from eval.summary import summarize
 
-    def record(seed, outcome, status="ok"):
+    def record(seed, outcome, status="ok", **extra):
         m = dict.fromkeys(METRIC_KEYS)
         m.update({k: outcome == k for k in ("success", "crash", "timeout")})
         m.update(outcome=outcome, termination=outcome, distance_m=10.0 + seed, velocity_mean=2.0, velocity_max=3.5)
-        m.update({"return": 5.0 * seed, "min_clearance_m": 0.75, "policy_ms_mean": 1.5})
+        m.update({"return": 5.0 * seed, "min_clearance_m": 0.75, "policy_ms_mean": 1.5}, **extra)
         rec = {"seed": seed, "status": status, "wall_s": 2.0, "metrics": m if status == "ok" else None}
         return {**rec, "error": "RuntimeError: <boom> & more"} if status == "failed" else rec
 
@@ -216,7 +216,12 @@ def _synthetic_board():
     safe = leaderboard.Cell.make("HuntForest-v0", "hunt", True, {})
     summaries = {
         hunt: summarize([record(1, "success"), record(2, "success")]),
-        safe: summarize([record(1, "crash"), record(2, None, "failed")]),
+        safe: summarize(
+            [
+                record(1, "crash", filter_intervention_rate=0.25, filter_infeasible_rate=0.05),
+                record(2, None, "failed"),
+            ]
+        ),
     }
     overall = [
         {"policy": "hunt", "safety_filter": f, "envs": ["HuntForest-v0"], "success": rate, "crash": rate}
@@ -266,7 +271,8 @@ def test_board_page_renders_markdown_and_html(tmp_path):
     assert "## HuntForest-v0" in lines and "## Success against commanded speed" in lines
     row = next(line for line in lines if line.startswith("| hunt | 1.00 ["))
     assert row.split(" | ")[4:6] == ["0", "7.5 [5.0, 10.0]"]  # failed count, return IQM with its CI
-    assert "| hunt + filter | 11.0 | 0.75 | 2.00 / 3.50 | - / - | - / - | - | - | - | - |" in lines
+    # The filter's figures: interventions and infeasible (brake) steps, as shares of its steps.
+    assert "| hunt + filter | 11.0 | 0.75 | 2.00 / 3.50 | - / - | - / - | - | - | 0.25 | 0.05 | - |" in lines
     assert "Failed episodes: hunt + filter, seed 2: RuntimeError: <boom> & more" in lines
     assert "| HuntForest-v0 | hunt | 1.00 [0.30, 1.00] |" in lines
     assert "| Forest Search | simulation (HuntForest-v0): not run | - | - | - | - | - | - |" in lines

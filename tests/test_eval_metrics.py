@@ -131,3 +131,16 @@ def test_policy_and_filter_counters_and_unfinished_episode():
     assert only_reset["steps"] == 0 and only_reset["distance_m"] == 0.0 and only_reset["velocity_mean"] is None
     with pytest.raises(ValueError, match="infos is empty"):
         episode_metrics([], TASK)
+
+
+def test_filter_status_counts_and_infeasible_rate():
+    infos = [info(0, (0, 0, 2)), info(1, (0, 0, 2))]
+    stats = {"steps": 20, "interventions": 9, "mean_action_change": 0.1}
+    stats.update({"pass": 11, "filtered": 6, "infeasible": 2, "solver_failed": 1})
+    m = episode_metrics(infos, TASK, filter_stats=stats)
+    assert (m["filter_pass"], m["filter_filtered"], m["filter_infeasible"], m["filter_solver_failed"]) == (11, 6, 2, 1)
+    assert m["filter_infeasible_rate"] == pytest.approx(0.1)
+    # Without per-status counts (an older or third-party filter) the figures are absent, not zero.
+    m = episode_metrics(infos, TASK, filter_stats={"steps": 20, "interventions": 9})
+    assert m["filter_infeasible_rate"] is None and m["filter_infeasible"] is None
+    assert episode_metrics(infos, TASK)["filter_pass"] is None

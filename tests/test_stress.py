@@ -1,5 +1,5 @@
 """The stress suite: the scripted adversaries, the filter's status counts, the suite's
-plan, summary and resume (policies.adversaries, policies.stress, FilterStats)."""
+plan, summary and resume (policies.adversaries, eval.stress, FilterStats)."""
 
 import json
 import os
@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 import policies
+from eval import stress
 from eval.io import read_jsonl
 from hunt_env.actions import ACTIONS
 from hunt_env.vehicle import VehicleParams, allocation_matrix
-from policies import stress
 from policies.adversaries import (
     ADVERSARIES,
     AlternatingRates,

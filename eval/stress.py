@@ -2,9 +2,9 @@
 
 Usage::
 
-    python -m policies.stress --episodes 1000 --out runs/stress            # the suite (filter on)
-    python -m policies.stress --episodes 1000 --no-safety-filter --out runs/stress-nofilter
-    python -m policies.stress ... --resume                                # continue an interrupted run
+    python -m eval.stress --episodes 1000 --out runs/stress            # the suite (filter on)
+    python -m eval.stress --episodes 1000 --no-safety-filter --out runs/stress-nofilter
+    python -m eval.stress ... --resume                                # continue an interrupted run
 
 The suite: ``random`` and the scripted adversaries of :mod:`policies.adversaries`
 (full thrust, zero thrust, maximum roll rate, alternating maximum rates, ramming the
@@ -267,7 +267,7 @@ def format_markdown(summary: dict, title: str = "") -> str:
 
 # --------------------------------------------------------------------------- the run
 def _fail(message: str):
-    raise SystemExit(f"policies.stress: {message}")
+    raise SystemExit(f"eval.stress: {message}")
 
 
 def _preflight(args: Args) -> None:
@@ -343,8 +343,8 @@ def run(args: Args) -> dict:
 
 
 def main(argv=None) -> dict:
-    """Entry point of ``python -m policies.stress`` (``argv`` for tests)."""
-    return run(parse_args(Args, argv, description=__doc__, prog="python -m policies.stress"))
+    """Entry point of ``python -m eval.stress`` (``argv`` for tests)."""
+    return run(parse_args(Args, argv, description=__doc__, prog="python -m eval.stress"))
 
 
 if __name__ == "__main__":
