@@ -15,9 +15,15 @@ recorded first; then, on exactly those observations:
 * ``student_infer_ms``: the student's network, batch 1, on the flattened, normalised
   observation (``LearnedPolicy.policy_action``);
 * ``student_act_ms``: the whole ``LearnedPolicy.act`` (Dict -> flatten -> network -> action);
-* ``filter_median_ms``: the OSQP update + solve of :class:`policies.safety_filter.SafetyFilter`
-  (:func:`benchmark_filter`: states near obstacles, every call a QP);
-  ``filter_step_median_ms``: the whole filter step (look-ahead rows + QP).
+* ``filter_replay``: the safety filter on the expert's own flight
+  (:func:`replay_filter`: the recorded observations and the expert's actions through
+  :class:`policies.safety_filter.ObservationFilter`, open loop): the count of each status
+  (``pass``, ``filtered``, ``infeasible``, ``solver_failed``), the share of steps changed
+  and infeasible, the whole filter step's median and the QP's;
+* ``filter_median_ms``: the QP (OSQP update + solve, DAQP where OSQP stops short) of
+  :class:`policies.safety_filter.SafetyFilter` (:func:`benchmark_filter`: states where
+  braking after the proposal is marginal, most calls a QP);
+  ``filter_step_median_ms``: the whole filter step there (look-ahead rows + QP).
 
 Medians; ``*_p95_ms`` alongside.  Without a student zip a freshly initialised student of
 the shipped architecture stands in (inference time does not depend on the weights).
@@ -38,12 +44,16 @@ from hunt_env import actions
 from hunt_env.cli import parse_args
 from hunt_env.validation import check_at_least
 
-__all__ = ["Args", "run", "benchmark_filter", "main"]
+__all__ = ["Args", "run", "benchmark_filter", "replay_filter", "main"]
 
 DEFAULT_STUDENT = os.path.join("checkpoints", "dagger_forest_ctbr.zip")
 #: The filter benchmark's proposals: pitching toward the points (ctbr), or the rear
 #: motors above the front ones (thrusts).
 _FILTER_PROPOSALS = {"ctbr": (-0.5, 0.0, 0.3, 0.0), "thrusts": (-0.55, -0.45, -0.45, -0.55)}
+#: The brake's rough reaction time [s] and deceleration [m/s^2] (g tan 35 deg), to place
+#: the benchmark's points where braking is marginal.
+_REACTION_S = 0.15
+_BRAKE_DECELERATION = 6.9
 
 
 def _ms(samples) -> tuple[float, float]:
@@ -92,12 +102,14 @@ def run(
         expert = HuntExpert.for_env(env)
         obs, _ = env.reset(seed=seed)
         expert.reset(seed)
-        record = []
+        record, expert_actions = [], []
         for _ in range(steps):
             record.append(obs)
-            obs, _, term, trunc, _ = env.step(expert.act(obs))
+            expert_actions.append(np.asarray(expert.act(obs), dtype=float))
+            obs, _, term, trunc, _ = env.step(expert_actions[-1])
             if term or trunc:
                 break
+        replay = replay_filter(record, expert_actions, env.unwrapped.published)
         # Expert, replayed on the recorded stream.
         expert.reset(seed)
         t_expert = []
@@ -136,6 +148,7 @@ def run(
         "filter_p95_ms": flt["filter_p95_ms"],
         "filter_step_median_ms": flt["filter_step_median_ms"],
         "filter_statuses": flt["statuses"],
+        "filter_replay": replay,
         "steps": len(record),
         "action_type": action_type,
         "student": student_desc,
@@ -146,12 +159,50 @@ def run(
     }
 
 
+def replay_filter(observations, proposals, published, config=None) -> dict:
+    """The safety filter on a recorded flight: each observation with its proposed action
+    through :class:`policies.safety_filter.ObservationFilter` (open loop: the filter's
+    output is not flown).
+
+    :param observations: the recorded Dict observations, in order.
+    :param proposals: the action proposed at each (the recorded policy's).
+    :param published: the environment's published parameters.
+    :param config: a :class:`policies.safety_filter.SafetyFilterConfig` (``None``: defaults).
+    :return: ``{"steps", "statuses": {status: count}, "changed_fraction" (a change above
+        ``change_tol`` or a brake), "infeasible_fraction", "step_median_ms" (estimate +
+        rows + QP), "qp_median_ms" (over the steps that solved a QP; ``nan`` if none)}``.
+    """
+    from policies.safety_filter import SafetyFilterConfig
+    from policies.safety_filter.policy import ObservationFilter
+
+    cfg = config or SafetyFilterConfig()
+    obs_filter = ObservationFilter(published, cfg)
+    step_ms, qp_ms, statuses, changed = [], [], {}, 0
+    for obs, proposal in zip(observations, proposals):
+        t0 = time.perf_counter()
+        r = obs_filter(obs, proposal)
+        step_ms.append(1e3 * (time.perf_counter() - t0))
+        statuses[r.status] = statuses.get(r.status, 0) + 1
+        changed += int(r.change > cfg.change_tol or r.status in ("infeasible", "solver_failed"))
+        if r.solve_ms > 0:
+            qp_ms.append(r.solve_ms)
+    n = max(len(step_ms), 1)
+    return {
+        "steps": len(step_ms),
+        "statuses": statuses,
+        "changed_fraction": changed / n,
+        "infeasible_fraction": statuses.get("infeasible", 0) / n,
+        "step_median_ms": float(np.median(step_ms)) if step_ms else float("nan"),
+        "qp_median_ms": float(np.median(qp_ms)) if qp_ms else float("nan"),
+    }
+
+
 def benchmark_filter(action_type: str = "ctbr", n: int = 500, seed: int = 0, config=None) -> dict:
-    """Median and p95 of the safety filter on random states near obstacles (every call
-    solves a QP).
+    """Median and p95 of the safety filter on random states near obstacles, where braking
+    after the proposal is marginal (most calls solve a QP).
 
     :param config: a :class:`policies.safety_filter.SafetyFilterConfig` (``None``: defaults).
-    :return: ``{"filter_median_ms" (OSQP update + solve), "filter_p95_ms",
+    :return: ``{"filter_median_ms" (the QP), "filter_p95_ms",
         "filter_step_median_ms" (rows + QP, the whole :meth:`SafetyFilter.filter`),
         "statuses": {status: count}}``.
     """
@@ -162,17 +213,21 @@ def benchmark_filter(action_type: str = "ctbr", n: int = 500, seed: int = 0, con
     rng = np.random.default_rng(seed)
     flt = SafetyFilter(VehicleParams(), action_type, config)
     K = flt.n_points
+    real = np.arange(K) < K - flt.config.n_unseen  # the unseen-space slots stay empty
     qp_ms, step_ms, statuses = [], [], {}
     for _ in range(n):
         x0 = np.zeros(NX)
         x0[V_RB] = [rng.uniform(1.5, 3.0), rng.normal(0, 0.3), rng.normal(0, 0.2)]
         x0[Q_RB] = [1.0, 0.0, 0.0, 0.0]
-        # Points where braking after the proposal is marginal, so most calls solve a QP.
-        centre = np.array([x0[V_RB][0] * rng.uniform(1.05, 1.3), rng.normal(0, 0.3), 0.0])
+        # Points about where the brake stops (r_safe + reaction + v^2 / 2a), so that
+        # braking after the proposal is marginal and most calls solve a QP.
+        v = x0[V_RB][0]
+        stop = 0.6 + _REACTION_S * v + v**2 / (2.0 * _BRAKE_DECELERATION)
+        centre = np.array([stop * rng.uniform(1.0, 1.3), rng.normal(0, 0.3), 0.0])
         points = centre + rng.normal(0.0, 0.1, (K, 3))
         proposal = np.array(_FILTER_PROPOSALS[action_type]) + rng.normal(0, 0.03, 4)
         t0 = time.perf_counter()
-        r = flt.filter(proposal, x0, points, np.ones(K, bool))
+        r = flt.filter(proposal, x0, points, real)
         step_ms.append(1e3 * (time.perf_counter() - t0))
         statuses[r.status] = statuses.get(r.status, 0) + 1
         if r.solve_ms > 0:

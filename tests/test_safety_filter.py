@@ -1,6 +1,11 @@
-"""The OSQP CBF safety filter: unchanged safe actions, feasible rows respected,
-infeasible problems brake, the look-ahead model agrees with the onboard rate loop, and
-it keeps a controller that ignores obstacles off a wall in closed loop."""
+"""The CBF safety filter: unchanged safe actions, feasible rows respected, infeasible
+problems brake, one state/action pair each row kind rejects and one it admits (points,
+ground, tilt, rate, speed, unseen space), the brake's own invariance on a grid of
+states, the look-ahead model against the onboard rate loop, and in closed loop a
+controller that ignores obstacles kept off a wall and random policies kept from crashing.
+
+The filters here evaluate the look-ahead on CasADi's virtual machine (``codegen=False``:
+no compile in the fast suite); one slow test checks the compiled rows against it."""
 
 from __future__ import annotations
 
@@ -25,25 +30,35 @@ from policies.safety_filter import (
     SafetyFilter,
     SafetyFilterConfig,
     SafetyFilterWrapper,
+    brake_function,
     onboard_rate_loop,
 )
+from policies.safety_filter.model import BRAKE_MIN_LIFT
 from tests.conftest import open_scene, wall
 
 VEH = VehicleParams()
 HOVER_CTBR = np.array([-0.5, 0.0, 0.0, 0.0])
+CFG = SafetyFilterConfig(codegen=False)
 
 
 @pytest.fixture(scope="module")
 def filters():
-    return {at: SafetyFilter(VEH, at) for at in ("ctbr", "thrusts")}
+    return {at: SafetyFilter(VEH, at, CFG) for at in ("ctbr", "thrusts")}
 
 
-def state(v=(0.0, 0.0, 0.0), omega=(0.0, 0.0, 0.0)):
+def state(v=(0.0, 0.0, 0.0), omega=(0.0, 0.0, 0.0), q=(1.0, 0.0, 0.0, 0.0)):
     x = np.zeros(NX)
     x[V_RB] = v
-    x[Q_RB] = (1.0, 0.0, 0.0, 0.0)
+    x[Q_RB] = q
     x[OMEGA_B] = omega
     return x
+
+
+def tilted(axis: int, deg: float) -> tuple[float, float, float, float]:
+    """``q_RB`` of a rotation by ``deg`` about body axis ``axis`` (0 roll, 1 pitch: + is nose down)."""
+    q = [math.cos(math.radians(deg) / 2), 0.0, 0.0, 0.0]
+    q[1 + axis] = math.sin(math.radians(deg) / 2)
+    return tuple(q)
 
 
 def hover(action_type):
@@ -81,10 +96,11 @@ def test_filtered_action_satisfies_every_feasible_row(filters, action_type):
     statuses = {}
     for _ in range(80):
         x0 = state(v=(rng.uniform(1.0, 3.0), rng.normal(0, 0.3), rng.normal(0, 0.2)), omega=rng.normal(0, 0.2, 3))
-        # Points where braking after the proposal is marginal (x0[3] metres ahead at
-        # x0[3] m/s lies between "brake now" and "anything goes").
-        centre = np.array([x0[3] * rng.uniform(0.8, 1.6), rng.normal(0, 0.4), rng.normal(0, 0.2)])
-        O, real = points(f, centre + rng.normal(0, 0.15, (f.n_points, 3)))
+        # Points where braking after the proposal is marginal: about where the brake
+        # stops (r_safe + 0.15 s of reaction + v^2 / 2a with a = g tan 35 deg).
+        stop = 0.6 + 0.15 * x0[3] + x0[3] ** 2 / (2 * 6.9)
+        centre = np.array([stop * rng.uniform(1.0, 1.3), rng.normal(0, 0.4), rng.normal(0, 0.2)])
+        O, real = points(f, centre + rng.normal(0, 0.15, (f.n_points - f.config.n_unseen, 3)))
         # Proposals that push toward the points: nose down (ctbr pitch rate > 0, or the
         # rear motors above the front ones).
         push = np.array([0, 0, 0.3, 0]) if action_type == "ctbr" else np.array([-0.05, 0.05, 0.05, -0.05])
@@ -104,20 +120,25 @@ def test_filtered_action_satisfies_every_feasible_row(filters, action_type):
 
 
 def test_filter_slows_an_approach_it_would_not_survive(filters):
+    """A point 1.4 m ahead at 2.5 m/s: pitching on toward it (0.4 of 6 rad/s) is turned
+    into pitching back (-0.27); 1.6 m ahead, braking after the same push still stops
+    short of r_safe: it passes."""
     f = filters["ctbr"]
-    O, real = points(f, [[2.3, 0.0, 0.0]])
     push = np.array([-0.5, 0.0, 0.4, 0.0])  # pitch forward (nose down) toward the tree
-    r = f.filter(push, state(v=(2.0, 0.0, 0.0)), O, real)
+    O, real = points(f, [[1.4, 0.0, 0.0]])
+    r = f.filter(push, state(v=(2.5, 0.0, 0.0)), O, real)
     assert r.status == "filtered"
-    assert r.action[2] < push[2] - 0.1  # less nose-down pitch rate
-    assert r.change > 0.1
+    assert r.action[2] < 0.0  # nose up
+    assert r.change > 0.5
+    O, real = points(f, [[1.6, 0.0, 0.0]])
+    assert f.filter(push, state(v=(2.5, 0.0, 0.0)), O, real).status == "pass"
 
 
 @pytest.mark.parametrize("action_type", ["ctbr", "thrusts"])
 def test_infeasible_problem_brakes_and_says_so(action_type):
     env = HuntEnv(task="HuntForest-v0", action_type=action_type, depth=False)
     try:
-        pol = SafePolicy(lambda_policy(hover(action_type)), env)
+        pol = SafePolicy(lambda_policy(hover(action_type)), env, CFG)
         f = pol.filter
         # 3 m/s toward a point 1 m ahead: braking cannot keep 0.6 m, nothing can fix it.
         O, real = points(f, [[1.0, 0.0, 0.0]])
@@ -196,7 +217,7 @@ def test_estimate_rotates_and_holds_velocity():
     obs = {"attitude": yaw90, "velocity": np.array([1.0, 0, 0]), "velocity_valid": np.ones(1), "gyro": np.zeros(3)}
     x0, pts, real, alt = est.update(obs)
     np.testing.assert_allclose(x0[V_RB], [0.0, 1.0, 0.0], atol=1e-9)  # body x = R's y
-    assert real.sum() == 3 and alt is None  # only the unseen-space points
+    assert real.sum() == 4 and alt is None  # only the unseen-space points
     np.testing.assert_allclose(pts[real][0], [-1.5, 0.0, 0.0], atol=1e-9)  # left of a heading along +y
     obs = dict(obs, velocity=np.array([5.0, 5, 5]), velocity_valid=np.zeros(1), altitude=np.array([2.0]))
     x0, _, _, alt = est.update(obs)
@@ -215,7 +236,7 @@ class lambda_policy:
 def test_safe_policy_interface_and_stats():
     env = gym.make("HuntForest-v0", action_type="ctbr")
     try:
-        pol = SafePolicy(lambda_policy(HOVER_CTBR), env)
+        pol = SafePolicy(lambda_policy(HOVER_CTBR), env, CFG)
         assert isinstance(pol, Policy)
         obs, _ = env.reset(seed=0)
         pol.reset(0)
@@ -235,7 +256,7 @@ def test_safe_policy_interface_and_stats():
 
 
 def test_action_wrapper_reports_in_info():
-    env = SafetyFilterWrapper(gym.make("HuntForest-v0", action_type="ctbr"))
+    env = SafetyFilterWrapper(gym.make("HuntForest-v0", action_type="ctbr"), CFG)
     try:
         env.reset(seed=0)
         _, _, _, _, info = env.step(HOVER_CTBR.astype(np.float32))
@@ -257,7 +278,7 @@ def test_closed_loop_keeps_an_obstacle_blind_controller_off_a_wall(action_type):
         env = HuntEnv(task="HuntForest-v0", action_type=action_type)
         try:
             ctrl = CascadeController.for_env(env)
-            pol = SafePolicy(ctrl, env) if filtered else ctrl
+            pol = SafePolicy(ctrl, env, CFG) if filtered else ctrl
             obs, info = env.reset(seed=1, options={"scene": open_scene(obstacles=[wall(8.0)])})
             pol.reset(1)
             for _ in range(500):
@@ -274,6 +295,215 @@ def test_closed_loop_keeps_an_obstacle_blind_controller_off_a_wall(action_type):
 
 
 def test_benchmark_reports_solve_times():
-    out = benchmark_filter("ctbr", n=40)
+    out = benchmark_filter("ctbr", n=40, config=CFG)
     assert math.isfinite(out["filter_median_ms"]) and out["filter_median_ms"] > 0
     assert sum(out["statuses"].values()) == 40
+
+
+# ----------------------------------------------------------------- the rows, one kind each
+def no_points(f):
+    return points(f, np.zeros((0, 3)))
+
+
+def test_tilt_row_stops_a_roll_toward_the_flip(filters):
+    """Rolled 50 deg and rolling on at 3 rad/s: a full roll-rate command (6 rad/s) would
+    carry the tilt past 60 deg before the brake levels it, and is cut back; rolling
+    back (command 0) is admitted, and so is the full command from level."""
+    f = filters["ctbr"]
+    O, real = no_points(f)
+    x0 = state(omega=(3.0, 0.0, 0.0), q=tilted(0, 50.0))
+    r = f.filter(np.array([-0.5, 1.0, 0.0, 0.0]), x0, O, real)
+    assert r.status == "filtered"
+    assert r.action[1] < 0.9
+    assert f.filter(np.array([-0.5, 0.0, 0.0, 0.0]), x0, O, real).status == "pass"
+    assert f.filter(np.array([-0.5, 1.0, 0.0, 0.0]), state(), O, real).status == "pass"
+
+
+def test_rate_row_bounds_the_roll_and_pitch_rate(filters):
+    """At (4, 4) rad/s, commanding (6, 6) rad/s takes |omega_xy| past 6 rad/s within the
+    period and is cut back; (3, 3) rad/s is admitted."""
+    f = filters["ctbr"]
+    O, real = no_points(f)
+    x0 = state(omega=(4.0, 4.0, 0.0))
+    r = f.filter(np.array([-0.5, 1.0, 1.0, 0.0]), x0, O, real)
+    assert r.status == "filtered"
+    assert r.action[1] < 0.99 and r.action[2] < 0.99
+    assert f.filter(np.array([-0.5, 0.5, 0.5, 0.0]), x0, O, real).status == "pass"
+
+
+def test_speed_row_bounds_the_speed(filters):
+    """Pitched 30 deg forward at 4.7 m/s, 1.5 x hover thrust would pass 5 m/s: the filter
+    pitches back and cuts thrust; at 4.0 m/s the same action is admitted."""
+    f = filters["ctbr"]
+    O, real = no_points(f)
+    push = np.array([0.0, 0.0, 0.0, 0.0])
+    r = f.filter(push, state(v=(4.7, 0.0, 0.0), q=tilted(1, 30.0)), O, real)
+    assert r.status == "filtered"
+    assert r.action[2] < -0.5 and r.action[0] < -0.1
+    assert f.filter(push, state(v=(4.0, 0.0, 0.0), q=tilted(1, 30.0)), O, real).status == "pass"
+
+
+def test_unseen_space_is_a_plane_climbing_does_not_get_round(filters):
+    """The virtual point 1.5 m to the left bounds the sideways speed to what the brake
+    stops within 0.9 m: 3 m/s is refused (the brake), 2 m/s admitted, and climbing at
+    3 m/s does not get round it (a half-space, not a sphere)."""
+    f = filters["ctbr"]
+    O, real = no_points(f)
+    slot = f.n_points - f.config.n_unseen  # the left virtual point
+    O[slot], real[slot] = (0.0, 1.5, 0.0), True
+    for v_z in (0.0, 3.0):
+        assert f.filter(hover("ctbr"), state(v=(0.0, 3.0, v_z)), O, real).status == "infeasible"
+        assert f.filter(hover("ctbr"), state(v=(0.0, 2.0, v_z)), O, real).status == "pass"
+
+
+def test_estimate_adds_a_point_ahead_when_the_camera_looks_away():
+    """Level, the heading is in the camera's view: left, right, behind and above; pitched
+    40 deg nose down (beyond the 29 deg half field of view) the space ahead is unseen too."""
+    camera = HuntEnv(task="HuntForest-v0", depth=False).published.camera
+    est = OnboardEstimate(camera, 0.02, SafetyFilterConfig())
+    obs = {"attitude": np.array([1.0, 0, 0, 0]), "velocity": np.zeros(3), "velocity_valid": np.ones(1)}
+    _, pts, real, _ = est.update(obs)
+    assert real.sum() == 4
+    np.testing.assert_allclose(pts[-1], [0.0, 0.0, 2.0], atol=1e-9)  # above
+    _, pts, real, _ = est.update(dict(obs, attitude=np.array(tilted(1, 40.0))))
+    assert real.sum() == 5
+    np.testing.assert_allclose(pts[-2], [3.0, 0.0, 0.0], atol=1e-9)
+
+
+def test_estimate_follows_the_motor_lag_of_its_own_commands():
+    est = OnboardEstimate(None, 0.02, SafetyFilterConfig(), vehicle=VEH, action_type="thrusts")
+    np.testing.assert_allclose(est.motor_thrusts, VEH.hover_thrust)
+    est.applied(np.ones(4), state())  # full thrust
+    alpha = 1.0 - math.exp(-0.02 / VEH.motor_time_constant)
+    expected = VEH.hover_thrust + alpha * (VEH.max_motor_thrust - VEH.hover_thrust)
+    np.testing.assert_allclose(est.motor_thrusts, expected)
+
+
+def test_qp_falls_back_to_daqp_where_osqp_stops_short():
+    """With OSQP held to 2 iterations it stops short on a marginal approach; DAQP solves
+    the same problem exactly: filtered, every row held, no solver failure."""
+    f = SafetyFilter(VEH, "ctbr", SafetyFilterConfig(codegen=False, max_iter=2))
+    O, real = points(f, [[1.4, 0.0, 0.0]])
+    r = f.filter(np.array([-0.5, 0.0, 0.4, 0.0]), state(v=(2.5, 0.0, 0.0)), O, real)
+    assert r.status == "filtered"
+    G, b = f.last_rows
+    act = np.isfinite(b)
+    assert np.min(G[act] @ r.action.astype(float) - b[act]) >= -1e-5
+
+
+# ----------------------------------------------------------------- the brake itself
+def _brake_rollout(cfg, x0, duration_s=3.0, dt=0.005):
+    """The brake (ctbr, the onboard rate loop, motor lag) from ``x0`` through the nominal
+    model; the states (n, 13)."""
+    from controllers.hunt.model import quadrotor_dynamics
+    from policies.safety_filter.model import brake_ctbr
+
+    x = ca.SX.sym("x", NX)
+    m = ca.SX.sym("m", 4)
+    f = quadrotor_dynamics(VEH)
+
+    def xdot(xm):
+        xs, ms = xm[:NX], xm[NX:]
+        cmd = onboard_rate_loop(VEH, xs, brake_ctbr(VEH, cfg, xs))
+        return ca.vertcat(f(xs, ms), (cmd - ms) / VEH.motor_time_constant)
+
+    xm = ca.vertcat(x, m)
+    k1 = xdot(xm)
+    k2 = xdot(xm + 0.5 * dt * k1)
+    k3 = xdot(xm + 0.5 * dt * k2)
+    k4 = xdot(xm + dt * k3)
+    step = ca.Function("step", [x, m], [xm + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
+    xs, ms, out = np.asarray(x0, float), np.full(4, VEH.hover_thrust), []
+    for _ in range(int(round(duration_s / dt))):
+        nxt = np.asarray(step(xs, ms)).ravel()
+        xs, ms = nxt[:NX], nxt[NX:]
+        xs[Q_RB] /= np.linalg.norm(xs[Q_RB])
+        out.append(xs)
+    return np.array(out)
+
+
+def test_brake_keeps_tilt_and_rates_from_every_state_it_admits(filters):
+    """On a grid of tilts (0, 30, 50 deg about roll, pitch), rates (0, 3 rad/s toward more
+    tilt) and velocities (rest, 4 m/s forward, 3 m/s up or down, 3 m/s diagonal): from
+    every state where the brake satisfies its own rows, 3 s of braking keep the tilt
+    under tilt_max, |omega_xy| under rate_max, and end level and at rest."""
+    f = filters["ctbr"]
+    cfg = f.config
+    O, real = no_points(f)
+    admitted = 0
+    for axis in (0, 1):
+        for deg in (0.0, 30.0, 50.0):
+            for rate in (0.0, 3.0):
+                for v in ((0, 0, 0), (4, 0, 0), (0, 0, 3), (0, 0, -3), (3, 3, 0)):
+                    omega = [0.0, 0.0, 0.0]
+                    omega[axis] = rate
+                    x0 = state(v=v, omega=omega, q=tilted(axis, deg))
+                    brake = f.brake_action(x0)
+                    if f.filter(brake, x0, O, real).status != "pass":
+                        continue
+                    admitted += 1
+                    xs = _brake_rollout(cfg, x0)
+                    z_Bz = 1.0 - 2.0 * (xs[:, Q_RB][:, 1] ** 2 + xs[:, Q_RB][:, 2] ** 2)
+                    assert np.degrees(np.arccos(z_Bz.min())) < math.degrees(cfg.tilt_max), (axis, deg, rate, v)
+                    assert np.linalg.norm(xs[:, OMEGA_B][:, :2], axis=1).max() < cfg.rate_max, (axis, deg, rate, v)
+                    assert np.linalg.norm(xs[-1, V_RB]) < 0.05 and z_Bz[-1] > math.cos(math.radians(1.0))
+    assert admitted >= 40, admitted
+
+
+def test_brake_rate_command_stays_below_the_rate_bound():
+    """The brake's roll/pitch rate command saturates at brake_max_rate (< rate_max) from
+    any attitude and velocity, upside down included; near level its thrust stays well
+    positive whatever the climb rate (it does not turn over to brake a climb)."""
+    cfg = SafetyFilterConfig(codegen=False)
+    brake = brake_function(VEH, "ctbr", cfg)
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        q = rng.normal(size=4)
+        x0 = state(v=rng.normal(0, 4, 3), omega=rng.normal(0, 3, 3), q=q / np.linalg.norm(q))
+        a = np.asarray(brake(x0)).ravel()
+        collective, omega_cmd = ACTIONS["ctbr"].to_command(VEH, a)
+        assert np.linalg.norm(omega_cmd[:2]) <= cfg.brake_max_rate + 1e-9
+        z_Bz = 1.0 - 2.0 * (x0[Q_RB][1] ** 2 + x0[Q_RB][2] ** 2)
+        if z_Bz > math.cos(math.radians(25.0)):
+            assert collective >= 0.6 * BRAKE_MIN_LIFT * VEH.mass * VEH.gravity  # 3.5 N
+
+
+# ----------------------------------------------------------------- closed loop
+@pytest.mark.parametrize("action_type", ["ctbr", "thrusts"])
+def test_random_policy_behind_the_filter_does_not_crash(action_type):
+    """Uniform random actions on HuntForest-v0 (3 s, two validation seeds): without the
+    filter thrusts flip within a second; with it no collision, floor strike or flip (the
+    episode may end leaving the area: random collective climbs)."""
+    import policies
+
+    for seed in (1_000_000, 1_000_001):
+        env = gym.make("HuntForest-v0", action_type=action_type, time_limit=3.0)
+        try:
+            pol = SafePolicy(policies.load("random", env), env, CFG)
+            obs, info = env.reset(seed=seed)
+            pol.reset(seed)
+            for _ in range(200):
+                obs, _, term, trunc, info = env.step(pol.act(obs))
+                if term or trunc:
+                    break
+            assert info["termination"] in (None, "timeout", "out_of_bounds"), (seed, info["termination"])
+            assert pol.filter_stats["solver_failed"] == 0
+        finally:
+            env.close()
+
+
+@pytest.mark.slow
+def test_compiled_rows_match_the_virtual_machine():
+    """The look-ahead compiled to C (the default, codegen=True) gives the rows of the
+    CasADi virtual machine (compiles once into the cache: slow on a fresh cache)."""
+    compiled = SafetyFilter(VEH, "ctbr", SafetyFilterConfig())
+    vm = SafetyFilter(VEH, "ctbr", CFG)
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        x0 = state(v=rng.normal(0, 2, 3), omega=rng.normal(0, 1, 3))
+        O, real = points(vm, rng.normal(0, 2, (vm.n_points, 3)))
+        u = np.clip(hover("ctbr") + rng.normal(0, 0.2, 4), -1, 1)
+        G1, b1 = compiled.constraint_rows(x0, u, O, real, altitude=1.5)
+        G2, b2 = vm.constraint_rows(x0, u, O, real, altitude=1.5)
+        np.testing.assert_allclose(G1, G2, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(b1, b2, rtol=1e-9, atol=1e-9)

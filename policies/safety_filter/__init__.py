@@ -1,9 +1,15 @@
-"""OSQP CBF safety filter for learned actions (paper: Collision Avoidance, as a filter).
+"""CBF safety filter for any policy (paper: Collision Avoidance, as a filter).
 
 Each step the filter admits the proposed action only if braking right after it keeps
-the vehicle in the safe set (clearance from the obstacle points, the ground, optionally
-the camera's field of view); otherwise it returns the nearest action that does, or the
-brake.  The modules, in the order data flows through them:
+the vehicle in the safe set: clearance from the obstacle points and from the space the
+camera has not seen, the ground (barometric altitude), tilt, body rates and speed
+(optionally the camera's field of view); otherwise it returns the nearest action that
+does (OSQP, DAQP where OSQP stops short), or the brake when none does.  Leaving the task
+area is not guarded (the vehicle does not know the map).  What it cannot guarantee:
+disturbances and model error beyond the nominal model (the rows have no margin for
+them other than ``r_safe``), obstacles never seen (inside the unseen-space bounds only
+as far as those bound the speed), a wrong estimate (the visual-odometry velocity is held
+when invalid).  The modules, in the order data flows through them:
 
 =========================================  ===================================================
 :mod:`~policies.safety_filter.estimate`    :class:`OnboardEstimate`: state and obstacle points
@@ -29,7 +35,7 @@ The filter's timings: ``python -m policies.bench`` (:func:`policies.bench.benchm
 
 from policies.safety_filter.config import FORMULATIONS, FilterResult, SafetyFilterConfig
 from policies.safety_filter.estimate import OnboardEstimate
-from policies.safety_filter.model import brake_function, lookahead_function, onboard_rate_loop
+from policies.safety_filter.model import brake_function, lookahead_function, onboard_rate_loop, packed_function
 from policies.safety_filter.policy import SafePolicy
 from policies.safety_filter.qp import SafetyFilter
 from policies.safety_filter.wrapper import SafetyFilterWrapper
@@ -45,4 +51,5 @@ __all__ = [
     "lookahead_function",
     "brake_function",
     "onboard_rate_loop",
+    "packed_function",
 ]

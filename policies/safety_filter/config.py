@@ -14,8 +14,8 @@ FORMULATIONS = ("lookahead", "instant")
 #: QP cost weights per input.  A unit of normalised ctbr collective is 2 g of thrust, a
 #: unit of rate 6 rad/s; unweighted, the QP buys safety with collective (climbs, dives).
 DEFAULT_WEIGHTS = {"ctbr": (10.0, 1.0, 1.0, 1.0), "thrusts": (1.0, 1.0, 1.0, 1.0)}
-#: Virtual points (left, right, behind) standing for the space the forward camera has not seen.
-N_UNSEEN = 3
+#: Virtual points (left, right, behind, ahead, above) standing for the space the camera has not seen.
+N_UNSEEN = 5
 
 
 @dataclass(frozen=True)
@@ -39,6 +39,20 @@ class SafetyFilterConfig:
     :param brake_k_vz: vertical velocity gain of the brake [1/s].
     :param brake_k_att: attitude gain of the brake [1/s].
     :param brake_max_tilt: tilt limit of the brake [rad].
+    :param brake_max_rate: the brake's roll/pitch rate command saturates (smoothly) at
+        this [rad/s]; below ``rate_max`` so that the brake keeps the rate row.
+    :param tilt_max: the tilt row keeps ``z_B . e_z >= cos(tilt_max)`` along the
+        look-ahead [rad] (the board counts a flip beyond 85 deg); ``None``: no tilt row.
+    :param rate_max: the rate row keeps ``|omega_xy| <= rate_max`` along the look-ahead
+        [rad/s] (roll and pitch; the ``ctbr`` action reaches 6 per axis); ``None``: no
+        rate row.
+    :param speed_max: the speed row keeps ``|v| <= speed_max`` along the look-ahead [m/s]:
+        a tree hidden behind a nearer one (occluded, never seen) appears when it is
+        passed, and from this speed the brake stops in about 2 m; ``None``: no speed row.
+    :param terminal_rate: ``lam_T`` [1/s] of the terminal rows ``psi_1 = h' + lam_T h >= 0``
+        at the end of the look-ahead, where the brake may still be moving: the approach
+        speed left toward each point must be one the brake stops from
+        (``lam_T (d^2 - r^2) / (2 d)``).
     :param depth_stride: pixel stride of the point cloud.
     :param fov_half_angle: the horizontal velocity is kept in a cone of this half angle
         about the heading (the depth camera's is 43.5 deg), ``|v_left| <= tan(a) v_fwd +
@@ -57,7 +71,16 @@ class SafetyFilterConfig:
     :param unseen_distance: virtual points this far to the left, right and back of the
         body (horizontal, at the current heading) stand for the space the forward camera
         has not seen: unseen is treated as occupied, which bounds the speed toward it
-        (about ``lam (D^2 - r_safe^2) / (2 D)``, 1.9 m/s at 1.5 m).  ``None``: off.
+        to what the brake stops within ``D - r_safe``.  ``None``: off (and no point ahead).
+    :param unseen_ahead_distance: a fourth virtual point this far ahead [m], present only
+        while the horizontal heading is outside the depth camera's view (the vehicle
+        pitched beyond the vertical field of view, the camera on the ground or the sky):
+        then the space ahead is not seen either.
+    :param unseen_above_distance: a virtual point this far above [m]: the forward camera
+        does not see above its vertical field of view, and a trunk goes on above the part
+        of it that was seen; it bounds the climb rate (about 3 m/s).
+    :param view_margin: the heading counts as in view only this far inside the camera's
+        field-of-view edges [rad].
     :param ttc_max: TTC horizon of the point selection [s]; points further in time rank
         by distance.
     :param weights: QP cost ``sum_i w_i (u_i - u_l,i)^2``; ``None``: 10 on the ctbr
@@ -72,7 +95,11 @@ class SafetyFilterConfig:
     :param margin: the QP aims this far inside each row, so that OSQP's tolerance never
         lands a solution on the wrong side.
     :param eps: OSQP's absolute and relative tolerances.
-    :param max_iter: OSQP's iteration limit.
+    :param max_iter: OSQP's iteration limit; where OSQP stops short of it (the
+        near-infeasible problems), DAQP solves the same problem exactly.
+    :param codegen: compile the look-ahead rows to C with gcc (cached, as the NMPC's
+        linearisation; about 20x faster than CasADi's virtual machine); the first use of a
+        new setting compiles for a few minutes.
     """
 
     n_obstacles: int = 10
@@ -83,15 +110,23 @@ class SafetyFilterConfig:
     lookahead_s: float = 0.5
     lookahead_steps: int = 8
     check_points: int = 8
-    brake_k_v: float = 2.5
+    brake_k_v: float = 5.0
     brake_k_vz: float = 3.0
-    brake_k_att: float = 8.0
+    brake_k_att: float = 12.0
     brake_max_tilt: float = math.radians(35.0)
+    brake_max_rate: float = 4.5
+    tilt_max: float | None = math.radians(60.0)
+    rate_max: float | None = 6.0
+    speed_max: float | None = 5.0
+    terminal_rate: float = 1.5
     depth_stride: int = 1
     ttc_max: float = 2.0
     ground_clearance: float | None = 0.5
     memory_s: float = 3.0
     unseen_distance: float | None = 1.5
+    unseen_ahead_distance: float = 3.0
+    unseen_above_distance: float = 2.0
+    view_margin: float = math.radians(5.0)
     fov_half_angle: float | None = None
     fov_speed: float = 0.5
     memory_radius: float = 3.0
@@ -102,7 +137,8 @@ class SafetyFilterConfig:
     residual_tol: float = 1e-6
     margin: float = 1e-5
     eps: float = 1e-6
-    max_iter: int = 1000
+    max_iter: int = 100
+    codegen: bool = True
 
     def __post_init__(self):
         if self.formulation not in FORMULATIONS:
@@ -126,6 +162,8 @@ class SafetyFilterConfig:
             "brake_k_v",
             "brake_k_vz",
             "brake_k_att",
+            "brake_max_rate",
+            "terminal_rate",
         ):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
@@ -136,10 +174,27 @@ class SafetyFilterConfig:
             raise ValueError(
                 f"SafetyFilterConfig.unseen_distance must exceed r_safe or be None, got {self.unseen_distance!r}"
             )
+        for name in ("unseen_ahead_distance", "unseen_above_distance"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > self.r_safe):
+                raise ValueError(f"SafetyFilterConfig.{name} must exceed r_safe, got {value!r}")
+        if not 0 <= self.view_margin < math.pi / 4:
+            raise ValueError(f"SafetyFilterConfig.view_margin must be in [0, pi/4) rad, got {self.view_margin!r}")
         if self.ground_clearance is not None and not (
             np.isfinite(self.ground_clearance) and self.ground_clearance >= 0
         ):
             raise ValueError(f"SafetyFilterConfig.ground_clearance must be >= 0 or None, got {self.ground_clearance!r}")
+        if self.tilt_max is not None and not self.brake_max_tilt < self.tilt_max < math.pi / 2:
+            raise ValueError(
+                f"SafetyFilterConfig.tilt_max must be in (brake_max_tilt, pi/2) rad or None, got {self.tilt_max!r}"
+            )
+        if self.rate_max is not None and not (np.isfinite(self.rate_max) and self.rate_max > self.brake_max_rate):
+            raise ValueError(
+                f"SafetyFilterConfig.rate_max must exceed brake_max_rate ({self.brake_max_rate}) or be None, "
+                f"got {self.rate_max!r}"
+            )
+        if self.speed_max is not None and not (np.isfinite(self.speed_max) and self.speed_max > 0):
+            raise ValueError(f"SafetyFilterConfig.speed_max must be > 0 or None, got {self.speed_max!r}")
         if not 0 < self.brake_max_tilt < math.pi / 2:
             raise ValueError(f"SafetyFilterConfig.brake_max_tilt must be in (0, pi/2) rad, got {self.brake_max_tilt!r}")
         for name in ("change_tol", "residual_tol", "margin"):
@@ -166,7 +221,7 @@ class FilterResult(NamedTuple):
     :param change: ``|action - proposal|_2`` in normalised units.
     :param residual: smallest ``G_k u - b_k`` over the active rows at the returned
         action (>= 0 means every constraint holds; ``inf`` without active rows).
-    :param solve_ms: time in OSQP's update and solve [ms] (0 when no QP was needed).
+    :param solve_ms: time in the QP (OSQP, DAQP where it stops short) [ms] (0 when no QP was needed).
     """
 
     action: np.ndarray

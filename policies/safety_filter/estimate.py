@@ -2,7 +2,9 @@
 
 Only the observation is read: ``q_RB`` (``attitude``), ``v_RB = R(q_RB) v_B`` from the
 visual-odometry velocity (the last valid one is held), ``omega_B`` from the gyro,
-``p_RB = 0`` (the filter works in R axes centred on the body), and obstacle points from
+``p_RB = 0`` (the filter works in R axes centred on the body), the motor thrusts from the
+filter's own commands through the published motor lag (:meth:`OnboardEstimate.applied`;
+the look-ahead starts from them), and obstacle points from
 each new depth frame (:func:`controllers.hunt.obstacles.depth_to_points_R`), kept as
 body offsets between frames and moved by ``-v_RB dt`` as the expert does.  No depth key
 (``depth=False``) means no obstacle rows: the filter only clips.
@@ -12,12 +14,15 @@ The points: the expert's own TTC selection
 points, ranked with ``r_safe = 0`` and ``ttc_max = 2 s``, plus the 4 nearest points of
 the frame and of the points selected over the last 3 s within 3 m (moved with the body:
 a trunk inside the camera's 0.3 m near range or turned out of view is still there), and
-3 virtual points 1.5 m left, right and behind for the space the forward camera has not
-seen (unseen is occupied: it bounds the sideways and backward speed to about 1.9 m/s):
-K = 17 point rows.  With the paper's ranking alone, points already inside ``r_safe``
-rank by a negative TTC (the barely approaching, tangential ones first), a slow drift
-toward far points fills all ten with far points, and on a wall the ten cluster
-above-ahead while climbing; each of these let the point straight ahead drop out in tests.
+virtual points 1.5 m left, right and behind for the space the forward camera has not
+seen, one 2 m above (a trunk goes on above the part the camera saw), and one 3 m ahead
+while the heading is out of the camera's view (pitched beyond its vertical field of view):
+unseen is occupied, so the speed toward it is what the brake stops in time (each is a
+half-space row, :mod:`policies.safety_filter.model`); K = 19 point rows.  With the
+paper's ranking alone, points already inside ``r_safe`` rank by a negative TTC (the
+barely approaching, tangential ones first), a slow drift toward far points fills all ten
+with far points, and on a wall the ten cluster above-ahead while climbing; each of these
+let the point straight ahead drop out in tests.
 """
 
 from __future__ import annotations
@@ -26,7 +31,9 @@ import numpy as np
 
 from controllers.hunt.model import NX, OMEGA_B, Q_RB, V_RB
 from controllers.hunt.obstacles import depth_to_points_R, select_obstacles_by_ttc
+from hunt_env import actions
 from hunt_env.frames import quat_rotate, quat_to_rotmat
+from hunt_env.vehicle import VehicleParams, motor_lag_step
 from policies.safety_filter.config import N_UNSEEN, SafetyFilterConfig
 
 __all__ = ["OnboardEstimate"]
@@ -44,15 +51,27 @@ class OnboardEstimate:
     :param camera: the depth camera's :class:`hunt_env.camera.CameraParams`.
     :param dt: control period [s].
     :param config: filter settings (K, r_safe, depth stride).
+    :param vehicle: published vehicle parameters (the motor lag; default ones if ``None``).
+    :param action_type: the environment's action type (how a command becomes thrusts).
     """
 
-    def __init__(self, camera, dt: float, config: SafetyFilterConfig):
+    def __init__(
+        self,
+        camera,
+        dt: float,
+        config: SafetyFilterConfig,
+        vehicle: VehicleParams | None = None,
+        action_type: str = "thrusts",
+    ):
         self.camera = camera
         self.dt = float(dt)
         self.config = config
+        self.vehicle = vehicle or VehicleParams()
+        self.action = actions.action_type(action_type, what="OnboardEstimate: action_type")
         self.reset()
 
     def reset(self) -> None:
+        self.motor_thrusts = np.full(4, self.vehicle.hover_thrust)
         self.v_RB = np.zeros(3)
         self.offsets_R = np.zeros((0, 3))
         self.ages_s = np.zeros(0)
@@ -85,6 +104,14 @@ class OnboardEstimate:
         alt = float(np.asarray(alt, dtype=float).reshape(-1)[0]) if alt is not None else None
         return x0, points, is_real, (alt if alt is not None and np.isfinite(alt) else None)
 
+    def applied(self, action: np.ndarray, x0: np.ndarray) -> None:
+        """Advance the motor thrusts [N] one period under the applied normalised
+        ``action`` from the estimate ``x0`` (the rate loop of ``ctbr`` on its gyro rate)."""
+        f_cmd, rate_loop = self.action.motor_commands(self.vehicle, np.asarray(action, dtype=float))
+        if f_cmd is None:
+            f_cmd = rate_loop(np.asarray(x0[OMEGA_B], dtype=float))
+        self.motor_thrusts = motor_lag_step(self.motor_thrusts, f_cmd, self.dt, self.vehicle.motor_time_constant)
+
     def _select_points(self, depth: np.ndarray, q: np.ndarray) -> None:
         """The offsets of a new depth frame: its TTC points, then the nearest of the
         frame's and the remembered points."""
@@ -116,7 +143,8 @@ class OnboardEstimate:
 
     def _point_rows(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(points_R (K, 3), is_real (K,))``: the offsets, padding, then the unseen-space
-        points left, right and back of the current heading, at body height."""
+        points left, right, behind and ahead of the current heading at body height (ahead
+        only while the heading is out of view), and above."""
         cfg = self.config
         K = cfg.n_rows
         points = np.tile(np.array(_PADDING_POINT), (K, 1))
@@ -131,6 +159,22 @@ class OnboardEstimate:
             fwd = fwd / nf if nf > 1e-6 else np.array([1.0, 0.0, 0.0])
             left = np.array([-fwd[1], fwd[0], 0.0])
             D = cfg.unseen_distance
-            points[K - N_UNSEEN :] = [D * left, -D * left, -D * fwd]
-            is_real[K - N_UNSEEN :] = True
+            up = np.array([0.0, 0.0, cfg.unseen_above_distance])
+            points[K - N_UNSEEN :] = [D * left, -D * left, -D * fwd, cfg.unseen_ahead_distance * fwd, up]
+            is_real[K - N_UNSEEN :] = [True, True, True, not self.heading_in_view(R, fwd), True]
         return points, is_real
+
+    def heading_in_view(self, R_RB: np.ndarray, fwd_R: np.ndarray) -> bool:
+        """Whether the horizontal heading ``fwd_R`` lies inside the depth camera's field of
+        view (``view_margin`` inside its edges) at the attitude ``R_RB``."""
+        d = R_RB.T @ fwd_R  # the heading in body axes
+        p = self.camera.pitch  # the optical axis is body x pitched down by p
+        along = d[0] * np.cos(p) - d[2] * np.sin(p)
+        up = d[0] * np.sin(p) + d[2] * np.cos(p)
+        if along <= 0.0:
+            return False
+        m = self.config.view_margin
+        return bool(
+            abs(np.arctan2(up, along)) < 0.5 * self.camera.fov_v - m
+            and abs(np.arctan2(d[1], along)) < 0.5 * self.camera.fov_h - m
+        )

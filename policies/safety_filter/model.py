@@ -12,35 +12,58 @@ tree ahead ``(p - o) . z_B ~ 0``: no authority, short of cutting or adding colle
 thrust.  With ``ctbr`` actions body rates do not appear in ``a_RB`` at all (relative
 degree three).
 
-So the filter imposes the paper's condition over a short look-ahead (default 0.5 s).
-Write ``psi_1 = h' + lam h``; the paper's condition is ``psi = psi_1' + lam psi_1 >= 0``,
-whose integral over ``[t, t + t_j]`` is::
+So the filter checks its safe set along a short look-ahead (default 0.5 s) of what
+really happens next if the filter is obeyed: the action ``u`` for one control period (it
+is applied for exactly that long), then the filter's own brake (below) for the rest of
+``T``, integrated (RK4) through the nominal model
+:func:`controllers.hunt.model.quadrotor_dynamics`, the published motor lag (from the
+motor thrusts now, which the filter integrates from its own commands) and, for ``ctbr``
+actions and the brake, the published onboard rate loop with its motor clipping
+(:func:`onboard_rate_loop`).  ``u`` moves the prediction through the state after one
+period (attitude rate, tilt, velocity), so all four inputs have authority for both
+action types.  This is the backup-controller CBF construction (Gurriet et al. 2018;
+Chen, Singletary and Ames 2021): an action is admissible if braking right after it
+keeps every row, and if no action is, the brake is applied, so the prediction and what
+the filter does agree.
 
-    psi_1,k(x(t_j; u)) >= exp(-lam t_j) psi_1,k(x_0)                 (discrete HOCBF)
+The rows (:data:`EXTRA_ROWS` after the points), each a barrier ``c(x) >= 0``:
 
-checked at 8 times ``t_j`` up to ``T`` (only at ``T``, a fast prediction passes
-*through* a point and is "safe" beyond it); per point the time with the least slack at
-the linearisation point gives its row.
+=============  ==========================================================================
+points         ``h_k = |p - o_k|^2 - r_safe^2``: the obstacle points (TTC and nearest)
+unseen space   ``h = D - r_safe - p . n``: a half-space beyond each virtual point ``D n``
+               (left, right, behind, above; ahead while the camera looks away): climbing
+               or sliding past a point does not get round unseen space
+ground         ``h_g = z_ground + p_z - clearance`` from the barometric altitude
+tilt           ``z_B . e_z - cos(tilt_max)`` (the board's flip is at 85 deg)
+rate           ``1 - |omega_xy|^2 / rate_max^2``
+speed          ``1 - |v|^2 / speed_max^2`` (a tree hidden behind a nearer one is seen late)
+field of view  the horizontal velocity in a cone about the heading (off by default)
+=============  ==========================================================================
 
-The prediction ``x_T(u)`` is what really happens next if the filter is obeyed: the
-action ``u`` for one control period (it is applied for exactly that long), then the
-filter's own brake (below) for the rest of ``T``, integrated (RK4) through the nominal
-model :func:`controllers.hunt.model.quadrotor_dynamics` and, for ``ctbr`` actions and
-the brake, the published onboard rate loop (:func:`onboard_rate_loop`, motor clipping
-left out).  ``u`` moves ``x_T`` through the state after one period (attitude rate, tilt,
-velocity), so all four inputs have authority for both action types.
-``psi_1,k(x_T(u))`` is linearised about the proposal (CasADi AD, built once):
-``G_k (u - u_l) >= exp(-lam t_j) psi_1,k(x_0) - psi_1,k(x(t_j; u_l))``; rows are scaled
-to unit norm (distance in action space).
+checked at the end of the action's period and at ``check_points`` times ``t_j`` up to
+``T`` (only at ``T``, a fast prediction passes *through* a point and is "safe" beyond
+it)::
+
+    c_k(x(t_j; u)) >= min(0, exp(-lam t_j) c_k(x_0))            (floored discrete barrier)
+
+and, for the points, the unseen space and the ground, at ``T`` also the first-order
+HOCBF ``psi_1 = h' + lam_T h >= min(0, exp(-lam_T T) psi_1(x_0))``: the approach speed
+the brake still has left at ``T`` is one it stops from.  The floor is what makes the set
+recursively feasible: an action admitted now leaves a state from which the brake's own
+prediction (the tail of the one just certified) is admitted again; the paper's
+``psi_1(t_j) >= exp(-lam t_j) psi_1(x_0)`` without the floor is stricter at every step
+than the last step certified, and was infeasible on 8 % of the expert's own forest
+steps.  Outside a row's set (``c_k(x_0) < 0``: a point inside ``r_safe``, too fast),
+the row asks for recovery at rate ``lam``.
+
+Each row is linearised about the proposal (CasADi AD, built once):
+``G_k (u - u_l) >= bound_k - c_k(x(t_j; u_l))``, per row at the time with the least
+slack; rows are scaled to unit norm (distance in action space).
 
 Holding the proposed action over the whole look-ahead instead (the obvious first
 version) gives the proposal credit for a correction it never makes: a plan "pitch back
 at 1 rad/s for 0.25 s" is replaced by another plan 20 ms later, the vehicle creeps
-into walls under a policy that keeps pushing.  Predicting with the brake after one
-period is the backup-controller CBF construction (Gurriet et al. 2018; Chen, Singletary
-and Ames 2021): an action is admissible if braking right after it still satisfies the
-barrier condition, and if no action is, the brake is applied, so the prediction and what
-the filter does agree.
+into walls under a policy that keeps pushing.
 
 ``formulation="instant"`` is the paper's condition at the instant (``cbf_affine``,
 exact, no linearisation) for ``thrusts``; kept for comparison, it shows the limited
@@ -48,14 +71,17 @@ authority above (it raises for ``ctbr``, where it has none over the rates).
 
 The brake (backup controller)
 -----------------------------
-Velocity to zero with the attitude it needs, the vertical at hover thrust::
+Velocity to zero with the attitude it needs::
 
-    a_des   = [sat(-k_v v_xy), g - k_vz v_z]           (sat: tilt limit, smooth)
-    F       = m a_des . z_B,   omega_cmd = k_att R^T (z_B x a_des/|a_des|),  yaw rate 0
+    a_des   = [sat(-k_v v_xy), max(g - k_vz v_z, BRAKE_MIN_LIFT g)]   (sat: g tan(brake_max_tilt), smooth)
+    F       = m a_des . z_B,   omega_cmd = sat(k_att R^T (z_B x a_des/|a_des|)),  yaw rate 0
 
 (the cascade controller's loops with ``speed_scale = 0``, written in CasADi so the
 look-ahead can differentiate through it; at rest it is hover thrust, level attitude,
-zero rates).  For ``thrusts`` its rate command goes through the rate loop on the gyro.
+zero rates).  The vertical demand is floored so that braking a fast climb never points
+the thrust down (it turned the vehicle over), and the roll/pitch rate command saturates
+smoothly at ``brake_max_rate`` below the rate row's bound.  For ``thrusts`` its rate
+command goes through the rate loop on the gyro.
 """
 
 from __future__ import annotations
@@ -80,12 +106,25 @@ from hunt_env import actions
 from hunt_env.vehicle import VehicleParams, allocation_matrix
 from policies.safety_filter.config import SafetyFilterConfig
 
-__all__ = ["N_FOV_ROWS", "N_EXTRA_ROWS", "onboard_rate_loop", "brake_ctbr", "brake_function", "lookahead_function"]
+__all__ = [
+    "N_FOV_ROWS",
+    "N_EXTRA_ROWS",
+    "EXTRA_ROWS",
+    "onboard_rate_loop",
+    "brake_ctbr",
+    "brake_function",
+    "lookahead_function",
+    "packed_function",
+]
 
 #: Field-of-view rows on the horizontal velocity (left edge, right edge, backward).
 N_FOV_ROWS = 3
-#: Rows per check time after the K point rows: the ground, then the field-of-view rows.
-N_EXTRA_ROWS = 1 + N_FOV_ROWS
+#: The rows per check time after the K point rows, in order.
+EXTRA_ROWS = ("ground", "tilt", "rate", "speed") + ("fov",) * N_FOV_ROWS
+N_EXTRA_ROWS = len(EXTRA_ROWS)
+#: The brake's least vertical acceleration demand, in g: its thrust always points up, and
+#: with the horizontal limit ``g tan(brake_max_tilt)`` it tilts at most ~55 deg.
+BRAKE_MIN_LIFT = 0.5
 
 
 def _dm(values) -> ca.DM:
@@ -94,14 +133,16 @@ def _dm(values) -> ca.DM:
 
 def onboard_rate_loop(params: VehicleParams, x, a):
     """Motor thrusts [N] of the published onboard rate loop for a normalised ctbr action
-    ``a`` at state ``x`` (:func:`hunt_env.vehicle.rate_controller` without the motor
-    clipping), as CasADi: ``tau = J K (omega_cmd - omega) + omega x J omega``, allocated
-    with the published allocation matrix."""
+    ``a`` at state ``x`` (:func:`hunt_env.vehicle.rate_controller`), as CasADi:
+    ``tau = J K (omega_cmd - omega) + omega x J omega``, allocated with the published
+    allocation matrix and clipped to ``[0, f_max]`` (at full or zero collective the
+    motors saturate and the rates are not tracked: the look-ahead must know)."""
     collective, omega_cmd = actions.ACTIONS["ctbr"].to_command(params, a)
     J = _dm(params.inertia)
     w = x[OMEGA_B]
     tau = J * (_dm(params.rate_gain) * (omega_cmd - w)) + ca.cross(w, J * w)
-    return _dm(np.linalg.inv(allocation_matrix(params))) @ ca.vertcat(collective, tau)
+    f = _dm(np.linalg.inv(allocation_matrix(params))) @ ca.vertcat(collective, tau)
+    return ca.fmin(ca.fmax(f, 0.0), params.max_motor_thrust)
 
 
 def brake_ctbr(params: VehicleParams, cfg: SafetyFilterConfig, x):
@@ -109,13 +150,20 @@ def brake_ctbr(params: VehicleParams, cfg: SafetyFilterConfig, x):
     v = x[V_RB]
     R = _quat_to_rotmat(x[Q_RB])
     z_B = R[:, 2]
+    # The vertical demand is floored at BRAKE_MIN_LIFT g: braking a fast climb
+    # with "g - k_vz v_z < 0" would point the thrust down, i.e. turn the vehicle over.
+    a_z = ca.fmax(params.gravity - cfg.brake_k_vz * v[2], BRAKE_MIN_LIFT * params.gravity)
     a_xy = -cfg.brake_k_v * v[0:2]
-    a_max = params.gravity * math.tan(cfg.brake_max_tilt)
+    a_max = params.gravity * math.tan(cfg.brake_max_tilt)  # the tilt limit at hover thrust
     a_xy = a_xy * (a_max / ca.sqrt(a_max**2 + ca.dot(a_xy, a_xy)))  # smooth tilt limit
-    a_des = ca.vertcat(a_xy, params.gravity - cfg.brake_k_vz * v[2])
+    a_des = ca.vertcat(a_xy, a_z)
     collective = params.mass * ca.dot(a_des, z_B)
-    omega_cmd = cfg.brake_k_att * (R.T @ ca.cross(z_B, a_des / ca.norm_2(a_des)))
-    omega_cmd = ca.vertcat(omega_cmd[0], omega_cmd[1], 0.0)
+    omega_xy = cfg.brake_k_att * (R.T @ ca.cross(z_B, a_des / ca.norm_2(a_des)))[0:2]
+    # Smooth saturation of the roll/pitch rate command at brake_max_rate (~ identity below
+    # 60 % of it): the brake stays inside the rate row and the action's bounds.
+    w_max = cfg.brake_max_rate
+    omega_xy = omega_xy / (1.0 + (ca.dot(omega_xy, omega_xy) / w_max**2) ** 2) ** 0.25
+    omega_cmd = ca.vertcat(omega_xy, 0.0)
     return actions.ACTIONS["ctbr"].from_command(params, (collective, omega_cmd))
 
 
@@ -142,36 +190,57 @@ def _rk4(x, xdot, duration: float, n: int):
     return x
 
 
-def _predicted_states(params: VehicleParams, action_type: str, cfg: SafetyFilterConfig, period_s: float, x0, u):
+def _predicted_states(params: VehicleParams, action_type: str, cfg: SafetyFilterConfig, period_s: float, x0, f0, u):
     """The look-ahead prediction: ``u`` for one period, then the brake up to
-    ``lookahead_s``; the states at the check times and the times [s]."""
+    ``lookahead_s``, through the first-order motor lag from the motor thrusts ``f0`` [N];
+    the states at the end of the action's period and at the check times, and the times [s]."""
     f = quadrotor_dynamics(params)
+    tau = float(params.motor_time_constant)
 
-    def xdot_action(x):
-        if action_type == "thrusts":
-            return f(x, actions.ACTIONS["thrusts"].to_command(params, u))
-        return f(x, onboard_rate_loop(params, x, u))
+    def lagged(command):
+        def xdot(xm):
+            x, motors = xm[:NX], xm[NX:]
+            return ca.vertcat(f(x, motors), (command(x) - motors) / tau)
 
-    def xdot_brake(x):
-        return f(x, onboard_rate_loop(params, x, brake_ctbr(params, cfg, x)))
+        return xdot
+
+    if action_type == "thrusts":
+        f_u = actions.ACTIONS["thrusts"].to_command(params, u)
+        xdot_action = lagged(lambda x: f_u)
+    else:
+        xdot_action = lagged(lambda x: onboard_rate_loop(params, x, u))
+    xdot_brake = lagged(lambda x: onboard_rate_loop(params, x, brake_ctbr(params, cfg, x)))
 
     n = int(cfg.lookahead_steps)
     J = min(int(cfg.check_points), n)
     h = (float(cfg.lookahead_s) - period_s) / n
     ends = sorted({int(round((j + 1) * n / J)) for j in range(J)})
-    x = _rk4(x0, xdot_action, period_s, 1)
-    states, times, done = [], [], 0
+    xm = _rk4(ca.vertcat(x0, f0), xdot_action, period_s, 1)
+    # The state the action itself leaves is checked too: within one period a motor
+    # command can add ~4 rad/s, which the brake would undo by the next check time.
+    states, times, done = [xm[:NX]], [period_s], 0
     for end in ends:
-        x = _rk4(x, xdot_brake, h * (end - done), end - done)
+        xm = _rk4(xm, xdot_brake, h * (end - done), end - done)
         done = end
-        states.append(x)
+        states.append(xm[:NX])
         times.append(period_s + h * end)
     return states, times
 
 
-def _ground_psi(x, lam, ground):
-    """``psi_1 = h_g' + lam h_g`` of ``h_g`` = height above the ground - clearance [m]."""
-    return x[V_RB][2] + lam * (ground[0] + x[P_RB][2] - ground[1])
+def _ground_h(x, ground):
+    """``h_g`` = height above the ground - clearance [m]."""
+    return ground[0] + x[P_RB][2] - ground[1]
+
+
+def _state_rows(x, limits):
+    """``tilt = z_B . e_z - cos(tilt_max)``, ``rate = 1 - |omega_xy|^2 / rate_max^2`` and
+    ``speed = 1 - |v|^2 / speed_max^2`` (``limits = [cos(tilt_max), rate_max [rad/s],
+    lam_T [1/s], speed_max [m/s]]``): the flip the board counts, the roll/pitch rates the
+    brake must be able to stop, and the speed it stops within the camera's range."""
+    z_Bz = 1.0 - 2.0 * (x[Q_RB][1] ** 2 + x[Q_RB][2] ** 2)  # R(q)[2, 2]
+    w = x[OMEGA_B]
+    v = x[V_RB]
+    return [z_Bz - limits[0], 1.0 - (w[0] ** 2 + w[1] ** 2) / limits[1] ** 2, 1.0 - ca.dot(v, v) / limits[3] ** 2]
 
 
 def _fov_rows(x, fov):
@@ -183,14 +252,32 @@ def _fov_rows(x, fov):
     return [fov[3] + fov[2] * v_f - v_l, fov[3] + fov[2] * v_f + v_l, fov[3] + v_f]
 
 
-def _barrier_rows(terms, x, O, r, lam, ground, fov) -> list:
-    """``psi_1`` at state ``x``: the ``K`` points, then the ground, then the 3 FOV rows."""
+def _unseen_plane(x, o, r):
+    """``(h, h_dot)`` of the half-space beyond the virtual point ``o`` (unseen space,
+    ``n = o / |o|``): ``h = |o| - r_safe - p . n`` [m].  A plane, not a sphere: climbing or
+    sliding past a virtual point does not get round the unseen space behind it."""
+    d = ca.norm_2(o)
+    n = o / d
+    return d - r - ca.dot(x[P_RB], n), -ca.dot(x[V_RB], n)
+
+
+def _barrier_rows(terms, x, O, n_planes: int, r, lam, ground, limits, fov, terminal: bool) -> list:
+    """The rows at state ``x``: the ``K`` points (the last ``n_planes`` of them unseen-space
+    half-spaces), then :data:`EXTRA_ROWS`; the points' and the ground's barrier is ``h``
+    along the look-ahead and ``psi_1 = h' + lam_T h`` at its end (``terminal``)."""
     zero_u = ca.SX.zeros(NU)  # h and h_dot do not depend on the input
+    lam_T = limits[2]
     rows = []
-    for k in range(O.shape[1]):
-        h_k, hd_k, _, _ = terms(x, zero_u, O[:, k], r, lam)
-        rows.append(hd_k + lam * h_k)
-    rows.append(_ground_psi(x, lam, ground))
+    K = O.shape[1]
+    for k in range(K):
+        if k >= K - n_planes:
+            h_k, hd_k = _unseen_plane(x, O[:, k], r)
+        else:
+            h_k, hd_k, _, _ = terms(x, zero_u, O[:, k], r, lam)
+        rows.append(hd_k + lam_T * h_k if terminal else h_k)
+    h_g = _ground_h(x, ground)
+    rows.append(x[V_RB][2] + lam_T * h_g if terminal else h_g)
+    rows.extend(_state_rows(x, limits))
     rows.extend(_fov_rows(x, fov))
     return rows
 
@@ -201,26 +288,26 @@ def lookahead_function(
     period_s: float,
     config: SafetyFilterConfig | None = None,
 ) -> ca.Function:
-    """The discrete HOCBF rows of K points over the look-ahead, linearised in the action.
+    """The rows of the module docstring along the look-ahead, and their Jacobian in the action.
 
-    ``x_T(u)``: one RK4 step of :func:`controllers.hunt.model.quadrotor_dynamics` over
-    ``period_s`` with the normalised action ``u`` (motor thrusts for ``thrusts``, the
-    onboard rate loop for ``ctbr``), then ``lookahead_steps`` RK4 steps under the brake
-    up to ``lookahead_s``.  ``psi_1 = h_dot + lam h`` from
-    :func:`controllers.hunt.model.cbf_terms`.
+    The prediction: one RK4 step of :func:`controllers.hunt.model.quadrotor_dynamics`
+    (with the motor lag) over ``period_s`` with the normalised action ``u`` (motor
+    thrusts for ``thrusts``, the onboard rate loop for ``ctbr``), then
+    ``lookahead_steps`` RK4 steps under the brake up to ``lookahead_s``; the point
+    barriers from :func:`controllers.hunt.model.cbf_terms`.
 
-    The condition is checked at ``check_points`` times ``t_j`` along the prediction, the
-    last at ``T``: only checking at ``T`` lets a fast prediction pass *through* a point
-    and be "safe" beyond it.
+    Blocks of ``M = K + len(EXTRA_ROWS)`` rows: the state after the period, the
+    ``check_points`` times (the last at ``T``), then the terminal block at ``T``
+    (``psi_1 = h' + lam_T h`` for the points, unseen space and ground; the other rows
+    repeated).
 
-    After the points, each time has a ground row, ``h_g = z_ground + p_z - clearance``
-    [m] (the barometric height above the take-off ground), ``psi_1 = h_g' + lam h_g``,
-    and three field-of-view rows on the horizontal velocity.
-
-    :return: ``lookahead_cbf(x0[13], u[4], O_RO[3xK], r_safe, lam, ground[2], fov[4]) ->
-        (psi1_t[J*(K+4)], dpsi1_t_du[J*(K+4) x 4], psi1_0[K+4], x_T[13])`` (``psi_1`` in
-        m^2/s for points, m/s for the ground and the field of view; row ``j (K+4) + k``
-        is row ``k`` at ``t_j``); the times are ``fn.check_times_s`` (J,) [s].
+    :return: ``lookahead_cbf(x0[13], f0[4] (motor thrusts [N]), u[4], O_RO[3xK],
+        r_safe, lam, ground[2] ([height above the ground, clearance] [m]),
+        limits[4] ([cos(tilt_max), rate_max, lam_T, speed_max]), fov[4]) ->
+        (rows_t[B*M], drows_t_du[B*M x 4], rows_0[2*M], x_T[13])``: ``B = J + 2`` blocks,
+        row ``b M + k`` is row ``k`` of block ``b``; ``rows_0`` the zero-order block,
+        then the terminal one, at ``x0``.  The period's end and the check times are
+        ``fn.check_times_s`` (J + 1,) [s].
     """
     actions.action_type(action_type)
     cfg = config or SafetyFilterConfig()
@@ -229,6 +316,7 @@ def lookahead_function(
         raise ValueError(f"lookahead_s ({T} s) must exceed the control period ({period_s} s)")
     terms = cbf_terms(params)
     x0 = ca.SX.sym("x0", NX)
+    f0 = ca.SX.sym("f0", NU)  # motor thrusts now [N] (the lag's state)
     u = ca.SX.sym("u", NU)
     O = ca.SX.sym("O_RO", 3, cfg.n_rows)
     r = ca.SX.sym("r_safe")
@@ -236,15 +324,31 @@ def lookahead_function(
     ground = ca.SX.sym("ground", 2)  # [height of the body above the ground, clearance] [m]
     # Field-of-view cone of the velocity: [forward x, forward y, tan(half angle), v0 [m/s]].
     fov = ca.SX.sym("fov", 4)
-    states, times = _predicted_states(params, action_type, cfg, period_s, x0, u)
-    psi_0 = ca.vertcat(*_barrier_rows(terms, x0, O, r, lam, ground, fov))
-    psi_t = ca.vertcat(*[row for xj in states for row in _barrier_rows(terms, xj, O, r, lam, ground, fov)])
+    limits = ca.SX.sym("limits", 4)  # [cos(tilt_max), rate_max [rad/s], lam_T [1/s], speed_max [m/s]]
+    states, times = _predicted_states(params, action_type, cfg, period_s, x0, f0, u)
+    args = (O, cfg.n_unseen, r, lam, ground, limits, fov)
+    psi_0 = ca.vertcat(*_barrier_rows(terms, x0, *args, False), *_barrier_rows(terms, x0, *args, True))
+    blocks = [_barrier_rows(terms, xj, *args, False) for xj in states]
+    blocks.append(_barrier_rows(terms, states[-1], *args, True))
+    psi_t = ca.vertcat(*[row for block in blocks for row in block])
     fn = ca.Function(
         "lookahead_cbf",
-        [x0, u, O, r, lam, ground, fov],
+        [x0, f0, u, O, r, lam, ground, limits, fov],
         [psi_t, ca.densify(ca.jacobian(psi_t, u)), psi_0, states[-1]],
-        ["x0", "u", "O_RO", "r_safe", "lam", "ground", "fov"],
-        ["psi1_t", "dpsi1_t_du", "psi1_0", "x_T"],
+        ["x0", "f0", "u", "O_RO", "r_safe", "lam", "ground", "limits", "fov"],
+        ["rows_t", "drows_t_du", "rows_0", "x_T"],
     )
     fn.check_times_s = np.asarray(times)  # type: ignore[attr-defined]
     return fn
+
+
+def packed_function(fn: ca.Function, n_outputs: int | None = None) -> ca.Function:
+    """``fn`` with its inputs stacked into one vector and its first ``n_outputs`` outputs
+    (all: ``None``) into another, each column-major (``vec``): the single-input,
+    single-output form that :func:`controllers.hunt.codegen.load_function` compiles."""
+    ins = [ca.SX.sym(fn.name_in(i), fn.sparsity_in(i)) for i in range(fn.n_in())]
+    outs = fn(*ins)
+    outs = outs[: n_outputs if n_outputs is not None else len(outs)]
+    return ca.Function(
+        f"{fn.name()}_packed", [ca.vertcat(*[ca.vec(i) for i in ins])], [ca.vertcat(*[ca.vec(o) for o in outs])]
+    )

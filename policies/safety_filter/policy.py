@@ -80,7 +80,9 @@ class ObservationFilter:
         self.config = config
         period_s = 1.0 / published.ctrl_freq
         self.safety_filter = SafetyFilter(published.vehicle, published.action_type, config, period_s)
-        self.estimate = OnboardEstimate(published.camera, period_s, config)
+        self.estimate = OnboardEstimate(
+            published.camera, period_s, config, vehicle=published.vehicle, action_type=published.action_type
+        )
         self.reset()
 
     def reset(self) -> None:
@@ -91,7 +93,8 @@ class ObservationFilter:
     def __call__(self, observation: dict, proposal) -> FilterResult:
         """Filter ``proposal`` for ``observation`` (updates the estimate and the stats)."""
         x0, points, is_real, altitude = self.estimate.update(observation)
-        r = self.safety_filter.filter(proposal, x0, points, is_real, altitude)
+        r = self.safety_filter.filter(proposal, x0, points, is_real, altitude, self.estimate.motor_thrusts)
+        self.estimate.applied(r.action, x0)
         self.stats.add(r, self.config.change_tol)
         self.last_result = r
         return r

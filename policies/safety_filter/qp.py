@@ -4,7 +4,8 @@ Given a proposed action ``u_l`` (normalised, ``[-1, 1]^4``), the onboard estimat
 obstacle points, solve::
 
     min_u  sum_i w_i (u_i - u_l,i)^2
-    s.t.   G_k u >= b_k          for the K obstacle points, the ground and the field of view
+    s.t.   G_k u >= b_k          the rows of policies.safety_filter.model (points, unseen
+                                 space, ground, tilt, rate, speed, field of view)
            -1 <= u <= 1          (actuator bounds of the normalised action)
 
 with OSQP, set up once (fixed sparsity: dense barrier rows plus the identity) and only
@@ -13,12 +14,16 @@ except 10 on the ``ctbr`` collective (a unit of it is 2 g of thrust: unweighted,
 buys safety by climbing or diving).  A step larger than 0.1 is re-linearised at the
 solution and solved once more (two SQP iterations at most).  The rows ``G_k``, ``b_k``
 come from :func:`policies.safety_filter.model.lookahead_function` (or, for
-``formulation="instant"``, the paper's condition at the instant).
+``formulation="instant"``, the paper's condition at the instant), compiled to C once
+(``codegen``, cached) or on CasADi's virtual machine.
 
-Infeasible problems: a violated row no input reaches, OSQP's primal-infeasible status,
-or a failed or inaccurate solve (residual worse than ``residual_tol``) return the brake
-(:func:`policies.safety_filter.model.brake_function`), reported as ``infeasible`` or
-``solver_failed``.
+Where OSQP stops short (its iteration limit, an inaccurate solve, a residual worse than
+``residual_tol``: the near-infeasible problems), DAQP, an exact dual active-set solver,
+solves the same small dense problem, or proves it infeasible.  Infeasible problems (a
+violated row no input reaches, OSQP's or DAQP's infeasibility certificate) return the
+brake (:func:`policies.safety_filter.model.brake_function`) as ``infeasible``: no action
+satisfies the linearised rows, and the brake is what the rows assumed after any action.
+``solver_failed`` (the brake too) is left for DAQP failing as well.
 """
 
 from __future__ import annotations
@@ -26,16 +31,18 @@ from __future__ import annotations
 import math
 import time
 
+import daqp
 import numpy as np
 import osqp
 import scipy.sparse as sp
 
+from controllers.hunt.codegen import load_function
 from controllers.hunt.model import NU, NX, Q_RB, QuadrotorModel
 from hunt_env import actions
 from hunt_env.frames import quat_to_rotmat
 from hunt_env.vehicle import VehicleParams
 from policies.safety_filter.config import DEFAULT_WEIGHTS, FilterResult, SafetyFilterConfig
-from policies.safety_filter.model import N_EXTRA_ROWS, N_FOV_ROWS, brake_function, lookahead_function
+from policies.safety_filter.model import N_EXTRA_ROWS, N_FOV_ROWS, brake_function, lookahead_function, packed_function
 
 __all__ = ["SafetyFilter", "PRIMAL_INFEASIBLE"]
 
@@ -44,12 +51,19 @@ PRIMAL_INFEASIBLE = (
     osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE,
     osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE,
 )
+#: DAQP's exit flags (optimal, soft-optimal; primal infeasible) and its "no bound".
+_DAQP_OPTIMAL = (1, 2)
+_DAQP_INFEASIBLE = -1
+_DAQP_INF = 1e30
 #: OSQP's infeasibility tolerances (absolute, for both certificates).
 _EPS_INFEASIBLE = 1e-5
 #: The ground row's height above the ground when there is no altitude: far above, inactive [m].
 _NO_GROUND_HEIGHT = 1e3
 #: The cone's half angle when the field of view is off (any value: its rows are inactive) [rad].
 _NO_FOV_HALF_ANGLE = 0.5
+#: Tilt, rate and speed limits when their rows are off (any value: the rows are inactive).
+_NO_TILT_LIMIT = math.pi / 2
+_NO_RATE_LIMIT = 1.0
 
 
 class SafetyFilter:
@@ -77,17 +91,19 @@ class SafetyFilter:
                 "SafetyFilter: formulation='instant' has no authority over body rates (ctbr); use 'lookahead'"
             )
         self.n_points = cfg.n_rows
-        self.K = K = cfg.n_rows + N_EXTRA_ROWS  # QP rows: the points, the ground, the field of view
-        # Velocity-level rows (field of view) keep psi(t_j) >= min(0, decay psi(0)).
-        self._floored = np.zeros(K, dtype=bool)
-        self._floored[-N_FOV_ROWS:] = True
+        # QP rows: the points, the ground, tilt, rate, the field of view.
+        self.K = cfg.n_rows + N_EXTRA_ROWS
         self.period_s = float(period_s)
         if cfg.formulation == "lookahead":
             self._rows = lookahead_function(vehicle, action_type, self.period_s, cfg)
-            self._decays = np.exp(-cfg.cbf_rate * self._rows.check_times_s)
+            self._rows_eval = load_function(packed_function(self._rows, n_outputs=3), codegen=cfg.codegen)
+            # The end of the action's period, the J check times, then the terminal block at T.
+            times = np.append(self._rows.check_times_s, self._rows.check_times_s[-1])
+            self._decays = np.exp(-cfg.cbf_rate * times)
         else:
             self._model = QuadrotorModel(vehicle)
         self._brake_fn = brake_function(vehicle, action_type, cfg)
+        self._hover_thrusts = np.full(NU, vehicle.hover_thrust)
         self._weights = np.asarray(
             cfg.weights if cfg.weights is not None else DEFAULT_WEIGHTS[action_type], dtype=float
         )
@@ -129,6 +145,7 @@ class SafetyFilter:
         points_R: np.ndarray,
         is_real: np.ndarray,
         altitude: float | None = None,
+        motor_thrusts: np.ndarray | None = None,
     ):
         """The CBF rows ``(G (K, 4), b (K,))``, ``G u >= b``, unit-norm rows; rows of
         padded points are zero with ``b = -inf``.  A row with no authority keeps
@@ -141,12 +158,18 @@ class SafetyFilter:
             and altitude is not None
             and bool(np.isfinite(altitude))
         )
-        use_fov = cfg.formulation == "lookahead" and cfg.fov_half_angle is not None
+        lookahead = cfg.formulation == "lookahead"
+        use_fov = lookahead and cfg.fov_half_angle is not None
         real = np.concatenate(
-            [np.asarray(is_real, dtype=bool).reshape(self.n_points), [use_ground], [use_fov] * N_FOV_ROWS]
+            [
+                np.asarray(is_real, dtype=bool).reshape(self.n_points),
+                [use_ground]
+                + [lookahead and limit is not None for limit in (cfg.tilt_max, cfg.rate_max, cfg.speed_max)],
+                [use_fov] * N_FOV_ROWS,
+            ]
         )
         if cfg.formulation == "lookahead":
-            G, b = self._lookahead_rows(x0, proposal, O, altitude if use_ground else None)
+            G, b = self._lookahead_rows(x0, proposal, O, altitude if use_ground else None, motor_thrusts)
         else:
             G, b = self._instant_rows(x0, O)
         norm = np.linalg.norm(G, axis=1)
@@ -157,7 +180,7 @@ class SafetyFilter:
         b = np.where(real, b, -np.inf)
         return G, b
 
-    def _lookahead_rows(self, x0, proposal, O, altitude):
+    def _lookahead_rows(self, x0, proposal, O, altitude, motor_thrusts):
         """The look-ahead's rows linearised at ``proposal`` (unnormalised)."""
         cfg = self.config
         ground = [float(altitude) if altitude is not None else _NO_GROUND_HEIGHT, float(cfg.ground_clearance or 0.0)]
@@ -166,14 +189,27 @@ class SafetyFilter:
         nf = float(np.linalg.norm(fwd))
         fwd = fwd / nf if nf > 1e-6 else np.array([1.0, 0.0])
         fov = [fwd[0], fwd[1], math.tan(cfg.fov_half_angle or _NO_FOV_HALF_ANGLE), cfg.fov_speed]
-        psi_t, dpsi, psi_0, _ = self._rows(x0, proposal, O.T, cfg.r_safe, cfg.cbf_rate, ground, fov)
-        J = self._decays.size
-        psi_t = np.asarray(psi_t, dtype=float).reshape(J, self.K)
-        G_all = np.asarray(dpsi, dtype=float).reshape(J, self.K, NU)
-        # psi_1(t_j) >= exp(-lam t_j) psi_1(0); per point the time with least slack
-        # (in action-space distance) at the linearisation point becomes its row.
-        bound = self._decays[:, None] * np.asarray(psi_0, dtype=float).reshape(1, self.K)
-        bound = np.where(self._floored[None, :], np.minimum(bound, 0.0), bound)
+        limits = [
+            math.cos(cfg.tilt_max or _NO_TILT_LIMIT),
+            cfg.rate_max or _NO_RATE_LIMIT,
+            cfg.terminal_rate,
+            cfg.speed_max or _NO_RATE_LIMIT,
+        ]
+        f0 = self._hover_thrusts if motor_thrusts is None else np.asarray(motor_thrusts, dtype=float)
+        n_blocks = self._decays.size  # the period's end, J check times, the terminal block
+        n = n_blocks * self.K
+        fn = self._rows_eval
+        fn.inp[:] = np.concatenate([x0, f0, proposal, O.reshape(-1), [cfg.r_safe, cfg.cbf_rate], ground, limits, fov])
+        out = fn()
+        psi_t = out[:n].reshape(n_blocks, self.K)
+        G_all = out[n : 5 * n].reshape(NU, n).T.reshape(n_blocks, self.K, NU)  # column-major Jacobian
+        psi_0 = out[5 * n :]
+        # row(t_j) >= min(0, exp(-lam t_j) row(0)), the zero-order rows against their
+        # value now, the terminal block against psi_1 now; per row the time with least
+        # slack (in action-space distance) at the linearisation point becomes its row.
+        psi_0 = np.asarray(psi_0, dtype=float).reshape(2, self.K)
+        now = np.vstack([np.repeat(psi_0[:1], n_blocks - 1, axis=0), psi_0[1:]])
+        bound = np.minimum(self._decays[:, None] * now, 0.0)
         slack = psi_t - bound
         dist = slack / np.maximum(np.linalg.norm(G_all, axis=2), 1e-12)
         j = np.argmin(dist, axis=0)
@@ -200,6 +236,7 @@ class SafetyFilter:
         points_R: np.ndarray,
         is_real: np.ndarray,
         altitude: float | None = None,
+        motor_thrusts: np.ndarray | None = None,
     ) -> FilterResult:
         """Filter one proposed action.
 
@@ -209,11 +246,14 @@ class SafetyFilter:
         :param is_real: which points are real (K,); padded ones are ignored.
         :param altitude: height of the body above the ground [m] (barometer) for the
             ground row; ``None`` leaves the ground out.
+        :param motor_thrusts: the motors' thrusts now [N] (4,), the state of their lag
+            (:meth:`OnboardEstimate.applied` integrates the filter's own commands);
+            ``None``: hover thrust.
         """
         cfg = self.config
         u_l = np.clip(np.nan_to_num(np.asarray(proposal, dtype=float).reshape(NU)), -1.0, 1.0)
         x0 = np.asarray(x0, dtype=float).reshape(NX)
-        G, b = self.constraint_rows(x0, u_l, points_R, is_real, altitude)
+        G, b = self.constraint_rows(x0, u_l, points_R, is_real, altitude, motor_thrusts)
         self.last_rows = (G, b)
         active = np.isfinite(b)
         residual0 = float(np.min(G[active] @ u_l - b[active])) if active.any() else math.inf
@@ -226,28 +266,58 @@ class SafetyFilter:
             if np.any(b[dead] > 0.0):  # a violated row no input reaches
                 return self._brake(u_l, x0, "infeasible", residual0, solve_ms)
             t0 = time.perf_counter()
-            res = self._solve(u_l, G, b, active & ~dead)
+            u, status = self._qp(u_l, G, b, active & ~dead)
             solve_ms += 1e3 * (time.perf_counter() - t0)
-            if res.info.status_val in PRIMAL_INFEASIBLE:
-                return self._brake(u_l, x0, "infeasible", residual0, solve_ms)
-            u = None if res.x is None else np.asarray(res.x, dtype=float)
-            if u is None or not np.all(np.isfinite(u)):
-                return self._brake(u_l, x0, "solver_failed", residual0, solve_ms)
-            u = np.clip(u, -1.0, 1.0)
+            if u is None:
+                return self._brake(u_l, x0, status, residual0, solve_ms)
             residual = float(np.min(G[active] @ u - b[active]))
-            if residual < -cfg.residual_tol:
-                return self._brake(u_l, x0, "solver_failed", residual, solve_ms)
             if iteration + 1 == cfg.sqp_iterations or np.linalg.norm(u - u_lin) < cfg.relinearise_change:
                 break
             # A large step: re-linearise at the solution (one more SQP iteration) unless
             # the solution already satisfies the rows linearised at itself.
-            G2, b2 = self.constraint_rows(x0, u, points_R, is_real, altitude)
+            G2, b2 = self.constraint_rows(x0, u, points_R, is_real, altitude, motor_thrusts)
             if float(np.min(G2[active] @ u - b2[active])) >= 0.0:
                 break
             G, b, u_lin = G2, b2, u
             self.last_rows = (G, b)
         change = float(np.linalg.norm(u - u_l))
         return FilterResult(u.astype(np.float32), "filtered", change, residual, solve_ms)
+
+    def _qp(self, u_l: np.ndarray, G: np.ndarray, b: np.ndarray, rows: np.ndarray):
+        """``(u, "filtered")``, or ``(None, "infeasible" | "solver_failed")``: OSQP, and
+        where it stops short (iteration limit, inaccurate, a residual above
+        ``residual_tol``: near-infeasible rows) the exact dual active-set solver DAQP on
+        the same problem, which either solves it or proves it infeasible."""
+        res = self._solve(u_l, G, b, rows)
+        if res.info.status_val in PRIMAL_INFEASIBLE:
+            return None, "infeasible"
+        if res.info.status_val == osqp.SolverStatus.OSQP_SOLVED and res.x is not None:
+            u = np.clip(np.asarray(res.x, dtype=float), -1.0, 1.0)
+            if np.all(np.isfinite(u)) and np.min(G[rows] @ u - b[rows], initial=math.inf) >= -self.config.residual_tol:
+                return u, "filtered"
+        return self._solve_exact(u_l, G, b, rows)
+
+    def _solve_exact(self, u_l: np.ndarray, G: np.ndarray, b: np.ndarray, rows: np.ndarray):
+        """The QP by DAQP (dense, exact): the fallback of :meth:`_qp`."""
+        A = np.ascontiguousarray(G[rows])
+        m = A.shape[0]
+        upper = np.concatenate([np.ones(NU), np.full(m, _DAQP_INF)])
+        lower = np.concatenate([-np.ones(NU), b[rows] + self.config.margin])
+        u, _, flag, _ = daqp.solve(
+            np.diag(2.0 * self._weights),
+            -2.0 * self._weights * u_l,
+            A,
+            upper,
+            lower,
+            np.zeros(NU + m, dtype=np.int32),
+        )
+        if flag == _DAQP_INFEASIBLE:
+            return None, "infeasible"
+        u = np.clip(np.asarray(u, dtype=float), -1.0, 1.0)
+        ok = flag in _DAQP_OPTIMAL and np.all(np.isfinite(u))
+        if ok and np.min(A @ u - b[rows], initial=math.inf) >= -self.config.residual_tol:
+            return u, "filtered"
+        return None, "solver_failed"
 
     def _solve(self, u_l: np.ndarray, G: np.ndarray, b: np.ndarray, rows: np.ndarray):
         """One OSQP solve nearest ``u_l`` subject to the ``rows`` of ``G u >= b``."""
