@@ -246,8 +246,11 @@ class HuntExpert:
             return
         self._last_depth = depth
         pts = depth_to_points_R(depth, self.camera, est.q_RB, np.zeros(3), stride=self.config.depth_stride)
+        nmpc = self.config.nmpc
+        # Ranked by TTC within the NMPC's horizon; the point ahead along v_R (within r_safe
+        # of the ray) always kept, the K at least r_safe / 2 apart.
         sel = select_obstacles_by_ttc(
-            pts, np.zeros(3), v_R, K=self.config.nmpc.n_obstacles, r_safe=self.config.nmpc.r_safe
+            pts, np.zeros(3), v_R, K=nmpc.n_obstacles, r_safe=nmpc.r_safe, ttc_max=nmpc.horizon_s
         )
         self._offsets_R = sel.points_R[sel.is_real]
 

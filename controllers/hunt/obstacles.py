@@ -3,8 +3,10 @@
 Depth pixels are deprojected in the camera frame C (``p_CO``), moved into the body frame
 with the calibrated extrinsics (``p_BO = R_BC p_CO + p_BC``) and into R_t with the attitude
 (``p_RO = p_RB + R(q_RB) p_BO``).  The K most imminent points are chosen by a
-time-to-collision heuristic.  Pure functions, no controller state: the NMPC-CBF and the
-learned policies' CBF safety filter share them.
+time-to-collision heuristic, with the point straight ahead along the velocity always
+among them and the K spread apart (one trunk or one patch of wall cannot take them all).
+Pure functions, no controller state: the NMPC-CBF and the learned policies' CBF safety
+filter share them.
 """
 
 from __future__ import annotations
@@ -80,28 +82,48 @@ def select_obstacles_by_ttc(
     K: int = 10,
     r_safe: float = 0.5,
     eps: float = 0.05,
-    ttc_max: float = np.inf,
+    ttc_max: float = 2.0,
+    tube_radius: float | None = None,
+    min_spacing: float | None = None,
 ) -> ObstacleSelection:
     """The K most imminent obstacle points by time to collision (paper: Collision
-    Avoidance, the TTC heuristic of its reference [saviolo2025reactive]).
+    Avoidance, the TTC heuristic of its reference [saviolo2025reactive]), with the point
+    straight ahead always among them and the K spread over the cloud.
 
     For each point o: ``d = o - p``, closing speed ``c = v . d / |d|`` [m/s] and, for
-    approaching points (``c > eps``), ``TTC = (|d| - r_safe) / c`` [s] (<= 0 when already
-    inside the safety radius, so those come first).  Approaching points are ranked by
-    TTC; all the others (not approaching, or with TTC beyond ``ttc_max``) come after them,
-    ranked by distance.  Fewer than K points are padded with the sentinel
-    ``p_RB + SENTINEL_OFFSET_R`` (1 km below the vehicle) and ``is_real = False``.
+    approaching points (``c > eps``), ``TTC = (|d| - r_safe) / c`` [s].  The ranking:
+
+    1. points already inside ``r_safe`` (their barrier is violated), nearest first,
+       approaching or not (by TTC they would rank by ``-1 / c``, the tangential first,
+       and the receding ones last of all);
+    2. approaching points with ``0 < TTC <= ttc_max``, by TTC: the paper's heuristic;
+    3. all the others (not approaching, or due after ``ttc_max``), by distance, so that
+       a slow drift toward far points cannot push out a near one beside the path.
+
+    The choice: first the point ahead, the first point a ball of radius ``tube_radius``
+    flying on along ``v`` would touch (of the points outside the ball, within
+    ``tube_radius`` of the ray ``p + s v / |v|``, ``s > 0``, least
+    ``s - sqrt(tube_radius^2 - lateral^2)``; none when ``|v| <= eps``); then, down the
+    ranking, each point at least ``min_spacing`` from every point already chosen, so that
+    one trunk or one patch of wall does not take all K.  When fewer than K points are that
+    far apart, the best-ranked of the others fill up; fewer than K points in all are
+    padded with the sentinel ``p_RB + SENTINEL_OFFSET_R`` (1 km below the vehicle) and
+    ``is_real = False``.  The K come in ranking order.  ``tube_radius = min_spacing = 0`` and ``ttc_max = inf`` give the
+    paper's ranking alone, except that points inside ``r_safe`` rank by distance.
 
     :param points_R: obstacle points in R [m] (M, 3); non-finite rows are ignored.
     :param p_RB: vehicle position in R [m].
     :param v_RB: vehicle velocity in R [m/s]; non-finite is treated as zero (rank by
-        distance).
+        distance, no point ahead).
     :param K: number of points returned (>= 1).
     :param r_safe: safety radius [m] (>= 0).
     :param eps: closing speed below which a point does not count as approaching [m/s].
-    :param ttc_max: TTC horizon [s]: approaching points beyond it are ranked with the
-        non-approaching ones (by distance).  ``inf`` (default) follows the paper's
-        heuristic strictly.
+    :param ttc_max: TTC horizon [s] (> 0; default the NMPC's 2 s horizon): approaching
+        points due later are ranked with the non-approaching ones (by distance).
+    :param tube_radius: radius of the tube around the velocity ray in which the point
+        ahead is sought [m] (>= 0; ``None``: ``r_safe``; 0: no point ahead).
+    :param min_spacing: least distance between chosen points [m] (>= 0; ``None``:
+        ``r_safe / 2``; 0: no spreading).
     :returns: :class:`ObstacleSelection` ``(points_R (K, 3), is_real (K,) bool)``.
     """
     if isinstance(K, bool) or not isinstance(K, (int, np.integer)) or K < 1:
@@ -112,6 +134,9 @@ def select_obstacles_by_ttc(
         raise ValueError(f"eps must be finite and >= 0, got {eps!r}")
     if not ttc_max > 0:
         raise ValueError(f"ttc_max must be > 0, got {ttc_max!r}")
+    for name, value in (("tube_radius", tube_radius), ("min_spacing", min_spacing)):
+        if value is not None and not (np.isfinite(value) and value >= 0):
+            raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
     p = np.asarray(p_RB, dtype=float).reshape(3)
     v = np.asarray(v_RB, dtype=float).reshape(3)
     out = np.empty((K, 3))
@@ -128,23 +153,99 @@ def select_obstacles_by_ttc(
     if pts.shape[0] == 0:
         return ObstacleSelection(out, is_real)
     d = pts - p
-    dist = np.sqrt(np.einsum("ij,ij->i", d, d))
-    closing = (d @ v) / np.maximum(dist, 1e-9)
-    approaching = closing > eps
-    ttc = np.where(approaching, (dist - r_safe) / np.where(approaching, closing, 1.0), np.inf)
-    if np.isfinite(ttc_max):
-        approaching &= ttc <= ttc_max
-
-    def smallest(idx: np.ndarray, key: np.ndarray, k: int) -> np.ndarray:
-        if idx.size > k:
-            part = np.argpartition(key[idx], k - 1)[:k]
-            idx = idx[part]
-        return idx[np.argsort(key[idx], kind="stable")]
-
-    chosen = smallest(np.flatnonzero(approaching), ttc, K)
-    if chosen.size < K:
-        rest = smallest(np.flatnonzero(~approaching), dist, K - chosen.size)
-        chosen = np.concatenate([chosen, rest])
+    dist2 = np.einsum("ij,ij->i", d, d)
+    dist = np.sqrt(dist2)
+    along = d @ v  # |v| times the distance along the velocity ray
+    key = _ranking_key(dist, along, r_safe, eps, ttc_max)
+    tube = r_safe if tube_radius is None else tube_radius
+    ahead = _point_ahead(dist2, along, float(np.linalg.norm(v)), tube, eps)
+    spacing = 0.5 * r_safe if min_spacing is None else min_spacing
+    chosen = _spread_choice(pts, key, K, ahead, spacing)
     out[: chosen.size] = pts[chosen]
     is_real[: chosen.size] = True
     return ObstacleSelection(out, is_real)
+
+
+#: The spread choice looks at the best-ranked ``K * _POOL_PER_POINT`` points first, and
+#: at four times as many each time those are all within ``min_spacing`` of a choice (a
+#: wall seen close, the floor): the result is that of going down the whole ranking.
+_POOL_PER_POINT = 64
+
+
+def _ranking_key(dist: np.ndarray, along: np.ndarray, r_safe: float, eps: float, ttc_max: float) -> np.ndarray:
+    """One sort key (M,) for the three groups: inside ``r_safe`` by distance, then the
+    approaching points due within ``ttc_max`` by TTC, then the rest by distance (each
+    group offset past the one before)."""
+    closing = along / np.maximum(dist, 1e-9)
+    approaching = closing > eps
+    ttc = (dist - r_safe) / np.where(approaching, closing, 1.0)
+    inside = dist <= r_safe
+    timely = approaching & ~inside & (ttc <= ttc_max)
+    key = np.where(timely, ttc, dist)
+    span = float(key.max()) + 1.0
+    return key + np.where(inside, 0.0, np.where(timely, span, 2.0 * span))
+
+
+def _point_ahead(dist2: np.ndarray, along: np.ndarray, speed: float, tube: float, eps: float) -> int | None:
+    """Index of the first point a ball of radius ``tube`` flying on along the velocity
+    would touch (outside the ball now, ``s > 0`` along the ray, lateral offset
+    ``<= tube``, least ``s - sqrt(tube^2 - lateral^2)``), or None."""
+    if tube <= 0 or speed <= eps:
+        return None
+    s = along / speed
+    lateral2 = dist2 - s * s
+    idx = np.flatnonzero((s > 0) & (lateral2 <= tube * tube) & (dist2 > tube * tube))
+    if idx.size == 0:
+        return None
+    touch = s[idx] - np.sqrt(np.maximum(tube * tube - lateral2[idx], 0.0))
+    return int(idx[np.argmin(touch)])
+
+
+def _spread_choice(pts: np.ndarray, key: np.ndarray, K: int, ahead: int | None, spacing: float) -> np.ndarray:
+    """Indices of at most K points in ranking order: ``ahead``, then down the ranking
+    each point at least ``spacing`` from those chosen, then the best-ranked others."""
+    M = len(pts)
+    s2 = spacing * spacing
+    chosen = [] if ahead is None else [ahead]
+    seen = np.zeros(M, dtype=bool)  # points passed over or chosen
+    if ahead is not None:
+        seen[ahead] = True
+    size = K * _POOL_PER_POINT
+    while True:
+        pool = np.arange(M) if M <= size else np.argpartition(key, size - 1)[:size]
+        pool = pool[np.argsort(key[pool], kind="stable")]
+        if s2 == 0 or len(chosen) >= K:
+            break
+        picked = _greedy_spaced(pts[pool], ~seen[pool], K - len(chosen), s2, pts[chosen])
+        chosen.extend(pool[picked].tolist())
+        seen[pool] = True
+        if len(chosen) >= K or len(pool) == M:
+            break
+        size *= 4
+    if len(chosen) < K:  # fewer than K points that far apart: the best-ranked others
+        others = pool[~np.isin(pool, chosen)] if chosen else pool
+        chosen.extend(others[: K - len(chosen)].tolist())
+    chosen = np.asarray(chosen, dtype=int)
+    return chosen[np.argsort(key[chosen], kind="stable")]
+
+
+def _greedy_spaced(cand: np.ndarray, alive: np.ndarray, k: int, s2: float, taken: np.ndarray) -> np.ndarray:
+    """Positions of at most k rows of ``cand`` (in ranking order), each the first
+    ``alive`` one at a squared distance ``>= s2`` from the ``taken`` points and from those
+    picked before it; ``alive`` is consumed."""
+    # |a - b|^2 >= s2  <=>  a . b <= (|a|^2 - s2) / 2 + |b|^2 / 2: one product per point.
+    bound = 0.5 * (np.einsum("ij,ij->i", cand, cand) - s2)
+    far = np.empty(len(cand), dtype=bool)
+    for b in taken:
+        np.less_equal(cand @ b, bound + 0.5 * (b @ b), out=far)
+        alive &= far
+    half_norm2 = bound + 0.5 * s2
+    picked = []
+    while len(picked) < k:
+        j = int(alive.argmax())  # the best-ranked point still far enough from all
+        if not alive[j]:
+            break
+        picked.append(j)
+        np.less_equal(cand @ cand[j], bound + half_norm2[j], out=far)
+        alive &= far
+    return np.asarray(picked, dtype=int)
