@@ -28,6 +28,7 @@ __all__ = [
     "save_npz_atomic",
     "append_jsonl",
     "read_jsonl",
+    "resume_problem",
 ]
 
 
@@ -143,3 +144,33 @@ def read_jsonl(path: str, repair: bool = False) -> list[dict]:
         with open(path, "r+b") as f:
             f.truncate(pos)
     return records
+
+
+def resume_problem(out: str, resume: bool, config: dict, identity_fields: Iterable[str]) -> str | None:
+    """Why a run may not write into ``out`` (``None`` when it may).
+
+    Without ``resume`` the folder must not hold episodes yet; with it, the identity fields
+    of the folder's ``config.json`` (if any) must equal ``config``'s (compared as JSON, so
+    tuples equal the lists the file holds).
+
+    :param out: the run's folder (``config.json`` and ``episodes.jsonl`` inside).
+    :param resume: the user asked to continue the run in ``out``.
+    :param config: this run's configuration (what ``config.json`` will hold).
+    :param identity_fields: the keys that must match for two runs to be one.
+    """
+    config_path = os.path.join(out, "config.json")
+    jsonl_path = os.path.join(out, "episodes.jsonl")
+    if not resume:
+        if os.path.exists(jsonl_path) and os.path.getsize(jsonl_path) > 0:
+            return f"{out} already holds a run ({jsonl_path}); pass --resume to continue it or choose another --out"
+        return None
+    if not os.path.exists(config_path):
+        return None
+    with open(config_path) as f:
+        previous = json.load(f)
+    mine = json.loads(dumps(config))
+    differ = [k for k in identity_fields if previous.get(k) != mine.get(k)]
+    if not differ:
+        return None
+    detail = ", ".join(f"{k}: {previous.get(k)!r} there, {mine.get(k)!r} here" for k in differ)
+    return f"--resume: {out} holds a different run ({detail}); choose another --out"

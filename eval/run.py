@@ -30,7 +30,7 @@ import sys
 from dataclasses import dataclass
 from typing import ClassVar
 
-from eval.io import append_jsonl, read_jsonl, save_npz_atomic, write_json_atomic
+from eval.io import append_jsonl, read_jsonl, resume_problem, save_npz_atomic, write_json_atomic
 from eval.options import EvalOptions
 from eval.rollout import EpisodeSpec, build_policy, make_env, require_ray
 from eval.seeds import SUITES, suite_seeds
@@ -93,25 +93,10 @@ def _preflight(args: Args) -> None:
         env.close()
 
 
-def _check_resume(args: Args, config_path: str, jsonl_path: str) -> None:
-    import json
-
-    has_records = os.path.exists(jsonl_path) and os.path.getsize(jsonl_path) > 0
-    if not args.resume:
-        if has_records:
-            _fail(
-                f"{args.out} already holds a run ({jsonl_path}); pass --resume to continue it or choose another --out"
-            )
-        return
-    if not os.path.exists(config_path):
-        return
-    with open(config_path) as f:
-        previous = json.load(f)
-    mine = to_config(args)
-    differ = [k for k in IDENTITY_FIELDS if previous.get(k) != mine[k]]
-    if differ:
-        detail = ", ".join(f"{k}: {previous.get(k)!r} there, {mine[k]!r} here" for k in differ)
-        _fail(f"--resume: {args.out} holds a different run ({detail}); choose another --out")
+def _check_resume(args: Args) -> None:
+    problem = resume_problem(args.out, args.resume, to_config(args), IDENTITY_FIELDS)
+    if problem:
+        _fail(problem)
 
 
 def run(args: Args) -> dict:
@@ -120,7 +105,7 @@ def run(args: Args) -> dict:
     os.makedirs(args.out, exist_ok=True)
     config_path = os.path.join(args.out, "config.json")
     jsonl_path = os.path.join(args.out, "episodes.jsonl")
-    _check_resume(args, config_path, jsonl_path)
+    _check_resume(args)
     seeds = suite_seeds(args.suite, args.episodes, args.seed_offset)
     write_json_atomic(config_path, {**to_config(args), "seeds": seeds})
 

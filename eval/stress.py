@@ -49,14 +49,13 @@ commands: it imports ``eval``; nothing in ``policies`` imports it.
 
 from __future__ import annotations
 
-import json
 import os
 import sys
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
-from eval.io import append_jsonl, read_jsonl, write_json_atomic, write_text_atomic
+from eval.io import append_jsonl, read_jsonl, resume_problem, write_json_atomic, write_text_atomic
 from eval.rollout import EpisodeSpec, RolloutOptions, make_env
 from eval.seeds import suite_seeds
 from hunt_env import ENV_IDS
@@ -289,23 +288,10 @@ def _preflight(args: Args) -> None:
             env.close()
 
 
-def _check_resume(args: Args, config_path: str, jsonl_path: str) -> None:
-    has_records = os.path.exists(jsonl_path) and os.path.getsize(jsonl_path) > 0
-    if not args.resume:
-        if has_records:
-            _fail(
-                f"{args.out} already holds a run ({jsonl_path}); pass --resume to continue it or choose another --out"
-            )
-        return
-    if not os.path.exists(config_path):
-        return
-    with open(config_path) as f:
-        previous = json.load(f)
-    mine = json.loads(json.dumps(to_config(args)))  # tuples as lists, as the file has them
-    differ = [k for k in (*IDENTITY_FIELDS, "safety_filter") if previous.get(k) != mine[k]]
-    if differ:
-        detail = ", ".join(f"{k}: {previous.get(k)!r} there, {mine[k]!r} here" for k in differ)
-        _fail(f"--resume: {args.out} holds a different run ({detail}); choose another --out")
+def _check_resume(args: Args) -> None:
+    problem = resume_problem(args.out, args.resume, to_config(args), (*IDENTITY_FIELDS, "safety_filter"))
+    if problem:
+        _fail(problem)
 
 
 def run(args: Args) -> dict:
@@ -314,7 +300,7 @@ def run(args: Args) -> dict:
     os.makedirs(args.out, exist_ok=True)
     config_path = os.path.join(args.out, "config.json")
     jsonl_path = os.path.join(args.out, "episodes.jsonl")
-    _check_resume(args, config_path, jsonl_path)
+    _check_resume(args)
     write_json_atomic(config_path, to_config(args))
     specs = plan(args)
     done = {r["key"]: r for r in read_jsonl(jsonl_path, repair=True)}
