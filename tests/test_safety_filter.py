@@ -332,15 +332,32 @@ def test_rate_row_bounds_the_roll_and_pitch_rate(filters):
 
 
 def test_speed_row_bounds_the_speed(filters):
-    """Pitched 30 deg forward at 4.7 m/s, 1.5 x hover thrust would pass 5 m/s: the filter
-    pitches back and cuts thrust; at 4.0 m/s the same action is admitted."""
+    """With the speed bound at 5 m/s: pitched 30 deg forward at 4.7 m/s, 1.5 x hover
+    thrust would pass it: the filter pitches back and cuts thrust; at 4.0 m/s the same
+    action is admitted, and at 4.7 m/s under the default bound (12 m/s) too."""
     f = filters["ctbr"]
     O, real = no_points(f)
     push = np.array([0.0, 0.0, 0.0, 0.0])
-    r = f.filter(push, state(v=(4.7, 0.0, 0.0), q=tilted(1, 30.0)), O, real)
+    fast = state(v=(4.7, 0.0, 0.0), q=tilted(1, 30.0))
+    r = f.filter(push, fast, O, real, speed_limit=5.0)
     assert r.status == "filtered"
     assert r.action[2] < -0.5 and r.action[0] < -0.1
-    assert f.filter(push, state(v=(4.0, 0.0, 0.0), q=tilted(1, 30.0)), O, real).status == "pass"
+    assert f.filter(push, state(v=(4.0, 0.0, 0.0), q=tilted(1, 30.0)), O, real, speed_limit=5.0).status == "pass"
+    assert f.filter(push, fast, O, real).status == "pass"
+
+
+def test_speed_bound_follows_the_range_the_camera_sees():
+    """A quarter of the frame nearer than 2.6 m: sqrt(2 * 3 * (2.6 - 0.6)) = 3.46 m/s; an
+    open view (no returns: the 20 m far range) 10.8 m/s; a wall at 0.7 m the 1 m/s floor."""
+    camera = HuntEnv(task="HuntForest-v0", depth=False).published.camera
+    est = OnboardEstimate(camera, 0.02, SafetyFilterConfig())
+    obs = {"attitude": np.array([1.0, 0, 0, 0]), "velocity": np.zeros(3), "velocity_valid": np.ones(1)}
+    est.update(obs)
+    assert est.speed_limit() is None  # no depth frame yet
+    for depth_m, expected in ((2.6, math.sqrt(12.0)), (np.inf, math.sqrt(6.0 * 19.4)), (0.7, 1.0)):
+        depth = np.full((camera.height, camera.width), depth_m, dtype=np.float32)
+        est.update(dict(obs, depth=depth))
+        assert est.speed_limit() == pytest.approx(expected, rel=1e-6)
 
 
 def test_unseen_space_is_a_plane_climbing_does_not_get_round(filters):

@@ -46,9 +46,16 @@ class SafetyFilterConfig:
     :param rate_max: the rate row keeps ``|omega_xy| <= rate_max`` along the look-ahead
         [rad/s] (roll and pitch; the ``ctbr`` action reaches 6 per axis); ``None``: no
         rate row.
-    :param speed_max: the speed row keeps ``|v| <= speed_max`` along the look-ahead [m/s]:
-        a tree hidden behind a nearer one (occluded, never seen) appears when it is
-        passed, and from this speed the brake stops in about 2 m; ``None``: no speed row.
+    :param speed_max: the speed row keeps ``|v| <= speed_max`` along the look-ahead [m/s],
+        and below it the speed the brake stops from within the range the camera sees
+        (``seen_deceleration``); ``None``: no speed row.
+    :param seen_deceleration: the speed row's bound is at most ``sqrt(2 a (range -
+        r_safe))`` with this ``a`` [m/s^2] (half the brake's, for the reaction and a
+        tree hidden behind a nearer one, seen only when passed) and ``range`` the
+        ``seen_range_quantile`` of the latest depth frame; ``None``: ``speed_max`` only.
+    :param seen_range_quantile: see ``seen_deceleration`` (0.25: a quarter of the
+        frame is nearer than ``range``; the ground fills the lower part of the frame).
+    :param seen_speed_min: the seen-range bound never goes below this [m/s].
     :param terminal_rate: ``lam_T`` [1/s] of the terminal rows ``psi_1 = h' + lam_T h >= 0``
         at the end of the look-ahead, where the brake may still be moving: the approach
         speed left toward each point must be one the brake stops from
@@ -117,7 +124,10 @@ class SafetyFilterConfig:
     brake_max_rate: float = 4.5
     tilt_max: float | None = math.radians(60.0)
     rate_max: float | None = 6.0
-    speed_max: float | None = 5.0
+    speed_max: float | None = 12.0
+    seen_deceleration: float | None = 3.0
+    seen_range_quantile: float = 0.25
+    seen_speed_min: float = 1.0
     terminal_rate: float = 1.5
     depth_stride: int = 1
     ttc_max: float = 2.0
@@ -193,8 +203,16 @@ class SafetyFilterConfig:
                 f"SafetyFilterConfig.rate_max must exceed brake_max_rate ({self.brake_max_rate}) or be None, "
                 f"got {self.rate_max!r}"
             )
-        if self.speed_max is not None and not (np.isfinite(self.speed_max) and self.speed_max > 0):
-            raise ValueError(f"SafetyFilterConfig.speed_max must be > 0 or None, got {self.speed_max!r}")
+        for name in ("speed_max", "seen_deceleration"):
+            value = getattr(self, name)
+            if value is not None and not (np.isfinite(value) and value > 0):
+                raise ValueError(f"SafetyFilterConfig.{name} must be > 0 or None, got {value!r}")
+        if not 0.0 <= self.seen_range_quantile <= 1.0:
+            raise ValueError(
+                f"SafetyFilterConfig.seen_range_quantile must be in [0, 1], got {self.seen_range_quantile!r}"
+            )
+        if not (np.isfinite(self.seen_speed_min) and self.seen_speed_min > 0):
+            raise ValueError(f"SafetyFilterConfig.seen_speed_min must be > 0, got {self.seen_speed_min!r}")
         if not 0 < self.brake_max_tilt < math.pi / 2:
             raise ValueError(f"SafetyFilterConfig.brake_max_tilt must be in (0, pi/2) rad, got {self.brake_max_tilt!r}")
         for name in ("change_tol", "residual_tol", "margin"):

@@ -76,6 +76,7 @@ class OnboardEstimate:
         self.offsets_R = np.zeros((0, 3))
         self.ages_s = np.zeros(0)
         self._last_depth = None
+        self.seen_range_m: float | None = None  # no depth frame yet
 
     def update(self, obs: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray, float | None]:
         """``(x0 (13,), points_R (K, 3), is_real (K,), altitude [m] or None)``."""
@@ -99,10 +100,29 @@ class OnboardEstimate:
         if depth is not None and not (self._last_depth is not None and np.array_equal(depth, self._last_depth)):
             self._last_depth = np.array(depth, copy=True)
             self._select_points(depth, q)
+            self.seen_range_m = self._seen_range(depth)
         points, is_real = self._point_rows(q)
         alt = obs.get("altitude")
         alt = float(np.asarray(alt, dtype=float).reshape(-1)[0]) if alt is not None else None
         return x0, points, is_real, (alt if alt is not None and np.isfinite(alt) else None)
+
+    def _seen_range(self, depth: np.ndarray) -> float:
+        """The ``seen_range_quantile`` of the frame's depth [m] (no return: the camera's far range)."""
+        far = float(getattr(self.camera, "far", np.inf))
+        d = np.asarray(depth, dtype=float)
+        d = np.where(np.isfinite(d) & (d > 0.0), d, far)
+        return float(np.quantile(d, self.config.seen_range_quantile))
+
+    def speed_limit(self) -> float | None:
+        """The speed the brake stops from within the range the camera sees,
+        ``sqrt(2 a (range - r_safe))`` with ``a = seen_deceleration``, at least
+        ``seen_speed_min`` [m/s]; ``None`` before the first depth frame or when off (then
+        ``speed_max`` alone bounds the speed)."""
+        cfg = self.config
+        if self.seen_range_m is None or cfg.seen_deceleration is None:
+            return None
+        free = max(self.seen_range_m - cfg.r_safe, 0.0)
+        return max(float(np.sqrt(2.0 * cfg.seen_deceleration * free)), cfg.seen_speed_min)
 
     def applied(self, action: np.ndarray, x0: np.ndarray) -> None:
         """Advance the motor thrusts [N] one period under the applied normalised

@@ -93,7 +93,10 @@ class ObservationFilter:
     def __call__(self, observation: dict, proposal) -> FilterResult:
         """Filter ``proposal`` for ``observation`` (updates the estimate and the stats)."""
         x0, points, is_real, altitude = self.estimate.update(observation)
-        r = self.safety_filter.filter(proposal, x0, points, is_real, altitude, self.estimate.motor_thrusts)
+        est = self.estimate
+        r = self.safety_filter.filter(
+            proposal, x0, points, is_real, altitude, est.motor_thrusts, speed_limit=est.speed_limit()
+        )
         self.estimate.applied(r.action, x0)
         self.stats.add(r, self.config.change_tol)
         self.last_result = r

@@ -146,6 +146,7 @@ class SafetyFilter:
         is_real: np.ndarray,
         altitude: float | None = None,
         motor_thrusts: np.ndarray | None = None,
+        speed_limit: float | None = None,
     ):
         """The CBF rows ``(G (K, 4), b (K,))``, ``G u >= b``, unit-norm rows; rows of
         padded points are zero with ``b = -inf``.  A row with no authority keeps
@@ -169,7 +170,7 @@ class SafetyFilter:
             ]
         )
         if cfg.formulation == "lookahead":
-            G, b = self._lookahead_rows(x0, proposal, O, altitude if use_ground else None, motor_thrusts)
+            G, b = self._lookahead_rows(x0, proposal, O, altitude if use_ground else None, motor_thrusts, speed_limit)
         else:
             G, b = self._instant_rows(x0, O)
         norm = np.linalg.norm(G, axis=1)
@@ -180,7 +181,7 @@ class SafetyFilter:
         b = np.where(real, b, -np.inf)
         return G, b
 
-    def _lookahead_rows(self, x0, proposal, O, altitude, motor_thrusts):
+    def _lookahead_rows(self, x0, proposal, O, altitude, motor_thrusts, speed_limit):
         """The look-ahead's rows linearised at ``proposal`` (unnormalised)."""
         cfg = self.config
         ground = [float(altitude) if altitude is not None else _NO_GROUND_HEIGHT, float(cfg.ground_clearance or 0.0)]
@@ -193,7 +194,7 @@ class SafetyFilter:
             math.cos(cfg.tilt_max or _NO_TILT_LIMIT),
             cfg.rate_max or _NO_RATE_LIMIT,
             cfg.terminal_rate,
-            cfg.speed_max or _NO_RATE_LIMIT,
+            min(cfg.speed_max or math.inf, speed_limit or math.inf) if cfg.speed_max else _NO_RATE_LIMIT,
         ]
         f0 = self._hover_thrusts if motor_thrusts is None else np.asarray(motor_thrusts, dtype=float)
         n_blocks = self._decays.size  # the period's end, J check times, the terminal block
@@ -237,6 +238,7 @@ class SafetyFilter:
         is_real: np.ndarray,
         altitude: float | None = None,
         motor_thrusts: np.ndarray | None = None,
+        speed_limit: float | None = None,
     ) -> FilterResult:
         """Filter one proposed action.
 
@@ -249,11 +251,14 @@ class SafetyFilter:
         :param motor_thrusts: the motors' thrusts now [N] (4,), the state of their lag
             (:meth:`OnboardEstimate.applied` integrates the filter's own commands);
             ``None``: hover thrust.
+        :param speed_limit: the speed row's bound now [m/s] if below ``speed_max``
+            (:meth:`OnboardEstimate.speed_limit`: what the brake stops within the range
+            the camera sees); ``None``: ``speed_max``.
         """
         cfg = self.config
         u_l = np.clip(np.nan_to_num(np.asarray(proposal, dtype=float).reshape(NU)), -1.0, 1.0)
         x0 = np.asarray(x0, dtype=float).reshape(NX)
-        G, b = self.constraint_rows(x0, u_l, points_R, is_real, altitude, motor_thrusts)
+        G, b = self.constraint_rows(x0, u_l, points_R, is_real, altitude, motor_thrusts, speed_limit)
         self.last_rows = (G, b)
         active = np.isfinite(b)
         residual0 = float(np.min(G[active] @ u_l - b[active])) if active.any() else math.inf
@@ -275,7 +280,7 @@ class SafetyFilter:
                 break
             # A large step: re-linearise at the solution (one more SQP iteration) unless
             # the solution already satisfies the rows linearised at itself.
-            G2, b2 = self.constraint_rows(x0, u, points_R, is_real, altitude, motor_thrusts)
+            G2, b2 = self.constraint_rows(x0, u, points_R, is_real, altitude, motor_thrusts, speed_limit)
             if float(np.min(G2[active] @ u - b2[active])) >= 0.0:
                 break
             G, b, u_lin = G2, b2, u
