@@ -164,3 +164,11 @@ def test_cascade_rejects_an_unknown_action_type(forest):
 
     with pytest.raises(ValueError, match="action_type"):
         CascadeController(forest.vehicle, "velocity")
+
+
+def test_obstacle_selection_is_checked():
+    from controllers.hunt.expert import OBSTACLE_SELECTIONS, HuntExpertConfig
+
+    assert HuntExpertConfig().obstacle_selection == "paper" and OBSTACLE_SELECTIONS == ("paper", "spread")
+    with pytest.raises(ValueError, match="HuntExpertConfig.obstacle_selection must be one of"):
+        HuntExpertConfig(obstacle_selection="nearest")

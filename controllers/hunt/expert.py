@@ -54,6 +54,8 @@ from hunt_env.validation import check_at_least, check_choice, check_positive
 __all__ = ["HuntExpertConfig", "HuntExpert", "HEADING_MODES"]
 
 HEADING_MODES = ("takeoff", "free_space")
+#: Obstacle-point selections of the expert (``HuntExpertConfig.obstacle_selection``).
+OBSTACLE_SELECTIONS = ("paper", "spread")
 
 _FLAG_SET = 0.5  # observation flags (velocity_valid, detection valid) are 0 or 1
 _HEADING_SMOOTHING = 0.2  # low-pass gain per step on the free-space heading
@@ -85,6 +87,13 @@ class HuntExpertConfig:
     :param relative_velocity_sigma: sigma of the relative-velocity pseudo-measurement
         fused by the tracking UKF each cycle [m/s]; it grows by ``gap_sigma_rate`` [m/s
         per s] while no detection arrives.
+    :param obstacle_selection: how the K obstacle points are picked from the depth cloud
+        (:func:`controllers.hunt.obstacles.select_obstacles_by_ttc`): ``paper`` (default),
+        the paper's TTC ranking with no horizon, points inside ``r_safe`` first; ``spread``,
+        TTC within the NMPC horizon with the point ahead along the velocity always kept and
+        the K at least ``r_safe / 2`` apart.  ``spread`` leaves the expert at 2 m/s
+        unchanged and costs it at 6 m/s (BENCHMARKS.md, "TTC point selection"), so it is
+        opt-in; the safety filter uses it.
     :param nmpc: NMPC settings (horizon 2 s, N = 10, K = 10, r_safe, lambda, weights).
     """
 
@@ -102,10 +111,12 @@ class HuntExpertConfig:
     max_target_speed: float = 12.0
     relative_velocity_sigma: float = 0.3
     gap_sigma_rate: float = 1.0
+    obstacle_selection: str = "paper"
     nmpc: NmpcConfig = field(default_factory=NmpcConfig)
 
     def __post_init__(self):
         check_choice("HuntExpertConfig.heading", self.heading, HEADING_MODES)
+        check_choice("HuntExpertConfig.obstacle_selection", self.obstacle_selection, OBSTACLE_SELECTIONS)
         if not 0 < self.tau_up < self.tau_down:
             raise ValueError(
                 f"HuntExpertConfig needs 0 < tau_up < tau_down, got tau_up={self.tau_up!r}, tau_down={self.tau_down!r}"
@@ -247,11 +258,11 @@ class HuntExpert:
         self._last_depth = depth
         pts = depth_to_points_R(depth, self.camera, est.q_RB, np.zeros(3), stride=self.config.depth_stride)
         nmpc = self.config.nmpc
-        # Ranked by TTC within the NMPC's horizon; the point ahead along v_R (within r_safe
-        # of the ray) always kept, the K at least r_safe / 2 apart.
-        sel = select_obstacles_by_ttc(
-            pts, np.zeros(3), v_R, K=nmpc.n_obstacles, r_safe=nmpc.r_safe, ttc_max=nmpc.horizon_s
-        )
+        if self.config.obstacle_selection == "spread":
+            spread = dict(ttc_max=nmpc.horizon_s)  # tube r_safe, spacing r_safe / 2: the defaults
+        else:
+            spread = dict(ttc_max=np.inf, tube_radius=0.0, min_spacing=0.0)
+        sel = select_obstacles_by_ttc(pts, np.zeros(3), v_R, K=nmpc.n_obstacles, r_safe=nmpc.r_safe, **spread)
         self._offsets_R = sel.points_R[sel.is_real]
 
     def _world_velocity_R(self, obs: dict, est) -> np.ndarray:
