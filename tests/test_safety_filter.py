@@ -306,15 +306,15 @@ def no_points(f):
 
 
 def test_tilt_row_stops_a_roll_toward_the_flip(filters):
-    """Rolled 50 deg and rolling on at 3 rad/s: a full roll-rate command (6 rad/s) would
-    carry the tilt past 60 deg before the brake levels it, and is cut back; rolling
-    back (command 0) is admitted, and so is the full command from level."""
+    """Rolled 60 deg and rolling on at 3 rad/s: a full roll-rate command (6 rad/s) would
+    carry the tilt past 70 deg before the brake levels it, and is cut back (to 0.56);
+    rolling back (command 0) is admitted, and so is the full command from level."""
     f = filters["ctbr"]
     O, real = no_points(f)
-    x0 = state(omega=(3.0, 0.0, 0.0), q=tilted(0, 50.0))
+    x0 = state(omega=(3.0, 0.0, 0.0), q=tilted(0, 60.0))
     r = f.filter(np.array([-0.5, 1.0, 0.0, 0.0]), x0, O, real)
     assert r.status == "filtered"
-    assert r.action[1] < 0.9
+    assert r.action[1] < 0.7
     assert f.filter(np.array([-0.5, 0.0, 0.0, 0.0]), x0, O, real).status == "pass"
     assert f.filter(np.array([-0.5, 1.0, 0.0, 0.0]), state(), O, real).status == "pass"
 

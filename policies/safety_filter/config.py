@@ -42,7 +42,8 @@ class SafetyFilterConfig:
     :param brake_max_rate: the brake's roll/pitch rate command saturates (smoothly) at
         this [rad/s]; below ``rate_max`` so that the brake keeps the rate row.
     :param tilt_max: the tilt row keeps ``z_B . e_z >= cos(tilt_max)`` along the
-        look-ahead [rad] (the board counts a flip beyond 85 deg); ``None``: no tilt row.
+        look-ahead [rad] (the board counts a flip beyond 85 deg; the expert tilts to 66 deg
+        chasing the ATV on HuntPursuit-v0); ``None``: no tilt row.
     :param rate_max: the rate row keeps ``|omega_xy| <= rate_max`` along the look-ahead
         [rad/s] (roll and pitch; the ``ctbr`` action reaches 6 per axis); ``None``: no
         rate row.
@@ -122,7 +123,7 @@ class SafetyFilterConfig:
     brake_k_att: float = 12.0
     brake_max_tilt: float = math.radians(35.0)
     brake_max_rate: float = 4.5
-    tilt_max: float | None = math.radians(60.0)
+    tilt_max: float | None = math.radians(70.0)
     rate_max: float | None = 6.0
     speed_max: float | None = 12.0
     seen_deceleration: float | None = 3.0

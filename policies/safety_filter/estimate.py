@@ -15,8 +15,9 @@ points, ranked with ``r_safe = 0`` and ``ttc_max = 2 s``, plus the 4 nearest poi
 the frame and of the points selected over the last 3 s within 3 m (moved with the body:
 a trunk inside the camera's 0.3 m near range or turned out of view is still there), and
 virtual points 1.5 m left, right and behind for the space the forward camera has not
-seen, one 2 m above (a trunk goes on above the part the camera saw), and one 3 m ahead
-while the heading is out of the camera's view (pitched beyond its vertical field of view):
+seen, one 2 m above (a trunk goes on above the part the camera saw), and, for a forward
+camera, one 3 m ahead while the heading is out of its view (the vehicle pitched beyond
+the vertical field of view):
 unseen is occupied, so the speed toward it is what the brake stops in time (each is a
 half-space row, :mod:`policies.safety_filter.model`); K = 19 point rows.  With the
 paper's ranking alone, points already inside ``r_safe`` rank by a negative TTC (the
@@ -181,8 +182,15 @@ class OnboardEstimate:
             D = cfg.unseen_distance
             up = np.array([0.0, 0.0, cfg.unseen_above_distance])
             points[K - N_UNSEEN :] = [D * left, -D * left, -D * fwd, cfg.unseen_ahead_distance * fwd, up]
-            is_real[K - N_UNSEEN :] = [True, True, True, not self.heading_in_view(R, fwd), True]
+            ahead_unseen = self._mount_sees_heading() and not self.heading_in_view(R, fwd)
+            is_real[K - N_UNSEEN :] = [True, True, True, ahead_unseen, True]
         return points, is_real
+
+    def _mount_sees_heading(self) -> bool:
+        """Whether the camera sees the heading in level flight: a forward mount does, one
+        pitched down beyond its vertical field of view (above the canopy) never does, and
+        its tasks take the space ahead at body height as open (no point ahead)."""
+        return abs(self.camera.pitch) < 0.5 * self.camera.fov_v - self.config.view_margin
 
     def heading_in_view(self, R_RB: np.ndarray, fwd_R: np.ndarray) -> bool:
         """Whether the horizontal heading ``fwd_R`` lies inside the depth camera's field of
