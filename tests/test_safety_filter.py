@@ -373,6 +373,64 @@ def test_unseen_space_is_a_plane_climbing_does_not_get_round(filters):
         assert f.filter(hover("ctbr"), state(v=(0.0, 2.0, v_z)), O, real).status == "pass"
 
 
+def _level_obs(v_body):
+    return {
+        "attitude": np.array([1.0, 0, 0, 0]),
+        "velocity": np.asarray(v_body, float),
+        "velocity_valid": np.ones(1),
+        "gyro": np.zeros(3),
+    }
+
+
+def test_unseen_side_plane_stays_put_a_slide_cannot_go_on_for_ever(filters):
+    """A roll-rate proposal the filter turns into a sideways slide at 2 m/s (admitted
+    toward the plane 1.5 m right) crashed into trees the forward camera never saw: the
+    plane rode along.  Anchored, 0.3 s of the slide brings it to 0.9 m, and the same
+    2 m/s is then refused (the brake); flying forward at 2 m/s for 0.5 s brings it back
+    (0.95 m of seen space alongside per metre flown)."""
+    camera = HuntEnv(task="HuntForest-v0", depth=False).published.camera
+    est = OnboardEstimate(camera, 0.02, SafetyFilterConfig())
+    f = filters["ctbr"]
+    right = f.n_points - f.config.n_unseen + 1
+    x0, pts, real, _ = est.update(_level_obs((0.0, -2.0, 0.0)))
+    np.testing.assert_allclose(pts[right], [0.0, -1.46, 0.0], atol=1e-9)  # one period at 2 m/s
+    assert f.filter(hover("ctbr"), x0, pts, real).status == "pass"
+    for _ in range(14):
+        x0, pts, real, _ = est.update(_level_obs((0.0, -2.0, 0.0)))
+    np.testing.assert_allclose(pts[right], [0.0, -0.9, 0.0], atol=1e-9)
+    assert f.filter(hover("ctbr"), x0, pts, real).status == "infeasible"
+    for _ in range(25):
+        x0, pts, real, _ = est.update(_level_obs((2.0, 0.0, 0.0)))
+    np.testing.assert_allclose(pts[right], [0.0, -1.5, 0.0], atol=1e-9)
+    # Riding with the body (the former rows), the plane stays at 1.5 m however far it slides.
+    est = OnboardEstimate(camera, 0.02, SafetyFilterConfig(unseen_anchored=False))
+    for _ in range(15):
+        _, pts, _, _ = est.update(_level_obs((0.0, -2.0, 0.0)))
+    np.testing.assert_allclose(pts[right], [0.0, -1.5, 0.0], atol=1e-9)
+
+
+def test_down_looking_mount_has_unseen_space_below_and_a_sink_stops(filters):
+    """Above the canopy (camera 45 deg down, lower edge 74 deg) straight below is never in
+    the frame: the fourth virtual point is 1.5 m below, not ahead.  Zero thrust sank into
+    treetops there; sinking at 1.5 m/s under hover thrust is admitted at first; after
+    0.4 s of it (the plane 0.9 m below) hover is raised to a collective of 0.57 (the
+    nearest action that stops in time) and zero thrust has no safe neighbour (the brake)."""
+    camera = HuntEnv(task="HuntCanopy-v0", depth=False).published.camera
+    est = OnboardEstimate(camera, 0.02, SafetyFilterConfig())
+    f = filters["ctbr"]
+    below = f.n_points - 2
+    x0, pts, real, _ = est.update(_level_obs((0.0, 0.0, -1.5)))
+    assert real[below]
+    np.testing.assert_allclose(pts[below], [0.0, 0.0, -1.47], atol=1e-9)
+    assert f.filter(hover("ctbr"), x0, pts, real).status == "pass"
+    for _ in range(19):
+        x0, pts, real, _ = est.update(_level_obs((0.0, 0.0, -1.5)))
+    np.testing.assert_allclose(pts[below], [0.0, 0.0, -0.9], atol=1e-9)
+    r = f.filter(hover("ctbr"), x0, pts, real)
+    assert r.status == "filtered" and r.action[0] == pytest.approx(0.57, abs=0.01)
+    assert f.filter(np.array([-1.0, 0.0, 0.0, 0.0]), x0, pts, real).status == "infeasible"
+
+
 def test_estimate_adds_a_point_ahead_when_the_camera_looks_away():
     """Level, the heading is in the camera's view: left, right, behind and above; pitched
     40 deg nose down (beyond the 29 deg half field of view) the space ahead is unseen too."""

@@ -87,6 +87,13 @@ class SafetyFilterConfig:
     :param unseen_above_distance: a virtual point this far above [m]: the forward camera
         does not see above its vertical field of view, and a trunk goes on above the part
         of it that was seen; it bounds the climb rate (about 3 m/s).
+    :param unseen_below_distance: for a camera pitched down beyond its vertical field of
+        view (above the canopy), the fourth virtual point is this far below [m] instead of
+        ahead: its frame's lower edge never reaches straight down, where the treetops are.
+    :param unseen_anchored: the left, right, behind (and below) planes stay put on the
+        ground as the vehicle moves toward them and come back to their distance only as
+        the camera sees the space (``OnboardEstimate._advance_unseen``); ``False``: they
+        ride with the body, which bounds the speed into unseen space but not the distance.
     :param view_margin: the heading counts as in view only this far inside the camera's
         field-of-view edges [rad].
     :param ttc_max: TTC horizon of the point selection [s]; points further in time rank
@@ -137,6 +144,8 @@ class SafetyFilterConfig:
     unseen_distance: float | None = 1.5
     unseen_ahead_distance: float = 3.0
     unseen_above_distance: float = 2.0
+    unseen_below_distance: float = 1.5
+    unseen_anchored: bool = True
     view_margin: float = math.radians(5.0)
     fov_half_angle: float | None = None
     fov_speed: float = 0.5
@@ -185,7 +194,7 @@ class SafetyFilterConfig:
             raise ValueError(
                 f"SafetyFilterConfig.unseen_distance must exceed r_safe or be None, got {self.unseen_distance!r}"
             )
-        for name in ("unseen_ahead_distance", "unseen_above_distance"):
+        for name in ("unseen_ahead_distance", "unseen_above_distance", "unseen_below_distance"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > self.r_safe):
                 raise ValueError(f"SafetyFilterConfig.{name} must exceed r_safe, got {value!r}")

@@ -39,6 +39,19 @@ from policies.safety_filter.config import N_UNSEEN, SafetyFilterConfig
 
 __all__ = ["OnboardEstimate"]
 
+#: The least distance an unseen-space plane is kept at [m] (its normal must stay defined).
+_UNSEEN_MIN = 0.05
+
+
+def _heading_axes(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(fwd, left)``: the horizontal heading of ``q_RB`` and its left, unit vectors in R."""
+    R = quat_to_rotmat(q)
+    fwd = np.array([R[0, 0], R[1, 0], 0.0])
+    nf = np.linalg.norm(fwd)
+    fwd = fwd / nf if nf > 1e-6 else np.array([1.0, 0.0, 0.0])
+    return fwd, np.array([-fwd[1], fwd[0], 0.0])
+
+
 #: A padded (not real) point: far below, never near the body [m].
 _PADDING_POINT = (0.0, 0.0, -1.0e3)
 _LEVEL = (1.0, 0.0, 0.0, 0.0)
@@ -78,6 +91,10 @@ class OnboardEstimate:
         self.ages_s = np.zeros(0)
         self._last_depth = None
         self.seen_range_m: float | None = None  # no depth frame yet
+        # How far the unseen space is to the left, right, behind and (a down-looking
+        # mount) below [m]: anchored to the ground, not to the body (_advance_unseen).
+        D = self.config.unseen_distance
+        self.unseen_m = None if D is None else np.array([D, D, D, self.config.unseen_below_distance])
 
     def update(self, obs: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray, float | None]:
         """``(x0 (13,), points_R (K, 3), is_real (K,), altitude [m] or None)``."""
@@ -97,6 +114,7 @@ class OnboardEstimate:
         if len(self.offsets_R):
             self.offsets_R = self.offsets_R - self.v_RB * self.dt
             self.ages_s = self.ages_s + self.dt
+        self._advance_unseen(q)
         depth = obs.get("depth")
         if depth is not None and not (self._last_depth is not None and np.array_equal(depth, self._last_depth)):
             self._last_depth = np.array(depth, copy=True)
@@ -175,16 +193,49 @@ class OnboardEstimate:
         is_real[:m] = True
         if cfg.n_unseen:
             R = quat_to_rotmat(q)
-            fwd = np.array([R[0, 0], R[1, 0], 0.0])
-            nf = np.linalg.norm(fwd)
-            fwd = fwd / nf if nf > 1e-6 else np.array([1.0, 0.0, 0.0])
-            left = np.array([-fwd[1], fwd[0], 0.0])
-            D = cfg.unseen_distance
+            fwd, left = _heading_axes(q)
+            d_left, d_right, d_behind, d_below = self.unseen_m
             up = np.array([0.0, 0.0, cfg.unseen_above_distance])
-            points[K - N_UNSEEN :] = [D * left, -D * left, -D * fwd, cfg.unseen_ahead_distance * fwd, up]
-            ahead_unseen = self._mount_sees_heading() and not self.heading_in_view(R, fwd)
-            is_real[K - N_UNSEEN :] = [True, True, True, ahead_unseen, True]
+            if self._mount_sees_heading():
+                # A forward mount: ahead while the heading is out of view (the fourth slot).
+                fourth = cfg.unseen_ahead_distance * fwd
+                fourth_real = not self.heading_in_view(R, fwd)
+            else:
+                # A down-looking mount never sees ahead at body height (its tasks take that
+                # as open) nor straight below (beyond its lower edge): the slot is below.
+                fourth, fourth_real = np.array([0.0, 0.0, -d_below]), True
+            points[K - N_UNSEEN :] = [d_left * left, -d_right * left, -d_behind * fwd, fourth, up]
+            is_real[K - N_UNSEEN :] = [True, True, True, fourth_real, True]
         return points, is_real
+
+    def _advance_unseen(self, q: np.ndarray) -> None:
+        """Move the unseen-space planes with the ground, not with the body.
+
+        A plane that rides along with the body bounds the speed toward unseen space, not
+        the distance flown into it: sliding sideways at the admitted speed (a roll-rate
+        proposal the filter keeps turning into a slide) or sinking at it (zero thrust
+        above the canopy) goes on for ever into space the camera never looked at.  So
+        each plane's distance shrinks by the speed toward it, ``D' = -v . n``, and grows
+        back only as the camera sees the space: the side planes by ``tan(fov_h / 2)``
+        times the forward speed (flying forward brings seen space alongside), the one
+        behind by the forward speed (the body has flown through it), the one below a
+        down-looking mount by ``tan(pitch + fov_v / 2)`` times the forward speed (the
+        frame's lower edge saw that deep below the point now under the body); each at
+        most its configured distance and at least ``_UNSEEN_MIN`` (then its row asks
+        for recovery, and the brake holds the vehicle)."""
+        if self.unseen_m is None or not self.config.unseen_anchored:
+            return
+        fwd, left = _heading_axes(q)
+        v = self.v_RB
+        v_f, v_l = float(v @ fwd), float(v @ left)
+        ahead = max(v_f, 0.0)
+        side = ahead * float(np.tan(0.5 * self.camera.fov_h)) if self.camera is not None else 0.0
+        lower_edge = (self.camera.pitch + 0.5 * self.camera.fov_v) if self.camera is not None else 0.0
+        below = ahead * float(np.tan(lower_edge)) if 0.0 < lower_edge < 0.5 * np.pi else 0.0
+        rate = np.array([side - v_l, side + v_l, v_f, below + float(v[2])])
+        cfg = self.config
+        cap = np.array([cfg.unseen_distance] * 3 + [cfg.unseen_below_distance])
+        self.unseen_m = np.clip(self.unseen_m + rate * self.dt, _UNSEEN_MIN, cap)
 
     def _mount_sees_heading(self) -> bool:
         """Whether the camera sees the heading in level flight: a forward mount does, one
