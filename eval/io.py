@@ -28,7 +28,7 @@ __all__ = [
     "save_npz_atomic",
     "append_jsonl",
     "read_jsonl",
-    "resume_problem",
+    "open_run_folder",
 ]
 
 
@@ -146,8 +146,9 @@ def read_jsonl(path: str, repair: bool = False) -> list[dict]:
     return records
 
 
-def resume_problem(out: str, resume: bool, config: dict, identity_fields: Iterable[str]) -> str | None:
-    """Why a run may not write into ``out`` (``None`` when it may).
+def open_run_folder(out: str, resume: bool, config: dict, identity_fields: Iterable[str]) -> tuple[str, str]:
+    """Create the run folder ``out`` and return its ``(config.json, episodes.jsonl)``
+    paths, or raise a ``ValueError`` saying why this run may not write there.
 
     Without ``resume`` the folder must not hold episodes yet; with it, the identity fields
     of the folder's ``config.json`` (if any) must equal ``config``'s (compared as JSON, so
@@ -158,19 +159,20 @@ def resume_problem(out: str, resume: bool, config: dict, identity_fields: Iterab
     :param config: this run's configuration (what ``config.json`` will hold).
     :param identity_fields: the keys that must match for two runs to be one.
     """
+    os.makedirs(out, exist_ok=True)
     config_path = os.path.join(out, "config.json")
     jsonl_path = os.path.join(out, "episodes.jsonl")
     if not resume:
         if os.path.exists(jsonl_path) and os.path.getsize(jsonl_path) > 0:
-            return f"{out} already holds a run ({jsonl_path}); pass --resume to continue it or choose another --out"
-        return None
-    if not os.path.exists(config_path):
-        return None
-    with open(config_path) as f:
-        previous = json.load(f)
-    mine = json.loads(dumps(config))
-    differ = [k for k in identity_fields if previous.get(k) != mine.get(k)]
-    if not differ:
-        return None
-    detail = ", ".join(f"{k}: {previous.get(k)!r} there, {mine.get(k)!r} here" for k in differ)
-    return f"--resume: {out} holds a different run ({detail}); choose another --out"
+            raise ValueError(
+                f"{out} already holds a run ({jsonl_path}); pass --resume to continue it or choose another --out"
+            )
+    elif os.path.exists(config_path):
+        with open(config_path) as f:
+            previous = json.load(f)
+        mine = json.loads(dumps(config))
+        differ = [k for k in identity_fields if previous.get(k) != mine.get(k)]
+        if differ:
+            detail = ", ".join(f"{k}: {previous.get(k)!r} there, {mine.get(k)!r} here" for k in differ)
+            raise ValueError(f"--resume: {out} holds a different run ({detail}); choose another --out")
+    return config_path, jsonl_path

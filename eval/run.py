@@ -30,7 +30,7 @@ import sys
 from dataclasses import dataclass
 from typing import ClassVar
 
-from eval.io import append_jsonl, read_jsonl, resume_problem, save_npz_atomic, write_json_atomic
+from eval.io import append_jsonl, open_run_folder, read_jsonl, save_npz_atomic, write_json_atomic
 from eval.options import EvalOptions
 from eval.rollout import EpisodeSpec, build_policy, make_env, require_ray
 from eval.seeds import SUITES, suite_seeds
@@ -93,19 +93,13 @@ def _preflight(args: Args) -> None:
         env.close()
 
 
-def _check_resume(args: Args) -> None:
-    problem = resume_problem(args.out, args.resume, to_config(args), IDENTITY_FIELDS)
-    if problem:
-        _fail(problem)
-
-
 def run(args: Args) -> dict:
     """Run the evaluation described by ``args``; return the summary (also written)."""
     _preflight(args)
-    os.makedirs(args.out, exist_ok=True)
-    config_path = os.path.join(args.out, "config.json")
-    jsonl_path = os.path.join(args.out, "episodes.jsonl")
-    _check_resume(args)
+    try:
+        config_path, jsonl_path = open_run_folder(args.out, args.resume, to_config(args), IDENTITY_FIELDS)
+    except ValueError as exc:
+        _fail(str(exc))
     seeds = suite_seeds(args.suite, args.episodes, args.seed_offset)
     write_json_atomic(config_path, {**to_config(args), "seeds": seeds})
 

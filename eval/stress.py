@@ -55,7 +55,7 @@ import time
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
-from eval.io import append_jsonl, read_jsonl, resume_problem, write_json_atomic, write_text_atomic
+from eval.io import append_jsonl, open_run_folder, read_jsonl, write_json_atomic, write_text_atomic
 from eval.rollout import EpisodeSpec, RolloutOptions, make_env
 from eval.seeds import suite_seeds
 from hunt_env import ENV_IDS
@@ -288,19 +288,14 @@ def _preflight(args: Args) -> None:
             env.close()
 
 
-def _check_resume(args: Args) -> None:
-    problem = resume_problem(args.out, args.resume, to_config(args), (*IDENTITY_FIELDS, "safety_filter"))
-    if problem:
-        _fail(problem)
-
-
 def run(args: Args) -> dict:
     """Run the suite described by ``args``; return the summary (also written)."""
     _preflight(args)
-    os.makedirs(args.out, exist_ok=True)
-    config_path = os.path.join(args.out, "config.json")
-    jsonl_path = os.path.join(args.out, "episodes.jsonl")
-    _check_resume(args)
+    identity = (*IDENTITY_FIELDS, "safety_filter")
+    try:
+        config_path, jsonl_path = open_run_folder(args.out, args.resume, to_config(args), identity)
+    except ValueError as exc:
+        _fail(str(exc))
     write_json_atomic(config_path, to_config(args))
     specs = plan(args)
     done = {r["key"]: r for r in read_jsonl(jsonl_path, repair=True)}
