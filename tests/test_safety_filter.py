@@ -411,24 +411,58 @@ def test_unseen_side_plane_stays_put_a_slide_cannot_go_on_for_ever(filters):
 
 def test_down_looking_mount_has_unseen_space_below_and_a_sink_stops(filters):
     """Above the canopy (camera 45 deg down, lower edge 74 deg) straight below is never in
-    the frame: the fourth virtual point is 1.5 m below, not ahead.  Zero thrust sank into
-    treetops there; sinking at 1.5 m/s under hover thrust is admitted at first; after
-    0.4 s of it (the plane 0.9 m below) hover is raised to a collective of 0.57 (the
-    nearest action that stops in time) and zero thrust has no safe neighbour (the brake)."""
+    the frame: the ground row stands at the unseen space 1.5 m below (the altitude the
+    estimate returns is 1.5 - r_safe + clearance, below the barometer's 9 m).  Zero thrust
+    sank into treetops there; sinking at 1.5 m/s under hover thrust is admitted at first;
+    after 0.4 s of it (0.9 m left) hover is raised to a collective of 0.57 (the nearest
+    action that stops in time) and zero thrust has no safe neighbour (the brake)."""
     camera = HuntEnv(task="HuntCanopy-v0", depth=False).published.camera
     est = OnboardEstimate(camera, 0.02, SafetyFilterConfig())
     f = filters["ctbr"]
-    below = f.n_points - 2
-    x0, pts, real, _ = est.update(_level_obs((0.0, 0.0, -1.5)))
-    assert real[below]
-    np.testing.assert_allclose(pts[below], [0.0, 0.0, -1.47], atol=1e-9)
-    assert f.filter(hover("ctbr"), x0, pts, real).status == "pass"
+    obs = dict(_level_obs((0.0, 0.0, -1.5)), altitude=np.array([9.0]))
+    x0, pts, real, alt = est.update(obs)
+    assert alt == pytest.approx(1.47 - 0.6 + 0.9)
+    assert f.filter(hover("ctbr"), x0, pts, real, alt).status == "pass"
     for _ in range(19):
-        x0, pts, real, _ = est.update(_level_obs((0.0, 0.0, -1.5)))
-    np.testing.assert_allclose(pts[below], [0.0, 0.0, -0.9], atol=1e-9)
-    r = f.filter(hover("ctbr"), x0, pts, real)
+        x0, pts, real, alt = est.update(obs)
+    assert alt == pytest.approx(0.9 - 0.6 + 0.9)
+    r = f.filter(hover("ctbr"), x0, pts, real, alt)
     assert r.status == "filtered" and r.action[0] == pytest.approx(0.57, abs=0.01)
-    assert f.filter(np.array([-1.0, 0.0, 0.0, 0.0]), x0, pts, real).status == "infeasible"
+    assert f.filter(np.array([-1.0, 0.0, 0.0, 0.0]), x0, pts, real, alt).status == "infeasible"
+    assert f.filter(np.array([-1.0, 0.0, 0.0, 0.0]), x0, pts, real, 9.0).status == "pass"  # the ground only
+
+
+def test_down_looking_mount_lifts_a_crown_to_a_column(filters):
+    """The 45-deg-down camera sees a crown 1 m ahead and 1 m below, never its side at body
+    height (RamNearest flew into it level at 0.35 m/s): the point is lifted to body height
+    (1 m ahead), and 2 m/s toward it is refused; a crown 2 m below stays where it is."""
+    camera = HuntEnv(task="HuntCanopy-v0", depth=False).published.camera
+    est = OnboardEstimate(camera, 0.02, SafetyFilterConfig())
+    f = filters["ctbr"]
+    for below_m, lifted in ((1.0, True), (2.0, False)):
+        d = np.zeros((camera.height, camera.width), np.float32)
+        # One return along the ray 45 deg down (the optical axis), at that depth.
+        d[camera.height // 2, camera.width // 2] = below_m * math.sqrt(2.0)
+        est.reset()
+        x0, pts, real, _ = est.update(dict(_level_obs((2.0, 0.0, 0.0)), depth=d))
+        z = pts[0, 2]
+        assert real[0] and pts[0, 0] == pytest.approx(below_m + 0.08 - 0.04, abs=0.1)
+        assert (z == 0.0) if lifted else (z == pytest.approx(-below_m, abs=0.1))
+        status = f.filter(hover("ctbr"), x0, pts, real).status
+        assert status == ("infeasible" if lifted else "pass")
+
+
+def test_ground_clearance_covers_the_barometer_bias(filters):
+    """Zero thrust from 2 m: the fall used to be arrested 5 cm above the floor under a
+    +0.3 m barometer bias.  Sinking at 2 m/s with the barometer reading 1.4 m (1.1 m true),
+    zero thrust is refused now (0.9 m clearance), and was admitted with the former 0.5 m."""
+    f = filters["thrusts"]
+    O, real = no_points(f)
+    zero = -np.ones(4)
+    x0 = state(v=(0.0, 0.0, -2.0))
+    assert f.filter(zero, x0, O, real, altitude=1.4).status != "pass"
+    loose = SafetyFilter(VEH, "thrusts", SafetyFilterConfig(codegen=False, ground_clearance=0.5))
+    assert loose.filter(zero, x0, O, real, altitude=1.4).status == "pass"
 
 
 def test_estimate_adds_a_point_ahead_when_the_camera_looks_away():

@@ -72,7 +72,10 @@ class SafetyFilterConfig:
     :param fov_speed: speed allowed outside the cone [m/s].
     :param ground_clearance: the ground is a barrier this far below the body [m], from the
         barometric altitude (``None``: no ground row).  The forward camera does not see
-        the ground under the vehicle.
+        the ground under the vehicle.  0.9 m: the 0.19 m collision radius, the brake's
+        overshoot (about 0.15 m arresting a 3 m/s free fall) and the barometer's bias (0.2 m
+        standard deviation, walking): at 0.5 m a zero-thrust fall was arrested 5 cm above
+        the floor under a +0.3 m bias and the vehicle touched down.
     :param memory_s: how long a point stays a candidate for the nearest rows after it
         was last selected [s] (moved by ``-v dt`` meanwhile).
     :param memory_radius: only points nearer than this are remembered [m].
@@ -88,12 +91,16 @@ class SafetyFilterConfig:
         does not see above its vertical field of view, and a trunk goes on above the part
         of it that was seen; it bounds the climb rate (about 3 m/s).
     :param unseen_below_distance: for a camera pitched down beyond its vertical field of
-        view (above the canopy), the fourth virtual point is this far below [m] instead of
-        ahead: its frame's lower edge never reaches straight down, where the treetops are.
+        view (above the canopy), the ground row stands this far below [m] (less where the
+        barometer puts the ground nearer): its frame's lower edge never reaches straight
+        down, where the treetops are.
     :param unseen_anchored: the left, right, behind (and below) planes stay put on the
         ground as the vehicle moves toward them and come back to their distance only as
         the camera sees the space (``OnboardEstimate._advance_unseen``); ``False``: they
         ride with the body, which bounds the speed into unseen space but not the distance.
+    :param canopy_layer: a down-looking mount sees a crown from above, never its side at
+        body height: a depth point less than this below the body [m] is lifted to body
+        height (a column up to the body), so that a crown is not approached sideways.
     :param view_margin: the heading counts as in view only this far inside the camera's
         field-of-view edges [rad].
     :param ttc_max: TTC horizon of the point selection [s]; points further in time rank
@@ -139,13 +146,14 @@ class SafetyFilterConfig:
     terminal_rate: float = 1.5
     depth_stride: int = 1
     ttc_max: float = 2.0
-    ground_clearance: float | None = 0.5
+    ground_clearance: float | None = 0.9
     memory_s: float = 3.0
     unseen_distance: float | None = 1.5
     unseen_ahead_distance: float = 3.0
     unseen_above_distance: float = 2.0
     unseen_below_distance: float = 1.5
     unseen_anchored: bool = True
+    canopy_layer: float = 1.5
     view_margin: float = math.radians(5.0)
     fov_half_angle: float | None = None
     fov_speed: float = 0.5
@@ -184,6 +192,7 @@ class SafetyFilterConfig:
             "brake_k_att",
             "brake_max_rate",
             "terminal_rate",
+            "canopy_layer",
         ):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):

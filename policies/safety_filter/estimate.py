@@ -123,7 +123,14 @@ class OnboardEstimate:
         points, is_real = self._point_rows(q)
         alt = obs.get("altitude")
         alt = float(np.asarray(alt, dtype=float).reshape(-1)[0]) if alt is not None else None
-        return x0, points, is_real, (alt if alt is not None and np.isfinite(alt) else None)
+        alt = alt if alt is not None and np.isfinite(alt) else None
+        cfg = self.config
+        if self.unseen_m is not None and not self._mount_sees_heading() and cfg.ground_clearance is not None:
+            # Below a down-looking mount: the ground row at the unseen space below (the
+            # treetops there are nearer than the ground), h = d_below - r_safe.
+            floor = float(self.unseen_m[3]) - cfg.r_safe + cfg.ground_clearance
+            alt = floor if alt is None else min(alt, floor)
+        return x0, points, is_real, alt
 
     def _seen_range(self, depth: np.ndarray) -> float:
         """The ``seen_range_quantile`` of the frame's depth [m] (no return: the camera's far range)."""
@@ -157,6 +164,11 @@ class OnboardEstimate:
         cfg = self.config
         d = np.where(np.isfinite(depth), depth, 0.0)
         pts = depth_to_points_R(d, self.camera, q, np.zeros(3), stride=cfg.depth_stride)
+        if len(pts) and not self._mount_sees_heading():
+            # A down-looking mount sees a crown from above, never its side at body height:
+            # a point less than canopy_layer below the body stands for a column up to it.
+            lift = (pts[:, 2] < 0.0) & (pts[:, 2] > -cfg.canopy_layer)
+            pts[lift, 2] = 0.0
         # Ranked by pure time to contact (r_safe = 0 in the ranking: with r_safe in it,
         # points already inside the radius get TTC <= 0 and the barely approaching,
         # tangential ones rank first) within ttc_max; beyond it by distance, so that a
@@ -194,7 +206,7 @@ class OnboardEstimate:
         if cfg.n_unseen:
             R = quat_to_rotmat(q)
             fwd, left = _heading_axes(q)
-            d_left, d_right, d_behind, d_below = self.unseen_m
+            d_left, d_right, d_behind, _ = self.unseen_m
             up = np.array([0.0, 0.0, cfg.unseen_above_distance])
             if self._mount_sees_heading():
                 # A forward mount: ahead while the heading is out of view (the fourth slot).
@@ -202,8 +214,9 @@ class OnboardEstimate:
                 fourth_real = not self.heading_in_view(R, fwd)
             else:
                 # A down-looking mount never sees ahead at body height (its tasks take that
-                # as open) nor straight below (beyond its lower edge): the slot is below.
-                fourth, fourth_real = np.array([0.0, 0.0, -d_below]), True
+                # as open above the canopy; a crown reaching up to it is a column of its seen
+                # points, _select_points); below it is the ground row's (update).
+                fourth, fourth_real = cfg.unseen_ahead_distance * fwd, False
             points[K - N_UNSEEN :] = [d_left * left, -d_right * left, -d_behind * fwd, fourth, up]
             is_real[K - N_UNSEEN :] = [True, True, True, fourth_real, True]
         return points, is_real
@@ -232,8 +245,8 @@ class OnboardEstimate:
         side = ahead * float(np.tan(0.5 * self.camera.fov_h)) if self.camera is not None else 0.0
         lower_edge = (self.camera.pitch + 0.5 * self.camera.fov_v) if self.camera is not None else 0.0
         below = ahead * float(np.tan(lower_edge)) if 0.0 < lower_edge < 0.5 * np.pi else 0.0
-        rate = np.array([side - v_l, side + v_l, v_f, below + float(v[2])])
         cfg = self.config
+        rate = np.array([side - v_l, side + v_l, v_f, below + float(v[2])])
         cap = np.array([cfg.unseen_distance] * 3 + [cfg.unseen_below_distance])
         self.unseen_m = np.clip(self.unseen_m + rate * self.dt, _UNSEEN_MIN, cap)
 
