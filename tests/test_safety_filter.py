@@ -432,6 +432,29 @@ def test_down_looking_mount_has_unseen_space_below_and_a_sink_stops(filters):
     assert f.filter(np.array([-1.0, 0.0, 0.0, 0.0]), x0, pts, real, 9.0).status == "pass"  # the ground only
 
 
+def test_down_looking_plane_below_comes_back_no_further_than_the_returns_below():
+    """Flying forward, the plane below a down-looking mount comes back (the lower edge saw
+    the space ahead-below): in the open to its 1.5 m; over a crown seen 0.8 m below within
+    reach only to 0.8 m.  Drifting forward at 0.2 m/s while sinking used to refill it, and
+    zero thrust sank 4.7 m into the canopy."""
+    camera = HuntEnv(task="HuntCanopy-v0", depth=False).published.camera
+    est = OnboardEstimate(camera, 0.02, SafetyFilterConfig())
+    for _ in range(20):
+        est.update(_level_obs((0.0, 0.0, -1.0)))
+    assert est.unseen_m[3] == pytest.approx(1.1)
+    est.update(_level_obs((1.0, 0.0, 0.0)))
+    assert est.unseen_m[3] == pytest.approx(1.1 + 0.02 * math.tan(math.radians(45.0) + 0.5 * camera.fov_v))
+    for _ in range(5):
+        est.update(_level_obs((1.0, 0.0, 0.0)))
+    assert est.unseen_m[3] == pytest.approx(1.5)
+    d = np.zeros((camera.height, camera.width), np.float32)
+    d[camera.height // 2, camera.width // 2] = 0.8 * math.sqrt(2.0)
+    est.update(dict(_level_obs((1.0, 0.0, 0.0)), depth=d))
+    _, _, _, alt = est.update(_level_obs((1.0, 0.0, 0.0)))  # the next step moves the plane
+    assert est.unseen_m[3] == pytest.approx(0.8, abs=0.02)
+    assert alt == pytest.approx(est.unseen_m[3] - 0.6 + 0.9)
+
+
 def test_down_looking_mount_lifts_a_crown_to_a_column(filters):
     """The 45-deg-down camera sees a crown 1 m ahead and 1 m below, never its side at body
     height (RamNearest flew into it level at 0.35 m/s): the point is lifted to body height

@@ -95,6 +95,7 @@ class OnboardEstimate:
         # mount) below [m]: anchored to the ground, not to the body (_advance_unseen).
         D = self.config.unseen_distance
         self.unseen_m = None if D is None else np.array([D, D, D, self.config.unseen_below_distance])
+        self.seen_below_m = np.inf  # how far below the nearest return within reach lies [m]
 
     def update(self, obs: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray, float | None]:
         """``(x0 (13,), points_R (K, 3), is_real (K,), altitude [m] or None)``."""
@@ -164,6 +165,12 @@ class OnboardEstimate:
         cfg = self.config
         d = np.where(np.isfinite(depth), depth, 0.0)
         pts = depth_to_points_R(d, self.camera, q, np.zeros(3), stride=cfg.depth_stride)
+        if not self._mount_sees_heading():
+            # The lower edge saw free space below only down to the returns there: the
+            # plane below comes back no further than the nearest return within reach.
+            reach = cfg.unseen_below_distance + cfg.r_safe
+            under = pts[(np.hypot(pts[:, 0], pts[:, 1]) < reach) & (pts[:, 2] < 0.0)] if len(pts) else pts
+            self.seen_below_m = float(-np.max(under[:, 2])) if len(under) else np.inf
         if len(pts) and not self._mount_sees_heading():
             # A down-looking mount sees a crown from above, never its side at body height:
             # a point less than canopy_layer below the body stands for a column up to it.
@@ -233,7 +240,8 @@ class OnboardEstimate:
         times the forward speed (flying forward brings seen space alongside), the one
         behind by the forward speed (the body has flown through it), the one below a
         down-looking mount by ``tan(pitch + fov_v / 2)`` times the forward speed (the
-        frame's lower edge saw that deep below the point now under the body); each at
+        frame's lower edge saw that deep below the point now under the body), but no
+        further than the nearest return within reach below; each at
         most its configured distance and at least ``_UNSEEN_MIN`` (then its row asks
         for recovery, and the brake holds the vehicle)."""
         if self.unseen_m is None or not self.config.unseen_anchored:
@@ -247,7 +255,7 @@ class OnboardEstimate:
         below = ahead * float(np.tan(lower_edge)) if 0.0 < lower_edge < 0.5 * np.pi else 0.0
         cfg = self.config
         rate = np.array([side - v_l, side + v_l, v_f, below + float(v[2])])
-        cap = np.array([cfg.unseen_distance] * 3 + [cfg.unseen_below_distance])
+        cap = np.array([cfg.unseen_distance] * 3 + [min(cfg.unseen_below_distance, self.seen_below_m)])
         self.unseen_m = np.clip(self.unseen_m + rate * self.dt, _UNSEEN_MIN, cap)
 
     def _mount_sees_heading(self) -> bool:
