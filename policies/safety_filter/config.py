@@ -82,7 +82,8 @@ class SafetyFilterConfig:
     :param unseen_distance: virtual points this far to the left, right and back of the
         body (horizontal, at the current heading) stand for the space the forward camera
         has not seen: unseen is treated as occupied, which bounds the speed toward it
-        to what the brake stops within ``D - r_safe``.  ``None``: off (and no point ahead).
+        to what the brake stops within ``D - r_safe`` (and, ``unseen_anchored``, the
+        distance flown into it).  ``None``: off (and no point ahead, no plane below).
     :param unseen_ahead_distance: a fourth virtual point this far ahead [m], present only
         while the horizontal heading is outside the depth camera's view (the vehicle
         pitched beyond the vertical field of view, the camera on the ground or the sky):

@@ -19,7 +19,15 @@ seen, one 2 m above (a trunk goes on above the part the camera saw), and, for a 
 camera, one 3 m ahead while the heading is out of its view (the vehicle pitched beyond
 the vertical field of view):
 unseen is occupied, so the speed toward it is what the brake stops in time (each is a
-half-space row, :mod:`policies.safety_filter.model`); K = 19 point rows.  With the
+half-space row, :mod:`policies.safety_filter.model`); K = 19 point rows.  The left,
+right and behind planes stay put on the ground and come back only as the camera sees
+the space (:meth:`OnboardEstimate._advance_unseen`): riding with the body they bounded
+the speed into unseen space, not the distance, and a slide at the admitted speed went
+on into trees never seen.  For a camera pitched down beyond its field of view (above
+the canopy) the ground row stands at the unseen space below the body (1.5 m, anchored
+likewise, never further than the returns below), and a return less than 1.5 m below
+the body counts as a column up to body height (a crown is seen from above, never from
+the side).  With the
 paper's ranking alone, points already inside ``r_safe`` rank by a negative TTC (the
 barely approaching, tangential ones first), a slow drift toward far points fills all ten
 with far points, and on a wall the ten cluster above-ahead while climbing; each of these
