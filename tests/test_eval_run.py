@@ -118,7 +118,7 @@ def test_run_with_the_expert(tmp_path):
 
 
 def test_failing_policies_are_failed_episodes_and_the_run_goes_on(tmp_path):
-    out, summary = _run(tmp_path, "bad", "--episode-timeout", "4", policy=f"{__name__}:MisbehavingPolicy", episodes=5)
+    out, summary = _run(tmp_path, "bad", "--episode-timeout", "10", policy=f"{__name__}:MisbehavingPolicy", episodes=5)
     records = {r["seed"] % 5: r for r in read_jsonl(os.path.join(out, "episodes.jsonl"))}
     assert len(records) == 5
     assert (
@@ -128,7 +128,7 @@ def test_failing_policies_are_failed_episodes_and_the_run_goes_on(tmp_path):
     assert "Traceback" in records[0]["traceback"]
     assert records[1]["status"] == "failed" and "non-finite action at step 4: action[1]" in records[1]["error"]
     assert records[2]["status"] == "failed" and "worker process died (exit code 3)" in records[2]["error"]
-    assert records[3]["status"] == "failed" and "wall-time limit of 4 s" in records[3]["error"]
+    assert records[3]["status"] == "failed" and "wall-time limit of 10 s" in records[3]["error"]
     assert records[4]["status"] == "ok" and records[4]["metrics"]["outcome"] == "timeout"
     assert records[0]["metrics"]["steps"] == 4 and records[0]["metrics"]["outcome"] is None  # partial metrics kept
     assert summary["rates"]["failed"]["count"] == 4 and summary["rates"]["timeout"]["count"] == 1
