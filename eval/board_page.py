@@ -3,7 +3,8 @@
 :class:`Page` holds blocks (headings, paragraphs, tables, images) and renders them both
 as Markdown (the images written as PNG files beside it) and as one self-contained HTML
 file (the images embedded as base64 PNG).  :func:`board_page` lays the board out on a
-page: how it was made, the overall rates, one section per task, the speed sweep, the
+page: how it was made, the overall rates (one table per set of tasks,
+:func:`overall_groups`), one section per task, the speed sweep, the
 expert beside the paper's Table I, and the timings.
 
 The cells it reads are :class:`eval.leaderboard.Cell` (``env`` and ``label``); their
@@ -23,7 +24,7 @@ from eval.io import write_bytes_atomic
 from eval.paper import PAPER_STARRED, STARRED_NOTE
 from eval.summary import fmt_ci, fmt_value
 
-__all__ = ["Page", "BoardRun", "board_page", "wall_text", "PAGE_TITLE"]
+__all__ = ["Page", "BoardRun", "board_page", "overall_groups", "task_name", "wall_text", "PAGE_TITLE"]
 
 PAGE_TITLE = "HUNT Gym leaderboard"
 #: Failed episodes listed under a task's tables (the JSON keeps more).
@@ -191,22 +192,87 @@ def _introduction(page: Page, run: BoardRun):
     )
 
 
+def task_name(env_id: str) -> str:
+    """A task's short name for headings: ``HuntForest-v0`` -> ``Forest``."""
+    return re.sub(r"-v\d+$", "", env_id.removeprefix("Hunt"))
+
+
+def _rank_key(o: dict) -> tuple[float, float]:
+    """Success high to low, then crash low to high (a missing rate last)."""
+    success, crash = o["success"]["mean"], o["crash"]["mean"]
+    return (-(success if success is not None else -1.0), crash if crash is not None else 2.0)
+
+
+def overall_groups(overall: list[dict]) -> list[tuple[list[str], list[tuple[int, dict]]]]:
+    """The ``overall`` rows grouped by the exact set of tasks each policy ran on, and
+    ranked inside their group only.
+
+    Groups of two or more tasks, the largest first (equal sizes in board order); a policy
+    on a single task has no group (its task's section compares it).  Inside a group the
+    rows go by success, highest first, then crash, lowest first; rows equal on both share
+    a rank (1, 2, 2, 4).
+
+    :param overall: ``leaderboard.json``'s ``overall`` rows (``envs``, ``success``, ``crash``).
+    :returns: ``[(envs, [(rank, row), ...]), ...]``, ``envs`` in board order.
+    """
+    groups: dict[frozenset, list[dict]] = {}
+    for o in overall:
+        groups.setdefault(frozenset(o["envs"]), []).append(o)
+    out = []
+    for rows in sorted(groups.values(), key=lambda rows: -len(rows[0]["envs"])):  # stable: board order
+        if len(rows[0]["envs"]) < 2:
+            continue
+        ranked, rank = [], 0
+        for k, o in enumerate(sorted(rows, key=_rank_key)):
+            if k == 0 or _rank_key(o) != _rank_key(ranked[-1][1]):
+                rank = k + 1
+            ranked.append((rank, o))
+        out.append((list(rows[0]["envs"]), ranked))
+    return out
+
+
+def _overall_tables(page: Page, overall: list[dict]):
+    """The Overall section's text and one ranked table per set of tasks."""
+    groups = overall_groups(overall)
+    alone: dict[str, int] = {}
+    for o in overall:
+        if len(o["envs"]) == 1:
+            alone[o["envs"][0]] = alone.get(o["envs"][0], 0) + 1
+    text = (
+        "One table per set of tasks, so that a policy is ranked only beside the policies evaluated on exactly "
+        "the same tasks: the mean of its per-task success and crash rates, ranked by success, then by crash "
+        "(equal rates share a rank)."
+    )
+    if alone:
+        counts = ", ".join(f"{env} ({n})" for env, n in alone.items())
+        text += (
+            f"  Policies evaluated on a single task have no row here: their task's section compares them with "
+            f"every policy on that task ({counts})."
+        )
+    if not groups:
+        text += "  Every policy on this board was evaluated on a single task: no table."
+    page.p(text)
+    for envs, ranked in groups:
+        page.h(3, f"Overall over {', '.join(task_name(e) for e in envs)} ({_plural(len(envs), 'task')})")
+        page.table(
+            ["rank", "policy", "success [95% stratified bootstrap CI]", "crash [95% CI]"],
+            [
+                [
+                    str(rank),
+                    o["policy"] + (" + filter" if o["safety_filter"] else ""),
+                    _with_ci(o["success"]["mean"], o["success"]["ci"]),
+                    _with_ci(o["crash"]["mean"], o["crash"]["ci"]),
+                ]
+                for rank, o in ranked
+            ],
+        )
+
+
 def _overall_section(page: Page, board: list, summaries: dict, overall: list[dict]):
     from eval.plots import plot_success_bars, to_png
 
     page.h(2, "Overall (mean over tasks)")
-    page.table(
-        ["policy", "tasks", "success [95% stratified bootstrap CI]", "crash [95% CI]"],
-        [
-            [
-                o["policy"] + (" + filter" if o["safety_filter"] else ""),
-                str(len(o["envs"])),
-                _with_ci(o["success"]["mean"], o["success"]["ci"]),
-                _with_ci(o["crash"]["mean"], o["crash"]["ci"]),
-            ]
-            for o in overall
-        ],
-    )
+    _overall_tables(page, overall)
     bars = [
         {
             "env": c.env,
@@ -376,7 +442,8 @@ def board_page(
     :param run: how the board was made.
     :param board: the board's cells, in board order.
     :param summaries: cell -> its summary (board and sweep cells).
-    :param overall: per policy label, the success and crash rates over the tasks.
+    :param overall: per policy label, the success and crash rates over its tasks (tabled
+        per set of tasks by :func:`overall_groups`).
     :param sweep_rows: env -> label -> the success rate at each commanded speed.
     :param table_i: the expert's Table I columns beside the paper's, per mission.
     """

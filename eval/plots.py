@@ -3,7 +3,8 @@
 * :func:`plot_episode`: one episode from its trajectory file (``eval.rollout``): the
   top-down path over the scene (trees, buildings, the target's path) coloured by mode,
   speed and heading against ground truth, mode over time, clearance over time.
-* :func:`plot_speed_sweep`: success rate against commanded speed, one line per policy.
+* :func:`plot_speed_sweep`: success rate against commanded speed, one row of panels per
+  task and one panel per policy family (:func:`policy_family`), the expert in each.
 * :func:`plot_success_bars`: success, crash and timeout shares per environment and policy.
 
 :func:`to_png` renders a figure to PNG bytes.
@@ -14,6 +15,7 @@ from __future__ import annotations
 import io
 import math
 import os
+import re
 
 import matplotlib
 
@@ -28,7 +30,16 @@ from matplotlib.patches import Circle, Polygon
 from eval.metrics import MOVING_SPEED
 from hunt_env.frames import quat_yaw, wrap_angle
 
-__all__ = ["plot_episode", "plot_speed_sweep", "plot_success_bars", "short_label", "to_png", "MODE_COLOURS"]
+__all__ = [
+    "plot_episode",
+    "plot_speed_sweep",
+    "plot_success_bars",
+    "policy_family",
+    "short_label",
+    "to_png",
+    "MODE_COLOURS",
+    "POLICY_FAMILIES",
+]
 
 MODE_COLOURS = {"loiter": "#1f77b4", "search": "#1f77b4", "track": "#d62728"}
 #: By obstacle kind code (index in hunt_env.scenes.base.OBSTACLE_KINDS): cylinder (trunk),
@@ -259,45 +270,100 @@ def _policy_styles(labels) -> dict[str, dict]:
     }
 
 
+#: The speed sweep's panels, in column order: family -> the leading tokens of the
+#: policy names or loader prefixes in it (``dagger:checkpoints/x.zip`` -> ``dagger``).
+#: A policy matching none is in ``other``.
+POLICY_FAMILIES = {
+    "expert": ("hunt",),
+    "distilled students": ("bc", "dagger", "recurrent", "student", "distill"),
+    "PPO": ("ppo", "recurrentppo"),
+    "baselines": ("hover", "random"),
+}
+_OTHER_FAMILY = "other"
+#: The label whose curve every panel of the sweep repeats as its reference.
+EXPERT_LABEL = "hunt"
+_REFERENCE_STYLE = {"color": "#9e9e9e", "lw": 0.9, "ls": "-", "marker": "o", "ms": 2.5, "zorder": 1}
+#: Horizontal offset between policies at one speed [m/s], so equal rates do not hide each other.
+_SWEEP_DODGE = 0.05
+
+
+def policy_family(label: str) -> str:
+    """The family of a board label (``POLICY_FAMILIES``), the safety filter ignored:
+    ``dagger:checkpoints/dagger_forest_ctbr.zip + filter`` -> ``distilled students``."""
+    spec = label.removesuffix(" + filter")
+    prefix = spec.partition(":")[0] if ":" in spec else spec
+    token = re.split(r"[-_.]", prefix, maxsplit=1)[0].lower()
+    return next((family for family, tokens in POLICY_FAMILIES.items() if token in tokens), _OTHER_FAMILY)
+
+
+def _sweep_points(points: list[dict]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Speeds, rates and the Wilson interval as error bars, of the points with a rate."""
+    pts = [q for q in points if q["rate"] is not None]
+    s = np.array([q["speed"] for q in pts], dtype=float)
+    r = np.array([q["rate"] for q in pts], dtype=float)
+    err = np.array([[q["rate"] - q["ci"][0], q["ci"][1] - q["rate"]] if q["ci"] else [0.0, 0.0] for q in pts])
+    return s, r, err.reshape(-1, 2).T
+
+
 def plot_speed_sweep(curves: dict[str, dict[str, list[dict]]]) -> Figure:
-    """Success rate (Wilson 95% interval bars) against commanded speed: one colour per
-    policy, dashed with the safety filter; the legend below the panels.
+    """Success rate (Wilson 95% interval bars) against commanded speed, as small
+    multiples: one row of panels per task, one panel per policy family
+    (:func:`policy_family`: expert, distilled students, PPO, baselines, other), each
+    panel with its own legend; one colour per policy inside a panel, dashed with the
+    safety filter.  The expert's curve (``hunt``, without the filter) is repeated thin
+    and grey in every other panel as the reference.
 
     :param curves: ``{env_id: {label: [{"speed", "rate", "ci"}, ...]}}``.
     """
     envs = list(curves)
     labels = list(dict.fromkeys(label for env in envs for label in curves[env]))
-    styles = _policy_styles(labels)
-    fig = Figure(figsize=(5.2 * max(1, len(envs)), 4.6 + 0.16 * len(labels)), layout="constrained")
-    axes = fig.subplots(1, max(1, len(envs)), squeeze=False)[0]
-    handles: dict[str, object] = {}
-    for ax, env_id in zip(axes, envs):
-        n = len(curves[env_id])
-        for k, (label, points) in enumerate(curves[env_id].items()):
-            pts = [q for q in points if q["rate"] is not None]
-            if not pts:
-                continue
-            # Policies side by side at each speed, so equal rates do not hide each other.
-            s = np.array([q["speed"] for q in pts]) + (k - (n - 1) / 2) * 0.05
-            r = np.array([q["rate"] for q in pts])
-            err = np.array([[q["rate"] - q["ci"][0], q["ci"][1] - q["rate"]] for q in pts]).T
-            handles[label] = ax.errorbar(
-                s, r, yerr=err, ms=4.5, capsize=2.5, lw=1.4, elinewidth=0.7, label=short_label(label), **styles[label]
-            )
-        ax.set_title(f"{env_id}: success (Wilson 95% CI)", fontsize=10)
-        ax.set_xlabel("commanded speed [m/s]")
-        ax.set_ylabel("success rate")
-        ax.set_ylim(-0.03, 1.03)
-        ax.grid(alpha=0.3)
-    if handles:
-        fig.legend(
-            list(handles.values()),
-            [short_label(lb) for lb in handles],
-            loc="outside lower center",
-            ncols=min(4, len(handles)),
-            fontsize=8,
-            frameon=False,
-        )
+    present = {policy_family(label) for label in labels}
+    families = [f for f in (*POLICY_FAMILIES, _OTHER_FAMILY) if f in present] or ["expert"]
+    # Legend rows under a panel: its most crowded family on any task.
+    crowd = max(
+        [1] + [sum(policy_family(lb) == f for lb in curves[e]) + 1 for e in envs for f in families],
+    )
+    n_rows, n_cols = max(1, len(envs)), len(families)
+    fig = Figure(figsize=(3.6 * n_cols + 0.6, (2.9 + 0.15 * crowd) * n_rows + 0.5), layout="constrained")
+    axes = fig.subplots(n_rows, n_cols, squeeze=False, sharex=True, sharey=True)
+    for row, env_id in zip(axes, envs):
+        env_curves = curves[env_id]
+        reference = env_curves.get(EXPERT_LABEL)
+        for ax, family in zip(row, families):
+            members = [lb for lb in env_curves if policy_family(lb) == family]
+            styles = _policy_styles(members)
+            if reference is not None and family != "expert":
+                s, r, _ = _sweep_points(reference)
+                ax.plot(s, r, label=f"{EXPERT_LABEL} (reference)", gid="expert-reference", **_REFERENCE_STYLE)
+            for k, label in enumerate(members):
+                s, r, err = _sweep_points(env_curves[label])
+                if not s.size:
+                    continue
+                s = s + (k - (len(members) - 1) / 2) * _SWEEP_DODGE
+                bars = ax.errorbar(
+                    s, r, yerr=err, ms=4, capsize=2, lw=1.3, elinewidth=0.7, label=short_label(label), **styles[label]
+                )
+                bars.lines[0].set_gid(label)
+            if not members:
+                ax.text(
+                    0.5,
+                    0.5,
+                    f"no {family} policy\non this task",
+                    transform=ax.transAxes,
+                    ha="center",
+                    va="center",
+                    fontsize=8,
+                    color="#757575",
+                )
+            ax.set_title(f"{env_id}: {family}", fontsize=9)
+            ax.set_xlabel("commanded speed [m/s]", fontsize=8)
+            ax.tick_params(labelbottom=True, labelsize=8)
+            ax.set_ylim(-0.03, 1.03)
+            ax.grid(alpha=0.3)
+            if ax.get_legend_handles_labels()[0]:
+                ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.2), fontsize=7, frameon=False)
+        row[0].set_ylabel("success rate")
+    fig.suptitle("Success against commanded speed (Wilson 95% CI); grey: the expert without the filter", fontsize=10)
     return fig
 
 

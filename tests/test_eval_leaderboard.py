@@ -59,6 +59,7 @@ def test_tiny_leaderboard_writes_all_pages_and_reproduces(tmp_path):
     with open(os.path.join(out, "leaderboard.md")) as f:
         md = f.read()
     assert "field (paper Table I)" in md and "simulation (HuntForest-v0, 1 episode)" in md
+    assert "### Overall over Forest, Traverse (2 tasks)" in md and md.count("### Overall over") == 1
 
     # Same seeds, same numbers: a fresh rerun reproduces everything but the timings.
     again = str(tmp_path / "again")
@@ -224,7 +225,13 @@ def _synthetic_board():
         ),
     }
     overall = [
-        {"policy": "hunt", "safety_filter": f, "envs": ["HuntForest-v0"], "success": rate, "crash": rate}
+        {
+            "policy": "hunt",
+            "safety_filter": f,
+            "envs": ["HuntForest-v0", "HuntTraverse-v0"],
+            "success": rate,
+            "crash": rate,
+        }
         for f, rate in ((False, {"mean": 1.0, "ci": None}), (True, {"mean": 0.0, "ci": [0.0, 0.5]}))
     ]
     sweep_rows = {"HuntForest-v0": {"hunt": [{"speed": 2.0, "rate": 1.0, "ci": [0.3, 1.0], "episodes": 2}]}}
@@ -264,9 +271,10 @@ def test_board_page_renders_markdown_and_html(tmp_path):
     assert "Command: `python -m eval.leaderboard --out leaderboard/x`; 4 episodes, " in lines[2]
     assert "wall time 31 s over 2 invocations: 30 s running 4 episodes (an earlier invocation), " in lines[2]
     assert lines[2].endswith("1 s running 0 episodes (`c2`) on this machine (2 workers).")
+    assert "### Overall over Forest, Traverse (2 tasks)" in lines
     assert (
-        "| hunt | 1 | 1.00 | 1.00 |" in lines
-        and "| hunt + filter | 1 | 0.00 [0.00, 0.50] | 0.00 [0.00, 0.50] |" in lines
+        "| 1 | hunt | 1.00 | 1.00 |" in lines
+        and "| 2 | hunt + filter | 0.00 [0.00, 0.50] | 0.00 [0.00, 0.50] |" in lines
     )
     assert "## HuntForest-v0" in lines and "## Success against commanded speed" in lines
     row = next(line for line in lines if line.startswith("| hunt | 1.00 ["))
@@ -305,3 +313,72 @@ def test_board_page_says_when_the_filter_did_not_run(tmp_path):
     assert "environment keywords as registered; safety filter not run (`--no-safety-filter`)." in header
     assert "4 episodes, wall time 30 s on this machine" in header
     assert "Success against commanded speed" not in md and not os.path.exists(tmp_path / "speed_sweep.png")
+
+
+def _overall_from_records(success_by_cell: dict[tuple[str, str], list[bool]]):
+    """``leaderboard._overall`` over hand-made records: ``{(env, policy): [success per seed]}``
+    (an episode that is not a success is a crash)."""
+    seeds = [1, 2, 3, 4]
+    board = [leaderboard.Cell.make(env, policy, False, {}) for env, policy in success_by_cell]
+    records = {}
+    for cell, outcomes in zip(board, success_by_cell.values()):
+        for spec, success in zip(cell.specs(seeds, 60.0), outcomes):
+            records[spec.key] = {"status": "ok", "metrics": {"success": success, "crash": not success}}
+    return leaderboard._overall(board, records, seeds, 60.0)
+
+
+def test_overall_ranks_policies_only_beside_policies_on_the_same_tasks(tmp_path):
+    F, U, T = "HuntForest-v0", "HuntUrban-v0", "HuntTraverse-v0"
+    yes, half, no = [True] * 4, [True, True, False, False], [False] * 4
+    overall = _overall_from_records(
+        {
+            (F, "hunt"): yes,
+            (F, "random"): no,
+            (F, "bc:forest.zip"): yes,  # on Forest only: no overall row
+            (F, "dagger:a.zip"): half,
+            (F, "dagger:b.zip"): yes,
+            (F, "hover"): no,
+            (U, "hunt"): half,
+            (U, "random"): no,
+            (U, "hover"): no,
+            (T, "hunt"): yes,
+            (T, "random"): no,
+            (T, "dagger:a.zip"): yes,
+            (T, "dagger:b.zip"): half,
+            (T, "hover"): no,
+        }
+    )
+    # leaderboard.json's rows keep their keys; a student's mean is over its own tasks.
+    by_policy = {o["policy"]: o for o in overall}
+    assert set(by_policy["hunt"]) == {"policy", "safety_filter", "envs", "success", "crash"}
+    assert by_policy["hunt"]["success"]["mean"] == pytest.approx(2.5 / 3)
+    assert by_policy["dagger:a.zip"]["envs"] == [F, T] and by_policy["dagger:a.zip"]["success"]["mean"] == 0.75
+
+    groups = board_page.overall_groups(overall)
+    assert [envs for envs, _ in groups] == [[F, U, T], [F, T]]
+    assert [(rank, o["policy"]) for rank, o in groups[0][1]] == [(1, "hunt"), (2, "random"), (2, "hover")]
+    # Two students equal on both rates share a rank.
+    assert [(rank, o["policy"]) for rank, o in groups[1][1]] == [(1, "dagger:a.zip"), (1, "dagger:b.zip")]
+
+    page = board_page.Page()
+    board_page._overall_tables(page, overall)
+    md = page.markdown(str(tmp_path)).split("\n")
+    headings = [line for line in md if line.startswith("###")]
+    assert headings == [
+        "### Overall over Forest, Urban, Traverse (3 tasks)",
+        "### Overall over Forest, Traverse (2 tasks)",
+    ]
+    first = md.index("| 2 | random | 0.00 [0.00, 0.00] | 1.00 [1.00, 1.00] |")
+    second = md.index("| 1 | dagger:b.zip | 0.75 [0.50, 1.00] | 0.25 [0.00, 0.50] |")
+    assert first < md.index(headings[1]) < second
+    assert not any("bc:forest.zip" in line for line in md if line.startswith("|"))
+    assert "their task's section compares them with every policy on that task (HuntForest-v0 (1))." in md[0]
+
+
+def test_overall_section_without_a_shared_task_set(tmp_path):
+    overall = _overall_from_records({("HuntForest-v0", "hunt"): [True] * 4})
+    assert board_page.overall_groups(overall) == []
+    page = board_page.Page()
+    board_page._overall_tables(page, overall)
+    md = page.markdown(str(tmp_path))
+    assert "Every policy on this board was evaluated on a single task: no table." in md and "| rank |" not in md
