@@ -59,11 +59,11 @@ from eval.io import append_jsonl, open_run_folder, read_jsonl, write_json_atomic
 from eval.rollout import EpisodeSpec, RolloutOptions, make_env
 from eval.seeds import suite_seeds
 from hunt_env import ENV_IDS
-from hunt_env.actions import ACTION_TYPES
 from hunt_env.cli import parse_args, to_config
 from hunt_env.validation import check_at_least, check_choice, check_positive
 from policies.adversaries import ADVERSARIES
 from policies.safety_filter.policy import FILTER_STATUSES
+from policies.safety_filter.qp import FILTERED_ACTION_TYPES
 
 __all__ = [
     "Args",
@@ -103,7 +103,7 @@ class Args(RolloutOptions):
     """tasks (environment ids), comma-separated"""
     policies: tuple[str, ...] = DEFAULT_POLICIES
     """policy specs for policies.load, comma-separated"""
-    action_types: tuple[str, ...] = ACTION_TYPES
+    action_types: tuple[str, ...] = FILTERED_ACTION_TYPES
     """action types, comma-separated"""
     time_limit: float = 10.0
     """simulated time limit of each episode [s] (the env's time_limit keyword)"""
@@ -128,7 +128,7 @@ class Args(RolloutOptions):
         check_choice("--suite", self.suite, SUITES)
         for name, values, choices in (
             ("--tasks", self.tasks, ENV_IDS),
-            ("--action-types", self.action_types, ACTION_TYPES),
+            ("--action-types", self.action_types, FILTERED_ACTION_TYPES),
         ):
             if not values:
                 raise ValueError(f"{name} must name at least one of {choices}")

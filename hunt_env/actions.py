@@ -3,17 +3,24 @@ hover action and how the vehicle's motors follow it.
 
 Every action type is a ``Box(-1, 1, (4,), float32)``; what the four numbers mean:
 
-===========  =====================================================  ==========================
-type         physical command                                       normalised ``a``
-===========  =====================================================  ==========================
-``thrusts``  motor thrusts ``f`` (4,) [N], motor order FL, RL, RR,  ``f_i = (a_i + 1) / 2 f_max``
-             FR
-``ctbr``     collective thrust ``F`` [N] and body rates              ``F = (a_0 + 1) / 2 4 f_max``,
-             ``omega_cmd_B`` (3,) [rad/s], tracked by the published  ``omega_j = a_j omega_max_j``
-             onboard rate loop (:func:`hunt_env.vehicle.rate_controller`)
-===========  =====================================================  ==========================
+============  =====================================================  ==========================
+type          physical command                                       normalised ``a``
+============  =====================================================  ==========================
+``thrusts``   motor thrusts ``f`` (4,) [N], motor order FL, RL, RR,  ``f_i = (a_i + 1) / 2 f_max``
+              FR
+``ctbr``      collective thrust ``F`` [N] and body rates              ``F = (a_0 + 1) / 2 4 f_max``,
+              ``omega_cmd_B`` (3,) [rad/s], tracked by the published  ``omega_j = a_j omega_max_j``
+              onboard rate loop (:func:`hunt_env.vehicle.rate_controller`)
+``velocity``  velocity ``v_cmd_H`` (3,) [m/s] in the heading frame H   ``v_j = a_j v_max_j``,
+              (forward, lateral, vertical), yaw rate ``r`` [rad/s],    ``r = a_3 r_max``
+              tracked by the published onboard velocity controller
+              (:mod:`hunt_env.velocity_control`) and the rate loop
+============  =====================================================  ==========================
 
-with ``f_max = VehicleParams.max_motor_thrust`` and ``omega_max = max_body_rate``.  The
+with ``f_max = VehicleParams.max_motor_thrust``, ``omega_max = max_body_rate``,
+``v_max = VELOCITY_CONTROL.max_velocity`` and ``r_max = VELOCITY_CONTROL.max_yaw_rate``.
+The ``velocity`` type's motors depend on the onboard observation as well as the action
+(:meth:`ActionType.motor_commands` takes it); its hover action is zero.  The
 environment, the controllers, the safety filter and the learned-policy loaders all map
 through this module, so a new action type is a new :class:`ActionType` in
 :data:`ACTIONS`.
@@ -32,12 +39,14 @@ import numpy as np
 from gymnasium import spaces
 
 from hunt_env.vehicle import VehicleParams, rate_controller
+from hunt_env.velocity_control import VELOCITY_CONTROL, velocity_controller
 
 __all__ = [
     "ACTION_DIM",
     "ActionType",
     "Thrusts",
     "Ctbr",
+    "Velocity",
     "ACTIONS",
     "ACTION_TYPES",
     "action_type",
@@ -96,11 +105,12 @@ class ActionType(ABC):
 
     @abstractmethod
     def motor_commands(
-        self, vehicle: VehicleParams, a: np.ndarray
+        self, vehicle: VehicleParams, a: np.ndarray, observation: dict | None = None
     ) -> tuple[np.ndarray | None, Callable[[np.ndarray], np.ndarray] | None]:
         """What the physics steps with: ``(f_cmd [N], None)`` for open-loop motor
         commands, or ``(None, loop)`` with ``loop(omega_B) -> f_cmd`` an onboard loop
-        run at every physics substep."""
+        run at every physics substep.  ``observation`` is the onboard observation the
+        action answers (read by the ``velocity`` type's controller only)."""
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}()"
@@ -121,7 +131,7 @@ class Thrusts(ActionType):
     def hover(self, vehicle: VehicleParams) -> np.ndarray:
         return self.from_command(vehicle, np.full(ACTION_DIM, vehicle.hover_thrust)).astype(np.float32)
 
-    def motor_commands(self, vehicle, a):
+    def motor_commands(self, vehicle, a, observation=None):
         return self.to_command(vehicle, np.clip(a, -1.0, 1.0)), None
 
 
@@ -149,13 +159,48 @@ class Ctbr(ActionType):
         command = (_MOTORS * vehicle.hover_thrust, np.zeros(3))
         return self.from_command(vehicle, command).astype(np.float32)
 
-    def motor_commands(self, vehicle, a):
+    def motor_commands(self, vehicle, a, observation=None):
         collective, omega_cmd_B = self.to_command(vehicle, np.asarray(a, dtype=float))
-        return None, lambda omega_B: rate_controller(vehicle, collective, omega_cmd_B, omega_B)
+        return _rate_loop(vehicle, collective, omega_cmd_B)
+
+
+def _rate_loop(vehicle: VehicleParams, collective, omega_cmd_B):
+    return None, lambda omega_B: rate_controller(vehicle, collective, omega_cmd_B, omega_B)
+
+
+class Velocity(ActionType):
+    """Velocity in the heading frame and a yaw rate, tracked by the onboard velocity
+    controller (:mod:`hunt_env.velocity_control`) on top of the rate loop."""
+
+    name = "velocity"
+    params = VELOCITY_CONTROL
+
+    @property
+    def _scale(self) -> np.ndarray:
+        return np.array([*self.params.max_velocity, self.params.max_yaw_rate], dtype=float)
+
+    def to_command(self, vehicle: VehicleParams, a):
+        """``(v_cmd_H [m/s] (3,), yaw rate [rad/s])``."""
+        scaled = _scaled(a, self._scale)
+        return scaled[0:3], scaled[3]
+
+    def from_command(self, vehicle: VehicleParams, command) -> np.ndarray:
+        v_cmd_H, yaw_rate = command
+        return np.concatenate([np.asarray(v_cmd_H, dtype=float), [float(yaw_rate)]]) / self._scale
+
+    def hover(self, vehicle: VehicleParams) -> np.ndarray:
+        return np.zeros(ACTION_DIM, np.float32)
+
+    def motor_commands(self, vehicle, a, observation=None):
+        if observation is None:
+            raise ValueError("the velocity action type needs the onboard observation (attitude, velocity)")
+        v_cmd_H, yaw_rate = self.to_command(vehicle, np.clip(np.asarray(a, dtype=float), -1.0, 1.0))
+        collective, omega_cmd_B = velocity_controller(vehicle, v_cmd_H, yaw_rate, observation, self.params)
+        return _rate_loop(vehicle, collective, omega_cmd_B)
 
 
 #: Every action type by name; ``ACTION_TYPES`` is the tuple of names (in this order).
-ACTIONS: dict[str, ActionType] = {t.name: t for t in (Thrusts(), Ctbr())}
+ACTIONS: dict[str, ActionType] = {t.name: t for t in (Thrusts(), Ctbr(), Velocity())}
 ACTION_TYPES: tuple[str, ...] = tuple(ACTIONS)
 
 

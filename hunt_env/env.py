@@ -318,6 +318,7 @@ class HuntEnv(gym.Env):
         for k, v in obs.items():
             lo, hi = self._obs_bounds[k]
             out[k] = np.minimum(np.maximum(np.asarray(v, dtype=np.float32), lo), hi)
+        self._last_obs = out  # what the onboard velocity controller of the next step reads
         return out
 
     def _held_detection(self) -> np.ndarray:
@@ -398,7 +399,7 @@ class HuntEnv(gym.Env):
         if bad.size:
             raise ValueError(f"action[{int(bad[0])}] is {a[bad[0]]!r}; actions must be finite")
         a = np.clip(a, -1.0, 1.0)
-        f_cmd, rate_loop = self._action.motor_commands(self.vehicle, a)
+        f_cmd, rate_loop = self._action.motor_commands(self.vehicle, a, self._last_obs)
         v_prev = self._state.v_WB
         touched = False
         for _ in range(self.substeps):

@@ -14,8 +14,14 @@ _SPACES = """
     rear-right, front-right (``hunt_env.vehicle``).  With ``action_type="ctbr"``:
     ``a_0`` is the collective thrust ``(a_0 + 1) / 2 * 4 f_max`` and ``a_1..a_3`` the body
     rates in units of ``max_body_rate = (6, 6, 3) rad/s``, tracked by an onboard rate
-    controller at the physics rate.  Out-of-range actions are clipped; NaN or infinite
-    entries raise ``ValueError`` naming the index.
+    controller at the physics rate.  With ``action_type="velocity"``: ``a_0..a_2`` the
+    velocity in the heading frame H (gravity aligned, x along the current heading:
+    forward, lateral, vertical) in units of ``(10, 5, 3) m/s`` and ``a_3`` the yaw rate in
+    units of 1.5 rad/s, tracked by the published onboard velocity controller
+    (``hunt_env.velocity_control``: a proportional velocity loop on the observation's VO
+    velocity and attitude, tilt limited to 40 deg, over the rate controller); the zero
+    action hovers.  Out-of-range actions are clipped; NaN or infinite entries raise
+    ``ValueError`` naming the index.
 
     ## Observation Space
 
@@ -46,7 +52,7 @@ _ARGS = """
     |---------|------|---------|---------|
     | ctrl_freq | float | 50 | control rate [Hz], 10..500 (the paper runs 200) |
     | physics_freq | float | auto | physics rate [Hz], >= 240, a multiple of ctrl_freq (default 250 at 50 Hz) |
-    | action_type | str | "thrusts" | "thrusts" or "ctbr" |
+    | action_type | str | "thrusts" | "thrusts", "ctbr" or "velocity" |
     | depth | bool | True | render the depth camera (False drops the ``depth`` key) |
     | depth_resolution | (int, int) | (64, 48) | (width 16..320, height 12..240) |
     | depth_rate | float | 30 | depth / odometry / detector rate [Hz], <= ctrl_freq |

@@ -46,8 +46,9 @@ class FailingExpert:
 
 
 def _plain_dagger_episode(env_kwargs, seed, student_spec, beta, coin_seed):
-    """The DAgger episode written out as a plain loop: the expert labels every step, a
-    coin picks whose action is executed."""
+    """The DAgger episode written out as a plain loop: the expert labels every step, the
+    student answers every step (its memory sees every observation), a coin picks whose
+    action is executed."""
     env = gym.make("HuntForest-v0", **env_kwargs)
     try:
         flatten = hunt_env.FlattenHuntObservation(env)
@@ -61,9 +62,10 @@ def _plain_dagger_episode(env_kwargs, seed, student_spec, beta, coin_seed):
             label = np.asarray(expert.act(obs), dtype=np.float32)
             rows_obs.append(flatten.observation(obs))
             labels.append(label)
+            own = np.asarray(student.act(obs), dtype=np.float32)
             use_expert = coin.random() < beta
             expert_acted.append(use_expert)
-            action = label if use_expert else np.asarray(student.act(obs), dtype=np.float32)
+            action = label if use_expert else own
             obs, reward, terminated, truncated, info = env.step(action)
             ret += float(reward)
             if terminated or truncated:

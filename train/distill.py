@@ -43,6 +43,8 @@ array                shape      meaning
 ``ep_return``        (E,)       episode return (float32)
 ``ep_success``       (E,)       ``info["is_success"]`` at the end (uint8)
 ``ep_termination``   (E,)       termination reason (str)
+``ep_speed``         (E,)       commanded speed drawn for the episode [m/s]; NaN: the task's own
+``velocity_actions`` (N, 4)     the ``velocity`` label of the expert's plan (absent without a plan)
 ``meta``             ()         JSON: env id and keywords, action type, obs_dim, depth grid, expert
 ===================  =========  ===========================================================
 
@@ -68,7 +70,7 @@ from eval.io import save_npz_atomic, write_json_atomic
 from eval.rollout import EpisodeSpec, RolloutOptions, make_env, require_ray
 from hunt_env.actions import hover_action
 from hunt_env.cli import parse_args, to_config
-from hunt_env.validation import check_at_least
+from hunt_env.validation import check_at_least, check_in_range, check_pair, check_positive
 from train.common import (
     TrainOptions,
     evaluate,
@@ -84,9 +86,11 @@ from train.labelling import Labelling
 __all__ = ["Args", "collect", "train_bc", "make_student", "save_student", "load_dataset", "save_dataset", "main"]
 
 DATASET_FORMAT = "hunt-gym-dataset/1"
-METHODS = ("bc", "dagger")
+METHODS = ("bc", "dagger", "collect")
 #: DAgger's coin of round >= 1 is seeded ``seed * COIN_SEED_STRIDE + episode seed``.
 COIN_SEED_STRIDE = 7919
+#: The commanded speed of a training episode is drawn from ``default_rng([SPEED_SEED, seed])``.
+SPEED_SEED = 4231
 #: Floor on the input variance: constant inputs (the command) must not blow up noise.
 MIN_INPUT_VAR = 1e-4
 
@@ -94,7 +98,7 @@ MIN_INPUT_VAR = 1e-4
 @dataclass
 class Args(TrainOptions, RolloutOptions):
     method: str = "bc"
-    """bc or dagger"""
+    """bc, dagger, or collect (the expert dataset only, no student)"""
     expert: str = "hunt"
     """policies.load spec of the expert"""
     episodes: int = 25
@@ -121,6 +125,18 @@ class Args(TrainOptions, RolloutOptions):
     activation: str = "relu"
     normalize: bool = True
     """normalise inputs with the dataset statistics"""
+    speed_range: tuple[float, ...] = ()
+    """(min, max) [m/s]: episodes not at the task's speed fly a speed drawn uniformly from it"""
+    default_speed_share: float = 0.5
+    """share of episodes at the task's own commanded speed when --speed-range is given"""
+    noise_std: float = 0.0
+    """DART: noise on the expert's executed action in its own episodes (normalised units)"""
+    gate: float | None = None
+    """expert-gated DAgger: the expert takes over past this action distance (None: beta coin)"""
+    gate_growth: float = 1.5
+    """the gate of round i is gate * gate_growth^(i-1)"""
+    takeover_steps: int = 25
+    """steps the expert flies after a gated takeover"""
     dataset: str | None = None
     """reuse this expert dataset (.npz) instead of collecting round 0"""
     out: str = "runs/distill"
@@ -133,13 +149,21 @@ class Args(TrainOptions, RolloutOptions):
     def __post_init__(self):
         super().__post_init__()
         if self.method not in METHODS:
-            raise ValueError(f"--method must be bc or dagger, got {self.method!r}")
+            raise ValueError(f"--method must be one of {METHODS}, got {self.method!r}")
         if self.dataset is None:
             check_at_least("--episodes", self.episodes, 1)
         if not 0.0 <= self.beta0 <= 1.0 or not 0.0 <= self.beta_decay <= 1.0:
             raise ValueError("--beta0 and --beta-decay must be in [0, 1]")
         for name in ("dagger_rounds", "dagger_episodes", "epochs", "dagger_epochs", "seed_offset"):
             check_at_least(f"--{name.replace('_', '-')}", getattr(self, name), 0)
+        if self.speed_range:
+            check_pair("--speed-range", self.speed_range, 0.1, 20.0)
+        check_in_range("--default-speed-share", self.default_speed_share, 0.0, 1.0)
+        check_in_range("--noise-std", self.noise_std, 0.0, 1.0)
+        if self.gate is not None:
+            check_positive("--gate", self.gate)
+        check_at_least("--gate-growth", self.gate_growth, 1.0)
+        check_at_least("--takeover-steps", self.takeover_steps, 1)
 
     @property
     def run_name(self) -> str:
@@ -165,13 +189,15 @@ def collect(
     specs = []
     for s in seeds:
         coin_seed = s if rnd == 0 else args.seed * COIN_SEED_STRIDE + s
-        labelling = Labelling(args.expert, student, beta, coin_seed)
+        gate = None if args.gate is None or rnd == 0 else args.gate * args.gate_growth ** (rnd - 1)
+        noise = args.noise_std if student is None else 0.0
+        labelling = Labelling(args.expert, student, beta, coin_seed, gate, args.takeover_steps, noise)
         specs.append(
             EpisodeSpec(
                 args.env,
                 labelling.name,
                 s,
-                args.gym_kwargs,
+                episode_kwargs(args, s),
                 timeout_s=args.episode_timeout,
                 policy_factory=labelling,
             )
@@ -188,12 +214,25 @@ def collect(
     return episodes, failed
 
 
+def episode_kwargs(args: Args, seed: int) -> dict:
+    """The ``gym.make`` keywords of training episode ``seed``: ``args.gym_kwargs``, and a
+    commanded speed drawn from ``--speed-range`` for a ``1 - default_speed_share`` share."""
+    kwargs = dict(args.gym_kwargs)
+    if args.speed_range:
+        rng = np.random.default_rng([SPEED_SEED, int(seed)])
+        if rng.random() >= args.default_speed_share:
+            kwargs["speed"] = float(rng.uniform(*args.speed_range))
+    return kwargs
+
+
 def _dataset_episode(record: dict, rnd: int, beta: float) -> dict:
     """One episode in the layout of :func:`save_dataset`, from its rollout record."""
     data, m = record["episode_data"], record["metrics"]
     return {
         "obs": data["obs"],
         "actions": data["actions"],
+        "velocity_actions": data.get("velocity_actions"),
+        "speed": float(record["env_kwargs"].get("speed", math.nan)) if "env_kwargs" in record else math.nan,
         "expert_acted": data["expert_acted"],
         "seed": int(record["seed"]),
         "round": int(rnd),
@@ -221,8 +260,11 @@ def save_dataset(path: str, episodes: list[dict], meta: dict) -> None:
         "ep_return": np.array([e["return"] for e in episodes], np.float32),
         "ep_success": np.array([e["success"] for e in episodes], np.uint8),
         "ep_termination": np.array([e["termination"] for e in episodes]),
+        "ep_speed": np.array([e.get("speed", math.nan) for e in episodes], np.float32),
         "meta": np.array(json.dumps({"format": DATASET_FORMAT, **meta})),
     }
+    if all(e.get("velocity_actions") is not None for e in episodes):
+        arrays["velocity_actions"] = np.concatenate([e["velocity_actions"] for e in episodes]).astype(np.float32)
     save_npz_atomic(path, arrays)
 
 
@@ -244,6 +286,8 @@ def _episodes_from_arrays(arrays: dict) -> list[dict]:
             {
                 "obs": arrays["obs"][m],
                 "actions": arrays["actions"][m],
+                "velocity_actions": arrays["velocity_actions"][m] if "velocity_actions" in arrays else None,
+                "speed": float(arrays["ep_speed"][e]) if "ep_speed" in arrays else math.nan,
                 "expert_acted": arrays["expert_acted"][m],
                 "seed": int(arrays["ep_seed"][e]),
                 "round": int(arrays["ep_round"][e]),
@@ -456,6 +500,12 @@ def main(argv=None) -> dict:
     try:
         episodes, failed, next_offset = run.expert_data()
         save_dataset(run.data_path, episodes, run.dataset_meta)
+        if args.method == "collect":
+            summary = {"dataset": run.data_path, "wall_s": time.perf_counter() - t_start, "failed": failed}
+            summary.update(_round_summary(episodes, failed, 0, 1.0, []))
+            write_json_atomic(run.history_path, summary)
+            print(json.dumps(summary, default=str))
+            return summary
         losses, norm = run.fit(episodes, args.epochs, "BC")
         history: dict = {"rounds": [_round_summary(episodes, failed, 0, 1.0, losses)]}
         run.save(norm, "bc" if args.method == "bc" else "dagger")

@@ -48,8 +48,8 @@ from controllers.hunt.switching import Mode, ModeSwitch
 from controllers.hunt.ukf import LoiterUKF, TrackingUKF, UKFConfig
 from hunt_env.actions import ACTIONS
 from hunt_env.contract import DETECTION_FIELDS
-from hunt_env.frames import quat_rotate, quat_yaw, wrap_angle
-from hunt_env.validation import check_at_least, check_choice, check_positive
+from hunt_env.frames import quat_rotate, quat_to_rotmat, quat_yaw, rotz, wrap_angle
+from hunt_env.validation import check_at_least, check_choice, check_in_range, check_positive
 
 __all__ = ["HuntExpertConfig", "HuntExpert", "HEADING_MODES"]
 
@@ -94,6 +94,10 @@ class HuntExpertConfig:
         the K at least ``r_safe / 2`` apart.  ``spread`` leaves the expert at 2 m/s
         unchanged and costs it at 6 m/s (BENCHMARKS.md, "TTC point selection"), so it is
         opt-in; the safety filter uses it.
+    :param velocity_lead_s: the ``velocity`` action (and label) is the NMPC plan's
+        velocity this far ahead [s]: the onboard velocity loop's lag (``1 / K_v``) is
+        about 0.5 s, so leading the plan keeps the flown path near the planned one (0.6 s:
+        Forest 7/8 validation episodes, against 2/8 at 0.15 s and 3/8 at 0.9 s).
     :param nmpc: NMPC settings (horizon 2 s, N = 10, K = 10, r_safe, lambda, weights).
     """
 
@@ -112,6 +116,7 @@ class HuntExpertConfig:
     relative_velocity_sigma: float = 0.3
     gap_sigma_rate: float = 1.0
     obstacle_selection: str = "paper"
+    velocity_lead_s: float = 0.6
     nmpc: NmpcConfig = field(default_factory=NmpcConfig)
 
     def __post_init__(self):
@@ -123,6 +128,7 @@ class HuntExpertConfig:
             )
         check_at_least("HuntExpertConfig.depth_stride", self.depth_stride, 1)
         check_positive("HuntExpertConfig.target_velocity_tau", self.target_velocity_tau)
+        check_in_range("HuntExpertConfig.velocity_lead_s", self.velocity_lead_s, 0.0, 2.0)
         if self.detection_gain < 0 or self.max_fallback_s < 0:
             raise ValueError("HuntExpertConfig.detection_gain and max_fallback_s must be >= 0")
 
@@ -480,12 +486,32 @@ class HuntExpert:
         self.last_status = "failed"
         return self._fallback()
 
+    def plan_velocity_action(self) -> np.ndarray:
+        """The ``velocity`` action (4,) float32 of the current plan: the NMPC's planned
+        velocity ``velocity_lead_s`` ahead in the heading frame H of the current
+        estimate, and the plan's yaw rate at its first node; zero (hover) without a plan.
+        It is the expert's action in a ``velocity`` environment and the distillation
+        label of ``velocity`` students."""
+        res = self._last_result
+        if res is None:
+            return np.zeros(4, np.float32)
+        est = self.loiter if self.mode is Mode.LOITER else self.tracking
+        t = self.nmpc.node_times_s
+        lead = min(self.config.velocity_lead_s, float(t[-1]))
+        v_R = np.array([np.interp(lead, t, res.states[:, V_RB][:, j]) for j in range(3)])
+        v_H = rotz(-quat_yaw(est.q_RB)) @ v_R
+        yaw_rate = float((quat_to_rotmat(est.q_RB) @ res.states[1, OMEGA_B])[2])
+        a = ACTIONS["velocity"].from_command(self.vehicle, (v_H, yaw_rate))
+        return np.clip(a, -1.0, 1.0).astype(np.float32)
+
     def _to_action(self, u: np.ndarray | None, obs: dict) -> np.ndarray:
         """The normalised action of motor thrusts ``u`` (4,) [N] (``None``: the cascade's
         brake-and-hover command) for the environment's action type; ``ctbr`` takes the
         collective of ``u`` and the plan's body rate at its first node."""
         veh = self.vehicle
         thrusts = ACTIONS["thrusts"]
+        if self.published.action_type == "velocity":  # the plan, or zero velocity: brake and hover
+            return self.plan_velocity_action() if u is not None else np.zeros(4, np.float32)
         if u is None:  # brake and hover, from the observation alone
             brake_obs = {k: v for k, v in obs.items() if v is not None}
             brake_obs.setdefault("command", np.array([self.task.altitude, 0.0, 0.0, 0.0]))

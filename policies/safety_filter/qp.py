@@ -44,7 +44,10 @@ from hunt_env.vehicle import VehicleParams
 from policies.safety_filter.config import DEFAULT_WEIGHTS, FilterResult, SafetyFilterConfig
 from policies.safety_filter.model import N_EXTRA_ROWS, N_FOV_ROWS, brake_function, lookahead_function, packed_function
 
-__all__ = ["SafetyFilter", "PRIMAL_INFEASIBLE"]
+__all__ = ["SafetyFilter", "PRIMAL_INFEASIBLE", "FILTERED_ACTION_TYPES"]
+
+#: The action types the filter's model covers.
+FILTERED_ACTION_TYPES = ("thrusts", "ctbr")
 
 #: OSQP's statuses that prove the rows have no common solution (then the filter brakes).
 PRIMAL_INFEASIBLE = (
@@ -83,6 +86,12 @@ class SafetyFilter:
         period_s: float = 0.02,
     ):
         actions.action_type(action_type, what="SafetyFilter: action_type")
+        if action_type not in FILTERED_ACTION_TYPES:
+            raise ValueError(
+                f"SafetyFilter: action_type {action_type!r} is not filtered; the filter's model covers "
+                f"{FILTERED_ACTION_TYPES} (a velocity policy's commands pass through the onboard velocity "
+                "controller, which the filter does not model)"
+            )
         self.vehicle = vehicle
         self.action_type = action_type
         self.config = cfg = config or SafetyFilterConfig()

@@ -1,0 +1,122 @@
+"""The published onboard velocity controller of the ``velocity`` action type.
+
+A ``velocity`` action commands a velocity in the heading frame H and a yaw rate.  H is
+the instantaneous relative frame of the vehicle's own heading: gravity aligned (z up),
+x along the body's current heading projected on the horizontal, y to its left.  Its
+axes are therefore *forward, lateral, vertical*; no world yaw enters it.
+
+Once per control step the controller reads only the onboard observation the policy
+acted on: the attitude ``q_RB`` (its roll and pitch; the yaw of R cancels in H), the
+visual-odometry body velocity (held between camera frames, as the observation holds
+it) and nothing else, and returns a collective-thrust-and-body-rate command that the
+``ctbr`` rate loop (:func:`hunt_env.vehicle.rate_controller`) then tracks at every
+physics substep::
+
+    v_H     = R_HB v_B                                     (VO velocity in H)
+    a_H     = K_v (v_cmd_H - v_H) + g e_z + a_ff           (desired acceleration)
+    a_ff    = R_HB diag(d) R_HB^T v_cmd_H / m + r_cmd e_z x v_cmd_H
+              (the published body drag ``d`` and the turn of H at the yaw rate)
+    a_H,xy  limited to |a_H,xy| <= a_H,z tan(max_tilt),    a_H,z in [a_min, a_max]
+    F       = m a_H . z_B                                  (collective thrust, clipped)
+    z_d     = a_H / |a_H|
+    omega_xy = K_tilt (R_HB^T (z_B x z_d))_xy              (tilt towards z_d)
+    omega_z  = r_cmd                                       (commanded yaw rate)
+
+A policy flying ``velocity`` gets a vehicle that holds altitude and attitude by itself:
+the zero action hovers.  The gains and limits are published
+(:data:`VELOCITY_CONTROL`), like the rate loop's, so a controller or a model may use them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from hunt_env.frames import quat_to_rotmat
+from hunt_env.validation import check_in_range, check_positive
+from hunt_env.vehicle import VehicleParams
+
+__all__ = ["VelocityControlParams", "VELOCITY_CONTROL", "heading_rotation", "velocity_controller"]
+
+_MOTORS = 4
+
+
+@dataclass(frozen=True)
+class VelocityControlParams:
+    """Scales, gains and limits of the onboard velocity controller.
+
+    :param max_velocity: velocity of a full-scale action (forward, lateral, vertical) [m/s].
+    :param max_yaw_rate: yaw rate of a full-scale action [rad/s].
+    :param velocity_gain: ``K_v`` per H axis [1/s].
+    :param tilt_gain: ``K_tilt``: body rate per radian of tilt error [1/s].
+    :param max_tilt: tilt the controller asks for at most [rad].
+    :param min_vertical_accel: lower bound of ``a_H,z`` [m/s^2] (keeps thrust positive).
+    :param max_vertical_accel: upper bound of ``a_H,z`` [m/s^2].
+    """
+
+    max_velocity: tuple[float, float, float] = (10.0, 5.0, 3.0)
+    max_yaw_rate: float = 1.5
+    velocity_gain: tuple[float, float, float] = (2.0, 2.0, 3.0)
+    tilt_gain: float = 8.0
+    max_tilt: float = math.radians(40.0)
+    min_vertical_accel: float = 3.0
+    max_vertical_accel: float = 20.0
+
+    def __post_init__(self):
+        for name in ("max_velocity", "velocity_gain"):
+            values = getattr(self, name)
+            if len(values) != 3:
+                raise ValueError(f"VelocityControlParams.{name} must have 3 entries, got {values!r}")
+            for v in values:
+                check_positive(f"VelocityControlParams.{name}", v)
+        for name in ("max_yaw_rate", "tilt_gain", "min_vertical_accel"):
+            check_positive(f"VelocityControlParams.{name}", getattr(self, name))
+        check_in_range("VelocityControlParams.max_tilt", self.max_tilt, 0.05, math.radians(70.0))
+        if self.max_vertical_accel <= self.min_vertical_accel:
+            raise ValueError(
+                f"VelocityControlParams.max_vertical_accel ({self.max_vertical_accel}) must exceed "
+                f"min_vertical_accel ({self.min_vertical_accel})"
+            )
+
+
+#: The published controller of every environment's ``velocity`` action.
+VELOCITY_CONTROL = VelocityControlParams()
+
+
+def heading_rotation(q_RB: np.ndarray) -> np.ndarray:
+    """``R_HB`` (3, 3): body axes in the heading frame H (the yaw of ``q_RB`` removed)."""
+    R_RB = quat_to_rotmat(np.asarray(q_RB, dtype=float))
+    psi = math.atan2(R_RB[1, 0], R_RB[0, 0])
+    c, s = math.cos(psi), math.sin(psi)
+    R_HR = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+    return R_HR @ R_RB
+
+
+def velocity_controller(
+    vehicle: VehicleParams,
+    v_cmd_H: np.ndarray,
+    yaw_rate_cmd: float,
+    observation: dict,
+    params: VelocityControlParams = VELOCITY_CONTROL,
+) -> tuple[float, np.ndarray]:
+    """``(collective [N], omega_cmd_B [rad/s] (3,))`` of the velocity command (module
+    docstring) from the observation's ``attitude`` and ``velocity``."""
+    R_HB = heading_rotation(observation["attitude"])
+    v_H = R_HB @ np.asarray(observation["velocity"], dtype=float)
+    v_cmd_H = np.asarray(v_cmd_H, dtype=float)
+    drag_H = R_HB @ (np.asarray(vehicle.body_drag) * (R_HB.T @ v_cmd_H)) / vehicle.mass
+    turn_H = np.array([-yaw_rate_cmd * v_cmd_H[1], yaw_rate_cmd * v_cmd_H[0], 0.0])
+    a_H = np.asarray(params.velocity_gain) * (v_cmd_H - v_H) + drag_H + turn_H
+    a_H[2] = np.clip(a_H[2] + vehicle.gravity, params.min_vertical_accel, params.max_vertical_accel)
+    horizontal = math.hypot(a_H[0], a_H[1])
+    limit = a_H[2] * math.tan(params.max_tilt)
+    if horizontal > limit:
+        a_H[:2] *= limit / horizontal
+    z_B = R_HB[:, 2]
+    collective = float(np.clip(vehicle.mass * a_H @ z_B, 0.0, _MOTORS * vehicle.max_motor_thrust))
+    z_d = a_H / np.linalg.norm(a_H)
+    e_B = R_HB.T @ np.cross(z_B, z_d)
+    omega_cmd_B = np.array([params.tilt_gain * e_B[0], params.tilt_gain * e_B[1], float(yaw_rate_cmd)])
+    return collective, np.clip(omega_cmd_B, -np.asarray(vehicle.max_body_rate), np.asarray(vehicle.max_body_rate))
