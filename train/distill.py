@@ -44,6 +44,7 @@ array                shape      meaning
 ``ep_success``       (E,)       ``info["is_success"]`` at the end (uint8)
 ``ep_termination``   (E,)       termination reason (str)
 ``ep_speed``         (E,)       commanded speed drawn for the episode [m/s]; NaN: the task's own
+``tracking``         (N,)       1 where the expert was in its track mode (uint8)
 ``velocity_actions`` (N, 4)     the ``velocity`` label of the expert's plan (absent without a plan)
 ``meta``             ()         JSON: env id and keywords, action type, obs_dim, depth grid, expert
 ===================  =========  ===========================================================
@@ -232,6 +233,7 @@ def _dataset_episode(record: dict, rnd: int, beta: float) -> dict:
         "obs": data["obs"],
         "actions": data["actions"],
         "velocity_actions": data.get("velocity_actions"),
+        "tracking": data.get("tracking"),
         "speed": float(record["env_kwargs"].get("speed", math.nan)) if "env_kwargs" in record else math.nan,
         "expert_acted": data["expert_acted"],
         "seed": int(record["seed"]),
@@ -263,6 +265,8 @@ def save_dataset(path: str, episodes: list[dict], meta: dict) -> None:
         "ep_speed": np.array([e.get("speed", math.nan) for e in episodes], np.float32),
         "meta": np.array(json.dumps({"format": DATASET_FORMAT, **meta})),
     }
+    if all(e.get("tracking") is not None for e in episodes):
+        arrays["tracking"] = np.concatenate([e["tracking"] for e in episodes]).astype(np.uint8)
     if all(e.get("velocity_actions") is not None for e in episodes):
         arrays["velocity_actions"] = np.concatenate([e["velocity_actions"] for e in episodes]).astype(np.float32)
     save_npz_atomic(path, arrays)
@@ -287,6 +291,7 @@ def _episodes_from_arrays(arrays: dict) -> list[dict]:
                 "obs": arrays["obs"][m],
                 "actions": arrays["actions"][m],
                 "velocity_actions": arrays["velocity_actions"][m] if "velocity_actions" in arrays else None,
+                "tracking": arrays["tracking"][m] if "tracking" in arrays else None,
                 "speed": float(arrays["ep_speed"][e]) if "ep_speed" in arrays else math.nan,
                 "expert_acted": arrays["expert_acted"][m],
                 "seed": int(arrays["ep_seed"][e]),

@@ -17,7 +17,7 @@ consistent) and the expert's action is the label.  Who acts:
   generator) picks the expert, otherwise the student.
 
 Per step it records the :class:`hunt_env.FlattenHuntObservation` vector, the label,
-whether the expert's action was executed and, for an expert with
+whether the expert's action was executed, whether the expert was tracking and, for an expert with
 ``plan_velocity_action`` (the HUNT expert), the ``velocity`` label of its plan, so one
 expert episode in a ``ctbr`` environment labels students of both action types;
 ``episode_data()`` hands them to the rollout loop, which returns them in the episode's
@@ -123,12 +123,14 @@ class LabellingPolicy(PolicyBase):
         self._labels: list[np.ndarray] = []
         self._velocity_labels: list[np.ndarray] = []
         self._expert_acted: list[bool] = []
+        self._tracking: list[bool] = []
 
     def act(self, observation) -> np.ndarray:
         rule = self.labelling
         label = np.asarray(self.policy.act(observation), dtype=np.float32)  # every observation reaches the expert
         self._obs.append(self.flatten.observation(observation))
         self._labels.append(label)
+        self._tracking.append(str(getattr(getattr(self.policy, "mode", None), "value", "")) == "track")
         plan_velocity = getattr(self.policy, "plan_velocity_action", None)
         if plan_velocity is not None:
             self._velocity_labels.append(np.asarray(plan_velocity(), np.float32))
@@ -153,12 +155,14 @@ class LabellingPolicy(PolicyBase):
 
     def episode_data(self) -> dict[str, np.ndarray]:
         """The episode's rows: ``obs`` (N, D) float32, ``actions`` (the labels, N x 4)
-        float32, ``expert_acted`` (N,) uint8 and, from an expert with a plan,
+        float32, ``expert_acted`` (N,) uint8, ``tracking`` (N,) uint8 (1 where the expert's
+        ``mode`` was ``track`` after the step) and, from an expert with a plan,
         ``velocity_actions`` (N, 4) float32."""
         data = {
             "obs": np.asarray(self._obs, np.float32),
             "actions": np.asarray(self._labels, np.float32),
             "expert_acted": np.asarray(self._expert_acted, np.uint8),
+            "tracking": np.asarray(self._tracking, np.uint8),
         }
         if self._velocity_labels:
             data["velocity_actions"] = np.asarray(self._velocity_labels, np.float32)
