@@ -35,7 +35,7 @@ def discover_policies(checkpoints: str) -> list[Entry]:
     registered loader prefix (``policies.LOADERS``) as its leading token (``dagger/x.zip``,
     ``dagger-forest.zip``, ``ppo_forest_ctbr/model.zip``).  Its metadata
     (``policies.learned.read_meta``, no torch needed) restricts it to the environment it
-    was trained on and gives the ``action_type`` its cells are made with; a plain SB3 zip
+    was trained on (``env_ids`` of a multi-task student) and gives the ``action_type`` its cells are made with; a plain SB3 zip
     without metadata runs where an environment id appears in its path, else everywhere.
     Other training keywords are not carried over: the board scores every policy on the
     same tasks.
@@ -63,7 +63,9 @@ def discover_policies(checkpoints: str) -> list[Entry]:
         except CheckpointError as exc:
             print(f"eval.leaderboard: {exc}, skipped", file=sys.stderr)
             continue
-        if meta.get("env_id") in hunt_env.ENV_IDS:
+        if meta.get("env_ids"):  # a multi-task student: the tasks it was trained on
+            envs = tuple(e for e in meta["env_ids"] if e in hunt_env.ENV_IDS)
+        elif meta.get("env_id") in hunt_env.ENV_IDS:
             envs = (meta["env_id"],)
         else:
             envs = tuple(e for e in hunt_env.ENV_IDS if e in rel) or None

@@ -11,7 +11,7 @@ key                 meaning
 ``method``          ``ppo``, ``bc`` or ``dagger``
 ``env_id``          the environment it was trained on, e.g. ``HuntForest-v0``
 ``env_kwargs``      ``gym.make`` keywords of training (``action_type`` among them)
-``action_type``     ``thrusts`` or ``ctbr``
+``action_type``     ``thrusts``, ``ctbr`` or ``velocity``
 ``obs_dim``         length of the :class:`hunt_env.FlattenHuntObservation` vector
 ``depth_grid``      its pooled depth grid (rows, cols); ``null`` without depth
 ``action_offset``   the policy outputs ``a_pol``; the env gets
@@ -22,6 +22,10 @@ key                 meaning
                     sqrt(var + epsilon), -clip, clip)`` (VecNormalize's statistics),
                     or ``null``
 ``train``           the training command's configuration
+``student``         students of :mod:`policies.students` only: ``{"policy_class":
+                    "HuntRecurrentPolicy" | "HuntMlpPolicy", "policy_kwargs": {...},
+                    "recurrent": bool}``; their normalisation and offset are inside
+                    the network (``obs_norm`` is ``null``, ``action_offset`` informative)
 ==================  ==============================================================
 
 Loading reads ``hunt_gym.json`` and the weights (``policy.pth``, ``torch.load`` with
@@ -297,6 +301,12 @@ def load_learned(path: str, env=None) -> LearnedPolicy:
         check_compatible(meta, env, path)
     try:
         _, params, _ = load_from_zip_file(path, load_data=False, device="cpu")
+        if "student" in meta:
+            from policies.students import StudentPolicy, build_student
+
+            policy = build_student(meta)
+            policy.load_state_dict(params["policy"])
+            return StudentPolicy(policy, meta, env)
         policy = build_sb3_policy(meta)
         policy.load_state_dict(params["policy"])
     except CheckpointError:

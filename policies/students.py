@@ -1,0 +1,293 @@
+"""Student networks: SB3 policies whose input normalisation and action offset are inside.
+
+The students read the :class:`hunt_env.FlattenHuntObservation` vector (the 26 onboard
+state entries, then the min-pooled depth grid as ``1 - depth / far``) and output an
+action of their action type.  Everything between that vector and the action lives in
+the torch module, so an SB3 loader gives the same action as :func:`policies.load`:
+
+* :class:`HuntExtractor` (an SB3 ``BaseFeaturesExtractor``): the state entries
+  normalised with the training data's mean and standard deviation (buffers, clipped to
+  +-10), the depth grid turned into inverse depth ``min(1, INVERSE_DEPTH_SCALE /
+  depth)`` (near obstacles large, open space near 0) and encoded by a three-layer
+  convolutional network (``encoder="cnn"``) or passed flat (``encoder="flat"``, the MLP
+  ablation);
+* :class:`HuntRecurrentPolicy`: sb3-contrib's ``RecurrentActorCriticPolicy`` (an LSTM
+  over the features, then the actor MLP) on that extractor, so ``RecurrentPPO`` loads and
+  fine-tunes it;
+* :class:`HuntMlpPolicy`: SB3's ``ActorCriticPolicy`` on the same extractor, memoryless;
+* both add ``action_offset`` (the action type's hover action) to the Gaussian mean
+  (:class:`OffsetHead`), so the policy's zero output means "hover" and SB3's
+  ``predict`` (mean, clipped to the Box) is the environment's action.
+
+The zip a student is saved in is an SB3 ``RecurrentPPO`` or ``PPO`` zip
+(``RecurrentPPO.load(zip).predict(flat_obs, state, episode_start, deterministic=True)``
+is the action); :mod:`policies.learned` loads it without unpickling (the class and its
+keyword arguments are named in ``hunt_gym.json``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
+from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+
+from hunt_env.validation import check_choice
+from policies.base import PolicyBase
+
+__all__ = [
+    "STATE_DIM",
+    "ENCODERS",
+    "INVERSE_DEPTH_SCALE",
+    "HuntExtractor",
+    "OffsetHead",
+    "HuntRecurrentPolicy",
+    "HuntMlpPolicy",
+    "STUDENT_CLASSES",
+]
+
+#: Entries of the flattened observation before the depth grid (attitude .. command).
+STATE_DIM = 26
+ENCODERS = ("cnn", "flat")
+#: Inverse depth is ``min(1, INVERSE_DEPTH_SCALE / depth)``: 1 within this range [m].
+INVERSE_DEPTH_SCALE = 0.5
+#: Normalised state entries are clipped to +-this (VecNormalize's default).
+NORM_CLIP = 10.0
+
+
+class HuntExtractor(BaseFeaturesExtractor):
+    """Normalised state plus encoded inverse depth (module docstring).
+
+    :param observation_space: the flattened observation's Box (``STATE_DIM`` entries,
+        then ``rows * cols`` depth entries, or none without depth).
+    :param depth_grid: (rows, cols) of the pooled depth.
+    :param far: the depth camera's range [m] (the grid holds ``1 - depth / far``).
+    :param encoder: ``cnn`` or ``flat``.
+    :param state_features: width of the state branch (``cnn``).
+    :param depth_features: width of the depth branch (``cnn``).
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Box,
+        depth_grid: Sequence[int] = (12, 16),
+        far: float = 20.0,
+        encoder: str = "cnn",
+        state_features: int = 64,
+        depth_features: int = 128,
+    ):
+        check_choice("HuntExtractor encoder", encoder, ENCODERS)
+        n = int(np.prod(observation_space.shape))
+        rows, cols = (int(depth_grid[0]), int(depth_grid[1]))
+        n_depth = n - STATE_DIM
+        if n_depth not in (0, rows * cols):
+            raise ValueError(
+                f"HuntExtractor: a {n}-long observation is not {STATE_DIM} state entries plus a "
+                f"{rows}x{cols} depth grid"
+            )
+        if encoder == "cnn":
+            features = state_features + (depth_features if n_depth else 0)
+        else:
+            features = n
+        super().__init__(observation_space, features)
+        self.encoder, self.rows, self.cols, self.far, self.has_depth = encoder, rows, cols, float(far), n_depth > 0
+        self.register_buffer("obs_mean", th.zeros(STATE_DIM))
+        self.register_buffer("obs_std", th.ones(STATE_DIM))
+        if encoder == "cnn":
+            self.state_net = th.nn.Sequential(th.nn.Linear(STATE_DIM, state_features), th.nn.ReLU())
+            if self.has_depth:
+                self.depth_net = th.nn.Sequential(
+                    th.nn.Conv2d(1, 16, 3, padding=1),
+                    th.nn.ReLU(),
+                    th.nn.Conv2d(16, 32, 3, stride=2, padding=1),
+                    th.nn.ReLU(),
+                    th.nn.Conv2d(32, 32, 3, stride=2, padding=1),
+                    th.nn.ReLU(),
+                    th.nn.Flatten(),
+                )
+                with th.no_grad():
+                    n_conv = self.depth_net(th.zeros(1, 1, rows, cols)).shape[1]
+                self.depth_head = th.nn.Sequential(th.nn.Linear(n_conv, depth_features), th.nn.ReLU())
+
+    def set_normalization(self, mean: np.ndarray, std: np.ndarray) -> None:
+        """Store the state entries' training statistics (``std`` floored by the caller)."""
+        self.obs_mean.copy_(th.as_tensor(np.asarray(mean, np.float32)[:STATE_DIM]))
+        self.obs_std.copy_(th.as_tensor(np.asarray(std, np.float32)[:STATE_DIM]))
+
+    def inverse_depth(self, grid: th.Tensor) -> th.Tensor:
+        """``min(1, INVERSE_DEPTH_SCALE / depth)`` of the ``1 - depth / far`` grid entries."""
+        depth = (1.0 - grid) * self.far
+        return th.clamp(INVERSE_DEPTH_SCALE / th.clamp(depth, min=1e-3), max=1.0)
+
+    def forward(self, observations: th.Tensor) -> th.Tensor:
+        state = th.clamp((observations[:, :STATE_DIM] - self.obs_mean) / self.obs_std, -NORM_CLIP, NORM_CLIP)
+        if not self.has_depth:
+            return self.state_net(state) if self.encoder == "cnn" else state
+        inv = self.inverse_depth(observations[:, STATE_DIM:])
+        if self.encoder == "flat":
+            return th.cat([state, inv], dim=1)
+        image = inv.reshape(-1, 1, self.rows, self.cols)
+        return th.cat([self.state_net(state), self.depth_head(self.depth_net(image))], dim=1)
+
+
+class OffsetHead(th.nn.Module):
+    """A linear action head plus a constant offset (the hover action): ``W x + b + offset``."""
+
+    def __init__(self, linear: th.nn.Module, offset: Sequence[float]):
+        super().__init__()
+        self.linear = linear
+        self.register_buffer("offset", th.as_tensor(np.asarray(offset, np.float32)))
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        return self.linear(x) + self.offset
+
+
+class _OffsetMixin:
+    """Wraps the built ``action_net`` in :class:`OffsetHead` (``action_offset`` keyword)."""
+
+    def _wrap_action_net(self, action_offset) -> None:
+        self.action_net = OffsetHead(self.action_net, action_offset)
+
+
+class HuntRecurrentPolicy(_OffsetMixin, RecurrentActorCriticPolicy):
+    """sb3-contrib's recurrent actor-critic on :class:`HuntExtractor` with the action
+    offset inside (module docstring).  Extra keyword: ``action_offset`` (4,)."""
+
+    def __init__(self, *args, action_offset: Sequence[float] = (0.0, 0.0, 0.0, 0.0), **kwargs):
+        kwargs.setdefault("features_extractor_class", HuntExtractor)
+        self._action_offset = list(map(float, action_offset))
+        super().__init__(*args, **kwargs)
+
+    def _build(self, lr_schedule) -> None:
+        super()._build(lr_schedule)
+        self._wrap_action_net(self._action_offset)
+
+    def _get_constructor_parameters(self) -> dict:
+        data = super()._get_constructor_parameters()
+        data["action_offset"] = self._action_offset
+        return data
+
+
+class HuntMlpPolicy(_OffsetMixin, ActorCriticPolicy):
+    """SB3's memoryless actor-critic on :class:`HuntExtractor` (``encoder="flat"`` by
+    default) with the action offset inside.  Extra keyword: ``action_offset`` (4,)."""
+
+    def __init__(self, *args, action_offset: Sequence[float] = (0.0, 0.0, 0.0, 0.0), **kwargs):
+        kwargs.setdefault("features_extractor_class", HuntExtractor)
+        kwargs.setdefault("features_extractor_kwargs", {"encoder": "flat"})
+        self._action_offset = list(map(float, action_offset))
+        super().__init__(*args, **kwargs)
+
+    def _build(self, lr_schedule) -> None:
+        super()._build(lr_schedule)
+        self._wrap_action_net(self._action_offset)
+
+    def _get_constructor_parameters(self) -> dict:
+        data = super()._get_constructor_parameters()
+        data["action_offset"] = self._action_offset
+        return data
+
+
+#: ``hunt_gym.json``'s ``student.policy_class`` -> the class.
+STUDENT_CLASSES = {"HuntRecurrentPolicy": HuntRecurrentPolicy, "HuntMlpPolicy": HuntMlpPolicy}
+
+
+# --------------------------------------------------------------------------- flying a student
+def build_student(meta: dict):
+    """The untrained SB3 policy described by ``meta["student"]`` (``policy_class`` and
+    its JSON ``policy_kwargs``; ``activation`` names the activation function)."""
+    from policies.learned import CheckpointError
+
+    desc = meta["student"]
+    cls = STUDENT_CLASSES.get(desc.get("policy_class"))
+    if cls is None:
+        raise CheckpointError(
+            f"unreadable checkpoint: student class {desc.get('policy_class')!r} is not one of {sorted(STUDENT_CLASSES)}"
+        )
+    kwargs = dict(desc["policy_kwargs"])
+    kwargs["activation_fn"] = {"relu": th.nn.ReLU, "tanh": th.nn.Tanh}[kwargs.pop("activation", "relu")]
+    obs_space = spaces.Box(-np.inf, np.inf, (int(meta["obs_dim"]),), np.float32)
+    act_space = spaces.Box(-1.0, 1.0, (int(meta.get("action_dim", 4)),), np.float32)
+    return cls(obs_space, act_space, lambda _: 0.0, **kwargs)
+
+
+class StudentPolicy(PolicyBase):
+    """A student flying a ``Hunt*-v0`` environment (the :class:`policies.Policy` interface).
+
+    ``act``: flatten (:class:`hunt_env.FlattenHuntObservation`), the network's mean
+    action (normalisation and offset inside), clipped to ``[-1, 1]``: the same numbers
+    as SB3's ``predict(flat_obs, state, episode_start, deterministic=True)``.  A recurrent
+    student carries its LSTM state from one ``act`` to the next and clears it on
+    ``reset``; ``predict`` takes and returns SB3's ``(h, c)`` state instead.
+
+    :param sb3_policy: a :class:`HuntRecurrentPolicy` or :class:`HuntMlpPolicy`.
+    :param meta: the checkpoint's ``hunt_gym.json``.
+    :param env: the environment (for the flattener), or ``None`` (flat observations).
+    """
+
+    def __init__(self, sb3_policy, meta: dict, env=None):
+        from hunt_env import FlattenHuntObservation
+
+        self.sb3_policy = sb3_policy.eval()
+        self.meta = meta
+        self.recurrent = isinstance(sb3_policy, RecurrentActorCriticPolicy)
+        self._flatten = None
+        if env is not None and hasattr(env.observation_space, "spaces"):
+            grid = tuple(meta["depth_grid"]) if meta.get("depth_grid") else (12, 16)
+            self._flatten = FlattenHuntObservation(env, depth_grid=grid)
+        self._state = None
+
+    def reset(self, seed: int | None = None) -> None:
+        self._state = None
+
+    def flatten(self, observation) -> np.ndarray:
+        if isinstance(observation, dict):
+            if self._flatten is None:
+                raise ValueError("StudentPolicy got a Dict observation but was built without a Dict env")
+            return self._flatten.observation(observation)
+        return np.asarray(observation, dtype=np.float32).reshape(-1)
+
+    def step(self, flat: np.ndarray, state=None) -> tuple[np.ndarray, tuple | None]:
+        """The mean action (N, 4) of flat observations (N, D), one step per row and lane,
+        from ``state`` (``(h, c)`` tensors, ``None``: zeros) for a recurrent student."""
+        p = self.sb3_policy
+        with th.inference_mode():
+            x = th.from_numpy(np.ascontiguousarray(np.atleast_2d(flat), dtype=np.float32))
+            features = p.pi_features_extractor(x)
+            if self.recurrent:
+                if state is None:
+                    shape = (p.lstm_actor.num_layers, x.shape[0], p.lstm_actor.hidden_size)
+                    state = (th.zeros(shape), th.zeros(shape))
+                out, state = p.lstm_actor(features[None], state)
+                features = out[0]
+            mean = p.action_net(p.mlp_extractor.forward_actor(features))
+        return np.clip(mean.numpy(), -1.0, 1.0), state
+
+    def act(self, observation) -> np.ndarray:
+        action, self._state = self.step(self.flatten(observation), self._state)
+        return action[0].astype(np.float32)
+
+    def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
+        """SB3's ``predict`` on one observation (Dict or flat) or a batch of one; ``state``
+        is SB3's ``(h, c)`` NumPy pair of a recurrent student (``None``: zeros), reset
+        where ``episode_start`` is true."""
+        batched = isinstance(observation, dict) and np.asarray(observation["attitude"]).ndim == 2
+        if isinstance(observation, dict):
+            obs = {k: np.asarray(v)[0] for k, v in observation.items()} if batched else observation
+            flat = self.flatten(obs)
+        else:
+            arr = np.asarray(observation, np.float32)
+            batched = arr.ndim == 2
+            flat = arr.reshape(-1)
+        th_state = None
+        if self.recurrent and state is not None:
+            th_state = tuple(th.as_tensor(np.asarray(s, np.float32)) for s in state)
+            if episode_start is not None and bool(np.asarray(episode_start).reshape(-1)[0]):
+                th_state = tuple(th.zeros_like(s) for s in th_state)
+        action, new_state = self.step(flat, th_state)
+        out_state = tuple(s.numpy() for s in new_state) if self.recurrent else None
+        return (action if batched else action[0]), out_state

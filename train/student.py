@@ -1,0 +1,523 @@
+"""Distil the HUNT expert into one multi-task student: recurrent (CNN + LSTM) or MLP, for
+the ``ctbr`` or ``velocity`` action type, by behaviour cloning and expert-gated DAgger.
+
+::
+
+    # the expert's data, one dataset per task (both action types' labels in each)
+    python -m train.distill --method collect --env HuntForest-v0 --episodes 100 \
+        --speed-range 2,8 --noise-std 0.05 --out runs/data --name expert_forest
+    # the student, on every task's data, DAgger rounds on every task, selected on validation
+    python -m train.student --data runs/data/expert_forest_data.npz,runs/data/expert_traverse_data.npz \
+        --arch recurrent --action-type velocity --method dagger --out checkpoints --name dagger_all_velocity
+
+Reads top to bottom: arguments, the datasets (``train.distill``'s layout, one task each;
+the label column is the student's action type: ``actions`` of a ``ctbr`` dataset or its
+``velocity_actions``), the student (:mod:`policies.students`: normalisation from the
+data and the action type's hover offset inside the network), the fit, DAgger rounds,
+selection on ``validation`` seeds, the zip.
+
+The fit regresses the Gaussian mean onto the labels (MSE, steps of the expert's track
+mode weighted by ``--tracking-weight``).  A recurrent student is trained on whole
+episodes by truncated back-propagation through time: ``--batch-episodes`` episodes side
+by side, cut into ``--seq-len`` windows, the LSTM state carried (detached) from one
+window to the next, as the student carries it in flight.
+
+DAgger (``--method dagger``): each round flies the current student on
+``--dagger-episodes`` fresh training seeds per task with the expert shadowing
+(:class:`train.labelling.Labelling`): the expert takes over for ``--takeover-steps``
+when the student's action strays more than the gate from its own; the gate of round
+``i`` is ``gate * gate_growth^(i-1)`` (the student is trusted further as it improves).
+Commanded speeds are drawn as in the expert data (``--speed-range``).  The data is
+aggregated and the student refitted (warm start) after every round.  With
+``--val-episodes`` every round's student is flown on that many validation seeds per
+task, and the one with the highest mean success (then fewest crashes) is the output.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from eval.io import write_json_atomic
+from eval.rollout import RolloutOptions, make_env, require_ray
+from hunt_env.actions import action_type, hover_action
+from hunt_env.cli import parse_args, to_config
+from hunt_env.validation import check_at_least, check_choice, check_in_range, check_pair, check_positive
+from train.common import evaluate, policy_meta, set_torch_threads, summarise, write_policy_zip
+
+__all__ = ["Args", "load_task_data", "make_student", "fit", "main"]
+
+ARCHS = ("recurrent", "mlp")
+STUDENT_ACTION_TYPES = ("ctbr", "velocity")
+#: Floor on the state entries' standard deviation (constant inputs such as the command).
+MIN_INPUT_STD = 1e-2
+#: DAgger's seeds start at this offset into the train suite (clear of the expert data's).
+DAGGER_SEED_OFFSET = 1000
+
+
+@dataclass
+class Args(RolloutOptions):
+    data: tuple[str, ...] = ()
+    """expert datasets (.npz from train.distill --method collect), comma-separated, one per task"""
+    arch: str = "recurrent"
+    """recurrent (CNN + LSTM) or mlp (the memoryless ablation)"""
+    action_type: str = "velocity"
+    """the student's action type: ctbr or velocity"""
+    method: str = "dagger"
+    """bc or dagger"""
+    max_episodes: int = 0
+    """use only each dataset's first N expert episodes (0: all)"""
+    epochs: int = 15
+    """epochs on the expert data"""
+    dagger_epochs: int = 6
+    """epochs after each DAgger round (warm-started)"""
+    lr: float = 1e-3
+    """Adam learning rate"""
+    seq_len: int = 64
+    """truncated-BPTT window [steps] (recurrent)"""
+    batch_episodes: int = 16
+    """episodes side by side in a recurrent batch"""
+    batch_size: int = 512
+    """minibatch size (mlp)"""
+    lstm_hidden: int = 128
+    """LSTM width (recurrent)"""
+    net_arch: tuple[int, ...] = (128, 128)
+    """actor MLP after the LSTM / features"""
+    tracking_weight: float = 2.0
+    """loss weight of the steps the expert spent in its track mode"""
+    dagger_rounds: int = 4
+    """DAgger rounds"""
+    dagger_episodes: int = 8
+    """episodes per task and round"""
+    gate: float = 0.3
+    """round 1's gate: the expert takes over past this action distance (normalised L2)"""
+    gate_growth: float = 1.5
+    """the gate of round i is gate * gate_growth^(i-1)"""
+    takeover_steps: int = 25
+    """steps the expert flies after a takeover"""
+    speed_range: tuple[float, ...] = (2.0, 8.0)
+    """(min, max) [m/s] of the speeds drawn for DAgger episodes"""
+    default_speed_share: float = 0.5
+    """share of DAgger episodes at the task's own speed"""
+    val_episodes: int = 10
+    """validation episodes per task for selecting among rounds (0: the last round)"""
+    expert: str = "hunt"
+    """policies.load spec of the expert"""
+    seed: int = 0
+    """seed of the network, the batches and the DAgger coins"""
+    torch_threads: int = 2
+    """torch threads of the fit"""
+    out: str = "runs/students"
+    """output folder"""
+    name: str | None = None
+    """output name (default <method>_all_<action_type>_<arch>)"""
+
+    def __post_init__(self):
+        super().__post_init__()
+        if not self.data:
+            raise ValueError("--data needs at least one dataset (.npz from train.distill --method collect)")
+        check_choice("--arch", self.arch, ARCHS)
+        check_choice("--action-type", self.action_type, STUDENT_ACTION_TYPES)
+        check_choice("--method", self.method, ("bc", "dagger"))
+        for name in ("max_episodes", "dagger_rounds", "val_episodes"):
+            check_at_least(f"--{name.replace('_', '-')}", getattr(self, name), 0)
+        for name in ("epochs", "dagger_epochs", "seq_len", "batch_episodes", "batch_size", "lstm_hidden"):
+            check_at_least(f"--{name.replace('_', '-')}", getattr(self, name), 1)
+        check_at_least("--dagger-episodes", self.dagger_episodes, 1)
+        check_at_least("--takeover-steps", self.takeover_steps, 1)
+        check_positive("--lr", self.lr)
+        check_positive("--gate", self.gate)
+        check_at_least("--gate-growth", self.gate_growth, 1.0)
+        check_at_least("--tracking-weight", self.tracking_weight, 0.0)
+        check_pair("--speed-range", self.speed_range, 0.1, 20.0)
+        check_in_range("--default-speed-share", self.default_speed_share, 0.0, 1.0)
+
+    @property
+    def run_name(self) -> str:
+        return self.name or f"{self.method}_all_{self.action_type}_{self.arch}"
+
+
+# --------------------------------------------------------------------------- data
+def load_task_data(paths, student_action_type: str, max_episodes: int = 0) -> tuple[list[dict], list[dict]]:
+    """Every dataset's episodes with the labels of ``student_action_type``.
+
+    :return: ``(episodes, metas)``: episodes as ``{"env_id", "obs", "labels",
+        "tracking", "seed", "round", "success"}``; one meta per dataset.
+    :raises SystemExit: a dataset without labels of that action type, or mismatched
+        observation layouts.
+    """
+    from train.distill import _episodes_from_arrays, load_dataset
+
+    episodes, metas = [], []
+    for path in paths:
+        arrays, meta = load_dataset(path)
+        if meta["action_type"] == student_action_type:
+            column = "actions"
+        elif student_action_type == "velocity" and "velocity_actions" in arrays:
+            column = "velocity_actions"
+        else:
+            raise SystemExit(
+                f"{path}: {meta['action_type']} data without {student_action_type} labels; collect it with "
+                f"--action-type {student_action_type} or with the HUNT expert (velocity labels from its plan)"
+            )
+        if metas and meta["obs_dim"] != metas[0]["obs_dim"]:
+            raise SystemExit(f"{path}: {meta['obs_dim']}-long observations, {paths[0]} has {metas[0]['obs_dim']}")
+        mine = _episodes_from_arrays(arrays)
+        expert = [e for e in mine if e["round"] == 0]
+        if max_episodes:
+            keep = {id(e) for e in expert[:max_episodes]}
+            mine = [e for e in mine if e["round"] > 0 or id(e) in keep]
+        for e in mine:
+            labels = e["velocity_actions"] if column == "velocity_actions" else e["actions"]
+            tracking = e["tracking"] if e.get("tracking") is not None else np.zeros(len(labels), np.uint8)
+            episodes.append(
+                {
+                    "env_id": meta["env_id"],
+                    "obs": e["obs"],
+                    "labels": np.clip(labels, -1.0, 1.0),
+                    "tracking": tracking,
+                    "seed": e["seed"],
+                    "round": e["round"],
+                    "success": e["success"],
+                }
+            )
+        metas.append(meta)
+    return episodes, metas
+
+
+def _dagger_episodes(run_episodes: list[dict], env_id: str) -> list[dict]:
+    """DAgger episodes from :func:`train.distill.collect` in :func:`load_task_data`'s layout."""
+    return [
+        {
+            "env_id": env_id,
+            "obs": e["obs"],
+            "labels": np.clip(e["actions"], -1.0, 1.0),
+            "tracking": e["tracking"] if e.get("tracking") is not None else np.zeros(len(e["obs"]), np.uint8),
+            "expert_acted": e["expert_acted"],
+            "seed": e["seed"],
+            "round": e["round"],
+            "success": e["success"],
+        }
+        for e in run_episodes
+    ]
+
+
+# --------------------------------------------------------------------------- the student
+def student_kwargs(args: Args, offset) -> dict:
+    """The JSON ``policy_kwargs`` of the student (``hunt_gym.json``'s ``student``)."""
+    kwargs = {
+        "net_arch": {"pi": list(args.net_arch), "vf": [64]},
+        "activation": "relu",
+        "action_offset": [float(x) for x in offset],
+        "features_extractor_kwargs": {"encoder": "cnn" if args.arch == "recurrent" else "flat"},
+    }
+    if args.arch == "recurrent":
+        kwargs["lstm_hidden_size"] = int(args.lstm_hidden)
+    return kwargs
+
+
+def make_student(args: Args, obs_dim: int, offset, far: float):
+    """An SB3 container (``RecurrentPPO`` or ``PPO``, no simulator behind it) holding a
+    fresh student, and its JSON ``policy_kwargs``."""
+    import torch as th
+    from sb3_contrib import RecurrentPPO
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from policies.students import HuntMlpPolicy, HuntRecurrentPolicy
+    from train.common import _SpacesEnv
+
+    th.manual_seed(args.seed)
+    kwargs = student_kwargs(args, offset)
+    kwargs["features_extractor_kwargs"]["far"] = float(far)
+    sb3_kwargs = dict(kwargs)
+    sb3_kwargs["activation_fn"] = th.nn.ReLU
+    sb3_kwargs.pop("activation")
+    venv = DummyVecEnv([lambda: _SpacesEnv(obs_dim)])
+    if args.arch == "recurrent":
+        model = RecurrentPPO(HuntRecurrentPolicy, venv, policy_kwargs=sb3_kwargs, device="cpu", seed=args.seed)
+    else:
+        model = PPO(HuntMlpPolicy, venv, policy_kwargs=sb3_kwargs, device="cpu", seed=args.seed)
+    return model, kwargs
+
+
+def set_normalization(policy, episodes: list[dict]) -> None:
+    """The state entries' mean and standard deviation over ``episodes``, into the network."""
+    obs = np.concatenate([e["obs"] for e in episodes])
+    std = np.maximum(obs.std(axis=0, dtype=np.float64), MIN_INPUT_STD)
+    policy.features_extractor.set_normalization(obs.mean(axis=0, dtype=np.float64), std)
+
+
+def _actor_parameters(policy) -> list:
+    params = list(policy.features_extractor.parameters()) + list(policy.mlp_extractor.policy_net.parameters())
+    params += list(policy.action_net.parameters())
+    lstm = getattr(policy, "lstm_actor", None)
+    return params + (list(lstm.parameters()) if lstm is not None else [])
+
+
+def fit(policy, episodes: list[dict], args: Args, epochs: int, desc: str) -> list[float]:
+    """Regress the actor's mean onto the labels; the mean weighted loss of each epoch."""
+    import torch as th
+    from tqdm.auto import tqdm
+
+    rng = np.random.default_rng(args.seed + len(episodes))
+    opt = th.optim.Adam(_actor_parameters(policy), lr=args.lr)
+    data = [
+        (
+            th.as_tensor(e["obs"]),
+            th.as_tensor(e["labels"], dtype=th.float32),
+            th.as_tensor(1.0 + (args.tracking_weight - 1.0) * e["tracking"].astype(np.float32)),
+        )
+        for e in episodes
+    ]
+    step = _recurrent_epoch if hasattr(policy, "lstm_actor") else _mlp_epoch
+    policy.train()
+    history = []
+    bar = tqdm(range(epochs), desc=desc, unit="epoch", disable=not args.progress)
+    for _ in bar:
+        history.append(step(policy, opt, data, args, rng))
+        bar.set_postfix(loss=f"{history[-1]:.4f}")
+    policy.eval()
+    return history
+
+
+def _weighted_mse(pred, y, w):
+    return (w * ((pred - y) ** 2).sum(dim=-1)).sum(), w.sum()
+
+
+def _mlp_epoch(policy, opt, data, args: Args, rng) -> float:
+    import torch as th
+
+    X = th.cat([d[0] for d in data])
+    Y = th.cat([d[1] for d in data])
+    W = th.cat([d[2] for d in data])
+    order = th.as_tensor(rng.permutation(len(X)))
+    total, weight = 0.0, 0.0
+    for start in range(0, len(X), args.batch_size):
+        idx = order[start : start + args.batch_size]
+        latent = policy.mlp_extractor.forward_actor(policy.features_extractor(X[idx]))
+        loss_sum, w_sum = _weighted_mse(policy.action_net(latent), Y[idx], W[idx])
+        opt.zero_grad()
+        (loss_sum / w_sum.clamp(min=1e-6)).backward()
+        opt.step()
+        total, weight = total + loss_sum.item(), weight + w_sum.item()
+    return total / max(weight, 1e-9)
+
+
+def _recurrent_epoch(policy, opt, data, args: Args, rng) -> float:
+    """One epoch of truncated BPTT over whole episodes (module docstring)."""
+    import torch as th
+    from torch.nn.utils.rnn import pad_sequence
+
+    order = rng.permutation(len(data))
+    # Episodes of similar length side by side (less padding), the groups in random order.
+    pool = 8 * args.batch_episodes
+    batches = []
+    for start in range(0, len(order), pool):
+        chunk = sorted(order[start : start + pool], key=lambda i: len(data[i][0]))
+        batches += [chunk[i : i + args.batch_episodes] for i in range(0, len(chunk), args.batch_episodes)]
+    rng.shuffle(batches)
+    lstm = policy.lstm_actor
+    total, weight = 0.0, 0.0
+    for batch in batches:
+        X = pad_sequence([data[i][0] for i in batch], batch_first=True)  # (B, T, D)
+        Y = pad_sequence([data[i][1] for i in batch], batch_first=True)
+        W = pad_sequence([data[i][2] for i in batch], batch_first=True)  # padding weighs 0
+        B, T, D = X.shape
+        state = (th.zeros(lstm.num_layers, B, lstm.hidden_size), th.zeros(lstm.num_layers, B, lstm.hidden_size))
+        for t0 in range(0, T, args.seq_len):
+            x = X[:, t0 : t0 + args.seq_len]
+            L = x.shape[1]
+            features = policy.features_extractor(x.reshape(B * L, D)).reshape(B, L, -1).transpose(0, 1)
+            out, state = lstm(features, state)
+            latent = policy.mlp_extractor.forward_actor(out.transpose(0, 1).reshape(B * L, -1))
+            pred = policy.action_net(latent)
+            loss_sum, w_sum = _weighted_mse(pred, Y[:, t0 : t0 + L].reshape(B * L, -1), W[:, t0 : t0 + L].reshape(-1))
+            if w_sum.item() > 0:
+                opt.zero_grad()
+                (loss_sum / w_sum).backward()
+                opt.step()
+            total, weight = total + loss_sum.item(), weight + w_sum.item()
+            state = (state[0].detach(), state[1].detach())
+    return total / max(weight, 1e-9)
+
+
+# --------------------------------------------------------------------------- the run
+class _StudentRun:
+    """One run's student, outputs, saving and validation (the steps :func:`main` calls)."""
+
+    def __init__(self, args: Args, metas: list[dict]):
+        from policies.learned import flat_observation_info
+
+        self.args = args
+        self.env_ids = [m["env_id"] for m in metas]
+        os.makedirs(args.out, exist_ok=True)
+        name = args.run_name
+        self.zip_path = os.path.join(args.out, f"{name}.zip")
+        self.history_path = os.path.join(args.out, f"{name}_history.json")
+        self.candidates = os.path.join(args.out, f"{name}_rounds")
+        os.makedirs(self.candidates, exist_ok=True)
+        self.config = to_config(args)
+        write_json_atomic(os.path.join(args.out, f"{name}_config.json"), self.config)
+        self.probe = make_env(self.env_ids[0], {"action_type": args.action_type})
+        published = self.probe.unwrapped.published
+        obs_dim, _, _ = flat_observation_info(self.probe)
+        if obs_dim != metas[0]["obs_dim"]:
+            raise SystemExit(f"the datasets hold {metas[0]['obs_dim']}-long observations, the env gives {obs_dim}")
+        self.offset = hover_action(args.action_type, published.vehicle)
+        self.model, self.kwargs = make_student(args, obs_dim, self.offset, published.camera.far)
+        self.policy = self.model.policy
+
+    def save(self, path: str, method: str) -> None:
+        args = self.args
+        meta = policy_meta(
+            method,
+            self.env_ids[0] if len(self.env_ids) == 1 else "multi-task",
+            {"action_type": args.action_type},
+            self.probe,
+            self.kwargs["net_arch"],
+            "relu",
+            None,
+            self.config,
+        )
+        meta["env_ids"] = list(self.env_ids)
+        meta["student"] = {
+            "policy_class": type(self.policy).__name__,
+            "policy_kwargs": self.kwargs,
+            "recurrent": args.arch == "recurrent",
+        }
+        write_policy_zip(self.model, path, meta)
+
+    def validate(self, path: str, method: str) -> dict:
+        """Per task summary on ``--val-episodes`` validation seeds, and their mean success."""
+        args = self.args
+        per_task = {}
+        for env_id in self.env_ids:
+            records = evaluate(
+                f"{method}:{os.path.abspath(path)}",
+                env_id,
+                {"action_type": args.action_type},
+                args.val_episodes,
+                options=args,
+            )
+            per_task[env_id] = summarise(records)
+        success = float(np.mean([s["success_rate"] for s in per_task.values()]))
+        crashes = int(sum(s["crashes"] for s in per_task.values()))
+        return {"mean_success": success, "crashes": crashes, "tasks": per_task}
+
+
+def _dagger_round(run: _StudentRun, episodes: list[dict], rnd: int, student_path: str) -> tuple[list, list]:
+    """Fly round ``rnd`` on every task (expert-gated) and return its episodes and failures."""
+    from eval.seeds import training_seeds
+    from train import distill
+
+    args = run.args
+    new, failed = [], []
+    for env_id in run.env_ids:
+        dargs = distill.Args(
+            method="dagger",
+            env=env_id,
+            action_type=args.action_type,
+            expert=args.expert,
+            seed=args.seed,
+            speed_range=args.speed_range,
+            default_speed_share=args.default_speed_share,
+            gate=args.gate,
+            gate_growth=args.gate_growth,
+            takeover_steps=args.takeover_steps,
+            workers=args.workers,
+            backend=args.backend,
+            ray_address=args.ray_address,
+            episode_timeout=args.episode_timeout,
+            progress=args.progress,
+            episodes=1,
+        )
+        offset = DAGGER_SEED_OFFSET + (rnd - 1) * args.dagger_episodes
+        seeds = training_seeds(args.dagger_episodes, offset=offset, caller="train.student")
+        got, bad = distill.collect(
+            dargs, seeds, rnd, 0.0, f"dagger:{os.path.abspath(student_path)}", desc=f"DAgger round {rnd} {env_id}"
+        )
+        new += _dagger_episodes(got, env_id)
+        failed += bad
+    return new, failed
+
+
+def _round_summary(episodes, new, failed, rnd, losses, validation, gate) -> dict:
+    return {
+        "round": rnd,
+        "gate": gate,
+        "episodes": len(new),
+        "failed": len(failed),
+        "samples": int(sum(len(e["obs"]) for e in new)),
+        "expert_share": float(np.mean(np.concatenate([e.get("expert_acted", np.ones(1)) for e in new])))
+        if new and "expert_acted" in new[0]
+        else None,
+        "success_rate": float(np.mean([e["success"] for e in new])) if new else math.nan,
+        "final_loss": losses[-1] if losses else math.nan,
+        "total_samples": int(sum(len(e["obs"]) for e in episodes)),
+        "validation": validation,
+    }
+
+
+def main(argv=None) -> dict:
+    args = parse_args(Args, argv, description=__doc__.split("\n\n")[0], prog="python -m train.student")
+    if args.backend == "ray":
+        require_ray()
+    set_torch_threads(args.torch_threads)
+    action_type(args.action_type)
+    t_start = time.perf_counter()
+    episodes, metas = load_task_data(args.data, args.action_type, args.max_episodes)
+    run = _StudentRun(args, metas)
+    method = "bc" if args.method == "bc" else "dagger"
+    history: dict = {"rounds": [], "expert_episodes": {m["env_id"]: 0 for m in metas}}
+    for e in episodes:
+        history["expert_episodes"][e["env_id"]] += int(e["round"] == 0)
+    best, path = None, ""
+    try:
+        set_normalization(run.policy, episodes)
+        losses = fit(run.policy, episodes, args, args.epochs, "BC")
+        for rnd in range(0, (args.dagger_rounds if method == "dagger" else 0) + 1):
+            new, failed, gate = [], [], None
+            if rnd > 0:
+                gate = args.gate * args.gate_growth ** (rnd - 1)
+                new, failed = _dagger_round(run, episodes, rnd, path)
+                episodes += new
+                losses = fit(run.policy, episodes, args, args.dagger_epochs, f"DAgger fit {rnd}")
+            path = os.path.join(run.candidates, f"round{rnd}.zip")
+            run.save(path, method)
+            validation = run.validate(path, method) if args.val_episodes else None
+            history["rounds"].append(_round_summary(episodes, new, failed, rnd, losses, validation, gate))
+            print(json.dumps({k: v for k, v in history["rounds"][-1].items() if k != "validation"}, default=str))
+            if validation is not None:
+                print(
+                    json.dumps(
+                        {
+                            "round": rnd,
+                            "validation_success": validation["mean_success"],
+                            "crashes": validation["crashes"],
+                        }
+                    )
+                )
+            key = (validation["mean_success"], -validation["crashes"]) if validation else (rnd, 0)
+            if best is None or key >= best[0]:
+                best = (key, rnd, path)
+    finally:
+        run.probe.close()
+    with open(best[2], "rb") as fh:
+        from eval.io import write_bytes_atomic
+
+        write_bytes_atomic(run.zip_path, fh.read())
+    history["selected_round"] = best[1]
+    history["wall_s"] = time.perf_counter() - t_start
+    write_json_atomic(run.history_path, history)
+    print(json.dumps({"student": run.zip_path, "selected_round": best[1], "wall_s": history["wall_s"]}))
+    return history
+
+
+if __name__ == "__main__":
+    main()
