@@ -37,7 +37,8 @@ def test_ctbr_mapping_numbers():
 def test_hover_action_holds_weight(name):
     a = hover_action(name, VEH)
     assert a.dtype == np.float32
-    f_cmd, loop = ACTIONS[name].motor_commands(VEH, a.astype(float))
+    level_at_rest = {"attitude": np.array([1.0, 0.0, 0.0, 0.0]), "velocity": np.zeros(3)}
+    f_cmd, loop = ACTIONS[name].motor_commands(VEH, a.astype(float), level_at_rest)
     f = f_cmd if loop is None else loop(np.zeros(3))
     collective, tau = mix(VEH, f)
     assert collective == pytest.approx(VEH.mass * VEH.gravity, rel=1e-6)
@@ -80,5 +81,7 @@ def test_thrusts_map_casadi_symbols_both_ways():
 
 
 def test_unknown_action_type_names_the_choices():
-    with pytest.raises(ValueError, match=r"action_type must be one of \('thrusts', 'ctbr'\), got 'velocityx'"):
+    with pytest.raises(
+        ValueError, match=r"action_type must be one of \('thrusts', 'ctbr', 'velocity'\), got 'velocityx'"
+    ):
         action_type("velocityx")

@@ -94,7 +94,7 @@ def test_observations_carry_no_global_pose():
     "kwargs, match",
     [
         ({"density": -0.1}, "density"),
-        ({"action_type": "velocity"}, "action_type"),
+        ({"action_type": "attitude"}, "action_type"),
         ({"depth_resolution": (640, 480)}, "width"),
         ({"depth_resolution": (64, 8)}, "height"),
         ({"ctrl_freq": 200, "physics_freq": 300}, "integer multiple"),
@@ -107,7 +107,7 @@ def test_observations_carry_no_global_pose():
         ({"speed": -1}, r"^speed must be in \[0.1, 20.0\] m/s, got -1$"),
         ({"altitude": 80.0}, r"^altitude must be in \[0.5, 50.0\] m, got 80.0$"),
         ({"time_limit": "long"}, r"^time_limit must be in \[1.0, 3600.0\] s, got 'long'$"),
-        ({"action_type": "velocity"}, r"^action_type must be one of \('thrusts', 'ctbr'\), got 'velocity'$"),
+        ({"action_type": "rpm"}, r"^action_type must be one of \('thrusts', 'ctbr', 'velocity'\), got 'rpm'$"),
     ],
 )
 def test_bad_configuration_names_the_keyword(kwargs, match):
@@ -118,7 +118,7 @@ def test_bad_configuration_names_the_keyword(kwargs, match):
 def test_action_type_comes_from_the_action_module():
     from hunt_env.actions import ACTIONS
 
-    for name in ("thrusts", "ctbr"):
+    for name in ("thrusts", "ctbr", "velocity"):
         env = HuntEnv("HuntForest-v0", action_type=name, depth=False)
         try:
             assert env.action_space == ACTIONS[name].space() and env.published.action_type == name

@@ -144,7 +144,9 @@ def test_training_and_evaluation_commands_share_the_task_checks():
     from train import evaluate, ppo
 
     for cls in (Args, ppo.Args, evaluate.Args):
-        with pytest.raises(ValueError, match=re.escape("--action-type must be one of ('thrusts', 'ctbr', 'velocity'), got 'rpm'")):
+        with pytest.raises(
+            ValueError, match=re.escape("--action-type must be one of ('thrusts', 'ctbr', 'velocity'), got 'rpm'")
+        ):
             cls(action_type="rpm")
         with pytest.raises(ValueError, match="not in --env-kwargs"):
             cls(env_kwargs={"action_type": "thrusts"})

@@ -50,7 +50,7 @@ from hunt_env.cli import parse_args, to_config
 from hunt_env.validation import check_at_least, check_choice, check_in_range, check_pair, check_positive
 from train.common import evaluate, policy_meta, set_torch_threads, summarise, write_policy_zip
 
-__all__ = ["Args", "load_task_data", "make_student", "fit", "main"]
+__all__ = ["Args", "load_task_data", "make_student", "fit", "window_means", "main"]
 
 ARCHS = ("recurrent", "mlp")
 STUDENT_ACTION_TYPES = ("ctbr", "velocity")
@@ -311,7 +311,6 @@ def _mlp_epoch(policy, opt, data, args: Args, rng) -> float:
 
 def _recurrent_epoch(policy, opt, data, args: Args, rng) -> float:
     """One epoch of truncated BPTT over whole episodes (module docstring)."""
-    import torch as th
     from torch.nn.utils.rnn import pad_sequence
 
     order = rng.permutation(len(data))
@@ -322,21 +321,17 @@ def _recurrent_epoch(policy, opt, data, args: Args, rng) -> float:
         chunk = sorted(order[start : start + pool], key=lambda i: len(data[i][0]))
         batches += [chunk[i : i + args.batch_episodes] for i in range(0, len(chunk), args.batch_episodes)]
     rng.shuffle(batches)
-    lstm = policy.lstm_actor
     total, weight = 0.0, 0.0
     for batch in batches:
         X = pad_sequence([data[i][0] for i in batch], batch_first=True)  # (B, T, D)
         Y = pad_sequence([data[i][1] for i in batch], batch_first=True)
         W = pad_sequence([data[i][2] for i in batch], batch_first=True)  # padding weighs 0
-        B, T, D = X.shape
-        state = (th.zeros(lstm.num_layers, B, lstm.hidden_size), th.zeros(lstm.num_layers, B, lstm.hidden_size))
+        B, T, _ = X.shape
+        state = None
         for t0 in range(0, T, args.seq_len):
             x = X[:, t0 : t0 + args.seq_len]
             L = x.shape[1]
-            features = policy.features_extractor(x.reshape(B * L, D)).reshape(B, L, -1).transpose(0, 1)
-            out, state = lstm(features, state)
-            latent = policy.mlp_extractor.forward_actor(out.transpose(0, 1).reshape(B * L, -1))
-            pred = policy.action_net(latent)
+            pred, state = window_means(policy, x, state)
             loss_sum, w_sum = _weighted_mse(pred, Y[:, t0 : t0 + L].reshape(B * L, -1), W[:, t0 : t0 + L].reshape(-1))
             if w_sum.item() > 0:
                 opt.zero_grad()
@@ -345,6 +340,24 @@ def _recurrent_epoch(policy, opt, data, args: Args, rng) -> float:
             total, weight = total + loss_sum.item(), weight + w_sum.item()
             state = (state[0].detach(), state[1].detach())
     return total / max(weight, 1e-9)
+
+
+def window_means(policy, x, state=None):
+    """The recurrent actor's mean actions over a window ``x`` (B, L, D) of B episodes side
+    by side, from the LSTM ``state`` (``None``: zeros): ``(means (B * L, 4) in episode-major
+    order, state after the window)``.  Step by step in flight this is
+    :meth:`policies.students.StudentPolicy.step` (before its clip)."""
+    import torch as th
+
+    lstm = policy.lstm_actor
+    B, L, D = x.shape
+    if state is None:
+        shape = (lstm.num_layers, B, lstm.hidden_size)
+        state = (th.zeros(shape), th.zeros(shape))
+    features = policy.features_extractor(x.reshape(B * L, D)).reshape(B, L, -1).transpose(0, 1)
+    out, state = lstm(features, state)
+    latent = policy.mlp_extractor.forward_actor(out.transpose(0, 1).reshape(B * L, -1))
+    return policy.action_net(latent), state
 
 
 # --------------------------------------------------------------------------- the run

@@ -1,0 +1,158 @@
+"""Students: the network (normalisation and offset inside), SB3's loaders agree with
+``policies.load``, recurrent state, and ``train.student`` end to end on a tiny dataset."""
+
+import os
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+
+import hunt_env
+import policies
+from hunt_env.actions import hover_action
+from policies.learned import CheckpointError
+from policies.students import STATE_DIM, HuntExtractor, StudentPolicy
+from train import distill, student
+
+SHORT = {"time_limit": 2.0}
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    """Two 2 s expert episodes of HuntForest-v0 (ctbr data with velocity labels)."""
+    out = str(tmp_path_factory.mktemp("student_data"))
+    distill.main(
+        ["--method", "collect", "--env", "HuntForest-v0", "--episodes", "2", "--workers", "0", "--out", out,
+         "--name", "t", "--env-kwargs", '{"time_limit": 2.0}', "--no-progress"]
+    )  # fmt: skip
+    return os.path.join(out, "t_data.npz")
+
+
+def _train(dataset, out, *extra):
+    argv = ["--data", dataset, "--method", "bc", "--epochs", "3", "--val-episodes", "0", "--out", out]
+    student.main(argv + ["--no-progress", "--lstm-hidden", "16", "--net-arch", "32", "--seq-len", "16", *extra])
+
+
+@pytest.fixture(scope="module")
+def recurrent_zip(dataset, tmp_path_factory):
+    out = str(tmp_path_factory.mktemp("student_rec"))
+    _train(dataset, out)
+    return os.path.join(out, "bc_all_velocity_recurrent.zip")
+
+
+@pytest.fixture(scope="module")
+def mlp_zip(dataset, tmp_path_factory):
+    out = str(tmp_path_factory.mktemp("student_mlp"))
+    _train(dataset, out, "--arch", "mlp", "--action-type", "ctbr")
+    return os.path.join(out, "bc_all_ctbr_mlp.zip")
+
+
+def test_extractor_normalises_the_state_and_inverts_the_depth():
+    ext = HuntExtractor(gym.spaces.Box(-np.inf, np.inf, (STATE_DIM + 12 * 16,)), encoder="flat", far=20.0)
+    mean, std = np.full(STATE_DIM, 2.0), np.full(STATE_DIM, 4.0)
+    ext.set_normalization(mean, std)
+    x = np.zeros((1, STATE_DIM + 192), np.float32)
+    x[0, :STATE_DIM] = 6.0  # (6 - 2) / 4 = 1
+    x[0, STATE_DIM] = 0.0  # nothing within range: depth 20 m -> 0.5 / 20
+    x[0, STATE_DIM + 1] = 1.0 - 5.0 / 20.0  # 5 m -> 0.1
+    x[0, STATE_DIM + 2] = 1.0 - 0.1 / 20.0  # 0.1 m -> clipped to 1
+    x[0, 3] = 1000.0  # normalised entries are clipped to +-10
+    out = ext(th.as_tensor(x)).numpy()[0]
+    assert out[0] == pytest.approx(1.0) and out[3] == pytest.approx(10.0)
+    np.testing.assert_allclose(out[STATE_DIM : STATE_DIM + 3], [0.025, 0.1, 1.0], rtol=1e-5)
+
+
+def test_recurrent_student_equals_sb3_recurrent_ppo_step_by_step(recurrent_zip):
+    from sb3_contrib import RecurrentPPO
+
+    env = gym.make("HuntForest-v0", action_type="velocity")
+    pol = policies.load(f"dagger:{recurrent_zip}", env)
+    assert isinstance(pol, StudentPolicy) and pol.recurrent
+    sb3 = RecurrentPPO.load(recurrent_zip, device="cpu")
+    flat = hunt_env.FlattenHuntObservation(env)
+    obs, _ = env.reset(seed=1_000_003)
+    pol.reset()
+    state, start, first = None, np.array([True]), None
+    for k in range(25):
+        a = pol.act(obs)
+        b, state = sb3.predict(flat.observation(obs)[None], state=state, episode_start=start, deterministic=True)
+        start = np.array([False])
+        np.testing.assert_allclose(a, b[0], atol=1e-6)
+        first = a if k == 0 else first
+        obs, *_ = env.step(a)
+    # The state is carried: the same observation twice gives two different actions;
+    # reset clears it, so the episode's first action comes back.
+    o = flat.observation(obs)
+    assert not np.allclose(pol.step(o, None)[0], pol.step(o, pol._state)[0])
+    obs0, _ = env.reset(seed=1_000_003)
+    pol.reset()
+    np.testing.assert_array_equal(pol.act(obs0), first)
+
+
+def test_sb3_shaped_predict_takes_and_returns_the_lstm_state(recurrent_zip):
+    env = gym.make("HuntForest-v0", action_type="velocity")
+    pol = policies.load(f"bc:{recurrent_zip}", env)
+    obs, _ = env.reset(seed=1_000_004)
+    a1, s1 = pol.predict(obs, None, np.array([True]))
+    a2, s2 = pol.predict(obs, s1, np.array([False]))
+    a3, _ = pol.predict(obs, s1, np.array([True]))  # episode start: the state is zeroed
+    assert s1[0].shape == (1, 1, 16) and not np.allclose(a1, a2)
+    np.testing.assert_allclose(a3, a1, atol=1e-7)
+
+
+def test_mlp_student_equals_sb3_ppo_and_hovers_at_zero_output(mlp_zip):
+    from stable_baselines3 import PPO
+
+    env = gym.make("HuntForest-v0", action_type="ctbr")
+    pol = policies.load(f"bc:{mlp_zip}", env)
+    assert not pol.recurrent
+    sb3 = PPO.load(mlp_zip, device="cpu")
+    flat = hunt_env.FlattenHuntObservation(env)
+    obs, _ = env.reset(seed=1_000_005)
+    for _ in range(10):
+        a = pol.act(obs)
+        b, _ = sb3.predict(flat.observation(obs), deterministic=True)
+        np.testing.assert_allclose(a, b, atol=1e-6)
+        obs, *_ = env.step(a)
+    offset = pol.sb3_policy.action_net.offset.numpy()
+    np.testing.assert_allclose(offset, hover_action("ctbr", env.unwrapped.published.vehicle), atol=1e-7)
+
+
+def test_a_student_for_another_action_type_is_refused_by_name(recurrent_zip):
+    env = gym.make("HuntForest-v0", action_type="ctbr")
+    with pytest.raises(CheckpointError, match="action_type='velocity'"):
+        policies.load(f"dagger:{recurrent_zip}", env)
+
+
+def test_training_windows_equal_flight_steps(recurrent_zip):
+    """Truncated BPTT's windowed forward (state carried) gives the actions the student
+    flies step by step."""
+    env = gym.make("HuntForest-v0", action_type="velocity")
+    pol = policies.load(f"dagger:{recurrent_zip}", env)
+    x = th.as_tensor(np.random.default_rng(0).uniform(0, 1, (1, 40, pol.meta["obs_dim"])).astype(np.float32))
+    with th.no_grad():
+        first, state = student.window_means(pol.sb3_policy, x[:, :16])
+        second, _ = student.window_means(pol.sb3_policy, x[:, 16:], state)
+    windowed = np.clip(np.concatenate([first.numpy(), second.numpy()]), -1, 1)
+    stepped, s = [], None
+    for t in range(40):
+        a, s = pol.step(x[0, t].numpy(), s)
+        stepped.append(a[0])
+    np.testing.assert_allclose(windowed, np.asarray(stepped), atol=1e-5)
+
+
+def test_fit_learns_the_labels(dataset):
+    episodes, metas = student.load_task_data([dataset], "velocity")
+    args = student.Args(data=(dataset,), lstm_hidden=16, net_arch=(32,), seq_len=16, progress=False, lr=3e-3)
+    model, _ = student.make_student(args, metas[0]["obs_dim"], np.zeros(4), 20.0)
+    student.set_normalization(model.policy, episodes)
+    losses = student.fit(model.policy, episodes, args, 40, "test")
+    assert losses[-1] < 0.3 * losses[0]
+
+
+def test_dataset_without_the_labels_is_refused(dataset, tmp_path):
+    with pytest.raises(SystemExit, match="without thrusts labels"):
+        student.load_task_data([dataset], "thrusts")
+    with pytest.raises(ValueError, match="--data needs at least one dataset"):
+        student.Args()

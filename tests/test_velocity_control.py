@@ -1,0 +1,118 @@
+"""The velocity action type: its controller, its environment interface, its tracking."""
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import hunt_env  # noqa: F401
+from hunt_env.actions import ACTIONS
+from hunt_env.frames import quat_from_euler, quat_to_rotmat
+from hunt_env.vehicle import VehicleParams
+from hunt_env.velocity_control import VELOCITY_CONTROL, VelocityControlParams, heading_rotation, velocity_controller
+from tests.conftest import open_scene
+
+VEH = VehicleParams()
+LEVEL = np.array([1.0, 0.0, 0.0, 0.0])
+
+
+def test_heading_frame_removes_yaw_only():
+    q = quat_from_euler(0.1, -0.2, 2.5)
+    R_HB = heading_rotation(q)
+    R_RB = quat_to_rotmat(q)
+    np.testing.assert_allclose(R_HB[2], R_RB[2], atol=1e-12)  # gravity axis untouched
+    x_B_in_H = R_HB[:, 0]
+    assert abs(x_B_in_H[1]) < 1e-12 and x_B_in_H[0] > 0  # the body's x lies in the H x-z plane
+
+
+def test_level_hover_needs_weight_and_no_rate():
+    collective, omega = velocity_controller(VEH, np.zeros(3), 0.0, {"attitude": LEVEL, "velocity": np.zeros(3)})
+    assert collective == pytest.approx(VEH.mass * VEH.gravity)
+    np.testing.assert_allclose(omega, 0.0, atol=1e-12)
+
+
+def test_forward_command_pitches_nose_down_and_tilt_is_limited():
+    # Positive pitch (rotation about +y) is nose down in this z-up convention.
+    full = {"attitude": LEVEL, "velocity": np.zeros(3)}
+    _, omega = velocity_controller(VEH, np.array([10.0, 0.0, 0.0]), 0.0, full)
+    assert omega[1] > 0 and abs(omega[0]) < 1e-12
+    # At the tilt limit the controller asks for no more tilt.
+    at_limit = {"attitude": quat_from_euler(0.0, VELOCITY_CONTROL.max_tilt, 0.0), "velocity": np.zeros(3)}
+    _, omega = velocity_controller(VEH, np.array([10.0, 0.0, 0.0]), 0.0, at_limit)
+    assert abs(omega[1]) < 0.05
+
+
+def test_params_validate_themselves():
+    with pytest.raises(ValueError, match="max_velocity"):
+        VelocityControlParams(max_velocity=(1.0, 2.0))
+    with pytest.raises(ValueError, match="max_vertical_accel"):
+        VelocityControlParams(min_vertical_accel=5.0, max_vertical_accel=4.0)
+
+
+def test_motor_commands_need_the_observation():
+    with pytest.raises(ValueError, match="onboard observation"):
+        ACTIONS["velocity"].motor_commands(VEH, np.zeros(4))
+
+
+def test_velocity_env_passes_the_gymnasium_checker():
+    env = gym.make("HuntForest-v0", action_type="velocity", depth_resolution=(32, 24))
+    check_env(env.unwrapped, skip_render_check=True)
+    assert env.unwrapped.published.action_type == "velocity"
+
+
+@pytest.mark.parametrize(
+    "a, want",
+    [
+        ((0.4, 0.0, 0.0, 0.0), (4.0, 0.0, 0.0)),
+        ((0.2, -0.4, 0.2, 0.0), (2.0, -2.0, 0.6)),
+    ],
+)
+def test_the_vehicle_tracks_a_commanded_velocity(a, want):
+    """In open space, with sensor noise, the heading-frame velocity settles within 0.1 m/s
+    of the command in 3 s, and the heading holds."""
+    env = gym.make("HuntForest-v0", action_type="velocity", depth=False)
+    env.reset(seed=3, options={"scene": open_scene(altitude=5.0)})
+    v_H = []
+    for _ in range(150):
+        _, _, terminated, _, info = env.step(np.asarray(a, np.float32))
+        assert not terminated
+        R_WB = quat_to_rotmat(info["q_W"])
+        psi = math.atan2(R_WB[1, 0], R_WB[0, 0])
+        c, s = math.cos(psi), math.sin(psi)
+        v_H.append(np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]]) @ info["v_W"])
+    np.testing.assert_allclose(np.mean(v_H[-25:], axis=0), want, atol=0.1)
+    assert abs(psi) < 0.05
+
+
+def test_commanded_yaw_rate_is_flown():
+    env = gym.make("HuntForest-v0", action_type="velocity", depth=False)
+    env.reset(seed=3, options={"scene": open_scene(altitude=5.0)})
+    yaw_rate = []
+    for _ in range(100):
+        _, _, _, _, info = env.step(np.array([0.0, 0.0, 0.0, 0.5], np.float32))
+        yaw_rate.append((quat_to_rotmat(info["q_W"]) @ info["omega_B"])[2])
+    assert np.mean(yaw_rate[-25:]) == pytest.approx(0.5 * VELOCITY_CONTROL.max_yaw_rate, abs=0.05)
+
+
+def test_the_safety_filter_refuses_velocity_by_name():
+    from policies.safety_filter.qp import SafetyFilter
+
+    with pytest.raises(ValueError, match="velocity"):
+        SafetyFilter(VEH, "velocity")
+
+
+def test_the_expert_flies_velocity_from_its_plan():
+    from controllers.hunt import HuntExpert
+
+    env = gym.make("HuntForest-v0", action_type="velocity")
+    expert = HuntExpert.for_env(env)
+    obs, _ = env.reset(seed=1_000_000)
+    expert.reset(1_000_000)
+    for _ in range(100):
+        a = expert.act(obs)
+        obs, _, terminated, _, info = env.step(a)
+        assert not terminated
+    # After 2 s the loiter speed ramp (2 m/s^2) reaches the 2 m/s command: the plan asks for it.
+    assert 0.15 <= a[0] <= 0.3 and np.linalg.norm(info["v_W"][:2]) > 1.5
