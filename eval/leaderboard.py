@@ -188,8 +188,13 @@ def _plan(args: Args, suite: Suite, entries: list[Entry], filters: tuple[bool, .
     envs = list(args.envs) or list(hunt_env.ENV_IDS)
     speeds = tuple(args.speeds) or suite.speeds
 
+    from policies.safety_filter.qp import FILTERED_ACTION_TYPES
+
+    def filterable(p: Entry) -> bool:  # the filter models thrusts and ctbr only
+        return p.env_kwargs.get("action_type", "thrusts") in FILTERED_ACTION_TYPES
+
     def applicable(env):
-        return [(p, f) for p in entries if p.envs is None or env in p.envs for f in filters]
+        return [(p, f) for p in entries if p.envs is None or env in p.envs for f in filters if not f or filterable(p)]
 
     board = [Cell.make(e, p.spec, f, {**args.env_kwargs, **p.env_kwargs}) for e in envs for p, f in applicable(e)]
     sweep: dict[tuple[str, str], list[tuple[float, Cell]]] = {}
