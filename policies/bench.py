@@ -12,9 +12,16 @@ recorded first; then, on exactly those observations:
 
 * ``expert_step_ms``: ``HuntExpert.act`` (UKFs, obstacles, NMPC-CBF), replayed in order
   so its filters see a consistent stream;
-* ``student_infer_ms``: the student's network, batch 1, on the flattened, normalised
-  observation (``LearnedPolicy.policy_action``);
-* ``student_act_ms``: the whole ``LearnedPolicy.act`` (Dict -> flatten -> network -> action);
+* ``student_infer_ms``: the student's network, batch 1, on the flattened observation:
+  ``StudentPolicy.step`` with the LSTM state carried from step to step (a student of
+  :mod:`policies.students`), or ``LearnedPolicy.policy_action`` on the normalised
+  observation (the older MLP format);
+* ``student_act_ms``: the whole ``act`` (Dict -> flatten -> network -> action);
+* ``onnx_infer_ms``: a :mod:`policies.students` student exported by
+  :func:`policies.export.student_to_onnx`, run by onnxruntime (one intra-op thread) on the
+  same flat observations with its state carried (only with onnx and onnxruntime installed,
+  the ``onnx`` extra); ``onnx_max_abs_diff``: its largest action difference to torch there;
+* ``expert_to_student_ratio``: ``expert_step_ms / student_infer_ms``;
 * ``filter_replay``: the safety filter on the expert's own flight
   (:func:`replay_filter`: the recorded observations and the expert's actions through
   :class:`policies.safety_filter.ObservationFilter`, open loop): the count of each status
@@ -25,8 +32,10 @@ recorded first; then, on exactly those observations:
   braking after the proposal is marginal, most calls a QP);
   ``filter_step_median_ms``: the whole filter step there (look-ahead rows + QP).
 
-Medians; ``*_p95_ms`` alongside.  Without a student zip a freshly initialised student of
-the shipped architecture stands in (inference time does not depend on the weights).
+The filter figures (``filter_*``) are ``None`` for the ``velocity`` action type, which
+the filter does not model.  Medians; ``*_p95_ms`` alongside.  Without a student zip a
+freshly initialised student of the older MLP format stands in (inference time does not
+depend on the weights).
 """
 
 from __future__ import annotations
@@ -54,6 +63,8 @@ _FILTER_PROPOSALS = {"ctbr": (-0.5, 0.0, 0.3, 0.0), "thrusts": (-0.55, -0.45, -0
 #: the benchmark's points where braking is marginal.
 _REACTION_S = 0.15
 _BRAKE_DECELERATION = 6.9
+#: Steps run before timing a network (allocator, caches).
+_WARMUP = 20
 
 
 def _ms(samples) -> tuple[float, float]:
@@ -92,6 +103,7 @@ def run(
     import hunt_env  # noqa: F401
     from controllers.hunt import HuntExpert
     from policies.learned import read_meta
+    from policies.safety_filter.qp import FILTERED_ACTION_TYPES
 
     th.set_num_threads(1)
     if action_type is None:
@@ -109,7 +121,10 @@ def run(
             obs, _, term, trunc, _ = env.step(expert_actions[-1])
             if term or trunc:
                 break
-        replay = replay_filter(record, expert_actions, env.unwrapped.published)
+        # The filter models the thrusts and ctbr action types only (a velocity command
+        # passes through the onboard velocity controller).
+        filtered = action_type in FILTERED_ACTION_TYPES
+        replay = replay_filter(record, expert_actions, env.unwrapped.published) if filtered else None
         # Expert, replayed on the recorded stream.
         expert.reset(seed)
         t_expert = []
@@ -119,20 +134,11 @@ def run(
             t_expert.append(time.perf_counter() - t0)
         pol, student_desc = _student(student, env)
         flats = [pol.flatten(o) for o in record]
-        for f in flats[:20]:  # warm-up
-            pol.policy_action(f)
-        t_infer, t_act = [], []
-        for o, f in zip(record, flats):
-            t0 = time.perf_counter()
-            pol.policy_action(f)
-            t1 = time.perf_counter()
-            pol.act(o)
-            t2 = time.perf_counter()
-            t_infer.append(t1 - t0)
-            t_act.append(t2 - t1)
+        t_infer, t_act = _time_student(pol, record, flats)
+        onnx = _time_onnx(pol, flats)
     finally:
         env.close()
-    flt = benchmark_filter(action_type, n=400)
+    flt = benchmark_filter(action_type, n=400) if filtered else {}
     e_med, e_p95 = _ms(t_expert)
     s_med, s_p95 = _ms(t_infer)
     a_med, a_p95 = _ms(t_act)
@@ -143,11 +149,12 @@ def run(
         "student_act_p95_ms": a_p95,
         "expert_step_ms": e_med,
         "expert_step_p95_ms": e_p95,
-        "speedup_expert_over_student": e_med / s_med if s_med > 0 else None,
-        "filter_median_ms": flt["filter_median_ms"],
-        "filter_p95_ms": flt["filter_p95_ms"],
-        "filter_step_median_ms": flt["filter_step_median_ms"],
-        "filter_statuses": flt["statuses"],
+        "expert_to_student_ratio": e_med / s_med if s_med > 0 else None,
+        **onnx,
+        "filter_median_ms": flt.get("filter_median_ms"),
+        "filter_p95_ms": flt.get("filter_p95_ms"),
+        "filter_step_median_ms": flt.get("filter_step_median_ms"),
+        "filter_statuses": flt.get("statuses"),
         "filter_replay": replay,
         "steps": len(record),
         "action_type": action_type,
@@ -157,6 +164,63 @@ def run(
             f"{platform.machine()} {platform.processor() or ''} {os.cpu_count()} cpus, Python {sys.version.split()[0]}"
         ).strip(),
     }
+
+
+def _time_student(pol, record, flats) -> tuple[list[float], list[float]]:
+    """Seconds per step of the network alone and of ``act``, on the recorded stream, after
+    a warm-up; a recurrent student carries its state in both."""
+    from policies.students import StudentPolicy
+
+    if isinstance(pol, StudentPolicy):
+        infer = pol.step
+    else:  # the older MLP format: memoryless
+
+        def infer(flat, state):
+            return pol.policy_action(flat), None
+
+    state = None
+    for f in flats[:_WARMUP]:
+        _, state = infer(f, state)
+        pol.act(record[0])
+    state = None
+    pol.reset()
+    t_infer, t_act = [], []
+    for o, f in zip(record, flats):
+        t0 = time.perf_counter()
+        _, state = infer(f, state)
+        t1 = time.perf_counter()
+        pol.act(o)
+        t2 = time.perf_counter()
+        t_infer.append(t1 - t0)
+        t_act.append(t2 - t1)
+    return t_infer, t_act
+
+
+def _time_onnx(pol, flats) -> dict:
+    """``onnx_infer_ms`` (median, p95) and ``onnx_max_abs_diff`` of a
+    :mod:`policies.students` student through onnxruntime, one intra-op thread; ``{}``
+    for the older MLP format or without onnx / onnxruntime."""
+    import importlib.util
+
+    from policies.students import StudentPolicy
+
+    if not isinstance(pol, StudentPolicy) or any(importlib.util.find_spec(m) is None for m in ("onnx", "onnxruntime")):
+        return {}
+    from policies.export import OnnxStudent, compare_onnx, student_to_onnx
+
+    exporter = "dynamo" if importlib.util.find_spec("onnxscript") is not None else "torchscript"
+    ox = OnnxStudent(student_to_onnx(pol.sb3_policy, pol.meta, exporter), threads=1)
+    state = None
+    for f in flats[:_WARMUP]:
+        _, state = ox.step(f, state)
+    state, t_onnx = None, []
+    for f in flats:
+        t0 = time.perf_counter()
+        _, state = ox.step(f, state)
+        t_onnx.append(time.perf_counter() - t0)
+    med, p95 = _ms(t_onnx)
+    diff = compare_onnx(ox, pol, flats)
+    return {"onnx_infer_ms": med, "onnx_infer_p95_ms": p95, "onnx_max_abs_diff": diff["action_max_abs_diff"]}
 
 
 def replay_filter(observations, proposals, published, config=None) -> dict:
@@ -247,7 +311,7 @@ class Args:
     steps: int = 400
     """observations recorded and replayed"""
     action_type: str | None = None
-    """thrusts or ctbr (default: the student's)"""
+    """thrusts, ctbr or velocity (default: the student's)"""
     json: bool = False
     """print one JSON object"""
 
