@@ -26,6 +26,7 @@ from policies.registry import (
 # Learned policies: SB3 zips written by train/ (imported only when such a spec is used).
 for _prefix in ("ppo", "bc", "dagger"):
     register_loader(_prefix, f"policies.learned:load_{_prefix}", overwrite=True)
+register_loader("onnx", "policies.export:load_onnx", overwrite=True)  # an exported student (onnxruntime)
 
 __all__ = [
     "Policy",

@@ -27,6 +27,7 @@ keyword arguments are named in ``hunt_gym.json``).
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 
 import numpy as np
@@ -262,7 +263,12 @@ class StudentPolicy(PolicyBase):
                 if state is None:
                     shape = (p.lstm_actor.num_layers, x.shape[0], p.lstm_actor.hidden_size)
                     state = (th.zeros(shape), th.zeros(shape))
-                out, state = p.lstm_actor(features[None], state)
+                # oneDNN's LSTM costs 0.13 ms at batch 1 against 0.04 ms without it; turning
+                # it off warns about Intel GPUs, which do not matter here.
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", UserWarning)
+                    with th.backends.mkldnn.flags(enabled=False):
+                        out, state = p.lstm_actor(features[None], state)
                 features = out[0]
             mean = p.action_net(p.mlp_extractor.forward_actor(features))
         return np.clip(mean.numpy(), -1.0, 1.0), state
