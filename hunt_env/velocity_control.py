@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -38,7 +39,16 @@ from hunt_env.frames import quat_to_rotmat
 from hunt_env.validation import check_in_range, check_positive
 from hunt_env.vehicle import VehicleParams
 
-__all__ = ["VelocityControlParams", "VELOCITY_CONTROL", "heading_rotation", "velocity_controller"]
+__all__ = [
+    "VelocityControlParams",
+    "VELOCITY_CONTROL",
+    "heading_rotation",
+    "heading_of",
+    "velocity_law",
+    "velocity_controller",
+    "NUMPY_OPS",
+    "CASADI_OPS",
+]
 
 _MOTORS = 4
 
@@ -88,10 +98,37 @@ VELOCITY_CONTROL = VelocityControlParams()
 def heading_rotation(q_RB: np.ndarray) -> np.ndarray:
     """``R_HB`` (3, 3): body axes in the heading frame H (the yaw of ``q_RB`` removed)."""
     R_RB = quat_to_rotmat(np.asarray(q_RB, dtype=float))
-    psi = math.atan2(R_RB[1, 0], R_RB[0, 0])
-    c, s = math.cos(psi), math.sin(psi)
-    R_HR = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
-    return R_HR @ R_RB
+    return heading_of(R_RB, NUMPY_OPS) @ R_RB
+
+
+def heading_of(R_RB, ops) -> Any:
+    """``R_HR`` (3, 3): the yaw of ``R_RB`` undone, ``H = Rz(-psi) R`` with ``psi`` the
+    heading of the body's x axis (NumPy or CasADi, by ``ops``)."""
+    norm = ops.sqrt(R_RB[0, 0] ** 2 + R_RB[1, 0] ** 2 + 1e-12)
+    c, s = R_RB[0, 0] / norm, R_RB[1, 0] / norm
+    return ops.matrix([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def velocity_law(vehicle: VehicleParams, params: VelocityControlParams, v_cmd_H, yaw_rate_cmd, R_HB, v_H, ops):
+    """The controller's law (module docstring) on the heading-frame attitude ``R_HB`` and
+    velocity ``v_H``: ``(collective [N], omega_cmd_B (3,))``, unclipped rates.  One
+    function for the environment (``NUMPY_OPS``) and the safety filter's model
+    (``CASADI_OPS``)."""
+    gain = ops.vector(params.velocity_gain)
+    R_BH = ops.transpose(R_HB)
+    drag_H = R_HB @ (ops.vector(vehicle.body_drag) * (R_BH @ v_cmd_H)) / vehicle.mass
+    turn_H = ops.stack([-yaw_rate_cmd * v_cmd_H[1], yaw_rate_cmd * v_cmd_H[0], 0.0])
+    a_H = gain * (v_cmd_H - v_H) + drag_H + turn_H
+    a_z = ops.fmin(ops.fmax(a_H[2] + vehicle.gravity, params.min_vertical_accel), params.max_vertical_accel)
+    horizontal = ops.sqrt(a_H[0] ** 2 + a_H[1] ** 2 + 1e-12)
+    scale = ops.fmin(1.0, a_z * math.tan(params.max_tilt) / horizontal)
+    a_H = ops.stack([a_H[0] * scale, a_H[1] * scale, a_z])
+    z_B = R_HB[:, 2]
+    collective = ops.fmin(ops.fmax(vehicle.mass * ops.dot(a_H, z_B), 0.0), _MOTORS * vehicle.max_motor_thrust)
+    z_d = a_H / ops.sqrt(ops.dot(a_H, a_H))
+    e_B = R_BH @ ops.cross(z_B, z_d)
+    omega_cmd_B = ops.stack([params.tilt_gain * e_B[0], params.tilt_gain * e_B[1], yaw_rate_cmd])
+    return collective, omega_cmd_B
 
 
 def velocity_controller(
@@ -102,21 +139,59 @@ def velocity_controller(
     params: VelocityControlParams = VELOCITY_CONTROL,
 ) -> tuple[float, np.ndarray]:
     """``(collective [N], omega_cmd_B [rad/s] (3,))`` of the velocity command (module
-    docstring) from the observation's ``attitude`` and ``velocity``."""
+    docstring) from the observation's ``attitude`` and ``velocity``; the rates clipped to
+    ``max_body_rate``."""
     R_HB = heading_rotation(observation["attitude"])
     v_H = R_HB @ np.asarray(observation["velocity"], dtype=float)
-    v_cmd_H = np.asarray(v_cmd_H, dtype=float)
-    drag_H = R_HB @ (np.asarray(vehicle.body_drag) * (R_HB.T @ v_cmd_H)) / vehicle.mass
-    turn_H = np.array([-yaw_rate_cmd * v_cmd_H[1], yaw_rate_cmd * v_cmd_H[0], 0.0])
-    a_H = np.asarray(params.velocity_gain) * (v_cmd_H - v_H) + drag_H + turn_H
-    a_H[2] = np.clip(a_H[2] + vehicle.gravity, params.min_vertical_accel, params.max_vertical_accel)
-    horizontal = math.hypot(a_H[0], a_H[1])
-    limit = a_H[2] * math.tan(params.max_tilt)
-    if horizontal > limit:
-        a_H[:2] *= limit / horizontal
-    z_B = R_HB[:, 2]
-    collective = float(np.clip(vehicle.mass * a_H @ z_B, 0.0, _MOTORS * vehicle.max_motor_thrust))
-    z_d = a_H / np.linalg.norm(a_H)
-    e_B = R_HB.T @ np.cross(z_B, z_d)
-    omega_cmd_B = np.array([params.tilt_gain * e_B[0], params.tilt_gain * e_B[1], float(yaw_rate_cmd)])
-    return collective, np.clip(omega_cmd_B, -np.asarray(vehicle.max_body_rate), np.asarray(vehicle.max_body_rate))
+    collective, omega = velocity_law(
+        vehicle, params, np.asarray(v_cmd_H, dtype=float), float(yaw_rate_cmd), R_HB, v_H, NUMPY_OPS
+    )
+    limit = np.asarray(vehicle.max_body_rate)
+    return float(collective), np.clip(omega, -limit, limit)
+
+
+class _NumpyOps:
+    """The array operations :func:`velocity_law` needs, on NumPy."""
+
+    sqrt = staticmethod(np.sqrt)
+    fmin = staticmethod(np.minimum)
+    fmax = staticmethod(np.maximum)
+    cross = staticmethod(np.cross)
+    dot = staticmethod(np.dot)
+    transpose = staticmethod(np.transpose)
+
+    @staticmethod
+    def vector(values):
+        return np.asarray(values, dtype=float)
+
+    @staticmethod
+    def stack(entries):
+        return np.array([float(e) for e in entries])
+
+    @staticmethod
+    def matrix(rows):
+        return np.array(rows, dtype=float)
+
+
+class _CasadiOps:
+    """The same operations on CasADi symbols (imported on first use)."""
+
+    def __getattr__(self, name):
+        import casadi as ca
+
+        table = {
+            "sqrt": ca.sqrt,
+            "fmin": ca.fmin,
+            "fmax": ca.fmax,
+            "cross": ca.cross,
+            "dot": ca.dot,
+            "transpose": ca.transpose,
+            "vector": lambda values: ca.DM(np.asarray(values, dtype=float)),
+            "stack": lambda entries: ca.vertcat(*entries),
+            "matrix": lambda rows: ca.vertcat(*[ca.horzcat(*r) for r in rows]),
+        }
+        return table[name]
+
+
+NUMPY_OPS = _NumpyOps()
+CASADI_OPS = _CasadiOps()
