@@ -96,11 +96,52 @@ def test_commanded_yaw_rate_is_flown():
     assert np.mean(yaw_rate[-25:]) == pytest.approx(0.5 * VELOCITY_CONTROL.max_yaw_rate, abs=0.05)
 
 
-def test_the_safety_filter_refuses_velocity_by_name():
-    from policies.safety_filter.qp import SafetyFilter
+def test_the_filter_models_the_published_velocity_controller():
+    """The safety filter's CasADi twin (the same law on CasADi operations) gives the
+    environment's ctbr command to rounding, over random attitudes, velocities, actions."""
+    import casadi as ca
 
-    with pytest.raises(ValueError, match="velocity"):
-        SafetyFilter(VEH, "velocity")
+    from policies.safety_filter.model import onboard_velocity_loop
+
+    x, a = ca.SX.sym("x", 13), ca.SX.sym("a", 4)
+    twin = ca.Function("twin", [x, a], [onboard_velocity_loop(VEH, x, a)])
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        q = quat_from_euler(*rng.uniform(-0.6, 0.6, 2), rng.uniform(-3.0, 3.0))
+        v_R, act = rng.uniform(-6.0, 6.0, 3), rng.uniform(-1.0, 1.0, 4)
+        state = np.concatenate([np.zeros(3), v_R, q, np.zeros(3)])
+        v_cmd, yaw_rate = ACTIONS["velocity"].to_command(VEH, act)
+        obs = {"attitude": q, "velocity": quat_to_rotmat(q).T @ v_R}
+        want = ACTIONS["ctbr"].from_command(VEH, velocity_controller(VEH, v_cmd, yaw_rate, obs))
+        np.testing.assert_allclose(np.asarray(twin(state, act)).ravel(), want, atol=1e-12)
+
+
+@pytest.mark.slow
+def test_the_filter_stops_a_velocity_policy_ramming_the_forest():
+    """Full forward (10 m/s) into the forest: a collision within 15 s without the filter,
+    none with it (the filter's C rows compile on first use: a minute or two)."""
+    import policies
+
+    env = gym.make("HuntForest-v0", action_type="velocity", time_limit=15.0)
+
+    class Ram:
+        def reset(self, seed=None):
+            pass
+
+        def act(self, observation):
+            return np.array([1.0, 0.0, 0.0, 0.0], np.float32)
+
+    for filtered in (False, True):
+        policy = policies.as_policy(Ram())
+        if filtered:
+            policy = policies.with_safety_filter(policy, env)
+        obs, _ = env.reset(seed=0)
+        policy.reset(0)
+        while True:
+            obs, _, terminated, truncated, info = env.step(policy.act(obs))
+            if terminated or truncated:
+                break
+        assert info["termination"] == ("timeout" if filtered else "collision")
 
 
 def test_the_expert_flies_velocity_from_its_plan():

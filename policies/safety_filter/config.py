@@ -13,7 +13,7 @@ __all__ = ["FORMULATIONS", "DEFAULT_WEIGHTS", "N_UNSEEN", "SafetyFilterConfig", 
 FORMULATIONS = ("lookahead", "instant")
 #: QP cost weights per input.  A unit of normalised ctbr collective is 2 g of thrust, a
 #: unit of rate 6 rad/s; unweighted, the QP buys safety with collective (climbs, dives).
-DEFAULT_WEIGHTS = {"ctbr": (10.0, 1.0, 1.0, 1.0), "thrusts": (1.0, 1.0, 1.0, 1.0)}
+DEFAULT_WEIGHTS = {"ctbr": (10.0, 1.0, 1.0, 1.0), "thrusts": (1.0, 1.0, 1.0, 1.0), "velocity": (1.0, 1.0, 1.0, 1.0)}
 #: Virtual points (left, right, behind, ahead, above) standing for the space the camera has not seen.
 N_UNSEEN = 5
 

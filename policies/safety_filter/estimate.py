@@ -162,7 +162,11 @@ class OnboardEstimate:
     def applied(self, action: np.ndarray, x0: np.ndarray) -> None:
         """Advance the motor thrusts [N] one period under the applied normalised
         ``action`` from the estimate ``x0`` (the rate loop of ``ctbr`` on its gyro rate)."""
-        f_cmd, rate_loop = self.action.motor_commands(self.vehicle, np.asarray(action, dtype=float))
+        onboard = None
+        if self.action.name == "velocity":  # the velocity controller reads attitude and body velocity
+            q = np.asarray(x0[Q_RB], dtype=float)
+            onboard = {"attitude": q, "velocity": quat_to_rotmat(q).T @ np.asarray(x0[V_RB], dtype=float)}
+        f_cmd, rate_loop = self.action.motor_commands(self.vehicle, np.asarray(action, dtype=float), onboard)
         if f_cmd is None:
             f_cmd = rate_loop(np.asarray(x0[OMEGA_B], dtype=float))
         self.motor_thrusts = motor_lag_step(self.motor_thrusts, f_cmd, self.dt, self.vehicle.motor_time_constant)

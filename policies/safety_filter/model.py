@@ -145,6 +145,24 @@ def onboard_rate_loop(params: VehicleParams, x, a):
     return ca.fmin(ca.fmax(f, 0.0), params.max_motor_thrust)
 
 
+def onboard_velocity_loop(params: VehicleParams, x, a):
+    """The normalised ctbr command (4,) the published onboard velocity controller
+    (:func:`hunt_env.velocity_control.velocity_law`, CasADi operations) makes of the
+    normalised velocity action ``a`` at state ``x``: the heading frame and the velocity
+    from ``q_RB`` and ``v_RB``, the rates clipped to ``max_body_rate``."""
+    from hunt_env.velocity_control import CASADI_OPS, VELOCITY_CONTROL, heading_of, velocity_law
+
+    R_RB = _quat_to_rotmat(x[Q_RB])
+    R_HR = heading_of(R_RB, CASADI_OPS)
+    v_cmd_H, yaw_rate = actions.ACTIONS["velocity"].to_command(params, a)
+    collective, omega = velocity_law(
+        params, VELOCITY_CONTROL, v_cmd_H, yaw_rate, R_HR @ R_RB, R_HR @ x[V_RB], CASADI_OPS
+    )
+    limit = _dm(params.max_body_rate)
+    omega = ca.fmin(ca.fmax(omega, -limit), limit)
+    return actions.ACTIONS["ctbr"].from_command(params, (collective, omega))
+
+
 def brake_ctbr(params: VehicleParams, cfg: SafetyFilterConfig, x):
     """The brake's normalised ctbr action (unclipped) at state ``x`` (module docstring)."""
     v = x[V_RB]
@@ -172,6 +190,8 @@ def brake_function(params: VehicleParams, action_type: str, config: SafetyFilter
     (unclipped; for ``thrusts`` the rate loop on ``omega_B`` gives the motor thrusts)."""
     cfg = config or SafetyFilterConfig()
     x = ca.SX.sym("x", NX)
+    if action_type == "velocity":  # zero velocity: the onboard controller brakes and holds
+        return ca.Function("brake", [x], [ca.DM.zeros(4) + 0 * x[0]], ["x"], ["a"])
     a = brake_ctbr(params, cfg, x)
     if action_type == "thrusts":
         a = actions.ACTIONS["thrusts"].from_command(params, onboard_rate_loop(params, x, a))
@@ -207,9 +227,17 @@ def _predicted_states(params: VehicleParams, action_type: str, cfg: SafetyFilter
     if action_type == "thrusts":
         f_u = actions.ACTIONS["thrusts"].to_command(params, u)
         xdot_action = lagged(lambda x: f_u)
+    elif action_type == "velocity":
+        # The velocity controller runs once per control step on the observation (x0), its
+        # ctbr command held over the period; its zero command is the brake afterwards.
+        ctbr_u = onboard_velocity_loop(params, x0, u)
+        xdot_action = lagged(lambda x: onboard_rate_loop(params, x, ctbr_u))
     else:
         xdot_action = lagged(lambda x: onboard_rate_loop(params, x, u))
-    xdot_brake = lagged(lambda x: onboard_rate_loop(params, x, brake_ctbr(params, cfg, x)))
+    if action_type == "velocity":
+        xdot_brake = lagged(lambda x: onboard_rate_loop(params, x, onboard_velocity_loop(params, x, ca.DM.zeros(4))))
+    else:
+        xdot_brake = lagged(lambda x: onboard_rate_loop(params, x, brake_ctbr(params, cfg, x)))
 
     n = int(cfg.lookahead_steps)
     J = min(int(cfg.check_points), n)

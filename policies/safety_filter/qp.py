@@ -47,7 +47,7 @@ from policies.safety_filter.model import N_EXTRA_ROWS, N_FOV_ROWS, brake_functio
 __all__ = ["SafetyFilter", "PRIMAL_INFEASIBLE", "FILTERED_ACTION_TYPES"]
 
 #: The action types the filter's model covers.
-FILTERED_ACTION_TYPES = ("thrusts", "ctbr")
+FILTERED_ACTION_TYPES = ("thrusts", "ctbr", "velocity")
 
 #: OSQP's statuses that prove the rows have no common solution (then the filter brakes).
 PRIMAL_INFEASIBLE = (
@@ -73,7 +73,7 @@ class SafetyFilter:
     """The QP of the module docstring, built once and re-parameterised each call.
 
     :param vehicle: published vehicle parameters.
-    :param action_type: ``thrusts`` or ``ctbr``.
+    :param action_type: ``thrusts``, ``ctbr`` or ``velocity`` (through the published velocity controller).
     :param config: settings.
     :param period_s: control period [s] (the action is held this long in the look-ahead).
     """
@@ -89,15 +89,14 @@ class SafetyFilter:
         if action_type not in FILTERED_ACTION_TYPES:
             raise ValueError(
                 f"SafetyFilter: action_type {action_type!r} is not filtered; the filter's model covers "
-                f"{FILTERED_ACTION_TYPES} (a velocity policy's commands pass through the onboard velocity "
-                "controller, which the filter does not model)"
+                f"{FILTERED_ACTION_TYPES}"
             )
         self.vehicle = vehicle
         self.action_type = action_type
         self.config = cfg = config or SafetyFilterConfig()
-        if cfg.formulation == "instant" and action_type == "ctbr":
+        if cfg.formulation == "instant" and action_type != "thrusts":
             raise ValueError(
-                "SafetyFilter: formulation='instant' has no authority over body rates (ctbr); use 'lookahead'"
+                f"SafetyFilter: formulation='instant' has no authority over {action_type} commands; use 'lookahead'"
             )
         self.n_points = cfg.n_rows
         # QP rows: the points, the ground, tilt, rate, the field of view.
