@@ -368,7 +368,7 @@ class _StudentRun:
         from policies.learned import flat_observation_info
 
         self.args = args
-        self.env_ids = [m["env_id"] for m in metas]
+        self.env_ids = list(dict.fromkeys(m["env_id"] for m in metas))  # a task may come in several files
         os.makedirs(args.out, exist_ok=True)
         name = args.run_name
         self.zip_path = os.path.join(args.out, f"{name}.zip")
