@@ -32,10 +32,9 @@ recorded first; then, on exactly those observations:
   braking after the proposal is marginal, most calls a QP);
   ``filter_step_median_ms``: the whole filter step there (look-ahead rows + QP).
 
-The filter figures (``filter_*``) are ``None`` for the ``velocity`` action type, which
-the filter does not model.  Medians; ``*_p95_ms`` alongside.  Without a student zip a
-freshly initialised student of the older MLP format stands in (inference time does not
-depend on the weights).
+Medians; ``*_p95_ms`` alongside.  Without a student zip a freshly initialised recurrent
+student of the shipped architecture stands in (inference time does not depend on the
+weights).
 """
 
 from __future__ import annotations
@@ -55,10 +54,14 @@ from hunt_env.validation import check_at_least
 
 __all__ = ["Args", "run", "benchmark_filter", "replay_filter", "main"]
 
-DEFAULT_STUDENT = os.path.join("checkpoints", "dagger_forest_ctbr.zip")
-#: The filter benchmark's proposals: pitching toward the points (ctbr), or the rear
-#: motors above the front ones (thrusts).
-_FILTER_PROPOSALS = {"ctbr": (-0.5, 0.0, 0.3, 0.0), "thrusts": (-0.55, -0.45, -0.45, -0.55)}
+DEFAULT_STUDENT = os.path.join("checkpoints", "dagger_all_velocity.zip")
+#: The filter benchmark's proposals: pitching toward the points (ctbr), the rear motors
+#: above the front ones (thrusts), 6 m/s ahead (velocity).
+_FILTER_PROPOSALS = {
+    "ctbr": (-0.5, 0.0, 0.3, 0.0),
+    "thrusts": (-0.55, -0.45, -0.45, -0.55),
+    "velocity": (0.6, 0.0, 0.0, 0.0),
+}
 #: The brake's rough reaction time [s] and deceleration [m/s^2] (g tan 35 deg), to place
 #: the benchmark's points where braking is marginal.
 _REACTION_S = 0.15
@@ -73,24 +76,31 @@ def _ms(samples) -> tuple[float, float]:
 
 
 def _student(path: str | None, env):
-    from policies.learned import LearnedPolicy, build_sb3_policy, load_learned
+    """The student at ``path``, else an untrained recurrent student of the shipped
+    architecture (inference time does not depend on the weights)."""
+    from policies.learned import flat_observation_info, load_learned
+    from policies.students import StudentPolicy, build_student
 
     if path and os.path.exists(path):
         return load_learned(path, env), path
-    from policies.learned import flat_observation_info
-
     obs_dim, grid, action_type = flat_observation_info(env)
     meta = {
         "obs_dim": obs_dim,
         "depth_grid": list(grid) if grid else None,
         "action_dim": 4,
         "action_type": action_type,
-        "net_arch": {"pi": [256, 256], "vf": [64, 64]},
-        "activation": "relu",
-        "obs_norm": {"mean": [0.0] * obs_dim, "var": [1.0] * obs_dim, "epsilon": 1e-8, "clip": 10.0},
-        "action_offset": actions.hover_action(action_type, env.unwrapped.published.vehicle).tolist(),
+        "student": {
+            "policy_class": "HuntRecurrentPolicy",
+            "policy_kwargs": {
+                "net_arch": {"pi": [128, 128], "vf": [64]},
+                "activation": "relu",
+                "lstm_hidden_size": 128,
+                "action_offset": actions.hover_action(action_type, env.unwrapped.published.vehicle).tolist(),
+                "features_extractor_kwargs": {"encoder": "cnn", "far": float(env.unwrapped.published.camera.far)},
+            },
+        },
     }
-    return LearnedPolicy(build_sb3_policy(meta), meta, env), "untrained stand-in (256, 256)"
+    return StudentPolicy(build_student(meta), meta, env), "untrained recurrent stand-in (CNN, LSTM 128, 128-128)"
 
 
 def run(
@@ -121,8 +131,6 @@ def run(
             obs, _, term, trunc, _ = env.step(expert_actions[-1])
             if term or trunc:
                 break
-        # The filter models the thrusts and ctbr action types only (a velocity command
-        # passes through the onboard velocity controller).
         filtered = action_type in FILTERED_ACTION_TYPES
         replay = replay_filter(record, expert_actions, env.unwrapped.published) if filtered else None
         # Expert, replayed on the recorded stream.

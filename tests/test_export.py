@@ -196,4 +196,4 @@ def test_bench_times_a_student_in_torch_and_onnxruntime(tmp_path):
         assert out[key] > 0, key
     assert out["expert_to_student_ratio"] == pytest.approx(out["expert_step_ms"] / out["student_infer_ms"])
     assert out["onnx_max_abs_diff"] <= 1e-5
-    assert out["action_type"] == "velocity" and out["filter_replay"] is None  # the filter models no velocity
+    assert out["action_type"] == "velocity" and out["filter_replay"]["steps"] == out["steps"]
