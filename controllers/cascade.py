@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hunt_env import actions
-from hunt_env.frames import quat_rotate, quat_to_rotmat, quat_yaw, wrap_angle
+from hunt_env.frames import quat_rotate, quat_to_rotmat, quat_yaw, rotz, wrap_angle
 from hunt_env.validation import check_at_least, check_positive
 from hunt_env.vehicle import VehicleParams, rate_controller
 
@@ -54,7 +54,7 @@ class CascadeController:
     """Velocity -> attitude -> body-rate cascade producing either action type.
 
     :param vehicle: published vehicle parameters.
-    :param action_type: ``"thrusts"`` or ``"ctbr"`` (:mod:`hunt_env.actions`).
+    :param action_type: ``"thrusts"``, ``"ctbr"`` or ``"velocity"`` (:mod:`hunt_env.actions`).
     :param config: gains.
     """
 
@@ -79,6 +79,14 @@ class CascadeController:
         if obs["velocity_valid"][0] > _FLAG_SET:
             self._v_R = quat_rotate(q_RB, np.asarray(obs["velocity"], dtype=float))
         v_R = self._v_R
+        if self.action_type == "velocity":
+            # The onboard velocity controller closes the loops: command the velocity that
+            # holds the speed along R's x and climbs to the altitude, in the heading frame.
+            psi = quat_yaw(q_RB)
+            climb = cfg.k_z / cfg.k_vz * (altitude_cmd - float(obs["altitude"][0]))
+            v_H = rotz(-psi) @ np.array([speed_cmd, 0.0, climb])
+            yaw_rate = cfg.k_yaw * float(wrap_angle(0.0 - psi))
+            return np.clip(actions.ACTIONS["velocity"].from_command(veh, (v_H, yaw_rate)), -1.0, 1.0).astype(np.float32)
         # Desired acceleration in R: velocity loop horizontally, altitude loop vertically.
         v_cmd = np.array([speed_cmd, 0.0])
         a_xy = cfg.k_v * (v_cmd - v_R[:2])

@@ -163,7 +163,23 @@ def test_cascade_rejects_an_unknown_action_type(forest):
     from controllers.cascade import CascadeController
 
     with pytest.raises(ValueError, match="action_type"):
-        CascadeController(forest.vehicle, "velocity")
+        CascadeController(forest.vehicle, "rpm")
+
+
+def test_cascade_commands_velocity_through_the_onboard_controller():
+    import gymnasium as gym
+
+    from controllers.cascade import CascadeController
+    from tests.conftest import open_scene
+
+    env = gym.make("HuntForest-v0", action_type="velocity", depth=False)
+    cascade = CascadeController.for_env(env)
+    obs, _ = env.reset(seed=0, options={"scene": open_scene(altitude=2.0)})
+    cascade.reset()
+    for _ in range(250):
+        obs, _, terminated, _, info = env.step(cascade.act(obs))
+        assert not terminated
+    assert info["v_W"][0] == pytest.approx(2.0, abs=0.1) and abs(info["p_W"][2] - 2.0) < 0.4
 
 
 def test_obstacle_selection_is_checked():
