@@ -103,8 +103,9 @@ class Args(RolloutOptions):
     """tasks (environment ids), comma-separated"""
     policies: tuple[str, ...] = DEFAULT_POLICIES
     """policy specs for policies.load, comma-separated"""
-    action_types: tuple[str, ...] = FILTERED_ACTION_TYPES
-    """action types, comma-separated"""
+    action_types: tuple[str, ...] = ("thrusts", "ctbr")
+    """action types, comma-separated (velocity too: --action-types thrusts,ctbr,velocity; the default is the
+    recorded 1000-episode suite's)"""
     time_limit: float = 10.0
     """simulated time limit of each episode [s] (the env's time_limit keyword)"""
     suite: str = "train"
