@@ -156,3 +156,24 @@ def test_dataset_without_the_labels_is_refused(dataset, tmp_path):
         student.load_task_data([dataset], "thrusts")
     with pytest.raises(ValueError, match="--data needs at least one dataset"):
         student.Args()
+
+
+def test_data_efficiency_points_come_from_the_selected_round(tmp_path):
+    import json
+
+    from train import figures
+
+    paths = []
+    for n, rates in ((25, (0.1, 0.3)), (100, (0.5, 0.4))):
+        rounds = [{"validation": {"tasks": {"HuntForest-v0": {"episodes": 20, "success_rate": r}}}} for r in rates]
+        path = tmp_path / f"h{n}.json"
+        path.write_text(json.dumps({"rounds": rounds, "selected_round": 1 if n == 25 else 0,
+                                    "expert_episodes": {"HuntForest-v0": n}}))  # fmt: skip
+        paths.append(str(path))
+    points = figures.curve_points(paths[::-1], "HuntForest-v0")
+    assert [(p[0], p[1]) for p in points] == [(25, 0.3), (100, 0.5)]
+    lo, hi = points[0][2]
+    assert lo < 0.3 < hi
+    out = figures.main(["--curve", f"bc={paths[0]}+{paths[1]}", "--reference", "expert=1.0", "--out",
+                        str(tmp_path / "f.png")])  # fmt: skip
+    assert open(out, "rb").read(8) == b"\x89PNG\r\n\x1a\n"

@@ -1,0 +1,104 @@
+"""The distillation figures from ``train.student`` histories: validation success against
+the number of expert episodes (a data-efficiency curve), one line per label.
+
+::
+
+    python -m train.figures --curve "recurrent=runs/a_history.json+runs/b_history.json" \
+        --reference "expert=1.0" --env HuntForest-v0 --out docs/students_data_efficiency.png
+
+``--curve`` is a comma-separated list of ``label=history+history+...``; a history's point is its selected
+round's validation success on ``--env`` (Wilson 95 % interval) at its expert-episode
+count for that task.  ``--reference label=success`` draws a horizontal line (the expert).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+
+from eval.io import write_bytes_atomic
+from eval.stats import wilson_interval
+from hunt_env.cli import parse_args
+
+__all__ = ["Args", "curve_points", "plot_data_efficiency", "main"]
+
+
+@dataclass
+class Args:
+    curve: tuple[str, ...] = ()
+    """label=history.json+history.json+..., comma-separated curves"""
+    env: str = "HuntForest-v0"
+    """the task whose validation success is plotted"""
+    reference: tuple[str, ...] = ()
+    """label=success: a horizontal reference line (e.g. the expert on the same seeds)"""
+    out: str = "students_data_efficiency.png"
+    """the PNG written"""
+
+    def __post_init__(self):
+        for c in self.curve + self.reference:
+            if "=" not in c:
+                raise ValueError(f"--curve / --reference entries are label=value, got {c!r}")
+
+
+def curve_points(histories: list[str], env: str) -> list[tuple[int, float, tuple[float, float] | None]]:
+    """``(expert episodes, success, Wilson interval)`` per history, sorted by episodes."""
+    points = []
+    for path in histories:
+        with open(path) as fh:
+            h = json.load(fh)
+        rnd = h["rounds"][h.get("selected_round", -1)] if "selected_round" in h else h["rounds"][-1]
+        task = (rnd.get("validation") or {}).get("tasks", {}).get(env)
+        if task is None:
+            raise SystemExit(f"{path}: no validation on {env}")
+        n = int(task["episodes"])
+        k = round(task["success_rate"] * n)
+        points.append((int(h["expert_episodes"][env]), task["success_rate"], wilson_interval(k, n)))
+    return sorted(points)
+
+
+def plot_data_efficiency(curves: dict[str, list], env: str, references: dict[str, float]):
+    """The figure: success against expert episodes (log x), one line per curve."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.0, 3.8))
+    for label, pts in curves.items():
+        x = [p[0] for p in pts]
+        y = [p[1] for p in pts]
+        lo = [p[1] - p[2][0] if p[2] else 0.0 for p in pts]
+        hi = [p[2][1] - p[1] if p[2] else 0.0 for p in pts]
+        ax.errorbar(x, y, yerr=[lo, hi], marker="o", capsize=3, label=label)
+    for label, value in references.items():
+        ax.axhline(value, color="0.4", lw=1.0, ls="--", label=label)
+    ax.set_xscale("log")
+    xs = sorted({p[0] for pts in curves.values() for p in pts})
+    ax.set_xticks(xs, [str(x) for x in xs])
+    ax.minorticks_off()
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_xlabel("expert episodes")
+    ax.set_ylabel("validation success")
+    ax.set_title(f"{env}: success against expert data (95 % Wilson intervals)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="upper left")
+    fig.tight_layout()
+    return fig
+
+
+def main(argv=None) -> str:
+    from eval.plots import to_png
+
+    args = parse_args(Args, argv, description=__doc__.split("\n\n")[0], prog="python -m train.figures")
+    curves = {}
+    for entry in args.curve:
+        label, paths = entry.split("=", 1)
+        curves[label] = curve_points(paths.split("+"), args.env)
+    references = {k: float(v) for k, v in (r.split("=", 1) for r in args.reference)}
+    write_bytes_atomic(args.out, to_png(plot_data_efficiency(curves, args.env, references)))
+    print(args.out)
+    return args.out
+
+
+if __name__ == "__main__":
+    main()
