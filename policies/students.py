@@ -48,6 +48,8 @@ __all__ = [
     "OffsetHead",
     "HuntRecurrentPolicy",
     "HuntMlpPolicy",
+    "HuntNormalizedMlpPolicy",
+    "NormalizingExtractor",
     "STUDENT_CLASSES",
 ]
 
@@ -135,23 +137,53 @@ class HuntExtractor(BaseFeaturesExtractor):
         return th.cat([self.state_net(state), self.depth_head(self.depth_net(image))], dim=1)
 
 
-class OffsetHead(th.nn.Module):
-    """A linear action head plus a constant offset (the hover action): ``W x + b + offset``."""
+class NormalizingExtractor(BaseFeaturesExtractor):
+    """VecNormalize's observation formula inside the network (buffers):
+    ``clip((x - mean) / sqrt(var + epsilon), -clip, clip)`` over the whole vector.
 
-    def __init__(self, linear: th.nn.Module, offset: Sequence[float]):
+    :param observation_space: the flattened observation's Box.
+    :param epsilon: VecNormalize's epsilon.
+    :param clip: VecNormalize's ``clip_obs``.
+    """
+
+    def __init__(self, observation_space: spaces.Box, epsilon: float = 1e-8, clip: float = NORM_CLIP):
+        n = int(np.prod(observation_space.shape))
+        super().__init__(observation_space, n)
+        self.epsilon, self.clip = float(epsilon), float(clip)
+        self.register_buffer("obs_mean", th.zeros(n))
+        self.register_buffer("obs_var", th.ones(n))
+
+    def set_normalization(self, mean: np.ndarray, var: np.ndarray) -> None:
+        self.obs_mean.copy_(th.as_tensor(np.asarray(mean, np.float32)))
+        self.obs_var.copy_(th.as_tensor(np.asarray(var, np.float32)))
+
+    def forward(self, observations: th.Tensor) -> th.Tensor:
+        x = (observations - self.obs_mean) / th.sqrt(self.obs_var + self.epsilon)
+        return th.clamp(x, -self.clip, self.clip)
+
+
+class OffsetHead(th.nn.Module):
+    """A linear action head plus a constant offset (the hover action): ``W x + b + offset``
+    (``clip_first``: ``clip(W x + b, -1, 1) + offset``, the older students' rule)."""
+
+    def __init__(self, linear: th.nn.Module, offset: Sequence[float], clip_first: bool = False):
         super().__init__()
         self.linear = linear
+        self.clip_first = bool(clip_first)
         self.register_buffer("offset", th.as_tensor(np.asarray(offset, np.float32)))
 
     def forward(self, x: th.Tensor) -> th.Tensor:
-        return self.linear(x) + self.offset
+        y = self.linear(x)
+        return (th.clamp(y, -1.0, 1.0) if self.clip_first else y) + self.offset
 
 
 class _OffsetMixin:
     """Wraps the built ``action_net`` in :class:`OffsetHead` (``action_offset`` keyword)."""
 
+    _clip_first = False
+
     def _wrap_action_net(self, action_offset) -> None:
-        self.action_net = OffsetHead(self.action_net, action_offset)
+        self.action_net = OffsetHead(self.action_net, action_offset, self._clip_first)
 
 
 class HuntRecurrentPolicy(_OffsetMixin, RecurrentActorCriticPolicy):
@@ -193,8 +225,26 @@ class HuntMlpPolicy(_OffsetMixin, ActorCriticPolicy):
         return data
 
 
+class HuntNormalizedMlpPolicy(HuntMlpPolicy):
+    """The older MLP students and PPO policies made self-contained
+    (:mod:`train.convert`): SB3's actor-critic on :class:`NormalizingExtractor` (their
+    VecNormalize statistics inside), the action ``clip(clip(mean, -1, 1) + offset, -1, 1)``
+    as before (SB3's ``predict`` does the outer clip)."""
+
+    _clip_first = True
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("features_extractor_class", NormalizingExtractor)
+        kwargs.setdefault("features_extractor_kwargs", {})
+        super().__init__(*args, **kwargs)
+
+
 #: ``hunt_gym.json``'s ``student.policy_class`` -> the class.
-STUDENT_CLASSES = {"HuntRecurrentPolicy": HuntRecurrentPolicy, "HuntMlpPolicy": HuntMlpPolicy}
+STUDENT_CLASSES = {
+    "HuntRecurrentPolicy": HuntRecurrentPolicy,
+    "HuntMlpPolicy": HuntMlpPolicy,
+    "HuntNormalizedMlpPolicy": HuntNormalizedMlpPolicy,
+}
 
 
 # --------------------------------------------------------------------------- flying a student

@@ -54,25 +54,35 @@ def observations(env, n=5):
 
 
 def test_saved_student_reloads_and_predicts_identically(env, saved):
+    """The saved zip is self-contained (statistics and offset inside): it flies as the
+    in-memory student did, and SB3's own PPO.load(...).predict on the flat observation
+    gives the same action."""
     path, model, meta = saved
     in_memory = LearnedPolicy(model.policy, meta, env)
     reloaded = load_learned(path, env)
+    assert read_meta(path)["student"]["policy_class"] == "HuntNormalizedMlpPolicy"
     obs = observations(env)
     for o in obs:
-        np.testing.assert_array_equal(in_memory.act(o), reloaded.act(o))
-    # The same numbers from SB3's own loader: PPO.load(...).predict on normalised inputs.
+        np.testing.assert_allclose(reloaded.act(o), in_memory.act(o), atol=2e-7)
     from stable_baselines3 import PPO
 
     sb3 = PPO.load(path, device="cpu")
+    flat = hunt_env.FlattenHuntObservation(env)
     for o in obs:
-        x = reloaded.normalize(reloaded.flatten(o))
-        a, _ = sb3.predict(x, deterministic=True)
-        expect = np.clip(np.clip(a, -1, 1) + reloaded.offset, -1, 1)
-        np.testing.assert_allclose(reloaded.act(o), expect, atol=1e-6)
+        a, _ = sb3.predict(flat.observation(o), deterministic=True)
+        np.testing.assert_allclose(reloaded.act(o), a, atol=1e-7)
     # SB3 predict shape through the Policy interface.
     batched = {k: np.asarray(v)[None] for k, v in obs[0].items()}
     a, state = reloaded.predict(batched)
     assert a.shape == (1, 4) and state is None
+
+
+def test_conversion_refuses_a_converted_zip(saved, tmp_path):
+    from train.convert import convert
+
+    path, _, _ = saved
+    with pytest.raises(CheckpointError, match="already self-contained"):
+        convert(path, str(tmp_path / "again.zip"))
 
 
 def test_loaders_registered_and_used_by_policies_load(env, saved):

@@ -362,8 +362,13 @@ def train_bc(
 
 
 def save_student(model, path: str, meta: dict) -> None:
-    """Save the student as an SB3 PPO zip with ``hunt_gym.json`` (atomic)."""
+    """Save the student as a self-contained SB3 PPO zip with ``hunt_gym.json`` (atomic):
+    written, then its statistics and offset moved inside (:func:`train.convert.convert`),
+    so ``PPO.load(zip).predict`` gives its action."""
+    from train.convert import convert
+
     write_policy_zip(model, path, meta)
+    convert(path, path)
 
 
 def _norm_stats(obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

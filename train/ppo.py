@@ -365,6 +365,12 @@ def main(argv=None) -> dict:
         student_meta = _validate_checkpoint(args.init_from, probe, "--init-from") if args.init_from else None
         if args.init_from and student_meta is None:
             raise SystemExit(f"--init-from: {args.init_from!r} has no hunt_gym.json; it is not a train.distill student")
+        if student_meta is not None and "student" in student_meta:
+            raise SystemExit(
+                f"--init-from: {args.init_from!r} holds a self-contained {student_meta['student']['policy_class']} "
+                "(normalisation inside the network); train.ppo fine-tunes the older MLP format only: load it with "
+                "PPO.load / sb3_contrib.RecurrentPPO.load and call .learn on a FlattenHuntObservation env"
+            )
 
         fns = [env_factory(args.env, args.gym_kwargs, rank, args.seed, "train.ppo") for rank in range(args.n_envs)]
         venv = SubprocVecEnv(fns, start_method="spawn") if args.n_envs > 1 else DummyVecEnv(fns)
