@@ -488,8 +488,10 @@ class HuntExpert:
 
     def plan_velocity_action(self) -> np.ndarray:
         """The ``velocity`` action (4,) float32 of the current plan: the NMPC's planned
-        velocity ``velocity_lead_s`` ahead in the heading frame H of the current
-        estimate, and the plan's yaw rate at its first node; zero (hover) without a plan.
+        velocity ``velocity_lead_s`` ahead (over the ground: plus the target's estimated
+        velocity while tracking, where the plan is relative to the target) in the heading
+        frame H of the current estimate, and the plan's yaw rate at its first node; zero
+        (hover) without a plan.
         It is the expert's action in a ``velocity`` environment and the distillation
         label of ``velocity`` students."""
         res = self._last_result
@@ -499,6 +501,10 @@ class HuntExpert:
         t = self.nmpc.node_times_s
         lead = min(self.config.velocity_lead_s, float(t[-1]))
         v_R = np.array([np.interp(lead, t, res.states[:, V_RB][:, j]) for j in range(3)])
+        if self.mode is Mode.TRACK:
+            # While tracking, R_t rides on the target and the plan's velocity is relative
+            # to it: the command over the ground adds the target's estimated velocity.
+            v_R = v_R + self._v_target_R
         v_H = rotz(-quat_yaw(est.q_RB)) @ v_R
         yaw_rate = float((quat_to_rotmat(est.q_RB) @ res.states[1, OMEGA_B])[2])
         a = ACTIONS["velocity"].from_command(self.vehicle, (v_H, yaw_rate))
