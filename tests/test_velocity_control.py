@@ -157,3 +157,25 @@ def test_the_expert_flies_velocity_from_its_plan():
         assert not terminated
     # After 2 s the loiter speed ramp (2 m/s^2) reaches the 2 m/s command: the plan asks for it.
     assert 0.15 <= a[0] <= 0.3 and np.linalg.norm(info["v_W"][:2]) > 1.5
+
+
+def test_the_velocity_label_is_over_the_ground_while_tracking():
+    """While tracking, the plan is relative to the target: the label adds the target's
+    estimated velocity (in the heading frame, in units of max_velocity)."""
+    from controllers.hunt import HuntExpert
+    from controllers.hunt.switching import Mode
+    from hunt_env.frames import quat_yaw, rotz
+
+    env = gym.make("HuntPursuit-v0", action_type="velocity")
+    expert = HuntExpert.for_env(env)
+    obs, _ = env.reset(seed=1_000_000)
+    expert.reset(1_000_000)
+    for _ in range(5):
+        obs, *_ = env.step(expert.act(obs))
+    expert.tracking.q_RB = expert.loiter.q_RB.copy()  # the same heading in both modes
+    loiter = expert.plan_velocity_action()
+    expert.mode = Mode.TRACK
+    expert._v_target_R = np.array([3.0, -1.0, 0.0])
+    tracking = expert.plan_velocity_action()
+    v_T_H = rotz(-quat_yaw(expert.loiter.q_RB)) @ expert._v_target_R
+    np.testing.assert_allclose(tracking[:3] - loiter[:3], v_T_H / np.array(VELOCITY_CONTROL.max_velocity), atol=1e-6)
