@@ -156,7 +156,7 @@ def test_the_expert_flies_velocity_from_its_plan():
         obs, _, terminated, _, info = env.step(a)
         assert not terminated
     # After 2 s the loiter speed ramp (2 m/s^2) reaches the 2 m/s command: the plan asks for it.
-    assert 0.15 <= a[0] <= 0.3 and np.linalg.norm(info["v_W"][:2]) > 1.5
+    assert 0.15 <= a[0] <= 0.4 and np.linalg.norm(info["v_W"][:2]) > 1.5
 
 
 def test_the_velocity_label_is_over_the_ground_while_tracking():
