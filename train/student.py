@@ -507,15 +507,13 @@ def main(argv=None) -> dict:
             history["rounds"].append(_round_summary(episodes, new, failed, rnd, losses, validation, gate))
             print(json.dumps({k: v for k, v in history["rounds"][-1].items() if k != "validation"}, default=str))
             if validation is not None:
-                print(
-                    json.dumps(
-                        {
-                            "round": rnd,
-                            "validation_success": validation["mean_success"],
-                            "crashes": validation["crashes"],
-                        }
-                    )
-                )
+                per_task = {e: v["success_rate"] for e, v in validation["tasks"].items()}
+                line = {
+                    "round": rnd,
+                    "validation_success": validation["mean_success"],
+                    "crashes": validation["crashes"],
+                }
+                print(json.dumps({**line, "per_task": per_task}))
             key = (validation["mean_success"], -validation["crashes"]) if validation else (rnd, 0)
             if best is None or key >= best[0]:
                 best = (key, rnd, path)
