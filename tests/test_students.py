@@ -177,3 +177,26 @@ def test_data_efficiency_points_come_from_the_selected_round(tmp_path):
     out = figures.main(["--curve", f"bc={paths[0]}+{paths[1]}", "--reference", "expert=1.0", "--out",
                         str(tmp_path / "f.png")])  # fmt: skip
     assert open(out, "rb").read(8) == b"\x89PNG\r\n\x1a\n"
+
+
+def test_dagger_rounds_are_saved_and_a_run_resumes(dataset, tmp_path):
+    """A one-round DAgger run writes its round's data and progress; --resume with one more
+    round continues from them (the first round is not flown again)."""
+    import json
+
+    out = str(tmp_path)
+    argv = ["--data", dataset, "--method", "dagger", "--epochs", "1", "--dagger-epochs", "1", "--dagger-episodes",
+            "1", "--val-episodes", "1", "--workers", "0", "--env-kwargs", '{"time_limit": 2.0}', "--out", out,
+            "--no-progress", "--lstm-hidden", "8", "--net-arch", "16"]  # fmt: skip
+    student.main(argv + ["--dagger-rounds", "1"])
+    rounds = os.path.join(out, "dagger_all_velocity_recurrent_rounds")
+    assert os.path.exists(os.path.join(rounds, "round1_HuntForest-v0_data.npz"))
+    first = json.load(open(os.path.join(rounds, "progress.json")))
+    assert [r["round"] for r in first["rounds"]] == [0, 1] and first["rounds"][1]["episodes"] == 1
+    history = student.main(argv + ["--dagger-rounds", "2", "--resume"])
+    assert [r["round"] for r in history["rounds"]] == [0, 1, 2]
+    assert history["rounds"][1] == first["rounds"][1]  # kept, not flown again
+    assert (
+        history["rounds"][2]["total_samples"] == first["rounds"][1]["total_samples"] + history["rounds"][2]["samples"]
+    )
+    assert os.path.exists(os.path.join(rounds, "round2_HuntForest-v0_data.npz"))

@@ -28,7 +28,10 @@ DAgger (``--method dagger``): each round flies the current student on
 when the student's action strays more than the gate from its own; the gate of round
 ``i`` is ``gate * gate_growth^(i-1)`` (the student is trusted further as it improves).
 Commanded speeds are drawn as in the expert data (``--speed-range``).  The data is
-aggregated and the student refitted (warm start) after every round.  With
+aggregated and the student refitted (warm start) after every round; each round's
+episodes are written beside its student (``<name>_rounds/round<i>_<env>_data.npz``), so
+``--resume`` continues an interrupted run (or adds rounds to a finished one) losing
+nothing.  With
 ``--val-episodes`` every round's student is flown on that many validation seeds per
 task, and the one with the highest mean success (then fewest crashes) is the output.
 """
@@ -39,7 +42,7 @@ import json
 import math
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -108,6 +111,8 @@ class Args(RolloutOptions):
     """validation episodes per task for selecting among rounds (0: the last round)"""
     expert: str = "hunt"
     """policies.load spec of the expert"""
+    env_kwargs: dict = field(default_factory=dict)
+    """further gym.make keywords of the DAgger and validation episodes, a JSON object"""
     seed: int = 0
     """seed of the network, the batches and the DAgger coins"""
     torch_threads: int = 2
@@ -116,11 +121,16 @@ class Args(RolloutOptions):
     """output folder"""
     name: str | None = None
     """output name (default <method>_all_<action_type>_<arch>)"""
+    resume: bool = False
+    """continue an interrupted run in --out: its saved rounds' students and DAgger data, then
+    the rounds left (up to --dagger-rounds, which may be raised to add rounds)"""
 
     def __post_init__(self):
         super().__post_init__()
         if not self.data:
             raise ValueError("--data needs at least one dataset (.npz from train.distill --method collect)")
+        if "action_type" in self.env_kwargs:
+            raise ValueError("give the action type with --action-type, not in --env-kwargs")
         check_choice("--arch", self.arch, ARCHS)
         check_choice("--action-type", self.action_type, STUDENT_ACTION_TYPES)
         check_choice("--method", self.method, ("bc", "dagger"))
@@ -382,6 +392,7 @@ class _StudentRun:
         obs_dim, _, _ = flat_observation_info(self.probe)
         if obs_dim != metas[0]["obs_dim"]:
             raise SystemExit(f"the datasets hold {metas[0]['obs_dim']}-long observations, the env gives {obs_dim}")
+        self.obs_dim = obs_dim
         self.offset = hover_action(args.action_type, published.vehicle)
         self.model, self.kwargs = make_student(args, obs_dim, self.offset, published.camera.far)
         self.policy = self.model.policy
@@ -406,6 +417,13 @@ class _StudentRun:
         }
         write_policy_zip(self.model, path, meta)
 
+    def load_weights(self, path: str) -> None:
+        """The weights of a saved round (``--resume``)."""
+        from stable_baselines3.common.save_util import load_from_zip_file
+
+        _, params, _ = load_from_zip_file(path, load_data=False, device="cpu")
+        self.policy.load_state_dict(params["policy"])
+
     def validate(self, path: str, method: str) -> dict:
         """Per task summary on ``--val-episodes`` validation seeds, and their mean success."""
         args = self.args
@@ -414,7 +432,7 @@ class _StudentRun:
             records = evaluate(
                 f"{method}:{os.path.abspath(path)}",
                 env_id,
-                {"action_type": args.action_type},
+                {**args.env_kwargs, "action_type": args.action_type},
                 args.val_episodes,
                 options=args,
             )
@@ -449,15 +467,41 @@ def _dagger_round(run: _StudentRun, episodes: list[dict], rnd: int, student_path
             episode_timeout=args.episode_timeout,
             progress=args.progress,
             episodes=1,
+            env_kwargs=dict(args.env_kwargs),
         )
         offset = DAGGER_SEED_OFFSET + (rnd - 1) * args.dagger_episodes
         seeds = training_seeds(args.dagger_episodes, offset=offset, caller="train.student")
         got, bad = distill.collect(
             dargs, seeds, rnd, 0.0, f"dagger:{os.path.abspath(student_path)}", desc=f"DAgger round {rnd} {env_id}"
         )
+        if got:  # the round's data on disk, so that --resume loses nothing
+            meta = {"env_id": env_id, "env_kwargs": {}, "action_type": args.action_type, "obs_dim": run.obs_dim,
+                    "depth_grid": None, "expert": args.expert}  # fmt: skip
+            distill.save_dataset(_round_data_path(run, rnd, env_id), got, meta)
         new += _dagger_episodes(got, env_id)
         failed += bad
     return new, failed
+
+
+def _round_data_path(run: _StudentRun, rnd: int, env_id: str) -> str:
+    return os.path.join(run.candidates, f"round{rnd}_{env_id}_data.npz")
+
+
+def _resume_state(run: _StudentRun) -> tuple[int, list[dict], dict] | None:
+    """``(last finished round, its DAgger episodes, the history so far)`` of an
+    interrupted run in ``--out`` (``None``: nothing to resume)."""
+    import glob
+
+    progress = os.path.join(run.candidates, "progress.json")
+    if not os.path.exists(progress):
+        return None
+    with open(progress) as fh:
+        history = json.load(fh)
+    last = int(history["rounds"][-1]["round"])
+    files = sorted(glob.glob(os.path.join(run.candidates, "round*_*_data.npz")))
+    files = [f for f in files if int(os.path.basename(f)[5:].split("_", 1)[0]) <= last]
+    episodes, _ = load_task_data(files, run.args.action_type) if files else ([], [])
+    return last, episodes, history
 
 
 def _round_summary(episodes, new, failed, rnd, losses, validation, gate) -> dict:
@@ -490,11 +534,25 @@ def main(argv=None) -> dict:
     history: dict = {"rounds": [], "expert_episodes": {m["env_id"]: 0 for m in metas}}
     for e in episodes:
         history["expert_episodes"][e["env_id"]] += int(e["round"] == 0)
-    best, path = None, ""
+    best, path, first, losses = None, "", 0, []
     try:
         set_normalization(run.policy, episodes)
-        losses = fit(run.policy, episodes, args, args.epochs, "BC")
-        for rnd in range(0, (args.dagger_rounds if method == "dagger" else 0) + 1):
+        resumed = _resume_state(run) if args.resume else None
+        if resumed is not None:
+            last, dagger_episodes, history = resumed
+            episodes += dagger_episodes
+            path = os.path.join(run.candidates, f"round{last}.zip")
+            run.load_weights(path)
+            first = last + 1
+            for r in history["rounds"]:
+                v = r.get("validation")
+                key = (v["mean_success"], -v["crashes"]) if v else (r["round"], 0)
+                if best is None or key >= best[0]:
+                    best = (key, r["round"], os.path.join(run.candidates, f"round{r['round']}.zip"))
+            print(json.dumps({"resumed_after_round": last, "dagger_episodes": len(dagger_episodes)}))
+        else:
+            losses = fit(run.policy, episodes, args, args.epochs, "BC")
+        for rnd in range(first, (args.dagger_rounds if method == "dagger" else 0) + 1):
             new, failed, gate = [], [], None
             if rnd > 0:
                 gate = args.gate * args.gate_growth ** (rnd - 1)
@@ -505,6 +563,7 @@ def main(argv=None) -> dict:
             run.save(path, method)
             validation = run.validate(path, method) if args.val_episodes else None
             history["rounds"].append(_round_summary(episodes, new, failed, rnd, losses, validation, gate))
+            write_json_atomic(os.path.join(run.candidates, "progress.json"), history)
             print(json.dumps({k: v for k, v in history["rounds"][-1].items() if k != "validation"}, default=str))
             if validation is not None:
                 per_task = {e: v["success_rate"] for e, v in validation["tasks"].items()}
