@@ -283,8 +283,10 @@ def _load_plain_sb3(path: str, env) -> LearnedPolicy:
     return LearnedPolicy(policy, meta, env)
 
 
-def load_learned(path: str, env=None) -> LearnedPolicy:
-    """Load a policy zip (module docstring) for ``env``.
+def load_learned(path: str, env=None) -> PolicyBase:
+    """Load a policy zip (module docstring) for ``env``: a :class:`LearnedPolicy`, or for a
+    self-contained zip (``student`` in its metadata) a
+    :class:`policies.students.StudentPolicy`.
 
     :param path: the ``.zip``.
     :param env: the environment it will fly (checked against the checkpoint); ``None``
