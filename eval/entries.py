@@ -35,8 +35,9 @@ def discover_policies(checkpoints: str) -> list[Entry]:
     registered loader prefix (``policies.LOADERS``) as its leading token (``dagger/x.zip``,
     ``dagger-forest.zip``, ``ppo_forest_ctbr/model.zip``).  Its metadata
     (``policies.learned.read_meta``, no torch needed) restricts it to the environment it
-    was trained on (``env_ids`` of a multi-task student) and gives the ``action_type`` its cells are made with; a plain SB3 zip
-    without metadata runs where an environment id appears in its path, else everywhere.
+    was trained on (``env_ids`` of a multi-task student) and gives the ``action_type``
+    its cells are made with; a plain SB3 zip without metadata runs where an environment
+    id appears in its path, else everywhere.
     Other training keywords are not carried over: the board scores every policy on the
     same tasks.
     """
