@@ -6,6 +6,7 @@ import os
 
 import pytest
 
+import hunt_env
 from eval import board_page, leaderboard
 from eval.io import read_jsonl
 
@@ -84,8 +85,9 @@ def test_tiny_leaderboard_writes_all_pages_and_reproduces(tmp_path):
 
 
 def test_discovered_checkpoints_run_where_and_how_they_were_trained():
-    """Shipped students are ctbr policies for one task each: the board makes their cells
-    with that action type, on that task only (PPO's ``<name>/model.zip`` layout too)."""
+    """The older shipped students are ctbr policies for one task each: the board makes
+    their cells with that action type, on that task only (PPO's ``<name>/model.zip``
+    layout too); the multi-task student runs on every task it was trained on, as velocity."""
     here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     entries = {}
     for e in leaderboard.discover_policies(os.path.join(here, "checkpoints")):
@@ -96,7 +98,9 @@ def test_discovered_checkpoints_run_where_and_how_they_were_trained():
     assert entries["dagger:checkpoints/dagger_traverse_ctbr.zip"].envs == ("HuntTraverse-v0",)
     ppo = entries["ppo:checkpoints/ppo_forest_ctbr/model.zip"]
     assert ppo.envs == ("HuntForest-v0",) and ppo.env_kwargs == {"action_type": "ctbr"}
-    assert len(entries) == 3 + 5
+    multi = entries["dagger:checkpoints/dagger_all_velocity.zip"]
+    assert set(multi.envs) == set(hunt_env.ENV_IDS) and multi.env_kwargs == {"action_type": "velocity"}
+    assert len(entries) == 3 + 6
 
 
 def test_discovery_skips_unknown_and_corrupt_zips(tmp_path, capsys):
