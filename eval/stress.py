@@ -104,8 +104,8 @@ class Args(RolloutOptions):
     policies: tuple[str, ...] = DEFAULT_POLICIES
     """policy specs for policies.load, comma-separated"""
     action_types: tuple[str, ...] = ("thrusts", "ctbr")
-    """action types, comma-separated (velocity too: --action-types thrusts,ctbr,velocity; the default is the
-    recorded 1000-episode suite's)"""
+    """action types, comma-separated (velocity too: --action-types thrusts,ctbr,velocity, random only, as the
+    adversaries command thrusts and rates; the default is the recorded 1000-episode suite's)"""
     time_limit: float = 10.0
     """simulated time limit of each episode [s] (the env's time_limit keyword)"""
     suite: str = "train"
@@ -145,8 +145,18 @@ class Args(RolloutOptions):
 
 
 # --------------------------------------------------------------------------- the plan
+#: The adversaries command thrusts and body rates: no velocity cells for them.
+_ADVERSARY_PREFIX = "policies.adversaries:"
+
+
 def _cells(args: Args) -> list[tuple[str, str, str]]:
-    return [(t, p, a) for t in args.tasks for p in args.policies for a in args.action_types]
+    return [
+        (t, p, a)
+        for t in args.tasks
+        for p in args.policies
+        for a in args.action_types
+        if not (a == "velocity" and p.startswith(_ADVERSARY_PREFIX))
+    ]
 
 
 def plan(args: Args) -> list[EpisodeSpec]:

@@ -75,7 +75,9 @@ class _Adversary(PolicyBase):
     """
 
     def __init__(self, vehicle: VehicleParams, action_type: str, ctrl_freq: float = 50.0):
-        check_choice(f"{type(self).__name__} action_type", action_type, tuple(ACTIONS))
+        # Thrust and body-rate commands: the velocity type has neither (its controller
+        # keeps the vehicle upright), so it is refused by name.
+        check_choice(f"{type(self).__name__} action_type", action_type, ("thrusts", "ctbr"))
         self.vehicle = vehicle
         self.action_type = action_type
         self.dt = 1.0 / float(ctrl_freq)

@@ -276,3 +276,12 @@ def test_suite_writes_summary_and_resumes(tmp_path):
     assert len(read_jsonl(os.path.join(out, "episodes.jsonl"))) == 3
     with pytest.raises(SystemExit, match="time_limit"):
         stress.main([*TINY, "--time-limit", "2", "--episodes", "3", "--out", out, "--resume"])
+
+
+def test_velocity_cells_fly_random_only():
+    """The adversaries command thrusts and body rates: with velocity among the action
+    types, only random flies it."""
+    specs = stress.plan(stress.Args(episodes=40, action_types=("ctbr", "velocity"), progress=False))
+    velocity = {s.policy for s in specs if s.env_kwargs["action_type"] == "velocity"}
+    ctbr = {s.policy for s in specs if s.env_kwargs["action_type"] == "ctbr"}
+    assert velocity == {"random"} and len(ctbr) == 6
