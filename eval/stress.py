@@ -292,6 +292,8 @@ def _preflight(args: Args) -> None:
             _fail(f"cannot make {args.tasks[0]} with {kwargs}: {exc}")
         try:
             for spec in args.policies:
+                if action_type == "velocity" and spec.startswith(_ADVERSARY_PREFIX):
+                    continue  # no velocity cells for the adversaries (_cells)
                 policies.load(spec, env)
         except ValueError as exc:
             _fail(str(exc))
