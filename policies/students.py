@@ -181,9 +181,16 @@ class _OffsetMixin:
     """Wraps the built ``action_net`` in :class:`OffsetHead` (``action_offset`` keyword)."""
 
     _clip_first = False
+    _action_offset: list[float]
 
-    def _wrap_action_net(self, action_offset) -> None:
-        self.action_net = OffsetHead(self.action_net, action_offset, self._clip_first)
+    def _build(self, lr_schedule) -> None:
+        super()._build(lr_schedule)
+        self.action_net = OffsetHead(self.action_net, self._action_offset, self._clip_first)
+
+    def _get_constructor_parameters(self) -> dict:
+        data = super()._get_constructor_parameters()
+        data["action_offset"] = self._action_offset
+        return data
 
 
 class HuntRecurrentPolicy(_OffsetMixin, RecurrentActorCriticPolicy):
@@ -195,15 +202,6 @@ class HuntRecurrentPolicy(_OffsetMixin, RecurrentActorCriticPolicy):
         self._action_offset = list(map(float, action_offset))
         super().__init__(*args, **kwargs)
 
-    def _build(self, lr_schedule) -> None:
-        super()._build(lr_schedule)
-        self._wrap_action_net(self._action_offset)
-
-    def _get_constructor_parameters(self) -> dict:
-        data = super()._get_constructor_parameters()
-        data["action_offset"] = self._action_offset
-        return data
-
 
 class HuntMlpPolicy(_OffsetMixin, ActorCriticPolicy):
     """SB3's memoryless actor-critic on :class:`HuntExtractor` (``encoder="flat"`` by
@@ -214,15 +212,6 @@ class HuntMlpPolicy(_OffsetMixin, ActorCriticPolicy):
         kwargs.setdefault("features_extractor_kwargs", {"encoder": "flat"})
         self._action_offset = list(map(float, action_offset))
         super().__init__(*args, **kwargs)
-
-    def _build(self, lr_schedule) -> None:
-        super()._build(lr_schedule)
-        self._wrap_action_net(self._action_offset)
-
-    def _get_constructor_parameters(self) -> dict:
-        data = super()._get_constructor_parameters()
-        data["action_offset"] = self._action_offset
-        return data
 
 
 class HuntNormalizedMlpPolicy(HuntMlpPolicy):
