@@ -51,7 +51,7 @@ import numpy as np
 
 from hunt_env.cli import parse_args
 from hunt_env.validation import check_at_least, check_choice, check_positive
-from policies.base import PolicyBase
+from policies.students import FlatStudent
 
 __all__ = [
     "EXPORTERS",
@@ -210,7 +210,7 @@ def onnx_session(model: str | bytes, threads: int = 1):
     return ort.InferenceSession(model, options, providers=["CPUExecutionProvider"])
 
 
-class OnnxStudent(PolicyBase):
+class OnnxStudent(FlatStudent):
     """A student exported by :func:`student_to_onnx`, flown with onnxruntime (the
     :class:`policies.Policy` interface, the same numbers as
     :class:`policies.students.StudentPolicy` within 1e-5).
@@ -237,29 +237,13 @@ class OnnxStudent(PolicyBase):
             raise CheckpointError(
                 f"unreadable ONNX student {name!r}: no {ONNX_META_KEY!r} metadata (not written by policies.export)"
             )
-        self.meta = json.loads(props[ONNX_META_KEY])
+        meta = json.loads(props[ONNX_META_KEY])
+        if env is not None and "obs_dim" in meta:
+            check_compatible(meta, env, name)
+        super().__init__(meta, env)
         io_info = self.meta["onnx"]
         self.recurrent = bool(io_info["recurrent"])
         self.state_shape = tuple(io_info["state_shape"]) if self.recurrent else None
-        self._flatten = None
-        if env is not None and "obs_dim" in self.meta:
-            check_compatible(self.meta, env, name)
-        if env is not None and hasattr(env.observation_space, "spaces"):
-            from hunt_env import FlattenHuntObservation
-
-            grid = tuple(self.meta["depth_grid"]) if self.meta.get("depth_grid") else (12, 16)
-            self._flatten = FlattenHuntObservation(env, depth_grid=grid)
-        self._state = None
-
-    def reset(self, seed: int | None = None) -> None:
-        self._state = None
-
-    def flatten(self, observation) -> np.ndarray:
-        if isinstance(observation, dict):
-            if self._flatten is None:
-                raise ValueError("OnnxStudent got a Dict observation but was built without a Dict env")
-            return self._flatten.observation(observation)
-        return np.asarray(observation, dtype=np.float32).reshape(-1)
 
     def step(self, flat: np.ndarray, state=None) -> tuple[np.ndarray, tuple | None]:
         """The action (1, 4) of one flat observation (D,) or (1, D), from ``state``
@@ -273,25 +257,6 @@ class OnnxStudent(PolicyBase):
         feed["h"], feed["c"] = (np.ascontiguousarray(s, dtype=np.float32) for s in state)
         action, h, c = self.session.run(None, feed)
         return action, (h, c)
-
-    def act(self, observation) -> np.ndarray:
-        action, self._state = self.step(self.flatten(observation), self._state)
-        return action[0].astype(np.float32)
-
-    def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
-        """SB3's ``predict`` on one observation (Dict or flat) or a batch of one; ``state``
-        is the ``(h, c)`` pair of a recurrent student (``None``: zeros), zeroed where
-        ``episode_start`` is true."""
-        if isinstance(observation, dict):
-            batched = np.asarray(observation["attitude"]).ndim == 2
-            flat = self.flatten({k: np.asarray(v)[0] for k, v in observation.items()} if batched else observation)
-        else:
-            arr = np.asarray(observation, np.float32)
-            batched, flat = arr.ndim == 2, arr.reshape(-1)
-        if state is not None and episode_start is not None and bool(np.asarray(episode_start).reshape(-1)[0]):
-            state = None
-        action, new_state = self.step(flat, state if self.recurrent else None)
-        return (action if batched else action[0]), new_state
 
 
 def load_onnx(arg: str, env) -> OnnxStudent:

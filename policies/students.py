@@ -51,6 +51,8 @@ __all__ = [
     "HuntNormalizedMlpPolicy",
     "NormalizingExtractor",
     "STUDENT_CLASSES",
+    "FlatStudent",
+    "StudentPolicy",
 ]
 
 #: Entries of the flattened observation before the depth grid (attitude .. command).
@@ -255,26 +257,25 @@ def build_student(meta: dict):
     return cls(obs_space, act_space, lambda _: 0.0, **kwargs)
 
 
-class StudentPolicy(PolicyBase):
-    """A student flying a ``Hunt*-v0`` environment (the :class:`policies.Policy` interface).
+class FlatStudent(PolicyBase):
+    """What every way of flying a student shares (:class:`StudentPolicy` in torch,
+    :class:`policies.export.OnnxStudent` in onnxruntime): the Dict observation flattened
+    with the checkpoint's depth grid, the recurrent state carried from one ``act`` to the
+    next and cleared on ``reset``, and SB3's ``predict`` taking and returning the ``(h,
+    c)`` NumPy pair.  Subclasses give ``recurrent`` and ``step(flat, state) -> (action
+    (N, 4), state)`` (state in their own type; :meth:`_state_in` / :meth:`_state_out`
+    convert from and to NumPy).
 
-    ``act``: flatten (:class:`hunt_env.FlattenHuntObservation`), the network's mean
-    action (normalisation and offset inside), clipped to ``[-1, 1]``: the same numbers
-    as SB3's ``predict(flat_obs, state, episode_start, deterministic=True)``.  A recurrent
-    student carries its LSTM state from one ``act`` to the next and clears it on
-    ``reset``; ``predict`` takes and returns SB3's ``(h, c)`` state instead.
-
-    :param sb3_policy: a :class:`HuntRecurrentPolicy` or :class:`HuntMlpPolicy`.
-    :param meta: the checkpoint's ``hunt_gym.json``.
+    :param meta: the checkpoint's ``hunt_gym.json`` (its ``depth_grid``).
     :param env: the environment (for the flattener), or ``None`` (flat observations).
     """
 
-    def __init__(self, sb3_policy, meta: dict, env=None):
+    recurrent: bool = False
+
+    def __init__(self, meta: dict, env=None):
         from hunt_env import FlattenHuntObservation
 
-        self.sb3_policy = sb3_policy.eval()
         self.meta = meta
-        self.recurrent = isinstance(sb3_policy, RecurrentActorCriticPolicy)
         self._flatten = None
         if env is not None and hasattr(env.observation_space, "spaces"):
             grid = tuple(meta["depth_grid"]) if meta.get("depth_grid") else (12, 16)
@@ -287,9 +288,61 @@ class StudentPolicy(PolicyBase):
     def flatten(self, observation) -> np.ndarray:
         if isinstance(observation, dict):
             if self._flatten is None:
-                raise ValueError("StudentPolicy got a Dict observation but was built without a Dict env")
+                raise ValueError(f"{type(self).__name__} got a Dict observation but was built without a Dict env")
             return self._flatten.observation(observation)
         return np.asarray(observation, dtype=np.float32).reshape(-1)
+
+    def step(self, flat: np.ndarray, state=None):  # pragma: no cover - the interface
+        raise NotImplementedError
+
+    def _state_in(self, state):
+        return state
+
+    def _state_out(self, state):
+        return state
+
+    def act(self, observation) -> np.ndarray:
+        action, self._state = self.step(self.flatten(observation), self._state)
+        return action[0].astype(np.float32)
+
+    def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
+        """SB3's ``predict`` on one observation (Dict or flat) or a batch of one; ``state``
+        is SB3's ``(h, c)`` NumPy pair of a recurrent student (``None``: zeros), zeroed
+        where ``episode_start`` is true."""
+        if isinstance(observation, dict):
+            batched = np.asarray(observation["attitude"]).ndim == 2
+            flat = self.flatten({k: np.asarray(v)[0] for k, v in observation.items()} if batched else observation)
+        else:
+            arr = np.asarray(observation, np.float32)
+            batched, flat = arr.ndim == 2, arr.reshape(-1)
+        if not self.recurrent or (episode_start is not None and bool(np.asarray(episode_start).reshape(-1)[0])):
+            state = None
+        action, new_state = self.step(flat, None if state is None else self._state_in(state))
+        return (action if batched else action[0]), (self._state_out(new_state) if self.recurrent else None)
+
+
+class StudentPolicy(FlatStudent):
+    """A student flying a ``Hunt*-v0`` environment in torch (:class:`FlatStudent`).
+
+    ``act``: flatten (:class:`hunt_env.FlattenHuntObservation`), the network's mean
+    action (normalisation and offset inside), clipped to ``[-1, 1]``: the same numbers
+    as SB3's ``predict(flat_obs, state, episode_start, deterministic=True)``.
+
+    :param sb3_policy: a :class:`HuntRecurrentPolicy` or :class:`HuntMlpPolicy`.
+    :param meta: the checkpoint's ``hunt_gym.json``.
+    :param env: the environment (for the flattener), or ``None`` (flat observations).
+    """
+
+    def __init__(self, sb3_policy, meta: dict, env=None):
+        super().__init__(meta, env)
+        self.sb3_policy = sb3_policy.eval()
+        self.recurrent = isinstance(sb3_policy, RecurrentActorCriticPolicy)
+
+    def _state_in(self, state):
+        return tuple(th.as_tensor(np.asarray(s, np.float32)) for s in state)
+
+    def _state_out(self, state):
+        return tuple(s.numpy() for s in state)
 
     def step(self, flat: np.ndarray, state=None) -> tuple[np.ndarray, tuple | None]:
         """The mean action (N, 4) of flat observations (N, D), one step per row and lane,
@@ -311,28 +364,3 @@ class StudentPolicy(PolicyBase):
                 features = out[0]
             mean = p.action_net(p.mlp_extractor.forward_actor(features))
         return np.clip(mean.numpy(), -1.0, 1.0), state
-
-    def act(self, observation) -> np.ndarray:
-        action, self._state = self.step(self.flatten(observation), self._state)
-        return action[0].astype(np.float32)
-
-    def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
-        """SB3's ``predict`` on one observation (Dict or flat) or a batch of one; ``state``
-        is SB3's ``(h, c)`` NumPy pair of a recurrent student (``None``: zeros), reset
-        where ``episode_start`` is true."""
-        batched = isinstance(observation, dict) and np.asarray(observation["attitude"]).ndim == 2
-        if isinstance(observation, dict):
-            obs = {k: np.asarray(v)[0] for k, v in observation.items()} if batched else observation
-            flat = self.flatten(obs)
-        else:
-            arr = np.asarray(observation, np.float32)
-            batched = arr.ndim == 2
-            flat = arr.reshape(-1)
-        th_state = None
-        if self.recurrent and state is not None:
-            th_state = tuple(th.as_tensor(np.asarray(s, np.float32)) for s in state)
-            if episode_start is not None and bool(np.asarray(episode_start).reshape(-1)[0]):
-                th_state = tuple(th.zeros_like(s) for s in th_state)
-        action, new_state = self.step(flat, th_state)
-        out_state = tuple(s.numpy() for s in new_state) if self.recurrent else None
-        return (action if batched else action[0]), out_state
