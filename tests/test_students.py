@@ -200,3 +200,30 @@ def test_dagger_rounds_are_saved_and_a_run_resumes(dataset, tmp_path):
         history["rounds"][2]["total_samples"] == first["rounds"][1]["total_samples"] + history["rounds"][2]["samples"]
     )
     assert os.path.exists(os.path.join(rounds, "round2_HuntForest-v0_data.npz"))
+
+
+def test_a_run_starts_from_another_runs_student(dataset, recurrent_zip, tmp_path, capsys):
+    """--init-from takes a finished student's weights as round --init-round (validated, not
+    refitted) and flies the next round with that round's gate; a student of other widths
+    is refused by name."""
+    from stable_baselines3.common.save_util import load_from_zip_file
+
+    out = str(tmp_path)
+    argv = ["--data", dataset, "--method", "dagger", "--dagger-epochs", "1", "--dagger-episodes", "1",
+            "--val-episodes", "1", "--workers", "0", "--env-kwargs", '{"time_limit": 2.0}', "--out", out,
+            "--no-progress", "--lstm-hidden", "16", "--net-arch", "32", "--seq-len", "16"]  # fmt: skip
+    history = student.main(argv + ["--init-from", recurrent_zip, "--init-round", "3", "--dagger-rounds", "4"])
+    assert [r["round"] for r in history["rounds"]] == [3, 4]
+    assert history["rounds"][0]["episodes"] == 0 and history["rounds"][1]["episodes"] == 1
+    assert history["rounds"][1]["gate"] == pytest.approx(0.3 * 1.5**3)
+    assert history["init_from"] == {"path": recurrent_zip, "round": 3}
+    rounds = os.path.join(out, "dagger_all_velocity_recurrent_rounds")
+    _, given, _ = load_from_zip_file(recurrent_zip, load_data=False)
+    _, kept, _ = load_from_zip_file(os.path.join(rounds, "round3.zip"), load_data=False)
+    for key, value in given["policy"].items():
+        assert th.equal(kept["policy"][key], value), key
+    with pytest.raises(SystemExit, match="policy_kwargs"):
+        student.main(argv[:-4] + ["--lstm-hidden", "8", "--init-from", recurrent_zip])
+    with pytest.raises(SystemExit):
+        student.main(argv + ["--init-round", "2"])
+    assert "--init-round needs --init-from" in capsys.readouterr().err

@@ -31,7 +31,8 @@ Commanded speeds are drawn as in the expert data (``--speed-range``).  The data 
 aggregated and the student refitted (warm start) after every round; each round's
 episodes are written beside its student (``<name>_rounds/round<i>_<env>_data.npz``), so
 ``--resume`` continues an interrupted run (or adds rounds to a finished one) losing
-nothing.  With
+nothing; ``--init-from`` (with ``--init-round``) starts a new run from a finished one's
+student instead of the BC fit, its DAgger rounds following on.  With
 ``--val-episodes`` every round's student is flown on that many validation seeds per
 task, and the one with the highest mean success (then fewest crashes) is the output.
 """
@@ -124,6 +125,11 @@ class Args(RolloutOptions):
     resume: bool = False
     """continue an interrupted run in --out: its saved rounds' students and DAgger data, then
     the rounds left (up to --dagger-rounds, which may be raised to add rounds)"""
+    init_from: str | None = None
+    """start from this train.student zip instead of the BC fit (same --arch, --action-type,
+    widths); it is validated as round --init-round and DAgger continues from there"""
+    init_round: int = 0
+    """the round the --init-from student stands for: its gate and DAgger seeds come next"""
 
     def __post_init__(self):
         super().__post_init__()
@@ -146,6 +152,13 @@ class Args(RolloutOptions):
         check_at_least("--tracking-weight", self.tracking_weight, 0.0)
         check_pair("--speed-range", self.speed_range, 0.1, 20.0)
         check_in_range("--default-speed-share", self.default_speed_share, 0.0, 1.0)
+        check_at_least("--init-round", self.init_round, 0)
+        if self.init_round and not self.init_from:
+            raise ValueError("--init-round needs --init-from (the student that stands for that round)")
+        if self.init_from and self.resume:
+            raise ValueError("--init-from starts a run and --resume continues one: give one of them")
+        if self.init_from and not os.path.isfile(self.init_from):
+            raise ValueError(f"--init-from {self.init_from!r}: no such file")
 
     @property
     def run_name(self) -> str:
@@ -424,6 +437,29 @@ class _StudentRun:
         _, params, _ = load_from_zip_file(path, load_data=False, device="cpu")
         self.policy.load_state_dict(params["policy"])
 
+    def init_from(self, path: str) -> None:
+        """The weights of another run's student (``--init-from``), after checking that it
+        is the same network for the same action type.
+
+        :raises SystemExit: naming what differs.
+        """
+        from policies.learned import read_meta
+
+        meta = read_meta(path)
+        student = (meta or {}).get("student")
+        if student is None:
+            raise SystemExit(f"--init-from {path}: not a train.student zip (no 'student' entry in its hunt_gym.json)")
+        wanted = {"policy_class": type(self.policy).__name__, "action_type": self.args.action_type,
+                  "policy_kwargs": json.loads(json.dumps(self.kwargs))}  # fmt: skip
+        found = {"policy_class": student["policy_class"], "action_type": meta.get("action_type"),
+                 "policy_kwargs": student["policy_kwargs"]}  # fmt: skip
+        for key, value in wanted.items():
+            if found[key] != value:
+                raise SystemExit(f"--init-from {path}: its {key} is {found[key]!r}, this run builds {value!r}")
+        if meta.get("obs_dim") != self.obs_dim:
+            raise SystemExit(f"--init-from {path}: {meta.get('obs_dim')}-long observations, the datasets' are {self.obs_dim}")
+        self.load_weights(path)
+
     def validate(self, path: str, method: str) -> dict:
         """Per task summary on ``--val-episodes`` validation seeds, and their mean success."""
         args = self.args
@@ -550,11 +586,15 @@ def main(argv=None) -> dict:
                 if best is None or key >= best[0]:
                     best = (key, r["round"], os.path.join(run.candidates, f"round{r['round']}.zip"))
             print(json.dumps({"resumed_after_round": last, "dagger_episodes": len(dagger_episodes)}))
+        elif args.init_from:
+            run.init_from(args.init_from)
+            first = args.init_round
+            history["init_from"] = {"path": args.init_from, "round": args.init_round}
         else:
             losses = fit(run.policy, episodes, args, args.epochs, "BC")
         for rnd in range(first, (args.dagger_rounds if method == "dagger" else 0) + 1):
             new, failed, gate = [], [], None
-            if rnd > 0:
+            if rnd > 0 and not (args.init_from and rnd == args.init_round):
                 gate = args.gate * args.gate_growth ** (rnd - 1)
                 new, failed = _dagger_round(run, episodes, rnd, path)
                 episodes += new
