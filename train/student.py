@@ -457,7 +457,8 @@ class _StudentRun:
             if found[key] != value:
                 raise SystemExit(f"--init-from {path}: its {key} is {found[key]!r}, this run builds {value!r}")
         if meta.get("obs_dim") != self.obs_dim:
-            raise SystemExit(f"--init-from {path}: {meta.get('obs_dim')}-long observations, the datasets' are {self.obs_dim}")
+            found_dim = meta.get("obs_dim")
+            raise SystemExit(f"--init-from {path}: {found_dim}-long observations, the datasets' are {self.obs_dim}")
         self.load_weights(path)
 
     def validate(self, path: str, method: str) -> dict:
