@@ -27,6 +27,7 @@ keyword arguments are named in ``hunt_gym.json``).
 
 from __future__ import annotations
 
+import contextlib
 import warnings
 from collections.abc import Sequence
 
@@ -321,22 +322,58 @@ class FlatStudent(PolicyBase):
         return (action if batched else action[0]), (self._state_out(new_state) if self.recurrent else None)
 
 
+class _ActionPath(th.nn.Module):
+    """The deterministic action of an SB3 student as one module: features, the LSTM
+    (recurrent) and the actor, so that :func:`torch.jit.trace` records it whole."""
+
+    def __init__(self, policy):
+        super().__init__()
+        self.extractor = policy.pi_features_extractor
+        self.lstm = getattr(policy, "lstm_actor", None)
+        self.actor = policy.mlp_extractor.policy_net
+        self.action_net = policy.action_net
+
+    def forward(self, x: th.Tensor, h: th.Tensor, c: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        features = self.extractor(x)
+        if self.lstm is not None:
+            out, (h, c) = self.lstm(features[None], (h, c))
+            features = out[0]
+        return self.action_net(self.actor(features)), h, c
+
+
 class StudentPolicy(FlatStudent):
     """A student flying a ``Hunt*-v0`` environment in torch (:class:`FlatStudent`).
 
     ``act``: flatten (:class:`hunt_env.FlattenHuntObservation`), the network's mean
     action (normalisation and offset inside), clipped to ``[-1, 1]``: the same numbers
-    as SB3's ``predict(flat_obs, state, episode_start, deterministic=True)``.
+    as SB3's ``predict(flat_obs, state, episode_start, deterministic=True)``.  The action
+    path is traced once with :func:`torch.jit.trace` (``traced=True``): at batch 1 the
+    eager modules' Python dispatch costs about as much as their arithmetic.
 
     :param sb3_policy: a :class:`HuntRecurrentPolicy` or :class:`HuntMlpPolicy`.
     :param meta: the checkpoint's ``hunt_gym.json``.
     :param env: the environment (for the flattener), or ``None`` (flat observations).
+    :param traced: fly the traced action path (``False``: the eager modules).
     """
 
-    def __init__(self, sb3_policy, meta: dict, env=None):
+    def __init__(self, sb3_policy, meta: dict, env=None, traced: bool = True):
         super().__init__(meta, env)
         self.sb3_policy = sb3_policy.eval()
         self.recurrent = isinstance(sb3_policy, RecurrentActorCriticPolicy)
+        lstm = getattr(sb3_policy, "lstm_actor", None)
+        self._state_shape = (lstm.num_layers, lstm.hidden_size) if self.recurrent else (1, 1)
+        self._path = _ActionPath(sb3_policy).eval()
+        if traced:
+            n = int(np.prod(sb3_policy.observation_space.shape))
+            # The LSTM's shape checks become constants of the trace; its batch stays free
+            # (tested at 3 lanes against the eager modules).
+            with th.inference_mode(False), th.no_grad(), _plain_cpu_kernels(), warnings.catch_warnings():
+                warnings.simplefilter("ignore", th.jit.TracerWarning)
+                self._path = th.jit.trace(self._path, (th.zeros(1, n), *self._zero_state(1)), check_trace=False)
+
+    def _zero_state(self, n: int) -> tuple[th.Tensor, th.Tensor]:
+        layers, width = self._state_shape
+        return th.zeros(layers, n, width), th.zeros(layers, n, width)
 
     def _state_in(self, state):
         return tuple(th.as_tensor(np.asarray(s, np.float32)) for s in state)
@@ -347,20 +384,18 @@ class StudentPolicy(FlatStudent):
     def step(self, flat: np.ndarray, state=None) -> tuple[np.ndarray, tuple | None]:
         """The mean action (N, 4) of flat observations (N, D), one step per row and lane,
         from ``state`` (``(h, c)`` tensors, ``None``: zeros) for a recurrent student."""
-        p = self.sb3_policy
-        with th.inference_mode():
+        with th.inference_mode(), _plain_cpu_kernels():
             x = th.from_numpy(np.ascontiguousarray(np.atleast_2d(flat), dtype=np.float32))
-            features = p.pi_features_extractor(x)
-            if self.recurrent:
-                if state is None:
-                    shape = (p.lstm_actor.num_layers, x.shape[0], p.lstm_actor.hidden_size)
-                    state = (th.zeros(shape), th.zeros(shape))
-                # oneDNN's LSTM costs 0.13 ms at batch 1 against 0.04 ms without it; turning
-                # it off warns about Intel GPUs, which do not matter here.
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore", UserWarning)
-                    with th.backends.mkldnn.flags(enabled=False):
-                        out, state = p.lstm_actor(features[None], state)
-                features = out[0]
-            mean = p.action_net(p.mlp_extractor.forward_actor(features))
-        return np.clip(mean.numpy(), -1.0, 1.0), state
+            h, c = state if state is not None else self._zero_state(x.shape[0])
+            mean, h, c = self._path(x, h, c)
+        return np.clip(mean.numpy(), -1.0, 1.0), ((h, c) if self.recurrent else None)
+
+
+@contextlib.contextmanager
+def _plain_cpu_kernels():
+    """oneDNN off: its LSTM costs 0.13 ms at batch 1 against 0.04 ms without it (turning
+    it off warns about Intel GPUs, which do not matter here)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        with th.backends.mkldnn.flags(enabled=False):
+            yield

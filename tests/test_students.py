@@ -90,6 +90,28 @@ def test_recurrent_student_equals_sb3_recurrent_ppo_step_by_step(recurrent_zip):
     np.testing.assert_array_equal(pol.act(obs0), first)
 
 
+@pytest.mark.parametrize("which", ["recurrent_zip", "mlp_zip"])
+def test_traced_action_path_equals_the_eager_modules_at_any_batch(which, request):
+    """The traced path (batch 1 at tracing) gives the eager modules' numbers for 3 lanes
+    over 5 steps, the LSTM state carried."""
+    from policies.learned import read_meta
+
+    path = request.getfixturevalue(which)
+    traced = policies.load(f"bc:{path}", None)
+    eager = StudentPolicy(traced.sb3_policy, read_meta(path), traced=False)
+    assert isinstance(traced._path, th.jit.ScriptModule) and not isinstance(eager._path, th.jit.ScriptModule)
+    x = np.random.default_rng(0).uniform(0.0, 1.0, (3, STATE_DIM + 192)).astype(np.float32)
+    s_traced = s_eager = None
+    for _ in range(5):
+        a_traced, s_traced = traced.step(x, s_traced)
+        a_eager, s_eager = eager.step(x, s_eager)
+        assert a_traced.shape == (3, 4)
+        np.testing.assert_allclose(a_traced, a_eager, atol=1e-6)
+        x = x + 0.1
+    if traced.recurrent:
+        np.testing.assert_allclose(s_traced[0].numpy(), s_eager[0].numpy(), atol=1e-6)
+
+
 def test_sb3_shaped_predict_takes_and_returns_the_lstm_state(recurrent_zip):
     env = gym.make("HuntForest-v0", action_type="velocity")
     pol = policies.load(f"bc:{recurrent_zip}", env)
