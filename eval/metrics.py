@@ -12,7 +12,8 @@ Definitions (W world frame, z up, ``g = 9.81 m/s^2``):
   limit) or ``crash`` (any other termination: ``collision``, ``floor``, ``flip``,
   ``out_of_bounds``); ``success``, ``crash``, ``timeout`` are the three exclusive flags.
   ``None`` for an episode that did not finish (the rollout marks it failed).
-* ``return``: sum of rewards.  ``duration_s``: last ``t``.  ``steps``: env steps.
+* ``return``: sum of rewards (``reward_version``: the reward it was summed under).
+  ``duration_s``: last ``t``.  ``steps``: env steps.
 * ``distance_m``: path length ``sum_k |p_W[k+1] - p_W[k]|``.
 * ``time_to_acquire_s``: first ``t`` with ``phase == "track"`` (the task's acquisition).
 * ``tracking_error_{mean,p95}_m``: over the tracking phase from ``SETTLE_S`` after
@@ -51,6 +52,7 @@ from typing import Any
 import numpy as np
 
 from hunt_env.frames import quat_to_euler, wrap_angle
+from hunt_env.tasks import REWARD_VERSION
 from hunt_env.vehicle import STANDARD_GRAVITY
 from policies.safety_filter.policy import FILTER_STATUSES
 
@@ -73,6 +75,7 @@ METRIC_KEYS = (
     "timeout",
     "termination",
     "return",
+    "reward_version",
     "duration_s",
     "steps",
     "distance_m",
@@ -195,6 +198,7 @@ def _outcome(
         m[o] = outcome == o
     if rewards is not None:
         m["return"] = float(np.sum(rewards))
+        m["reward_version"] = REWARD_VERSION
     m["distance_m"] = float(np.sum(np.linalg.norm(np.diff(p_all, axis=0), axis=1)))
 
 

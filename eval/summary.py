@@ -13,7 +13,9 @@ of keywords) into::
 
 Rates are over all episodes (a failed episode counts as neither success nor crash: it
 has its own rate).  Means are over the finished (``ok``) episodes where the metric is
-defined (``n`` says how many).
+defined (``n`` says how many).  The return's IQM is over the episodes flown under today's
+reward (``reward_version`` equal to :data:`hunt_env.tasks.REWARD_VERSION`); returns of an
+older reward stay in the records but are not summarised.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ import numpy as np
 
 from eval.metrics import METRIC_KEYS, TIMING_KEYS
 from eval.stats import bootstrap_ci, iqm, wilson_interval
+from hunt_env.tasks import REWARD_VERSION
 
 __all__ = ["summarize", "format_summary", "fmt_value", "fmt_ci", "RATE_KEYS", "MEAN_KEYS"]
 
@@ -34,7 +37,8 @@ RATE_KEYS = ("success", "crash", "timeout", "failed")
 MEAN_KEYS = tuple(
     k
     for k in METRIC_KEYS
-    if k not in ("outcome", "success", "crash", "timeout", "termination", "return") and k not in TIMING_KEYS
+    if k not in ("outcome", "success", "crash", "timeout", "termination", "return", "reward_version")
+    and k not in TIMING_KEYS
 )
 _MAX_ERRORS = 20
 
@@ -73,7 +77,13 @@ def summarize(records: Iterable[dict]) -> dict:
     def column(key: str) -> list[float]:
         return [float(r["metrics"][key]) for r in ok if r["metrics"].get(key) is not None]
 
-    returns = column("return")
+    # Returns of an older reward (another or no ``reward_version``) stay in the records
+    # but are not summarised with today's.
+    returns = [
+        float(r["metrics"]["return"])
+        for r in ok
+        if r["metrics"].get("return") is not None and r["metrics"].get("reward_version") == REWARD_VERSION
+    ]
     ret = _mean_ci(returns, "iqm")
     return {
         "episodes": n,

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from hunt_env.env import HuntEnv
-from hunt_env.tasks import REWARD_PERIOD, TASKS, SearchTask, TaskSpec, TraverseTask
+from hunt_env.tasks import TASKS, SearchTask, TaskSpec, TraverseTask
 
 _SPACES = """
     ## Action Space
@@ -89,16 +89,29 @@ def _doc(env_id: str, description: str, rewards: str, start: str, end: str) -> s
 def _reward_docs() -> tuple[str, str]:
     """The search and the traverse reward, written out from the task classes' weights."""
     t, s = TraverseTask, SearchTask
-    step = f"Per {REWARD_PERIOD * 1000:g} ms step"
-    loiter = f"clip(v . e_psi0 / speed, -1, 1) - {t.altitude_weight:g} min(|z - altitude|, {t.altitude_error_cap:g})"
-    effort = f"{t.effort_weight:g} |a|^2 / g^2"
-    crash = f"-{t.crash_penalty:g} on a crash."
-    search = (
-        f"{step}: while searching, ``{loiter}``;\n    +{s.acquire_bonus:g} once on acquisition; while tracking, "
-        f"``1 - {s.standoff_weight:g} min(|e_xy| + |e_z|, {s.standoff_error_cap:g})`` with the standoff errors;\n"
-        f"    minus ``{effort}``; {crash}"
+    step = "Per step, times ``dt / time_limit`` (so that each term's episode total is bounded by its weight)"
+    loiter = (
+        f"{t.progress_weight:g} clip(v . e_psi0 / speed, -1, 1) - {t.altitude_weight:g} "
+        f"min(|z - altitude|, {t.altitude_error_cap:g})"
     )
-    traverse = f"{step}: ``{loiter} - {effort}``;\n    {crash}"
+    effort = f"{t.effort_weight:g} min(|a|^2 / g^2, {t.effort_cap:g})"
+
+    def ends(task) -> str:
+        b = task.return_bounds()
+        return (
+            f"-{task.crash_penalty:g} on a crash (collision, floor, flip, leaving the area), "
+            f"+{task.success_bonus:g} on success.\n    Episode returns: crash in [{b['crash'][0]:g}, "
+            f"{b['crash'][1]:g}], timeout in [{b['timeout'][0]:g}, {b['timeout'][1]:g}], success in "
+            f"[{b['success'][0]:g}, {b['success'][1]:g}]:\n"
+            "    every success out-earns every timeout, and every timeout every crash."
+        )
+
+    search = (
+        f"{step}: while searching, ``{loiter}``;\n    while tracking, "
+        f"``{s.progress_weight:g} (1 - {s.standoff_weight:g} min(|e_xy| + |e_z|, {s.standoff_error_cap:g}))`` "
+        f"with the standoff errors;\n    minus ``{effort}``.  Once: +{s.acquire_bonus:g} on acquisition, {ends(s)}"
+    )
+    traverse = f"{step}: ``{loiter} - {effort}``.\n    Once: {ends(t)}"
     return search, traverse
 
 

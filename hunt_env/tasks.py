@@ -191,25 +191,66 @@ class StepOutcome:
     phase: str
 
 
-#: The control period [s] the reward weights are stated for; other rates rescale them.
-REWARD_PERIOD = 0.02
+#: Bumped whenever the reward changes, so that returns of different rewards are never
+#: summarised together (``eval.summary``); 2: bounded shaping and one-off events.
+REWARD_VERSION = 2
 
 
 class _Task:
-    """Shared reward terms; subclasses decide phases and success."""
+    """Shared reward terms; subclasses decide phases and success.
 
-    #: Reward weights (per :data:`REWARD_PERIOD` of flight; rescaled for other control rates).
-    crash_penalty = 50.0
+    The reward is built so that every success out-earns every timeout and every timeout
+    out-earns every crash, whatever the policy does and however long it flies:
+
+    * shaping terms are paid per second of flight as a share of the time limit (each step
+      ``weight * term * dt / time_limit``), so that each one's episode total is bounded
+      by its weight: the progress (or tracking) term by ``+1`` (flying at the commanded
+      speed for the whole time limit), the penalties by their weights;
+    * events are one-off: ``+acquire_bonus`` on acquiring the target, ``+success_bonus`` on
+      success, ``-crash_penalty`` on a crash (collision, floor, flip, leaving the area);
+    * ``crash_penalty`` and ``success_bonus`` each exceed the spread of everything else
+      (the highest minus the lowest return of a timeout), :meth:`return_bounds`.
+    """
+
+    #: One-off rewards.
+    crash_penalty = 10.0
+    success_bonus = 10.0
+    acquire_bonus = 1.0
+    #: Shaping weights (each term's episode total is bounded by its weight).
+    progress_weight = 1.0
     effort_weight = 0.02
+    effort_cap = 25.0
     #: Loiter: penalty per metre of altitude error, the error capped at ``altitude_error_cap`` [m].
     altitude_weight = 0.3
     altitude_error_cap = 3.0
+    #: Tracking: penalty per metre of standoff error, the error capped at ``standoff_error_cap`` [m].
+    standoff_weight = 0.3
+    standoff_error_cap = 5.0
 
     def __init__(self, spec: TaskSpec, ctrl_dt: float):
         self.spec = spec
         self.dt = ctrl_dt
-        self.scale = ctrl_dt / REWARD_PERIOD
+        self.share = ctrl_dt / spec.time_limit
         self.phase = "search"
+
+    @classmethod
+    def return_bounds(cls) -> dict[str, tuple[float, float]]:
+        """``{"crash" | "timeout" | "success": (lowest, highest)}`` episode return, from the
+        weights (each shaping term's per-step value bounded, times the ``share``)."""
+        per_step_max = cls.progress_weight  # progress (search) or tracking (track): <= weight
+        per_step_min = (
+            min(
+                -cls.progress_weight - cls.altitude_weight * cls.altitude_error_cap,
+                cls.progress_weight * (1.0 - cls.standoff_weight * cls.standoff_error_cap),
+            )
+            - cls.effort_weight * cls.effort_cap
+        )
+        low, high = per_step_min, per_step_max + cls.acquire_bonus
+        return {
+            "crash": (low - cls.crash_penalty, high - cls.crash_penalty),
+            "timeout": (low, high),
+            "success": (low + cls.success_bonus, high + cls.success_bonus),
+        }
 
     def reset(self, scene: Scene, start_yaw: float) -> None:
         self.phase = "search"
@@ -221,10 +262,15 @@ class _Task:
         s = self.spec
         progress = float(np.clip(v_W @ self.heading / s.speed, -1.0, 1.0))
         altitude = min(abs(p_W[2] - s.altitude), self.altitude_error_cap)
-        return progress - self.altitude_weight * altitude
+        return self.progress_weight * progress - self.altitude_weight * altitude
 
     def _effort(self, a_W) -> float:
-        return self.effort_weight * float(a_W @ a_W) / STANDARD_GRAVITY**2
+        return self.effort_weight * min(float(a_W @ a_W) / STANDARD_GRAVITY**2, self.effort_cap)
+
+    def _end(self, reward: float, success: bool) -> StepOutcome:
+        if success:
+            reward += self.success_bonus
+        return StepOutcome(reward, success, success, "success" if success else None, self.phase)
 
     def crash(self) -> StepOutcome:
         return StepOutcome(-self.crash_penalty, True, False, None, self.phase)
@@ -233,16 +279,11 @@ class _Task:
 class SearchTask(_Task):
     """Loiter, acquire the target, hold the standoff for ``hold_time`` seconds.
 
-    Reward per step: loiter progress and altitude terms while searching; a one-off
-    ``acquire_bonus`` on acquisition; ``1 - standoff_weight * min(|d_xy error| + |d_z
-    error|, standoff_error_cap)`` while tracking; minus a small effort term;
-    ``-crash_penalty`` on a crash.
+    Reward per step (times ``dt / time_limit``): loiter progress and altitude terms
+    while searching; ``1 - standoff_weight * min(|d_xy error| + |d_z error|,
+    standoff_error_cap)`` while tracking; minus an effort term.  Once: ``acquire_bonus``
+    on acquisition, ``success_bonus`` on success, ``-crash_penalty`` on a crash.
     """
-
-    acquire_bonus = 10.0
-    #: Tracking: penalty per metre of standoff error, the error capped at ``standoff_error_cap`` [m].
-    standoff_weight = 0.3
-    standoff_error_cap = 5.0
 
     def reset(self, scene: Scene, start_yaw: float) -> None:
         super().reset(scene, start_yaw)
@@ -261,29 +302,31 @@ class SearchTask(_Task):
             self.acquired_at = t
             reward += self.acquire_bonus
         if self.phase == "search":
-            reward += self._loiter_reward(p_W, v_W) * self.scale
+            shaping = self._loiter_reward(p_W, v_W)
         else:
             e_xy, e_z = self.standoff_errors(p_W, target_W)
-            reward += (1.0 - self.standoff_weight * min(abs(e_xy) + abs(e_z), self.standoff_error_cap)) * self.scale
+            error = min(abs(e_xy) + abs(e_z), self.standoff_error_cap)
+            shaping = self.progress_weight * (1.0 - self.standoff_weight * error)
             if abs(e_xy) <= s.standoff_tolerance and abs(e_z) <= s.standoff_tolerance:
                 self.held += self.dt
-        reward -= self._effort(a_W) * self.scale
-        success = self.held >= s.hold_time - 1e-9
-        return StepOutcome(reward, success, success, "success" if success else None, self.phase)
+        reward += (shaping - self._effort(a_W)) * self.share
+        return self._end(reward, self.held >= s.hold_time - 1e-9)
 
 
 class TraverseTask(_Task):
     """Fly ``goal_distance`` metres along the take-off heading without a collision.
 
-    Reward per step: loiter progress and altitude terms, minus effort; ``-crash_penalty``
-    on a crash.
+    Reward per step (times ``dt / time_limit``): loiter progress and altitude terms,
+    minus an effort term.  Once: ``success_bonus`` on success, ``-crash_penalty`` on a
+    crash.
     """
 
+    acquire_bonus = 0.0  # nothing to acquire
+
     def step(self, t, p_W, v_W, a_W, target_W, target_confidence) -> StepOutcome:
-        reward = (self._loiter_reward(p_W, v_W) - self._effort(a_W)) * self.scale
+        reward = (self._loiter_reward(p_W, v_W) - self._effort(a_W)) * self.share
         travelled = float((p_W - self.start) @ self.heading)
-        success = travelled >= self.spec.goal_distance
-        return StepOutcome(reward, success, success, "success" if success else None, self.phase)
+        return self._end(reward, travelled >= self.spec.goal_distance)
 
 
 def make_task(spec: TaskSpec, ctrl_dt: float):

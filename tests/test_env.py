@@ -138,9 +138,11 @@ def test_each_registered_env_documents_its_task():
         assert cls.env_id == env_id and f'gym.make("{env_id}")' in doc
         for section in ("Description", "Action Space", "Observation Space", "Rewards", "Starting State", "Episode End"):
             assert f"## {section}" in doc, (env_id, section)
-        assert "0.3 min(|z - altitude|, 3)" in doc and "0.02 |a|^2 / g^2" in doc and "-50 on a crash" in doc
+        assert "0.3 min(|z - altitude|, 3)" in doc and "0.02 min(|a|^2 / g^2, 25)" in doc and "-10 on a crash" in doc
+        assert "every success out-earns every timeout, and every timeout every crash" in doc
     pursuit = ENV_CLASSES["HuntPursuit-v0"].__doc__
-    assert "+10 once on acquisition" in pursuit and "1 - 0.3 min(|e_xy| + |e_z|, 5)" in pursuit
+    assert "+1 on acquisition" in pursuit and "1 (1 - 0.3 min(|e_xy| + |e_z|, 5))" in pursuit
+    assert "timeout in [-2.4, 2], success in [7.6, 12]" in pursuit
     assert "Success: 15 s cumulated within 2 m of the standoff after acquisition. Limit 60 s." in pursuit
     canopy = ENV_CLASSES["HuntCanopy-v0"].__doc__
     assert "Success: 150 m travelled along +x. Limit 60 s." in canopy and "Hovering at (0, 0, 12 m)" in canopy

@@ -208,12 +208,14 @@ def _synthetic_board():
     """Two cells of one task, one of them with a failed episode, summarised as the board does."""
     from eval.metrics import METRIC_KEYS
     from eval.summary import summarize
+    from hunt_env.tasks import REWARD_VERSION
 
     def record(seed, outcome, status="ok", **extra):
         m = dict.fromkeys(METRIC_KEYS)
         m.update({k: outcome == k for k in ("success", "crash", "timeout")})
         m.update(outcome=outcome, termination=outcome, distance_m=10.0 + seed, velocity_mean=2.0, velocity_max=3.5)
-        m.update({"return": 5.0 * seed, "min_clearance_m": 0.75, "policy_ms_mean": 1.5}, **extra)
+        m.update({"return": 5.0 * seed, "reward_version": REWARD_VERSION, "min_clearance_m": 0.75}, **extra)
+        m["policy_ms_mean"] = 1.5
         rec = {"seed": seed, "status": status, "wall_s": 2.0, "metrics": m if status == "ok" else None}
         return {**rec, "error": "RuntimeError: <boom> & more"} if status == "failed" else rec
 

@@ -8,6 +8,7 @@ import pytest
 
 from eval.metrics import METRIC_KEYS, episode_metrics
 from hunt_env.frames import quat_from_euler
+from hunt_env.tasks import REWARD_VERSION
 
 TASK = SimpleNamespace(standoff_xy=3.0, standoff_z=1.0)
 G = 9.81
@@ -57,6 +58,7 @@ def test_search_episode_that_crashes():
         "floor",
     )
     assert m["return"] == -49.0 and m["steps"] == 2 and m["duration_s"] == 2.0
+    assert m["reward_version"] == REWARD_VERSION
     assert m["distance_m"] == pytest.approx(5.0 + 2.0)
     assert m["velocity_mean"] == pytest.approx(2.5) and m["velocity_max"] == pytest.approx(5.0)
     assert m["effort_mean"] == pytest.approx(G / 2) and m["effort_max"] == pytest.approx(G)  # |a + g e_z|
@@ -144,3 +146,20 @@ def test_filter_status_counts_and_infeasible_rate():
     m = episode_metrics(infos, TASK, filter_stats={"steps": 20, "interventions": 9})
     assert m["filter_infeasible_rate"] is None and m["filter_infeasible"] is None
     assert episode_metrics(infos, TASK)["filter_pass"] is None
+
+
+def test_returns_of_an_older_reward_are_not_summarised():
+    from eval.summary import summarize
+
+    def rec(seed, ret, version):
+        m = {"outcome": "timeout", "timeout": True, "termination": "timeout", "return": ret}
+        if version is not None:
+            m["reward_version"] = version
+        return {"seed": seed, "status": "ok", "wall_s": 1.0, "metrics": m}
+
+    today = [rec(k, 1.0 + k, REWARD_VERSION) for k in range(4)]
+    older = [rec(10, 500.0, None), rec(11, 400.0, REWARD_VERSION - 1)]
+    s = summarize(today + older)
+    assert s["episodes"] == 6 and s["return_iqm"]["n"] == 4
+    assert s["return_iqm"]["value"] == pytest.approx(2.5)  # IQM of 1, 2, 3, 4
+    assert summarize(older)["return_iqm"]["value"] is None
