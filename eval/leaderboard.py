@@ -47,6 +47,7 @@ it.
 from __future__ import annotations
 
 import datetime
+import hashlib
 import json
 import os
 import re
@@ -272,14 +273,31 @@ def _earlier_invocations(out: str) -> list[dict]:
     return []
 
 
+def checkpoint_digest(policy: str) -> str | None:
+    """SHA-256 of the file a ``<prefix>:<path>`` policy loads (``None`` for a built-in)."""
+    _, sep, path = policy.partition(":")
+    if not (sep and os.path.isfile(path)):
+        return None
+    with open(path, "rb") as fh:
+        return hashlib.sha256(fh.read()).hexdigest()
+
+
 def _run_missing(args: Args, specs: dict[str, EpisodeSpec], board_cells: int) -> tuple[dict[str, dict], int]:
     """Every episode's record: those already in ``<out>/episodes.jsonl`` on a ``--resume``,
     the others run now (appended as they finish).  Returns the records by key and how many
-    episodes ran."""
+    episodes ran.
+
+    Each record of a checkpoint carries the file's SHA-256 (``checkpoint_sha256``): a
+    ``--resume`` after the file changed runs its episodes again (records from before
+    digests were kept carry none and are reused)."""
     jsonl = os.path.join(args.out, "episodes.jsonl")
+    digests = {s.policy: checkpoint_digest(s.policy) for s in specs.values()}
     records: dict[str, dict] = {}
     if args.resume:
-        records = {r["key"]: r for r in read_jsonl(jsonl, repair=True) if r.get("key") in specs}
+        for r in read_jsonl(jsonl, repair=True):
+            spec = specs.get(r.get("key"))
+            if spec is not None and r.get("checkpoint_sha256", digests[spec.policy]) == digests[spec.policy]:
+                records[r["key"]] = r
     elif os.path.exists(jsonl):
         os.remove(jsonl)
     todo = [s for k, s in specs.items() if k not in records]
@@ -288,6 +306,8 @@ def _run_missing(args: Args, specs: dict[str, EpisodeSpec], board_cells: int) ->
         f"{args.workers} workers"
     )
     for record in args.run(todo, desc="leaderboard"):
+        if digests[record["policy"]] is not None:
+            record["checkpoint_sha256"] = digests[record["policy"]]
         append_jsonl(jsonl, [record])
         records[record["key"]] = record
     return records, len(todo)

@@ -149,6 +149,28 @@ def test_student_cells_run_with_their_action_type(tmp_path):
     assert record.get("error") is None, record.get("error")
     assert record["status"] == "ok" and record["metrics"]["steps"] == 50
     assert record["metrics"]["distance_m"] > 0.3  # it flies (1 s from hover)
+    assert record["checkpoint_sha256"] == leaderboard.checkpoint_digest(spec) and len(record["checkpoint_sha256"]) == 64
+
+
+def test_a_resume_runs_again_the_episodes_of_a_changed_checkpoint(tmp_path):
+    """The board's --resume reuses a checkpoint's episodes only while its file is the same."""
+    import shutil
+
+    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    zip_path = str(tmp_path / "student.zip")
+    shutil.copy(os.path.join(here, "checkpoints", "dagger_traverse_ctbr.zip"), zip_path)
+    out = str(tmp_path / "board")
+    argv = ["--envs", "HuntTraverse-v0", "--policies", f"dagger:{zip_path}", "--episodes", "1", "--speeds", "2",
+            "--env-kwargs", json.dumps({"time_limit": 0.2}), "--workers", "1", "--no-progress",
+            "--no-safety-filter", "--out", out, "--resume"]  # fmt: skip
+    jsonl = os.path.join(out, "episodes.jsonl")
+    leaderboard.main(argv)
+    leaderboard.main(argv)
+    assert len(read_jsonl(jsonl)) == 1  # the same file: reused
+    shutil.copy(os.path.join(here, "checkpoints", "dagger_forest_ctbr.zip"), zip_path)
+    leaderboard.main(argv)
+    first, second = read_jsonl(jsonl)
+    assert first["checkpoint_sha256"] != second["checkpoint_sha256"] == leaderboard.checkpoint_digest(f"x:{zip_path}")
 
 
 def test_figure_labels_name_checkpoints_by_file():
