@@ -37,6 +37,8 @@ _FLOOR_HEIGHT = 0.05
 #: The physics runs at the smallest multiple of the control rate at or above this [Hz].
 _MIN_PHYSICS_FREQ = 240.0
 _RENDERERS = ("tiny", "egl")
+#: Keys of ``reset(options=...)``.
+_RESET_OPTIONS = ("density", "scene", "speed")
 
 #: The ``rgb_array`` chase view: its camera, and where it sits relative to the body:
 #: ``_CHASE_BACK`` metres behind along the heading and ``_CHASE_UP`` above, looking at the
@@ -93,14 +95,19 @@ def _depth_size(depth_resolution) -> tuple[int, int]:
 
 def _task_spec(task: str, camera_mount, density, **setpoints) -> TaskSpec:
     """The registered task ``task`` with the keyword overrides (checked) applied."""
+    return _overridden(TASKS[task], density, camera_mount=camera_mount, **setpoints)
+
+
+def _overridden(base: TaskSpec, density, camera_mount=None, **setpoints) -> TaskSpec:
+    """``base`` with the non-None overrides applied, checked as the constructor's keywords
+    (the constructor, :meth:`HuntEnv.set_curriculum` and the reset options share it)."""
     if density is not None:
         density = check_in_range("density", density, 1e-3, 1.0)
     setpoints = {k: check_setpoint(k, v) for k, v in setpoints.items() if v is not None}
-    base = TASKS[task]
     scene_options = dict(base.scene_options)
     if density is not None:
         if base.scene != "forest":
-            raise ValueError(f"density applies to forest tasks only, {task} has a {base.scene} scene")
+            raise ValueError(f"density applies to forest tasks only, {base.name} has a {base.scene} scene")
         scene_options["density"] = density
     return with_overrides(base, camera_mount=camera_mount, scene_options=scene_options, **setpoints)
 
@@ -175,6 +182,9 @@ class HuntEnv(gym.Env):
         self.spec_task = _task_spec(
             task, camera_mount, density, speed=speed, altitude=altitude, time_limit=time_limit, hold_time=hold_time
         )
+        # The task as made (what set_curriculum's None restores) and the one the next
+        # episode flies unless its reset options say otherwise.
+        self._made_task = self._curriculum_task = self.spec_task
         sensors = SensorParams(detector=_detector_params(miss_rate, false_positive_rate))
         # Test hook: rigidly translate (x, y) and rotate (yaw) the whole scene and the
         # take-off pose; observations must not change (nothing global reaches them).
@@ -348,18 +358,60 @@ class HuntEnv(gym.Env):
             "start_p_W": np.asarray(self.scene.start, dtype=float),
         }
 
+    def _use_task(self, spec: TaskSpec) -> None:
+        """Fly ``spec`` from now on: the task spec, the published task, the scorer."""
+        self.spec_task = spec
+        self.published.task = spec
+        self.task = make_task(spec, self.ctrl_dt)
+
+    # ------------------------------------------------------------------ curriculum
+    def set_curriculum(self, speed: float | None = None, density: float | None = None) -> TaskSpec:
+        """Commanded loiter speed [m/s] and forest density [trees/m^2] of every episode
+        from the next ``reset`` on (sticky until the next call; the episode in flight
+        keeps its task).
+
+        ``None`` restores the value the environment was made with.  The values are
+        checked as the constructor's ``speed`` and ``density`` keywords (``density``:
+        forest tasks only).  The ``command`` observation, the reward's speed, the scene
+        generator, ``spec_task`` and ``published.task`` all follow; a controller that
+        copied ``published.task`` when it was built keeps the old one.  Training calls it
+        on every environment of a VecEnv with ``venv.env_method("set_curriculum", ...)``
+        (:mod:`train.curriculum`).
+
+        :return: the task spec the next episode flies (without reset options).
+        """
+        self._curriculum_task = _overridden(self._made_task, density, speed=speed)
+        return self._curriculum_task
+
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """Re-generate the scene from the seed (bodies are moved, not re-created).
 
-        ``options={"scene": Scene(...)}`` flies a hand-made scene instead.
+        Options (all optional):
+
+        * ``"scene"``: a hand-made :class:`hunt_env.scenes.base.Scene` flown instead of
+          the generated one;
+        * ``"speed"`` [m/s], ``"density"`` [trees/m^2, forest tasks]: this episode's
+          commanded loiter speed and forest density, checked as the constructor's
+          keywords, over the task of :meth:`set_curriculum` (for this episode only; the
+          next reset without them flies that task again).  ``density`` cannot apply to a
+          hand-made ``"scene"``.
+
+        Without options or :meth:`set_curriculum`, an episode is the task made, draw for draw.
         """
         super().reset(seed=seed)
         scene_seed, sensor_seed = self.np_random.integers(0, 2**63 - 1, size=2)
         options = options or {}
-        unknown = set(options) - {"scene"}
+        unknown = set(options) - set(_RESET_OPTIONS)
         if unknown:
-            raise ValueError(f"unknown reset option(s) {sorted(unknown)}; supported: ['scene']")
+            raise ValueError(f"unknown reset option(s) {sorted(unknown)}; supported: {sorted(_RESET_OPTIONS)}")
+        if options.get("density") is not None and "scene" in options:
+            raise ValueError("options['density'] sets the generated forest; it cannot apply to a hand-made 'scene'")
+        spec = self._curriculum_task
+        if options.get("speed") is not None or options.get("density") is not None:
+            spec = _overridden(spec, options.get("density"), speed=options.get("speed"))
+        if spec != self.spec_task:
+            self._use_task(spec)
         if "scene" in options:  # a hand-made hunt_env.scenes.Scene (tests, custom layouts)
             scene = options["scene"]
             if not isinstance(scene, Scene):

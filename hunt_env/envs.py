@@ -66,6 +66,10 @@ _ARGS = """
     | render_mode | str | None | "rgb_array" (chase view) or "human" (PyBullet GUI) |
     | renderer | str | "tiny" | "tiny" (TinyRenderer) or "egl" |
 
+    Per episode: ``env.reset(seed=s, options={"speed": 3.0, "density": 0.05})`` (density:
+    forest tasks) flies that episode with those set-points; ``env.unwrapped.set_curriculum(
+    speed=..., density=...)`` sets them for every later episode (``train.curriculum``).
+
     ```python
     import gymnasium as gym, hunt_env
     env = gym.make("{env_id}")
