@@ -6,11 +6,13 @@
         --out checkpoints/ppo_forest_ctbr
     python -m train.ppo ... --resume checkpoints/ppo_forest_ctbr/checkpoints/ppo_50000_steps.zip
     python -m train.ppo ... --init-from checkpoints/dagger_forest_ctbr.zip   # fine-tune a student
+    python -m train.ppo ... --curriculum --curriculum-window 50              # denser and faster as it learns
 
 Reads top to bottom: arguments, the vectorised environment (``SubprocVecEnv``,
 hover-centred actions, :class:`hunt_env.FlattenHuntObservation`, training seeds only,
 ``Monitor``, ``VecNormalize``), the model (fresh, a resumed checkpoint, or a distilled
-student), callbacks (atomic checkpoints, the learning curve), ``learn``, and the outputs.
+student), callbacks (atomic checkpoints, the learning curve, the curriculum), ``learn``,
+and the outputs.
 
 Outputs in ``--out``: ``config.json`` (this run's arguments), ``model.zip`` (the final
 policy, loadable as ``ppo:<out>/model.zip``, with ``hunt_gym.json`` inside),
@@ -21,6 +23,15 @@ temporary file and renamed, so an interrupted run never leaves a half-written on
 ``learning_curve.csv`` and ``learning_curve.png`` (success rate and mean return of the
 training episodes in bins of steps), and ``tb/`` (TensorBoard logs, when tensorboard is
 installed).
+
+``--curriculum`` adds :class:`train.curriculum.CurriculumCallback` with its default
+levels (:data:`train.curriculum.DEFAULT_LEVELS`: forest density 0.02 -> 0.13 trees/m^2
+and commanded speed 1 -> 4 m/s; speed only on tasks without a forest): one level up when
+at least 70 % of the last ``--curriculum-window`` training episodes succeeded, one down
+below 30 %.  The environments fly the start level from their first episode.  Every change
+is a row of ``curriculum.csv``; where it ended is ``result.json``'s ``curriculum`` (level,
+density, speed, changes) and every checkpoint's ``hunt_gym.json`` (``train.curriculum``),
+so ``--resume --curriculum`` continues at the checkpoint's level.
 
 ``--resume`` continues the step count of a checkpoint (``reset_num_timesteps=False``)
 up to ``--total-timesteps``.  A checkpoint for another observation or action space, or
@@ -35,7 +46,7 @@ import io
 import json
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -100,10 +111,14 @@ class Args(TrainOptions):
     """SB3's progress bar (needs tqdm and rich)"""
     verbose: int = 0
     """SB3 verbosity"""
+    curriculum: bool = False
+    """raise forest density and commanded speed with the training success rate (train.curriculum)"""
+    curriculum_window: int = 50
+    """finished training episodes per curriculum decision"""
 
     def __post_init__(self):
         super().__post_init__()
-        for name in ("total_timesteps", "n_envs", "n_steps", "n_epochs", "curve_bin"):
+        for name in ("total_timesteps", "n_envs", "n_steps", "n_epochs", "curve_bin", "curriculum_window"):
             check_at_least(f"--{name.replace('_', '-')}", getattr(self, name), 1)
         if self.resume and self.init_from:
             raise ValueError("--resume and --init-from exclude each other")
@@ -322,26 +337,51 @@ def _start(args: Args, venv, student_meta: dict | None):
     return venv, model, net_arch, activation
 
 
-def _meta_function(args: Args, probe, config: dict, net_arch, activation: str):
-    """``model -> hunt_gym.json`` of a checkpoint (its VecNormalize's statistics, steps)."""
+def _curriculum(args: Args, probe, resume_meta: dict | None):
+    """The ``--curriculum`` callback: default levels (speed only without a forest), at
+    the ``--resume`` checkpoint's level when it has one."""
+    from train.curriculum import CurriculumCallback, CurriculumConfig
+
+    config = CurriculumConfig(window=args.curriculum_window)
+    if probe.unwrapped.spec_task.scene != "forest":
+        config = config.speeds_only()
+    saved = ((resume_meta or {}).get("train") or {}).get("curriculum")
+    if saved is not None:
+        levels = tuple(tuple(lv) for lv in saved["levels"])
+        if levels != config.levels:
+            raise SystemExit(
+                f"--resume: the checkpoint's curriculum levels {saved['levels']} differ from this run's "
+                f"{[list(lv) for lv in config.levels]}"
+            )
+        config = replace(config, start_level=int(saved["level"]))
+    return CurriculumCallback(config, csv_path=os.path.join(args.out, "curriculum.csv"), verbose=args.verbose)
+
+
+def _meta_function(args: Args, probe, config: dict, net_arch, activation: str, curriculum=None):
+    """``model -> hunt_gym.json`` of a checkpoint (its VecNormalize's statistics, steps,
+    the curriculum's state)."""
 
     def meta_fn(m):
         vn = m.get_vec_normalize_env()
         norm = obs_norm_dict(vn.obs_rms.mean, vn.obs_rms.var, vn.epsilon, vn.clip_obs) if vn is not None else None
         train_config = {**config, "num_timesteps": m.num_timesteps}
+        if curriculum is not None:
+            train_config["curriculum"] = curriculum.state()
         return policy_meta("ppo", args.env, args.gym_kwargs, probe, net_arch, activation, norm, train_config)
 
     return meta_fn
 
 
-def _learn(args: Args, model, meta_fn, episodes_csv: str) -> None:
-    """``model.learn`` up to ``--total-timesteps`` with the checkpoint and episode-log callbacks."""
+def _learn(args: Args, model, meta_fn, episodes_csv: str, curriculum=None) -> None:
+    """``model.learn`` up to ``--total-timesteps`` with the checkpoint and episode-log
+    callbacks (and the curriculum's)."""
     remaining = args.total_timesteps - model.num_timesteps
     progress = args.progress_bar and all(importlib.util.find_spec(m) for m in ("tqdm", "rich"))
     if remaining > 0:
+        callbacks = _make_callbacks(args, meta_fn, episodes_csv) + ([curriculum] if curriculum is not None else [])
         model.learn(
             total_timesteps=remaining,
-            callback=_make_callbacks(args, meta_fn, episodes_csv),
+            callback=callbacks,
             reset_num_timesteps=not bool(args.resume),
             progress_bar=progress,
             tb_log_name="ppo",
@@ -379,9 +419,12 @@ def main(argv=None) -> dict:
                 venv, model, net_arch, activation = _resume(args, venv, resume_meta)
             else:
                 venv, model, net_arch, activation = _start(args, venv, student_meta)
-            meta_fn = _meta_function(args, probe, config, net_arch, activation)
+            curriculum = _curriculum(args, probe, resume_meta) if args.curriculum else None
+            if curriculum is not None:  # before learn's first reset: the first episodes fly the start level
+                curriculum.apply(venv, episodes_in_flight=False)
+            meta_fn = _meta_function(args, probe, config, net_arch, activation, curriculum)
             episodes_csv = os.path.join(args.out, "episodes.csv")
-            _learn(args, model, meta_fn, episodes_csv)
+            _learn(args, model, meta_fn, episodes_csv, curriculum)
             final = os.path.join(args.out, "model.zip")
             _save_checkpoint(model, final, meta_fn)
         finally:
@@ -389,6 +432,8 @@ def main(argv=None) -> dict:
     finally:
         probe.close()
     result = {"model": final, "num_timesteps": int(model.num_timesteps), "wall_s": time.perf_counter() - t_start}
+    if curriculum is not None:
+        result["curriculum"] = curriculum.state()
     if os.path.exists(episodes_csv):
         curve = learning_curve(
             episodes_csv,

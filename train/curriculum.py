@@ -1,0 +1,245 @@
+"""A training curriculum: forest density and commanded speed follow the success rate.
+
+:class:`CurriculumCallback` (a stable-baselines3 callback) keeps the outcome of the last
+``window`` finished training episodes (``info["termination"] == "success"``).  When the
+window is full and its success rate reaches ``promote`` the environments move one level
+up (denser forest, faster loiter); when it falls below ``demote`` they move one level
+down.  Each move clears the window, and episodes already in flight when the level
+changed are left out of the next window (they began at the old level).
+
+A level is ``(density, speed)``: trees per m^2 and the commanded loiter speed [m/s],
+applied to every environment with ``venv.env_method("set_curriculum", ...)``
+(:meth:`hunt_env.env.HuntEnv.set_curriculum`; DummyVecEnv, SubprocVecEnv and through
+VecNormalize), so each environment flies the new level from its next episode on.
+Density applies to forest scenes only (HuntForest-v0, HuntTraverse-v0): on the other
+tasks only the speed changes, with levels whose density is ``None``
+(:meth:`CurriculumConfig.speeds_only`); density levels on a non-forest environment are
+refused before any worker sees them.
+
+Logged every rollout (``self.logger``): ``curriculum/level``, ``curriculum/density``,
+``curriculum/speed``, ``curriculum/window_success`` and ``curriculum/window_episodes``.
+With ``csv_path`` the start and every change are appended to a CSV (``timesteps, level,
+density, speed, success``; ``success`` is the window's rate that caused the change, empty
+on the start row).  ``python -m train.ppo --curriculum`` wires it in.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+from collections import deque
+from dataclasses import dataclass, replace
+
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+
+from hunt_env.tasks import check_setpoint
+from hunt_env.validation import check_at_least, check_in_range
+
+__all__ = ["CurriculumConfig", "CurriculumCallback", "DEFAULT_LEVELS", "CSV_COLUMNS"]
+
+#: ``(density [trees/m^2], speed [m/s])`` from easy to hard: a sparse forest at 1 m/s up
+#: to HuntTraverse-v0's density (1 / 2.75^2 = 0.132) at 4 m/s; level 2 is about
+#: HuntForest-v0's own task (1 / 3.5^2 = 0.082 trees/m^2, 2 m/s).
+DEFAULT_LEVELS = ((0.02, 1.0), (0.05, 1.5), (0.08, 2.0), (0.105, 3.0), (0.13, 4.0))
+
+#: Columns of the curriculum CSV.
+CSV_COLUMNS = ("timesteps", "level", "density", "speed", "success")
+
+
+@dataclass(frozen=True)
+class CurriculumConfig:
+    """Levels and thresholds of a curriculum.
+
+    :param levels: ``(density, speed)`` pairs from easy to hard: trees per m^2 (checked as
+        the forest generator checks it) or ``None`` for every level (speed only: any
+        task), and the commanded loiter speed [m/s] (checked as the ``speed`` keyword);
+        neither may decrease from one level to the next, and consecutive levels differ.
+    :param promote: move up one level when the window's success rate is at least this.
+    :param demote: move down one level when it is below this (``0 <= demote < promote <= 1``).
+    :param window: finished episodes per decision; the rate is taken over a full window.
+    :param start_level: index into ``levels`` of the first level.
+    """
+
+    levels: tuple[tuple[float | None, float], ...] = DEFAULT_LEVELS
+    promote: float = 0.7
+    demote: float = 0.3
+    window: int = 50
+    start_level: int = 0
+
+    def __post_init__(self):
+        from hunt_env.scenes.forest import ForestConfig
+
+        if len(self.levels) < 1:
+            raise ValueError("CurriculumConfig.levels must hold at least one (density, speed) level, got ()")
+        levels = []
+        for i, level in enumerate(self.levels):
+            where = f"CurriculumConfig.levels[{i}]"
+            if not (isinstance(level, (tuple, list)) and len(level) == 2):
+                raise ValueError(f"{where} must be a (density, speed) pair, got {level!r}")
+            density, speed = level
+            try:
+                speed = check_setpoint("speed", speed)
+                if density is not None:
+                    density = ForestConfig(density=density).density  # the generator's own range and area
+            except ValueError as exc:
+                raise ValueError(f"{where}: {exc}") from None
+            levels.append((density, speed))
+        if len({d is None for d, _ in levels}) > 1:
+            raise ValueError(f"CurriculumConfig.levels: give a density on every level or on none, got {self.levels!r}")
+        for i in range(1, len(levels)):
+            (d0, s0), (d1, s1) = levels[i - 1], levels[i]
+            if s1 < s0 or (d0 is not None and d1 < d0) or (d1, s1) == (d0, s0):
+                raise ValueError(
+                    f"CurriculumConfig.levels must go from easy to hard (density and speed never lower, "
+                    f"consecutive levels different), got {levels[i - 1]!r} then {levels[i]!r} at index {i}"
+                )
+        object.__setattr__(self, "levels", tuple(levels))
+        check_in_range("CurriculumConfig.promote", self.promote, 0.0, 1.0)
+        check_in_range("CurriculumConfig.demote", self.demote, 0.0, 1.0)
+        if not self.demote < self.promote:
+            raise ValueError(f"CurriculumConfig.demote ({self.demote!r}) must be below promote ({self.promote!r})")
+        check_at_least("CurriculumConfig.window", self.window, 1)
+        check_in_range("CurriculumConfig.start_level", self.start_level, 0, len(self.levels) - 1, int)
+
+    @property
+    def uses_density(self) -> bool:
+        """The levels set the forest density (forest tasks only)."""
+        return self.levels[0][0] is not None
+
+    def speeds_only(self) -> CurriculumConfig:
+        """The same curriculum without its densities (for tasks without a forest); levels
+        whose speeds repeat collapse to one."""
+        speeds = sorted({s for _, s in self.levels})
+        start = speeds.index(self.levels[self.start_level][1])
+        return replace(self, levels=tuple((None, s) for s in speeds), start_level=start)
+
+
+class CurriculumCallback(BaseCallback):
+    """Moves the training environments one curriculum level up or down as the success
+    rate of the last ``config.window`` finished episodes passes the thresholds (see the
+    module docstring).
+
+    :param config: levels and thresholds.
+    :param csv_path: append the start and every change here (``None``: no CSV).
+    :param verbose: 1 prints every change.
+    """
+
+    def __init__(self, config: CurriculumConfig | None = None, csv_path: str | None = None, verbose: int = 0):
+        super().__init__(verbose)
+        self.config = config if config is not None else CurriculumConfig()
+        self.csv_path = csv_path
+        self.level = self.config.start_level
+        self.window: deque[bool] = deque(maxlen=self.config.window)
+        self.changes = 0
+        self._applied: tuple[object, int] | None = None  # (venv, level) last set
+        self._in_flight_old = np.zeros(0, dtype=bool)  # per env: its episode began at an older level
+
+    # ------------------------------------------------------------------ state
+    @property
+    def density(self) -> float | None:
+        """Forest density of the current level [trees/m^2] (``None``: the task's own)."""
+        return self.config.levels[self.level][0]
+
+    @property
+    def speed(self) -> float:
+        """Commanded loiter speed of the current level [m/s]."""
+        return self.config.levels[self.level][1]
+
+    @property
+    def window_success(self) -> float:
+        """Success rate of the episodes in the window (NaN when it is empty)."""
+        return float(np.mean(self.window)) if self.window else float("nan")
+
+    def state(self) -> dict:
+        """Where the curriculum stands (JSON-ready): level, its density and speed, the
+        levels, the number of changes so far, the window's episodes and success rate."""
+        return {
+            "level": self.level,
+            "density": self.density,
+            "speed": self.speed,
+            "levels": [list(lv) for lv in self.config.levels],
+            "changes": self.changes,
+            "window_episodes": len(self.window),
+            "window_success": self.window_success if self.window else None,
+        }
+
+    # ------------------------------------------------------------------ applying a level
+    def apply(self, venv, episodes_in_flight: bool = True) -> None:
+        """Set the current level on every environment of ``venv`` (from each one's next
+        episode on).
+
+        :param episodes_in_flight: the environments are mid-episode (their current
+            episodes are then left out of the window); ``False`` before their first reset.
+        """
+        if self.config.uses_density:
+            for i, spec in enumerate(venv.get_attr("spec_task")):
+                if spec.scene != "forest":
+                    raise ValueError(
+                        f"the curriculum's levels set a forest density, but environment {i} ({spec.name}) has a "
+                        f"{spec.scene} scene: density applies to forest tasks only; use speed-only levels "
+                        "(CurriculumConfig(...).speeds_only())"
+                    )
+        venv.env_method("set_curriculum", speed=self.speed, density=self.density)
+        self._in_flight_old = np.full(venv.num_envs, episodes_in_flight, dtype=bool)
+        self._applied = (venv, self.level)
+
+    def _move(self, step: int, rate: float) -> None:
+        self.level += step
+        self.changes += 1
+        self.window.clear()
+        self.apply(self.training_env)
+        self._append_row(rate)
+        if self.verbose > 0:
+            print(
+                f"curriculum: level {self.level} (density {self.density}, speed {self.speed:g} m/s) at "
+                f"{self.num_timesteps} steps, window success {rate:.2f}"
+            )
+
+    def _append_row(self, rate: float | None) -> None:
+        if self.csv_path is None:
+            return
+        new = not os.path.exists(self.csv_path)
+        with open(self.csv_path, "a", newline="") as fh:
+            w = csv.writer(fh)
+            if new:
+                w.writerow(CSV_COLUMNS)
+            density = "" if self.density is None else f"{self.density:g}"
+            success = "" if rate is None else f"{rate:.3f}"
+            w.writerow([self.num_timesteps, self.level, density, f"{self.speed:g}", success])
+
+    # ------------------------------------------------------------------ SB3 hooks
+    def _on_training_start(self) -> None:
+        if self._applied != (self.training_env, self.level):  # the envs were reset before this hook
+            self.apply(self.training_env)
+        self._append_row(None)
+
+    def _on_step(self) -> bool:
+        dones, infos = self.locals["dones"], self.locals["infos"]
+        moved = False
+        for i in np.flatnonzero(dones):
+            if moved:  # flown at the level just left (and the next one began there: marked by apply)
+                continue
+            if self._in_flight_old[i]:  # began at the previous level
+                self._in_flight_old[i] = False
+                continue
+            self.window.append(infos[i].get("termination") == "success")
+            if len(self.window) < self.config.window:
+                continue
+            rate = self.window_success
+            if rate >= self.config.promote and self.level < len(self.config.levels) - 1:
+                self._move(+1, rate)
+                moved = True
+            elif rate < self.config.demote and self.level > 0:
+                self._move(-1, rate)
+                moved = True
+        return True
+
+    def _on_rollout_end(self) -> None:
+        self.logger.record("curriculum/level", self.level)
+        if self.density is not None:
+            self.logger.record("curriculum/density", self.density)
+        self.logger.record("curriculum/speed", self.speed)
+        self.logger.record("curriculum/window_episodes", len(self.window))
+        if self.window:
+            self.logger.record("curriculum/window_success", self.window_success)
