@@ -52,6 +52,7 @@ __all__ = [
     "HuntNormalizedMlpPolicy",
     "NormalizingExtractor",
     "STUDENT_CLASSES",
+    "student_class",
     "FlatStudent",
     "StudentPolicy",
 ]
@@ -243,6 +244,15 @@ STUDENT_CLASSES = {
 def build_student(meta: dict):
     """The untrained SB3 policy described by ``meta["student"]`` (``policy_class`` and
     its JSON ``policy_kwargs``; ``activation`` names the activation function)."""
+    cls, kwargs = student_class(meta)
+    obs_space = spaces.Box(-np.inf, np.inf, (int(meta["obs_dim"]),), np.float32)
+    act_space = spaces.Box(-1.0, 1.0, (int(meta.get("action_dim", 4)),), np.float32)
+    return cls(obs_space, act_space, lambda _: 0.0, **kwargs)
+
+
+def student_class(meta: dict) -> tuple[type, dict]:
+    """``(policy class, keyword arguments)`` of ``meta["student"]``: SB3's
+    ``policy=``/``policy_kwargs=`` of an algorithm that trains the student further."""
     from policies.learned import CheckpointError
 
     desc = meta["student"]
@@ -253,9 +263,7 @@ def build_student(meta: dict):
         )
     kwargs = dict(desc["policy_kwargs"])
     kwargs["activation_fn"] = {"relu": th.nn.ReLU, "tanh": th.nn.Tanh}[kwargs.pop("activation", "relu")]
-    obs_space = spaces.Box(-np.inf, np.inf, (int(meta["obs_dim"]),), np.float32)
-    act_space = spaces.Box(-1.0, 1.0, (int(meta.get("action_dim", 4)),), np.float32)
-    return cls(obs_space, act_space, lambda _: 0.0, **kwargs)
+    return cls, kwargs
 
 
 class FlatStudent(PolicyBase):
@@ -363,12 +371,16 @@ class StudentPolicy(FlatStudent):
         lstm = getattr(sb3_policy, "lstm_actor", None)
         self._state_shape = (lstm.num_layers, lstm.hidden_size) if self.recurrent else (1, 1)
         self._path = _ActionPath(sb3_policy).eval()
-        if traced:
+        if traced and hasattr(th.jit, "trace"):
             n = int(np.prod(sb3_policy.observation_space.shape))
             # The LSTM's shape checks become constants of the trace; its batch stays free
-            # (tested at 3 lanes against the eager modules).
+            # (tested at 3 lanes against the eager modules).  torch 2.13 marks
+            # torch.jit.trace deprecated; torch.export's and torch.fx's modules do not cut
+            # this batch-1 overhead (0.75 and 0.59 ms against eager 0.56 and traced 0.29 ms
+            # on a loaded 2-core machine); without it the eager path flies, same numbers.
             with th.inference_mode(False), th.no_grad(), _plain_cpu_kernels(), warnings.catch_warnings():
                 warnings.simplefilter("ignore", th.jit.TracerWarning)
+                warnings.simplefilter("ignore", DeprecationWarning)
                 self._path = th.jit.trace(self._path, (th.zeros(1, n), *self._zero_state(1)), check_trace=False)
 
     def _zero_state(self, n: int) -> tuple[th.Tensor, th.Tensor]:

@@ -114,3 +114,67 @@ def test_corrupt_checkpoint_fails_saying_unreadable(run_dir, tmp_path):
                 str(tmp_path / "none.zip"),
             ]
         )
+
+
+@pytest.fixture(scope="module")
+def recurrent_student(tmp_path_factory):
+    """A tiny recurrent velocity student of train.student (BC on two 2 s expert episodes)."""
+    from train import distill, student
+
+    out = str(tmp_path_factory.mktemp("ppo_student"))
+    distill.main(
+        ["--method", "collect", "--env", "HuntForest-v0", "--episodes", "2", "--workers", "0", "--out", out,
+         "--name", "t", "--env-kwargs", '{"time_limit": 2.0}', "--no-progress"]
+    )  # fmt: skip
+    student.main(
+        ["--data", os.path.join(out, "t_data.npz"), "--method", "bc", "--epochs", "2", "--val-episodes", "0",
+         "--out", out, "--no-progress", "--lstm-hidden", "16", "--net-arch", "32", "--seq-len", "16"]
+    )  # fmt: skip
+    return os.path.join(out, "bc_all_velocity_recurrent.zip")
+
+
+def _fine_tune(student_zip, out, warmup):
+    argv = [*COMMON, "--action-type", "velocity", "--init-from", student_zip, "--critic-warmup-steps", str(warmup),
+            "--total-timesteps", "128", "--n-envs", "1", "--out", out]  # fmt: skip
+    main(argv)
+    return os.path.join(out, "model.zip")
+
+
+def test_recurrent_student_fine_tunes_with_recurrent_ppo(recurrent_student, tmp_path):
+    """--init-from a recurrent student trains RecurrentPPO on its network; SB3's loader and
+    policies.load fly the result alike; with the actor frozen (critic warm-up) the actions
+    stay the student's while the critic learns, and without it the actor moves."""
+    from sb3_contrib import RecurrentPPO
+    from stable_baselines3.common.save_util import load_from_zip_file
+
+    import policies
+
+    frozen = _fine_tune(recurrent_student, str(tmp_path / "warm"), warmup=10_000)
+    free = _fine_tune(recurrent_student, str(tmp_path / "free"), warmup=0)
+    _, s0, _ = load_from_zip_file(recurrent_student, load_data=False)
+    _, s1, _ = load_from_zip_file(frozen, load_data=False)
+    _, s2, _ = load_from_zip_file(free, load_data=False)
+    actor = [k for k in s0["policy"] if k.startswith(("lstm_actor", "action_net", "mlp_extractor.policy_net"))]
+    assert actor and all(th_equal(s0["policy"][k], s1["policy"][k]) for k in actor)
+    assert not th_equal(s0["policy"]["value_net.weight"], s1["policy"]["value_net.weight"])
+    assert not all(th_equal(s0["policy"][k], s2["policy"][k]) for k in actor)
+
+    env = gym.make("HuntForest-v0", action_type="velocity")
+    tuned, original = policies.load(f"ppo:{frozen}", env), policies.load(f"dagger:{recurrent_student}", env)
+    sb3 = RecurrentPPO.load(frozen, device="cpu")
+    flat = hunt_env.FlattenHuntObservation(env)
+    obs, _ = env.reset(seed=1_000_002)
+    state, start = None, np.array([True])
+    for _ in range(10):
+        a = tuned.act(obs)
+        b, state = sb3.predict(flat.observation(obs)[None], state=state, episode_start=start, deterministic=True)
+        start = np.array([False])
+        np.testing.assert_allclose(a, b[0], atol=1e-6)
+        np.testing.assert_allclose(a, original.act(obs), atol=1e-6)
+        obs, *_ = env.step(a)
+
+
+def th_equal(a, b) -> bool:
+    import torch
+
+    return bool(torch.equal(a, b))

@@ -49,6 +49,7 @@ import time
 from dataclasses import dataclass, replace
 
 import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
 
 from eval.io import write_bytes_atomic, write_json_atomic, write_text_atomic
 from eval.rollout import RolloutOptions, make_env
@@ -101,8 +102,12 @@ class Args(TrainOptions):
     resume: str | None = None
     """continue from this checkpoint zip"""
     init_from: str | None = None
-    """start from a distilled student's zip (train.distill); its network replaces --net-arch,
-    --vf-arch and --activation"""
+    """start from a distilled student's zip (train.distill or train.student); its network
+    replaces --net-arch, --vf-arch and --activation (a recurrent student trains with
+    sb3-contrib's RecurrentPPO)"""
+    critic_warmup_steps: int = 0
+    """steps at the start during which only the value function learns (the actor, its
+    features and log-std frozen): a distilled student's critic starts untrained"""
     out: str = "runs/ppo"
     """output folder"""
     tensorboard: bool = True
@@ -120,6 +125,7 @@ class Args(TrainOptions):
         super().__post_init__()
         for name in ("total_timesteps", "n_envs", "n_steps", "n_epochs", "curve_bin", "curriculum_window"):
             check_at_least(f"--{name.replace('_', '-')}", getattr(self, name), 1)
+        check_at_least("--critic-warmup-steps", self.critic_warmup_steps, 0)
         if self.resume and self.init_from:
             raise ValueError("--resume and --init-from exclude each other")
 
@@ -204,6 +210,44 @@ def _make_callbacks(args: Args, meta_fn, episodes_csv: str):
             self._fh.close()
 
     return [AtomicCheckpoint(args.checkpoint_freq, os.path.join(args.out, "checkpoints")), EpisodeLog()]
+
+
+class CriticWarmup(BaseCallback):
+    """Freezes the actor (its features extractor, LSTM, MLP, action head and log-std)
+    until ``steps`` environment steps, so that the first updates fit the value function to
+    the policy being fine-tuned instead of moving the policy on an untrained critic's
+    advantages.  A features extractor shared with the critic is frozen for both."""
+
+    def __init__(self, steps: int):
+        super().__init__()
+        self.steps = int(steps)
+        self.frozen: list = []
+
+    def _actor_parameters(self) -> list:
+        p = self.model.policy
+        modules = [p.pi_features_extractor, p.mlp_extractor.policy_net, p.action_net]
+        if getattr(p, "lstm_actor", None) is not None:
+            modules.append(p.lstm_actor)
+        return [q for m in modules for q in m.parameters()] + [p.log_std]
+
+    def _on_training_start(self) -> None:
+        if self.num_timesteps < self.steps:
+            self.frozen = [q for q in self._actor_parameters() if q.requires_grad]
+            for q in self.frozen:
+                q.requires_grad_(False)
+
+    def _release(self) -> None:
+        for q in self.frozen:
+            q.requires_grad_(True)
+        self.frozen = []
+
+    def _on_step(self) -> bool:
+        if self.frozen and self.num_timesteps >= self.steps:
+            self._release()
+        return True
+
+    def _on_training_end(self) -> None:
+        self._release()
 
 
 def learning_curve(episodes_csv: str, bin_steps: int, csv_out: str, png_out: str | None) -> list[dict]:
@@ -292,20 +336,67 @@ def build_model(args: Args, venv, student_meta: dict | None = None):
     return model, net_arch, activation
 
 
+def _algorithm(meta: dict | None):
+    """PPO, or sb3-contrib's RecurrentPPO for a recurrent student's checkpoint."""
+    if meta is not None and (meta.get("student") or {}).get("recurrent"):
+        from sb3_contrib import RecurrentPPO
+
+        return RecurrentPPO
+    from stable_baselines3 import PPO
+
+    return PPO
+
+
+def _student_model(args: Args, venv, student_meta: dict):
+    """PPO (RecurrentPPO for a recurrent student) whose policy is the self-contained
+    student's class, keywords and weights (its input normalisation and action offset
+    inside the network), log-std reset to ``--log-std-init``."""
+    import torch as th
+    from stable_baselines3.common.save_util import load_from_zip_file
+
+    from policies.students import student_class
+
+    cls, kwargs = student_class(student_meta)
+    tb = os.path.join(args.out, "tb") if args.tensorboard and importlib.util.find_spec("tensorboard") else None
+    model = _algorithm(student_meta)(
+        cls,
+        venv,
+        n_steps=args.n_steps,
+        batch_size=args.batch_size,
+        n_epochs=args.n_epochs,
+        learning_rate=args.learning_rate,
+        gamma=args.gamma,
+        gae_lambda=args.gae_lambda,
+        clip_range=args.clip_range,
+        ent_coef=args.ent_coef,
+        policy_kwargs={**kwargs, "log_std_init": args.log_std_init},
+        tensorboard_log=tb,
+        seed=args.seed,
+        device="cpu",
+        verbose=args.verbose,
+    )
+    _, params, _ = load_from_zip_file(args.init_from, load_data=False, device="cpu")
+    state = params["policy"]
+    state["log_std"] = th.full_like(model.policy.log_std, args.log_std_init)
+    model.policy.load_state_dict(state)
+    net_arch = student_meta["student"]["policy_kwargs"].get("net_arch", student_meta["net_arch"])
+    return model, net_arch, student_meta["activation"]
+
+
 def _resume(args: Args, venv, resume_meta: dict | None):
     """The ``--resume`` checkpoint on ``venv``, with the VecNormalize saved beside it (a
     fresh one when there is none): ``(venv, model, net_arch, activation)``."""
-    from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecNormalize
 
     vn_path = _vecnormalize_path(args.resume)
+    inside = resume_meta is not None and "student" in resume_meta  # the network normalises its inputs
     venv = (
         VecNormalize.load(vn_path, venv)
         if os.path.exists(vn_path)
-        else VecNormalize(venv, norm_reward=args.norm_reward)
+        else VecNormalize(venv, norm_obs=not inside, norm_reward=args.norm_reward)
     )
     try:
-        model = PPO.load(args.resume, env=venv, device="cpu")
+        model = _algorithm(resume_meta).load(args.resume, env=venv, device="cpu")
     except (ValueError, KeyError, RuntimeError) as exc:
         raise SystemExit(f"--resume: unreadable checkpoint {args.resume!r}: {exc}") from None
     net_arch = (resume_meta or {}).get("net_arch")
@@ -317,11 +408,17 @@ def _resume(args: Args, venv, resume_meta: dict | None):
 
 def _start(args: Args, venv, student_meta: dict | None):
     """A fresh model on a fresh VecNormalize, or (``--init-from``) one whose policy and
-    input statistics are the student's: ``(venv, model, net_arch, activation)``."""
+    input statistics are the student's: ``(venv, model, net_arch, activation)``.  A
+    self-contained student (``student`` in its metadata) normalises inside its network:
+    the VecNormalize then normalises rewards only."""
     import torch as th
     from stable_baselines3.common.save_util import load_from_zip_file
     from stable_baselines3.common.vec_env import VecNormalize
 
+    if student_meta is not None and "student" in student_meta:
+        venv = VecNormalize(venv, norm_obs=False, norm_reward=args.norm_reward, gamma=args.gamma)
+        model, net_arch, activation = _student_model(args, venv, student_meta)
+        return venv, model, net_arch, activation
     venv = VecNormalize(venv, norm_obs=True, norm_reward=args.norm_reward, clip_obs=10.0, gamma=args.gamma)
     model, net_arch, activation = build_model(args, venv, student_meta)
     if student_meta is not None:
@@ -357,17 +454,23 @@ def _curriculum(args: Args, probe, resume_meta: dict | None):
     return CurriculumCallback(config, csv_path=os.path.join(args.out, "curriculum.csv"), verbose=args.verbose)
 
 
-def _meta_function(args: Args, probe, config: dict, net_arch, activation: str, curriculum=None):
+def _meta_function(args: Args, probe, config: dict, net_arch, activation: str, curriculum=None, student=None):
     """``model -> hunt_gym.json`` of a checkpoint (its VecNormalize's statistics, steps,
-    the curriculum's state)."""
+    the curriculum's state; for a fine-tuned self-contained student its ``student`` entry,
+    so that :func:`policies.load` flies it as one)."""
 
     def meta_fn(m):
         vn = m.get_vec_normalize_env()
-        norm = obs_norm_dict(vn.obs_rms.mean, vn.obs_rms.var, vn.epsilon, vn.clip_obs) if vn is not None else None
+        norm = None
+        if vn is not None and vn.norm_obs:
+            norm = obs_norm_dict(vn.obs_rms.mean, vn.obs_rms.var, vn.epsilon, vn.clip_obs)
         train_config = {**config, "num_timesteps": m.num_timesteps}
         if curriculum is not None:
             train_config["curriculum"] = curriculum.state()
-        return policy_meta("ppo", args.env, args.gym_kwargs, probe, net_arch, activation, norm, train_config)
+        meta = policy_meta("ppo", args.env, args.gym_kwargs, probe, net_arch, activation, norm, train_config)
+        if student is not None:
+            meta["student"] = dict(student)
+        return meta
 
     return meta_fn
 
@@ -379,6 +482,8 @@ def _learn(args: Args, model, meta_fn, episodes_csv: str, curriculum=None) -> No
     progress = args.progress_bar and all(importlib.util.find_spec(m) for m in ("tqdm", "rich"))
     if remaining > 0:
         callbacks = _make_callbacks(args, meta_fn, episodes_csv) + ([curriculum] if curriculum is not None else [])
+        if args.critic_warmup_steps > model.num_timesteps:
+            callbacks.append(CriticWarmup(args.critic_warmup_steps))
         model.learn(
             total_timesteps=remaining,
             callback=callbacks,
@@ -405,12 +510,6 @@ def main(argv=None) -> dict:
         student_meta = _validate_checkpoint(args.init_from, probe, "--init-from") if args.init_from else None
         if args.init_from and student_meta is None:
             raise SystemExit(f"--init-from: {args.init_from!r} has no hunt_gym.json; it is not a train.distill student")
-        if student_meta is not None and "student" in student_meta:
-            raise SystemExit(
-                f"--init-from: {args.init_from!r} holds a self-contained {student_meta['student']['policy_class']} "
-                "(normalisation inside the network); train.ppo fine-tunes the older MLP format only: load it with "
-                "PPO.load / sb3_contrib.RecurrentPPO.load and call .learn on a FlattenHuntObservation env"
-            )
 
         fns = [env_factory(args.env, args.gym_kwargs, rank, args.seed, "train.ppo") for rank in range(args.n_envs)]
         venv = SubprocVecEnv(fns, start_method="spawn") if args.n_envs > 1 else DummyVecEnv(fns)
@@ -422,7 +521,8 @@ def main(argv=None) -> dict:
             curriculum = _curriculum(args, probe, resume_meta) if args.curriculum else None
             if curriculum is not None:  # before learn's first reset: the first episodes fly the start level
                 curriculum.apply(venv, episodes_in_flight=False)
-            meta_fn = _meta_function(args, probe, config, net_arch, activation, curriculum)
+            student = ((resume_meta if args.resume else student_meta) or {}).get("student")
+            meta_fn = _meta_function(args, probe, config, net_arch, activation, curriculum, student)
             episodes_csv = os.path.join(args.out, "episodes.csv")
             _learn(args, model, meta_fn, episodes_csv, curriculum)
             final = os.path.join(args.out, "model.zip")
