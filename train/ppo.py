@@ -6,6 +6,8 @@
         --out checkpoints/ppo_forest_ctbr
     python -m train.ppo ... --resume checkpoints/ppo_forest_ctbr/checkpoints/ppo_50000_steps.zip
     python -m train.ppo ... --init-from checkpoints/dagger_forest_ctbr.zip   # fine-tune a student
+    python -m train.ppo --env HuntForest-v0 --action-type velocity \
+        --init-from checkpoints/dagger_all_velocity.zip --critic-warmup-steps 20000  # RecurrentPPO
     python -m train.ppo ... --curriculum --curriculum-window 50              # denser and faster as it learns
 
 Reads top to bottom: arguments, the vectorised environment (``SubprocVecEnv``,
@@ -32,6 +34,14 @@ below 30 %.  The environments fly the start level from their first episode.  Eve
 is a row of ``curriculum.csv``; where it ended is ``result.json``'s ``curriculum`` (level,
 density, speed, changes) and every checkpoint's ``hunt_gym.json`` (``train.curriculum``),
 so ``--resume --curriculum`` continues at the checkpoint's level.
+
+``--init-from`` a self-contained student (:mod:`policies.students`, ``student`` in its
+``hunt_gym.json``) trains its own network, class and keywords: sb3-contrib's
+``RecurrentPPO`` for a recurrent one, PPO otherwise; the VecNormalize then normalises
+rewards only (the inputs are normalised inside the network), and the saved zips keep the
+``student`` entry, so ``policies.load`` and ``RecurrentPPO.load(zip).predict`` fly them
+alike.  Its critic is untrained: ``--critic-warmup-steps`` freezes the actor for that
+many steps while the value function learns.
 
 ``--resume`` continues the step count of a checkpoint (``reset_num_timesteps=False``)
 up to ``--total-timesteps``.  A checkpoint for another observation or action space, or
