@@ -22,6 +22,11 @@ Definitions (W world frame, z up, ``g = 9.81 m/s^2``):
 * ``lateral_error_{mean,p95}_m``: same window, where the target's horizontal speed
   exceeds ``MOVING_SPEED``: ``|(p - p_T)_xy x u|``, the horizontal offset perpendicular
   to the target's direction of travel ``u = v_T,xy / |v_T,xy|``.
+* ``lateral_path_error_{mean,p95}_m`` and ``lateral_in_corridor_share``: the same steps,
+  the offset as the paper measures it, from the target's path: the horizontal distance
+  from ``p`` to the polyline of the target's positions so far, and the share of those
+  steps within ``CORRIDOR_HALF_WIDTH_M`` of it (the paper's 1.2 m corridor).  Unlike
+  ``lateral_error_*``, a vehicle following the path round a corner reads 0.
 * ``min_clearance_m``: minimum of ``nearest_obstacle`` (body centre to nearest surface).
 * ``velocity_{mean,max}``: ``|v_W|`` [m/s].
 * ``effort_{mean,max}``: specific force ``|a_W + g e_z|`` [m/s^2] (``a_W`` the step's mean
@@ -64,6 +69,10 @@ SETTLE_S = 2.0
 #: Speed above which a direction of travel is defined [m/s].
 MOVING_SPEED = 0.5
 OUTCOMES = ("success", "crash", "timeout")
+#: Half the paper's pursuit corridor (1.2 m wide) [m].
+CORRIDOR_HALF_WIDTH_M = 0.6
+#: Steps per block of the path-offset computation (bounds its memory).
+_PATH_BLOCK = 256
 #: Slack on the settling window's start, so that a step at exactly ``SETTLE_S`` counts [s].
 _TIME_TOLERANCE_S = 1e-9
 
@@ -84,6 +93,9 @@ METRIC_KEYS = (
     "tracking_error_p95_m",
     "lateral_error_mean_m",
     "lateral_error_p95_m",
+    "lateral_path_error_mean_m",
+    "lateral_path_error_p95_m",
+    "lateral_in_corridor_share",
     "min_clearance_m",
     "velocity_mean",
     "velocity_max",
@@ -242,6 +254,34 @@ def _tracking(m: dict, steps: list[dict], t: np.ndarray, p: np.ndarray, phase: n
         u = vt[moving, :2] / speed_T[moving, None]
         lateral = np.abs(d[moving, 0] * u[:, 1] - d[moving, 1] * u[:, 0])
         m.update(lateral_error_mean_m=_mean(lateral), lateral_error_p95_m=_p95(lateral))
+        known = np.isfinite(p_T[:, 0])
+        path, upto = p_T[known, :2], np.cumsum(known) - 1  # the target's positions so far
+        scored = np.flatnonzero(window)[moving]
+        offset = path_offsets(p[scored, :2], path, upto[scored])
+        m.update(
+            lateral_path_error_mean_m=_mean(offset),
+            lateral_path_error_p95_m=_p95(offset),
+            lateral_in_corridor_share=float(np.mean(offset <= CORRIDOR_HALF_WIDTH_M)),
+        )
+
+
+def path_offsets(points: np.ndarray, path: np.ndarray, upto: np.ndarray) -> np.ndarray:
+    """Distance from each of ``points`` (N, 2) to the polyline ``path[: upto[i] + 1]``
+    (M, 2): the nearest of its segments, or its single point."""
+    points, path, upto = np.asarray(points, float), np.asarray(path, float), np.asarray(upto, int)
+    out = np.empty(len(points))
+    if len(path) == 1:
+        return np.hypot(*(points - path[0]).T)
+    a, ab = path[:-1], np.diff(path, axis=0)
+    ab2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12)
+    for lo in range(0, len(points), _PATH_BLOCK):
+        q = points[lo : lo + _PATH_BLOCK, None, :]  # (B, 1, 2)
+        s = np.clip(np.einsum("bmj,mj->bm", q - a, ab) / ab2, 0.0, 1.0)
+        dist = np.hypot(*(q - (a + s[..., None] * ab)).transpose(2, 0, 1))
+        segment = np.arange(len(a))[None, :]
+        dist = np.where(segment < np.maximum(upto[lo : lo + _PATH_BLOCK, None], 1), dist, np.inf)
+        out[lo : lo + _PATH_BLOCK] = dist.min(axis=1)
+    return out
 
 
 def _flight(m: dict, steps: list[dict], phase: np.ndarray, start_yaw: float, gravity: float) -> None:

@@ -163,3 +163,33 @@ def test_returns_of_an_older_reward_are_not_summarised():
     assert s["episodes"] == 6 and s["return_iqm"]["n"] == 4
     assert s["return_iqm"]["value"] == pytest.approx(2.5)  # IQM of 1, 2, 3, 4
     assert summarize(older)["return_iqm"]["value"] is None
+
+
+def test_path_offset_follows_the_target_round_a_corner():
+    """The target drives east then turns north; a vehicle on its path behind the corner
+    reads 0 from the path where the perpendicular-to-velocity error reads its distance."""
+    from eval.metrics import path_offsets
+
+    path = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0]])
+    pts = np.array([[5.0, 0.3], [8.0, 0.0], [5.0, 2.0], [10.5, 5.0]])
+    np.testing.assert_allclose(path_offsets(pts, path, np.array([1, 2, 2, 2])), [0.3, 0.0, 2.0, 0.5])
+    # Only the path driven so far counts: with one segment, (10.5, 5) is 5.02 m from it.
+    assert path_offsets(pts[3:], path, np.array([1]))[0] == pytest.approx(math.hypot(0.5, 5.0))
+    assert path_offsets(pts[:1], path[:1], np.array([0]))[0] == pytest.approx(math.hypot(5.0, 0.3))
+
+    def target_at(t):  # 2 m/s east for 6 s, then north
+        return np.array([2.0 * t, 0.0, 0.0]) if t <= 6 else np.array([12.0, 2.0 * (t - 6), 0.0])
+
+    infos = [info(0, (0, 0, 1))]
+    for k in range(1, 13):  # the vehicle where the target was 2 s ago, 0.4 m off on odd steps
+        tv = (2.0, 0, 0) if k <= 6 else (0, 2.0, 0)
+        p = target_at(max(k - 2, 1)) + np.array([0.0, 0.4 if k % 2 else 0.0, 1.0])
+        infos.append(info(k, tuple(p), phase="track", target=tuple(target_at(k)), target_v=tv))
+    infos[-1]["termination"] = "timeout"
+    m = episode_metrics(infos, TASK)
+    # Scored from t = 3 (acquired at 1, settled 2 s later): 10 steps; t = 3, 5, 7 are 0.4 m
+    # off the path, t = 9 and 11 on its north leg 0.4 m along it (0 off).
+    assert m["lateral_path_error_mean_m"] == pytest.approx(0.4 * 3 / 10)
+    assert m["lateral_in_corridor_share"] == 1.0
+    # The perpendicular error reads 2 m at t = 7 (the target turned, the vehicle not yet).
+    assert m["lateral_error_p95_m"] > 1.0 > m["lateral_path_error_p95_m"]
