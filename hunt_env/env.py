@@ -15,6 +15,8 @@ from hunt_env.camera import MOUNTS, CameraParams
 from hunt_env.clearance import Clearance
 from hunt_env.contract import DETECTOR_IMAGE_SIZE
 from hunt_env.frames import quat_from_yaw, rotz
+from hunt_env.latency import CommandDelayLine, TruthHistory
+from hunt_env.realism import PlantParams, RealismParams, command_delay_steps, draw_plant, resolve
 from hunt_env.scenes.base import Obstacle, Scene, Target, TargetPath
 from hunt_env.sensors.attitude import AttitudeSensor
 from hunt_env.sensors.barometer import Barometer
@@ -166,6 +168,20 @@ class HuntEnv(gym.Env):
         renderer: str = "tiny",
         vehicle: VehicleParams | None = None,
         world_offset: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        *,
+        realism: str | RealismParams = "ideal",
+        depth_latency: float | None = None,
+        odometry_latency: float | None = None,
+        detector_latency: float | None = None,
+        imu_latency: float | None = None,
+        attitude_latency: float | None = None,
+        barometer_latency: float | None = None,
+        command_delay: float | None = None,
+        mass_mismatch: float | None = None,
+        thrust_mismatch: float | None = None,
+        motor_tau_mismatch: float | None = None,
+        yaw_torque_mismatch: float | None = None,
+        drag_mismatch: float | None = None,
     ):
         check_choice("task", task, tuple(TASKS))
         ctrl_freq, physics_freq, self.substeps = _rates(ctrl_freq, physics_freq)
@@ -179,6 +195,23 @@ class HuntEnv(gym.Env):
         w, h = _depth_size(depth_resolution)
         depth_rate = check_in_range("depth_rate", depth_rate, 1.0, ctrl_freq)
         noise_scale = check_in_range("noise_scale", noise_scale, 0.0, 10.0)
+        #: Latency, command delay and mismatch (:mod:`hunt_env.realism`), fixed for the
+        #: environment's life; ``plant`` is the episode's true vehicle (never published).
+        self.realism = resolve(
+            realism,
+            depth_latency=depth_latency,
+            odometry_latency=odometry_latency,
+            detector_latency=detector_latency,
+            imu_latency=imu_latency,
+            attitude_latency=attitude_latency,
+            barometer_latency=barometer_latency,
+            command_delay=command_delay,
+            mass_mismatch=mass_mismatch,
+            thrust_mismatch=thrust_mismatch,
+            motor_tau_mismatch=motor_tau_mismatch,
+            yaw_torque_mismatch=yaw_torque_mismatch,
+            drag_mismatch=drag_mismatch,
+        )
         self.spec_task = _task_spec(
             task, camera_mount, density, speed=speed, altitude=altitude, time_limit=time_limit, hold_time=hold_time
         )
@@ -216,6 +249,13 @@ class HuntEnv(gym.Env):
         self.world = World(self.vehicle, physics_freq, gui=(render_mode == "human"), renderer=renderer)
         self._sensor_rng = np.random.default_rng()
         self.scene = None
+        self.plant = PlantParams.nominal(self.vehicle)
+        self._latency = self.realism.latencies
+        # Delay lines only where a delay is set: the ideal path runs as it always did.
+        self._history = TruthHistory(self.ctrl_dt, self.realism.max_latency) if self.realism.max_latency > 0 else None
+        delay_steps = command_delay_steps(self.realism, physics_freq)
+        self._commands = CommandDelayLine(delay_steps) if delay_steps > 0 else None
+        self._command_delay = delay_steps / physics_freq
 
     def _make_sensors(self, sensors: SensorParams, noise_scale: float) -> None:
         self.imu = Imu(sensors.imu, noise_scale, self.vehicle.gravity)
@@ -256,15 +296,31 @@ class HuntEnv(gym.Env):
     def _truth(self, st, a_W) -> Truth:
         return Truth(self.t, st.p_WB, st.q_WB, st.v_WB, st.omega_B, a_W, self.scene.start_yaw, st.R_WB)
 
-    def _target_pose(self):
+    def _target_pose(self, t: float | None = None):
+        """The target's position in W and yaw at ``t`` (default: now)."""
         if self.scene.target is None:
             return None, 0.0
         path = self.scene.target.path
-        return path.position(self.t), path.yaw(self.t)
+        t = self.t if t is None else t
+        return path.position(t), path.yaw(t)
 
-    def _frame(self, st) -> None:
-        """Depth, visual odometry and detection: refreshed at ``depth_rate``."""
+    def _delayed(self, stream: str, truth: Truth) -> Truth:
+        """What sensor ``stream`` reads now: the truth its latency ago."""
+        latency = self._latency[stream]
+        return truth if latency == 0.0 else self._history.at(latency)
+
+    def _move_target_to(self, t: float) -> None:
+        """Put the target body where it was at ``t`` (a delayed frame sees it there)."""
+        if self.scene.target is not None and t != self._target_time:
+            self.world.move_target(*self._target_pose(t))
+            self._target_time = t
+
+    def _frame(self, now: Truth) -> None:
+        """Depth, visual odometry and detection: refreshed at ``depth_rate``, each stream
+        captured its latency ago."""
         rng = self._sensor_rng
+        st = self._delayed("depth", now)
+        self._move_target_to(st.t)
         p_WC, R_WC = camera_pose(self.camera, st.p_WB, st.R_WB)
         if self.depth_enabled:
             clean = self.world.render_depth(self.camera, p_WC, R_WC)
@@ -279,17 +335,19 @@ class HuntEnv(gym.Env):
             ground_range = st.p_WB[2] / down if down > 1e-3 else np.inf
             structure = 0.5 if ground_range <= self.camera.far else 0.0
             median_depth = min(ground_range, self.camera.far)
-        truth = self._truth(st, self._a_W)
-        velocity, valid_vo = self.odometry.read(truth, structure, median_depth, rng)
+        velocity, valid_vo = self.odometry.read(self._delayed("odometry", now), structure, median_depth, rng)
         if valid_vo:  # a dropout keeps the last good estimate; velocity_valid says it is stale
             self._velocity = velocity
         self._velocity_valid = 1.0 if valid_vo else 0.0
-        target_p, target_yaw = self._target_pose()
+        st = self._delayed("detector", now)
+        target_p, target_yaw = self._target_pose(st.t)
+        self._move_target_to(st.t)
         he = self.scene.target.half_extents if self.scene.target is not None else None
         p_WD, R_WD = camera_pose(self.detector_camera, st.p_WB, st.R_WB)
         box, visible = self.detector.measure(
             p_WD, R_WD, target_p, target_yaw, he, self.world.target_body, self.world.first_hits
         )
+        self._move_target_to(now.t)
         self._detection = self.detector.read(box, visible, st.omega_B, rng)
         params = self.detector.params
         self._target_confidence = (
@@ -303,11 +361,13 @@ class HuntEnv(gym.Env):
     def _observe(self, st) -> dict[str, np.ndarray]:
         rng = self._sensor_rng
         truth = self._truth(st, self._a_W)
-        accel, gyro = self.imu.read(truth, self.ctrl_dt, rng)
-        q_RB = self.attitude_sensor.read(truth, self.ctrl_dt, rng)
-        alt = self.barometer.read(truth, self.ctrl_dt, rng)
+        if self._history is not None:
+            self._history.push(truth)
+        accel, gyro = self.imu.read(self._delayed("imu", truth), self.ctrl_dt, rng)
+        q_RB = self.attitude_sensor.read(self._delayed("attitude", truth), self.ctrl_dt, rng)
+        alt = self.barometer.read(self._delayed("barometer", truth), self.ctrl_dt, rng)
         if self.t + 1e-9 >= self._next_frame:
-            self._frame(st)
+            self._frame(truth)
             self._next_frame += 1.0 / self.depth_rate
             fresh = True
         else:
@@ -420,10 +480,19 @@ class HuntEnv(gym.Env):
             scene = build_scene(self.spec_task, np.random.default_rng(int(scene_seed)))
         self.scene = self._transform_scene(scene)
         self._sensor_rng = np.random.default_rng(int(sensor_seed))
+        if self.realism.draws_plant:  # after the scene and sensor seeds: those stay the ideal ones
+            plant_seed = int(self.np_random.integers(0, 2**63 - 1))
+            self.plant = draw_plant(self.vehicle, self.realism, np.random.default_rng(plant_seed))
+            self.world.set_plant(self.plant)
         self.world.build(self.scene)
+        self._target_time = 0.0
         self._clearance = Clearance(self.scene)
         q0 = quat_from_yaw(self.scene.start_yaw)
         self.world.reset_vehicle(self.scene.start, q0)
+        if self._commands is not None:  # the motors hold the take-off hover until the first action arrives
+            self._commands.reset((np.full(4, self.world.hover_thrust / self.plant.thrust_scale), None))
+        if self._history is not None:
+            self._history.clear()
         for sensor in (self.imu, self.attitude_sensor, self.barometer, self.odometry, self.depth_camera, self.detector):
             sensor.reset(self._sensor_rng)
         self.task.reset(self.scene, self.scene.start_yaw)
@@ -439,7 +508,17 @@ class HuntEnv(gym.Env):
         st = self.world.state()
         self._state = st
         obs = self._observe(st)
-        return obs, self._info(st)
+        info = self._info(st)
+        info["realism"] = self._realism_info()
+        return obs, info
+
+    def _realism_info(self) -> dict[str, float | tuple[float, ...]]:
+        """The episode's delays [s] (the command delay as applied, in physics steps) and
+        true vehicle (:meth:`hunt_env.realism.PlantParams.as_info`)."""
+        out: dict[str, float | tuple[float, ...]] = {f"{k}_latency": v for k, v in self._latency.items()}
+        out["command_delay"] = self._command_delay
+        out.update(self.plant.as_info(self.vehicle))
+        return out
 
     def step(self, action):
         if self.scene is None:
@@ -454,12 +533,17 @@ class HuntEnv(gym.Env):
         f_cmd, rate_loop = self._action.motor_commands(self.vehicle, a, self._last_obs)
         v_prev = self._state.v_WB
         touched = False
-        for _ in range(self.substeps):
-            touched |= self.world.step(f_cmd, rate_loop)
+        if self._commands is None:
+            for _ in range(self.substeps):
+                touched |= self.world.step(f_cmd, rate_loop)
+        else:  # each physics step applies what was commanded command_delay ago
+            for _ in range(self.substeps):
+                touched |= self.world.step(*self._commands.push((f_cmd, rate_loop)))
         self.t += self.ctrl_dt
         target_p, target_yaw = self._target_pose()
         if target_p is not None:
             self.world.move_target(target_p, target_yaw)
+            self._target_time = self.t
         st = self.world.state()
         self._a_W = (st.v_WB - v_prev) / self.ctrl_dt
         self._state = st

@@ -42,7 +42,10 @@ _SPACES = """
     Ground truth goes to ``info`` only: ``p_W``, ``v_W``, ``q_W``, ``omega_B``, ``a_W``,
     ``target_p_W``, ``target_v_W``, ``nearest_obstacle`` [m from the body centre to the
     nearest obstacle surface], ``collision``, ``is_success``, ``phase`` (``search`` or
-    ``track``), ``termination``, ``target_confidence``, ``motor_thrust``.
+    ``track``), ``termination``, ``target_confidence``, ``motor_thrust``; the reset
+    ``info["realism"]`` holds the episode's latencies, command delay and true vehicle
+    (mass, thrust_scale, thrust_to_weight, motor time constants up and down,
+    rotor_drag_coefficient, body_drag).
 """
 
 _ARGS = """
@@ -65,6 +68,20 @@ _ARGS = """
     | miss_rate, false_positive_rate | float | 0.05, 0.01 | detector error rates per frame |
     | render_mode | str | None | "rgb_array" (chase view) or "human" (PyBullet GUI) |
     | renderer | str | "tiny" | "tiny" (TinyRenderer) or "egl" |
+    | realism | str | "ideal" | "ideal" (no delays, simulated vehicle = published), "field", or a ``RealismParams`` |
+    | depth_latency, odometry_latency, detector_latency | float | 0 / 0.04, 0.03, 0.05 | camera streams' age [s] |
+    | imu_latency, attitude_latency, barometer_latency | float | 0 / 0.005 each | flight-controller streams' age [s] |
+    | command_delay | float | 0 / 0.02 | action to motors [s] (nearest physics step); delays <= 0.5 |
+    | mass_mismatch, thrust_mismatch | float | 0 / 0.10, 0.08 | per-episode true mass, thrust per commanded N: +-share |
+    | motor_tau_mismatch | float | 0 / 0.25 | true motor time constants, up and down drawn apart: +-share |
+    | yaw_torque_mismatch, drag_mismatch | float | 0 / 0.15, 0.20 | true yaw-torque ratio and body drag: +-share |
+
+    The rows after ``realism`` are keyword-only knobs over its preset (default column:
+    the "ideal" / "field" value; ``hunt_env.realism``).  The observation at ``t`` holds each
+    sensor's reading of the state at ``t - latency`` (interpolated between control steps);
+    a camera frame is captured its latency before it is delivered and held until the
+    next.  The mismatch factors are drawn uniformly once per episode from the seed;
+    ``env.unwrapped.published`` keeps the nominal values.
 
     Per episode: ``env.reset(seed=s, options={"speed": 3.0, "density": 0.05})`` (density:
     forest tasks) flies that episode with those set-points; ``env.unwrapped.set_curriculum(

@@ -16,7 +16,8 @@ idx   position    (x, y) [m]           spin sign s
 Motor ``i`` produces thrust ``f_i`` along +z_B and a rotor drag (reaction) torque
 ``s_i * kappa * f_i`` about +z_B.  Everything here is what a flight computer would know:
 controllers may read :class:`VehicleParams`; the simulator adds nothing hidden except the
-ground-truth state.
+ground-truth state and, with ``realism="field"``, the episode's true vehicle drawn around
+these values (:mod:`hunt_env.realism`).
 """
 
 from __future__ import annotations

@@ -12,7 +12,9 @@ Physics: the vehicle is a single rigid body (mass and inertia from
 :class:`~hunt_env.vehicle.VehicleParams`, PyBullet's default damping removed).  Each
 physics step applies the four motor thrusts at the motor positions along +z_B, the rotor
 drag torque about z_B and the linear body drag at the centre of mass.  Motor lag is
-integrated here too, per physics step.
+integrated here too, per physics step.  The simulated vehicle is the published one
+unless :meth:`World.set_plant` gives it other true values (``realism="field"``: mass,
+thrust per commanded newton, asymmetric motor lag, yaw-torque ratio, drag).
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ import pybullet as pb
 
 from hunt_env.camera import CameraParams
 from hunt_env.frames import quat_from_xyzw, quat_to_xyzw
+from hunt_env.realism import PlantParams
 from hunt_env.scenes.base import Obstacle, Scene
 from hunt_env.vehicle import VehicleParams, motor_positions
 
@@ -160,7 +163,8 @@ def _egl_probe() -> bool:
 class World:
     """A PyBullet client holding one vehicle, a ground plane, pooled obstacles and a target.
 
-    :param vehicle: published vehicle parameters (the simulated vehicle is exactly these).
+    :param vehicle: published vehicle parameters: the geometry, and the simulated vehicle
+        until :meth:`set_plant` says otherwise.
     :param physics_freq: physics rate [Hz].
     :param gui: open the PyBullet GUI instead of DIRECT.
     :param renderer: ``"tiny"`` (CPU TinyRenderer) or ``"egl"`` (EGL plugin when available,
@@ -225,10 +229,7 @@ class World:
         )
         self._r_motor = motor_positions(vehicle)
         self._r_motor_t = [tuple(map(float, r)) for r in self._r_motor]
-        self._kappa = float(vehicle.rotor_drag_coefficient)
-        self._drag_t = tuple(map(float, vehicle.body_drag))
-        self._drag = np.asarray(vehicle.body_drag)
-        self._lag_alpha = 1.0 - math.exp(-self.dt / vehicle.motor_time_constant)
+        self._use_plant(PlantParams.nominal(vehicle))
         self._f = [vehicle.hover_thrust] * 4
 
         self._shapes: dict[tuple, tuple[int, int]] = {}
@@ -240,6 +241,23 @@ class World:
         self._target_bodies: dict[str, int] = {}
         self.target_body: int | None = None
         self.scene: Scene | None = None
+
+    def _use_plant(self, plant: PlantParams) -> None:
+        self.plant = plant
+        self._kappa = float(plant.rotor_drag_coefficient)
+        self._drag_t = tuple(map(float, plant.body_drag))
+        self._thrust_scale = float(plant.thrust_scale)
+        self._lag_up = 1.0 - math.exp(-self.dt / plant.motor_time_constant_up)
+        self._lag_down = 1.0 - math.exp(-self.dt / plant.motor_time_constant_down)
+
+    def set_plant(self, plant: PlantParams) -> None:
+        """Simulate ``plant``'s true values from now on (the body's mass and inertia too);
+        call :meth:`reset_vehicle` after it."""
+        true = plant.vehicle(self.vehicle)
+        pb.changeDynamics(
+            self.body, -1, mass=true.mass, localInertiaDiagonal=list(true.inertia), physicsClientId=self.client
+        )
+        self._use_plant(plant)
 
     # ----------------------------------------------------------------- scene building
     def _shape(self, key: tuple) -> tuple[int, int]:
@@ -327,11 +345,18 @@ class World:
 
     # ----------------------------------------------------------------- vehicle
     def reset_vehicle(self, p_W, q_WB, v_W=(0, 0, 0), omega_W=(0, 0, 0), motor_thrust=None) -> None:
+        """Place the vehicle; the motors at ``motor_thrust`` [N] (default: the simulated
+        vehicle's hover thrust)."""
         c = self.client
         pb.resetBasePositionAndOrientation(self.body, list(p_W), quat_to_xyzw(q_WB), physicsClientId=c)
         pb.resetBaseVelocity(self.body, list(v_W), list(omega_W), physicsClientId=c)
-        thrust = np.full(4, self.vehicle.hover_thrust) if motor_thrust is None else motor_thrust
+        thrust = np.full(4, self.hover_thrust) if motor_thrust is None else motor_thrust
         self._f = [float(t) for t in thrust]
+
+    @property
+    def hover_thrust(self) -> float:
+        """Per-motor thrust that holds the simulated vehicle up [N]."""
+        return self.plant.hover_thrust(self.vehicle.gravity)
 
     @property
     def motor_thrust(self) -> np.ndarray:
@@ -349,7 +374,8 @@ class World:
         """One physics step with motor commands ``f_cmd`` [N] (or ``rate_loop(state)``).
 
         ``rate_loop`` is the onboard controller of the ``ctbr`` action: it is called with
-        the current state every physics step and returns motor commands.
+        the current state every physics step and returns motor commands.  A motor's
+        thrust follows ``thrust_scale * f_cmd`` with the plant's lag (up or down).
         Returns whether the vehicle touched anything during the step.
         """
         # Scalar Python on 3-vectors: this runs at the physics rate and numpy's per-call
@@ -367,8 +393,8 @@ class World:
                 ]
             )
             f_cmd = rate_loop(omega_B)
-        alpha = self._lag_alpha
-        f = [fi + alpha * (ci - fi) for fi, ci in zip(self._f, f_cmd)]
+        up, down, k = self._lag_up, self._lag_down, self._thrust_scale
+        f = [fi + (up if k * ci > fi else down) * (k * ci - fi) for fi, ci in zip(self._f, f_cmd)]
         self._f = f
         for i in range(4):
             pb.applyExternalForce(body, -1, (0.0, 0.0, f[i]), self._r_motor_t[i], pb.LINK_FRAME, physicsClientId=c)

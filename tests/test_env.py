@@ -68,6 +68,22 @@ def test_same_seed_same_observations_and_info():
         e2.close()
 
 
+def test_explicit_ideal_realism_is_the_default_episode():
+    """``realism="ideal"`` is today's simulation: the same episode, observation for observation."""
+    e1, e2 = HuntEnv("HuntPursuit-v0"), HuntEnv("HuntPursuit-v0", realism="ideal")
+    try:
+        r1, r2 = _rollout(e1, seed=5), _rollout(e2, seed=5)
+        assert len(r1) == len(r2)
+        for s1, s2 in zip(r1, r2):
+            _assert_same_obs(s1[0], s2[0])
+            np.testing.assert_array_equal(s1[1]["p_W"], s2[1]["p_W"])
+            np.testing.assert_array_equal(s1[1]["motor_thrust"], s2[1]["motor_thrust"])
+        assert r2[0][1]["realism"]["command_delay"] == 0.0 and r2[0][1]["realism"]["thrust_scale"] == 1.0
+    finally:
+        e1.close()
+        e2.close()
+
+
 def test_observations_carry_no_global_pose():
     """Move and turn the whole world: every observation stays the same."""
     e1 = HuntEnv("HuntForest-v0")
