@@ -16,6 +16,8 @@ recorded first; then, on exactly those observations:
   ``StudentPolicy.step`` with the LSTM state carried from step to step (a student of
   :mod:`policies.students`), or ``LearnedPolicy.policy_action`` on the normalised
   observation (the older MLP format);
+* ``student_eager_infer_ms``: the same network through its eager modules
+  (``StudentPolicy(traced=False)``), so that the trace's gain is a ratio of one run;
 * ``student_act_ms``: the whole ``act`` (Dict -> flatten -> network -> action);
 * ``onnx_infer_ms``: a :mod:`policies.students` student exported by
   :func:`policies.export.student_to_onnx`, run by onnxruntime (one intra-op thread) on the
@@ -143,6 +145,7 @@ def run(
         pol, student_desc = _student(student, env)
         flats = [pol.flatten(o) for o in record]
         t_infer, t_act = _time_student(pol, record, flats)
+        t_eager = _time_eager(pol, flats)
         onnx = _time_onnx(pol, flats)
     finally:
         env.close()
@@ -153,6 +156,7 @@ def run(
     return {
         "student_infer_ms": s_med,
         "student_infer_p95_ms": s_p95,
+        "student_eager_infer_ms": _ms(t_eager)[0] if t_eager else None,
         "student_act_ms": a_med,
         "student_act_p95_ms": a_p95,
         "expert_step_ms": e_med,
@@ -202,6 +206,25 @@ def _time_student(pol, record, flats) -> tuple[list[float], list[float]]:
         t_infer.append(t1 - t0)
         t_act.append(t2 - t1)
     return t_infer, t_act
+
+
+def _time_eager(pol, flats) -> list[float]:
+    """Seconds per step of a :mod:`policies.students` student's eager modules (``[]`` for
+    the older MLP format)."""
+    from policies.students import StudentPolicy
+
+    if not isinstance(pol, StudentPolicy):
+        return []
+    eager = StudentPolicy(pol.sb3_policy, pol.meta, traced=False)
+    state = None
+    for f in flats[:_WARMUP]:
+        _, state = eager.step(f, state)
+    state, times = None, []
+    for f in flats:
+        t0 = time.perf_counter()
+        _, state = eager.step(f, state)
+        times.append(time.perf_counter() - t0)
+    return times
 
 
 def _time_onnx(pol, flats) -> dict:

@@ -192,7 +192,7 @@ def test_bench_times_a_student_in_torch_and_onnxruntime(tmp_path):
         out = run(student=path, steps=8)
     finally:
         th.set_num_threads(threads)
-    for key in ("student_infer_ms", "student_act_ms", "onnx_infer_ms", "expert_step_ms"):
+    for key in ("student_infer_ms", "student_eager_infer_ms", "student_act_ms", "onnx_infer_ms", "expert_step_ms"):
         assert out[key] > 0, key
     assert out["expert_to_student_ratio"] == pytest.approx(out["expert_step_ms"] / out["student_infer_ms"])
     assert out["onnx_max_abs_diff"] <= 1e-5
