@@ -6,12 +6,16 @@ Usage::
     python -m hunt_env.bench --json          # one JSON object per line
     python -m hunt_env.bench --env HuntForest-v0 --seconds 20 --resets 1000
     python -m hunt_env.bench --env HuntForest-v0,HuntUrban-v0
+    python -m hunt_env.bench --env HuntForest-v0 --realism ideal,field   # the cost of "field"
 
 The vehicle hovers on the motors' hover thrust with sensor noise on (the camera sees a
 steady view of the scene, as in flight); each configuration runs in its own process so
 that resident memory is per environment.  Targets (one core): HuntForest-v0 with 64 x 48
 depth at 30 Hz and 50 Hz control >= 15x real time, depth off >= 60x, reset <= 50 ms,
-<= 300 MB resident per environment, and no memory growth over 1000 resets.
+<= 300 MB resident per environment, and no memory growth over 1000 resets.  With
+``--realism ideal,field`` every configuration runs under both and the ``field`` row
+carries ``steps_ratio_to_ideal`` (its steps per second over the ideal row's, same run;
+target >= 0.85).
 """
 
 from __future__ import annotations
@@ -35,7 +39,9 @@ def _rss_mb() -> float:
     return float("nan")
 
 
-def measure(env_id: str, depth: bool, seconds: float, resets: int, ctrl_freq: float = 50.0) -> dict:
+def measure(
+    env_id: str, depth: bool, seconds: float, resets: int, ctrl_freq: float = 50.0, realism: str = "ideal"
+) -> dict:
     """Time ``seconds`` of simulated flight and ``resets`` resets of one environment."""
     import numpy as np
 
@@ -45,7 +51,7 @@ def measure(env_id: str, depth: bool, seconds: float, resets: int, ctrl_freq: fl
     from hunt_env.envs import ENV_CLASSES
 
     rss_start = _rss_mb()
-    env = ENV_CLASSES[env_id](depth=depth, ctrl_freq=ctrl_freq)
+    env = ENV_CLASSES[env_id](depth=depth, ctrl_freq=ctrl_freq, realism=realism)
     hover = hover_action(env.action_type, env.vehicle)
     env.reset(seed=0)
     n = int(seconds * ctrl_freq)
@@ -71,6 +77,7 @@ def measure(env_id: str, depth: bool, seconds: float, resets: int, ctrl_freq: fl
         "depth": depth,
         "depth_resolution": "64x48" if depth else None,
         "ctrl_freq": ctrl_freq,
+        "realism": realism,
         "steps": n,
         "steps_per_s": n / elapsed,
         "real_time_factor": n / ctrl_freq / elapsed,
@@ -97,6 +104,8 @@ class Args:
     """resets timed after the flight"""
     json: bool = False
     """one JSON object per line"""
+    realism: tuple[str, ...] = ("ideal",)
+    """realism presets to time, comma-separated (ideal, field)"""
 
     def __post_init__(self):
         from hunt_env import ENV_IDS
@@ -106,6 +115,9 @@ class Args:
             raise ValueError(f"--env must name ids of {ENV_IDS}, got {unknown}")
         check_positive("--seconds", self.seconds)
         check_at_least("--resets", self.resets, 0)
+        bad = [r for r in self.realism if r not in ("ideal", "field")]
+        if bad or not self.realism:
+            raise ValueError(f"--realism must name presets of ('ideal', 'field'), got {list(self.realism)}")
 
 
 def main(argv=None) -> None:
@@ -116,21 +128,29 @@ def main(argv=None) -> None:
     rows = []
     for env_id in args.env or ENV_IDS:
         for depth in (True, False):
-            q = ctx.Queue()
-            p = ctx.Process(target=_worker, args=((env_id, depth, args.seconds, args.resets), q))
-            p.start()
-            row = q.get()
-            p.join()
-            row["machine"] = f"{platform.machine()} {os.cpu_count()} cores, Python {platform.python_version()}"
-            rows.append(row)
-            if args.json:
-                print(json.dumps(row), flush=True)
+            ideal = None
+            for realism in args.realism:
+                q = ctx.Queue()
+                p = ctx.Process(target=_worker, args=((env_id, depth, args.seconds, args.resets, 50.0, realism), q))
+                p.start()
+                row = q.get()
+                p.join()
+                row["machine"] = f"{platform.machine()} {os.cpu_count()} cores, Python {platform.python_version()}"
+                if realism == "ideal":
+                    ideal = row
+                elif ideal is not None:
+                    row["steps_ratio_to_ideal"] = row["steps_per_s"] / ideal["steps_per_s"]
+                rows.append(row)
+                if args.json:
+                    print(json.dumps(row), flush=True)
     if not args.json:
-        print(f"{'env':18s} {'depth':>5s} {'steps/s':>9s} {'RTF':>7s} {'reset ms':>9s} {'RSS MB':>7s} {'growth':>7s}")
+        head = ("realism", "depth", "steps/s", "RTF", "reset ms", "RSS MB", "growth")
+        widths = (7, 5, 9, 7, 9, 7, 7)
+        print(f"{'env':18s} " + " ".join(f"{h:>{w}s}" for h, w in zip(head, widths)))
         for r in rows:
             print(
-                f"{r['env']:18s} {str(r['depth']):>5s} {r['steps_per_s']:9.0f} {r['real_time_factor']:7.1f} "
-                f"{r['reset_ms_median']:9.1f} {r['rss_mb']:7.0f} {r['rss_growth_mb']:7.1f}"
+                f"{r['env']:18s} {r['realism']:>7s} {str(r['depth']):>5s} {r['steps_per_s']:9.0f} "
+                f"{r['real_time_factor']:7.1f} {r['reset_ms_median']:9.1f} {r['rss_mb']:7.0f} {r['rss_growth_mb']:7.1f}"
             )
 
 

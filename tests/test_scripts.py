@@ -16,9 +16,20 @@ def test_bench_flags():
     assert (args.env, args.seconds, args.resets, args.json) == ((), 20.0, 1000, True)
     args = parse_args(bench.Args, ["--env", "HuntForest-v0,HuntUrban-v0"])
     assert (args.env, args.seconds, args.resets, args.json) == (("HuntForest-v0", "HuntUrban-v0"), 10.0, 100, False)
+    assert args.realism == ("ideal",)
+    assert parse_args(bench.Args, ["--realism", "ideal,field"]).realism == ("ideal", "field")
 
 
-@pytest.mark.parametrize("argv", [["--env", "HuntMars-v0"], ["--seconds", "0"], ["--resets", "-1"]])
+def test_bench_times_field_realism_beside_ideal():
+    ideal = bench.measure("HuntForest-v0", False, 0.5, 2)
+    field = bench.measure("HuntForest-v0", False, 0.5, 2, realism="field")
+    assert (ideal["realism"], field["realism"]) == ("ideal", "field") and field["steps"] == ideal["steps"] == 25
+    assert field["steps_per_s"] > 0
+
+
+@pytest.mark.parametrize(
+    "argv", [["--env", "HuntMars-v0"], ["--seconds", "0"], ["--resets", "-1"], ["--realism", "windy"]]
+)
 def test_bench_bad_flags_are_usage_errors(argv, capsys):
     with pytest.raises(SystemExit) as exc:
         parse_args(bench.Args, argv)
