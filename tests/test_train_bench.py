@@ -1,0 +1,26 @@
+"""train.bench: PPO's training throughput beside the single-environment rate."""
+
+import json
+
+import pytest
+
+from train import bench
+
+
+def test_bench_reports_throughput_and_its_split(capsys):
+    out = bench.main(
+        ["--env", "HuntForest-v0", "--action-type", "ctbr", "--env-kwargs", json.dumps({"time_limit": 1.0}),
+         "--steps", "128", "--n-steps", "64", "--batch-size", "64", "--n-epochs", "1", "--n-envs", "1",
+         "--single-steps", "20", "--json"]
+    )  # fmt: skip
+    assert out["ppo_steps"] == 128 and out["single_env_steps_per_s"] > 0
+    assert out["ppo_steps_per_s"] == pytest.approx(out["ppo_steps"] / out["ppo_wall_s"])
+    assert out["ratio_to_ideal"] == pytest.approx(out["ppo_steps_per_s"] / out["single_env_steps_per_s"])
+    assert 0 < out["rollout_s"] + out["update_s"] <= out["ppo_wall_s"] * 1.01
+    assert json.loads(capsys.readouterr().out) == out
+
+
+def test_bad_bench_arguments_name_themselves(capsys):
+    with pytest.raises(SystemExit):
+        bench.main(["--steps", "0"])
+    assert "--steps" in capsys.readouterr().err

@@ -1,0 +1,172 @@
+"""Benchmark: PPO training throughput against the environments' own stepping rate.
+
+::
+
+    python -m train.bench --json
+    python -m train.bench --env HuntTraverse-v0 --action-type ctbr --steps 16384 --n-envs 2
+
+In one run, on the training stack of :mod:`train.ppo` (:func:`train.common.env_factory`:
+hover-centred actions, the flattened observation, ``Monitor``, training seeds;
+``VecNormalize``; SB3's PPO with ``train.ppo``'s defaults):
+
+* ``single_env_steps_per_s``: one such environment stepped with uniform random actions in
+  this process, no learner (the rate an environment can give);
+* ``ppo_steps_per_s``: environment steps per second of ``PPO.learn`` over ``--steps``
+  steps with ``--n-envs`` environments (``SubprocVecEnv``), start-up excluded (the clock
+  starts at the first rollout);
+* ``ratio_to_ideal``: ``ppo_steps_per_s / (n_envs * single_env_steps_per_s)``: the share
+  of the environments' own rate that training keeps (target >= 0.75 with 2 environments);
+* ``rollout_s`` / ``update_s``: the learner's wall time collecting rollouts and updating
+  (SB3's callback hooks), so a shortfall says which side costs.
+
+Targets (2 cores, depth on): >= 1200 PPO steps per second with 2 environments and a ratio
+>= 0.75.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import time
+from dataclasses import dataclass
+
+from stable_baselines3.common.callbacks import BaseCallback
+
+from hunt_env.cli import parse_args
+from hunt_env.validation import check_at_least
+from train.common import TaskOptions, env_factory, set_torch_threads, training_env
+
+__all__ = ["Args", "single_env_rate", "ppo_rate", "main"]
+
+
+@dataclass
+class Args(TaskOptions):
+    steps: int = 8192
+    """PPO environment steps timed (a multiple of n_envs * n_steps is exact)"""
+    single_steps: int = 2000
+    """steps of the single-environment rate"""
+    n_envs: int = 2
+    """PPO environments (SubprocVecEnv; 1: DummyVecEnv)"""
+    n_steps: int = 1024
+    """PPO rollout steps per environment and update"""
+    batch_size: int = 256
+    """PPO minibatch size"""
+    n_epochs: int = 10
+    """PPO epochs per update"""
+    torch_threads: int = 1
+    """torch threads of the learner"""
+    json: bool = False
+    """one JSON object"""
+
+    def __post_init__(self):
+        super().__post_init__()
+        for name in ("steps", "single_steps", "n_envs", "n_steps", "batch_size", "n_epochs"):
+            check_at_least(f"--{name.replace('_', '-')}", getattr(self, name), 1)
+
+
+def single_env_rate(env_id: str, env_kwargs: dict, steps: int, seed: int = 0) -> float:
+    """Steps per second of one training environment under uniform random actions."""
+    env = training_env(env_id, env_kwargs)
+    env.action_space.seed(seed)
+    env.reset(seed=seed)
+    try:
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            _, _, term, trunc, _ = env.step(env.action_space.sample())
+            if term or trunc:
+                env.reset()
+        return steps / (time.perf_counter() - t0)
+    finally:
+        env.close()
+
+
+class _Clock(BaseCallback):
+    """Wall time of rollouts and of updates inside ``learn``, from the first rollout."""
+
+    def __init__(self):
+        super().__init__()
+        self.rollout_s = self.update_s = 0.0
+        self.start = self._mark = None
+        self.steps_at_start = 0
+
+    def _on_rollout_start(self) -> None:
+        now = time.perf_counter()
+        if self.start is None:
+            self.start, self.steps_at_start = now, self.num_timesteps
+        else:
+            self.update_s += now - self._mark
+        self._mark = now
+
+    def _on_rollout_end(self) -> None:
+        now = time.perf_counter()
+        self.rollout_s += now - self._mark
+        self._mark = now
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_training_end(self) -> None:
+        self.update_s += time.perf_counter() - self._mark
+
+
+def ppo_rate(args: Args) -> dict:
+    """``PPO.learn`` over ``args.steps`` steps: steps per second and the time split."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
+
+    fns = [env_factory(args.env, args.gym_kwargs, rank, 0, "train.bench") for rank in range(args.n_envs)]
+    venv = SubprocVecEnv(fns, start_method="spawn") if args.n_envs > 1 else DummyVecEnv(fns)
+    try:
+        venv = VecNormalize(venv, norm_obs=True, norm_reward=True, clip_obs=10.0)
+        model = PPO(
+            "MlpPolicy",
+            venv,
+            n_steps=args.n_steps,
+            batch_size=args.batch_size,
+            n_epochs=args.n_epochs,
+            seed=0,
+            device="cpu",
+            policy_kwargs={"log_std_init": -1.0},
+        )
+        clock = _Clock()
+        model.learn(total_timesteps=args.steps, callback=clock)
+        wall = time.perf_counter() - clock.start
+        steps = model.num_timesteps - clock.steps_at_start
+    finally:
+        venv.close()
+    return {
+        "ppo_steps": int(steps),
+        "ppo_wall_s": wall,
+        "ppo_steps_per_s": steps / wall,
+        "rollout_s": clock.rollout_s,
+        "update_s": clock.update_s,
+    }
+
+
+def main(argv=None) -> dict:
+    args = parse_args(Args, argv, description=__doc__.split("\n\n")[0], prog="python -m train.bench")
+    set_torch_threads(args.torch_threads)
+    single = single_env_rate(args.env, args.gym_kwargs, args.single_steps)
+    ppo = ppo_rate(args)
+    out = {
+        "env": args.env,
+        "action_type": args.action_type,
+        "env_kwargs": dict(args.env_kwargs),
+        "n_envs": args.n_envs,
+        "single_env_steps_per_s": single,
+        **ppo,
+        "ratio_to_ideal": ppo["ppo_steps_per_s"] / (args.n_envs * single),
+        "torch_threads": args.torch_threads,
+        "machine": f"{platform.machine()} {os.cpu_count()} cores, Python {platform.python_version()}",
+    }
+    if args.json:
+        print(json.dumps(out))
+    else:
+        for k, v in out.items():
+            print(f"{k:24s} {v:.4g}" if isinstance(v, float) else f"{k:24s} {v}")
+    return out
+
+
+if __name__ == "__main__":
+    main()
