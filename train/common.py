@@ -54,7 +54,7 @@ class TaskOptions:
     env: str = "HuntForest-v0"
     """environment id"""
     action_type: str = "ctbr"
-    """thrusts or ctbr"""
+    """thrusts, ctbr or velocity"""
     env_kwargs: dict = field(default_factory=dict)
     """further gym.make keywords, a JSON object, e.g. {"time_limit": 2}"""
 
