@@ -16,7 +16,7 @@ from hunt_env.clearance import Clearance
 from hunt_env.contract import DETECTOR_IMAGE_SIZE
 from hunt_env.frames import quat_from_yaw, rotz
 from hunt_env.latency import CommandDelayLine, TruthHistory
-from hunt_env.realism import PlantParams, RealismParams, command_delay_steps, draw_plant, resolve
+from hunt_env.realism import PlantParams, RealismParams, command_delay_steps, draw_plant, effect_rng, resolve
 from hunt_env.scenes.base import Obstacle, Scene, Target, TargetPath
 from hunt_env.sensors.attitude import AttitudeSensor
 from hunt_env.sensors.barometer import Barometer
@@ -29,6 +29,7 @@ from hunt_env.sensors.truth import Truth
 from hunt_env.tasks import TASKS, TaskSpec, build_scene, check_setpoint, make_task, with_overrides
 from hunt_env.validation import check_choice, check_in_range
 from hunt_env.vehicle import VehicleParams
+from hunt_env.wind import CALM_INFO, draw_wind
 from hunt_env.world import World
 
 __all__ = ["HuntEnv", "PublishedParams"]
@@ -182,6 +183,17 @@ class HuntEnv(gym.Env):
         motor_tau_mismatch: float | None = None,
         yaw_torque_mismatch: float | None = None,
         drag_mismatch: float | None = None,
+        max_wind_speed: float | None = None,
+        gust_intensity: float | None = None,
+        barometer_airspeed_coefficient: float | None = None,
+        detector_min_box: float | None = None,
+        miss_burst_frames: float | None = None,
+        false_positive_burst_frames: float | None = None,
+        odometry_frame_average: bool | None = None,
+        odometry_scale_bias: float | None = None,
+        odometry_dropout_rate_gain: float | None = None,
+        odometry_dropout_burst_frames: float | None = None,
+        imu_noise_density: bool | None = None,
     ):
         check_choice("task", task, tuple(TASKS))
         ctrl_freq, physics_freq, self.substeps = _rates(ctrl_freq, physics_freq)
@@ -195,8 +207,9 @@ class HuntEnv(gym.Env):
         w, h = _depth_size(depth_resolution)
         depth_rate = check_in_range("depth_rate", depth_rate, 1.0, ctrl_freq)
         noise_scale = check_in_range("noise_scale", noise_scale, 0.0, 10.0)
-        #: Latency, command delay and mismatch (:mod:`hunt_env.realism`), fixed for the
-        #: environment's life; ``plant`` is the episode's true vehicle (never published).
+        #: Latency, command delay, mismatch, wind and perception statistics
+        #: (:mod:`hunt_env.realism`), fixed for the environment's life; ``plant`` is the
+        #: episode's true vehicle and ``wind`` its wind (never published).
         self.realism = resolve(
             realism,
             depth_latency=depth_latency,
@@ -211,6 +224,17 @@ class HuntEnv(gym.Env):
             motor_tau_mismatch=motor_tau_mismatch,
             yaw_torque_mismatch=yaw_torque_mismatch,
             drag_mismatch=drag_mismatch,
+            max_wind_speed=max_wind_speed,
+            gust_intensity=gust_intensity,
+            barometer_airspeed_coefficient=barometer_airspeed_coefficient,
+            detector_min_box=detector_min_box,
+            miss_burst_frames=miss_burst_frames,
+            false_positive_burst_frames=false_positive_burst_frames,
+            odometry_frame_average=odometry_frame_average,
+            odometry_scale_bias=odometry_scale_bias,
+            odometry_dropout_rate_gain=odometry_dropout_rate_gain,
+            odometry_dropout_burst_frames=odometry_dropout_burst_frames,
+            imu_noise_density=imu_noise_density,
         )
         self.spec_task = _task_spec(
             task, camera_mount, density, speed=speed, altitude=altitude, time_limit=time_limit, hold_time=hold_time
@@ -250,20 +274,38 @@ class HuntEnv(gym.Env):
         self._sensor_rng = np.random.default_rng()
         self.scene = None
         self.plant = PlantParams.nominal(self.vehicle)
+        self.wind = None  # a hunt_env.wind.Wind while an episode has wind
         self._latency = self.realism.latencies
+        # The VO frame average reads the truth a frame interval before its frame.
+        self._frame_interval = 1.0 / depth_rate
+        horizon = self.realism.max_latency + (self._frame_interval if self.realism.odometry_frame_average else 0.0)
         # Delay lines only where a delay is set: the ideal path runs as it always did.
-        self._history = TruthHistory(self.ctrl_dt, self.realism.max_latency) if self.realism.max_latency > 0 else None
+        self._history = TruthHistory(self.ctrl_dt, horizon) if horizon > 0 else None
         delay_steps = command_delay_steps(self.realism, physics_freq)
         self._commands = CommandDelayLine(delay_steps) if delay_steps > 0 else None
         self._command_delay = delay_steps / physics_freq
 
     def _make_sensors(self, sensors: SensorParams, noise_scale: float) -> None:
-        self.imu = Imu(sensors.imu, noise_scale, self.vehicle.gravity)
+        r, g = self.realism, self.vehicle.gravity
+        self.imu = Imu(sensors.imu, noise_scale, g, r.imu_noise_factor(self.ctrl_freq))
         self.attitude_sensor = AttitudeSensor(sensors.attitude, noise_scale)
-        self.barometer = Barometer(sensors.barometer, noise_scale)
-        self.odometry = VisualOdometry(sensors.odometry, noise_scale)
+        self.barometer = Barometer(sensors.barometer, noise_scale, r.barometer_airspeed_coefficient, g)
+        self.odometry = VisualOdometry(
+            sensors.odometry,
+            noise_scale,
+            scale_bias=r.odometry_scale_bias,
+            dropout_rate_gain=r.odometry_dropout_rate_gain,
+            dropout_burst_frames=r.odometry_dropout_burst_frames,
+        )
         self.depth_camera = DepthCamera(self.camera, sensors.depth, noise_scale)
-        self.detector = TargetDetector(self.detector_camera, sensors.detector, noise_scale)
+        self.detector = TargetDetector(
+            self.detector_camera,
+            sensors.detector,
+            noise_scale,
+            min_box=r.detector_min_box,
+            miss_burst_frames=r.miss_burst_frames,
+            false_positive_burst_frames=r.false_positive_burst_frames,
+        )
 
     # ------------------------------------------------------------------ helpers
     def _transform_scene(self, scene):
@@ -294,7 +336,8 @@ class HuntEnv(gym.Env):
         )
 
     def _truth(self, st, a_W) -> Truth:
-        return Truth(self.t, st.p_WB, st.q_WB, st.v_WB, st.omega_B, a_W, self.scene.start_yaw, st.R_WB)
+        wind_W = None if self.wind is None else np.array(self.wind.current_W)
+        return Truth(self.t, st.p_WB, st.q_WB, st.v_WB, st.omega_B, a_W, self.scene.start_yaw, st.R_WB, wind_W)
 
     def _target_pose(self, t: float | None = None):
         """The target's position in W and yaw at ``t`` (default: now)."""
@@ -335,7 +378,14 @@ class HuntEnv(gym.Env):
             ground_range = st.p_WB[2] / down if down > 1e-3 else np.inf
             structure = 0.5 if ground_range <= self.camera.far else 0.0
             median_depth = min(ground_range, self.camera.far)
-        velocity, valid_vo = self.odometry.read(self._delayed("odometry", now), structure, median_depth, rng)
+        st = self._delayed("odometry", now)
+        # the mean over the frame interval: from the truth one interval before this frame's
+        earlier = (
+            self._history.at(self._latency["odometry"] + self._frame_interval)
+            if self.realism.odometry_frame_average
+            else None
+        )
+        velocity, valid_vo = self.odometry.read(st, structure, median_depth, rng, earlier, self._frame_interval)
         if valid_vo:  # a dropout keeps the last good estimate; velocity_valid says it is stale
             self._velocity = velocity
         self._velocity_valid = 1.0 if valid_vo else 0.0
@@ -484,6 +534,9 @@ class HuntEnv(gym.Env):
             plant_seed = int(self.np_random.integers(0, 2**63 - 1))
             self.plant = draw_plant(self.vehicle, self.realism, np.random.default_rng(plant_seed))
             self.world.set_plant(self.plant)
+        # Wind and perception statistics draw from streams of their own (derived from the
+        # sensor seed, nothing drawn from np_random): one effect off leaves the others'.
+        self._start_effects(int(sensor_seed))
         self.world.build(self.scene)
         self._target_time = 0.0
         self._clearance = Clearance(self.scene)
@@ -512,12 +565,37 @@ class HuntEnv(gym.Env):
         info["realism"] = self._realism_info()
         return obs, info
 
+    def _start_effects(self, sensor_seed: int) -> None:
+        """The episode's wind and perception statistics, each on its own stream, only
+        where its knob is on (``"ideal"`` creates none)."""
+        r = self.realism
+
+        def stream(on, effect):
+            return effect_rng(sensor_seed, effect) if on else None
+
+        self.wind = None
+        if r.blows:
+            spec = self.spec_task
+            dt = 1.0 / self.physics_freq
+            self.wind = draw_wind(r, spec.altitude, spec.speed, self.scene.start_yaw, dt, stream(True, "wind"))
+        self.detector.reset_statistics(
+            stream(r.miss_burst_frames > 0, "miss"), stream(r.false_positive_burst_frames > 0, "false_positive")
+        )
+        self.odometry.reset_statistics(
+            stream(r.odometry_scale_bias > 0, "odometry_scale"),
+            stream(r.odometry_dropout_burst_frames > 0, "odometry_dropout"),
+        )
+
     def _realism_info(self) -> dict[str, float | tuple[float, ...]]:
-        """The episode's delays [s] (the command delay as applied, in physics steps) and
-        true vehicle (:meth:`hunt_env.realism.PlantParams.as_info`)."""
+        """The episode's delays [s] (the command delay as applied, in physics steps), true
+        vehicle (:meth:`hunt_env.realism.PlantParams.as_info`), wind
+        (:meth:`hunt_env.wind.Wind.as_info`: mean wind in W, its speed, gust sigmas and
+        correlation times along, across the mean wind and up) and VO scale factor."""
         out: dict[str, float | tuple[float, ...]] = {f"{k}_latency": v for k, v in self._latency.items()}
         out["command_delay"] = self._command_delay
         out.update(self.plant.as_info(self.vehicle))
+        out.update(CALM_INFO if self.wind is None else self.wind.as_info())
+        out["odometry_scale"] = self.odometry.scale_factor
         return out
 
     def step(self, action):
@@ -533,12 +611,14 @@ class HuntEnv(gym.Env):
         f_cmd, rate_loop = self._action.motor_commands(self.vehicle, a, self._last_obs)
         v_prev = self._state.v_WB
         touched = False
-        if self._commands is None:
+        commands, wind = self._commands, self.wind
+        if commands is None and wind is None:
             for _ in range(self.substeps):
                 touched |= self.world.step(f_cmd, rate_loop)
-        else:  # each physics step applies what was commanded command_delay ago
+        else:  # each physics step applies what was commanded command_delay ago, in its wind
             for _ in range(self.substeps):
-                touched |= self.world.step(*self._commands.push((f_cmd, rate_loop)))
+                f, loop = (f_cmd, rate_loop) if commands is None else commands.push((f_cmd, rate_loop))
+                touched |= self.world.step(f, loop, None if wind is None else wind.step())
         self.t += self.ctrl_dt
         target_p, target_yaw = self._target_pose()
         if target_p is not None:

@@ -45,7 +45,9 @@ _SPACES = """
     ``track``), ``termination``, ``target_confidence``, ``motor_thrust``; the reset
     ``info["realism"]`` holds the episode's latencies, command delay and true vehicle
     (mass, thrust_scale, thrust_to_weight, motor time constants up and down,
-    rotor_drag_coefficient, body_drag).
+    rotor_drag_coefficient, body_drag), its wind (mean_wind_W [m/s in W],
+    mean_wind_speed, gust_sigma [m/s] and gust_time_constant [s] along and across the
+    mean wind and up) and odometry_scale (the VO scale factor).
 """
 
 _ARGS = """
@@ -75,13 +77,28 @@ _ARGS = """
     | mass_mismatch, thrust_mismatch | float | 0 / 0.10, 0.08 | per-episode true mass, thrust per commanded N: +-share |
     | motor_tau_mismatch | float | 0 / 0.25 | true motor time constants, up and down drawn apart: +-share |
     | yaw_torque_mismatch, drag_mismatch | float | 0 / 0.15, 0.20 | true yaw-torque ratio and body drag: +-share |
+    | max_wind_speed | float | 0 / 3 | per-episode mean wind, uniform in [0, this] m/s, any direction, <= 15 |
+    | gust_intensity | float | 0 / 0.5 | Dryden gusts' horizontal sigma [m/s], <= 5 (MIL-F-8785C low altitude) |
+    | barometer_airspeed_coefficient | float | 0 / 0.1 | k: altitude off by -k v_air^2 / (2 g), -1..1 |
+    | detector_min_box | float | 0 / 6 | shortest box side detected [px of 320x240] (6 px: a mannequin at ~14 m) |
+    | miss_burst_frames, false_positive_burst_frames | float | 0 / 6, 4 | mean burst [frames]; 0: i.i.d. |
+    | odometry_frame_average | bool | False / True | VO velocity: the mean over its frame interval |
+    | odometry_scale_bias | float | 0 / 0.03 | per-episode VO scale factor: +-share |
+    | odometry_dropout_rate_gain | float | 0 / 0.25 | g of the VO dropout p0 (1 + g w^2), w the body rate |
+    | odometry_dropout_burst_frames | float | 0 / 4 | mean VO dropout burst [frames]; 0: i.i.d. |
+    | imu_noise_density | bool | False / True | IMU white noise as densities: per-sample sigma x sqrt(ctrl_freq / 50) |
 
     The rows after ``realism`` are keyword-only knobs over its preset (default column:
     the "ideal" / "field" value; ``hunt_env.realism``).  The observation at ``t`` holds each
     sensor's reading of the state at ``t - latency`` (interpolated between control steps);
     a camera frame is captured its latency before it is delivered and held until the
     next.  The mismatch factors are drawn uniformly once per episode from the seed;
-    ``env.unwrapped.published`` keeps the nominal values.
+    ``env.unwrapped.published`` keeps the nominal values.  The wind acts on the vehicle
+    only, through the drag on the airspeed, and is never observed; the barometer reads
+    its airspeed (k = 0.1: 0.51 m low at 10 m/s).  Misses, false positives and VO
+    dropouts keep their per-frame rates (``miss_rate``, ...) as long-run shares and come
+    in bursts; the VO dropout probability, g in [s^2/rad^2], doubles at 2 rad/s with
+    g = 0.25 and reads ``velocity_valid = 0``.  These effects ignore ``noise_scale``.
 
     Per episode: ``env.reset(seed=s, options={"speed": 3.0, "density": 0.05})`` (density:
     forest tasks) flies that episode with those set-points; ``env.unwrapped.set_curriculum(

@@ -37,7 +37,7 @@ class TruthHistory:
         """The truth ``age`` seconds before the newest one.
 
         Exact at a multiple of ``dt``; between two control steps position, velocity, body
-        rate and acceleration are interpolated linearly and the attitude quaternion
+        rate, acceleration and wind are interpolated linearly and the attitude quaternion
         normalised-linearly.  Older than the episode: its first state.
         """
         states = self._states
@@ -63,6 +63,7 @@ class TruthHistory:
             a_WB=(1.0 - w) * newer.a_WB + w * older.a_WB,
             psi0=newer.psi0,
             R_WB=quat_to_rotmat(q),
+            wind_W=None if newer.wind_W is None else (1.0 - w) * newer.wind_W + w * older.wind_W,
         )
 
 

@@ -1,4 +1,5 @@
-"""Field realism: sensor latency, command delay and a plant that differs from the model.
+"""Field realism: sensor latency, command delay, a plant that differs from the model, wind,
+the barometer's airspeed error and perception statistics.
 
 ``HuntEnv(realism=...)`` takes a preset name or a :class:`RealismParams`; the individual
 knobs (the dataclass's fields) are environment keywords too and override the preset's
@@ -11,8 +12,9 @@ preset              meaning
                     the published :class:`~hunt_env.vehicle.VehicleParams` (the
                     default: no extra random draw, episodes as before)
 ``"field"``         :data:`FIELD`: tens of milliseconds on the camera streams, a few
-                    on the flight controller's, a command delay, and per episode a
-                    true vehicle drawn around the published one
+                    on the flight controller's, a command delay, per episode a true
+                    vehicle drawn around the published one and a wind with gusts,
+                    the barometer's airspeed error, and burstier, coarser perception
 ==================  ==============================================================
 
 Latency: the observation at time ``t`` holds each sensor's reading of the state at
@@ -38,8 +40,50 @@ the rotor yaw-torque ratio and the body drag (one factor for the three axes).
 ``env.unwrapped.published`` keeps the nominal values; the reset ``info["realism"]``
 records the episode's draw and delays (:meth:`PlantParams.as_info`).
 
-Not modelled yet: wind and gusts, the barometer's dynamic pressure error, camera
-extrinsics, and perception statistics beyond the sensors' own noise models.
+Wind (:mod:`hunt_env.wind`): per episode a mean wind, horizontal, of a speed drawn
+uniformly in ``[0, max_wind_speed]`` and a direction drawn uniformly relative to the
+take-off heading, plus Dryden gusts: one first-order shaping filter of white noise per
+axis (along the mean wind, across it, vertical), integrated at the physics rate, of
+horizontal standard deviation ``gust_intensity`` and the MIL-F-8785C low-altitude
+vertical intensity and length scales at the task's loiter altitude
+(:func:`hunt_env.wind.low_altitude_turbulence`).  The body drag acts on the airspeed
+``v - wind``; nothing about the wind is published (the reset ``info["realism"]`` has the
+mean wind and the gusts' parameters).
+
+Barometer airspeed error: the barometric altitude reads ``-k |v_air|^2 / (2 g)`` off
+(``k = barometer_airspeed_coefficient``: a positive ``k`` reads low, the static port
+seeing a share ``k`` of the dynamic pressure), ``v_air`` the airspeed, wind and gusts
+included (:class:`~hunt_env.sensors.barometer.Barometer`).
+
+Perception statistics (:mod:`hunt_env.sensors.bursts`):
+
+* the detector reports a box only when its shorter side is at least
+  ``detector_min_box`` pixels of the 320 x 240 detector image (the task's acquisition,
+  scored on ``info["target_confidence"]``, does not change);
+* misses and false positives are two-state Markov chains, advanced once per detector
+  frame, with the published per-frame rates as their long-run shares and mean burst
+  lengths ``miss_burst_frames`` and ``false_positive_burst_frames`` (0: i.i.d. draws as
+  in ``"ideal"``); a false-positive burst repeats one spurious box;
+* visual odometry: with ``odometry_frame_average`` the velocity is the mean over the
+  frame interval (the displacement between two frames over the interval, in the body
+  frame of the newer); it is scaled by a per-episode factor drawn uniformly in
+  ``[1 - r, 1 + r]`` (``r = odometry_scale_bias``); its dropout probability per frame
+  grows with the body rate, ``p(w) = min(1, p0 (1 + g w^2))`` (``p0`` the published
+  ``OdometryParams.dropout``, ``g = odometry_dropout_rate_gain``, ``w = |omega_B|``),
+  and with ``odometry_dropout_burst_frames`` the dropouts come in bursts of that mean
+  length ``L`` (longer where ``p(w) > L / (L + 1)`` needs it), with ``p(w)`` their
+  long-run share; a dropped frame reads ``velocity_valid = 0``;
+* with ``imu_noise_density`` the IMU's white noise is a density: the published
+  per-sample sigmas hold at :data:`IMU_DENSITY_REFERENCE_RATE` and scale with
+  ``sqrt(ctrl_freq / 50 Hz)`` (200 Hz: twice the sigma per sample).
+
+These effects do not scale with ``noise_scale``.  Their random draws come from streams
+of their own, derived from the episode's sensor seed (the wind's and the perception
+statistics' apart), so that switching one effect off leaves every other draw as it was;
+``"ideal"`` creates none of them.
+
+Not modelled yet: camera extrinsics mismatch, depth rendered finer and min-pooled with
+edge artefacts, vibration.
 """
 
 from __future__ import annotations
@@ -62,6 +106,9 @@ __all__ = [
     "PlantParams",
     "draw_plant",
     "command_delay_steps",
+    "IMU_DENSITY_REFERENCE_RATE",
+    "EFFECT_STREAMS",
+    "effect_rng",
 ]
 
 #: Largest latency or command delay a knob accepts [s].
@@ -79,6 +126,41 @@ _LATENCIES = (
     "barometer_latency",
 )
 _MISMATCHES = ("mass_mismatch", "thrust_mismatch", "motor_tau_mismatch", "yaw_torque_mismatch", "drag_mismatch")
+#: Knobs that are a mean burst length in frames: 0 (off: i.i.d.) or in ``[1, MAX_BURST]``.
+_BURSTS = ("miss_burst_frames", "false_positive_burst_frames", "odometry_dropout_burst_frames")
+_SWITCHES = ("odometry_frame_average", "imu_noise_density")
+#: Knobs of the perception statistics that draw from their own per-episode stream.
+_PERCEPTION_DRAWS = (*_BURSTS, "odometry_scale_bias")
+
+#: Largest mean wind speed a draw may reach [m/s].
+MAX_WIND_SPEED = 15.0
+#: Largest horizontal gust standard deviation [m/s].
+MAX_GUST_INTENSITY = 5.0
+#: Largest mean burst length [frames].
+MAX_BURST = 1000.0
+#: Largest minimum detector box [px] (half the detector image's height).
+MAX_MIN_BOX = 120.0
+#: Control rate at which the published per-sample IMU sigmas hold when they are read as
+#: densities (``imu_noise_density``) [Hz]: the default ``ctrl_freq``.
+IMU_DENSITY_REFERENCE_RATE = 50.0
+
+
+def _check_burst(name: str, value) -> float:
+    """A mean burst length: 0 (off) or in ``[1, MAX_BURST]`` frames."""
+    try:
+        ok = float(value) == 0.0 or 1.0 <= float(value) <= MAX_BURST
+    except (TypeError, ValueError, OverflowError):
+        ok = False
+    if not ok:
+        raise ValueError(f"{name} must be 0 (off) or in [1, {MAX_BURST:g}] frames, got {value!r}")
+    return float(value)
+
+
+def _check_switch(name: str, value) -> bool:
+    """An on/off knob: ``True``/``False`` (or 1/0)."""
+    if isinstance(value, (bool, np.bool_)) or (isinstance(value, (int, float)) and value in (0, 1)):
+        return bool(value)
+    raise ValueError(f"{name} must be True or False, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -101,6 +183,29 @@ class RealismParams:
     :param yaw_torque_mismatch: relative half-width of the rotor yaw-torque ratio
         ``kappa``.
     :param drag_mismatch: relative half-width of the body drag (one factor, three axes).
+    :param max_wind_speed: largest mean wind speed [m/s]; each episode draws its speed
+        uniformly in ``[0, max_wind_speed]``, horizontal, in a uniform direction.
+    :param gust_intensity: horizontal standard deviation of the Dryden gusts [m/s]
+        (along and across the mean wind; vertical and length scales from the
+        low-altitude model).
+    :param barometer_airspeed_coefficient: share ``k`` of the dynamic pressure the
+        barometer reads: its altitude is off by ``-k |v_air|^2 / (2 g)`` [m], in
+        ``[-1, 1]`` (positive reads low).
+    :param detector_min_box: shortest box side the detector reports [px of the 320 x 240
+        detector image]; 0: any box of at least a pixel, as in ``"ideal"``.
+    :param miss_burst_frames: mean length of a burst of missed detections [frames];
+        0: i.i.d. misses.
+    :param false_positive_burst_frames: mean length of a false-positive burst [frames];
+        0: i.i.d. false positives.
+    :param odometry_frame_average: visual odometry reports the mean velocity over its
+        frame interval instead of the velocity at the frame instant.
+    :param odometry_scale_bias: relative half-width of the per-episode VO scale factor.
+    :param odometry_dropout_rate_gain: ``g`` of the VO dropout probability
+        ``p0 (1 + g |omega_B|^2)`` [s^2/rad^2]; 0: independent of the body rate.
+    :param odometry_dropout_burst_frames: mean length of a VO dropout burst [frames];
+        0: i.i.d. dropouts.
+    :param imu_noise_density: the IMU white noise is a density (per-sample sigma
+        ``~ sqrt(ctrl_freq)``, the published values at 50 Hz) instead of per sample.
     """
 
     depth_latency: float = 0.0
@@ -115,12 +220,35 @@ class RealismParams:
     motor_tau_mismatch: float = 0.0
     yaw_torque_mismatch: float = 0.0
     drag_mismatch: float = 0.0
+    max_wind_speed: float = 0.0
+    gust_intensity: float = 0.0
+    barometer_airspeed_coefficient: float = 0.0
+    detector_min_box: float = 0.0
+    miss_burst_frames: float = 0.0
+    false_positive_burst_frames: float = 0.0
+    odometry_frame_average: bool = False
+    odometry_scale_bias: float = 0.0
+    odometry_dropout_rate_gain: float = 0.0
+    odometry_dropout_burst_frames: float = 0.0
+    imu_noise_density: bool = False
 
     def __post_init__(self):
+        def check(name, lo, hi, unit=""):
+            object.__setattr__(self, name, check_in_range(name, getattr(self, name), lo, hi, unit=unit))
+
         for name in (*_LATENCIES, "command_delay"):
-            object.__setattr__(self, name, check_in_range(name, getattr(self, name), 0.0, MAX_DELAY, unit="s"))
-        for name in _MISMATCHES:
-            object.__setattr__(self, name, check_in_range(name, getattr(self, name), 0.0, MAX_MISMATCH))
+            check(name, 0.0, MAX_DELAY, "s")
+        for name in (*_MISMATCHES, "odometry_scale_bias"):
+            check(name, 0.0, MAX_MISMATCH)
+        check("max_wind_speed", 0.0, MAX_WIND_SPEED, "m/s")
+        check("gust_intensity", 0.0, MAX_GUST_INTENSITY, "m/s")
+        check("barometer_airspeed_coefficient", -1.0, 1.0)
+        check("detector_min_box", 0.0, MAX_MIN_BOX, "px")
+        check("odometry_dropout_rate_gain", 0.0, 100.0, "s^2/rad^2")
+        for name in _BURSTS:
+            object.__setattr__(self, name, _check_burst(name, getattr(self, name)))
+        for name in _SWITCHES:
+            object.__setattr__(self, name, _check_switch(name, getattr(self, name)))
 
     @property
     def latencies(self) -> dict[str, float]:
@@ -138,6 +266,21 @@ class RealismParams:
         """Whether an episode draws its true vehicle (some mismatch half-width > 0)."""
         return any(getattr(self, name) > 0.0 for name in _MISMATCHES)
 
+    @property
+    def blows(self) -> bool:
+        """Whether an episode has wind (a mean wind or gusts)."""
+        return self.max_wind_speed > 0.0 or self.gust_intensity > 0.0
+
+    @property
+    def draws_perception(self) -> bool:
+        """Whether the perception statistics draw (a burst chain or the VO scale)."""
+        return any(getattr(self, name) > 0.0 for name in _PERCEPTION_DRAWS)
+
+    def imu_noise_factor(self, ctrl_freq: float) -> float:
+        """What multiplies the published per-sample IMU sigmas at ``ctrl_freq`` [Hz]:
+        ``sqrt(ctrl_freq / 50)`` with ``imu_noise_density``, else exactly 1."""
+        return math.sqrt(ctrl_freq / IMU_DENSITY_REFERENCE_RATE) if self.imu_noise_density else 1.0
+
 
 #: Today's simulation: no latency, no delay, plant = published model.
 IDEAL = RealismParams()
@@ -147,7 +290,14 @@ IDEAL = RealismParams()
 #: a detector pipeline 50 ms; IMU, attitude and barometer through the flight
 #: controller's link 5 ms; link plus ESC 20 ms to the motors.  Per episode: mass
 #: +-10 %, thrust constant +-8 %, motor time constants +-25 %, yaw-torque ratio +-15 %,
-#: drag +-20 %.
+#: drag +-20 %.  Wind: a mean of 0-3 m/s (a light to gentle breeze) and gusts of
+#: 0.5 m/s horizontal standard deviation.  The barometer reads 10 % of the dynamic
+#: pressure (0.51 m low at 10 m/s, 0.13 m at 5 m/s; ArduPilot and PX4 calibrate such
+#: errors of 0.5-1 m at 10 m/s away).  The detector needs a 6 px box (a mannequin at
+#: about 14 m), misses in bursts of 6 frames and false positives in bursts of 4 (0.2 s
+#: and 0.13 s at 30 Hz).  VO: mean velocity over the frame, +-3 % scale per episode,
+#: dropouts in bursts of 4 frames, twice as likely at 2 rad/s and five times at 4 rad/s.
+#: IMU noise as densities.
 FIELD = RealismParams(
     depth_latency=0.040,
     odometry_latency=0.030,
@@ -161,6 +311,17 @@ FIELD = RealismParams(
     motor_tau_mismatch=0.25,
     yaw_torque_mismatch=0.15,
     drag_mismatch=0.20,
+    max_wind_speed=3.0,
+    gust_intensity=0.5,
+    barometer_airspeed_coefficient=0.1,
+    detector_min_box=6.0,
+    miss_burst_frames=6.0,
+    false_positive_burst_frames=4.0,
+    odometry_frame_average=True,
+    odometry_scale_bias=0.03,
+    odometry_dropout_rate_gain=0.25,
+    odometry_dropout_burst_frames=4.0,
+    imu_noise_density=True,
 )
 
 #: The presets by name.
@@ -262,6 +423,23 @@ def draw_plant(nominal: VehicleParams, realism: RealismParams, rng: np.random.Ge
         rotor_drag_coefficient=nominal.rotor_drag_coefficient * kappa,
         body_drag=tuple(float(d) * drag for d in nominal.body_drag),
     )
+
+
+#: The per-episode random streams of the effects that draw while an episode runs:
+#: ``numpy.random.default_rng([sensor_seed, EFFECT_STREAMS[name]])``, apart from the
+#: sensor noise's ``default_rng(sensor_seed)`` and from each other.
+EFFECT_STREAMS: dict[str, int] = {
+    "wind": 1,
+    "miss": 2,
+    "false_positive": 3,
+    "odometry_scale": 4,
+    "odometry_dropout": 5,
+}
+
+
+def effect_rng(sensor_seed: int, effect: str) -> np.random.Generator:
+    """The episode's stream of ``effect`` (a key of :data:`EFFECT_STREAMS`)."""
+    return np.random.default_rng([int(sensor_seed), EFFECT_STREAMS[effect]])
 
 
 def command_delay_steps(realism: RealismParams, physics_freq: float) -> int:

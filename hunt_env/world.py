@@ -14,7 +14,8 @@ physics step applies the four motor thrusts at the motor positions along +z_B, t
 drag torque about z_B and the linear body drag at the centre of mass.  Motor lag is
 integrated here too, per physics step.  The simulated vehicle is the published one
 unless :meth:`World.set_plant` gives it other true values (``realism="field"``: mass,
-thrust per commanded newton, asymmetric motor lag, yaw-torque ratio, drag).
+thrust per commanded newton, asymmetric motor lag, yaw-torque ratio, drag); with wind
+(:mod:`hunt_env.wind`) the drag acts on the airspeed.
 """
 
 from __future__ import annotations
@@ -370,12 +371,14 @@ class World:
         R_WB = np.array(pb.getMatrixFromQuaternion(q, physicsClientId=c)).reshape(3, 3)
         return VehicleState(np.array(p), quat_from_xyzw(q), np.array(v), R_WB.T @ np.array(w), R_WB)
 
-    def step(self, f_cmd: np.ndarray | None = None, rate_loop=None) -> bool:
+    def step(self, f_cmd: np.ndarray | None = None, rate_loop=None, wind_W=None) -> bool:
         """One physics step with motor commands ``f_cmd`` [N] (or ``rate_loop(state)``).
 
         ``rate_loop`` is the onboard controller of the ``ctbr`` action: it is called with
         the current state every physics step and returns motor commands.  A motor's
         thrust follows ``thrust_scale * f_cmd`` with the plant's lag (up or down).
+        ``wind_W`` [m/s] (three floats, ``None``: calm air) is the air's velocity in W
+        during the step: the body drag acts on the airspeed ``v - wind_W``.
         Returns whether the vehicle touched anything during the step.
         """
         # Scalar Python on 3-vectors: this runs at the physics rate and numpy's per-call
@@ -402,6 +405,8 @@ class World:
         tau_z = k * (f[0] - f[1] + f[2] - f[3])
         # World-frame torque and drag: PyBullet's LINK_FRAME torque on a base is unreliable.
         dx, dy, dz = self._drag_t
+        if wind_W is not None:
+            v = (v[0] - wind_W[0], v[1] - wind_W[1], v[2] - wind_W[2])
         bx = -dx * (r00 * v[0] + r10 * v[1] + r20 * v[2])
         by = -dy * (r01 * v[0] + r11 * v[1] + r21 * v[2])
         bz = -dz * (r02 * v[0] + r12 * v[1] + r22 * v[2])

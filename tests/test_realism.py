@@ -181,12 +181,19 @@ def test_mismatch_draws_are_seeded_bounded_and_unpublished():
         env.reset(seed=5)
         assert env.published.vehicle == nominal and env.vehicle == nominal
         assert env.world.plant == env.plant and env.plant.mass == draws[5]["mass"]
-        # the same scene and sensor draws as the ideal episode of that seed
+        # the same scene and sensor draws as the ideal episode of that seed: the flight
+        # controller's streams equal (IMU noise densities are exact at 50 Hz), the altitude
+        # up to the barometer's airspeed error at rest in the wind; visual odometry and the
+        # detector draw their statistics apart (tests/test_realism_field.py)
         obs_field, _ = env.reset(seed=5)
         obs_ideal, info_ideal = ideal.reset(seed=5)
         assert env.scene.obstacles == ideal.scene.obstacles and env.world.plant != ideal.world.plant
-        for key in obs_ideal:
+        for key in ("attitude", "gyro", "accel", "command"):
             np.testing.assert_array_equal(obs_field[key], obs_ideal[key], err_msg=key)
+        wind = np.array(env.wind.current_W)
+        baro_error = -FIELD.barometer_airspeed_coefficient * float(wind @ wind) / (2 * nominal.gravity)
+        assert abs(baro_error) > 1e-4
+        assert obs_field["altitude"][0] == pytest.approx(obs_ideal["altitude"][0] + baro_error, abs=1e-6)
         assert info_ideal["realism"]["mass"] == nominal.mass and info_ideal["realism"]["thrust_scale"] == 1.0
     finally:
         for e in (*envs, ideal):

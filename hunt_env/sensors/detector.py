@@ -4,6 +4,11 @@ Geometry is exact: the target's box corners are projected into the 320 x 240 det
 image (same field of view and mount as the depth camera).  Occlusion is real: rays from
 the camera to five points on the target are cast against the world, and the confidence
 scales with the fraction that reach the target unobstructed.
+
+Under ``realism="field"`` (:mod:`hunt_env.realism`) a box must be ``min_box`` pixels on
+its shorter side to be reported, and misses and false positives come in bursts
+(:class:`~hunt_env.sensors.bursts.BurstChain`: the data sheet's per-frame rates as their
+long-run shares); a false-positive burst repeats one spurious box.
 """
 
 from __future__ import annotations
@@ -15,6 +20,7 @@ import numpy as np
 
 from hunt_env.camera import CameraParams
 from hunt_env.contract import DETECTION_FIELDS
+from hunt_env.sensors.bursts import BurstChain
 from hunt_env.sensors.params import DetectorParams
 
 _CORNERS = np.array(list(itertools.product((-1, 1), repeat=3)), dtype=float)
@@ -32,14 +38,51 @@ class TargetDetector:
     :param camera: detector camera (320 x 240).
     :param params: data sheet; ``miss_rate`` and ``false_positive_rate`` are per frame.
     :param noise_scale: multiplies the box and depth noise.
+    :param min_box: shortest box side reported [px]; 0: any box of a pixel or more.
+    :param miss_burst_frames: mean length of a miss burst [frames]; 0: i.i.d. misses.
+    :param false_positive_burst_frames: mean length of a false-positive burst [frames];
+        0: i.i.d. false positives.
     """
 
-    def __init__(self, camera: CameraParams, params: DetectorParams, noise_scale: float):
+    def __init__(
+        self,
+        camera: CameraParams,
+        params: DetectorParams,
+        noise_scale: float,
+        min_box: float = 0.0,
+        miss_burst_frames: float = 0.0,
+        false_positive_burst_frames: float = 0.0,
+    ):
         self.camera, self.params, self.scale = camera, params, noise_scale
+        self.min_box = float(min_box)
+        self._miss = BurstChain("miss_burst_frames", params.miss_rate, miss_burst_frames) if miss_burst_frames else None
+        self._spurious = (
+            BurstChain("false_positive_burst_frames", params.false_positive_rate, false_positive_burst_frames)
+            if false_positive_burst_frames
+            else None
+        )
+        self._miss_rng: np.random.Generator | None = None
+        self._spurious_rng: np.random.Generator | None = None
+        self._spurious_box: np.ndarray | None = None  # the box of the false-positive burst in progress
         self.last_visible_fraction = 0.0
 
     def reset(self, rng: np.random.Generator) -> None:
         self.last_visible_fraction = 0.0
+
+    def reset_statistics(self, miss_rng: np.random.Generator | None, spurious_rng: np.random.Generator | None) -> None:
+        """Start an episode's burst chains in their stationary distributions, each on its
+        own stream (only where its knob is on)."""
+        self._spurious_box = None
+        if self._miss is not None:
+            self._miss_rng = miss_rng
+            self._miss.reset(miss_rng)
+        if self._spurious is not None:
+            self._spurious_rng = spurious_rng
+            self._spurious.reset(spurious_rng)
+
+    def large_enough(self, box: np.ndarray) -> bool:
+        """Whether a box ``[u, v, w, h, depth]`` is at least ``min_box`` on its shorter side."""
+        return self.min_box == 0.0 or min(float(box[2]), float(box[3])) >= self.min_box
 
     def measure(
         self,
@@ -97,28 +140,45 @@ class TargetDetector:
         p, s, cam = self.params, self.scale, self.camera
         self.last_visible_fraction = visible
         out = np.zeros(len(DETECTION_FIELDS), dtype=np.float32)
-        if visible > 0:
+        # the chains advance every frame, whether the target is in view or not
+        missed = self._miss.step(self._miss_rng) if self._miss is not None else None
+        spurious = self._spurious.step(self._spurious_rng) if self._spurious is not None else None
+        if not spurious:
+            self._spurious_box = None
+        if visible > 0 and self.large_enough(box):
             distance = float(box[4])
             conf = (
                 visible * math.exp(-distance / p.range_scale) * math.exp(-float(np.linalg.norm(omega_B)) / p.rate_scale)
             )
-            if conf >= p.min_confidence and rng.random() >= p.miss_rate:
+            if conf >= p.min_confidence and (rng.random() >= p.miss_rate if missed is None else not missed):
                 noisy = box.copy()
                 noisy[:4] += rng.normal(0.0, p.box_noise * s, 4)
                 noisy[2:4] = np.maximum(noisy[2:4], 1.0)
                 noisy[4] = max(cam.near, distance + rng.normal(0.0, p.depth_noise * s * distance**2))
                 out[0], out[1], out[2:] = 1.0, conf, noisy
                 return out
-        if rng.random() < p.false_positive_rate:
-            w, h = rng.uniform(4, 40, 2)
-            out[0], out[1] = 1.0, rng.uniform(p.min_confidence, 0.4)
-            out[2:] = [
-                rng.uniform(w / 2, cam.width - w / 2),
-                rng.uniform(h / 2, cam.height - h / 2),
-                w,
-                h,
-                rng.uniform(2.0, cam.far),
-            ]
+        if spurious is None:
+            if rng.random() < p.false_positive_rate:
+                out[:] = self._draw_spurious(rng)
+        elif spurious:
+            if self._spurious_box is None:
+                self._spurious_box = self._draw_spurious(self._spurious_rng)
+            out[:] = self._spurious_box
+        return out
+
+    def _draw_spurious(self, rng: np.random.Generator) -> np.ndarray:
+        """A spurious detection anywhere in the image: box 4-40 px, confidence up to 0.4."""
+        p, cam = self.params, self.camera
+        out = np.zeros(len(DETECTION_FIELDS), dtype=np.float32)
+        w, h = rng.uniform(4, 40, 2)
+        out[0], out[1] = 1.0, rng.uniform(p.min_confidence, 0.4)
+        out[2:] = [
+            rng.uniform(w / 2, cam.width - w / 2),
+            rng.uniform(h / 2, cam.height - h / 2),
+            w,
+            h,
+            rng.uniform(2.0, cam.far),
+        ]
         return out
 
 
