@@ -321,10 +321,18 @@ def build_model(args: Args, venv, student_meta: dict | None = None):
     else:
         net_arch = {"pi": list(args.net_arch), "vf": list(args.vf_arch)}
         activation = args.activation
-    tb = os.path.join(args.out, "tb") if args.tensorboard and importlib.util.find_spec("tensorboard") else None
-    model = PPO(
-        "MlpPolicy",
-        venv,
+    policy_kwargs = dict(
+        net_arch=net_arch,
+        activation_fn={"relu": th.nn.ReLU, "tanh": th.nn.Tanh}[activation],
+        log_std_init=args.log_std_init,
+    )
+    model = PPO("MlpPolicy", venv, policy_kwargs=policy_kwargs, **_algorithm_kwargs(args))
+    return model, net_arch, activation
+
+
+def _algorithm_kwargs(args: Args) -> dict:
+    """The PPO keywords of the command line (every model this command builds)."""
+    return dict(
         n_steps=args.n_steps,
         batch_size=args.batch_size,
         n_epochs=args.n_epochs,
@@ -333,17 +341,13 @@ def build_model(args: Args, venv, student_meta: dict | None = None):
         gae_lambda=args.gae_lambda,
         clip_range=args.clip_range,
         ent_coef=args.ent_coef,
-        policy_kwargs=dict(
-            net_arch=net_arch,
-            activation_fn={"relu": th.nn.ReLU, "tanh": th.nn.Tanh}[activation],
-            log_std_init=args.log_std_init,
-        ),
-        tensorboard_log=tb,
+        tensorboard_log=os.path.join(args.out, "tb")
+        if args.tensorboard and importlib.util.find_spec("tensorboard")
+        else None,
         seed=args.seed,
         device="cpu",
         verbose=args.verbose,
     )
-    return model, net_arch, activation
 
 
 def _algorithm(meta: dict | None):
@@ -367,23 +371,8 @@ def _student_model(args: Args, venv, student_meta: dict):
     from policies.students import student_class
 
     cls, kwargs = student_class(student_meta)
-    tb = os.path.join(args.out, "tb") if args.tensorboard and importlib.util.find_spec("tensorboard") else None
     model = _algorithm(student_meta)(
-        cls,
-        venv,
-        n_steps=args.n_steps,
-        batch_size=args.batch_size,
-        n_epochs=args.n_epochs,
-        learning_rate=args.learning_rate,
-        gamma=args.gamma,
-        gae_lambda=args.gae_lambda,
-        clip_range=args.clip_range,
-        ent_coef=args.ent_coef,
-        policy_kwargs={**kwargs, "log_std_init": args.log_std_init},
-        tensorboard_log=tb,
-        seed=args.seed,
-        device="cpu",
-        verbose=args.verbose,
+        cls, venv, policy_kwargs={**kwargs, "log_std_init": args.log_std_init}, **_algorithm_kwargs(args)
     )
     _, params, _ = load_from_zip_file(args.init_from, load_data=False, device="cpu")
     state = params["policy"]
