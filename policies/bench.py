@@ -215,14 +215,19 @@ def _time_eager(pol, flats) -> list[float]:
 
     if not isinstance(pol, StudentPolicy):
         return []
-    eager = StudentPolicy(pol.sb3_policy, pol.meta, traced=False)
+    return _time_steps(StudentPolicy(pol.sb3_policy, pol.meta, traced=False).step, flats)
+
+
+def _time_steps(step, flats) -> list[float]:
+    """Seconds per ``step(flat, state) -> (action, state)`` call over ``flats``, the state
+    carried, after a warm-up."""
     state = None
     for f in flats[:_WARMUP]:
-        _, state = eager.step(f, state)
+        _, state = step(f, state)
     state, times = None, []
     for f in flats:
         t0 = time.perf_counter()
-        _, state = eager.step(f, state)
+        _, state = step(f, state)
         times.append(time.perf_counter() - t0)
     return times
 
@@ -241,15 +246,7 @@ def _time_onnx(pol, flats) -> dict:
 
     exporter = "dynamo" if importlib.util.find_spec("onnxscript") is not None else "torchscript"
     ox = OnnxStudent(student_to_onnx(pol.sb3_policy, pol.meta, exporter), threads=1)
-    state = None
-    for f in flats[:_WARMUP]:
-        _, state = ox.step(f, state)
-    state, t_onnx = None, []
-    for f in flats:
-        t0 = time.perf_counter()
-        _, state = ox.step(f, state)
-        t_onnx.append(time.perf_counter() - t0)
-    med, p95 = _ms(t_onnx)
+    med, p95 = _ms(_time_steps(ox.step, flats))
     diff = compare_onnx(ox, pol, flats)
     return {"onnx_infer_ms": med, "onnx_infer_p95_ms": p95, "onnx_max_abs_diff": diff["action_max_abs_diff"]}
 
