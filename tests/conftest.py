@@ -22,6 +22,22 @@ def mannequin_at(p):
     return Target("mannequin", TargetPath.stationary(p))
 
 
+@pytest.fixture(scope="session")
+def tiny_expert_dataset(tmp_path_factory):
+    """Two 2 s HuntForest-v0 expert episodes of ``train.distill --method collect`` (ctbr
+    data with velocity labels): the students' and fine-tuning tests' training data."""
+    import os
+
+    from train import distill
+
+    out = str(tmp_path_factory.mktemp("expert_data"))
+    distill.main(
+        ["--method", "collect", "--env", "HuntForest-v0", "--episodes", "2", "--workers", "0", "--out", out,
+         "--name", "t", "--env-kwargs", '{"time_limit": 2.0}', "--no-progress"]
+    )  # fmt: skip
+    return os.path.join(out, "t_data.npz")
+
+
 @pytest.fixture
 def clean_env():
     envs = []

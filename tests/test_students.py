@@ -13,20 +13,15 @@ import policies
 from hunt_env.actions import hover_action
 from policies.learned import CheckpointError
 from policies.students import STATE_DIM, HuntExtractor, StudentPolicy
-from train import distill, student
+from train import student
 
 SHORT = {"time_limit": 2.0}
 
 
 @pytest.fixture(scope="module")
-def dataset(tmp_path_factory):
+def dataset(tiny_expert_dataset):
     """Two 2 s expert episodes of HuntForest-v0 (ctbr data with velocity labels)."""
-    out = str(tmp_path_factory.mktemp("student_data"))
-    distill.main(
-        ["--method", "collect", "--env", "HuntForest-v0", "--episodes", "2", "--workers", "0", "--out", out,
-         "--name", "t", "--env-kwargs", '{"time_limit": 2.0}', "--no-progress"]
-    )  # fmt: skip
-    return os.path.join(out, "t_data.npz")
+    return tiny_expert_dataset
 
 
 def _train(dataset, out, *extra):

@@ -117,17 +117,13 @@ def test_corrupt_checkpoint_fails_saying_unreadable(run_dir, tmp_path):
 
 
 @pytest.fixture(scope="module")
-def recurrent_student(tmp_path_factory):
+def recurrent_student(tiny_expert_dataset, tmp_path_factory):
     """A tiny recurrent velocity student of train.student (BC on two 2 s expert episodes)."""
-    from train import distill, student
+    from train import student
 
     out = str(tmp_path_factory.mktemp("ppo_student"))
-    distill.main(
-        ["--method", "collect", "--env", "HuntForest-v0", "--episodes", "2", "--workers", "0", "--out", out,
-         "--name", "t", "--env-kwargs", '{"time_limit": 2.0}', "--no-progress"]
-    )  # fmt: skip
     student.main(
-        ["--data", os.path.join(out, "t_data.npz"), "--method", "bc", "--epochs", "2", "--val-episodes", "0",
+        ["--data", tiny_expert_dataset, "--method", "bc", "--epochs", "2", "--val-episodes", "0",
          "--out", out, "--no-progress", "--lstm-hidden", "16", "--net-arch", "32", "--seq-len", "16"]
     )  # fmt: skip
     return os.path.join(out, "bc_all_velocity_recurrent.zip")
