@@ -6,18 +6,25 @@ import math
 
 import numpy as np
 
-from controllers.hunt.ukf.config import DBP, ERROR_STATE_DIM, UKFConfig
+from controllers.hunt.ukf.config import DBA, DBP, DTH, DV, ERROR_STATE_DIM, UKFConfig
 from controllers.hunt.ukf.core import (
     E_Z,
     ManifoldUKF,
     all_finite,
     batch_quat_exp,
-    batch_quat_multiply,
     batch_quat_rotate,
 )
-from hunt_env.frames import quat_conjugate, quat_normalize, quat_to_rotmat
+from hunt_env.frames import quat_normalize, quat_to_rotmat
 
 __all__ = ["LoiterUKF"]
+
+# The barometer measures p_z + b_p; stacked below the attitude (which measures dtheta).
+_H_ALTITUDE = np.zeros((1, ERROR_STATE_DIM))
+_H_ALTITUDE[0, 2] = 1.0
+_H_ALTITUDE[0, DBP] = 1.0
+_H_ATTITUDE_ALTITUDE = np.vstack([np.eye(ERROR_STATE_DIM)[DTH], _H_ALTITUDE])
+_H_ALTITUDE.flags.writeable = False
+_H_ATTITUDE_ALTITUDE.flags.writeable = False
 
 
 class LoiterUKF(ManifoldUKF):
@@ -92,14 +99,15 @@ class LoiterUKF(ManifoldUKF):
             self._carry_attitude_and_biases(carry_from)
             self._set_state([0.0, 0.0, alt], v_RB, self.q_RB, self.b_p, self.b_a, self.b_g)
 
-    def _propagate(self, X, dt, imu):
-        a_B, omega_B = imu
-        Pp, Vv, Qq, Bp, Ba, Bg = X
-        Q_next = batch_quat_multiply(Qq, batch_quat_exp((omega_B - Bg) * dt))
+    def _propagate_velocity(self, dX, r, dt, a_B):
         # The reading of step k is the mean specific force over [k-1, k] expressed in the
-        # body at k (hunt_env's IMU), so it is rotated with the propagated attitude.
-        a_R = batch_quat_rotate(Q_next, a_B - Ba) - self.config.gravity * E_Z
-        return (Pp + Vv * dt, Vv + a_R * dt, Q_next, Bp, Ba, Bg)
+        # body at k (hunt_env's IMU), so it is rotated with the propagated attitude
+        # q r_i: R(q r_i) f = R(q) R(r_i) f.
+        f_B = a_B - (self.b_a + dX[:, DBA])
+        a_R = batch_quat_rotate(r, f_B) @ quat_to_rotmat(self.q_RB.tolist()).T - self.config.gravity * E_Z
+        V = (self.v_RB + dX[:, DV]) + a_R * dt
+        v_mean = self._Wm @ V
+        return v_mean, V - v_mean
 
     def _process_noise_diag(self, dt):
         c = self.config
@@ -129,30 +137,69 @@ class LoiterUKF(ManifoldUKF):
             return False
         imu, fresh = self._hold_imu(accel, gyro)
         if imu is None:  # no usable reading: hold attitude and velocity (a = R^T g e_z + b_a)
-            a_hold = quat_to_rotmat(self.q_RB).T @ (self.config.gravity * E_Z) + self.b_a
+            a_hold = quat_to_rotmat(self.q_RB.tolist()).T @ (self.config.gravity * E_Z) + self.b_a
             imu = (a_hold, self.b_g.copy())
-        ok = self._unscented_predict(float(dt), imu)
+        ok = self._unscented_predict(float(dt), imu[1], imu[0])
         if ok:
             self._gyro = np.array(imu[1], dtype=float)
         return ok and fresh
 
+    def _altitude_residual(self, altitude):
+        """``(H, y, R)`` of a barometric altitude [m] for :meth:`_linear_update`, or None."""
+        z = np.asarray(altitude, dtype=float).reshape(-1)
+        if z.shape != (1,) or not math.isfinite(z[0]):
+            return None
+        return _H_ALTITUDE, z - (self.p_RB[2] + self.b_p), np.array([[self.config.baro_noise**2]])
+
     def update_altitude(self, altitude) -> bool:
         """Fuse the barometric altitude [m]: ``z = p_z + b_p``."""
-        z = np.asarray(altitude, dtype=float).reshape(-1)
-        if z.shape != (1,) or not all_finite(z):
+        m = self._altitude_residual(altitude)
+        if m is None:
             return False
-        H = np.zeros((1, ERROR_STATE_DIM))
-        H[0, 2] = 1.0
-        H[0, DBP] = 1.0
-        y = z - (self.p_RB[2] + self.b_p)
-        ok, _ = self._linear_update(H, y, np.array([[self.config.baro_noise**2]]))
+        ok, _ = self._linear_update(*m)
         return ok
+
+    def update_attitude_and_altitude(self, q_RB, altitude) -> tuple[bool, bool]:
+        """Fuse an attitude and a barometer reading as one stacked linear update.
+
+        The two sensors' noises are independent (block-diagonal R), so this is the
+        sequential :meth:`update_attitude` then :meth:`update_altitude` up to the attitude
+        error's re-centring between the two, a second-order term (see the tests).  When
+        either reading is unusable (or the attitude is not initialised yet) it falls back
+        to the two single updates, which is also what happens if the stacked one fails.
+
+        :returns: ``(attitude fused, altitude fused)``.
+        """
+        q = self._attitude_reading(q_RB)
+        alt = self._altitude_residual(altitude)
+        if q is not None and alt is not None and self._attitude_initialised:
+            _, y_att, R_att = self._attitude_residual(q)
+            R = np.zeros((4, 4))
+            R[:3, :3] = R_att
+            R[3, 3] = alt[2][0, 0]
+            ok, _ = self._linear_update(_H_ATTITUDE_ALTITUDE, np.concatenate([y_att, alt[1]]), R)
+            if ok:
+                return True, True
+        return self.update_attitude(q_RB), self.update_altitude(altitude)
 
     def velocity_noise(self, v_B, median_depth: float | None = None) -> float:
         """Per-axis visual-odometry sigma [m/s]: ``base + per_speed |v| + per_depth d``."""
         c = self.config
-        d = c.vo_default_depth if median_depth is None or not all_finite(median_depth) else float(median_depth)
-        return c.vo_base + c.vo_per_speed * float(np.linalg.norm(v_B)) + c.vo_per_depth * max(d, 0.0)
+        if isinstance(median_depth, float):
+            d = median_depth if math.isfinite(median_depth) else c.vo_default_depth
+        else:
+            d = c.vo_default_depth if median_depth is None or not all_finite(median_depth) else float(median_depth)
+        v = np.asarray(v_B, dtype=float).reshape(-1)
+        return c.vo_base + c.vo_per_speed * math.sqrt(float(v @ v)) + c.vo_per_depth * max(d, 0.0)
+
+    @staticmethod
+    def _velocity_reading(v_B, valid) -> np.ndarray | None:
+        """The odometry velocity (3,) when it is valid and finite, else None."""
+        z = np.asarray(v_B, dtype=float).reshape(-1)
+        val = np.asarray(valid, dtype=float).reshape(-1)
+        if z.shape != (3,) or not all_finite(z, val) or val.size < 1 or val[0] < 0.5:
+            return None
+        return z
 
     def update_velocity(self, v_B, valid=1.0, median_depth: float | None = None) -> bool:
         """Fuse the visual-odometry velocity in B [m/s]: ``z = R(q)^T v``.
@@ -161,41 +208,55 @@ class LoiterUKF(ManifoldUKF):
         :param valid: observation ``velocity_valid``; skipped when 0 (or non-finite).
         :param median_depth: median scene depth [m] for the noise model, if known.
         """
-        z = np.asarray(v_B, dtype=float).reshape(-1)
-        val = np.asarray(valid, dtype=float).reshape(-1)
-        if z.shape != (3,) or not all_finite(z) or val.size < 1 or not all_finite(val) or val[0] < 0.5:
-            return False
+        z = self._velocity_reading(v_B, valid)
+        return z is not None and self._fuse_velocity(z, median_depth)
+
+    def _fuse_velocity(self, z: np.ndarray, median_depth: float | None) -> bool:
         # Noise at the *estimated* speed: at the measured one, slow readings would weigh
         # more and bias the estimate low (the same effect as for the detection depth).
         sigma = self.velocity_noise(self.v_RB, median_depth)
-        R = sigma**2 * np.eye(3)
+        R = sigma**2 * self._I[DV, DV]
+        R_RB = quat_to_rotmat(self.q_RB.tolist())
 
-        def h(X):
-            q = X[2]
-            return batch_quat_rotate(quat_conjugate(q.T).T, X[1])  # R(q)^T v
+        def h(dX):
+            # R(q exp(dtheta))^T (v + dv) = R(exp(-dtheta)) R(q)^T (v + dv); rows of (v + dv)^T R(q).
+            return batch_quat_rotate(batch_quat_exp(-dX[:, DTH]), (self.v_RB + dX[:, DV]) @ R_RB)
 
-        return self._unscented_update(h, z, R)
+        return self._sigma_update(h, z, R)
+
+    @staticmethod
+    def median_depth(depth) -> float | None:
+        """Median of the valid (finite, > 0) returns of a depth image [m], or None."""
+        if depth is None:
+            return None
+        d = np.asarray(depth, dtype=float).ravel()
+        d = d[np.isfinite(d) & (d > 0)]
+        n = d.size
+        if n == 0:
+            return None
+        # np.median's own result (the middle value, or the mean of the two middle ones)
+        # from one partition, without its generic-axis overhead.
+        k = n // 2
+        if n % 2:
+            return float(np.partition(d, k)[k])
+        part = np.partition(d, (k - 1, k))
+        return float((part[k - 1] + part[k]) / 2.0)
 
     def step(self, observation: dict, dt: float) -> dict[str, bool]:
-        """One control cycle from an observation Dict: predict, then every fresh update.
+        """One control cycle from an observation Dict: predict, then every fresh update
+        (attitude and altitude stacked, :meth:`update_attitude_and_altitude`).
 
         :returns: which parts were applied (``predict``, ``attitude``, ``altitude``,
             ``velocity``).
         """
-        depth = observation.get("depth")
-        median_depth = None
-        if depth is not None:
-            d = np.asarray(depth, dtype=float)
-            d = d[np.isfinite(d) & (d > 0)]
-            median_depth = float(np.median(d)) if d.size else None
-        return {
-            "predict": self.predict(observation.get("accel"), observation.get("gyro"), dt),
-            "attitude": self.update_attitude(observation.get("attitude")),
-            "altitude": self.update_altitude(observation.get("altitude")),
-            "velocity": self.update_velocity(
-                observation.get("velocity"), observation.get("velocity_valid", 0.0), median_depth
-            ),
-        }
+        applied = {"predict": self.predict(observation.get("accel"), observation.get("gyro"), dt)}
+        applied["attitude"], applied["altitude"] = self.update_attitude_and_altitude(
+            observation.get("attitude"), observation.get("altitude")
+        )
+        z = self._velocity_reading(observation.get("velocity"), observation.get("velocity_valid", 0.0))
+        # The depth median only sets the odometry noise: computed when a reading is fused.
+        applied["velocity"] = z is not None and self._fuse_velocity(z, self.median_depth(observation.get("depth")))
+        return applied
 
     def confidence(self) -> float:
         """``tr(P_pp)`` [m^2] of the loiter filter (grows with horizontal drift; the mode

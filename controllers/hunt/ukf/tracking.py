@@ -7,7 +7,7 @@ import math
 import numpy as np
 
 from controllers.hunt.ukf.config import DP, DV, ERROR_STATE_DIM, UKFConfig
-from controllers.hunt.ukf.core import ManifoldUKF, all_finite, batch_quat_exp, batch_quat_multiply
+from controllers.hunt.ukf.core import ManifoldUKF, all_finite
 from hunt_env.camera import CameraParams
 from hunt_env.contract import DETECTOR_IMAGE_SIZE
 from hunt_env.frames import quat_from_yaw, quat_multiply, quat_normalize, quat_to_rotmat, rotz
@@ -142,10 +142,8 @@ class TrackingUKF(ManifoldUKF):
         J[DV, DV] = Rz.T
         self._set_covariance(J @ self._P @ J.T)
 
-    def _propagate(self, X, dt, imu):
-        (omega_B,) = imu
-        Pp, Vv, Qq, Bp, Ba, Bg = X
-        return (Pp + Vv * dt, Vv, batch_quat_multiply(Qq, batch_quat_exp((omega_B - Bg) * dt)), Bp, Ba, Bg)
+    def _propagate_velocity(self, dX, r, dt, inputs):
+        return self.v_RB, None  # a random walk: its noise is in the process noise
 
     def _process_noise_diag(self, dt):
         c = self.config
@@ -171,7 +169,7 @@ class TrackingUKF(ManifoldUKF):
         imu, fresh = self._hold_imu(gyro)
         if imu is None:
             imu = (self.b_g.copy(),)
-        ok = self._unscented_predict(float(dt), imu)
+        ok = self._unscented_predict(float(dt), imu[0])
         if ok:
             self._gyro = np.array(imu[0], dtype=float)
         return ok and fresh
@@ -201,7 +199,7 @@ class TrackingUKF(ManifoldUKF):
         det = np.asarray(detection, dtype=float).reshape(-1)
         if det.shape != (7,) or not all_finite(det) or det[0] < 0.5:
             return None
-        conf, u, v, depth = det[1], det[2], det[3], det[6]
+        _, conf, u, v, _, _, depth = det.tolist()
         if not depth > 0.0 or conf < self.config.min_detection_confidence:
             return None
         q = None
@@ -214,22 +212,23 @@ class TrackingUKF(ManifoldUKF):
         cam, c = self.camera, self.config
         xn, yn = (u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy
         p_C = depth * np.array([xn, yn, 1.0])
-        R_RB = quat_to_rotmat(q)
+        R_RB = quat_to_rotmat(q.tolist())
         p_B = self._R_BC @ p_C + self._p_BC
         p_RB = -R_RB @ p_B
         # Where the noise model is evaluated: the prediction (fusion) or the measurement.
         p_CT = self.predicted_target_in_camera() if noise_at_prediction else None
         if p_CT is not None:
-            R_RB_n = quat_to_rotmat(self.q_RB)
+            R_RB_n = quat_to_rotmat(self.q_RB.tolist())
             d_n, xn_n, yn_n = p_CT[2], p_CT[0] / p_CT[2], p_CT[1] / p_CT[2]
             r2 = float(self.p_RB @ self.p_RB)
         else:
             R_RB_n, d_n, xn_n, yn_n = R_RB, depth, xn, yn
             r2 = float(p_B @ p_B)
         J = np.array([[d_n / cam.fx, 0.0, xn_n], [0.0, d_n / cam.fy, yn_n], [0.0, 0.0, 1.0]])
-        S_in = np.diag([c.box_noise**2, c.box_noise**2, (c.detection_depth_noise * d_n**2) ** 2 + 1e-6])
+        s_in = np.array([c.box_noise**2, c.box_noise**2, (c.detection_depth_noise * d_n**2) ** 2 + 1e-6])
         R_RC = R_RB_n @ self._R_BC
-        cov = R_RC @ (J @ S_in @ J.T) @ R_RC.T + (c.attitude_tilt_noise**2 * r2 + 1e-6) * np.eye(3)
+        # J diag(s_in) J^T, with the diagonal as a column scaling.
+        cov = R_RC @ ((J * s_in) @ J.T) @ R_RC.T + (c.attitude_tilt_noise**2 * r2 + 1e-6) * self._I[DP, DP]
         return p_RB, 0.5 * (cov + cov.T)
 
     def update_relative_velocity(self, v_RB, sigma: float) -> bool:
@@ -243,9 +242,7 @@ class TrackingUKF(ManifoldUKF):
         z = np.asarray(v_RB, dtype=float).reshape(-1)
         if z.shape != (3,) or not all_finite(z) or not self.has_target or not sigma > 0:
             return False
-        H = np.zeros((3, ERROR_STATE_DIM))
-        H[:, DV] = np.eye(3)
-        ok, _ = self._linear_update(H, z - self.v_RB, np.eye(3) * sigma**2)
+        ok, _ = self._linear_update(DV, z - self.v_RB, np.eye(3) * sigma**2)
         return ok
 
     def predicted_target_in_camera(self) -> np.ndarray | None:
@@ -254,7 +251,7 @@ class TrackingUKF(ManifoldUKF):
         predicted target is not in front of the camera."""
         if not self.has_target:
             return None
-        p_BT = quat_to_rotmat(self.q_RB).T @ (-self.p_RB)
+        p_BT = quat_to_rotmat(self.q_RB.tolist()).T @ (-self.p_RB)
         p_CT = self._R_BC.T @ (p_BT - self._p_BC)
         return p_CT if p_CT[2] > 0.1 else None
 
@@ -274,21 +271,19 @@ class TrackingUKF(ManifoldUKF):
         :param v_RB_prior: relative velocity prior used at acquisition [m/s].
         :returns: whether the detection changed the estimate.
         """
-        lost = not self.has_target or self._gate_rejections >= self.config.max_gate_rejections
-        meas = self.detection_to_p_RB(detection, q_RB, noise_at_prediction=not lost)
-        if meas is None:
-            return False
         det = np.asarray(detection, dtype=float).reshape(-1)
         if self._last_detection is not None and np.array_equal(det, self._last_detection):
+            return False
+        lost = not self.has_target or self._gate_rejections >= self.config.max_gate_rejections
+        meas = self.detection_to_p_RB(det, q_RB, noise_at_prediction=not lost)
+        if meas is None:
             return False
         z, R = meas
         if lost:
             self._acquire(z, R, v_RB_prior)
             self._last_detection = det.copy()
             return True
-        H = np.zeros((3, ERROR_STATE_DIM))
-        H[:, DP] = np.eye(3)
-        ok, nis = self._linear_update(H, z - self.p_RB, R, gate=self.config.gate_chi2)
+        ok, nis = self._linear_update(DP, z - self.p_RB, R, gate=self.config.gate_chi2)
         if ok:
             self._gate_rejections = 0
             self._last_detection = det.copy()
