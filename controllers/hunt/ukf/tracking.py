@@ -272,6 +272,8 @@ class TrackingUKF(ManifoldUKF):
         :returns: whether the detection changed the estimate.
         """
         det = np.asarray(detection, dtype=float).reshape(-1)
+        if det.shape != (7,) or not det[0] >= 0.5:  # no detection (the common case)
+            return False
         if self._last_detection is not None and np.array_equal(det, self._last_detection):
             return False
         lost = not self.has_target or self._gate_rejections >= self.config.max_gate_rejections
