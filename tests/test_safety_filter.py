@@ -21,7 +21,8 @@ from controllers.cascade import CascadeController
 from controllers.hunt.model import NX, OMEGA_B, Q_RB, V_RB
 from hunt_env.actions import ACTIONS
 from hunt_env.env import HuntEnv
-from hunt_env.vehicle import VehicleParams, rate_controller
+from hunt_env.frames import quat_to_rotmat
+from hunt_env.vehicle import VehicleParams, allocation_matrix, rate_controller
 from policies.base import Policy
 from policies.bench import benchmark_filter
 from policies.safety_filter import (
@@ -33,7 +34,7 @@ from policies.safety_filter import (
     brake_function,
     onboard_rate_loop,
 )
-from policies.safety_filter.model import BRAKE_MIN_LIFT
+from policies.safety_filter.model import BRAKE_MIN_LIFT, brake_ctbr, brake_motor_thrusts
 from tests.conftest import open_scene, wall
 
 VEH = VehicleParams()
@@ -222,7 +223,26 @@ def test_estimate_rotates_and_holds_velocity():
     obs = dict(obs, velocity=np.array([5.0, 5, 5]), velocity_valid=np.zeros(1), altitude=np.array([2.0]))
     x0, _, _, alt = est.update(obs)
     assert alt == 2.0
-    np.testing.assert_allclose(x0[V_RB], [0.0, 1.0, 0.0], atol=1e-9)  # held
+    np.testing.assert_allclose(x0[V_RB], [0.0, 1.0, 0.0], atol=1e-9)  # held (no accelerometer)
+
+
+def test_estimate_carries_the_velocity_on_the_accelerometer_through_a_dropout():
+    """Odometry lost while climbing at full thrust (2 g specific force along body z,
+    tilted 30 deg in pitch): 1 s later the estimate is the integral, 1 s x (R f - g),
+    not the stale 1 m/s; a valid frame then resets it to the odometry."""
+    est = OnboardEstimate(HuntEnv(task="HuntForest-v0", depth=False).published.camera, 0.02, SafetyFilterConfig())
+    q = np.asarray(tilted(1, 30.0))
+    f_B = np.array([0.0, 0.0, 2.0 * VEH.gravity])
+    obs = {"attitude": q, "velocity": np.array([1.0, 0, 0]), "velocity_valid": np.ones(1), "accel": f_B}
+    est.update(obs)
+    v_start = quat_to_rotmat(q) @ np.array([1.0, 0, 0])
+    for _ in range(50):
+        x0, _, _, _ = est.update(dict(obs, velocity_valid=np.zeros(1)))
+    a_R = quat_to_rotmat(q) @ f_B - np.array([0.0, 0.0, VEH.gravity])
+    np.testing.assert_allclose(x0[V_RB], v_start + 1.0 * a_R, atol=1e-9)
+    assert np.linalg.norm(x0[V_RB]) > 10.0
+    x0, _, _, _ = est.update(dict(obs, velocity=np.array([2.0, 0, 0])))
+    np.testing.assert_allclose(x0[V_RB], quat_to_rotmat(q) @ np.array([2.0, 0, 0]), atol=1e-9)
 
 
 class lambda_policy:
@@ -552,6 +572,61 @@ def _brake_rollout(cfg, x0, duration_s=3.0, dt=0.005):
         xs[Q_RB] /= np.linalg.norm(xs[Q_RB])
         out.append(xs)
     return np.array(out)
+
+
+def test_ground_returns_do_not_shorten_the_seen_range():
+    """Pitched 40 deg nose down over open ground 3 m below, the frame is all grass a few
+    metres away: counted as obstacles they hold the speed to 4.1 m/s; as the ground's
+    they leave the open view's 10.8 m/s; a wall 2.6 m ahead still gives 3.46 m/s, and
+    without an altitude every return counts as before."""
+    env = HuntEnv(task="HuntForest-v0", depth=False)
+    camera = env.published.camera
+    cfg = SafetyFilterConfig()
+    q = tilted(1, 40.0)
+    R = quat_to_rotmat(np.asarray(q))
+    # z-depth of each pixel's ray to the plane 3 m below the body (no return above the horizon).
+    rays_R = camera.pixel_rays() @ (R @ camera.R_BC).T
+    p_z = (R @ np.asarray(camera.p_BC))[2]
+    t = np.where(rays_R[..., 2] < -1e-6, (-3.0 - p_z) / np.minimum(rays_R[..., 2], -1e-6), 0.0)
+    grass = np.where((t > 0) & (t < camera.far), t, 0.0).astype(np.float32)
+    assert (grass > 0).mean() > 0.5  # the ground fills most of the frame
+    obs = {"attitude": np.asarray(q), "velocity": np.zeros(3), "velocity_valid": np.ones(1)}
+    for altitude, expected in ((3.0, math.sqrt(6.0 * 19.4)), (None, None)):
+        est = OnboardEstimate(camera, 0.02, cfg)
+        est.update(dict(obs, depth=grass, **({} if altitude is None else {"altitude": np.array([altitude])})))
+        if expected is None:
+            assert est.speed_limit() < 5.0  # 4.1 m/s
+        else:
+            assert est.speed_limit() == pytest.approx(expected, rel=1e-6)
+    est = OnboardEstimate(camera, 0.02, cfg)
+    wall_ahead = np.full((camera.height, camera.width), 2.6, dtype=np.float32)
+    est.update(dict(obs, attitude=np.array([1.0, 0, 0, 0]), depth=wall_ahead, altitude=np.array([3.0])))
+    assert est.speed_limit() == pytest.approx(math.sqrt(12.0), rel=1e-6)
+
+
+def test_thrusts_brake_keeps_its_torque_when_the_collective_is_low():
+    """Braking a 3.9 m/s climb at 57 deg roll and 8 rad/s roll rate asks for little
+    collective: the published rate loop's clip zeroes two motors and loses most of the
+    counter-torque; the thrusts brake shifts all four up instead, keeping the allocated
+    torque exactly, with every motor inside [0, f_max]."""
+    cfg = SafetyFilterConfig(codegen=False)
+    x = ca.SX.sym("x", NX)
+    shifted = ca.Function("b", [x], [brake_motor_thrusts(VEH, cfg, x)])
+    clipped = ca.Function("c", [x], [onboard_rate_loop(VEH, x, brake_ctbr(VEH, cfg, x))])
+    x0 = state(v=(0.0, 0.0, 3.9), omega=(8.0, 4.0, 0.0), q=tilted(0, 57.3))
+    f_shift = np.asarray(shifted(x0)).ravel()
+    f_clip = np.asarray(clipped(x0)).ravel()
+    A = allocation_matrix(VEH)
+    collective, omega_cmd = ACTIONS["ctbr"].to_command(VEH, np.asarray(brake_function(VEH, "ctbr", cfg)(x0)).ravel())
+    J = VEH.inertia_matrix
+    w = x0[OMEGA_B]
+    tau = J @ (np.asarray(VEH.rate_gain) * (omega_cmd - w)) + np.cross(w, J @ w)
+    assert np.all(f_shift >= -1e-12) and np.all(f_shift <= VEH.max_motor_thrust + 1e-12)
+    np.testing.assert_allclose((A @ f_shift)[1:], tau, rtol=1e-9, atol=1e-9)
+    assert (f_clip == 0.0).sum() >= 1
+    assert np.linalg.norm((A @ f_clip)[1:] - tau) > 0.3 * np.linalg.norm(tau)
+    thrusts_brake = np.asarray(brake_function(VEH, "thrusts", cfg)(x0)).ravel()
+    np.testing.assert_allclose(thrusts_brake, ACTIONS["thrusts"].from_command(VEH, f_shift), atol=1e-12)
 
 
 def test_brake_keeps_tilt_and_rates_from_every_state_it_admits(filters):

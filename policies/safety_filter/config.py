@@ -57,6 +57,10 @@ class SafetyFilterConfig:
     :param seen_range_quantile: see ``seen_deceleration`` (0.25: a quarter of the
         frame is nearer than ``range``; the ground fills the lower part of the frame).
     :param seen_speed_min: the seen-range bound never goes below this [m/s].
+    :param ground_band: a return less than this above the barometric ground [m] is the
+        ground's (the ground row's business) and does not shorten the seen range
+        (``OnboardEstimate._seen_range``); ``None``: every return counts.  0.5 m: the
+        barometer's bias (0.2 m standard deviation) with margin.
     :param terminal_rate: ``lam_T`` [1/s] of the terminal rows ``psi_1 = h' + lam_T h >= 0``
         at the end of the look-ahead, where the brake may still be moving: the approach
         speed left toward each point must be one the brake stops from
@@ -144,6 +148,7 @@ class SafetyFilterConfig:
     seen_deceleration: float | None = 3.0
     seen_range_quantile: float = 0.25
     seen_speed_min: float = 1.0
+    ground_band: float | None = 0.5
     terminal_rate: float = 1.5
     depth_stride: int = 1
     ttc_max: float = 2.0
@@ -231,6 +236,8 @@ class SafetyFilterConfig:
             raise ValueError(
                 f"SafetyFilterConfig.seen_range_quantile must be in [0, 1], got {self.seen_range_quantile!r}"
             )
+        if self.ground_band is not None and not (np.isfinite(self.ground_band) and self.ground_band >= 0):
+            raise ValueError(f"SafetyFilterConfig.ground_band must be >= 0 or None, got {self.ground_band!r}")
         if not (np.isfinite(self.seen_speed_min) and self.seen_speed_min > 0):
             raise ValueError(f"SafetyFilterConfig.seen_speed_min must be > 0, got {self.seen_speed_min!r}")
         if not 0 < self.brake_max_tilt < math.pi / 2:

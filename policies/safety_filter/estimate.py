@@ -1,7 +1,8 @@
 """The filter's onboard estimate: state and obstacle points from the observation alone.
 
 Only the observation is read: ``q_RB`` (``attitude``), ``v_RB = R(q_RB) v_B`` from the
-visual-odometry velocity (the last valid one is held), ``omega_B`` from the gyro,
+visual-odometry velocity (between its valid frames carried on by the accelerometer,
+``v_RB += (R(q_RB) f_B - g e_z) dt``), ``omega_B`` from the gyro,
 ``p_RB = 0`` (the filter works in R axes centred on the body), the motor thrusts from the
 filter's own commands through the published motor lag (:meth:`OnboardEstimate.applied`;
 the look-ahead starts from them), and obstacle points from
@@ -112,8 +113,16 @@ class OnboardEstimate:
         q = q / n if np.isfinite(n) and n > 1e-6 else np.array(_LEVEL)
         v_B = np.asarray(obs["velocity"], dtype=float)
         valid = np.asarray(obs.get("velocity_valid", [0.0]), dtype=float).reshape(-1)[0]
+        accel = obs.get("accel")
         if valid > _VALID and np.all(np.isfinite(v_B)):
             self.v_RB = quat_rotate(q, v_B)
+        elif accel is not None and np.all(np.isfinite(accel)):
+            # Between valid odometry frames (and through a dropout: open sky, the ground
+            # out of range, fast rotation) the accelerometer carries the velocity on:
+            # a_RB = R(q_RB) f_B - g e_z.  Held instead, a vehicle climbing out of the
+            # odometry's range at full thrust reached 37 m/s while the filter believed 4.
+            f_R = quat_rotate(q, np.asarray(accel, dtype=float).reshape(3))
+            self.v_RB = self.v_RB + (f_R - np.array([0.0, 0.0, self.vehicle.gravity])) * self.dt
         gyro = np.asarray(obs.get("gyro", np.zeros(3)), dtype=float)
         x0 = np.zeros(NX)
         x0[V_RB] = self.v_RB
@@ -124,15 +133,17 @@ class OnboardEstimate:
             self.offsets_R = self.offsets_R - self.v_RB * self.dt
             self.ages_s = self.ages_s + self.dt
         self._advance_unseen(q)
-        depth = obs.get("depth")
-        if depth is not None and not (self._last_depth is not None and np.array_equal(depth, self._last_depth)):
-            self._last_depth = np.array(depth, copy=True)
-            self._select_points(depth, q)
-            self.seen_range_m = self._seen_range(depth)
-        points, is_real = self._point_rows(q)
         alt = obs.get("altitude")
         alt = float(np.asarray(alt, dtype=float).reshape(-1)[0]) if alt is not None else None
         alt = alt if alt is not None and np.isfinite(alt) else None
+        depth = obs.get("depth")
+        if depth is not None and not (self._last_depth is not None and np.array_equal(depth, self._last_depth)):
+            self._last_depth = np.array(depth, copy=True)
+            d = np.where(np.isfinite(depth), depth, 0.0)
+            pts = depth_to_points_R(d, self.camera, q, np.zeros(3), stride=self.config.depth_stride)
+            self.seen_range_m = self._seen_range(d, pts, alt)
+            self._select_points(pts)
+        points, is_real = self._point_rows(q)
         cfg = self.config
         if self.unseen_m is not None and not self._mount_sees_heading() and cfg.ground_clearance is not None:
             # Below a down-looking mount: the ground row at the unseen space below (the
@@ -141,12 +152,28 @@ class OnboardEstimate:
             alt = floor if alt is None else min(alt, floor)
         return x0, points, is_real, alt
 
-    def _seen_range(self, depth: np.ndarray) -> float:
-        """The ``seen_range_quantile`` of the frame's depth [m] (no return: the camera's far range)."""
+    def _seen_range(self, depth: np.ndarray, pts_R: np.ndarray, altitude: float | None) -> float:
+        """The ``seen_range_quantile`` of the frame's depth [m] over its pixels (stride
+        ``depth_stride``), a pixel with no return or a return from the ground counting
+        as the camera's far range.
+
+        A ground return (within ``ground_band`` of the barometric ground) is the ground
+        row's, not an obstacle the brake must stop short of: counted as an obstacle, a
+        vehicle pitched into a fast chase over open ground (the camera full of it) was
+        held to the range of the grass ahead, braked on a tenth of the expert's
+        HuntPursuit-v0 steps and made them infeasible.  ``pts_R`` are the frame's returns
+        in R axes about the body (``depth_to_points_R``, the same stride), in pixel order.
+        """
+        cfg = self.config
         far = float(getattr(self.camera, "far", np.inf))
-        d = np.asarray(depth, dtype=float)
-        d = np.where(np.isfinite(d) & (d > 0.0), d, far)
-        return float(np.quantile(d, self.config.seen_range_quantile))
+        d = np.asarray(depth, dtype=float)[:: cfg.depth_stride, :: cfg.depth_stride]
+        valid = np.isfinite(d) & (d > 0.0)
+        z = np.where(valid, d, far)
+        if altitude is not None and cfg.ground_band is not None and len(pts_R) == int(valid.sum()):
+            ground = np.zeros_like(valid)
+            ground[valid] = pts_R[:, 2] < -(altitude - cfg.ground_band)
+            z = np.where(ground, far, z)
+        return float(np.quantile(z, cfg.seen_range_quantile))
 
     def speed_limit(self) -> float | None:
         """The speed the brake stops from within the range the camera sees,
@@ -171,12 +198,11 @@ class OnboardEstimate:
             f_cmd = rate_loop(np.asarray(x0[OMEGA_B], dtype=float))
         self.motor_thrusts = motor_lag_step(self.motor_thrusts, f_cmd, self.dt, self.vehicle.motor_time_constant)
 
-    def _select_points(self, depth: np.ndarray, q: np.ndarray) -> None:
-        """The offsets of a new depth frame: its TTC points, then the nearest of the
-        frame's and the remembered points."""
+    def _select_points(self, pts: np.ndarray) -> None:
+        """The offsets of a new depth frame (its returns ``pts`` in R axes about the
+        body, [m]): its TTC points, then the nearest of the frame's and the remembered points."""
         cfg = self.config
-        d = np.where(np.isfinite(depth), depth, 0.0)
-        pts = depth_to_points_R(d, self.camera, q, np.zeros(3), stride=cfg.depth_stride)
+        pts = np.array(pts, dtype=float, copy=True)
         if not self._mount_sees_heading():
             # The lower edge saw free space below only down to the returns there: the
             # plane below comes back no further than the nearest return within reach.

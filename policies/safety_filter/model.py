@@ -111,6 +111,7 @@ __all__ = [
     "N_EXTRA_ROWS",
     "EXTRA_ROWS",
     "onboard_rate_loop",
+    "brake_motor_thrusts",
     "brake_ctbr",
     "brake_function",
     "lookahead_function",
@@ -143,6 +144,28 @@ def onboard_rate_loop(params: VehicleParams, x, a):
     tau = J * (_dm(params.rate_gain) * (omega_cmd - w)) + ca.cross(w, J * w)
     f = _dm(np.linalg.inv(allocation_matrix(params))) @ ca.vertcat(collective, tau)
     return ca.fmin(ca.fmax(f, 0.0), params.max_motor_thrust)
+
+
+def brake_motor_thrusts(params: VehicleParams, cfg: SafetyFilterConfig, x):
+    """Motor thrusts [N] of the brake for the ``thrusts`` action type: the rate loop of
+    :func:`onboard_rate_loop` on :func:`brake_ctbr`, desaturated with torque priority.
+
+    The published rate loop clips each motor to ``[0, f_max]``: braking a fast climb asks
+    for little collective, the motors sit near zero and clipping removes the differential
+    thrust, so the brake cannot stop a roll it inherited (a random thrusts policy on
+    HuntUrban-v0 spun up to 8.7 rad/s under it and flipped).  With ``thrusts`` the filter
+    mixes its brake itself, so it shifts all four motors by the same amount (collective
+    only: the torques are differences) until none is below zero, then down until none is
+    above ``f_max``; only a torque demand wider than the motors' range is still clipped."""
+    collective, omega_cmd = actions.ACTIONS["ctbr"].to_command(params, brake_ctbr(params, cfg, x))
+    J = _dm(params.inertia)
+    w = x[OMEGA_B]
+    tau = J * (_dm(params.rate_gain) * (omega_cmd - w)) + ca.cross(w, J * w)
+    f = _dm(np.linalg.inv(allocation_matrix(params))) @ ca.vertcat(collective, tau)
+    f_max = params.max_motor_thrust
+    f = f + ca.fmax(0.0, -ca.mmin(f))
+    f = f - ca.fmax(0.0, ca.mmax(f) - f_max)
+    return ca.fmin(ca.fmax(f, 0.0), f_max)
 
 
 def onboard_velocity_loop(params: VehicleParams, x, a):
@@ -192,9 +215,10 @@ def brake_function(params: VehicleParams, action_type: str, config: SafetyFilter
     x = ca.SX.sym("x", NX)
     if action_type == "velocity":  # zero velocity: the onboard controller brakes and holds
         return ca.Function("brake", [x], [ca.DM.zeros(4) + 0 * x[0]], ["x"], ["a"])
-    a = brake_ctbr(params, cfg, x)
     if action_type == "thrusts":
-        a = actions.ACTIONS["thrusts"].from_command(params, onboard_rate_loop(params, x, a))
+        a = actions.ACTIONS["thrusts"].from_command(params, brake_motor_thrusts(params, cfg, x))
+    else:
+        a = brake_ctbr(params, cfg, x)
     return ca.Function("brake", [x], [a], ["x"], ["a"])
 
 
@@ -236,6 +260,8 @@ def _predicted_states(params: VehicleParams, action_type: str, cfg: SafetyFilter
         xdot_action = lagged(lambda x: onboard_rate_loop(params, x, u))
     if action_type == "velocity":
         xdot_brake = lagged(lambda x: onboard_rate_loop(params, x, onboard_velocity_loop(params, x, ca.DM.zeros(4))))
+    elif action_type == "thrusts":
+        xdot_brake = lagged(lambda x: brake_motor_thrusts(params, cfg, x))
     else:
         xdot_brake = lagged(lambda x: onboard_rate_loop(params, x, brake_ctbr(params, cfg, x)))
 
