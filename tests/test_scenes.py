@@ -407,3 +407,32 @@ def test_every_forest_is_full():
             len(sample_tree_positions(np.random.default_rng(s), density, (-10, 70), (-17, 17))) for s in range(60)
         ]
         assert min(counts) >= 0.8 * density * 80 * 34, (spacing, min(counts))
+
+
+@pytest.mark.parametrize("density", [1.0 / 3.5**2, 1.0 / 2.75**2, 0.02])
+def test_poisson_disk_fill_is_scipys_fill_space(density):
+    """The forest's Bridson sampler draws scipy's points bit for bit, from the same stream."""
+    from scipy.stats import qmc
+
+    from hunt_env.scenes.forest import POISSON_CANDIDATES, poisson_disk_fill
+
+    def engine(rng):
+        return qmc.PoissonDisk(
+            2,
+            radius=poisson_radius(density),
+            hypersphere="volume",
+            ncandidates=POISSON_CANDIDATES,
+            rng=rng,
+            l_bounds=[-10.0, -17.0],
+            u_bounds=[70.0, 17.0],
+        )
+
+    for seed in range(4):
+        r1, r2 = np.random.default_rng(seed), np.random.default_rng(seed)
+        ours, theirs = poisson_disk_fill(engine(r1)), engine(r2).fill_space()
+        assert ours.dtype == theirs.dtype == np.float64
+        assert ours.shape == theirs.shape and len(ours) > 0.8 * density * 80 * 34
+        assert ours.tobytes() == theirs.tobytes()
+        assert r1.integers(2**62) == r2.integers(2**62)  # the caller's generator goes on alike
+    with pytest.raises(ValueError, match="unused 2-D"):
+        poisson_disk_fill(qmc.PoissonDisk(2, radius=0.1, hypersphere="surface"))

@@ -3,11 +3,13 @@
 The vehicle starts hovering at ``start = (0, 0, altitude)`` heading +x (``start_yaw = 0``)
 and flies into a forest of vertical trunks laid out ahead of it.
 
-Placement.  Trunk centres are a saturated Poisson-disk sample
-(:class:`scipy.stats.qmc.PoissonDisk`, Bridson's algorithm with ``hypersphere="volume"``,
-run to :meth:`fill_space` with ``POISSON_CANDIDATES`` = 6 candidates per active point,
-seeded with the caller's generator; 6 instead of scipy's 30 cuts a reset from ~150 ms to
-~30 ms for the dense forest, leaving a slightly less saturated, equally valid sample).
+Placement.  Trunk centres are a saturated Poisson-disk sample: Bridson's algorithm as
+:class:`scipy.stats.qmc.PoissonDisk` runs it with ``hypersphere="volume"`` to
+:meth:`fill_space`, with ``POISSON_CANDIDATES`` = 6 candidates per active point, seeded
+with the caller's generator (6 instead of scipy's 30 leaves a slightly less saturated,
+equally valid sample at a fifth of the cost).  :func:`poisson_disk_fill` replays scipy's
+draws and tests on plain floats: the same points, bit for bit, several times faster than
+scipy's per-candidate numpy calls, which were most of a forest reset.
 Such a sample of radius ``r`` (the least centre distance) has
 ``density * r**2 = POISSON_PACKING`` = 0.486 (measured over seeds at 2.75 m and 3.5 m
 spacing, boundary effects of these rectangles included; ``tests/test_scenes.py`` checks
@@ -40,7 +42,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import ndtri
+from scipy.special import gammainc, ndtri
 from scipy.stats import qmc
 
 from hunt_env.scenes.base import Obstacle, Scene
@@ -57,6 +59,7 @@ __all__ = [
     "UNDERGROWTH_RADIUS",
     "quantise",
     "poisson_radius",
+    "poisson_disk_fill",
     "sample_tree_positions",
     "stratified_unit_samples",
     "trunk_radius_quantiles",
@@ -115,6 +118,8 @@ def sample_tree_positions(rng: np.random.Generator, density: float, x_range, y_r
     """
     expected = density * (x_range[1] - x_range[0]) * (y_range[1] - y_range[0])
     for _ in range(20):
+        # The engine is built for its generator (spawned from ``rng``, as scipy does) and
+        # its grid geometry; poisson_disk_fill runs its fill_space.
         engine = qmc.PoissonDisk(
             2,
             radius=poisson_radius(density),
@@ -124,10 +129,77 @@ def sample_tree_positions(rng: np.random.Generator, density: float, x_range, y_r
             l_bounds=[x_range[0], y_range[0]],
             u_bounds=[x_range[1], y_range[1]],
         )
-        points = engine.fill_space()
+        points = poisson_disk_fill(engine)
         if len(points) >= 0.8 * expected:
             return points
     raise RuntimeError(f"Poisson-disk sampling kept dying out (density {density}); this is a bug")
+
+
+def poisson_disk_fill(engine: qmc.PoissonDisk) -> np.ndarray:
+    """``engine.fill_space()`` of a fresh 2-D ``hypersphere="volume"`` engine, bit for bit.
+
+    Bridson's algorithm exactly as scipy (1.10-1.17) runs it: the same draws from
+    ``engine.rng`` in the same order (the first point, then per active point its index and
+    ``ncandidates`` normals mapped into the annulus-free disk of radius ``2 r``), the
+    same float32 background grid of cell ``r / sqrt(2)`` holding one point per cell and
+    the same tests (inside the bounds inclusive, the candidate's cell empty, no grid
+    point within ``r`` in the 5 x 5 cells around it).  Only the per-candidate tests run on
+    Python floats instead of small numpy arrays.
+
+    :param engine: an unused ``PoissonDisk(2, hypersphere="volume", ...)``.
+    :return: the points ``(N, 2)`` in the engine's bounds [m], in the order drawn.
+    """
+    if engine.d != 2 or engine.radius_factor != 2 or engine.num_generated or engine.sample_pool:
+        raise ValueError("poisson_disk_fill needs an unused 2-D PoissonDisk with hypersphere='volume'")
+    rng = engine.rng
+    lx, ly = (float(v) for v in engine.l_bounds)
+    ux, uy = (float(v) for v in engine.u_bounds)
+    cell = float(engine.cell_size)
+    nx, ny = (int(v) for v in engine.grid_size)
+    r2 = float(engine.radius_squared)
+    reach = engine.radius * engine.radius_factor
+    n_candidates = int(engine.ncandidates)
+    # The grid, row-major (cell i, j at i * ny + j): a cell's point as float32 values, or None.
+    grid: list[tuple[float, float] | None] = [None] * (nx * ny)
+    pool: list[np.ndarray] = []
+    drawn: list[np.ndarray] = []
+
+    def add(point: np.ndarray, x: float, y: float) -> None:
+        pool.append(point)
+        drawn.append(point)
+        grid[int((x - lx) / cell) * ny + int((y - ly) / cell)] = (float(np.float32(x)), float(np.float32(y)))
+
+    first = rng.uniform(engine.l_bounds, engine.u_bounds)
+    add(first, float(first[0]), float(first[1]))
+    while pool:
+        center = pool.pop(int(rng.integers(len(pool))))
+        # scipy's _hypersphere_volume_sample (np.tile and np.sum there: the same values)
+        x = rng.standard_normal(size=(n_candidates, 2))
+        ssq = np.add.reduce(x**2, axis=1)
+        fr = reach * gammainc(1.0, ssq / 2) ** 0.5 / np.sqrt(ssq)
+        candidates = center + x * fr[:, None]
+        for k, (cx, cy) in enumerate(candidates.tolist()):
+            if not (lx <= cx <= ux and ly <= cy <= uy):
+                continue
+            i, j = int((cx - lx) / cell), int((cy - ly) / cell)
+            if not (i < nx and j < ny):  # scipy's grid lookup raises here
+                raise IndexError(f"Poisson-disk candidate ({cx}, {cy}) falls outside the grid")
+            if grid[i * ny + j] is not None:
+                continue
+            j0, j1 = max(j - 2, 0), min(j + 3, ny)
+            crowded = False
+            for a in range(max(i - 2, 0), min(i + 3, nx)):
+                for q in grid[a * ny + j0 : a * ny + j1]:
+                    if q is not None:
+                        dx, dy = cx - q[0], cy - q[1]
+                        if dx * dx + dy * dy < r2:
+                            crowded = True
+                            break
+                if crowded:
+                    break
+            if not crowded:
+                add(candidates[k], cx, cy)
+    return np.array(drawn)
 
 
 def stratified_unit_samples(rng: np.random.Generator, n: int, dims: int) -> np.ndarray:
