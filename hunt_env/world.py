@@ -8,6 +8,12 @@ Bodies are pooled: every distinct obstacle shape (kind and quantised size, see
 are created once and reused across resets by moving them; unused ones are parked far
 below the ground.  Resetting therefore never reconnects PyBullet and memory stays flat.
 
+Every static body is put to sleep when it is created (:meth:`World._static_body`): PyBullet
+leaves them awake, and an awake body costs its bounding-box update and a transform
+notification every physics step, most of ``stepSimulation`` with a few hundred trees.  A
+sleeping static body still collides with the vehicle and stops rays as before (moving it
+updates its bounding box), so the simulation is unchanged.
+
 Physics: the vehicle is a single rigid body (mass and inertia from
 :class:`~hunt_env.vehicle.VehicleParams`, PyBullet's default damping removed).  Each
 physics step applies the four motor thrusts at the motor positions along +z_B, the rotor
@@ -114,9 +120,6 @@ def _ground_grid_mesh(tile: float, n: int):
     return verts, idx
 
 
-_UNIT_CORNERS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
-
-
 def _aabb_half_extents(ob: Obstacle) -> tuple[float, float, float]:
     """Half extents of the obstacle's axis-aligned bounding box in W [m]."""
     if ob.kind == "cylinder":
@@ -198,7 +201,7 @@ class World:
             raise ValueError(f"renderer must be 'tiny' or 'egl', got {renderer!r}")
 
         ground_col = pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=c)
-        self.ground = pb.createMultiBody(0, ground_col, -1, [0, 0, 0], useMaximalCoordinates=True, physicsClientId=c)
+        self.ground = self._static_body(ground_col, -1, [0, 0, 0])
         # PyBullet gives a visual-less plane a default infinite visual: hide it.
         pb.changeVisualShape(self.ground, -1, rgbaColor=[1, 1, 1, 0], physicsClientId=c)
         # The ground's visual is a grid of small tiles that follows the camera: the
@@ -208,9 +211,7 @@ class World:
         ground_vis = pb.createVisualShape(
             pb.GEOM_MESH, vertices=v, indices=idx, rgbaColor=_COLORS["ground"], physicsClientId=c
         )
-        self._ground_visual = pb.createMultiBody(
-            0, -1, ground_vis, [0, 0, 0], useMaximalCoordinates=True, physicsClientId=c
-        )
+        self._ground_visual = self._static_body(-1, ground_vis, [0, 0, 0])
 
         r, h = vehicle.collision_radius, vehicle.frame_height
         vcol = pb.createCollisionShape(pb.GEOM_CYLINDER, radius=r, height=h, physicsClientId=c)
@@ -261,6 +262,14 @@ class World:
         self._use_plant(plant)
 
     # ----------------------------------------------------------------- scene building
+    def _static_body(self, col: int, vis: int, p_W) -> int:
+        """A static (zero-mass, maximal-coordinate) body at ``p_W``, asleep (see the module
+        documentation)."""
+        c = self.client
+        body = pb.createMultiBody(0, col, vis, p_W, useMaximalCoordinates=True, physicsClientId=c)
+        pb.changeDynamics(body, -1, activationState=pb.ACTIVATION_STATE_SLEEP, physicsClientId=c)
+        return body
+
     def _shape(self, key: tuple) -> tuple[int, int]:
         if key in self._shapes:
             return self._shapes[key]
@@ -294,7 +303,7 @@ class World:
         if i < len(pool):
             return pool[i]
         col, vis = self._shape(key)
-        body = pb.createMultiBody(0, col, vis, _PARK, useMaximalCoordinates=True, physicsClientId=self.client)
+        body = self._static_body(col, vis, _PARK)
         pool.append(body)
         return body
 
@@ -314,9 +323,8 @@ class World:
             self._set_shown(body, False, None)
         self._active = active
         self.obstacle_ids = set(active)
-        centre = np.array([o.position for o in scene.obstacles], dtype=float).reshape(-1, 1, 3)
-        half = np.array([_aabb_half_extents(o) for o in scene.obstacles], dtype=float).reshape(-1, 1, 3)
-        self._cull_corners = centre + half * _UNIT_CORNERS[None, :, :]
+        self._cull_centre = np.array([o.position for o in scene.obstacles], dtype=float).reshape(-1, 3)
+        self._cull_half = np.array([_aabb_half_extents(o) for o in scene.obstacles], dtype=float).reshape(-1, 3)
         self._cull_colour = [_COLORS[o.kind] for o in scene.obstacles]
         self._shown = np.array([self._body_shown.get(b, True) for b in active], dtype=bool)
         # target
@@ -327,9 +335,7 @@ class World:
             kind = scene.target.kind
             if kind not in self._target_bodies:
                 col, vis = self._shape(("target", tuple(scene.target.half_extents)))
-                self._target_bodies[kind] = pb.createMultiBody(
-                    0, col, vis, _PARK, useMaximalCoordinates=True, physicsClientId=c
-                )
+                self._target_bodies[kind] = self._static_body(col, vis, _PARK)
             self.target_body = self._target_bodies[kind]
             self.move_target(scene.target.path.position(0.0), scene.target.path.yaw(0.0))
         self.scene = scene
@@ -396,6 +402,8 @@ class World:
                 ]
             )
             f_cmd = rate_loop(omega_B)
+        if isinstance(f_cmd, np.ndarray):  # Python floats: the same values, cheaper arithmetic
+            f_cmd = f_cmd.tolist()
         up, down, k = self._lag_up, self._lag_down, self._thrust_scale
         f = [fi + (up if k * ci > fi else down) * (k * ci - fi) for fi, ci in zip(self._f, f_cmd)]
         self._f = f
@@ -457,20 +465,18 @@ class World:
         if not len(self._active):
             return
         # Frustum test of each obstacle's axis-aligned box: hidden when all eight corners
-        # lie outside one of the side planes, behind the camera or beyond ``far``.
-        corners_C = (self._cull_corners - p_WC) @ R_WC  # (M, 8, 3)
-        x, y, z = corners_C[..., 0], corners_C[..., 1], corners_C[..., 2]
+        # lie outside one of the side planes (5 % wide of the view), behind the camera or
+        # beyond ``far``.  For a plane n . p_C > b that is min over the corners of n . p_C
+        # > b, and over a box of centre c and half extents h the minimum is
+        # n . c_C - |R_WC n| . h: no corners needed.
         th = 0.5 * cam.width / cam.fx * 1.05
         tv = 0.5 * cam.height / cam.fy * 1.05
-        outside = (
-            np.all(x > th * z, axis=1)
-            | np.all(-x > th * z, axis=1)
-            | np.all(y > tv * z, axis=1)
-            | np.all(-y > tv * z, axis=1)
-            | np.all(z < 0.0, axis=1)
-            | np.all(z > cam.far, axis=1)
-        )
-        show = ~outside
+        n_C = np.array(
+            [[1.0, 0.0, -th], [-1.0, 0.0, -th], [0.0, 1.0, -tv], [0.0, -1.0, -tv], [0.0, 0.0, -1.0], [0.0, 0.0, 1.0]]
+        ).T  # (3, 6): x > th z, -x > th z, y > tv z, -y > tv z, z < 0, z > far
+        b = np.array([0.0, 0.0, 0.0, 0.0, 0.0, cam.far])
+        nearest = ((self._cull_centre - p_WC) @ R_WC) @ n_C - self._cull_half @ np.abs(R_WC @ n_C)  # (M, 6)
+        show = ~np.any(nearest > b, axis=1)
         for i in np.flatnonzero(show != self._shown):
             self._set_shown(self._active[i], bool(show[i]), self._cull_colour[i])
         self._shown = show

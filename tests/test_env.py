@@ -251,6 +251,60 @@ def test_reset_reuses_bodies_and_client():
         env.close()
 
 
+def _episode_bytes(env, seed, actions):
+    """Every observation (as bytes), reward and end flag of ``actions`` from ``reset(seed)``."""
+    obs, _ = env.reset(seed=seed)
+    out = [{k: v.tobytes() for k, v in obs.items()}]
+    for a in actions:
+        obs, r, term, trunc, info = env.step(a)
+        out.append(({k: v.tobytes() for k, v in obs.items()}, r, term, trunc, info["termination"]))
+        if term or trunc:
+            break
+    return out
+
+
+def test_reset_after_other_episodes_replays_a_fresh_env_byte_for_byte():
+    """Reused bodies, sleeping statics, the culling state and the scene generator carry
+    nothing from one episode to the next: ``reset(seed)`` on a used environment flies the
+    episode of a fresh one, byte for byte, twice in a row."""
+    rng = np.random.default_rng(0)
+    hover = hover_action("ctbr", HuntEnv("HuntForest-v0").vehicle)
+    actions = [np.clip(hover + rng.normal(0.0, 0.05, 4), -1, 1).astype(np.float32) for _ in range(50)]
+    used, fresh = HuntEnv("HuntForest-v0", action_type="ctbr"), HuntEnv("HuntForest-v0", action_type="ctbr")
+    try:
+        for other in (11, 12):  # other episodes first, a different forest each
+            _episode_bytes(used, other, actions[:20])
+        expected = _episode_bytes(fresh, 7, actions)
+        assert len(expected) == 51  # the 50 steps fly
+        assert _episode_bytes(used, 7, actions) == expected
+        assert _episode_bytes(used, 7, actions) == expected
+    finally:
+        used.close()
+        fresh.close()
+
+
+def test_reused_obstacles_collide_and_stop_rays_like_fresh_ones():
+    """Flying into the trees of a forest built from reused (and sleeping) bodies ends in the
+    same collision, at the same step, as in a fresh environment; a ray down onto a trunk
+    of the current forest hits that trunk."""
+    forward = [np.array([1.0, 0.2, 0.0, 0.0], np.float32)] * 600
+    used = HuntEnv("HuntTraverse-v0", action_type="velocity", depth=False)
+    fresh = HuntEnv("HuntTraverse-v0", action_type="velocity", depth=False)
+    try:
+        _episode_bytes(used, 3, forward[:50])
+        ep_used, ep_fresh = _episode_bytes(used, 4, forward), _episode_bytes(fresh, 4, forward)
+        assert ep_used == ep_fresh and ep_used[-1][-1] == "collision"
+        world = used.world
+        trunks = [(b, o) for b, o in zip(world._active, used.scene.obstacles) if o.kind == "cylinder"]
+        # from 1 m above each top to 1 m below it: trunks never overlap, nothing else is that high
+        p_from = np.array([[o.position[0], o.position[1], o.size[1] + 1.0] for _, o in trunks])
+        hits = world.first_hits(p_from, p_from - [0.0, 0.0, 2.0])
+        assert hits.tolist() == [b for b, _ in trunks]
+    finally:
+        used.close()
+        fresh.close()
+
+
 def test_depth_off_drops_the_key_and_rgb_render():
     env = HuntEnv("HuntForest-v0", depth=False, render_mode="rgb_array")
     try:
