@@ -17,6 +17,7 @@ def test_bench_reports_throughput_and_its_split(capsys):
     assert out["ppo_steps_per_s"] == pytest.approx(out["ppo_steps"] / out["ppo_wall_s"])
     assert out["ratio_to_ideal"] == pytest.approx(out["ppo_steps_per_s"] / out["single_env_steps_per_s"])
     assert 0 < out["rollout_s"] + out["update_s"] <= out["ppo_wall_s"] * 1.01
+    assert out["single_actions"] == "policy" and out["learner_rollout_cpu_s"] > 0
     assert json.loads(capsys.readouterr().out) == out
 
 
@@ -24,3 +25,17 @@ def test_bad_bench_arguments_name_themselves(capsys):
     with pytest.raises(SystemExit):
         bench.main(["--steps", "0"])
     assert "--steps" in capsys.readouterr().err
+
+
+def test_single_env_rate_draws_the_initial_policy_or_uniform_actions():
+    kwargs = {"action_type": "ctbr", "time_limit": 1.0}
+    for actions in ("policy", "uniform"):
+        assert bench.single_env_rate("HuntForest-v0", kwargs, 10, actions=actions) > 0
+    with pytest.raises(ValueError, match="policy or uniform"):
+        bench.single_env_rate("HuntForest-v0", kwargs, 10, actions="gaussian")
+
+
+def test_bad_single_actions_name_the_option(capsys):
+    with pytest.raises(SystemExit):
+        bench.main(["--single-actions", "gaussian"])
+    assert "--single-actions" in capsys.readouterr().err

@@ -9,15 +9,22 @@ In one run, on the training stack of :mod:`train.ppo` (:func:`train.common.env_f
 hover-centred actions, the flattened observation, ``Monitor``, training seeds;
 ``VecNormalize``; SB3's PPO with ``train.ppo``'s defaults):
 
-* ``single_env_steps_per_s``: one such environment stepped with uniform random actions in
-  this process, no learner (the rate an environment can give);
+* ``single_env_steps_per_s``: one such environment stepped in this process, no learner
+  (the rate an environment can give), with the actions of PPO's initial policy
+  (``--single-actions policy``: zero-mean Gaussian of standard deviation
+  ``exp(LOG_STD_INIT)`` on the hover-centred action, clipped to [-1, 1] as SB3 clips them),
+  so that its episodes end and reset as often as the learner's do; ``uniform`` draws
+  uniform random actions instead, which crash within about a second;
 * ``ppo_steps_per_s``: environment steps per second of ``PPO.learn`` over ``--steps``
   steps with ``--n-envs`` environments (``SubprocVecEnv``), start-up excluded (the clock
   starts at the first rollout);
 * ``ratio_to_ideal``: ``ppo_steps_per_s / (n_envs * single_env_steps_per_s)``: the share
   of the environments' own rate that training keeps (target >= 0.75 with 2 environments);
 * ``rollout_s`` / ``update_s``: the learner's wall time collecting rollouts and updating
-  (SB3's callback hooks), so a shortfall says which side costs.
+  (SB3's callback hooks), so a shortfall says which side costs;
+* ``learner_rollout_cpu_s``: CPU time of the learner's own process during the rollouts
+  (inference, ``VecNormalize``, the pipes): the rest of ``rollout_s`` it spends waiting
+  for the environments.
 
 Targets (2 cores, depth on): >= 1200 PPO steps per second with 2 environments and a ratio
 >= 0.75.
@@ -26,18 +33,24 @@ Targets (2 cores, depth on): >= 1200 PPO steps per second with 2 environments an
 from __future__ import annotations
 
 import json
+import math
 import os
 import platform
 import time
 from dataclasses import dataclass
 
+import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
 from hunt_env.cli import parse_args
 from hunt_env.validation import check_at_least
 from train.common import TaskOptions, env_factory, set_torch_threads, training_env
 
-__all__ = ["Args", "single_env_rate", "ppo_rate", "main"]
+__all__ = ["Args", "LOG_STD_INIT", "single_env_rate", "ppo_rate", "main"]
+
+#: ``log_std_init`` of the timed PPO policy (and of the single environment's actions).
+LOG_STD_INIT = -1.0
+SINGLE_ACTIONS = ("policy", "uniform")
 
 
 @dataclass
@@ -46,6 +59,8 @@ class Args(TaskOptions):
     """PPO environment steps timed (a multiple of n_envs * n_steps is exact)"""
     single_steps: int = 2000
     """steps of the single-environment rate"""
+    single_actions: str = "policy"
+    """actions of the single environment: policy (PPO's initial Gaussian) or uniform"""
     n_envs: int = 2
     """PPO environments (SubprocVecEnv; 1: DummyVecEnv)"""
     n_steps: int = 1024
@@ -63,17 +78,34 @@ class Args(TaskOptions):
         super().__post_init__()
         for name in ("steps", "single_steps", "n_envs", "n_steps", "batch_size", "n_epochs"):
             check_at_least(f"--{name.replace('_', '-')}", getattr(self, name), 1)
+        if self.single_actions not in SINGLE_ACTIONS:
+            raise ValueError(f"--single-actions must be policy or uniform, got {self.single_actions!r}")
 
 
-def single_env_rate(env_id: str, env_kwargs: dict, steps: int, seed: int = 0) -> float:
-    """Steps per second of one training environment under uniform random actions."""
+def single_env_rate(env_id: str, env_kwargs: dict, steps: int, seed: int = 0, actions: str = "policy") -> float:
+    """Steps per second of one training environment.
+
+    :param actions: ``"policy"``: PPO's initial policy, ``clip(N(0, exp(LOG_STD_INIT)), -1,
+        1)`` per component on the hover-centred action; ``"uniform"``: the action space's
+        uniform samples.
+    """
+    if actions not in SINGLE_ACTIONS:
+        raise ValueError(f"actions must be policy or uniform, got {actions!r}")
     env = training_env(env_id, env_kwargs)
     env.action_space.seed(seed)
+    rng = np.random.default_rng(seed)
+    std = math.exp(LOG_STD_INIT)
+
+    def draw():
+        if actions == "uniform":
+            return env.action_space.sample()
+        return np.clip(rng.normal(0.0, std, 4), -1.0, 1.0).astype(np.float32)
+
     env.reset(seed=seed)
     try:
         t0 = time.perf_counter()
         for _ in range(steps):
-            _, _, term, trunc, _ = env.step(env.action_space.sample())
+            _, _, term, trunc, _ = env.step(draw())
             if term or trunc:
                 env.reset()
         return steps / (time.perf_counter() - t0)
@@ -86,8 +118,9 @@ class _Clock(BaseCallback):
 
     def __init__(self):
         super().__init__()
-        self.rollout_s = self.update_s = 0.0
+        self.rollout_s = self.update_s = self.rollout_cpu_s = 0.0
         self.start = self._mark = None
+        self._cpu_mark = 0.0
         self.steps_at_start = 0
 
     def _on_rollout_start(self) -> None:
@@ -97,10 +130,12 @@ class _Clock(BaseCallback):
         else:
             self.update_s += now - self._mark
         self._mark = now
+        self._cpu_mark = time.process_time()
 
     def _on_rollout_end(self) -> None:
         now = time.perf_counter()
         self.rollout_s += now - self._mark
+        self.rollout_cpu_s += time.process_time() - self._cpu_mark
         self._mark = now
 
     def _on_step(self) -> bool:
@@ -127,7 +162,7 @@ def ppo_rate(args: Args) -> dict:
             n_epochs=args.n_epochs,
             seed=0,
             device="cpu",
-            policy_kwargs={"log_std_init": -1.0},
+            policy_kwargs={"log_std_init": LOG_STD_INIT},
         )
         clock = _Clock()
         model.learn(total_timesteps=args.steps, callback=clock)
@@ -141,19 +176,21 @@ def ppo_rate(args: Args) -> dict:
         "ppo_steps_per_s": steps / wall,
         "rollout_s": clock.rollout_s,
         "update_s": clock.update_s,
+        "learner_rollout_cpu_s": clock.rollout_cpu_s,
     }
 
 
 def main(argv=None) -> dict:
     args = parse_args(Args, argv, description=__doc__.split("\n\n")[0], prog="python -m train.bench")
     set_torch_threads(args.torch_threads)
-    single = single_env_rate(args.env, args.gym_kwargs, args.single_steps)
+    single = single_env_rate(args.env, args.gym_kwargs, args.single_steps, actions=args.single_actions)
     ppo = ppo_rate(args)
     out = {
         "env": args.env,
         "action_type": args.action_type,
         "env_kwargs": dict(args.env_kwargs),
         "n_envs": args.n_envs,
+        "single_actions": args.single_actions,
         "single_env_steps_per_s": single,
         **ppo,
         "ratio_to_ideal": ppo["ppo_steps_per_s"] / (args.n_envs * single),
