@@ -454,8 +454,9 @@ def test_down_looking_mount_has_unseen_space_below_and_a_sink_stops(filters):
 
 def test_down_looking_plane_below_comes_back_no_further_than_the_returns_below():
     """Flying forward, the plane below a down-looking mount comes back (the lower edge saw
-    the space ahead-below): in the open to its 1.5 m; over a crown seen 0.8 m below within
-    reach only to 0.8 m.  Drifting forward at 0.2 m/s while sinking used to refill it, and
+    the space ahead-below): in the open to its 1.5 m; over a crown seen 0.8 m below and
+    0.85 m ahead only to 0.8 - 0.5 x 0.85 = 0.37 m (below_slope: its top, under the body
+    and out of view, may be higher).  Drifting forward at 0.2 m/s while sinking used to refill it, and
     zero thrust sank 4.7 m into the canopy."""
     camera = HuntEnv(task="HuntCanopy-v0", depth=False).published.camera
     est = OnboardEstimate(camera, 0.02, SafetyFilterConfig())
@@ -471,8 +472,12 @@ def test_down_looking_plane_below_comes_back_no_further_than_the_returns_below()
     d[camera.height // 2, camera.width // 2] = 0.8 * math.sqrt(2.0)
     est.update(dict(_level_obs((1.0, 0.0, 0.0)), depth=d))
     _, _, _, alt = est.update(_level_obs((1.0, 0.0, 0.0)))  # the next step moves the plane
-    assert est.unseen_m[3] == pytest.approx(0.8, abs=0.02)
+    assert est.unseen_m[3] == pytest.approx(0.37, abs=0.02)
     assert alt == pytest.approx(est.unseen_m[3] - 0.6 + 0.9)
+    flat = OnboardEstimate(camera, 0.02, SafetyFilterConfig(below_slope=0.0))
+    flat.update(dict(_level_obs((1.0, 0.0, 0.0)), depth=d))
+    flat.update(_level_obs((1.0, 0.0, 0.0)))
+    assert flat.unseen_m[3] == pytest.approx(0.8, abs=0.02)  # the return's own depth
 
 
 def test_down_looking_mount_lifts_a_crown_to_a_column(filters):

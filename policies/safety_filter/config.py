@@ -8,8 +8,14 @@ from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ["FORMULATIONS", "DEFAULT_WEIGHTS", "N_UNSEEN", "SafetyFilterConfig", "FilterResult"]
+__all__ = ["FILTER_VERSION", "FORMULATIONS", "DEFAULT_WEIGHTS", "N_UNSEEN", "SafetyFilterConfig", "FilterResult"]
 
+#: Raised whenever a change to the filter changes what it admits: the board's records of
+#: filtered episodes carry it, and a ``--resume`` flies those of another version again.
+#: 2: the safe set of tilt, rates, anchored unseen space and seen-range speed; 3: ground
+#: returns out of the seen range, the accelerometer between odometry frames, the
+#: desaturated thrusts brake, the surface below a down-looking camera rising toward the body.
+FILTER_VERSION = 3
 FORMULATIONS = ("lookahead", "instant")
 #: QP cost weights per input.  A unit of normalised ctbr collective is 2 g of thrust, a
 #: unit of rate 6 rad/s; unweighted, the QP buys safety with collective (climbs, dives).
@@ -99,6 +105,10 @@ class SafetyFilterConfig:
         view (above the canopy), the ground row stands this far below [m] (less where the
         barometer puts the ground nearer): its frame's lower edge never reaches straight
         down, where the treetops are.
+    :param below_slope: under a down-looking camera, a return at horizontal offset
+        ``s`` within reach below the body bounds the plane below at its depth less
+        ``below_slope * s`` [m/m]: the surface under the body, never in view, may rise
+        toward it (a crown of radius 3 m seen 2.1 m off its top is 0.86 m below it).
     :param unseen_anchored: the left, right, behind (and below) planes stay put on the
         ground as the vehicle moves toward them and come back to their distance only as
         the camera sees the space (``OnboardEstimate._advance_unseen``); ``False``: they
@@ -158,6 +168,7 @@ class SafetyFilterConfig:
     unseen_ahead_distance: float = 3.0
     unseen_above_distance: float = 2.0
     unseen_below_distance: float = 1.5
+    below_slope: float = 0.5
     unseen_anchored: bool = True
     canopy_layer: float = 1.5
     view_margin: float = math.radians(5.0)
@@ -213,6 +224,8 @@ class SafetyFilterConfig:
             value = getattr(self, name)
             if not (np.isfinite(value) and value > self.r_safe):
                 raise ValueError(f"SafetyFilterConfig.{name} must exceed r_safe, got {value!r}")
+        if not (np.isfinite(self.below_slope) and self.below_slope >= 0):
+            raise ValueError(f"SafetyFilterConfig.below_slope must be >= 0, got {self.below_slope!r}")
         if not 0 <= self.view_margin < math.pi / 4:
             raise ValueError(f"SafetyFilterConfig.view_margin must be in [0, pi/4) rad, got {self.view_margin!r}")
         if self.ground_clearance is not None and not (

@@ -207,8 +207,13 @@ class OnboardEstimate:
             # The lower edge saw free space below only down to the returns there: the
             # plane below comes back no further than the nearest return within reach.
             reach = cfg.unseen_below_distance + cfg.r_safe
-            under = pts[(np.hypot(pts[:, 0], pts[:, 1]) < reach) & (pts[:, 2] < 0.0)] if len(pts) else pts
-            self.seen_below_m = float(-np.max(under[:, 2])) if len(under) else np.inf
+            off = np.hypot(pts[:, 0], pts[:, 1]) if len(pts) else np.zeros(0)
+            near = (off < reach) & (pts[:, 2] < 0.0) if len(pts) else np.zeros(0, dtype=bool)
+            # The surface under the body, which the frame does not reach, may rise toward
+            # it from a return at below_slope per metre of horizontal offset (a crown
+            # seen on its flank has its top higher, nearer the body).
+            depth_below = -pts[near, 2] - cfg.below_slope * off[near]
+            self.seen_below_m = float(max(np.min(depth_below), 0.0)) if near.any() else np.inf
         if len(pts) and not self._mount_sees_heading():
             # A down-looking mount sees a crown from above, never its side at body height:
             # a point less than canopy_layer below the body stands for a column up to it.
