@@ -289,14 +289,24 @@ def _run_missing(args: Args, specs: dict[str, EpisodeSpec], board_cells: int) ->
 
     Each record of a checkpoint carries the file's SHA-256 (``checkpoint_sha256``): a
     ``--resume`` after the file changed runs its episodes again (records from before
-    digests were kept carry none and are reused)."""
+    digests were kept carry none and are reused).  Each filtered episode's record carries
+    :data:`policies.safety_filter.FILTER_VERSION` (``filter_version``): a ``--resume``
+    flies the filtered episodes of another version (or of none, from before versions
+    were kept) again."""
+    from policies.safety_filter import FILTER_VERSION
+
     jsonl = os.path.join(args.out, "episodes.jsonl")
     digests = {s.policy: checkpoint_digest(s.policy) for s in specs.values()}
+
+    def current(r: dict, spec: EpisodeSpec) -> bool:
+        same_file = r.get("checkpoint_sha256", digests[spec.policy]) == digests[spec.policy]
+        return same_file and (not spec.safety_filter or r.get("filter_version") == FILTER_VERSION)
+
     records: dict[str, dict] = {}
     if args.resume:
         for r in read_jsonl(jsonl, repair=True):
             spec = specs.get(r.get("key"))
-            if spec is not None and r.get("checkpoint_sha256", digests[spec.policy]) == digests[spec.policy]:
+            if spec is not None and current(r, spec):
                 records[r["key"]] = r
     elif os.path.exists(jsonl):
         os.remove(jsonl)
@@ -308,6 +318,8 @@ def _run_missing(args: Args, specs: dict[str, EpisodeSpec], board_cells: int) ->
     for record in args.run(todo, desc="leaderboard"):
         if digests[record["policy"]] is not None:
             record["checkpoint_sha256"] = digests[record["policy"]]
+        if record.get("safety_filter"):
+            record["filter_version"] = FILTER_VERSION
         append_jsonl(jsonl, [record])
         records[record["key"]] = record
     return records, len(todo)

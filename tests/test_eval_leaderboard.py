@@ -173,6 +173,30 @@ def test_a_resume_runs_again_the_episodes_of_a_changed_checkpoint(tmp_path):
     assert first["checkpoint_sha256"] != second["checkpoint_sha256"] == leaderboard.checkpoint_digest(f"x:{zip_path}")
 
 
+def test_a_resume_flies_filtered_episodes_of_another_filter_version_again(tmp_path, monkeypatch):
+    """Filtered records carry the filter's version; a --resume reuses them only while it
+    is the same, and the unfiltered ones whatever it is."""
+    import policies.safety_filter as safety_filter
+
+    out = str(tmp_path / "board")
+    argv = ["--envs", "HuntForest-v0", "--policies", "hover", "--episodes", "1", "--speeds", "2",
+            "--env-kwargs", json.dumps({"time_limit": 0.1, "depth": False}), "--workers", "1",
+            "--no-progress", "--out", out, "--resume"]  # fmt: skip
+    jsonl = os.path.join(out, "episodes.jsonl")
+    leaderboard.main(argv)
+    records = read_jsonl(jsonl)
+    assert sorted(r["safety_filter"] for r in records) == [False, True]
+    assert [r["filter_version"] for r in records if r["safety_filter"]] == [safety_filter.FILTER_VERSION]
+    assert all("filter_version" not in r for r in records if not r["safety_filter"])
+    leaderboard.main(argv)
+    assert len(read_jsonl(jsonl)) == 2  # the same version: reused
+    monkeypatch.setattr(safety_filter, "FILTER_VERSION", safety_filter.FILTER_VERSION + 1)
+    leaderboard.main(argv)
+    records = read_jsonl(jsonl)
+    assert len(records) == 3 and sum(not r["safety_filter"] for r in records) == 1
+    assert records[-1]["safety_filter"] and records[-1]["filter_version"] == safety_filter.FILTER_VERSION
+
+
 def test_figure_labels_name_checkpoints_by_file():
     from eval.plots import short_label
 
