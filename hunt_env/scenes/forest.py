@@ -138,13 +138,14 @@ def sample_tree_positions(rng: np.random.Generator, density: float, x_range, y_r
 def poisson_disk_fill(engine: qmc.PoissonDisk) -> np.ndarray:
     """``engine.fill_space()`` of a fresh 2-D ``hypersphere="volume"`` engine, bit for bit.
 
-    Bridson's algorithm exactly as scipy (1.10-1.17) runs it: the same draws from
-    ``engine.rng`` in the same order (the first point, then per active point its index and
-    ``ncandidates`` normals mapped into the annulus-free disk of radius ``2 r``), the
-    same float32 background grid of cell ``r / sqrt(2)`` holding one point per cell and
-    the same tests (inside the bounds inclusive, the candidate's cell empty, no grid
-    point within ``r`` in the 5 x 5 cells around it).  Only the per-candidate tests run on
-    Python floats instead of small numpy arrays.
+    Bridson's algorithm exactly as scipy 1.17 runs it (``tests/test_scenes.py`` compares
+    it with the installed scipy): the same draws from ``engine.rng`` in the same order (the
+    first point, then per active point its index and ``ncandidates`` normals mapped
+    uniformly into the disk of radius ``2 r`` around it), the same float32 background grid
+    of cell ``r / sqrt(2)`` holding one point per cell and the same tests (inside the
+    bounds inclusive, the candidate's cell empty, no grid point within ``r`` in the 5 x 5
+    cells around it).  Only the per-candidate tests run on Python floats instead of small
+    numpy arrays.
 
     :param engine: an unused ``PoissonDisk(2, hypersphere="volume", ...)``.
     :return: the points ``(N, 2)`` in the engine's bounds [m], in the order drawn.
