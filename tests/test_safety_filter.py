@@ -243,6 +243,13 @@ def test_estimate_carries_the_velocity_on_the_accelerometer_through_a_dropout():
     assert np.linalg.norm(x0[V_RB]) > 10.0
     x0, _, _, _ = est.update(dict(obs, velocity=np.array([2.0, 0, 0])))
     np.testing.assert_allclose(x0[V_RB], quat_to_rotmat(q) @ np.array([2.0, 0, 0]), atol=1e-9)
+    # The velocity type's look-ahead flies the onboard velocity controller, which flies on
+    # the held odometry velocity: its estimate holds it too.
+    held = OnboardEstimate(est.camera, 0.02, SafetyFilterConfig(), action_type="velocity")
+    held.update(obs)
+    for _ in range(50):
+        x0, _, _, _ = held.update(dict(obs, velocity_valid=np.zeros(1)))
+    np.testing.assert_allclose(x0[V_RB], v_start, atol=1e-9)
 
 
 class lambda_policy:

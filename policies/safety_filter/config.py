@@ -15,7 +15,8 @@ __all__ = ["FILTER_VERSION", "FORMULATIONS", "DEFAULT_WEIGHTS", "N_UNSEEN", "Saf
 #: 2: the safe set of tilt, rates, anchored unseen space and seen-range speed; 3: ground
 #: returns out of the seen range, the accelerometer between odometry frames, the
 #: desaturated thrusts brake, the surface below a down-looking camera rising toward the body.
-FILTER_VERSION = 3
+#: 4: for the velocity type, the held odometry velocity and every return in the seen range again.
+FILTER_VERSION = 4
 FORMULATIONS = ("lookahead", "instant")
 #: QP cost weights per input.  A unit of normalised ctbr collective is 2 g of thrust, a
 #: unit of rate 6 rad/s; unweighted, the QP buys safety with collective (climbs, dives).
@@ -66,7 +67,8 @@ class SafetyFilterConfig:
     :param ground_band: a return less than this above the barometric ground [m] is the
         ground's (the ground row's business) and does not shorten the seen range
         (``OnboardEstimate._seen_range``); ``None``: every return counts.  0.5 m: the
-        barometer's bias (0.2 m standard deviation) with margin.
+        barometer's bias (0.2 m standard deviation) with margin.  Thrust and rate
+        commands only (the velocity type keeps every return).
     :param terminal_rate: ``lam_T`` [1/s] of the terminal rows ``psi_1 = h' + lam_T h >= 0``
         at the end of the look-ahead, where the brake may still be moving: the approach
         speed left toward each point must be one the brake stops from

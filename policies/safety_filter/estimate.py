@@ -91,6 +91,9 @@ class OnboardEstimate:
         self.config = config
         self.vehicle = vehicle or VehicleParams()
         self.action = actions.action_type(action_type, what="OnboardEstimate: action_type")
+        # Thrust and rate commands (not the velocity type's onboard controller): the
+        # accelerometer carries the velocity and ground returns leave the seen range.
+        self._thrust_command = self.action.name != "velocity"
         self.reset()
 
     def reset(self) -> None:
@@ -116,11 +119,15 @@ class OnboardEstimate:
         accel = obs.get("accel")
         if valid > _VALID and np.all(np.isfinite(v_B)):
             self.v_RB = quat_rotate(q, v_B)
-        elif accel is not None and np.all(np.isfinite(accel)):
+        elif accel is not None and np.all(np.isfinite(accel)) and self._thrust_command:
             # Between valid odometry frames (and through a dropout: open sky, the ground
             # out of range, fast rotation) the accelerometer carries the velocity on:
             # a_RB = R(q_RB) f_B - g e_z.  Held instead, a vehicle climbing out of the
             # odometry's range at full thrust reached 37 m/s while the filter believed 4.
+            # Not for the velocity type: its look-ahead flies the onboard velocity
+            # controller from x0, and that controller flies on the held odometry velocity
+            # (carried on, the model and the controller disagree: with the ground returns
+            # left out as well, full speed ahead into the forest collided on 2 of 3 seeds).
             f_R = quat_rotate(q, np.asarray(accel, dtype=float).reshape(3))
             self.v_RB = self.v_RB + (f_R - np.array([0.0, 0.0, self.vehicle.gravity])) * self.dt
         gyro = np.asarray(obs.get("gyro", np.zeros(3)), dtype=float)
@@ -157,11 +164,14 @@ class OnboardEstimate:
         ``depth_stride``), a pixel with no return or a return from the ground counting
         as the camera's far range.
 
-        A ground return (within ``ground_band`` of the barometric ground) is the ground
-        row's, not an obstacle the brake must stop short of: counted as an obstacle, a
+        For thrust and rate commands a ground return (within ``ground_band`` of the
+        barometric ground) is the ground row's, not an obstacle the brake must stop short of: counted as an obstacle, a
         vehicle pitched into a fast chase over open ground (the camera full of it) was
         held to the range of the grass ahead, braked on a tenth of the expert's
-        HuntPursuit-v0 steps and made them infeasible.  ``pts_R`` are the frame's returns
+        HuntPursuit-v0 steps and made them infeasible.  The velocity type keeps every
+        return: leaving the ground's out, full speed ahead into the forest collided on 1 of
+        3 seeds that every return survives.
+        ``pts_R`` are the frame's returns
         in R axes about the body (``depth_to_points_R``, the same stride), in pixel order.
         """
         cfg = self.config
@@ -169,7 +179,12 @@ class OnboardEstimate:
         d = np.asarray(depth, dtype=float)[:: cfg.depth_stride, :: cfg.depth_stride]
         valid = np.isfinite(d) & (d > 0.0)
         z = np.where(valid, d, far)
-        if altitude is not None and cfg.ground_band is not None and len(pts_R) == int(valid.sum()):
+        if (
+            self._thrust_command
+            and altitude is not None
+            and cfg.ground_band is not None
+            and len(pts_R) == int(valid.sum())
+        ):
             ground = np.zeros_like(valid)
             ground[valid] = pts_R[:, 2] < -(altitude - cfg.ground_band)
             z = np.where(ground, far, z)
