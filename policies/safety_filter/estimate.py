@@ -217,23 +217,25 @@ class OnboardEstimate:
         """The offsets of a new depth frame (its returns ``pts`` in R axes about the
         body, [m]): its TTC points, then the nearest of the frame's and the remembered points."""
         cfg = self.config
-        pts = np.array(pts, dtype=float, copy=True)
-        if not self._mount_sees_heading():
+        if not self._mount_sees_heading() and len(pts):
             # The lower edge saw free space below only down to the returns there: the
             # plane below comes back no further than the nearest return within reach.
             reach = cfg.unseen_below_distance + cfg.r_safe
-            off = np.hypot(pts[:, 0], pts[:, 1]) if len(pts) else np.zeros(0)
-            near = (off < reach) & (pts[:, 2] < 0.0) if len(pts) else np.zeros(0, dtype=bool)
+            off = np.hypot(pts[:, 0], pts[:, 1])
+            near = (off < reach) & (pts[:, 2] < 0.0)
             # The surface under the body, which the frame does not reach, may rise toward
             # it from a return at below_slope per metre of horizontal offset (a crown
             # seen on its flank has its top higher, nearer the body).
             depth_below = -pts[near, 2] - cfg.below_slope * off[near]
             self.seen_below_m = float(max(np.min(depth_below), 0.0)) if near.any() else np.inf
-        if len(pts) and not self._mount_sees_heading():
             # A down-looking mount sees a crown from above, never its side at body height:
-            # a point less than canopy_layer below the body stands for a column up to it.
+            # a point less than canopy_layer below the body stands for a column up to it
+            # (on a copy: the caller's cloud also gave the seen range).
             lift = (pts[:, 2] < 0.0) & (pts[:, 2] > -cfg.canopy_layer)
+            pts = pts.copy()
             pts[lift, 2] = 0.0
+        elif not self._mount_sees_heading():
+            self.seen_below_m = np.inf
         # Ranked by pure time to contact (r_safe = 0 in the ranking: with r_safe in it,
         # points already inside the radius get TTC <= 0 and the barely approaching,
         # tangential ones rank first) within ttc_max; beyond it by distance, so that a
