@@ -4,8 +4,9 @@
 as Markdown (the images written as PNG files beside it) and as one self-contained HTML
 file (the images embedded as base64 PNG).  :func:`board_page` lays the board out on a
 page: how it was made, the overall rates (one table per set of tasks,
-:func:`overall_groups`), one section per task, the speed sweep, the
-expert beside the paper's Table I, and the timings.
+:func:`overall_groups`), one section per task, the speed sweep, the field section (each
+cell again under ``realism="field"``, where the board ran it), the expert beside the
+paper's Table I, and the timings.
 
 The cells it reads are :class:`eval.leaderboard.Cell` (``env`` and ``label``); their
 summaries are :func:`eval.summary.summarize`'s.
@@ -412,6 +413,47 @@ def _table_i_section(page: Page, table_i: list[dict]):
     page.p("\\* " + STARRED_NOTE)
 
 
+def _field_section(page: Page, field_rows: dict):
+    from hunt_env.realism import FIELD
+
+    page.h(2, 'Field realism: every cell again under `realism="field"`')
+    page.p(
+        "The same policies, seeds and scenes under `hunt_env.realism.FIELD`: sensor latency (depth "
+        f"{FIELD.depth_latency * 1e3:.0f} ms, visual odometry {FIELD.odometry_latency * 1e3:.0f} ms, detector "
+        f"{FIELD.detector_latency * 1e3:.0f} ms, IMU, attitude and barometer {FIELD.imu_latency * 1e3:.0f} ms), a "
+        f"{FIELD.command_delay * 1e3:.0f} ms command delay, per episode a true vehicle drawn around the published "
+        f"one (mass +-{FIELD.mass_mismatch:.0%}, thrust +-{FIELD.thrust_mismatch:.0%}, motor time constants "
+        f"+-{FIELD.motor_tau_mismatch:.0%}, yaw torque +-{FIELD.yaw_torque_mismatch:.0%}, drag "
+        f"+-{FIELD.drag_mismatch:.0%}), wind of 0-{FIELD.max_wind_speed:g} m/s with "
+        f"{FIELD.gust_intensity:g} m/s Dryden gusts, the barometer's airspeed error, a "
+        f"{FIELD.detector_min_box:g} px minimum detector box, bursty misses, false positives and odometry "
+        "dropouts.  **Drop** is ideal minus field success and **rise** field minus ideal crash, paired by seed "
+        "(95% bootstrap CI over seeds; over tasks and seeds, tasks as strata, in the per-policy table)."
+    )
+    header = ["policy", "tasks", "success ideal", "success field", "drop", "crash ideal", "crash field", "rise"]
+
+    def row(first: list[str], r: dict) -> list[str]:
+        return first + [
+            _with_ci(r["ideal"]["success"]["mean"], None),
+            _with_ci(r["field"]["success"]["mean"], None),
+            _with_ci(r["drop"]["mean"], r["drop"]["ci"]),
+            _with_ci(r["ideal"]["crash"]["mean"], None),
+            _with_ci(r["field"]["crash"]["mean"], None),
+            _with_ci(r["rise"]["mean"], r["rise"]["ci"]),
+        ]
+
+    def label(r: dict) -> str:
+        return r["policy"] + (" + filter" if r["safety_filter"] else "")
+
+    page.h(3, "Per policy (mean over its tasks)")
+    page.table(header, [row([label(r), ", ".join(task_name(e) for e in r["envs"])], r) for r in field_rows["policies"]])
+    page.h(3, "Per task")
+    page.table(
+        ["task"] + header[:1] + header[2:],
+        [row([task_name(r["env"]), label(r)], r) for r in field_rows["cells"]],
+    )
+
+
 def _timings_section(page: Page, board: list, summaries: dict):
     page.h(2, "Timings (this machine; not reproducible)")
     page.table(
@@ -436,6 +478,7 @@ def board_page(
     overall: list[dict],
     sweep_rows: dict[str, dict[str, list[dict]]],
     table_i: list[dict],
+    field_rows: dict | None = None,
 ) -> Page:
     """The board laid out on a page.
 
@@ -446,6 +489,8 @@ def board_page(
         per set of tasks by :func:`overall_groups`).
     :param sweep_rows: env -> label -> the success rate at each commanded speed.
     :param table_i: the expert's Table I columns beside the paper's, per mission.
+    :param field_rows: each board cell beside its ``realism="field"`` cell, per cell and
+        per policy (``eval.leaderboard``'s field rows; ``None``: no field section).
     """
     page = Page()
     page.h(1, PAGE_TITLE)
@@ -455,6 +500,8 @@ def board_page(
         _task_section(page, env, [c for c in board if c.env == env], summaries)
     if sweep_rows:
         _sweep_section(page, sweep_rows)
+    if field_rows:
+        _field_section(page, field_rows)
     _table_i_section(page, table_i)
     _timings_section(page, board, summaries)
     return page

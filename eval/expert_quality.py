@@ -2,8 +2,13 @@
 
 Usage::
 
-    python -m eval.expert_quality --out runs/quality          # everything, test seeds
-    python -m eval.expert_quality --out runs/quality --quick  # 5 episodes per item
+    python -m eval.expert_quality --out runs/quality                  # everything, test seeds
+    python -m eval.expert_quality --out runs/quality --quick          # 5 episodes per item
+    python -m eval.expert_quality --out runs/quality --realism field  # under field realism only
+
+Every item runs once per ``--realism`` preset (:mod:`hunt_env.realism`; default ``ideal``
+and ``field``): ``ideal`` in ``<out>/<item>``, any other preset in
+``<out>/<preset>/<item>``; ``quality.json`` holds one section per preset.
 
 Runs ``eval.run`` for each item (resumable: rerunning skips finished episodes) and then
 reads the saved trajectories for the figures that need the expert's own mode:
@@ -36,7 +41,7 @@ from eval.paper import TABLE_I_COLUMNS
 from eval.run import main as run_main
 from hunt_env.cli import parse_args
 from hunt_env.frames import quat_yaw, wrap_angle
-from hunt_env.validation import check_at_least
+from hunt_env.validation import check_at_least, check_choice
 
 #: Time after the expert's first switch to tracking before its errors count [s].
 SETTLE_S = 3.0
@@ -63,9 +68,17 @@ class Args:
     """5 episodes per item"""
     workers: int = 2
     """parallel episodes of each eval.run"""
+    realism: tuple[str, ...] = ("ideal", "field")
+    """realism presets to run every item under, comma-separated (hunt_env.realism)"""
 
     def __post_init__(self):
+        from hunt_env.realism import PRESETS
+
         check_at_least("--workers", self.workers, 0)
+        if not self.realism:
+            raise ValueError("--realism needs at least one preset")
+        for name in self.realism:
+            check_choice("--realism", name, tuple(PRESETS))
 
 
 def _run(out: str, env: str, episodes: int, env_kwargs: dict | None = None, workers: int = 2) -> dict:
@@ -208,12 +221,23 @@ def _write_json(path: str, res: dict) -> None:
 def main(argv=None) -> dict:
     """Entry point of ``python -m eval.expert_quality`` (``argv`` for tests)."""
     args = parse_args(Args, argv, description=__doc__, prog="python -m eval.expert_quality")
+    res = {realism: _quality(args, realism) for realism in args.realism}
+    os.makedirs(args.out, exist_ok=True)
+    _write_json(os.path.join(args.out, "quality.json"), res)
+    print(json.dumps(res, indent=2, default=str))
+    return res
+
+
+def _quality(args: Args, realism: str) -> dict:
+    """Every item under one realism preset."""
     n, n_item = QUICK_EPISODES if args.quick else EPISODES
     res: dict = {}
+    base = args.out if realism == "ideal" else os.path.join(args.out, realism)
+    extra = {} if realism == "ideal" else {"realism": realism}
 
     def run(name: str, env: str, episodes: int, env_kwargs: dict | None = None) -> tuple[str, dict]:
-        out = os.path.join(args.out, name)
-        return out, _run(out, env, episodes, env_kwargs, workers=args.workers)
+        out = os.path.join(base, name)
+        return out, _run(out, env, episodes, {**(env_kwargs or {}), **extra}, workers=args.workers)
 
     out, s = run("forest", "HuntForest-v0", n)
     res["forest"] = {"rates": _rates(s), "collisions": _collisions(out), "table1": table_one(s)}
@@ -229,9 +253,6 @@ def main(argv=None) -> dict:
     res["pursuit"] = {"rates": _rates(s), "lateral": lateral_errors(out), "table1": table_one(s)}
     out, s = run("canopy", "HuntCanopy-v0", n_item)
     res["canopy"] = {"rates": _rates(s), **canopy_figures(out)}
-    os.makedirs(args.out, exist_ok=True)
-    _write_json(os.path.join(args.out, "quality.json"), res)
-    print(json.dumps(res, indent=2, default=str))
     return res
 
 

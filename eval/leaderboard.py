@@ -13,7 +13,11 @@ the CBF safety filter (``--no-safety-filter``: without only).  On top of the boa
 * success against commanded speed (env keyword ``speed``) on HuntTraverse-v0 and
   HuntForest-v0 for every policy, the figure of the high-speed-flight literature;
 * the HUNT expert's simulated Table I columns (velocity, effort, pitch: mean of the
-  per-episode mean and max) beside the paper's field values.
+  per-episode mean and max) beside the paper's field values;
+* the field section (``--field``, on by default with ``--suite standard``): every board
+  cell flown again, same seeds, under ``realism="field"`` (:mod:`hunt_env.realism`:
+  latency, command delay, a mismatched plant, wind, coarser perception), and per cell
+  and per policy the success drop and crash rise from ideal to field, paired by seed.
 
 Suites (``--episodes``/``--speeds`` override them).  Episode counts with the three
 baselines and the five shipped checkpoints (each on its own task), with and without the
@@ -27,7 +31,8 @@ suite         seeds per cell  sweep speeds [m/s]  episodes, wall time on 2 cores
 ============  ==============  ==================  ====================================
 
 A sweep point at the task's own speed (2 m/s for both) is the board cell itself.  Each
-shipped checkpoint adds its cells.
+shipped checkpoint adds its cells.  The field section adds one episode per board episode
+(the standard figures above predate it).
 
 Outputs in ``--out``: ``leaderboard.md`` (with ``success_rates.png`` and
 ``speed_sweep.png`` beside it), ``leaderboard.html`` (self-contained: the plots embedded
@@ -110,6 +115,8 @@ _SPEED_TOLERANCE = 1e-9
 #: Significant digits of the figures in ``leaderboard.json``.
 JSON_SIGNIFICANT_DIGITS = 6
 EXPERT = "hunt"
+#: The keywords that turn a board cell into its field cell (:mod:`hunt_env.realism`).
+FIELD_KWARGS = {"realism": "field"}
 _REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PROG = "python -m eval.leaderboard"
 
@@ -132,6 +139,8 @@ class Args(EvalOptions):
     """folder of shipped checkpoints, <prefix>/*.zip or <prefix>-*.zip (default: ./checkpoints, else the repo's)"""
     safety_filter: bool = True
     """also run every policy with the CBF safety filter"""
+    field: bool | None = None
+    """also fly every board cell under realism="field" (the field section; default: --suite standard only)"""
 
     SUITE_NAMES: ClassVar[tuple[str, ...]] = tuple(SUITES)
 
@@ -147,6 +156,13 @@ class Args(EvalOptions):
             raise ValueError(f"--speeds must lie in [{lo:g}, {hi:g}] m/s, got {self.speeds!r}")
         if "speed" in self.env_kwargs:
             raise ValueError("--env-kwargs may not set 'speed': the sweep sets it (use --speeds)")
+        if self.field is None:
+            self.field = self.suite == "standard"
+        if self.field and "realism" in self.env_kwargs:
+            raise ValueError(
+                "--env-kwargs sets 'realism' and --field flies every cell again under realism='field': "
+                "pass --no-field to run the whole board under the given realism"
+            )
         if self.checkpoints is None:
             # Relative where it can be, so that specs, keys and leaderboard.json read the
             # same in every clone ("bc:checkpoints/bc_forest_ctbr.zip").
@@ -182,7 +198,8 @@ class Cell:
 
 
 def _plan(args: Args, suite: Suite, entries: list[Entry], filters: tuple[bool, ...]):
-    """Board cells and sweep cells (``{(env, label): [(speed, cell)]}``)."""
+    """Board cells, field cells (each board cell under ``realism="field"``, in board
+    order; empty without ``--field``) and sweep cells (``{(env, label): [(speed, cell)]}``)."""
     import hunt_env
     from hunt_env.tasks import TASKS
 
@@ -198,6 +215,7 @@ def _plan(args: Args, suite: Suite, entries: list[Entry], filters: tuple[bool, .
         return [(p, f) for p in entries if p.envs is None or env in p.envs for f in filters if not f or filterable(p)]
 
     board = [Cell.make(e, p.spec, f, {**args.env_kwargs, **p.env_kwargs}) for e in envs for p, f in applicable(e)]
+    field = [Cell.make(c.env, c.policy, c.safety_filter, {**c.env_kwargs, **FIELD_KWARGS}) for c in board]
     sweep: dict[tuple[str, str], list[tuple[float, Cell]]] = {}
     for env in (e for e in SWEEP_ENVS if e in envs):
         for p, f in applicable(env):
@@ -207,7 +225,7 @@ def _plan(args: Args, suite: Suite, entries: list[Entry], filters: tuple[bool, .
                     kw["speed"] = float(s)
                 cell = Cell.make(env, p.spec, f, kw)
                 sweep.setdefault((env, cell.label), []).append((float(s), cell))
-    return board, sweep
+    return board, field if args.field else [], sweep
 
 
 # --------------------------------------------------------------------------- the numbers
@@ -226,6 +244,19 @@ def _cell_summary(cell: Cell, records: dict[str, dict], seeds: list[int], timeou
     return summarize(records[s.key] for s in cell.specs(seeds, timeout_s))
 
 
+def _flags(cell: Cell, rate: str, records: dict, seeds, timeout_s) -> list[float]:
+    """Per seed (in seed order), 1.0 where the episode finished with ``rate`` (``success``
+    or ``crash``) set, else 0.0."""
+    recs = [records[s.key] for s in cell.specs(seeds, timeout_s)]
+    return [float(r["status"] == "ok" and bool((r.get("metrics") or {}).get(rate))) for r in recs]
+
+
+def _stratified_mean(strata: list[list[float]]) -> dict:
+    """Mean over the strata of each stratum's mean, with the 95% stratified bootstrap CI."""
+    ci = bootstrap_ci(strata, stratified=True)
+    return {"mean": float(np.mean([np.mean(s) for s in strata])), "ci": None if ci is None else list(ci)}
+
+
 def _overall(board: list[Cell], records: dict, seeds, timeout_s) -> list[dict]:
     """Per policy label, success and crash rates averaged over the tasks with a 95%
     stratified bootstrap CI (tasks are the strata)."""
@@ -234,14 +265,53 @@ def _overall(board: list[Cell], records: dict, seeds, timeout_s) -> list[dict]:
         cells = [c for c in board if c.label == label]
         entry = {"policy": cells[0].policy, "safety_filter": cells[0].safety_filter, "envs": [c.env for c in cells]}
         for rate in ("success", "crash"):
-            strata = []
-            for c in cells:
-                recs = [records[s.key] for s in c.specs(seeds, timeout_s)]
-                strata.append([float(r["status"] == "ok" and bool((r.get("metrics") or {}).get(rate))) for r in recs])
-            ci = bootstrap_ci(strata, stratified=True)
-            entry[rate] = {"mean": float(np.mean([np.mean(s) for s in strata])), "ci": None if ci is None else list(ci)}
+            entry[rate] = _stratified_mean([_flags(c, rate, records, seeds, timeout_s) for c in cells])
         out.append(entry)
     return out
+
+
+def _paired_difference(a: list[list[float]], b: list[list[float]]) -> list[list[float]]:
+    """Per stratum, ``a - b`` seed by seed."""
+    return [list(np.subtract(x, y)) for x, y in zip(a, b)]
+
+
+def _field_rows(board: list[Cell], field: list[Cell], records: dict, seeds, timeout_s) -> dict:
+    """Each board cell beside its field cell, and per policy label the same over its tasks.
+
+    A cell's ``drop`` is ideal minus field, per seed (the same seeds and scenes fly both,
+    so the difference is paired), with a 95% bootstrap CI over the seeds; ``rise`` is
+    field minus ideal for the crash rate.  The per-policy rows average over the policy's
+    tasks with tasks as bootstrap strata.
+
+    :returns: ``{"cells": [{env, policy, safety_filter, ideal, field, drop, rise}],
+        "policies": [{policy, safety_filter, envs, ideal, field, drop, rise}]}``, where
+        ``ideal`` and ``field`` hold ``success`` and ``crash`` rates.
+    """
+
+    def pair(ideal_cells: list[Cell], field_cells: list[Cell]) -> dict:
+        flags = {
+            (name, rate): [_flags(c, rate, records, seeds, timeout_s) for c in cells]
+            for name, cells in (("ideal", ideal_cells), ("field", field_cells))
+            for rate in ("success", "crash")
+        }
+        out = {
+            name: {rate: _stratified_mean(flags[name, rate]) for rate in ("success", "crash")}
+            for name in ("ideal", "field")
+        }
+        out["drop"] = _stratified_mean(_paired_difference(flags["ideal", "success"], flags["field", "success"]))
+        out["rise"] = _stratified_mean(_paired_difference(flags["field", "crash"], flags["ideal", "crash"]))
+        return out
+
+    cells = [
+        {"env": b.env, "policy": b.policy, "safety_filter": b.safety_filter, **pair([b], [f])}
+        for b, f in zip(board, field)
+    ]
+    policies = []
+    for label in dict.fromkeys(c.label for c in board[: len(field)]):
+        pairs = [(b, f) for b, f in zip(board, field) if b.label == label]
+        head = {"policy": pairs[0][0].policy, "safety_filter": pairs[0][0].safety_filter}
+        policies.append({**head, "envs": [b.env for b, _ in pairs], **pair(*map(list, zip(*pairs)))})
+    return {"cells": cells, "policies": policies}
 
 
 def _table_i(summaries: dict[Cell, dict], board: list[Cell]) -> list[dict]:
@@ -380,8 +450,8 @@ def build_leaderboard(args: Args, argv: list[str] | None = None) -> dict:
     seeds = suite_seeds("test", episodes)
     filters = (False, True) if args.safety_filter else (False,)
     entries = [entry_for(p) for p in args.policies] if args.policies else discover_policies(args.checkpoints)
-    board, sweep = _plan(args, suite, entries, filters)
-    all_cells = list(dict.fromkeys(board + [c for pts in sweep.values() for _, c in pts]))
+    board, field, sweep = _plan(args, suite, entries, filters)
+    all_cells = list(dict.fromkeys(board + field + [c for pts in sweep.values() for _, c in pts]))
     specs: dict[str, EpisodeSpec] = {}
     for cell in all_cells:
         for s in cell.specs(seeds, args.episode_timeout):
@@ -397,6 +467,7 @@ def build_leaderboard(args: Args, argv: list[str] | None = None) -> dict:
     overall = _overall(board, records, seeds, args.episode_timeout)
     sweep_rows = _sweep_rows(sweep, summaries)
     table_i = _table_i(summaries, board)
+    field_rows = _field_rows(board, field, records, seeds, args.episode_timeout) if field else None
     wall_s = time.perf_counter() - t0
     content = {
         "suite": {
@@ -412,6 +483,13 @@ def build_leaderboard(args: Args, argv: list[str] | None = None) -> dict:
         "overall": overall,
         "speed_sweep": sweep_rows,
         "table_i": table_i,
+        "field": None
+        if field_rows is None
+        else {
+            "env_kwargs": FIELD_KWARGS,
+            "board": [_cell_entry(c, summaries[c]) for c in field],
+            **field_rows,
+        },
     }
     content = _round(json.loads(dumps(content)))
     timings = _timings(args, all_cells, summaries, wall_s, episodes_run)
@@ -432,7 +510,7 @@ def build_leaderboard(args: Args, argv: list[str] | None = None) -> dict:
         invocations=invocations,
         workers=args.workers,
     )
-    page = board_page(run, board, summaries, overall, sweep_rows, table_i)
+    page = board_page(run, board, summaries, overall, sweep_rows, table_i, field_rows)
     write_json_atomic(os.path.join(args.out, "leaderboard.json"), content)
     write_text_atomic(os.path.join(args.out, "leaderboard.md"), page.markdown(args.out))
     write_text_atomic(os.path.join(args.out, "leaderboard.html"), page.html(PAGE_TITLE))

@@ -434,3 +434,60 @@ def test_overall_section_without_a_shared_task_set(tmp_path):
     board_page._overall_tables(page, overall)
     md = page.markdown(str(tmp_path))
     assert "Every policy on this board was evaluated on a single task: no table." in md and "| rank |" not in md
+
+
+def test_field_rows_pair_each_cell_with_its_field_cell_by_seed(tmp_path):
+    F, T = "HuntForest-v0", "HuntTraverse-v0"
+    seeds = [1, 2, 3, 4]
+    board = [leaderboard.Cell.make(env, "hunt", False, {"time_limit": 5.0}) for env in (F, T)]
+    field = [leaderboard.Cell.make(c.env, c.policy, False, {**c.env_kwargs, "realism": "field"}) for c in board]
+    assert field[0].env_kwargs == {"time_limit": 5.0, "realism": "field"}
+    outcomes = {  # success per seed; otherwise a crash
+        board[0]: [True, True, True, True],
+        field[0]: [True, False, True, False],
+        board[1]: [True, True, True, False],
+        field[1]: [True, True, True, False],
+    }
+    records = {}
+    for cell, flags in outcomes.items():
+        for spec, success in zip(cell.specs(seeds, 60.0), flags):
+            records[spec.key] = {"status": "ok", "metrics": {"success": success, "crash": not success}}
+    rows = leaderboard._field_rows(board, field, records, seeds, 60.0)
+    forest, traverse = rows["cells"]
+    assert forest["ideal"]["success"]["mean"] == 1.0 and forest["field"]["success"]["mean"] == 0.5
+    assert forest["drop"]["mean"] == 0.5 and forest["rise"]["mean"] == 0.5
+    # Per-seed differences of 0 and 1: the interval lies inside [0, 1] and holds the mean.
+    lo, hi = forest["drop"]["ci"]
+    assert 0.0 <= lo <= 0.5 <= hi <= 1.0
+    assert traverse["drop"]["mean"] == 0.0 and traverse["drop"]["ci"] == [0.0, 0.0]
+    (policy,) = rows["policies"]
+    assert policy["envs"] == [F, T] and policy["drop"]["mean"] == 0.25
+    assert policy["ideal"]["success"]["mean"] == pytest.approx(0.875)
+    assert policy["field"]["crash"]["mean"] == pytest.approx(0.375)
+
+    page = board_page.Page()
+    board_page._field_section(page, rows)
+    md = page.markdown(str(tmp_path))
+    assert "40 ms" in md and "20 ms command delay" in md
+    assert f"| hunt | Forest, Traverse | 0.88 | 0.62 | 0.25 {board_page.fmt_ci(policy['drop']['ci'], 2)} |" in md
+    assert "| Traverse | hunt | 0.75 | 0.75 | 0.00 [0.00, 0.00] | 0.25 | 0.25 | 0.00 [0.00, 0.00] |" in md
+
+
+def test_field_flag_adds_a_field_cell_per_board_cell(tmp_path):
+    out = str(tmp_path / "board")
+    argv = ["--envs", "HuntTraverse-v0", "--policies", "hover", "--episodes", "1", "--speeds", "2"]
+    argv += ["--env-kwargs", json.dumps({"time_limit": 1.0, "depth_resolution": [16, 12]})]
+    content = leaderboard.main(
+        argv + ["--workers", "0", "--no-progress", "--no-safety-filter", "--field", "--out", out]
+    )
+    assert len(content["board"]) == 1 and len(content["field"]["board"]) == 1
+    assert content["field"]["board"][0]["env_kwargs"]["realism"] == "field"
+    assert content["field"]["cells"][0]["policy"] == "hover"
+    records = read_jsonl(os.path.join(out, "episodes.jsonl"))
+    assert sorted(r["env_kwargs"].get("realism", "ideal") for r in records) == ["field", "ideal"]
+    with open(os.path.join(out, "leaderboard.md")) as f:
+        assert 'Field realism: every cell again under `realism="field"`' in f.read()
+    # The short suite has no field section unless asked; a realism keyword and --field conflict.
+    assert leaderboard.Args(suite="short").field is False and leaderboard.Args(suite="standard").field is True
+    with pytest.raises(ValueError, match="--no-field"):
+        leaderboard.Args(env_kwargs={"realism": "field"}, field=True)

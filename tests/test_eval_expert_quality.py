@@ -1,0 +1,51 @@
+"""eval.expert_quality: one section and one folder set per realism preset."""
+
+import json
+import os
+
+import pytest
+
+from eval import expert_quality
+
+
+def _summary(success: float) -> dict:
+    rates = {k: {"rate": success if k == "success" else 0.0} for k in ("success", "crash", "timeout", "failed")}
+    metrics = {k: {"mean": 1.0} for k in expert_quality.TABLE_I_COLUMNS}
+    return {"summary": {"rates": rates, "episodes": 5, "terminations": {}, "metrics": metrics}}
+
+
+def test_every_item_runs_under_each_realism_in_its_own_folder(tmp_path, monkeypatch):
+    calls = []
+
+    def fake_run(out, env, episodes, env_kwargs=None, workers=2):
+        calls.append((os.path.relpath(out, tmp_path), env, episodes, env_kwargs))
+        return _summary(0.5 if "field" in (env_kwargs or {}).get("realism", "") else 1.0)
+
+    monkeypatch.setattr(expert_quality, "_run", fake_run)
+    monkeypatch.setattr(expert_quality, "_collisions", lambda out: 0)
+    for name in ("displacement_errors", "lateral_errors"):
+        monkeypatch.setattr(expert_quality, name, lambda out: {"samples": 0})
+    monkeypatch.setattr(expert_quality, "canopy_figures", lambda out: {"speed_mean": 4.0})
+    res = expert_quality.main(["--out", str(tmp_path), "--quick"])
+    assert list(res) == ["ideal", "field"]
+    assert res["ideal"]["forest"]["rates"]["success"] == 1.0 and res["field"]["forest"]["rates"]["success"] == 0.5
+    ideal = [c for c in calls if not c[0].startswith("field")]
+    field = [c for c in calls if c[0].startswith("field")]
+    assert len(ideal) == len(field) == 9  # forest, traverse, 4 sweep points, urban, pursuit, canopy
+    assert ideal[0] == ("forest", "HuntForest-v0", 5, {})
+    assert field[0] == (os.path.join("field", "forest"), "HuntForest-v0", 5, {"realism": "field"})
+    assert (
+        os.path.join("field", "urban"),
+        "HuntUrban-v0",
+        5,
+        {**expert_quality.URBAN_KWARGS, "realism": "field"},
+    ) in field
+    with open(tmp_path / "quality.json") as f:
+        assert json.load(f)["field"]["canopy"]["speed_mean"] == 4.0
+
+
+def test_realism_must_name_presets():
+    with pytest.raises(ValueError, match="realism"):
+        expert_quality.Args(realism=("lab",))
+    with pytest.raises(ValueError, match="at least one"):
+        expert_quality.Args(realism=())
