@@ -68,6 +68,13 @@ class PublishedParams:
         self.action_type: str = action_type
         self.task: TaskSpec = task
         self.depth_enabled: bool = True
+        #: The pipeline's own timing, which a flight computer knows from its timestamps
+        #: (set by the environment from its ``realism``; fixed for its life, never drawn):
+        #: each sensor stream's latency [s] (``depth``, ``odometry``, ``detector``,
+        #: ``imu``, ``attitude``, ``barometer``) and the command delay to the motors [s],
+        #: as applied (rounded to physics steps).  All zero under ``"ideal"``.
+        self.latencies: dict[str, float] = {}
+        self.command_delay: float = 0.0
 
     def __repr__(self):
         return f"PublishedParams(task={self.task.name}, ctrl_freq={self.ctrl_freq}, action_type={self.action_type})"
@@ -284,6 +291,8 @@ class HuntEnv(gym.Env):
         delay_steps = command_delay_steps(self.realism, physics_freq)
         self._commands = CommandDelayLine(delay_steps) if delay_steps > 0 else None
         self._command_delay = delay_steps / physics_freq
+        self.published.latencies = dict(self._latency)
+        self.published.command_delay = self._command_delay
 
     def _make_sensors(self, sensors: SensorParams, noise_scale: float) -> None:
         r, g = self.realism, self.vehicle.gravity

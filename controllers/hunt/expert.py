@@ -11,7 +11,8 @@ Each control cycle (paper, Methodology)::
     mode TRACK  : R_t re-anchored on the target every cycle;
                   reference = track_reference(d_xy, d_z, look-at heading)
     depth frame -> point cloud in R_t -> K points of least time-to-collision
-    NMPC-CBF(x_0 = UKF state, reference, K points) -> four motor thrusts
+    NMPC-CBF(x_0 = UKF state, rolled over the published latency and command delay,
+             reference, K points) -> four motor thrusts
 
 Obstacle points are refreshed at the depth rate; between frames they are kept as
 offsets from the body in R's axes and moved by the visual-odometry velocity, so they
@@ -34,6 +35,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from controllers.cascade import CascadeConfig, CascadeController
+from controllers.hunt.delay import DelayPredictor
 from controllers.hunt.model import OMEGA_B, P_RB, V_RB
 from controllers.hunt.nmpc import NmpcCbf, NmpcConfig, NmpcResult, NmpcStatus
 from controllers.hunt.obstacles import depth_to_points_R, select_obstacles_by_ttc
@@ -98,6 +100,9 @@ class HuntExpertConfig:
         velocity this far ahead [s]: the onboard velocity loop's lag (``1 / K_v``) is
         about 0.5 s, so leading the plan keeps the flown path near the planned one (0.6 s:
         Forest 7/8 validation episodes, against 2/8 at 0.15 s and 3/8 at 0.9 s).
+    :param delay_compensation: plan from the estimate rolled forward over the published
+        sensor latency and command delay through the commands in flight
+        (:mod:`controllers.hunt.delay`); nothing changes where both are zero (``"ideal"``).
     :param nmpc: NMPC settings (horizon 2 s, N = 10, K = 10, r_safe, lambda, weights).
     """
 
@@ -117,6 +122,7 @@ class HuntExpertConfig:
     gap_sigma_rate: float = 1.0
     obstacle_selection: str = "paper"
     velocity_lead_s: float = 0.6
+    delay_compensation: bool = True
     nmpc: NmpcConfig = field(default_factory=NmpcConfig)
 
     def __post_init__(self):
@@ -163,6 +169,10 @@ class HuntExpert:
         self.nmpc = NmpcCbf(published.vehicle, cfg.nmpc)
         self._stage_dt = np.diff(self.nmpc.node_times_s)
         self._brake = CascadeController(published.vehicle, "thrusts", CascadeConfig(speed_scale=0.0))
+        latencies = getattr(published, "latencies", {})
+        lead = max(latencies.get("imu", 0.0), latencies.get("attitude", 0.0))
+        delay = getattr(published, "command_delay", 0.0)
+        self._delay = DelayPredictor(published.vehicle, ctrl_dt, lead, delay) if cfg.delay_compensation else None
         self.reset()
 
     @classmethod
@@ -194,6 +204,8 @@ class HuntExpert:
         self.switch.reset(Mode.LOITER)
         self.nmpc.reset()
         self._brake.reset()
+        if self._delay is not None:
+            self._delay.reset()
         self._offsets_R = np.zeros((0, 3))  # obstacle points minus body position, R axes
         self._last_depth = None
         self._psi_loiter = 0.0
@@ -410,11 +422,16 @@ class HuntExpert:
         self.last_reference = xref
 
         x0 = est.nmpc_state()
+        if self._delay is not None and np.all(np.isfinite(x0)):
+            x0 = self._delay.predict(x0)
         res = None
         if np.all(np.isfinite(x0)) and np.all(np.isfinite(xref)):
             res = self.nmpc.solve(x0, xref, obstacles_R)
         t4 = time.perf_counter()
-        action = self._to_action(self._accept(res), obs)
+        u = self._accept(res)
+        if self._delay is not None:
+            self._delay.sent(u if u is not None else self._delay.hover)
+        action = self._to_action(u, obs)
         t5 = time.perf_counter()
         self.timings_ms = {
             "ukf": 1e3 * (t1 - t0),
