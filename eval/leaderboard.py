@@ -360,17 +360,21 @@ def _run_missing(args: Args, specs: dict[str, EpisodeSpec], board_cells: int) ->
     Each record of a checkpoint carries the file's SHA-256 (``checkpoint_sha256``): a
     ``--resume`` after the file changed runs its episodes again (records from before
     digests were kept carry none and are reused).  Each filtered episode's record carries
-    :data:`policies.safety_filter.FILTER_VERSION` (``filter_version``): a ``--resume``
+    the version of the filter its action type flies
+    (:func:`policies.safety_filter.filter_version`, ``filter_version``): a ``--resume``
     flies the filtered episodes of another version (or of none, from before versions
     were kept) again."""
-    from policies.safety_filter import FILTER_VERSION
+    from policies.safety_filter import filter_version
+
+    def version(spec: EpisodeSpec) -> int:
+        return filter_version(spec.env_kwargs.get("action_type", "thrusts"))
 
     jsonl = os.path.join(args.out, "episodes.jsonl")
     digests = {s.policy: checkpoint_digest(s.policy) for s in specs.values()}
 
     def current(r: dict, spec: EpisodeSpec) -> bool:
         same_file = r.get("checkpoint_sha256", digests[spec.policy]) == digests[spec.policy]
-        return same_file and (not spec.safety_filter or r.get("filter_version") == FILTER_VERSION)
+        return same_file and (not spec.safety_filter or r.get("filter_version") == version(spec))
 
     records: dict[str, dict] = {}
     if args.resume:
@@ -389,7 +393,7 @@ def _run_missing(args: Args, specs: dict[str, EpisodeSpec], board_cells: int) ->
         if digests[record["policy"]] is not None:
             record["checkpoint_sha256"] = digests[record["policy"]]
         if record.get("safety_filter"):
-            record["filter_version"] = FILTER_VERSION
+            record["filter_version"] = version(specs[record["key"]])
         append_jsonl(jsonl, [record])
         records[record["key"]] = record
     return records, len(todo)

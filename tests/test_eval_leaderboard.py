@@ -186,15 +186,21 @@ def test_a_resume_flies_filtered_episodes_of_another_filter_version_again(tmp_pa
     leaderboard.main(argv)
     records = read_jsonl(jsonl)
     assert sorted(r["safety_filter"] for r in records) == [False, True]
-    assert [r["filter_version"] for r in records if r["safety_filter"]] == [safety_filter.FILTER_VERSION]
+    assert [r["filter_version"] for r in records if r["safety_filter"]] == [safety_filter.filter_version("thrusts")]
     assert all("filter_version" not in r for r in records if not r["safety_filter"])
     leaderboard.main(argv)
     assert len(read_jsonl(jsonl)) == 2  # the same version: reused
-    monkeypatch.setattr(safety_filter, "FILTER_VERSION", safety_filter.FILTER_VERSION + 1)
+    # A new version for another action type leaves the thrusts records as they are.
+    monkeypatch.setitem(safety_filter.FILTER_VERSIONS, "velocity", safety_filter.FILTER_VERSIONS["velocity"] + 1)
+    leaderboard.main(argv)
+    assert len(read_jsonl(jsonl)) == 2
+    monkeypatch.setitem(safety_filter.FILTER_VERSIONS, "thrusts", safety_filter.FILTER_VERSIONS["thrusts"] + 1)
     leaderboard.main(argv)
     records = read_jsonl(jsonl)
     assert len(records) == 3 and sum(not r["safety_filter"] for r in records) == 1
-    assert records[-1]["safety_filter"] and records[-1]["filter_version"] == safety_filter.FILTER_VERSION
+    assert records[-1]["safety_filter"] and records[-1]["filter_version"] == safety_filter.FILTER_VERSIONS["thrusts"]
+    with pytest.raises(ValueError, match="no safety filter version for action type 'rpm'"):
+        safety_filter.filter_version("rpm")
 
 
 def test_figure_labels_name_checkpoints_by_file():

@@ -33,7 +33,14 @@ Usage::
 The filter's timings: ``python -m policies.bench`` (:func:`policies.bench.benchmark_filter`).
 """
 
-from policies.safety_filter.config import FILTER_VERSION, FORMULATIONS, FilterResult, SafetyFilterConfig
+from policies.safety_filter.config import (
+    FILTER_VERSION,
+    FILTER_VERSIONS,
+    FORMULATIONS,
+    FilterResult,
+    SafetyFilterConfig,
+    filter_version,
+)
 from policies.safety_filter.estimate import OnboardEstimate
 from policies.safety_filter.model import brake_function, lookahead_function, onboard_rate_loop, packed_function
 from policies.safety_filter.policy import SafePolicy
@@ -42,6 +49,8 @@ from policies.safety_filter.wrapper import SafetyFilterWrapper
 
 __all__ = [
     "FILTER_VERSION",
+    "FILTER_VERSIONS",
+    "filter_version",
     "FORMULATIONS",
     "SafetyFilterConfig",
     "FilterResult",

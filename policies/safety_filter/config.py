@@ -8,7 +8,16 @@ from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ["FILTER_VERSION", "FORMULATIONS", "DEFAULT_WEIGHTS", "N_UNSEEN", "SafetyFilterConfig", "FilterResult"]
+__all__ = [
+    "FILTER_VERSION",
+    "FILTER_VERSIONS",
+    "filter_version",
+    "FORMULATIONS",
+    "DEFAULT_WEIGHTS",
+    "N_UNSEEN",
+    "SafetyFilterConfig",
+    "FilterResult",
+]
 
 #: Raised whenever a change to the filter changes what it admits: the board's records of
 #: filtered episodes carry it, and a ``--resume`` flies those of another version again.
@@ -17,6 +26,18 @@ __all__ = ["FILTER_VERSION", "FORMULATIONS", "DEFAULT_WEIGHTS", "N_UNSEEN", "Saf
 #: desaturated thrusts brake, the surface below a down-looking camera rising toward the body.
 #: 4: for the velocity type, the held odometry velocity and every return in the seen range again.
 FILTER_VERSION = 4
+#: The version of the filter each action type flies: a change that leaves an action
+#: type's filter as it was leaves its version (version 4 changed the velocity type only).
+FILTER_VERSIONS = {"thrusts": 3, "ctbr": 3, "velocity": 4}
+
+
+def filter_version(action_type: str) -> int:
+    """The filter version (:data:`FILTER_VERSIONS`) of the action type ``action_type``."""
+    if action_type not in FILTER_VERSIONS:
+        raise ValueError(f"no safety filter version for action type {action_type!r}; known: {tuple(FILTER_VERSIONS)}")
+    return FILTER_VERSIONS[action_type]
+
+
 FORMULATIONS = ("lookahead", "instant")
 #: QP cost weights per input.  A unit of normalised ctbr collective is 2 g of thrust, a
 #: unit of rate 6 rad/s; unweighted, the QP buys safety with collective (climbs, dives).
