@@ -24,22 +24,33 @@ class TruthHistory:
     def __init__(self, dt: float, horizon: float):
         self.dt = dt
         self._states: deque[Truth] = deque(maxlen=int(math.ceil(horizon / dt - 1e-9)) + 2)
+        # Readings of this step by age: the flight controller's sensors share one latency.
+        self._read: dict[float, Truth] = {}
 
     def clear(self) -> None:
         """Start a new episode: its first :meth:`push` stands for every earlier time too."""
         self._states.clear()
+        self._read.clear()
 
     def push(self, truth: Truth) -> None:
         """Record the truth of the next control step."""
         self._states.append(truth)
+        self._read.clear()
 
     def at(self, age: float) -> Truth:
         """The truth ``age`` seconds before the newest one.
 
         Exact at a multiple of ``dt``; between two control steps position, velocity, body
         rate, acceleration and wind are interpolated linearly and the attitude quaternion
-        normalised-linearly.  Older than the episode: its first state.
+        normalised-linearly.  Older than the episode: its first state.  Until the next
+        :meth:`push`, the same age returns the same object (treat it as read-only).
         """
+        cached = self._read.get(age)
+        if cached is None:
+            cached = self._read[age] = self._interpolate(age)
+        return cached
+
+    def _interpolate(self, age: float) -> Truth:
         states = self._states
         steps = age / self.dt
         n = int(math.floor(steps + 1e-9))
