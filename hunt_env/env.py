@@ -9,6 +9,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from scipy.spatial.transform import Rotation
 
 from hunt_env import actions
 from hunt_env.camera import MOUNTS, CameraParams
@@ -21,6 +22,7 @@ from hunt_env.scenes.base import Obstacle, Scene, Target, TargetPath
 from hunt_env.sensors.attitude import AttitudeSensor
 from hunt_env.sensors.barometer import Barometer
 from hunt_env.sensors.depth import DepthCamera
+from hunt_env.sensors.depth_edges import edge_artefacts
 from hunt_env.sensors.detector import TargetDetector, camera_pose
 from hunt_env.sensors.imu import Imu
 from hunt_env.sensors.odometry import VisualOdometry
@@ -201,6 +203,8 @@ class HuntEnv(gym.Env):
         odometry_dropout_rate_gain: float | None = None,
         odometry_dropout_burst_frames: float | None = None,
         imu_noise_density: bool | None = None,
+        camera_mismatch: float | None = None,
+        depth_edge_rate: float | None = None,
     ):
         check_choice("task", task, tuple(TASKS))
         ctrl_freq, physics_freq, self.substeps = _rates(ctrl_freq, physics_freq)
@@ -242,6 +246,8 @@ class HuntEnv(gym.Env):
             odometry_dropout_rate_gain=odometry_dropout_rate_gain,
             odometry_dropout_burst_frames=odometry_dropout_burst_frames,
             imu_noise_density=imu_noise_density,
+            camera_mismatch=camera_mismatch,
+            depth_edge_rate=depth_edge_rate,
         )
         self.spec_task = _task_spec(
             task, camera_mount, density, speed=speed, altitude=altitude, time_limit=time_limit, hold_time=hold_time
@@ -281,6 +287,8 @@ class HuntEnv(gym.Env):
         self._sensor_rng = np.random.default_rng()
         self.scene = None
         self.plant = PlantParams.nominal(self.vehicle)
+        self._R_mount = None  # the true camera mount's rotation from the published one
+        self._edge_rng = None  # the depth edge artefacts' stream while they are on
         self.wind = None  # a hunt_env.wind.Wind while an episode has wind
         self._latency = self.realism.latencies
         # The VO frame average reads the truth a frame interval before its frame.
@@ -367,22 +375,33 @@ class HuntEnv(gym.Env):
             self.world.move_target(*self._target_pose(t))
             self._target_time = t
 
+    def _camera_pose(self, camera, st: Truth) -> tuple[np.ndarray, np.ndarray]:
+        """``(p_WC, R_WC)`` of ``camera`` on the true mount (the published one rotated by
+        the episode's ``plant.camera_rotation``)."""
+        if self._R_mount is None:
+            return camera_pose(camera, st.p_WB, st.R_WB)
+        return st.p_WB + st.R_WB @ np.asarray(camera.p_BC), st.R_WB @ self._R_mount @ camera.R_BC
+
     def _frame(self, now: Truth) -> None:
         """Depth, visual odometry and detection: refreshed at ``depth_rate``, each stream
         captured its latency ago."""
         rng = self._sensor_rng
         st = self._delayed("depth", now)
         self._move_target_to(st.t)
-        p_WC, R_WC = camera_pose(self.camera, st.p_WB, st.R_WB)
+        p_WC, R_WC = self._camera_pose(self.camera, st)
         if self.depth_enabled:
             clean = self.world.render_depth(self.camera, p_WC, R_WC)
             self._depth = self.depth_camera.read(clean, rng)
+            if self._edge_rng is not None:
+                rate = self.realism.depth_edge_rate
+                self._depth = edge_artefacts(self._depth, clean, self.camera.far, rate, self._edge_rng)
             valid = clean > 0
             structure = float(valid.mean())
             median_depth = float(np.median(clean[valid])) if structure > 0 else self.camera.far
         else:
             # Ground-plane proxy of the view's structure: is the ground within range?
-            z_C = st.R_WB @ self.camera.R_BC[:, 2]
+            R_BC = self.camera.R_BC if self._R_mount is None else self._R_mount @ self.camera.R_BC
+            z_C = st.R_WB @ R_BC[:, 2]
             down = -z_C[2] + math.sin(0.5 * self.camera.fov_v)
             ground_range = st.p_WB[2] / down if down > 1e-3 else np.inf
             structure = 0.5 if ground_range <= self.camera.far else 0.0
@@ -402,7 +421,7 @@ class HuntEnv(gym.Env):
         target_p, target_yaw = self._target_pose(st.t)
         self._move_target_to(st.t)
         he = self.scene.target.half_extents if self.scene.target is not None else None
-        p_WD, R_WD = camera_pose(self.detector_camera, st.p_WB, st.R_WB)
+        p_WD, R_WD = self._camera_pose(self.detector_camera, st)
         box, visible = self.detector.measure(
             p_WD, R_WD, target_p, target_yaw, he, self.world.target_body, self.world.first_hits
         )
@@ -543,6 +562,8 @@ class HuntEnv(gym.Env):
             plant_seed = int(self.np_random.integers(0, 2**63 - 1))
             self.plant = draw_plant(self.vehicle, self.realism, np.random.default_rng(plant_seed))
             self.world.set_plant(self.plant)
+        rot = self.plant.camera_rotation
+        self._R_mount = Rotation.from_rotvec(rot).as_matrix() if any(rot) else None
         # Wind and perception statistics draw from streams of their own (derived from the
         # sensor seed, nothing drawn from np_random): one effect off leaves the others'.
         self._start_effects(int(sensor_seed))
@@ -594,6 +615,7 @@ class HuntEnv(gym.Env):
             stream(r.odometry_scale_bias > 0, "odometry_scale"),
             stream(r.odometry_dropout_burst_frames > 0, "odometry_dropout"),
         )
+        self._edge_rng = stream(r.depth_edge_rate > 0, "depth_edges")
 
     def _realism_info(self) -> dict[str, float | tuple[float, ...]]:
         """The episode's delays [s] (the command delay as applied, in physics steps), true

@@ -87,6 +87,8 @@ _ARGS = """
     | odometry_dropout_rate_gain | float | 0 / 0.25 | g of the VO dropout p0 (1 + g w^2), w the body rate |
     | odometry_dropout_burst_frames | float | 0 / 4 | mean VO dropout burst [frames]; 0: i.i.d. |
     | imu_noise_density | bool | False / True | IMU white noise as densities: per-sample sigma x sqrt(ctrl_freq / 50) |
+    | camera_mismatch | float | 0 / 0.0175 | true camera mount's rotation error, +- per body axis [rad] (1 deg) |
+    | depth_edge_rate | float | 0 / 0.5 | share of depth-edge pixels with an artefact: half none, half flying |
 
     The rows after ``realism`` are keyword-only knobs over its preset (default column:
     the "ideal" / "field" value; ``hunt_env.realism``).  The observation at ``t`` holds each
@@ -98,7 +100,11 @@ _ARGS = """
     its airspeed (k = 0.1: 0.51 m low at 10 m/s).  Misses, false positives and VO
     dropouts keep their per-frame rates (``miss_rate``, ...) as long-run shares and come
     in bursts; the VO dropout probability, g in [s^2/rad^2], doubles at 2 rad/s with
-    g = 0.25 and reads ``velocity_valid = 0``.  These effects ignore ``noise_scale``.
+    g = 0.25 and reads ``velocity_valid = 0``.  The camera mount's error is drawn with the
+    plant (``info["realism"]["camera_rotation"]``); frames are rendered and detected from
+    the true mount.  These effects ignore ``noise_scale``.  The pipeline's timing
+    (latencies and command delay, never drawn) is published in
+    ``env.unwrapped.published.latencies`` and ``.command_delay``.
 
     Per episode: ``env.reset(seed=s, options={"speed": 3.0, "density": 0.05})`` (density:
     forest tasks) flies that episode with those set-points; ``env.unwrapped.set_curriculum(

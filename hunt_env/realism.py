@@ -82,8 +82,18 @@ of their own, derived from the episode's sensor seed (the wind's and the percept
 statistics' apart), so that switching one effect off leaves every other draw as it was;
 ``"ideal"`` creates none of them.
 
-Not modelled yet: camera extrinsics mismatch, depth rendered finer and min-pooled with
-edge artefacts, vibration.
+Camera extrinsics: with ``camera_mismatch`` the true mount of the cameras (the depth
+camera and the detector, one rigid mount) is rotated from the published one by a
+rotation drawn per episode with the plant (each body-axis angle uniform in ``[-c, c]``):
+frames are rendered and detected from the true mount, controllers read the published one.
+
+Depth edges: with ``depth_edge_rate`` a share of the pixels at a depth discontinuity
+returns an artefact, no return or a flying pixel between the two sides
+(:mod:`hunt_env.sensors.depth_edges`, its own stream).  The image itself is the
+rendered one at the observation's resolution; the policies' grids min-pool it further
+(``FlattenHuntObservation``'s 12 x 16).
+
+Not modelled: vibration, rolling shutter, motion blur.
 """
 
 from __future__ import annotations
@@ -132,6 +142,8 @@ _SWITCHES = ("odometry_frame_average", "imu_noise_density")
 #: Knobs of the perception statistics that draw from their own per-episode stream.
 _PERCEPTION_DRAWS = (*_BURSTS, "odometry_scale_bias")
 
+#: Largest half-width of the camera mount's rotation error [rad] (about 11 deg).
+MAX_CAMERA_MISMATCH = 0.2
 #: Largest mean wind speed a draw may reach [m/s].
 MAX_WIND_SPEED = 15.0
 #: Largest horizontal gust standard deviation [m/s].
@@ -206,6 +218,12 @@ class RealismParams:
         0: i.i.d. dropouts.
     :param imu_noise_density: the IMU white noise is a density (per-sample sigma
         ``~ sqrt(ctrl_freq)``, the published values at 50 Hz) instead of per sample.
+    :param camera_mismatch: half-width of the true camera mount's rotation error about
+        each body axis [rad] (one rigid mount: the depth camera and the detector turn
+        together), drawn per episode with the plant.
+    :param depth_edge_rate: share of the pixels at a depth discontinuity that return an
+        artefact, half no return and half a flying pixel
+        (:mod:`hunt_env.sensors.depth_edges`); 0: clean edges.
     """
 
     depth_latency: float = 0.0
@@ -231,6 +249,8 @@ class RealismParams:
     odometry_dropout_rate_gain: float = 0.0
     odometry_dropout_burst_frames: float = 0.0
     imu_noise_density: bool = False
+    camera_mismatch: float = 0.0
+    depth_edge_rate: float = 0.0
 
     def __post_init__(self):
         def check(name, lo, hi, unit=""):
@@ -245,6 +265,8 @@ class RealismParams:
         check("barometer_airspeed_coefficient", -1.0, 1.0)
         check("detector_min_box", 0.0, MAX_MIN_BOX, "px")
         check("odometry_dropout_rate_gain", 0.0, 100.0, "s^2/rad^2")
+        check("camera_mismatch", 0.0, MAX_CAMERA_MISMATCH, "rad")
+        check("depth_edge_rate", 0.0, 1.0)
         for name in _BURSTS:
             object.__setattr__(self, name, _check_burst(name, getattr(self, name)))
         for name in _SWITCHES:
@@ -263,8 +285,9 @@ class RealismParams:
 
     @property
     def draws_plant(self) -> bool:
-        """Whether an episode draws its true vehicle (some mismatch half-width > 0)."""
-        return any(getattr(self, name) > 0.0 for name in _MISMATCHES)
+        """Whether an episode draws its true vehicle (some mismatch half-width > 0, the
+        camera mount's included)."""
+        return any(getattr(self, name) > 0.0 for name in (*_MISMATCHES, "camera_mismatch"))
 
     @property
     def blows(self) -> bool:
@@ -297,7 +320,9 @@ IDEAL = RealismParams()
 #: about 14 m), misses in bursts of 6 frames and false positives in bursts of 4 (0.2 s
 #: and 0.13 s at 30 Hz).  VO: mean velocity over the frame, +-3 % scale per episode,
 #: dropouts in bursts of 4 frames, twice as likely at 2 rad/s and five times at 4 rad/s.
-#: IMU noise as densities.
+#: IMU noise as densities.  The camera mount off by up to 1 deg about each axis (an
+#: uncalibrated mount), and half the pixels at a depth edge an artefact (stereo
+#: matchers drop or mix them).
 FIELD = RealismParams(
     depth_latency=0.040,
     odometry_latency=0.030,
@@ -322,6 +347,8 @@ FIELD = RealismParams(
     odometry_dropout_rate_gain=0.25,
     odometry_dropout_burst_frames=4.0,
     imu_noise_density=True,
+    camera_mismatch=math.radians(1.0),
+    depth_edge_rate=0.5,
 )
 
 #: The presets by name.
@@ -355,6 +382,8 @@ class PlantParams:
     :param motor_time_constant_down: lag of a falling motor [s].
     :param rotor_drag_coefficient: true yaw torque per unit thrust ``kappa`` [m].
     :param body_drag: true linear drag along body x, y, z [N s/m].
+    :param camera_rotation: the true camera mount's rotation from the published one, a
+        rotation vector in body axes [rad] (zero: the published mount).
     """
 
     mass: float
@@ -363,6 +392,7 @@ class PlantParams:
     motor_time_constant_down: float
     rotor_drag_coefficient: float
     body_drag: tuple[float, float, float]
+    camera_rotation: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     @classmethod
     def nominal(cls, vehicle: VehicleParams) -> PlantParams:
@@ -398,13 +428,16 @@ class PlantParams:
             "motor_time_constant_down": self.motor_time_constant_down,
             "rotor_drag_coefficient": self.rotor_drag_coefficient,
             "body_drag": tuple(self.body_drag),
+            "camera_rotation": tuple(self.camera_rotation),
         }
 
 
 def draw_plant(nominal: VehicleParams, realism: RealismParams, rng: np.random.Generator) -> PlantParams:
     """One episode's true vehicle around ``nominal``: six uniform factors drawn in a fixed
     order (mass, thrust, motor up, motor down, yaw torque, drag), each in ``[1 - r, 1 + r]``
-    of its knob's half-width ``r`` (a zero half-width gives exactly 1)."""
+    of its knob's half-width ``r`` (a zero half-width gives exactly 1), then the camera
+    mount's rotation error about body x, y, z, each uniform in ``[-c, c]`` of
+    ``camera_mismatch`` (drawn last, so the six factors do not depend on it)."""
     half = (
         realism.mass_mismatch,
         realism.thrust_mismatch,
@@ -414,6 +447,8 @@ def draw_plant(nominal: VehicleParams, realism: RealismParams, rng: np.random.Ge
         realism.drag_mismatch,
     )
     m, k, up, down, kappa, drag = (float(rng.uniform(1.0 - r, 1.0 + r)) for r in half)
+    c = realism.camera_mismatch
+    camera_rotation = tuple(float(x) for x in rng.uniform(-c, c, 3)) if c > 0 else (0.0, 0.0, 0.0)
     tau = nominal.motor_time_constant
     return PlantParams(
         mass=nominal.mass * m,
@@ -422,6 +457,7 @@ def draw_plant(nominal: VehicleParams, realism: RealismParams, rng: np.random.Ge
         motor_time_constant_down=tau * down,
         rotor_drag_coefficient=nominal.rotor_drag_coefficient * kappa,
         body_drag=tuple(float(d) * drag for d in nominal.body_drag),
+        camera_rotation=camera_rotation,
     )
 
 
@@ -434,6 +470,7 @@ EFFECT_STREAMS: dict[str, int] = {
     "false_positive": 3,
     "odometry_scale": 4,
     "odometry_dropout": 5,
+    "depth_edges": 6,
 }
 
 

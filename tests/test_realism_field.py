@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 from conftest import Target, TargetPath, open_scene
+from scipy.spatial.transform import Rotation
 
 from controllers.cascade import CascadeConfig, CascadeController
 from hunt_env.actions import hover_action
@@ -19,6 +20,7 @@ from hunt_env.realism import FIELD, IDEAL, KNOBS, RealismParams, resolve
 from hunt_env.scenes.base import TARGET_KINDS
 from hunt_env.sensors.barometer import Barometer
 from hunt_env.sensors.bursts import BurstChain
+from hunt_env.sensors.depth_edges import edge_artefacts
 from hunt_env.sensors.detector import TargetDetector
 from hunt_env.sensors.imu import Imu
 from hunt_env.sensors.odometry import VisualOdometry
@@ -41,6 +43,8 @@ _PART2_OFF = dict(
     odometry_dropout_rate_gain=0.0,
     odometry_dropout_burst_frames=0.0,
     imu_noise_density=False,
+    camera_mismatch=0.0,
+    depth_edge_rate=0.0,
 )
 
 
@@ -482,3 +486,81 @@ def test_every_knob_is_a_documented_keyword():
         assert keywords[knob].kind is inspect.Parameter.KEYWORD_ONLY and keywords[knob].default is None, knob
         for cls in ENV_CLASSES.values():
             assert f"| {knob} |" in cls.__doc__ or f" {knob}," in cls.__doc__ or f", {knob} |" in cls.__doc__, knob
+
+
+def test_depth_edge_artefacts_drop_or_mix_only_edge_pixels():
+    """A box at 2 m on a wall at 5 m, no return right of column 28: with rate 1 every edge
+    pixel is an artefact, half no return, half a flying pixel between the two sides;
+    every other pixel, the ground-like ramp included, is untouched."""
+    clean = np.full((24, 32), 5.0, np.float32)
+    clean[8:16, 10:20] = 2.0
+    clean[:, 28:] = 0.0
+    clean[20:, :28] = np.linspace(3.0, 12.0, 28)[None, :]  # a slanted surface: 0.33 m a pixel
+    reading = np.where(clean > 0, clean + np.float32(0.01), 0.0).astype(np.float32)
+    assert edge_artefacts(reading, clean, 20.0, 0.0, np.random.default_rng(0)) is reading
+    out = edge_artefacts(reading, clean, 20.0, 1.0, np.random.default_rng(0))
+    box = np.zeros_like(clean, bool)
+    box[8:16, 10:20] = True
+    grown = box.copy()
+    grown[7:17, 10:20] = True
+    grown[8:16, 9:21] = True
+    inner = np.zeros_like(box)
+    inner[9:15, 11:19] = True
+    box_edge = grown & ~inner  # both sides of the box's outline, 4-adjacent
+    rim = np.zeros_like(box)
+    rim[:20, 27:29] = True  # the wall's last column and the first without a return
+    rim[20:, 27] = True  # the ramp's end (12 m) against no return: a step of 8 m
+    rim[20:, 28] = True
+    rim[19:21, :28] = True  # the wall's foot against the ramp: a real step
+    changed = out != reading
+    assert not changed[~(box_edge | rim)].any()
+    assert not changed[21:, :27].any()  # the slanted surface, its image border included
+    dropped, flying = box_edge & (out == 0), box_edge & (out > 0)
+    assert (dropped | flying).sum() == box_edge.sum() and np.all(changed[box_edge])
+    assert 0.3 < dropped.sum() / box_edge.sum() < 0.7
+    assert np.all((out[flying] >= 2.0) & (out[flying] <= 5.0))
+    # Next to no return, a flying pixel mixes with the far plane (or reads no return).
+    far_side = out[rim[:, :] & (clean == 0)]
+    assert np.all((far_side == 0) | ((far_side >= 5.0) & (far_side < 20.0))) and np.any(far_side > 0)
+
+
+def test_depth_edges_in_the_environment_come_from_their_own_stream():
+    def frame(**knobs):
+        env = HuntEnv("HuntForest-v0", noise_scale=0.0, **knobs)
+        try:
+            return env.reset(seed=2)[0]["depth"]
+        finally:
+            env.close()
+
+    clean, edged, again = frame(), frame(depth_edge_rate=0.5), frame(depth_edge_rate=0.5)
+    np.testing.assert_array_equal(edged, again)
+    changed = clean != edged
+    assert 0 < changed.mean() < 0.2
+    assert np.all((edged[changed] == 0) | (edged[changed] > 0.3))
+
+
+def test_camera_mount_error_is_drawn_with_the_plant_and_never_published():
+    c = 0.05
+    env = HuntEnv("HuntForest-v0", noise_scale=0.0, camera_mismatch=c, mass_mismatch=0.1)
+    plain = HuntEnv("HuntForest-v0", noise_scale=0.0, mass_mismatch=0.1)
+    try:
+        rot = [env.reset(seed=s)[1]["realism"]["camera_rotation"] for s in range(10)]
+        assert all(max(abs(a) for a in r) <= c for r in rot) and len(set(rot)) == 10
+        assert np.ptp(np.array(rot)) > c  # spread over the range
+        obs, info = env.reset(seed=4)
+        obs_plain, info_plain = plain.reset(seed=4)
+        # The mass draw does not depend on the camera's, drawn after it.
+        assert info["realism"]["mass"] == info_plain["realism"]["mass"]
+        assert info_plain["realism"]["camera_rotation"] == (0.0, 0.0, 0.0)
+        assert env.published.camera == plain.published.camera
+        np.testing.assert_array_equal(env.published.camera.R_BC, plain.published.camera.R_BC)
+        # The frame is rendered from the turned mount: the same scene, another image.
+        assert env.scene.obstacles == plain.scene.obstacles
+        assert np.mean(obs["depth"] != obs_plain["depth"]) > 0.05
+        R = Rotation.from_rotvec(info["realism"]["camera_rotation"]).as_matrix()
+        st = env.world.state()
+        p_WC, R_WC = env._camera_pose(env.camera, env._truth(st, np.zeros(3)))
+        np.testing.assert_allclose(R_WC, st.R_WB @ R @ env.camera.R_BC, atol=1e-12)
+    finally:
+        env.close()
+        plain.close()

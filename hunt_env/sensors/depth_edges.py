@@ -1,0 +1,69 @@
+"""Depth edge artefacts of :mod:`hunt_env.realism`: what stereo and time-of-flight
+cameras return at a depth discontinuity.
+
+A pixel whose clean depth differs from a 4-neighbour's by more than ``jump`` of the
+nearer of the two, and by more than ``RAMP_RATIO`` times its step to the neighbour on its
+other side (a slanted surface steps evenly), is an edge pixel (a missing return counts as
+the far plane).  Each
+edge pixel is, with probability ``rate``, an artefact: half of them no return (the
+matcher gives up), half a *flying pixel*, a depth drawn uniformly between the two sides
+of its largest jump (the mixed return that puts phantom points in free space).  The
+draws come from the episode's own stream (``effect_rng(sensor_seed, "depth_edges")``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["edge_artefacts", "EDGE_JUMP", "RAMP_RATIO"]
+
+#: Relative depth step that makes an edge (10 % of the nearer side).
+EDGE_JUMP = 0.1
+#: A step is a discontinuity, not a slanted surface (the ground toward the horizon), only
+#: where it is this many times the step on the pixel's other side.
+RAMP_RATIO = 3.0
+
+
+def _neighbour(d: np.ndarray, axis: int, shift: int) -> np.ndarray:
+    """Each pixel's neighbour ``shift`` pixels back along ``axis``; NaN on the border,
+    where there is none (every comparison with it is false: no step is judged there)."""
+    n = np.roll(d, shift, axis=axis)
+    border = [slice(None), slice(None)]
+    border[axis] = 0 if shift == 1 else -1
+    n[tuple(border)] = np.nan
+    return n
+
+
+def edge_artefacts(
+    depth: np.ndarray, clean: np.ndarray, far: float, rate: float, rng: np.random.Generator, jump: float = EDGE_JUMP
+) -> np.ndarray:
+    """``depth`` (the noisy reading, (H, W), 0 = no return) with the artefacts at the
+    edges of ``clean`` (the rendered depth, 0 = no return, ``far`` its far plane).
+
+    :returns: a new float32 image; ``depth`` itself when ``rate`` is 0.
+    """
+    if rate <= 0.0:
+        return depth
+    d = np.where(clean > 0, clean, far).astype(np.float64)
+    # The other side of the largest discontinuity to a 4-neighbour, per pixel.
+    other, is_edge = d.copy(), np.zeros(d.shape, bool)
+    for axis in (0, 1):
+        ahead, behind = _neighbour(d, axis, 1), _neighbour(d, axis, -1)
+        for n, opposite in ((ahead, behind), (behind, ahead)):
+            step, across = n - d, d - opposite
+            jump_here = (np.abs(step) > jump * np.minimum(d, n)) & (np.abs(step) > RAMP_RATIO * np.abs(across))
+            larger = jump_here & (np.abs(step) > np.abs(other - d))
+            other = np.where(larger, n, other)
+            is_edge |= jump_here
+    near_side = np.minimum(d, other)
+    is_edge &= (clean > 0) | (other < far)
+    u = rng.random(d.shape)
+    out = np.array(depth, dtype=np.float32, copy=True)
+    drop = is_edge & (u < 0.5 * rate)
+    fly = is_edge & (u >= 0.5 * rate) & (u < rate)
+    out[drop] = 0.0
+    if fly.any():
+        lo, hi = near_side[fly], np.maximum(d, other)[fly]
+        out[fly] = (lo + rng.random(lo.shape) * (hi - lo)).astype(np.float32)
+        out[fly & (out >= far)] = 0.0
+    return out
