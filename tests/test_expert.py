@@ -188,3 +188,43 @@ def test_obstacle_selection_is_checked():
     assert HuntExpertConfig().obstacle_selection == "paper" and OBSTACLE_SELECTIONS == ("paper", "spread")
     with pytest.raises(ValueError, match="HuntExpertConfig.obstacle_selection must be one of"):
         HuntExpertConfig(obstacle_selection="nearest")
+
+
+@pytest.mark.parametrize("ground", [True, False])
+def test_target_velocity_is_horizontal_for_ground_targets(forest, ground):
+    """A target seen to rise (the detections' latency while the vehicle climbs) and to
+    drive at 2 m/s: over the ground only the drive is target motion."""
+    expert = HuntExpert.for_env(forest, ground_targets=ground)
+    forest.reset(seed=0)
+    expert.reset(0)
+    expert.mode, expert._confirmed = Mode.TRACK, expert.config.min_confirmations
+    dt = expert.dt
+    for k in range(400):
+        t = k * dt
+        expert.loiter.p_RB = np.array([0.0, 0.0, 2.0])
+        expert.tracking.p_RB = -np.array([2.0 * t, 0.0, 1.0 * t])  # p_T = p_loiter - p_tracking
+        expert._relative_velocity(detected=True)
+    v_T = expert._v_target_R
+    assert v_T[0] == pytest.approx(2.0, abs=0.01)
+    assert v_T[2] == (0.0 if ground else pytest.approx(1.0, abs=0.01))
+
+
+def test_delay_compensation_keeps_the_flight_steady_under_a_command_delay():
+    """A 20 ms command delay with the camera streams late: planned from the estimate, the
+    NMPC oscillates (RMS body rate 4.2 rad/s over the first 3 s, tilt peaks of 43 deg; on
+    a validation seed it flipped); planned from the state its command will meet, it
+    flies steadily (0.45 rad/s)."""
+    kw = dict(command_delay=0.02, depth_latency=0.04, odometry_latency=0.03, detector_latency=0.05)
+    rms = {}
+    for compensate in (True, False):
+        env = HuntEnv("HuntForest-v0", **kw)
+        try:
+            assert env.unwrapped.published.command_delay == pytest.approx(0.02)
+            expert = HuntExpert.for_env(env, delay_compensation=compensate)
+            assert (expert._delay is not None and expert._delay.active) == compensate
+            infos = _fly(env, expert, 3.0, seed=0)
+            assert len(infos) == 150 and not any(i["collision"] for i in infos)
+            rms[compensate] = float(np.sqrt(np.mean([np.sum(np.square(i["omega_B"])) for i in infos])))
+        finally:
+            env.close()
+    assert rms[True] < 1.0 and rms[False] > 2.5 and rms[False] > 4 * rms[True], rms

@@ -103,6 +103,12 @@ class HuntExpertConfig:
     :param delay_compensation: plan from the estimate rolled forward over the published
         sensor latency and command delay through the commands in flight
         (:mod:`controllers.hunt.delay`); nothing changes where both are zero (``"ideal"``).
+    :param ground_targets: the targets move over the (flat) ground, so the target's
+        velocity estimate is horizontal.  A vertical share can only be the detections'
+        latency or the filters' drift, and held through a gap in the detections it flies
+        the vehicle up or down after a target it no longer sees (under ``"field"``, a
+        Forest episode climbed out of the map at the 0.8 m/s it had learnt while the
+        vehicle rose over the mannequin).
     :param nmpc: NMPC settings (horizon 2 s, N = 10, K = 10, r_safe, lambda, weights).
     """
 
@@ -123,6 +129,7 @@ class HuntExpertConfig:
     obstacle_selection: str = "paper"
     velocity_lead_s: float = 0.6
     delay_compensation: bool = True
+    ground_targets: bool = True
     nmpc: NmpcConfig = field(default_factory=NmpcConfig)
 
     def __post_init__(self):
@@ -375,6 +382,8 @@ class HuntExpert:
         if detected and prev is not None and confirmed and np.linalg.norm(p_T - prev) < _MAX_TARGET_JUMP_M:
             alpha = min(1.0, self.dt / self.config.target_velocity_tau)
             rate = (p_T - prev) / self.dt
+            if self.config.ground_targets:
+                rate[2] = 0.0
             v_max = self.config.max_target_speed
             n = float(np.linalg.norm(rate))
             if n > v_max:  # a detection correction, not motion: bounded by a plausible speed
