@@ -428,7 +428,8 @@ def _field_section(page: Page, field_rows: dict):
         f"{FIELD.gust_intensity:g} m/s Dryden gusts, the barometer's airspeed error, a "
         f"{FIELD.detector_min_box:g} px minimum detector box, bursty misses, false positives and odometry "
         "dropouts.  **Drop** is ideal minus field success and **rise** field minus ideal crash, paired by seed "
-        "(95% bootstrap CI over seeds; over tasks and seeds, tasks as strata, in the per-policy table)."
+        "(95% bootstrap CI over seeds; over tasks and seeds, tasks as strata, in the per-policy table); "
+        "failures count each failed termination (timeouts, which are not failures of safety, included)."
     )
     header = ["policy", "tasks", "success ideal", "success field", "drop", "crash ideal", "crash field", "rise"]
 
@@ -447,10 +448,17 @@ def _field_section(page: Page, field_rows: dict):
 
     page.h(3, "Per policy (mean over its tasks)")
     page.table(header, [row([label(r), ", ".join(task_name(e) for e in r["envs"])], r) for r in field_rows["policies"]])
+
+    def failures(counts: dict) -> str:
+        return ", ".join(f"{k} {v}" for k, v in counts.items()) or "-"
+
     page.h(3, "Per task")
     page.table(
-        ["task"] + header[:1] + header[2:],
-        [row([task_name(r["env"]), label(r)], r) for r in field_rows["cells"]],
+        ["task"] + header[:1] + header[2:] + ["failures ideal", "failures field"],
+        [
+            row([task_name(r["env"]), label(r)], r) + [failures(r["failures"][k]) for k in ("ideal", "field")]
+            for r in field_rows["cells"]
+        ],
     )
 
 

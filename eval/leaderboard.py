@@ -58,6 +58,7 @@ import os
 import re
 import sys
 import time
+from collections import Counter
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -283,9 +284,11 @@ def _field_rows(board: list[Cell], field: list[Cell], records: dict, seeds, time
     field minus ideal for the crash rate.  The per-policy rows average over the policy's
     tasks with tasks as bootstrap strata.
 
-    :returns: ``{"cells": [{env, policy, safety_filter, ideal, field, drop, rise}],
+    :returns: ``{"cells": [{env, policy, safety_filter, ideal, field, drop, rise,
+        failures}],
         "policies": [{policy, safety_filter, envs, ideal, field, drop, rise}]}``, where
-        ``ideal`` and ``field`` hold ``success`` and ``crash`` rates.
+        ``ideal`` and ``field`` hold ``success`` and ``crash`` rates and ``failures`` the
+        count of each failed termination (``collision``, ``flip``, ...) under each.
     """
 
     def pair(ideal_cells: list[Cell], field_cells: list[Cell]) -> dict:
@@ -302,8 +305,18 @@ def _field_rows(board: list[Cell], field: list[Cell], records: dict, seeds, time
         out["rise"] = _stratified_mean(_paired_difference(flags["field", "crash"], flags["ideal", "crash"]))
         return out
 
+    def failures(cell: Cell) -> dict[str, int]:
+        ends = [(records[s.key].get("metrics") or {}).get("termination") for s in cell.specs(seeds, timeout_s)]
+        return dict(sorted(Counter(e for e in ends if e not in (None, "success")).items()))
+
     cells = [
-        {"env": b.env, "policy": b.policy, "safety_filter": b.safety_filter, **pair([b], [f])}
+        {
+            "env": b.env,
+            "policy": b.policy,
+            "safety_filter": b.safety_filter,
+            **pair([b], [f]),
+            "failures": {"ideal": failures(b), "field": failures(f)},
+        }
         for b, f in zip(board, field)
     ]
     policies = []

@@ -457,7 +457,9 @@ def test_field_rows_pair_each_cell_with_its_field_cell_by_seed(tmp_path):
     records = {}
     for cell, flags in outcomes.items():
         for spec, success in zip(cell.specs(seeds, 60.0), flags):
-            records[spec.key] = {"status": "ok", "metrics": {"success": success, "crash": not success}}
+            end = "success" if success else "flip" if cell in field else "collision"
+            metrics = {"success": success, "crash": not success, "termination": end}
+            records[spec.key] = {"status": "ok", "metrics": metrics}
     rows = leaderboard._field_rows(board, field, records, seeds, 60.0)
     forest, traverse = rows["cells"]
     assert forest["ideal"]["success"]["mean"] == 1.0 and forest["field"]["success"]["mean"] == 0.5
@@ -476,7 +478,13 @@ def test_field_rows_pair_each_cell_with_its_field_cell_by_seed(tmp_path):
     md = page.markdown(str(tmp_path))
     assert "40 ms" in md and "20 ms command delay" in md
     assert f"| hunt | Forest, Traverse | 0.88 | 0.62 | 0.25 {board_page.fmt_ci(policy['drop']['ci'], 2)} |" in md
-    assert "| Traverse | hunt | 0.75 | 0.75 | 0.00 [0.00, 0.00] | 0.25 | 0.25 | 0.00 [0.00, 0.00] |" in md
+    assert forest["failures"] == {"ideal": {}, "field": {"flip": 2}}
+    assert traverse["failures"] == {"ideal": {"collision": 1}, "field": {"flip": 1}}
+    assert (
+        "| Traverse | hunt | 0.75 | 0.75 | 0.00 [0.00, 0.00] | 0.25 | 0.25 | 0.00 [0.00, 0.00] | collision 1 | flip 1 |"
+        in md
+    )
+    assert "| Forest | hunt | 1.00 | 0.50 |" in md and md.count("| - | flip 2 |") == 1
 
 
 def test_field_flag_adds_a_field_cell_per_board_cell(tmp_path):
