@@ -17,6 +17,7 @@ from __future__ import annotations
 import base64
 import html
 import json
+import math
 import os
 import re
 from dataclasses import dataclass
@@ -427,7 +428,9 @@ def _field_section(page: Page, field_rows: dict):
         f"+-{FIELD.drag_mismatch:.0%}), wind of 0-{FIELD.max_wind_speed:g} m/s with "
         f"{FIELD.gust_intensity:g} m/s Dryden gusts, the barometer's airspeed error, a "
         f"{FIELD.detector_min_box:g} px minimum detector box, bursty misses, false positives and odometry "
-        "dropouts.  **Drop** is ideal minus field success and **rise** field minus ideal crash, paired by seed "
+        f"dropouts, the camera mount off by up to {math.degrees(FIELD.camera_mismatch):.1f} deg about each axis, "
+        f"and {FIELD.depth_edge_rate:.0%} of the depth-edge pixels an artefact.  **Drop** is ideal minus field "
+        "success and **rise** field minus ideal crash, paired by seed "
         "(95% bootstrap CI over seeds; over tasks and seeds, tasks as strata, in the per-policy table); "
         "failures count each failed termination (timeouts, which are not failures of safety, included)."
     )
