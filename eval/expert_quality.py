@@ -208,7 +208,9 @@ def _rates(summary: dict) -> dict:
 
 
 def _collisions(out: str) -> int:
-    return sum(r["metrics"].get("crash", False) for r in _episodes(out))
+    """Episodes that ended in a collision (trees, buildings, the target; a flip or a floor
+    strike is a crash, not a collision: ``rates.terminations`` counts each)."""
+    return sum((r.get("metrics") or {}).get("termination") == "collision" for r in _episodes(out))
 
 
 def _write_json(path: str, res: dict) -> None:

@@ -49,3 +49,12 @@ def test_realism_must_name_presets():
         expert_quality.Args(realism=("lab",))
     with pytest.raises(ValueError, match="at least one"):
         expert_quality.Args(realism=())
+
+
+def test_collisions_count_collision_endings_only(tmp_path):
+    ends = ["success", "collision", "flip", "floor", "collision", "out_of_bounds"]
+    with open(tmp_path / "episodes.jsonl", "w") as f:
+        for k, end in enumerate(ends):
+            f.write(json.dumps({"seed": k, "metrics": {"termination": end, "crash": end != "success"}}) + "\n")
+        f.write(json.dumps({"seed": 9, "metrics": None, "status": "error"}) + "\n")
+    assert expert_quality._collisions(str(tmp_path)) == 2
