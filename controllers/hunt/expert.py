@@ -176,10 +176,11 @@ class HuntExpert:
         self.nmpc = NmpcCbf(published.vehicle, cfg.nmpc)
         self._stage_dt = np.diff(self.nmpc.node_times_s)
         self._brake = CascadeController(published.vehicle, "thrusts", CascadeConfig(speed_scale=0.0))
-        latencies = getattr(published, "latencies", {})
-        lead = max(latencies.get("imu", 0.0), latencies.get("attitude", 0.0))
-        delay = getattr(published, "command_delay", 0.0)
-        self._delay = DelayPredictor(published.vehicle, ctrl_dt, lead, delay) if cfg.delay_compensation else None
+        # The estimate's age is the flight controller's latency (the camera streams are
+        # fused as they arrive); None where there is nothing to predict over (ideal).
+        lead = max(published.latencies.get("imu", 0.0), published.latencies.get("attitude", 0.0))
+        delay = DelayPredictor(published.vehicle, ctrl_dt, lead, published.command_delay)
+        self._delay = delay if cfg.delay_compensation and delay.active else None
         self.reset()
 
     @classmethod
