@@ -319,6 +319,49 @@ def test_tracking_ukf_gates_outliers_and_reacquires_a_jumped_target():
     assert np.all(np.isfinite(ukf.P))
 
 
+def _tracked(seed=3):
+    """A tracking filter locked on a target 8 m away, its last observation, and the
+    detector camera."""
+    truth, obs = simulate_tracking(steps=200, seed=seed, rng_dist=8.0)
+    ukf = TrackingUKF(CameraParams())
+    for k in range(200):
+        ukf.step(obs[k], DT)
+    return ukf, obs[-1], CameraParams().scaled(320, 240)
+
+
+def test_tracking_ukf_counts_a_held_gated_frame_once():
+    ukf, last, cam = _tracked()
+    q = last["attitude"]
+    far = [np.array([1, 0.6, cam.cx + 80.0 + j, cam.cy, 20, 40, 4.0], np.float32) for j in range(3)]
+    # Three frames, each held over three control steps: three rejections, not nine.
+    for det in far:
+        for _ in range(3):
+            assert not ukf.update_detection(det, q)
+    assert ukf._gate_rejections == 3
+    assert ukf.update_detection(last["detection"] * np.float32(1.0001), q) in (True, False)
+
+
+def test_tracking_ukf_is_not_reacquired_by_one_false_positive_after_rejections():
+    ukf, last, cam = _tracked()
+    q = last["attitude"]
+    p_before = ukf.p_RB.copy()
+    far = [np.array([1, 0.6, cam.cx + 80.0 + j, cam.cy, 20, 40, 4.0], np.float32) for j in range(8)]
+    for j in range(5):
+        assert not ukf.update_detection(far[j], q)
+    # A spurious box on the other side of the image, 15 m away: it disagrees with the
+    # gated run, so it does not re-acquire (and the estimate does not move).
+    spurious = np.array([1, 0.3, 20.0, 200.0, 10, 20, 15.0], np.float32)
+    assert not ukf.update_detection(spurious, q)
+    assert np.allclose(ukf.p_RB, p_before)
+    # The next consistent detection disagrees with the spurious one; the one after agrees
+    # with it, and the target is re-acquired where the gated run put it.
+    assert not ukf.update_detection(far[5], q)
+    assert ukf.update_detection(far[6], q)
+    z, _ = ukf.detection_to_p_RB(far[6], q)
+    assert np.linalg.norm(ukf.p_RB - z) < 0.05
+    assert np.linalg.norm(ukf.p_RB - p_before) > 3.0
+
+
 def test_tracking_ukf_reanchor_transports_state_and_covariance():
     ukf = TrackingUKF()
     ukf.update_attitude(quat_from_yaw(0.3))

@@ -70,8 +70,9 @@ class TrackingUKF(ManifoldUKF):
             + [c.sigma_bg0**2] * 3
         )
         self.has_target = False
-        self._last_detection = None
+        self._last_detection = None  # the last detection handled: its repeats are held frames
         self._gate_rejections = 0
+        self._candidate = None  # the last gated measurement: (z, R, p_RB then)
 
     def reset(self, q_RB, p_RB, v_RB=None, carry_from: ManifoldUKF | None = None, p_cov=None) -> None:
         """Acquire a target: body position ``p_RB`` [m] relative to it, in R.
@@ -114,12 +115,14 @@ class TrackingUKF(ManifoldUKF):
         self._set_covariance(P)
         self.has_target = True
         self._gate_rejections = 0
+        self._candidate = None
 
     def drop_target(self) -> None:
         """Forget the target (``confidence()`` becomes inf until the next detection)."""
         self.has_target = False
         self._gate_rejections = 0
         self._last_detection = None
+        self._candidate = None
 
     def reanchor(self, p_RoldRnew=(0.0, 0.0, 0.0), dpsi: float = 0.0) -> None:
         """Move R_t by a known offset and yaw, transporting state and covariance.
@@ -141,6 +144,9 @@ class TrackingUKF(ManifoldUKF):
         J[DP, DP] = Rz.T
         J[DV, DV] = Rz.T
         self._set_covariance(J @ self._P @ J.T)
+        if self._candidate is not None:
+            z_c, R_c, p_then = self._candidate
+            self._candidate = (Rz.T @ (z_c - o), Rz.T @ R_c @ Rz, Rz.T @ (p_then - o))
 
     def _propagate_velocity(self, dX, r, dt, inputs):
         return self.v_RB, None  # a random walk: its noise is in the process noise
@@ -258,12 +264,16 @@ class TrackingUKF(ManifoldUKF):
     def update_detection(self, detection, q_RB=None, v_RB_prior=None) -> bool:
         """Fuse a detection as the target-relative position ``z = p_RB`` (linear, H = [I 0]).
 
-        The first usable detection (or one after ``max_gate_rejections`` gated detections
-        in a row: the target was lost or jumped) acquires the target instead.  A long
-        blind spell needs no special case: P grows, the gate widens and the gain tends to
-        one, so the next detection pulls the estimate onto itself.  A detection identical
-        to the last fused one is a held frame (hunt_env repeats the last detector output
-        between frames), not a new measurement, and is skipped.  Innovations beyond the
+        The first usable detection acquires the target instead.  After
+        ``max_gate_rejections`` gated detections in a row (the target was lost or jumped)
+        a detection re-acquires it only if it agrees with the previous gated one (their
+        difference, less the motion the filter predicts between them, inside the gate of
+        their summed covariances): a single false positive after a run of rejections does
+        not move the track.  A long blind spell needs no special case: P grows, the gate
+        widens and the gain tends to one, so the next detection pulls the estimate onto
+        itself.  A detection identical to the last one handled, fused or gated, is a held
+        frame (hunt_env repeats the last detector output between frames), not a new
+        measurement: it is skipped and counts no second rejection.  Innovations beyond the
         chi-square gate are rejected.
 
         :param detection: observation ``detection`` (7,).
@@ -281,17 +291,35 @@ class TrackingUKF(ManifoldUKF):
         if meas is None:
             return False
         z, R = meas
+        self._last_detection = det.copy()
         if lost:
+            if self.has_target and not self._agrees_with_candidate(z, R):
+                self._candidate = (z, R, self.p_RB.copy())
+                return False
             self._acquire(z, R, v_RB_prior)
-            self._last_detection = det.copy()
             return True
         ok, nis = self._linear_update(DP, z - self.p_RB, R, gate=self.config.gate_chi2)
         if ok:
             self._gate_rejections = 0
-            self._last_detection = det.copy()
+            self._candidate = None
         elif math.isfinite(nis):
             self._gate_rejections += 1
+            measured = self.detection_to_p_RB(det, q_RB)  # its own noise, not the prediction's
+            self._candidate = None if measured is None else (*measured, self.p_RB.copy())
         return ok
+
+    def _agrees_with_candidate(self, z: np.ndarray, R: np.ndarray) -> bool:
+        """Whether measurement ``z`` (covariance ``R``) and the last gated one agree: their
+        difference, less the filter's predicted motion since, inside the chi-square gate."""
+        if self._candidate is None:
+            return False
+        z_c, R_c, p_then = self._candidate
+        d = (z - z_c) - (self.p_RB - p_then)
+        try:
+            nis = float(d @ np.linalg.solve(R + R_c, d))
+        except np.linalg.LinAlgError:
+            return False
+        return math.isfinite(nis) and nis <= self.config.gate_chi2
 
     def step(self, observation: dict, dt: float, v_RB_prior=None) -> dict[str, bool]:
         """One control cycle: gyro predict, attitude update, detection update.
