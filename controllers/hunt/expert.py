@@ -73,6 +73,12 @@ class HuntExpertConfig:
     :param heading: loiter heading source: ``takeoff`` (fixed take-off heading, biased by
         low-confidence detections) or ``free_space`` (direction of maximum free space).
     :param detection_gain: heading bias per unit detection confidence (0 disables).
+    :param detection_bias_tau: time constant of the heading bias [s]: the bias follows
+        the detections through a first-order low-pass, so a detection held over seconds
+        bends the heading fully while a burst of false positives a few frames long moves
+        it by a fraction (0: the bias follows each detection at once, as without the
+        filter).  Under ``"field"``, a 4-frame false-positive burst above the canopy
+        turned the vehicle 2.5 deg at once.
     :param free_space_clearance: depth beyond which a pixel counts as free [m].
     :param max_heading_offset: the free-space heading is held within this angle of the
         take-off heading [rad].
@@ -114,6 +120,7 @@ class HuntExpertConfig:
 
     heading: str = "takeoff"
     detection_gain: float = 0.5
+    detection_bias_tau: float = 0.5
     free_space_clearance: float = 6.0
     max_heading_offset: float = math.radians(15.0)
     max_accel: float = 2.0
@@ -142,8 +149,11 @@ class HuntExpertConfig:
         check_at_least("HuntExpertConfig.depth_stride", self.depth_stride, 1)
         check_positive("HuntExpertConfig.target_velocity_tau", self.target_velocity_tau)
         check_in_range("HuntExpertConfig.velocity_lead_s", self.velocity_lead_s, 0.0, 2.0)
-        if self.detection_gain < 0 or self.max_fallback_s < 0:
-            raise ValueError("HuntExpertConfig.detection_gain and max_fallback_s must be >= 0")
+        if self.detection_gain < 0 or self.max_fallback_s < 0 or not self.detection_bias_tau >= 0:
+            raise ValueError(
+                "HuntExpertConfig.detection_gain, detection_bias_tau and max_fallback_s must be >= 0, got "
+                f"{self.detection_gain!r}, {self.detection_bias_tau!r}, {self.max_fallback_s!r}"
+            )
 
 
 def _flag_set(entry) -> bool:
@@ -217,6 +227,7 @@ class HuntExpert:
         self._offsets_R = np.zeros((0, 3))  # obstacle points minus body position, R axes
         self._last_depth = None
         self._psi_loiter = 0.0
+        self._heading_bias = 0.0  # the low-passed detection bias of the loiter heading [rad]
         self._v_target_R = np.zeros(3)
         self._p_T_prev = None
         self._since_detection = math.inf
@@ -311,11 +322,15 @@ class HuntExpert:
         else:
             self._psi_loiter = 0.0
         det = obs.get("detection")
+        target = 0.0
         if _flag_set(det) and cfg.detection_gain > 0:
-            return detection_biased_heading(
+            biased = detection_biased_heading(
                 self._psi_loiter, det, self.published.detector_camera, est.q_RB, cfg.detection_gain
             )
-        return self._psi_loiter
+            target = float(wrap_angle(biased - self._psi_loiter))
+        gain = 1.0 if cfg.detection_bias_tau == 0 else min(1.0, self.dt / cfg.detection_bias_tau)
+        self._heading_bias += gain * (target - self._heading_bias)
+        return float(wrap_angle(self._psi_loiter + self._heading_bias))
 
     def _limit_approach(self, xref: np.ndarray, p_RB: np.ndarray, speed: float) -> None:
         """Roll the tracking reference out toward the standoff at a bounded speed.
@@ -484,6 +499,7 @@ class HuntExpert:
             alt = obs["altitude"][0] if obs.get("altitude") is not None else altitude
             self.loiter.reset(self.loiter.q_RB, float(alt), v, carry_from=self.loiter)
             self._psi_loiter = quat_yaw(self.loiter.q_RB)
+            self._heading_bias = 0.0
 
     def _reference(self, obs: dict, est, altitude: float, speed: float, d_xy: float, d_z: float) -> np.ndarray:
         """The NMPC reference (N + 1, 13) of the current mode from the estimate ``est``."""
