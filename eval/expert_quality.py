@@ -5,10 +5,12 @@ Usage::
     python -m eval.expert_quality --out runs/quality                  # everything, test seeds
     python -m eval.expert_quality --out runs/quality --quick          # 5 episodes per item
     python -m eval.expert_quality --out runs/quality --realism field  # under field realism only
+    python -m eval.expert_quality --out runs/quality --items forest,canopy  # some items only
 
 Every item runs once per ``--realism`` preset (:mod:`hunt_env.realism`; default ``ideal``
 and ``field``): ``ideal`` in ``<out>/<item>``, any other preset in
-``<out>/<preset>/<item>``; ``quality.json`` holds one section per preset.
+``<out>/<preset>/<item>``; ``quality.json`` holds one section per preset (a run of some
+items or presets updates theirs and keeps the others).
 
 Runs ``eval.run`` for each item (resumable: rerunning skips finished episodes) and then
 reads the saved trajectories for the figures that need the expert's own mode:
@@ -58,6 +60,8 @@ QUICK_EPISODES = (5, 5)
 TRAVERSE_SWEEP_SPEEDS = (2, 4, 6, 8)
 #: Urban Search keywords: hold the target 12 s (the displacement window) within 60 s.
 URBAN_KWARGS = {"hold_time": 12.0, "time_limit": 60.0}
+#: The items, in the order they run (``--items`` picks some).
+ITEMS = ("forest", "traverse", "traverse_sweep", "urban", "pursuit", "canopy")
 
 
 @dataclass
@@ -70,6 +74,8 @@ class Args:
     """parallel episodes of each eval.run"""
     realism: tuple[str, ...] = ("ideal", "field")
     """realism presets to run every item under, comma-separated (hunt_env.realism)"""
+    items: tuple[str, ...] = ITEMS
+    """items to run, comma-separated: forest, traverse, traverse_sweep, urban, pursuit, canopy"""
 
     def __post_init__(self):
         from hunt_env.realism import PRESETS
@@ -79,6 +85,10 @@ class Args:
             raise ValueError("--realism needs at least one preset")
         for name in self.realism:
             check_choice("--realism", name, tuple(PRESETS))
+        if not self.items:
+            raise ValueError("--items needs at least one item")
+        for name in self.items:
+            check_choice("--items", name, ITEMS)
 
 
 def _run(out: str, env: str, episodes: int, env_kwargs: dict | None = None, workers: int = 2) -> dict:
@@ -225,7 +235,14 @@ def main(argv=None) -> dict:
     args = parse_args(Args, argv, description=__doc__, prog="python -m eval.expert_quality")
     res = {realism: _quality(args, realism) for realism in args.realism}
     os.makedirs(args.out, exist_ok=True)
-    _write_json(os.path.join(args.out, "quality.json"), res)
+    path = os.path.join(args.out, "quality.json")
+    if os.path.exists(path):  # the items and presets not run this time keep their figures
+        with open(path) as f:
+            kept = json.load(f)
+        for realism, items in res.items():
+            kept[realism] = {**kept.get(realism, {}), **items}
+        res = kept
+    _write_json(path, res)
     print(json.dumps(res, indent=2, default=str))
     return res
 
@@ -241,20 +258,27 @@ def _quality(args: Args, realism: str) -> dict:
         out = os.path.join(base, name)
         return out, _run(out, env, episodes, {**(env_kwargs or {}), **extra}, workers=args.workers)
 
-    out, s = run("forest", "HuntForest-v0", n)
-    res["forest"] = {"rates": _rates(s), "collisions": _collisions(out), "table1": table_one(s)}
-    out, s = run("traverse", "HuntTraverse-v0", n)
-    res["traverse"] = {"rates": _rates(s), "collisions": _collisions(out)}
-    res["traverse_sweep"] = {}
-    for v in TRAVERSE_SWEEP_SPEEDS:
-        _, s = run(f"traverse-{v}ms", "HuntTraverse-v0", n_item, {"speed": v})
-        res["traverse_sweep"][v] = _rates(s)
-    out, s = run("urban", "HuntUrban-v0", n_item, URBAN_KWARGS)
-    res["urban"] = {"rates": _rates(s), "displacement": displacement_errors(out), "table1": table_one(s)}
-    out, s = run("pursuit", "HuntPursuit-v0", n_item)
-    res["pursuit"] = {"rates": _rates(s), "lateral": lateral_errors(out), "table1": table_one(s)}
-    out, s = run("canopy", "HuntCanopy-v0", n_item)
-    res["canopy"] = {"rates": _rates(s), **canopy_figures(out)}
+    items = set(args.items)
+    if "forest" in items:
+        out, s = run("forest", "HuntForest-v0", n)
+        res["forest"] = {"rates": _rates(s), "collisions": _collisions(out), "table1": table_one(s)}
+    if "traverse" in items:
+        out, s = run("traverse", "HuntTraverse-v0", n)
+        res["traverse"] = {"rates": _rates(s), "collisions": _collisions(out)}
+    if "traverse_sweep" in items:
+        res["traverse_sweep"] = {}
+        for v in TRAVERSE_SWEEP_SPEEDS:
+            _, s = run(f"traverse-{v}ms", "HuntTraverse-v0", n_item, {"speed": v})
+            res["traverse_sweep"][v] = _rates(s)
+    if "urban" in items:
+        out, s = run("urban", "HuntUrban-v0", n_item, URBAN_KWARGS)
+        res["urban"] = {"rates": _rates(s), "displacement": displacement_errors(out), "table1": table_one(s)}
+    if "pursuit" in items:
+        out, s = run("pursuit", "HuntPursuit-v0", n_item)
+        res["pursuit"] = {"rates": _rates(s), "lateral": lateral_errors(out), "table1": table_one(s)}
+    if "canopy" in items:
+        out, s = run("canopy", "HuntCanopy-v0", n_item)
+        res["canopy"] = {"rates": _rates(s), **canopy_figures(out)}
     return res
 
 

@@ -370,8 +370,10 @@ class HuntEnv(gym.Env):
         return truth if latency == 0.0 else self._history.at(latency)
 
     def _move_target_to(self, t: float) -> None:
-        """Put the target body where it was at ``t`` (a delayed frame sees it there)."""
-        if self.scene.target is not None and t != self._target_time:
+        """Put the target body where it was at ``t`` (a delayed frame sees it there); a
+        stationary target stays where it is."""
+        target = self.scene.target
+        if target is not None and t != self._target_time and len(target.path.times) > 1:
             self.world.move_target(*self._target_pose(t))
             self._target_time = t
 

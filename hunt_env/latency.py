@@ -13,6 +13,10 @@ from hunt_env.sensors.truth import Truth
 
 __all__ = ["TruthHistory", "CommandDelayLine"]
 
+# The slices of a state's stacked vectors (TruthHistory).
+_P, _Q, _V, _W, _A, _WIND = slice(0, 3), slice(3, 7), slice(7, 10), slice(10, 13), slice(13, 16), slice(16, 19)
+_CALM = np.zeros(3)
+
 
 class TruthHistory:
     """The vehicle's ground truth at the last control steps, read at any time since.
@@ -23,18 +27,25 @@ class TruthHistory:
 
     def __init__(self, dt: float, horizon: float):
         self.dt = dt
-        self._states: deque[Truth] = deque(maxlen=int(math.ceil(horizon / dt - 1e-9)) + 2)
+        n = int(math.ceil(horizon / dt - 1e-9)) + 2
+        self._states: deque[Truth] = deque(maxlen=n)
+        # Each state's vectors side by side (p, q, v, omega, a, wind): one interpolation
+        # of the stack costs what one of a vector did (the same arithmetic per element).
+        self._stacks: deque[np.ndarray] = deque(maxlen=n)
         # Readings of this step by age: the flight controller's sensors share one latency.
         self._read: dict[float, Truth] = {}
 
     def clear(self) -> None:
         """Start a new episode: its first :meth:`push` stands for every earlier time too."""
         self._states.clear()
+        self._stacks.clear()
         self._read.clear()
 
     def push(self, truth: Truth) -> None:
         """Record the truth of the next control step."""
         self._states.append(truth)
+        wind = _CALM if truth.wind_W is None else truth.wind_W
+        self._stacks.append(np.concatenate((truth.p_WB, truth.q_WB, truth.v_WB, truth.omega_B, truth.a_WB, wind)))
         self._read.clear()
 
     def at(self, age: float) -> Truth:
@@ -62,19 +73,22 @@ class TruthHistory:
             return newer
         older = states[-2 - n]
         w = frac
-        q_old = older.q_WB if float(np.dot(older.q_WB, newer.q_WB)) >= 0.0 else -older.q_WB
-        q = (1.0 - w) * newer.q_WB + w * q_old
-        q = q / np.linalg.norm(q)
+        x_new, x_old = self._stacks[-1 - n], self._stacks[-2 - n]
+        if float(np.dot(older.q_WB, newer.q_WB)) < 0.0:
+            x_old = x_old.copy()
+            x_old[_Q] = -x_old[_Q]
+        x = (1.0 - w) * x_new + w * x_old
+        q = x[_Q] / np.linalg.norm(x[_Q])
         return Truth(
             t=states[-1].t - age,
-            p_WB=(1.0 - w) * newer.p_WB + w * older.p_WB,
+            p_WB=x[_P],
             q_WB=q,
-            v_WB=(1.0 - w) * newer.v_WB + w * older.v_WB,
-            omega_B=(1.0 - w) * newer.omega_B + w * older.omega_B,
-            a_WB=(1.0 - w) * newer.a_WB + w * older.a_WB,
+            v_WB=x[_V],
+            omega_B=x[_W],
+            a_WB=x[_A],
             psi0=newer.psi0,
             R_WB=quat_to_rotmat(q),
-            wind_W=None if newer.wind_W is None else (1.0 - w) * newer.wind_W + w * older.wind_W,
+            wind_W=None if newer.wind_W is None else x[_WIND],
         )
 
 

@@ -19,6 +19,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.signal import lfilter
 
 from hunt_env.realism import RealismParams
 
@@ -98,7 +99,7 @@ class Wind:
         self.gusts = any(s > 0.0 for s in turbulence.sigma)
         # stationary start: the episode begins inside the gust process, not in calm air
         self._g = [float(v) for v in rng.standard_normal(3) * np.asarray(turbulence.sigma)] if self.gusts else [0.0] * 3
-        self._noise = np.empty((0, 3))
+        self._rows: list = []  # the winds of the current block of physics steps
         self._k = 0
         self.current_W = self._compose()
 
@@ -110,15 +111,27 @@ class Wind:
     def step(self) -> tuple[float, float, float]:
         """Advance the gusts by one physics step; the wind in W [m/s] during it."""
         if self.gusts:
-            if self._k >= len(self._noise):
-                self._noise = self._rng.standard_normal((_BLOCK, 3))
-                self._k = 0
-            n = self._noise[self._k]
+            if self._k >= len(self._rows):
+                self._next_block()
+            self.current_W = self._rows[self._k]
             self._k += 1
-            g, a, b = self._g, self._a, self._b
-            self._g = [a[0] * g[0] + b[0] * n[0], a[1] * g[1] + b[1] * n[1], a[2] * g[2] + b[2] * n[2]]
-            self.current_W = self._compose()
         return self.current_W
+
+    def _next_block(self) -> None:
+        """The next :data:`_BLOCK` physics steps' winds at once: the recursion
+        ``g <- a g + b n`` per axis by ``scipy.signal.lfilter`` (the same two products
+        and sum per step as one step at a time), then composed into W."""
+        noise = self._rng.standard_normal((_BLOCK, 3))
+        g = np.empty((_BLOCK, 3))
+        for i in range(3):
+            a = self._a[i]
+            g[:, i], _ = lfilter([self._b[i]], [1.0, -a], noise[:, i], zi=[a * self._g[i]])
+        self._g = g[-1].tolist()
+        mx, my, mz = self.mean_W
+        c, s = self._c, self._s
+        winds = np.stack((mx + c * g[:, 0] - s * g[:, 1], my + s * g[:, 0] + c * g[:, 1], mz + g[:, 2]), axis=1)
+        self._rows = [tuple(row) for row in winds.tolist()]
+        self._k = 0
 
     def as_info(self) -> dict[str, float | tuple[float, ...]]:
         """The episode's wind as plain numbers."""

@@ -58,3 +58,26 @@ def test_collisions_count_collision_endings_only(tmp_path):
             f.write(json.dumps({"seed": k, "metrics": {"termination": end, "crash": end != "success"}}) + "\n")
         f.write(json.dumps({"seed": 9, "metrics": None, "status": "error"}) + "\n")
     assert expert_quality._collisions(str(tmp_path)) == 2
+
+
+def test_items_run_only_the_named_ones_and_keep_the_others_figures(tmp_path, monkeypatch):
+    calls = []
+
+    def fake_run(out, env, episodes, env_kwargs=None, workers=2):
+        calls.append(env)
+        return _summary(0.8)
+
+    monkeypatch.setattr(expert_quality, "_run", fake_run)
+    monkeypatch.setattr(expert_quality, "_collisions", lambda out: 1)
+    monkeypatch.setattr(expert_quality, "canopy_figures", lambda out: {"speed_mean": 3.9})
+    with open(tmp_path / "quality.json", "w") as f:
+        json.dump({"field": {"urban": {"kept": 1}, "forest": {"old": 1}}, "ideal": {"pursuit": {"kept": 2}}}, f)
+    expert_quality.main(["--out", str(tmp_path), "--realism", "field", "--items", "forest,canopy"])
+    assert calls == ["HuntForest-v0", "HuntCanopy-v0"]
+    with open(tmp_path / "quality.json") as f:
+        q = json.load(f)
+    assert q["field"]["forest"]["collisions"] == 1 and "old" not in q["field"]["forest"]
+    assert q["field"]["canopy"]["speed_mean"] == 3.9 and q["field"]["urban"] == {"kept": 1}
+    assert q["ideal"] == {"pursuit": {"kept": 2}}
+    with pytest.raises(ValueError, match="items"):
+        expert_quality.Args(items=("lake",))
