@@ -110,7 +110,7 @@ def test_two_agreeing_false_positives_do_not_switch(forest):
     assert expert.mode is Mode.LOITER and expert.stats["switches"] == 0
 
 
-@pytest.mark.parametrize("tau", [0.0, 0.5])
+@pytest.mark.parametrize("tau", [0.0, 1.0])
 def test_a_short_false_positive_burst_bends_the_loiter_heading_by_a_fraction(forest, tau):
     """The heading bias toward a detection is low-passed: a box held over seconds bends
     the heading fully, a 4-frame burst (7 control steps) by a fraction."""
@@ -125,18 +125,18 @@ def test_a_short_false_positive_burst_bends_the_loiter_heading_by_a_fraction(for
     expert.reset(3)
     expert.act(obs)
     burst = [expert._loiter_heading(seen, est) for _ in range(7)]
-    after = [expert._loiter_heading(unseen, est) for _ in range(100)]
-    held = [expert._loiter_heading(seen, est) for _ in range(150)]
+    after = [expert._loiter_heading(unseen, est) for _ in range(200)]
+    held = [expert._loiter_heading(seen, est) for _ in range(300)]
     steady = held[-1]
     assert abs(steady) > np.radians(3.0)  # the box is ~25 deg left: a few degrees of bias
     if tau == 0:
         assert burst[0] == pytest.approx(full) and after[0] == pytest.approx(0.0, abs=1e-12)
     else:
         # first order: 1 - (1 - dt / tau)^7 of the bias after 7 steps (steady: 99.8 % of it)
-        assert abs(burst[-1]) == pytest.approx(abs(steady) * (1 - (1 - 0.02 / 0.5) ** 7), rel=5e-3)
-        assert abs(burst[-1]) < 0.3 * abs(steady)
+        assert abs(burst[-1]) == pytest.approx(abs(steady) * (1 - (1 - 0.02 / tau) ** 7), rel=5e-3)
+        assert abs(burst[-1]) < 0.15 * abs(steady)
         assert abs(after[-1]) < 0.02 * abs(burst[-1])  # the bias decays once the box is gone
-        assert abs(held[100]) > 0.98 * abs(steady)  # and builds up fully while it is held
+        assert abs(held[200]) > 0.98 * abs(steady)  # and builds up fully while it is held
 
 
 def test_detection_bias_tau_is_checked():

@@ -120,7 +120,7 @@ class HuntExpertConfig:
 
     heading: str = "takeoff"
     detection_gain: float = 0.5
-    detection_bias_tau: float = 0.5
+    detection_bias_tau: float = 1.0
     free_space_clearance: float = 6.0
     max_heading_offset: float = math.radians(15.0)
     max_accel: float = 2.0
