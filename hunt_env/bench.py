@@ -9,7 +9,8 @@ Usage::
     python -m hunt_env.bench --env HuntForest-v0 --realism ideal,field   # the cost of "field"
 
 The vehicle hovers on the motors' hover thrust with sensor noise on (the camera sees a
-steady view of the scene, as in flight); each configuration runs in its own process so
+steady view of the scene, as in flight; an episode that ends restarts on the same scene
+with its reset outside the step clock); each configuration runs in its own process so
 that resident memory is per environment.  Targets (one core): HuntForest-v0 with 64 x 48
 depth at 30 Hz and 50 Hz control >= 15x real time, depth off >= 60x, reset <= 50 ms,
 <= 300 MB resident per environment, and no memory growth over 1000 resets.  With
@@ -55,12 +56,19 @@ def measure(
     hover = hover_action(env.action_type, env.vehicle)
     env.reset(seed=0)
     n = int(seconds * ctrl_freq)
+    # Steps only: an episode that ends (under "field" the open-loop hover drifts into the
+    # floor or off the map) restarts on the same scene outside the clock, so both presets
+    # time the same forest and reset cost stays in the reset figures below.
+    elapsed, ended = 0.0, 0
     t0 = time.perf_counter()
     for _ in range(n):
         _, _, term, trunc, _ = env.step(hover)
         if term or trunc:
-            env.reset()
-    elapsed = time.perf_counter() - t0
+            elapsed += time.perf_counter() - t0
+            ended += 1
+            env.reset(seed=0)
+            t0 = time.perf_counter()
+    elapsed += time.perf_counter() - t0
     reset_times = []
     rss_after_first = None
     for k in range(resets):
@@ -79,6 +87,7 @@ def measure(
         "ctrl_freq": ctrl_freq,
         "realism": realism,
         "steps": n,
+        "episodes_ended": ended,
         "steps_per_s": n / elapsed,
         "real_time_factor": n / ctrl_freq / elapsed,
         "reset_ms_median": 1e3 * float(np.median(reset_times)) if reset_times else None,

@@ -24,16 +24,6 @@ EDGE_JUMP = 0.1
 RAMP_RATIO = 3.0
 
 
-def _neighbour(d: np.ndarray, axis: int, shift: int) -> np.ndarray:
-    """Each pixel's neighbour ``shift`` pixels back along ``axis``; NaN on the border,
-    where there is none (every comparison with it is false: no step is judged there)."""
-    n = np.roll(d, shift, axis=axis)
-    border = [slice(None), slice(None)]
-    border[axis] = 0 if shift == 1 else -1
-    n[tuple(border)] = np.nan
-    return n
-
-
 def edge_artefacts(
     depth: np.ndarray, clean: np.ndarray, far: float, rate: float, rng: np.random.Generator, jump: float = EDGE_JUMP
 ) -> np.ndarray:
@@ -45,16 +35,28 @@ def edge_artefacts(
     if rate <= 0.0:
         return depth
     d = np.where(clean > 0, clean, far).astype(np.float64)
-    # The other side of the largest discontinuity to a 4-neighbour, per pixel.
+    # The four neighbours as views of a NaN-bordered copy: on the border there is none, and
+    # every comparison with NaN is false, so no step is judged there.
+    padded = np.full((d.shape[0] + 2, d.shape[1] + 2), np.nan)
+    padded[1:-1, 1:-1] = d
+    up, down = padded[:-2, 1:-1], padded[2:, 1:-1]
+    left, right = padded[1:-1, :-2], padded[1:-1, 2:]
+    step_up, step_down, step_left, step_right = (np.abs(n - d) for n in (up, down, left, right))
+    # The other side of the largest discontinuity to a 4-neighbour, per pixel (of two equal
+    # steps the first in this order).
     other, is_edge = d.copy(), np.zeros(d.shape, bool)
-    for axis in (0, 1):
-        ahead, behind = _neighbour(d, axis, 1), _neighbour(d, axis, -1)
-        for n, opposite in ((ahead, behind), (behind, ahead)):
-            step, across = n - d, d - opposite
-            jump_here = (np.abs(step) > jump * np.minimum(d, n)) & (np.abs(step) > RAMP_RATIO * np.abs(across))
-            larger = jump_here & (np.abs(step) > np.abs(other - d))
-            other = np.where(larger, n, other)
-            is_edge |= jump_here
+    largest = np.zeros(d.shape)  # |other - d|
+    for n, step, across in (
+        (up, step_up, step_down),
+        (down, step_down, step_up),
+        (left, step_left, step_right),
+        (right, step_right, step_left),
+    ):
+        jump_here = (step > jump * np.minimum(d, n)) & (step > RAMP_RATIO * across)
+        larger = jump_here & (step > largest)
+        np.copyto(other, n, where=larger)
+        np.copyto(largest, step, where=larger)
+        is_edge |= jump_here
     near_side = np.minimum(d, other)
     is_edge &= (clean > 0) | (other < far)
     u = rng.random(d.shape)
