@@ -244,3 +244,34 @@ def test_a_run_starts_from_another_runs_student(dataset, recurrent_zip, tmp_path
     with pytest.raises(SystemExit):
         student.main(argv + ["--init-round", "2"])
     assert "--init-round needs --init-from" in capsys.readouterr().err
+
+
+def test_round_schedules_and_task_weights(dataset):
+    """The gate grows to --gate-max, the refit's learning rate decays per round, and the
+    task weights give every task the same total weight."""
+    args = student.Args(data=(dataset,), gate=0.5, gate_growth=1.2, gate_max=0.7, lr=1e-3, lr_decay=0.5)
+    assert [student.round_gate(args, r) for r in (1, 2, 3, 9)] == pytest.approx([0.5, 0.6, 0.7, 0.7])
+    assert [student.round_lr(args, r) for r in (0, 1, 2, 4)] == pytest.approx([1e-3, 1e-3, 5e-4, 1.25e-4])
+    episodes = [{"env_id": "A", "obs": np.zeros((30, 2))}, {"env_id": "A", "obs": np.zeros((10, 2))},
+                {"env_id": "B", "obs": np.zeros((10, 2))}]  # fmt: skip
+    w = student.task_weights(episodes)
+    assert w == pytest.approx({"A": 50 / 80, "B": 50 / 20})
+    assert 40 * w["A"] == pytest.approx(10 * w["B"])  # each task's total weight
+    assert sum(len(e["obs"]) * w[e["env_id"]] for e in episodes) == pytest.approx(50)  # mean 1
+    for bad in ({"lr_decay": 0.0}, {"lr_decay": 1.5}, {"gate_max": 0.0}):
+        with pytest.raises(ValueError, match="--lr-decay|--gate-max"):
+            student.Args(data=(dataset,), **bad)
+
+
+def test_task_balance_scales_the_loss_by_the_task_weight(dataset):
+    """One task: its weight is 1 and the balanced fit is the plain one, loss for loss."""
+    episodes, metas = student.load_task_data([dataset], "velocity")
+    losses = []
+    for balance in (False, True):
+        args = student.Args(data=(dataset,), lstm_hidden=8, net_arch=(16,), seq_len=16, progress=False,
+                            task_balance=balance)  # fmt: skip
+        model, _ = student.make_student(args, metas[0]["obs_dim"], np.zeros(4), 20.0)
+        student.set_normalization(model.policy, episodes)
+        losses.append(student.fit(model.policy, episodes, args, 2, "test"))
+    assert student.task_weights(episodes) == {"HuntForest-v0": pytest.approx(1.0)}
+    assert losses[0] == pytest.approx(losses[1], rel=1e-6)

@@ -26,7 +26,10 @@ DAgger (``--method dagger``): each round flies the current student on
 ``--dagger-episodes`` fresh training seeds per task with the expert shadowing
 (:class:`train.labelling.Labelling`): the expert takes over for ``--takeover-steps``
 when the student's action strays more than the gate from its own; the gate of round
-``i`` is ``gate * gate_growth^(i-1)`` (the student is trusted further as it improves).
+``i`` is ``gate * gate_growth^(i-1)`` up to ``--gate-max`` (the student is trusted further as
+it improves; the cap keeps the expert on a share of the flown steps).  The refit after round
+``i`` runs at ``lr * lr_decay^(i-1)``, so that late rounds refine rather than overwrite;
+``--task-balance`` weights every task the same in the loss.
 Commanded speeds are drawn as in the expert data (``--speed-range``).  The data is
 aggregated and the student refitted (warm start) after every round; each round's
 episodes are written beside its student (``<name>_rounds/round<i>_<env>_data.npz``), so
@@ -82,6 +85,11 @@ class Args(RolloutOptions):
     """epochs after each DAgger round (warm-started)"""
     lr: float = 1e-3
     """Adam learning rate"""
+    lr_decay: float = 1.0
+    """the refit after DAgger round i runs at lr * lr_decay^(i-1) (1: the same every round)"""
+    task_balance: bool = False
+    """weight each task's steps so that every task counts the same in the loss (the long
+    Traverse and Canopy episodes otherwise outweigh the others)"""
     seq_len: int = 64
     """truncated-BPTT window [steps] (recurrent)"""
     batch_episodes: int = 16
@@ -101,7 +109,9 @@ class Args(RolloutOptions):
     gate: float = 0.3
     """round 1's gate: the expert takes over past this action distance (normalised L2)"""
     gate_growth: float = 1.5
-    """the gate of round i is gate * gate_growth^(i-1)"""
+    """the gate of round i is gate * gate_growth^(i-1), at most --gate-max"""
+    gate_max: float = math.inf
+    """the largest gate (the expert keeps a share of the flown steps in later rounds)"""
     takeover_steps: int = 25
     """steps the expert flies after a takeover"""
     speed_range: tuple[float, ...] = (2.0, 8.0)
@@ -149,6 +159,8 @@ class Args(RolloutOptions):
         check_positive("--lr", self.lr)
         check_positive("--gate", self.gate)
         check_at_least("--gate-growth", self.gate_growth, 1.0)
+        check_positive("--gate-max", self.gate_max)
+        check_in_range("--lr-decay", self.lr_decay, 1e-3, 1.0)
         check_at_least("--tracking-weight", self.tracking_weight, 0.0)
         check_pair("--speed-range", self.speed_range, 0.1, 20.0)
         check_in_range("--default-speed-share", self.default_speed_share, 0.0, 1.0)
@@ -283,18 +295,46 @@ def _actor_parameters(policy) -> list:
     return params + (list(lstm.parameters()) if lstm is not None else [])
 
 
-def fit(policy, episodes: list[dict], args: Args, epochs: int, desc: str) -> list[float]:
-    """Regress the actor's mean onto the labels; the mean weighted loss of each epoch."""
+def round_gate(args: Args, rnd: int) -> float:
+    """DAgger round ``rnd``'s gate (``rnd`` >= 1): ``gate * gate_growth^(rnd-1)``, at most
+    ``gate_max``."""
+    return min(args.gate * args.gate_growth ** (rnd - 1), args.gate_max)
+
+
+def round_lr(args: Args, rnd: int) -> float:
+    """The learning rate of the fit after round ``rnd`` (0: the BC fit, at ``lr``)."""
+    return args.lr * args.lr_decay ** max(rnd - 1, 0)
+
+
+def task_weights(episodes: list[dict]) -> dict[str, float]:
+    """Per task, the loss weight of its steps that gives every task the same total weight
+    (mean 1 over all steps): ``steps / (tasks * task's steps)``."""
+    steps: dict[str, int] = {}
+    for e in episodes:
+        steps[e["env_id"]] = steps.get(e["env_id"], 0) + len(e["obs"])
+    total = sum(steps.values())
+    return {env_id: total / (len(steps) * n) for env_id, n in steps.items()}
+
+
+def fit(policy, episodes: list[dict], args: Args, epochs: int, desc: str, lr: float | None = None) -> list[float]:
+    """Regress the actor's mean onto the labels; the mean weighted loss of each epoch.
+
+    A step's weight is ``tracking_weight`` in the expert's track mode (1 otherwise), times
+    its task's :func:`task_weights` with ``task_balance``.  ``lr``: default ``args.lr``.
+    """
     import torch as th
     from tqdm.auto import tqdm
 
     rng = np.random.default_rng(args.seed + len(episodes))
-    opt = th.optim.Adam(_actor_parameters(policy), lr=args.lr)
+    opt = th.optim.Adam(_actor_parameters(policy), lr=args.lr if lr is None else lr)
+    per_task = task_weights(episodes) if args.task_balance else {}
     data = [
         (
             th.as_tensor(e["obs"]),
             th.as_tensor(e["labels"], dtype=th.float32),
-            th.as_tensor(1.0 + (args.tracking_weight - 1.0) * e["tracking"].astype(np.float32)),
+            th.as_tensor(
+                per_task.get(e["env_id"], 1.0) * (1.0 + (args.tracking_weight - 1.0) * e["tracking"].astype(np.float32))
+            ),
         )
         for e in episodes
     ]
@@ -495,8 +535,8 @@ def _dagger_round(run: _StudentRun, episodes: list[dict], rnd: int, student_path
             seed=args.seed,
             speed_range=args.speed_range,
             default_speed_share=args.default_speed_share,
-            gate=args.gate,
-            gate_growth=args.gate_growth,
+            gate=round_gate(args, rnd),
+            gate_growth=1.0,  # the round's gate, as round_gate gives it
             takeover_steps=args.takeover_steps,
             workers=args.workers,
             backend=args.backend,
@@ -596,10 +636,10 @@ def main(argv=None) -> dict:
         for rnd in range(first, (args.dagger_rounds if method == "dagger" else 0) + 1):
             new, failed, gate = [], [], None
             if rnd > 0 and not (args.init_from and rnd == args.init_round):
-                gate = args.gate * args.gate_growth ** (rnd - 1)
+                gate = round_gate(args, rnd)
                 new, failed = _dagger_round(run, episodes, rnd, path)
                 episodes += new
-                losses = fit(run.policy, episodes, args, args.dagger_epochs, f"DAgger fit {rnd}")
+                losses = fit(run.policy, episodes, args, args.dagger_epochs, f"DAgger fit {rnd}", round_lr(args, rnd))
             path = os.path.join(run.candidates, f"round{rnd}.zip")
             run.save(path, method)
             validation = run.validate(path, method) if args.val_episodes else None
