@@ -4,6 +4,9 @@ Specs:
 
 ================  ==================================================================
 ``hunt``          the HUNT expert (``controllers.hunt.HuntExpert.for_env(env)``)
+``hunt:<json>``   the expert with ``HuntExpertConfig`` fields set from a JSON object,
+                  its ``"nmpc"`` entry ``NmpcConfig`` fields, e.g.
+                  ``hunt:{"nmpc": {"tilt_limit": 0.785}}`` (angles in rad)
 ``hover``         hover in place (:class:`policies.baselines.HoverPolicy`)
 ``random``        uniform random actions, seeded by ``reset(seed)``
 ``<prefix>:<arg>`` a registered loader, e.g. ``ppo:<zip>`` once a module registers ``ppo``
@@ -49,6 +52,31 @@ def _load_hunt(env) -> Policy:
     return HuntExpert.for_env(env)
 
 
+def load_hunt_with(arg: str, env) -> Policy:
+    """``hunt:<json>``: the expert with the JSON object's ``HuntExpertConfig`` fields (its
+    ``"nmpc"`` object: ``NmpcConfig`` fields); a ``ValueError`` names a bad JSON or field."""
+    import json
+    from dataclasses import fields
+
+    from controllers.hunt import HuntExpert
+    from controllers.hunt.expert import HuntExpertConfig
+    from controllers.hunt.nmpc import NmpcConfig
+
+    try:
+        overrides = json.loads(arg)
+    except json.JSONDecodeError as e:
+        raise ValueError(f"policy spec 'hunt:{arg}': not a JSON object ({e})") from None
+    if not isinstance(overrides, dict):
+        raise ValueError(f"policy spec 'hunt:{arg}': needs a JSON object of HuntExpertConfig fields")
+    for cls, given in ((HuntExpertConfig, overrides), (NmpcConfig, overrides.get("nmpc") or {})):
+        unknown = sorted(set(given) - {f.name for f in fields(cls)})
+        if unknown:
+            raise ValueError(f"policy spec 'hunt:{arg}': unknown {cls.__name__} field(s) {unknown}")
+    if "nmpc" in overrides:
+        overrides["nmpc"] = NmpcConfig(**overrides["nmpc"])
+    return HuntExpert.for_env(env, **overrides)
+
+
 def _load_hover(env) -> Policy:
     from policies.baselines import HoverPolicy
 
@@ -70,7 +98,7 @@ NAMED_POLICIES: dict[str, PolicyFactory | str] = {
 
 #: prefix -> loader ``(arg, env) -> Policy`` for specs ``prefix:arg`` (``ppo``, ``bc``,
 #: ``dagger`` register here), or a ``"module:function"`` string imported on use.
-LOADERS: dict[str, PathLoader | str] = {}
+LOADERS: dict[str, PathLoader | str] = {"hunt": load_hunt_with}
 
 
 def register_policy(name: str, factory: PolicyFactory | str, overwrite: bool = False) -> None:
@@ -103,7 +131,8 @@ def register_loader(prefix: str, loader: PathLoader | str, overwrite: bool = Fal
 
 def known_specs() -> list[str]:
     """The spec forms :func:`load` accepts, for messages and ``--help``."""
-    return sorted(NAMED_POLICIES) + [f"{p}:<path>" for p in sorted(LOADERS)] + ["module:Class"]
+    args = {"hunt": "<json>"}
+    return sorted(NAMED_POLICIES) + [f"{p}:{args.get(p, '<path>')}" for p in sorted(LOADERS)] + ["module:Class"]
 
 
 def _resolve(target: Callable | str) -> Callable:

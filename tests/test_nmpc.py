@@ -372,3 +372,34 @@ def test_load_function_compiled_and_virtual_machine_agree(tmp_path, monkeypatch)
     np.testing.assert_allclose(vm(), compiled(), rtol=1e-14)
     again = load_function(fn)  # from the cache: no second library
     assert isinstance(again, CompiledFunction) and len(list(cache_dir().iterdir())) == 1
+
+
+def test_tilt_limit_bounds_the_tilt_of_an_aggressive_acceleration(model):
+    """From hover to an 8 m/s reference the unbounded NMPC tilts past 75 deg; with
+    ``tilt_limit`` 35 deg it stays within 2 deg of the bound (soft, between nodes and
+    through the motor lag) and still reaches the speed."""
+
+    def max_tilt(config):
+        nm = NmpcCbf(PARAMS, config)
+        tilts = []
+
+        def record(x, res):
+            q = x[Q_RB]
+            tilts.append(math.degrees(math.acos(min(1.0, 1.0 - 2.0 * (q[1] ** 2 + q[2] ** 2)))))
+
+        x, results = simulate(nm, model, hover_state([0.0, 0.0, 1.0]), 3.0, lambda x: forward_reference(nm, x, 8.0),
+                              on_step=record)  # fmt: skip
+        assert all(r.status is not NmpcStatus.FAILED for r in results)
+        return max(tilts), x
+
+    free, _ = max_tilt(NmpcConfig())
+    bounded, x = max_tilt(NmpcConfig(tilt_limit=math.radians(35.0)))
+    assert free > 75.0
+    assert bounded < 37.0
+    assert x[3] == pytest.approx(8.0, abs=0.5)
+
+
+@pytest.mark.parametrize("value", [0.0, math.pi / 2, -0.1, "45"])
+def test_tilt_limit_is_checked(value):
+    with pytest.raises(ValueError, match="tilt_limit"):
+        NmpcConfig(tilt_limit=value)

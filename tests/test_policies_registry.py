@@ -154,3 +154,19 @@ def test_with_safety_filter_wraps_the_policy(env):
     a = safe.act(obs)
     assert a.shape == (4,) and np.all(np.isfinite(a))
     assert safe.filter_stats["steps"] == 1
+
+
+def test_hunt_with_a_json_config_sets_expert_and_nmpc_fields(env):
+    """``hunt:<json>`` builds the expert with the given fields; a bad JSON or an unknown
+    field is a ValueError that names it."""
+    expert = policies.load('hunt:{"detection_bias_tau": 2.0, "nmpc": {"tilt_limit": 0.75}}', env)
+    assert expert.config.detection_bias_tau == 2.0
+    assert expert.nmpc.config.tilt_limit == 0.75 and expert.nmpc.n_tilt_rows == expert.nmpc.N
+    assert expert.config.heading == "takeoff"  # the task's default is kept
+    assert policies.load("hunt", env).nmpc.n_tilt_rows == 0
+    assert "hunt:<json>" in policies.known_specs()
+    for spec, match in (("hunt:{tilt", "not a JSON object"), ("hunt:[1]", "JSON object"),
+                        ('hunt:{"speedy": 1}', r"unknown HuntExpertConfig field\(s\) \['speedy'\]"),
+                        ('hunt:{"nmpc": {"tilt": 1}}', r"unknown NmpcConfig field\(s\) \['tilt'\]")):  # fmt: skip
+        with pytest.raises(ValueError, match=match):
+            policies.load(spec, env)

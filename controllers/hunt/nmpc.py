@@ -10,6 +10,7 @@ solved once per control step::
           h_k'' + 2 lambda h_k' + lambda^2 h_k >= -s_j  (x_j, u_j; all k < K, j < N)
           lambda^2 h_k(x_{j+1}) >= -sigma_j             (node rows, all k, j < N)
           |omega_B(x_{j+1})| <= omega_max + s_j / c_w   (state bounds on the body rate)
+          cos tilt(x_{j+1}) >= cos tilt_max - s_j / c_t (opt-in attitude bound, tilt_limit)
           s_j, sigma_j >= 0
 
 with ``h_k = |p_RB - o_k|^2 - r_safe^2`` (:func:`controllers.hunt.model.cbf_terms`).
@@ -157,6 +158,7 @@ _POSITIVE_FIELDS = (
     "r_thrust",
     "slow_solve_s",
     "rate_slack_scale",
+    "tilt_slack_scale",
 )
 _CASADI_PREFIX = "casadi:"  # NmpcConfig.solver "casadi:<plugin>"
 
@@ -206,6 +208,11 @@ class NmpcConfig:
     :param body_rate_limit: roll, pitch, yaw rate bounds [rad/s]; ``None`` takes
         ``VehicleParams.max_body_rate``.
     :param rate_slack_scale: slack units [m^2/s^2] per rad/s of rate-bound excess.
+    :param tilt_limit: soft bound on the tilt (angle of the body z axis from R's z
+        axis) [rad] at nodes ``1..N``, ``cos tilt = 1 - 2 (q_x^2 + q_y^2) >= cos
+        tilt_limit``, sharing the CBF slack of the stage; ``None`` (the default): no
+        attitude bound, as in the paper.
+    :param tilt_slack_scale: slack units [m^2/s^2] per unit of ``cos tilt`` below the bound.
     :param codegen: compile the linearisation with gcc (cached) when available.
     """
 
@@ -235,6 +242,8 @@ class NmpcConfig:
     rate_constraints: bool = True
     body_rate_limit: tuple[float, float, float] | None = None
     rate_slack_scale: float = 100.0
+    tilt_limit: float | None = None
+    tilt_slack_scale: float = 1000.0
     codegen: bool = True
 
     def __post_init__(self):
@@ -260,6 +269,10 @@ class NmpcConfig:
             object.__setattr__(self, name, _triple(name, getattr(self, name), positive=False))
         if self.body_rate_limit is not None:
             object.__setattr__(self, "body_rate_limit", _triple("body_rate_limit", self.body_rate_limit, positive=True))
+        if self.tilt_limit is not None and not (
+            isinstance(self.tilt_limit, (int, float)) and 0.0 < self.tilt_limit < 0.5 * math.pi
+        ):
+            raise ValueError(f"NmpcConfig.tilt_limit must be None or in (0, pi/2) rad, got {self.tilt_limit!r}")
         if self.first_interval_s * self.n_intervals > self.horizon_s * (1 + _GRID_TOL):
             raise ValueError(
                 f"NmpcConfig.first_interval_s={self.first_interval_s} s is longer than "
@@ -297,7 +310,7 @@ class NmpcResult:
         not report them).
     :param solve_time_s: wall time of :meth:`NmpcCbf.solve` [s].
     :param cost: objective of the new iterate (QP model of the dynamics), slack included.
-    :param max_slack: largest slack [m^2/s^2] (CBF, node and rate rows); 0 when all hold.
+    :param max_slack: largest slack [m^2/s^2] (CBF, node, rate and tilt rows); 0 when all hold.
     """
 
     u0: np.ndarray
@@ -388,6 +401,7 @@ class NmpcCbf:
             psi_k(x_j, u_j) + s_j >= 0                       j < N, k < K
             lambda^2 h_k(x_{j+1}) + sigma_j >= 0             (node_constraints)
             c_w (omega_max -/+ omega_{j+1}) + s_j >= 0       (rate_constraints)
+            c_t (cos tilt(x_{j+1}) - cos tilt_max) + s_j >= 0 (tilt_limit)
         """
         cfg, N, K = self.config, self.N, self.K
         nu = NU * N
@@ -395,7 +409,8 @@ class NmpcCbf:
         self.n_node_rows = N * K if cfg.node_constraints else 0
         self.n_rate_rows = _RATE_ROWS * N if cfg.rate_constraints else 0
         self.n_obstacle_rows = N * K + self.n_node_rows
-        self.nc = self.n_obstacle_rows + self.n_rate_rows
+        self.n_tilt_rows = N if cfg.tilt_limit is not None else 0
+        self.nc = self.n_obstacle_rows + self.n_rate_rows + self.n_tilt_rows
         self._qp = make_qp_backend(cfg.solver, self.nz, self.nc, cfg.max_qp_iterations)
         #: Set True to keep a copy of each QP in :attr:`last_qp` (solver comparisons).
         self.record_qp = False
@@ -412,6 +427,8 @@ class NmpcCbf:
             if cfg.rate_constraints:
                 r0 = self.n_obstacle_rows + _RATE_ROWS * j
                 self._C[r0 : r0 + _RATE_ROWS, nu + j] = 1.0
+            if self.n_tilt_rows:
+                self._C[self.n_obstacle_rows + self.n_rate_rows + j, nu + j] = 1.0
         self._lbz = np.zeros(self.nz)
         self._ubz = np.full(self.nz, QP_INF)
         self._Gam = np.zeros((N + 1, NX, nu))
@@ -680,12 +697,23 @@ class NmpcCbf:
             Gt = Gam[1:]
             w_pred = Xp[:, OMEGA_B]
             r_start = self.n_obstacle_rows
-            rows = C[r_start:, :nu].reshape(N, _RATE_ROWS, nu)
+            r_end = r_start + self.n_rate_rows
+            rows = C[r_start:r_end, :nu].reshape(N, _RATE_ROWS, nu)
             rows[:, :3, :] = -cw * Gt[:, OMEGA_B, :]
             rows[:, 3:, :] = cw * Gt[:, OMEGA_B, :]
-            lb_rate = lbc[r_start:].reshape(N, _RATE_ROWS)
+            lb_rate = lbc[r_start:r_end].reshape(N, _RATE_ROWS)
             lb_rate[:, :3] = -cw * (self.body_rate_limit - w_pred)
             lb_rate[:, 3:] = -cw * (self.body_rate_limit + w_pred)
+        if self.n_tilt_rows:
+            # cos tilt = 1 - 2 (qx^2 + qy^2) of the predicted quaternion, linearised in du.
+            ct = cfg.tilt_slack_scale
+            q = Xp[:, Q_RB]
+            grad = np.zeros((N, 4))
+            grad[:, 1], grad[:, 2] = -4.0 * q[:, 1], -4.0 * q[:, 2]
+            t_start = self.n_obstacle_rows + self.n_rate_rows
+            C[t_start:, :nu] = ct * np.einsum("jq,jqn->jn", grad, Gam[1:, Q_RB, :])
+            cos_tilt = 1.0 - 2.0 * (q[:, 1] ** 2 + q[:, 2] ** 2)
+            lbc[t_start:] = -ct * (cos_tilt - math.cos(cfg.tilt_limit))
         if not active.all():
             inactive = np.tile(~active, self.n_obstacle_rows // K)
             C[: self.n_obstacle_rows][inactive, :nu] = 0.0
