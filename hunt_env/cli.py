@@ -62,6 +62,22 @@ def _strip_optional(tp) -> tuple[Any, bool]:
     return tp, False
 
 
+def split_top_level(text: str) -> list[str]:
+    """``text`` split at the commas outside brackets and braces, so that a list item may
+    itself hold a JSON object (``hunt:{"nmpc": {"tilt_limit": 0.8, "cbf_rate": 5}},hover``)."""
+    parts, depth, start = [], 0, 0
+    for i, ch in enumerate(text):
+        if ch in "{[(":
+            depth += 1
+        elif ch in "}])":
+            depth = max(depth - 1, 0)
+        elif ch == "," and depth == 0:
+            parts.append(text[start:i])
+            start = i + 1
+    parts.append(text[start:])
+    return parts
+
+
 def _converter(tp, name: str):
     if tp in (str, int, float):
         return tp
@@ -82,7 +98,7 @@ def _converter(tp, name: str):
 
         def parse_list(text: str) -> tuple:
             try:
-                return tuple(item(v.strip()) for v in text.split(",") if v.strip())
+                return tuple(item(v.strip()) for v in split_top_level(text) if v.strip())
             except ValueError:
                 raise argparse.ArgumentTypeError(f"--{name} must be a comma-separated list, got {text!r}") from None
 

@@ -61,3 +61,14 @@ def test_preview_command_writes_the_image(tmp_path, capsys):
     out = tmp_path / "urban.png"
     preview.main(["--scene", "urban", "--seed", "1", "--out", str(out)])
     assert out.stat().st_size > 10_000 and f"wrote {out}" in capsys.readouterr().out
+
+
+def test_list_flags_keep_a_json_item_whole():
+    """A comma inside an item's braces does not split it (policy specs such as
+    ``hunt:{"nmpc": {...}}`` in ``--policies``)."""
+    from eval.leaderboard import Args
+
+    spec = 'hunt:{"nmpc": {"tilt_limit": 0.8, "cbf_rate": 5.0}}'
+    args = parse_args(Args, ["--policies", f"{spec},hover", "--envs", "HuntForest-v0,HuntUrban-v0"])
+    assert args.policies == (spec, "hover")
+    assert args.envs == ("HuntForest-v0", "HuntUrban-v0")
