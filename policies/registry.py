@@ -68,7 +68,9 @@ def load_hunt_with(arg: str, env) -> Policy:
         raise ValueError(f"policy spec 'hunt:{arg}': not a JSON object ({e})") from None
     if not isinstance(overrides, dict):
         raise ValueError(f"policy spec 'hunt:{arg}': needs a JSON object of HuntExpertConfig fields")
-    for cls, given in ((HuntExpertConfig, overrides), (NmpcConfig, overrides.get("nmpc") or {})):
+    if not isinstance(overrides.get("nmpc", {}), dict):
+        raise ValueError(f"policy spec 'hunt:{arg}': its \"nmpc\" entry must be a JSON object of NmpcConfig fields")
+    for cls, given in ((HuntExpertConfig, overrides), (NmpcConfig, overrides.get("nmpc", {}))):
         unknown = sorted(set(given) - {f.name for f in fields(cls)})
         if unknown:
             raise ValueError(f"policy spec 'hunt:{arg}': unknown {cls.__name__} field(s) {unknown}")

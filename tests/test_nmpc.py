@@ -399,7 +399,7 @@ def test_tilt_limit_bounds_the_tilt_of_an_aggressive_acceleration(model):
     assert x[3] == pytest.approx(8.0, abs=0.5)
 
 
-@pytest.mark.parametrize("value", [0.0, math.pi / 2, -0.1, "45"])
+@pytest.mark.parametrize("value", [0.0, math.pi / 2, -0.1, "45", True])
 def test_tilt_limit_is_checked(value):
     with pytest.raises(ValueError, match="tilt_limit"):
         NmpcConfig(tilt_limit=value)

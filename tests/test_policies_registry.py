@@ -167,6 +167,7 @@ def test_hunt_with_a_json_config_sets_expert_and_nmpc_fields(env):
     assert "hunt:<json>" in policies.known_specs()
     for spec, match in (("hunt:{tilt", "not a JSON object"), ("hunt:[1]", "JSON object"),
                         ('hunt:{"speedy": 1}', r"unknown HuntExpertConfig field\(s\) \['speedy'\]"),
-                        ('hunt:{"nmpc": {"tilt": 1}}', r"unknown NmpcConfig field\(s\) \['tilt'\]")):  # fmt: skip
+                        ('hunt:{"nmpc": {"tilt": 1}}', r"unknown NmpcConfig field\(s\) \['tilt'\]"),
+                        ('hunt:{"nmpc": null}', r'"nmpc" entry must be a JSON object')):  # fmt: skip
         with pytest.raises(ValueError, match=match):
             policies.load(spec, env)

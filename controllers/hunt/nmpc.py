@@ -270,7 +270,9 @@ class NmpcConfig:
         if self.body_rate_limit is not None:
             object.__setattr__(self, "body_rate_limit", _triple("body_rate_limit", self.body_rate_limit, positive=True))
         if self.tilt_limit is not None and not (
-            isinstance(self.tilt_limit, (int, float)) and 0.0 < self.tilt_limit < 0.5 * math.pi
+            isinstance(self.tilt_limit, (int, float))
+            and not isinstance(self.tilt_limit, bool)
+            and 0.0 < self.tilt_limit < 0.5 * math.pi
         ):
             raise ValueError(f"NmpcConfig.tilt_limit must be None or in (0, pi/2) rad, got {self.tilt_limit!r}")
         if self.first_interval_s * self.n_intervals > self.horizon_s * (1 + _GRID_TOL):
