@@ -32,6 +32,10 @@ Definitions (W world frame, z up, ``g = 9.81 m/s^2``):
 * ``effort_{mean,max}``: specific force ``|a_W + g e_z|`` [m/s^2] (``a_W`` the step's mean
   linear acceleration); hovering reads ``g``, as the paper's Table I does (~10.3).
 * ``pitch_{mean,max}_deg``: ``|pitch|`` of ``q_W`` (intrinsic Z-Y-X) [deg].
+* ``flight_velocity_{mean,max}``, ``flight_effort_{mean,max}``,
+  ``flight_pitch_{mean,max}_deg``: the same three over the flight phase, the steps from
+  the first whose horizontal speed exceeds ``MOVING_SPEED`` on (transit and tracking,
+  not the hover before take-off): the paper's Table I columns.
 * ``heading_error_{mean,max}_deg``: search phase, ``|wrap(yaw - start_yaw)|`` [deg],
   the body heading against the take-off heading (ground truth).
 * ``course_error_{mean,max}_deg``: search phase where the horizontal speed exceeds
@@ -103,6 +107,12 @@ METRIC_KEYS = (
     "effort_max",
     "pitch_mean_deg",
     "pitch_max_deg",
+    "flight_velocity_mean",
+    "flight_velocity_max",
+    "flight_effort_mean",
+    "flight_effort_max",
+    "flight_pitch_mean_deg",
+    "flight_pitch_max_deg",
     "heading_error_mean_deg",
     "heading_error_max_deg",
     "course_error_mean_deg",
@@ -298,10 +308,21 @@ def _flight(m: dict, steps: list[dict], phase: np.ndarray, start_yaw: float, gra
     euler = np.array([quat_to_euler(np.asarray(i["q_W"], dtype=float)) for i in steps]).reshape(-1, 3)
     pitch = np.degrees(np.abs(euler[:, 1]))
     m.update(pitch_mean_deg=_mean(pitch), pitch_max_deg=_max(pitch))
+    speed_xy = np.hypot(v[:, 0], v[:, 1])
+    moving = np.flatnonzero(speed_xy > MOVING_SPEED)
+    if moving.size:
+        f = slice(int(moving[0]), None)
+        m.update(
+            flight_velocity_mean=_mean(speed[f]),
+            flight_velocity_max=_max(speed[f]),
+            flight_effort_mean=_mean(specific_force[f]),
+            flight_effort_max=_max(specific_force[f]),
+            flight_pitch_mean_deg=_mean(pitch[f]),
+            flight_pitch_max_deg=_max(pitch[f]),
+        )
     search = phase == "search"
     heading = np.degrees(np.abs(wrap_angle(euler[search, 2] - start_yaw)))
     m.update(heading_error_mean_deg=_mean(heading), heading_error_max_deg=_max(heading))
-    speed_xy = np.hypot(v[:, 0], v[:, 1])
     flying = search & (speed_xy > MOVING_SPEED)
     course = np.degrees(np.abs(wrap_angle(np.arctan2(v[flying, 1], v[flying, 0]) - start_yaw)))
     m.update(course_error_mean_deg=_mean(course), course_error_max_deg=_max(course))

@@ -9,7 +9,16 @@ from __future__ import annotations
 
 __all__ = ["TABLE_I_COLUMNS", "PAPER_TABLE_I", "PAPER_STARRED", "STARRED_NOTE"]
 
-TABLE_I_COLUMNS = ("velocity_mean", "velocity_max", "effort_mean", "effort_max", "pitch_mean_deg", "pitch_max_deg")
+#: The simulation's figures over the flight phase (:mod:`eval.metrics`, ``flight_*``):
+#: from take-off on, not the hover before it, as a flight log from the field would be.
+TABLE_I_COLUMNS = (
+    "flight_velocity_mean",
+    "flight_velocity_max",
+    "flight_effort_mean",
+    "flight_effort_max",
+    "flight_pitch_mean_deg",
+    "flight_pitch_max_deg",
+)
 
 #: Mission -> (the task that flies it, its Table I values in :data:`TABLE_I_COLUMNS` order).
 PAPER_TABLE_I = {
@@ -19,5 +28,5 @@ PAPER_TABLE_I = {
 }
 
 #: (mission, column) pairs the paper stars: GPS under canopy is unreliable.
-PAPER_STARRED = {("Forest Search", "velocity_mean"), ("Forest Search", "velocity_max")}
+PAPER_STARRED = {("Forest Search", "flight_velocity_mean"), ("Forest Search", "flight_velocity_max")}
 STARRED_NOTE = "GPS velocity under canopy is unreliable due to signal degradation (paper)."

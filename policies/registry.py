@@ -56,7 +56,7 @@ def load_hunt_with(arg: str, env) -> Policy:
     """``hunt:<json>``: the expert with the JSON object's ``HuntExpertConfig`` fields (its
     ``"nmpc"`` object: ``NmpcConfig`` fields); a ``ValueError`` names a bad JSON or field."""
     import json
-    from dataclasses import fields
+    from dataclasses import fields, replace
 
     from controllers.hunt import HuntExpert
     from controllers.hunt.expert import HuntExpertConfig
@@ -75,7 +75,8 @@ def load_hunt_with(arg: str, env) -> Policy:
         if unknown:
             raise ValueError(f"policy spec 'hunt:{arg}': unknown {cls.__name__} field(s) {unknown}")
     if "nmpc" in overrides:
-        overrides["nmpc"] = NmpcConfig(**overrides["nmpc"])
+        # fields not given keep the expert's own NMPC settings (HuntExpertConfig's default)
+        overrides["nmpc"] = replace(HuntExpertConfig().nmpc, **overrides["nmpc"])
     return HuntExpert.for_env(env, **overrides)
 
 

@@ -52,8 +52,10 @@ def test_tiny_leaderboard_writes_all_pages_and_reproduces(tmp_path):
     assert set(sweep) == {"HuntTraverse-v0", "HuntForest-v0"}
     assert [q["speed"] for q in sweep["HuntForest-v0"]["hunt"]] == [2.0, 4.0]
     table = {row["mission"]: row for row in content["table_i"]}
-    assert table["Forest Search"]["simulation"]["velocity_mean"]["n"] == 1
-    assert table["Urban Search"]["simulation"] is None and table["Urban Search"]["paper"]["velocity_mean"] == 8.85
+    assert table["Forest Search"]["simulation"]["flight_velocity_mean"]["n"] == 1
+    assert (
+        table["Urban Search"]["simulation"] is None and table["Urban Search"]["paper"]["flight_velocity_mean"] == 8.85
+    )
     with open(os.path.join(out, "leaderboard.html")) as f:
         page = f.read()
     assert page.count("data:image/png;base64,") == 2 and "Table I" in page and "<img" in page

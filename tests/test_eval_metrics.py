@@ -78,6 +78,27 @@ def test_search_episode_that_crashes():
         assert m[k] is None
 
 
+def test_table_i_columns_are_over_the_flight_phase():
+    # Two steps of hover (vertical climb only: no horizontal speed), then two of flight.
+    infos = [
+        info(0, (0, 0, 0)),
+        info(1, (0, 0, 1), v=(0, 0, 0.4), pitch_deg=1),
+        info(2, (0, 0, 2), v=(0.3, 0, 0.2), pitch_deg=2),
+        info(3, (4, 0, 2), v=(4, 0, 0), a=(3, 0, 0), pitch_deg=20),
+        info(4, (10, 0, 2), v=(6, 0, 0), pitch_deg=10, termination="success"),
+    ]
+    m = episode_metrics(infos, TASK)
+    assert m["velocity_mean"] == pytest.approx((0.4 + math.hypot(0.3, 0.2) + 4 + 6) / 4)
+    assert m["flight_velocity_mean"] == pytest.approx(5.0) and m["flight_velocity_max"] == pytest.approx(6.0)
+    assert m["flight_effort_mean"] == pytest.approx((math.hypot(3, G) + G) / 2)
+    assert m["flight_effort_max"] == pytest.approx(math.hypot(3, G))
+    assert m["flight_pitch_mean_deg"] == pytest.approx(15.0) and m["flight_pitch_max_deg"] == pytest.approx(20.0)
+    assert m["pitch_mean_deg"] == pytest.approx(33 / 4)
+    # Never moving horizontally: no flight phase.
+    hover = episode_metrics([info(0, (0, 0, 0)), info(1, (0, 0, 1), v=(0, 0, 1), termination="timeout")], TASK)
+    assert hover["flight_velocity_mean"] is None and hover["velocity_mean"] == pytest.approx(1.0)
+
+
 def test_tracking_errors_after_the_settling_time():
     T, vT = (10, 0, 0), (1, 0, 0)
     infos = [

@@ -1,12 +1,14 @@
 """The HUNT expert in closed loop and under faults."""
 
+import math
 from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from controllers.hunt import HuntExpert, HuntExpertConfig
-from controllers.hunt.nmpc import NmpcStatus
+from controllers.hunt.expert import EXPERT_NMPC
+from controllers.hunt.nmpc import NmpcCbf, NmpcConfig, NmpcStatus
 from controllers.hunt.switching import Mode
 from hunt_env.env import HuntEnv
 
@@ -224,6 +226,43 @@ def test_obstacle_selection_is_checked():
         HuntExpertConfig(obstacle_selection="nearest")
 
 
+def test_expert_defaults_and_the_papers_settings_one_step_away():
+    cfg = HuntExpertConfig()
+    assert cfg.standoff == "path" and HuntExpertConfig(standoff="radial").standoff == "radial"
+    assert cfg.nmpc == EXPERT_NMPC and cfg.nmpc.tilt_limit == pytest.approx(math.pi / 4)
+    assert cfg.nmpc.cbf_rate == 5.0 and NmpcConfig().tilt_limit is None and NmpcConfig().cbf_rate == 3.0
+    assert cfg.track_tilt_limit == pytest.approx(math.radians(22.0))
+    paper = HuntExpertConfig(standoff="radial", track_tilt_limit=None, nmpc=NmpcConfig())
+    assert paper.nmpc.tilt_limit is None
+    with pytest.raises(ValueError, match="standoff"):
+        HuntExpertConfig(standoff="behind")
+    with pytest.raises(ValueError, match="track_tilt_limit needs nmpc.tilt_limit"):
+        HuntExpertConfig(nmpc=NmpcConfig())
+    for bad in (0.0, 2.0, True):
+        with pytest.raises(ValueError, match="track_tilt_limit"):
+            HuntExpertConfig(track_tilt_limit=bad)
+
+
+def test_the_nmpc_tilt_bound_follows_the_mode():
+    from controllers.hunt.switching import Mode
+
+    env = HuntEnv("HuntForest-v0", action_type="thrusts")
+    try:
+        expert = HuntExpert.for_env(env)
+        obs, _ = env.reset(seed=0)
+        expert.act(obs)
+        assert expert.mode is Mode.LOITER and expert.nmpc.tilt_limit == pytest.approx(math.pi / 4)
+        expert.mode = Mode.TRACK  # as after a switch
+        expert.act(obs)
+        assert expert.nmpc.tilt_limit == pytest.approx(math.radians(22.0))
+    finally:
+        env.close()
+    with pytest.raises(ValueError, match="no tilt rows"):
+        NmpcCbf(env.vehicle, NmpcConfig()).tilt_limit = 0.5
+    with pytest.raises(ValueError, match="tilt_limit must be"):
+        NmpcCbf(env.vehicle, EXPERT_NMPC).tilt_limit = 3.0
+
+
 @pytest.mark.parametrize("ground", [True, False])
 def test_target_velocity_is_horizontal_for_ground_targets(forest, ground):
     """A target seen to rise (the detections' latency while the vehicle climbs) and to
@@ -247,18 +286,23 @@ def test_delay_compensation_keeps_the_flight_steady_under_a_command_delay():
     """A 20 ms command delay with the camera streams late: planned from the estimate, the
     NMPC oscillates (RMS body rate 4.2 rad/s over the first 3 s, tilt peaks of 43 deg; on
     a validation seed it flipped); planned from the state its command will meet, it
-    flies steadily (0.45 rad/s)."""
+    flies steadily (0.45 rad/s).  That is the paper's NMPC; the expert's own, with its
+    attitude bound, oscillates less without the compensation (0.73 rad/s) and still
+    flies steadier with it (0.41)."""
     kw = dict(command_delay=0.02, depth_latency=0.04, odometry_latency=0.03, detector_latency=0.05)
     rms = {}
-    for compensate in (True, False):
-        env = HuntEnv("HuntForest-v0", **kw)
-        try:
-            assert env.unwrapped.published.command_delay == pytest.approx(0.02)
-            expert = HuntExpert.for_env(env, delay_compensation=compensate)
-            assert (expert._delay is not None and expert._delay.active) == compensate
-            infos = _fly(env, expert, 3.0, seed=0)
-            assert len(infos) == 150 and not any(i["collision"] for i in infos)
-            rms[compensate] = float(np.sqrt(np.mean([np.sum(np.square(i["omega_B"])) for i in infos])))
-        finally:
-            env.close()
-    assert rms[True] < 1.0 and rms[False] > 2.5 and rms[False] > 4 * rms[True], rms
+    for paper in (True, False):
+        for compensate in (True, False):
+            env = HuntEnv("HuntForest-v0", **kw)
+            try:
+                assert env.unwrapped.published.command_delay == pytest.approx(0.02)
+                nmpc = dict(nmpc=NmpcConfig(), track_tilt_limit=None) if paper else {}
+                expert = HuntExpert.for_env(env, delay_compensation=compensate, **nmpc)
+                assert (expert._delay is not None and expert._delay.active) == compensate
+                infos = _fly(env, expert, 3.0, seed=0)
+                assert len(infos) == 150 and not any(i["collision"] for i in infos)
+                rms[paper, compensate] = float(np.sqrt(np.mean([np.sum(np.square(i["omega_B"])) for i in infos])))
+            finally:
+                env.close()
+    assert rms[True, True] < 1.0 and rms[True, False] > 2.5 and rms[True, False] > 4 * rms[True, True], rms
+    assert rms[False, True] < 0.6 and rms[False, False] > 1.5 * rms[False, True], rms

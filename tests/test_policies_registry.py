@@ -163,7 +163,11 @@ def test_hunt_with_a_json_config_sets_expert_and_nmpc_fields(env):
     assert expert.config.detection_bias_tau == 2.0
     assert expert.nmpc.config.tilt_limit == 0.75 and expert.nmpc.n_tilt_rows == expert.nmpc.N
     assert expert.config.heading == "takeoff"  # the task's default is kept
-    assert policies.load("hunt", env).nmpc.n_tilt_rows == 0
+    assert expert.nmpc.config.cbf_rate == 5.0  # fields not given keep the expert's default NMPC
+    assert policies.load("hunt", env).nmpc.config.tilt_limit == pytest.approx(0.7853981633974483)
+    paper = policies.load('hunt:{"standoff": "radial", "track_tilt_limit": null, "nmpc": {"tilt_limit": null, '
+                          '"cbf_rate": 3.0}}', env)  # fmt: skip
+    assert paper.nmpc.n_tilt_rows == 0 and paper.config.standoff == "radial"
     assert "hunt:<json>" in policies.known_specs()
     for spec, match in (("hunt:{tilt", "not a JSON object"), ("hunt:[1]", "JSON object"),
                         ('hunt:{"speedy": 1}', r"unknown HuntExpertConfig field\(s\) \['speedy'\]"),

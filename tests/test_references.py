@@ -9,6 +9,7 @@ from controllers.hunt.references import (
     detection_biased_heading,
     free_space_heading,
     loiter_reference,
+    path_standoff,
     stage_times,
     track_heading,
     track_reference,
@@ -77,6 +78,38 @@ def test_track_reference_right_above_the_target():
     # Continuous with the formula: just off the axis along the same bearing.
     near = track_reference([-0.01 * math.cos(0.5), -0.01 * math.sin(0.5), 6.0], 2.0, 3.0, 0.5, 2)
     assert np.allclose(near[0, :3], ref[0, :3])
+
+
+def test_path_standoff_walks_back_along_the_target_path():
+    u = np.array([0.0, 1.0])  # the vehicle's bearing from the target: north
+    # A target that has not moved: the paper's radial standoff d_xy u.
+    assert np.allclose(path_standoff([[5.0, 5.0]], 8.0, u), [0.0, 8.0])
+    # Driven 10 m east in a straight line: 8 m straight behind it (west), not north.
+    straight = np.column_stack([np.linspace(0.0, 10.0, 21), np.zeros(21)])
+    assert np.allclose(path_standoff(straight, 8.0, u), [-8.0, 0.0])
+    # Round a corner: 6 m north then 4 m east; 8 m back along the path is 4 m down the
+    # northward leg, at (0, 2), an offset (-4, -4) from the target at (4, 6).
+    corner = np.array([[0.0, 0.0], [0.0, 6.0], [4.0, 6.0]])
+    off = path_standoff(corner, 8.0, u)
+    assert np.allclose(off, [-4.0, -4.0])
+    assert np.hypot(*off) == pytest.approx(math.sqrt(32.0))  # the chord: shorter than 8
+    # A path shorter than the standoff continues from its oldest point along u: 3 m of
+    # path, then 5 m north of the start.
+    short = np.array([[0.0, 0.0], [3.0, 0.0]])
+    assert np.allclose(path_standoff(short, 8.0, u), [-3.0, 5.0])
+    # Continuous as the path reaches the standoff: 7.99 and 8.01 m of straight path.
+    a = path_standoff([[0.0, 0.0], [7.99, 0.0]], 8.0, u)
+    b = path_standoff([[0.0, 0.0], [8.01, 0.0]], 8.0, u)
+    assert np.linalg.norm(a - b) < 0.03
+
+
+def test_path_standoff_rejects_bad_paths():
+    with pytest.raises(ValueError, match="path_xy"):
+        path_standoff(np.zeros((0, 2)), 8.0, [1.0, 0.0])
+    with pytest.raises(ValueError, match="path_xy"):
+        path_standoff([[0.0, np.nan]], 8.0, [1.0, 0.0])
+    with pytest.raises(ValueError, match="d_xy"):
+        path_standoff([[0.0, 0.0]], -1.0, [1.0, 0.0])
 
 
 def test_detection_bias_turns_toward_the_box_side():

@@ -72,3 +72,19 @@ def test_list_flags_keep_a_json_item_whole():
     args = parse_args(Args, ["--policies", f"{spec},hover", "--envs", "HuntForest-v0,HuntUrban-v0"])
     assert args.policies == (spec, "hover")
     assert args.envs == ("HuntForest-v0", "HuntUrban-v0")
+
+
+def test_controllers_bench_rates_flag_and_closed_loop():
+    from controllers import bench as cbench
+
+    assert parse_args(cbench.Args, []).rates == ("50:30", "200:60")
+    assert cbench.parse_rates("200:60") == (200.0, 60.0)
+    for bad in ("200", "60:200", "fast:30"):
+        with pytest.raises(ValueError, match="--rates"):
+            cbench.parse_rates(bad)
+    with pytest.raises(SystemExit) as exc:
+        parse_args(cbench.Args, ["--rates", "50:30,30:50"])
+    assert exc.value.code == 2
+    loop = cbench.closed_loop(ctrl_freq=200.0, depth_rate=60.0, seconds=0.1)
+    assert loop["steps"] == 20 and loop["ctrl_freq"] == 200.0 and loop["depth_rate"] == 60.0
+    assert loop["real_time_factor"] > 0 and 0 < loop["expert_share"] < 1

@@ -9,10 +9,19 @@ Each control cycle (paper, Methodology)::
                   heading   = take-off heading biased toward low-confidence detections,
                               or the free-space heading (``heading="free_space"``)
     mode TRACK  : R_t re-anchored on the target every cycle;
-                  reference = track_reference(d_xy, d_z, look-at heading)
+                  reference = track_reference(d_xy, d_z, look-at heading), the standoff
+                              d_xy behind the target along its estimated path
+                              (``standoff="path"``; the paper's radial one: ``"radial"``)
     depth frame -> point cloud in R_t -> K points of least time-to-collision
     NMPC-CBF(x_0 = UKF state, rolled over the published latency and command delay,
              reference, K points) -> four motor thrusts
+
+Where this departs from the paper, the paper's choice stays one setting away (each
+measured in BENCHMARKS.md): the NMPC bounds the attitude softly (45 deg, 22 deg while
+tracking) and uses the barrier rate 5 (:data:`EXPERT_NMPC`; the paper's NMPC:
+``nmpc=NmpcConfig(), track_tilt_limit=None``); the tracking standoff follows the target's
+path (``standoff="radial"``: the paper's); the approach to the standoff is rolled out at
+a bounded, ramped speed.
 
 Obstacle points are refreshed at the depth rate; between frames they are kept as
 offsets from the body in R's axes and moved by the visual-odometry velocity, so they
@@ -30,6 +39,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -43,6 +53,7 @@ from controllers.hunt.references import (
     detection_biased_heading,
     free_space_heading,
     loiter_reference,
+    path_standoff,
     track_heading,
     track_reference,
 )
@@ -53,17 +64,28 @@ from hunt_env.contract import DETECTION_FIELDS
 from hunt_env.frames import quat_rotate, quat_to_rotmat, quat_yaw, rotz, wrap_angle
 from hunt_env.validation import check_at_least, check_choice, check_in_range, check_positive
 
-__all__ = ["HuntExpertConfig", "HuntExpert", "HEADING_MODES"]
+__all__ = ["HuntExpertConfig", "HuntExpert", "HEADING_MODES", "STANDOFF_MODES", "EXPERT_NMPC"]
 
 HEADING_MODES = ("takeoff", "free_space")
 #: Obstacle-point selections of the expert (``HuntExpertConfig.obstacle_selection``).
 OBSTACLE_SELECTIONS = ("paper", "spread")
+#: Where the tracking standoff sits (``HuntExpertConfig.standoff``).
+STANDOFF_MODES = ("radial", "path")
 
 _FLAG_SET = 0.5  # observation flags (velocity_valid, detection valid) are 0 or 1
 _HEADING_SMOOTHING = 0.2  # low-pass gain per step on the free-space heading
 _MAX_TARGET_JUMP_M = 3.0  # a larger step of the target's ground position is a filter jump, not motion
 _MIN_APPROACH_M = 1e-6  # closer to the standoff than this: the reference is the paper's
+_PATH_SPACING_M = 0.5  # the target's path is kept as ground points this far apart (detection noise averages out)
+_PATH_POINTS = 96  # ... and this many of them (48 m, beyond any standoff)
 _IDENTITY_Q = np.array([1.0, 0.0, 0.0, 0.0])
+
+#: The expert's NMPC: the paper's, with a soft attitude bound of 45 deg and the barrier
+#: rate lambda = 5 instead of 3 (``NmpcConfig()`` is the paper's own).  At 6-8 m/s the
+#: paper's NMPC flipped in 19 of 80 board episodes and lambda = 3 held it back through
+#: gaps; with these two, Traverse at 6 m/s went from 0.65 to 1.00 (BENCHMARKS.md, "An
+#: attitude bound in the NMPC").
+EXPERT_NMPC = NmpcConfig(tilt_limit=math.radians(45.0), cbf_rate=5.0)
 
 
 @dataclass(frozen=True)
@@ -115,7 +137,19 @@ class HuntExpertConfig:
         the vehicle up or down after a target it no longer sees (under ``"field"``, a
         Forest episode climbed out of the map at the 0.8 m/s it had learnt while the
         vehicle rose over the mannequin).
-    :param nmpc: NMPC settings (horizon 2 s, N = 10, K = 10, r_safe, lambda, weights).
+    :param standoff: where the tracking standoff sits: ``radial`` (the paper's reference,
+        ``d_xy`` from the target along the current bearing to the vehicle) or ``path``
+        (``d_xy`` behind the target along the ground track it has driven, estimated from
+        the detections: :func:`controllers.hunt.references.path_standoff`).  The two are
+        the same for a target that stands still; behind a moving one the radial standoff
+        keeps the vehicle's bearing, so it cuts the target's corners and lets it pull
+        sideways out of the paper's pursuit corridor.
+    :param track_tilt_limit: the NMPC's tilt bound while tracking [rad] (``None``: the
+        same as loitering, ``nmpc.tilt_limit``; needs ``nmpc.tilt_limit`` set).  Behind
+        HuntPursuit-v0's accelerating ATV the loiter bound (45 deg) was reached in every
+        episode; the paper's pursuit pitches 19.7 deg at most.
+    :param nmpc: NMPC settings (horizon 2 s, N = 10, K = 10, r_safe, lambda, weights);
+        default :data:`EXPERT_NMPC`.
     """
 
     heading: str = "takeoff"
@@ -137,11 +171,21 @@ class HuntExpertConfig:
     velocity_lead_s: float = 0.6
     delay_compensation: bool = True
     ground_targets: bool = True
-    nmpc: NmpcConfig = field(default_factory=NmpcConfig)
+    standoff: str = "path"
+    track_tilt_limit: float | None = math.radians(22.0)
+    nmpc: NmpcConfig = field(default_factory=lambda: EXPERT_NMPC)
 
     def __post_init__(self):
         check_choice("HuntExpertConfig.heading", self.heading, HEADING_MODES)
         check_choice("HuntExpertConfig.obstacle_selection", self.obstacle_selection, OBSTACLE_SELECTIONS)
+        check_choice("HuntExpertConfig.standoff", self.standoff, STANDOFF_MODES)
+        if self.track_tilt_limit is not None:
+            if self.nmpc.tilt_limit is None:
+                raise ValueError("HuntExpertConfig.track_tilt_limit needs nmpc.tilt_limit set (the NMPC's tilt rows)")
+            if isinstance(self.track_tilt_limit, bool) or not 0.0 < self.track_tilt_limit < 0.5 * math.pi:
+                raise ValueError(
+                    f"HuntExpertConfig.track_tilt_limit must be None or in (0, pi/2) rad, got {self.track_tilt_limit!r}"
+                )
         if not 0 < self.tau_up < self.tau_down:
             raise ValueError(
                 f"HuntExpertConfig needs 0 < tau_up < tau_down, got tau_up={self.tau_up!r}, tau_down={self.tau_down!r}"
@@ -218,6 +262,7 @@ class HuntExpert:
         self.tracking = TrackingUKF(self.published.detector_camera, self._ukf_cfg)
         self._v_ground_R = np.zeros(3)
         self._speed_ramp = 0.0
+        self._approach_ramp: float | None = None  # the tracking approach speed limit [m/s]
         self.mode = Mode.LOITER
         self.switch.reset(Mode.LOITER)
         self.nmpc.reset()
@@ -230,6 +275,7 @@ class HuntExpert:
         self._heading_bias = 0.0  # the low-passed detection bias of the loiter heading [rad]
         self._v_target_R = np.zeros(3)
         self._p_T_prev = None
+        self._target_path: deque[np.ndarray] = deque(maxlen=_PATH_POINTS)  # ground points, R axes
         self._since_detection = math.inf
         self._confirmed = 0
         self._last_det = None
@@ -342,13 +388,25 @@ class HuntExpert:
         ``v_a = min(speed + |v_target|, sqrt(2 a_max d))`` (the loiter speed plus the
         target's own, and slow enough to stop in the remaining distance ``d``), and the
         velocity reference is that approach; within reach it is the paper's reference.
+        ``v_a`` also rises no faster than ``max_accel`` from the relative speed toward the
+        standoff when tracking began, as the loiter speed is ramped: HuntPursuit-v0's
+        parked target is acquired on the ground, and a step from hover to a 5 m/s approach
+        pitched the vehicle 47 deg at take-off.
         """
         goal = xref[:, P_RB]
         gap = goal[0] - p_RB
         dist = float(np.linalg.norm(gap))
+        if dist < _MIN_APPROACH_M:
+            return
+        a_max = self.config.max_accel
+        if self._approach_ramp is None:
+            self._approach_ramp = max(0.0, float(self.tracking.v_RB @ gap) / dist)
+        self._approach_ramp += a_max * self.dt
         # approach speed, and no faster than lets the vehicle stop (relative) at the standoff
-        v_a = min(speed + float(np.linalg.norm(self._v_target_R[:2])), math.sqrt(2.0 * self.config.max_accel * dist))
-        if dist < _MIN_APPROACH_M or v_a <= 0:
+        cruise = speed + float(np.linalg.norm(self._v_target_R[:2]))
+        self._approach_ramp = min(self._approach_ramp, cruise)
+        v_a = min(self._approach_ramp, math.sqrt(2.0 * a_max * dist))
+        if v_a <= 0:
             return
         t = self.nmpc.node_times_s
         reach = np.minimum(1.0, v_a * t / dist)[:, None]
@@ -405,6 +463,10 @@ class HuntExpert:
             if n > v_max:  # a detection correction, not motion: bounded by a plausible speed
                 rate = rate * (v_max / n)
             self._v_target_R = self._v_target_R + alpha * (rate - self._v_target_R)
+        if detected and confirmed:
+            path = self._target_path
+            if not path or math.hypot(*(p_T[:2] - path[-1])) >= _PATH_SPACING_M:
+                path.append(p_T[:2].copy())
         return self.loiter.v_RB - self._v_target_R
 
     def _fallback(self) -> np.ndarray | None:
@@ -450,6 +512,9 @@ class HuntExpert:
         if self._delay is not None and np.all(np.isfinite(x0)):
             x0 = self._delay.predict(x0)
         res = None
+        if self.config.track_tilt_limit is not None:
+            tracking = self.mode is Mode.TRACK
+            self.nmpc.tilt_limit = self.config.track_tilt_limit if tracking else self.config.nmpc.tilt_limit
         if np.all(np.isfinite(x0)) and np.all(np.isfinite(xref)):
             res = self.nmpc.solve(x0, xref, obstacles_R)
         t4 = time.perf_counter()
@@ -493,6 +558,7 @@ class HuntExpert:
         self.nmpc.reset()
         self._last_result = None
         self._p_T_prev = None
+        self._approach_ramp = None
         if self.mode is Mode.LOITER:
             # R_t re-anchored here: gravity, the current heading, p = (0, 0, altitude).
             v = obs.get("velocity") if _flag_set(obs["velocity_valid"]) else None
@@ -500,6 +566,7 @@ class HuntExpert:
             self.loiter.reset(self.loiter.q_RB, float(alt), v, carry_from=self.loiter)
             self._psi_loiter = quat_yaw(self.loiter.q_RB)
             self._heading_bias = 0.0
+            self._target_path.clear()  # R is re-anchored: the old ground points mean nothing in it
 
     def _reference(self, obs: dict, est, altitude: float, speed: float, d_xy: float, d_z: float) -> np.ndarray:
         """The NMPC reference (N + 1, 13) of the current mode from the estimate ``est``."""
@@ -511,6 +578,10 @@ class HuntExpert:
             return loiter_reference(est.p_RB, altitude, self._speed_ramp, psi, self.nmpc.N, self._stage_dt)
         psi = track_heading(est.p_RB, psi_fallback=quat_yaw(est.q_RB))
         xref = track_reference(est.p_RB, d_xy, d_z, psi, self.nmpc.N)
+        if self.config.standoff == "path" and self._target_path:
+            p_T = (self.loiter.p_RB - self.tracking.p_RB)[:2]
+            u = xref[0, 0:2] / d_xy if d_xy > 0 else np.zeros(2)
+            xref[:, 0:2] = path_standoff(np.vstack([*self._target_path, p_T]), d_xy, u)
         self._limit_approach(xref, est.p_RB, speed)
         return xref
 

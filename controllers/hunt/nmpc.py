@@ -412,6 +412,7 @@ class NmpcCbf:
         self.n_rate_rows = _RATE_ROWS * N if cfg.rate_constraints else 0
         self.n_obstacle_rows = N * K + self.n_node_rows
         self.n_tilt_rows = N if cfg.tilt_limit is not None else 0
+        self._tilt_limit = cfg.tilt_limit
         self.nc = self.n_obstacle_rows + self.n_rate_rows + self.n_tilt_rows
         self._qp = make_qp_backend(cfg.solver, self.nz, self.nc, cfg.max_qp_iterations)
         #: Set True to keep a copy of each QP in :attr:`last_qp` (solver comparisons).
@@ -435,6 +436,21 @@ class NmpcCbf:
         self._ubz = np.full(self.nz, QP_INF)
         self._Gam = np.zeros((N + 1, NX, nu))
         self._diag_u = np.arange(nu)
+
+    @property
+    def tilt_limit(self) -> float | None:
+        """The tilt bound of the next solves [rad] (``NmpcConfig.tilt_limit`` until set)."""
+        return self._tilt_limit
+
+    @tilt_limit.setter
+    def tilt_limit(self, value: float) -> None:
+        """Change the tilt bound between solves (the rows exist only where
+        ``NmpcConfig.tilt_limit`` is set, so it cannot be switched on here)."""
+        if not self.n_tilt_rows:
+            raise ValueError("NmpcCbf.tilt_limit: this NMPC has no tilt rows (NmpcConfig.tilt_limit is None)")
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 < value < 0.5 * math.pi:
+            raise ValueError(f"NmpcCbf.tilt_limit must be in (0, pi/2) rad, got {value!r}")
+        self._tilt_limit = float(value)
 
     # ---------------------------------------------------------------- warm start
     def reset(self) -> None:
@@ -715,7 +731,7 @@ class NmpcCbf:
             t_start = self.n_obstacle_rows + self.n_rate_rows
             C[t_start:, :nu] = ct * np.einsum("jq,jqn->jn", grad, Gam[1:, Q_RB, :])
             cos_tilt = 1.0 - 2.0 * (q[:, 1] ** 2 + q[:, 2] ** 2)
-            lbc[t_start:] = -ct * (cos_tilt - math.cos(cfg.tilt_limit))
+            lbc[t_start:] = -ct * (cos_tilt - math.cos(self._tilt_limit))
         if not active.all():
             inactive = np.tile(~active, self.n_obstacle_rows // K)
             C[: self.n_obstacle_rows][inactive, :nu] = 0.0

@@ -30,6 +30,7 @@ __all__ = [
     "loiter_reference",
     "track_heading",
     "track_reference",
+    "path_standoff",
     "detection_biased_heading",
     "free_space_heading",
     "camera_ray_heading",
@@ -170,6 +171,36 @@ def track_reference(p_RB, d_xy: float, d_z: float, psi_track: float, N: int, eps
     ref[:, 2] = d_z
     ref[:, Q_RB] = quat_from_yaw(psi)
     return ref
+
+
+def path_standoff(path_xy, d_xy: float, u_xy) -> np.ndarray:
+    """Standoff on the target's path: the horizontal offset (2,) [m] from the target to
+    the point ``d_xy`` behind it along the path it has travelled.
+
+    ``path_xy`` (M, 2) are the target's ground positions, oldest first, the last one its
+    current position.  Walking back from it along the polyline, the standoff is the point
+    at arc length ``d_xy``; where the path is shorter, the rest continues from its oldest
+    point along ``u_xy`` (unit, target to vehicle: the direction of
+    :func:`track_reference`).  A target that has not moved (M = 1) gives ``d_xy u_xy``,
+    the paper's radial standoff; a target driving straight gives the point ``d_xy``
+    straight behind it, where a radial standoff would keep the vehicle's old bearing and
+    cut the target's corners.
+    """
+    path = np.asarray(path_xy, dtype=float)
+    if path.ndim != 2 or path.shape[1] != 2 or len(path) == 0 or not np.all(np.isfinite(path)):
+        raise ValueError(f"path_xy must be a finite (M >= 1, 2) array, got shape {path.shape}")
+    d_xy = _finite_scalar("d_xy", d_xy)
+    check_at_least("d_xy", d_xy, 0)
+    u = np.asarray(u_xy, dtype=float).reshape(2)
+    head = path[-1]
+    left = d_xy
+    for k in range(len(path) - 1, 0, -1):
+        seg = path[k - 1] - path[k]
+        n = float(np.hypot(seg[0], seg[1]))
+        if n >= left:
+            return path[k] + seg * (left / n) - head
+        left -= n
+    return path[0] + left * u - head
 
 
 def camera_ray_heading(ray_C, camera: CameraParams, q_RB, min_horizontal: float = 1e-6) -> float | None:
