@@ -297,6 +297,8 @@ _OUTCOME_HEADER = [
     "time to acquire [s]",
     "tracking error [m]",
     "lateral error [m]",
+    "path offset [m]",
+    "in corridor",
 ]
 _FLIGHT_HEADER = [
     "policy",
@@ -324,6 +326,8 @@ def _outcome_row(label: str, s: dict) -> list[str]:
         _mean(s, "time_to_acquire_s"),
         _mean(s, "tracking_error_mean_m"),
         _mean(s, "lateral_error_mean_m"),
+        _mean(s, "lateral_path_error_mean_m"),
+        _mean(s, "lateral_in_corridor_share"),
     ]
 
 
@@ -404,8 +408,10 @@ def _table_i_section(page: Page, table_i: list[dict]):
     page.h(2, "HUNT expert: simulation beside the paper's Table I (field data)")
     page.p(
         "**Simulation**: the expert (`hunt`, no filter) on the matching task with its registered set-points, "
-        "mean over episodes of each episode's mean and max (95% bootstrap CI).  **Field**: the paper's Table I, "
-        "measured on the real vehicle.  Velocity is |v_W|; effort is the specific force |a_W + g e_z| "
+        "mean over episodes of each episode's mean and max over its flight phase (from the first step above "
+        "0.5 m/s horizontally: transit and tracking, not the hover before take-off; 95% bootstrap CI).  "
+        "**Field**: the paper's Table I, measured on the real vehicle.  Velocity is |v_W|; effort is the "
+        "specific force |a_W + g e_z| "
         "(hovering reads g); "
         "pitch is |pitch|.  The two are different experiments (scenes, targets, speeds after acquisition): "
         "read them as orders of magnitude, not as a reproduction."

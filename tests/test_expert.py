@@ -9,6 +9,7 @@ import pytest
 from controllers.hunt import HuntExpert, HuntExpertConfig
 from controllers.hunt.expert import EXPERT_NMPC
 from controllers.hunt.nmpc import NmpcCbf, NmpcConfig, NmpcStatus
+from controllers.hunt.references import path_standoff
 from controllers.hunt.switching import Mode
 from hunt_env.env import HuntEnv
 
@@ -306,3 +307,33 @@ def test_delay_compensation_keeps_the_flight_steady_under_a_command_delay():
                 env.close()
     assert rms[True, True] < 1.0 and rms[True, False] > 2.5 and rms[True, False] > 4 * rms[True, True], rms
     assert rms[False, True] < 0.6 and rms[False, False] > 1.5 * rms[False, True], rms
+
+
+def test_the_target_path_starts_only_once_the_target_is_seen_to_move():
+    """A still target's settling estimate keeps the radial standoff; a driving one gets
+    its path: where it stood, then its positions 0.5 m apart."""
+    env = HuntEnv("HuntPursuit-v0", action_type="thrusts", depth=False)
+    try:
+        expert = HuntExpert.for_env(env)
+    finally:
+        env.close()
+    dt = expert.dt
+    rng = np.random.default_rng(0)
+    # Still: the estimate settles 3 m at 1.5 m/s in its first 2 s, then scatters by 0.5 m.
+    for k in range(int(10.0 / dt)):
+        t = k * dt
+        expert._v_target_R = np.array([1.5 if t < 2.0 else 0.0, 0.0, 0.0])
+        p = np.array([min(1.5 * t, 3.0), 0.0]) + (rng.normal(0.0, 0.5, 2) if t >= 2.0 else 0.0)
+        expert._extend_path(p, detected=True)
+    assert len(expert._target_path) == 0
+    # Driving east at 4 m/s from x = 3 m (where it stood 2 s after the confirmation).
+    expert._v_target_R = np.array([4.0, 0.0, 0.0])
+    for k in range(int(3.0 / dt)):
+        expert._extend_path(np.array([3.0 + 4.0 * k * dt, 0.0]), detected=True)
+    path = np.array(expert._target_path)
+    assert np.allclose(path[0], [3.0, 0.0], atol=0.1)  # where it stood when its estimate settled
+    assert len(path) > 10 and np.all(np.diff(path[:, 0]) >= 0.5 - 1e-9)
+    # The standoff sits 8 m behind the head along that path.
+    head = np.array([3.0 + 4.0 * (int(3.0 / dt) - 1) * dt, 0.0])
+    off = path_standoff(np.vstack([path, head]), 8.0, np.array([0.0, 1.0]))
+    assert np.allclose(off, [-8.0, 0.0])

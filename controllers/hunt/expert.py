@@ -76,8 +76,12 @@ _FLAG_SET = 0.5  # observation flags (velocity_valid, detection valid) are 0 or 
 _HEADING_SMOOTHING = 0.2  # low-pass gain per step on the free-space heading
 _MAX_TARGET_JUMP_M = 3.0  # a larger step of the target's ground position is a filter jump, not motion
 _MIN_APPROACH_M = 1e-6  # closer to the standoff than this: the reference is the paper's
-_PATH_SPACING_M = 0.5  # the target's path is kept as ground points this far apart (detection noise averages out)
+_PATH_SPACING_M = 0.5  # the target's path is kept as ground points this far apart
 _PATH_POINTS = 96  # ... and this many of them (48 m, beyond any standoff)
+_PATH_MIN_SPEED = 1.0  # a target counts as moving above this estimated speed [m/s] ...
+_PATH_MOVING_S = 1.0  # ... held this long [s] ...
+_PATH_SETTLE_S = 2.0  # ... after the estimate has settled this long past the confirmation [s] ...
+_PATH_MOVED_M = 3.0  # ... and gone this far from where it stood then [m]
 _IDENTITY_Q = np.array([1.0, 0.0, 0.0, 0.0])
 
 #: The expert's NMPC: the paper's, with a soft attitude bound of 45 deg and the barrier
@@ -275,7 +279,11 @@ class HuntExpert:
         self._heading_bias = 0.0  # the low-passed detection bias of the loiter heading [rad]
         self._v_target_R = np.zeros(3)
         self._p_T_prev = None
-        self._target_path: deque[np.ndarray] = deque(maxlen=_PATH_POINTS)  # ground points, R axes
+        # The target's path: its detected ground positions while it moves, R's axes.
+        self._target_path: deque[np.ndarray] = deque(maxlen=_PATH_POINTS)
+        self._target_start = np.zeros(2)  # where the target stood when its estimate settled
+        self._track_age = 0.0  # time since the target was confirmed [s]
+        self._moving_for = 0.0  # time the estimated target speed has exceeded _PATH_MIN_SPEED [s]
         self._since_detection = math.inf
         self._confirmed = 0
         self._last_det = None
@@ -463,11 +471,39 @@ class HuntExpert:
             if n > v_max:  # a detection correction, not motion: bounded by a plausible speed
                 rate = rate * (v_max / n)
             self._v_target_R = self._v_target_R + alpha * (rate - self._v_target_R)
-        if detected and confirmed:
-            path = self._target_path
-            if not path or math.hypot(*(p_T[:2] - path[-1])) >= _PATH_SPACING_M:
-                path.append(p_T[:2].copy())
+        if confirmed:
+            self._extend_path(p_T[:2], detected)
         return self.loiter.v_RB - self._v_target_R
+
+    def _extend_path(self, p_T_xy: np.ndarray, detected: bool) -> None:
+        """Follow the confirmed target's ground position ``p_T_xy`` and, once it is seen
+        to move, record its path: the position where it stood, then its detected
+        positions ``_PATH_SPACING_M`` apart.
+
+        A still target keeps the paper's radial standoff.  Its estimate scatters (at 20
+        m by more than the point spacing) and settles by metres in the first second
+        after the confirmation, at up to 1.9 m/s; a path through those positions made
+        the standoff wander (Forest and Urban success fell to 0.35-0.45; with a speed
+        test alone, Forest to 0.65).  So the target counts as moving only once, from
+        ``_PATH_SETTLE_S`` after the confirmation on, its estimated speed has exceeded
+        ``_PATH_MIN_SPEED`` for ``_PATH_MOVING_S`` and its estimate has gone
+        ``_PATH_MOVED_M`` from where it stood then.  A path dead-reckoned from the
+        velocity estimate instead does not scatter but lags the target's turns by the
+        estimate's time constant (HuntPursuit-v0 in the corridor 68 % of the time,
+        against 85 % through the detections)."""
+        self._track_age += self.dt
+        if self._track_age < _PATH_SETTLE_S:
+            self._target_start = p_T_xy.copy()
+            return
+        v = self._v_target_R[:2]
+        self._moving_for = self._moving_for + self.dt if math.hypot(v[0], v[1]) > _PATH_MIN_SPEED else 0.0
+        path = self._target_path
+        if not path:
+            if self._moving_for < _PATH_MOVING_S or math.hypot(*(p_T_xy - self._target_start)) < _PATH_MOVED_M:
+                return
+            path.append(self._target_start.copy())
+        if detected and math.hypot(*(p_T_xy - path[-1])) >= _PATH_SPACING_M:
+            path.append(p_T_xy.copy())
 
     def _fallback(self) -> np.ndarray | None:
         """Motor thrusts (4,) [N] of the shifted previous plan while it lasts; ``None``
@@ -566,7 +602,8 @@ class HuntExpert:
             self.loiter.reset(self.loiter.q_RB, float(alt), v, carry_from=self.loiter)
             self._psi_loiter = quat_yaw(self.loiter.q_RB)
             self._heading_bias = 0.0
-            self._target_path.clear()  # R is re-anchored: the old ground points mean nothing in it
+            self._target_path.clear()  # a new track starts a new path
+            self._track_age = self._moving_for = 0.0
 
     def _reference(self, obs: dict, est, altitude: float, speed: float, d_xy: float, d_z: float) -> np.ndarray:
         """The NMPC reference (N + 1, 13) of the current mode from the estimate ``est``."""
@@ -579,8 +616,8 @@ class HuntExpert:
         psi = track_heading(est.p_RB, psi_fallback=quat_yaw(est.q_RB))
         xref = track_reference(est.p_RB, d_xy, d_z, psi, self.nmpc.N)
         if self.config.standoff == "path" and self._target_path:
-            p_T = (self.loiter.p_RB - self.tracking.p_RB)[:2]
             u = xref[0, 0:2] / d_xy if d_xy > 0 else np.zeros(2)
+            p_T = (self.loiter.p_RB - self.tracking.p_RB)[:2]
             xref[:, 0:2] = path_standoff(np.vstack([*self._target_path, p_T]), d_xy, u)
         self._limit_approach(xref, est.p_RB, speed)
         return xref
