@@ -232,7 +232,7 @@ def test_expert_defaults_and_the_papers_settings_one_step_away():
     assert cfg.standoff == "path" and HuntExpertConfig(standoff="radial").standoff == "radial"
     assert cfg.nmpc == EXPERT_NMPC and cfg.nmpc.tilt_limit == pytest.approx(math.pi / 4)
     assert cfg.nmpc.cbf_rate == 5.0 and NmpcConfig().tilt_limit is None and NmpcConfig().cbf_rate == 3.0
-    assert cfg.track_tilt_limit == pytest.approx(math.radians(22.0))
+    assert cfg.track_tilt_limit == pytest.approx(math.radians(20.0))
     paper = HuntExpertConfig(standoff="radial", track_tilt_limit=None, nmpc=NmpcConfig())
     assert paper.nmpc.tilt_limit is None
     with pytest.raises(ValueError, match="standoff"):
@@ -255,7 +255,7 @@ def test_the_nmpc_tilt_bound_follows_the_mode():
         assert expert.mode is Mode.LOITER and expert.nmpc.tilt_limit == pytest.approx(math.pi / 4)
         expert.mode = Mode.TRACK  # as after a switch
         expert.act(obs)
-        assert expert.nmpc.tilt_limit == pytest.approx(math.radians(22.0))
+        assert expert.nmpc.tilt_limit == pytest.approx(math.radians(20.0))
     finally:
         env.close()
     with pytest.raises(ValueError, match="no tilt rows"):
@@ -337,3 +337,22 @@ def test_the_target_path_starts_only_once_the_target_is_seen_to_move():
     head = np.array([3.0 + 4.0 * (int(3.0 / dt) - 1) * dt, 0.0])
     off = path_standoff(np.vstack([path, head]), 8.0, np.array([0.0, 1.0]))
     assert np.allclose(off, [-8.0, 0.0])
+
+
+def test_an_unconfirmed_track_out_of_view_is_dropped():
+    """While loitering, a track whose predicted target is behind the vehicle is forgotten
+    (a false positive flown past must not gate the real target's detections)."""
+    env = HuntEnv("HuntForest-v0", action_type="thrusts")
+    try:
+        obs, _ = env.reset(seed=0)
+        for drop in (True, False):
+            expert = HuntExpert.for_env(env, drop_unseen=drop)
+            expert.act(obs)
+            expert.tracking._acquire(np.array([5.0, 0.0, 0.0]), 0.01 * np.eye(3))  # 5 m behind the body
+            assert expert.tracking.has_target and not expert._in_view()
+            expert.act(obs)
+            assert expert.tracking.has_target is (not drop)
+            expert.tracking._acquire(np.array([-10.0, 0.0, 0.0]), 0.01 * np.eye(3))  # 10 m ahead
+            assert expert._in_view()
+    finally:
+        env.close()

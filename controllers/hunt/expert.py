@@ -17,7 +17,7 @@ Each control cycle (paper, Methodology)::
              reference, K points) -> four motor thrusts
 
 Where this departs from the paper, the paper's choice stays one setting away (each
-measured in BENCHMARKS.md): the NMPC bounds the attitude softly (45 deg, 22 deg while
+measured in BENCHMARKS.md): the NMPC bounds the attitude softly (45 deg, 20 deg while
 tracking) and uses the barrier rate 5 (:data:`EXPERT_NMPC`; the paper's NMPC:
 ``nmpc=NmpcConfig(), track_tilt_limit=None``); the tracking standoff follows the target's
 path (``standoff="radial"``: the paper's); the approach to the standoff is rolled out at
@@ -83,6 +83,7 @@ _PATH_MOVING_S = 1.0  # ... held this long [s] ...
 _PATH_SETTLE_S = 2.0  # ... after the estimate has settled this long past the confirmation [s] ...
 _PATH_MOVED_M = 3.0  # ... and gone this far from where it stood then [m]
 _IDENTITY_Q = np.array([1.0, 0.0, 0.0, 0.0])
+_VIEW_MARGIN = 0.1  # share of the image width/height beyond its edges still counted in view (drop_unseen)
 
 #: The expert's NMPC: the paper's, with a soft attitude bound of 45 deg and the barrier
 #: rate lambda = 5 instead of 3 (``NmpcConfig()`` is the paper's own).  At 6-8 m/s the
@@ -151,7 +152,15 @@ class HuntExpertConfig:
     :param track_tilt_limit: the NMPC's tilt bound while tracking [rad] (``None``: the
         same as loitering, ``nmpc.tilt_limit``; needs ``nmpc.tilt_limit`` set).  Behind
         HuntPursuit-v0's accelerating ATV the loiter bound (45 deg) was reached in every
-        episode; the paper's pursuit pitches 19.7 deg at most.
+        episode; the paper's pursuit pitches 19.7 deg at most.  The soft bound is passed
+        by 2-4 deg while braking onto the standoff: 20 deg keeps the pitch under 25.
+    :param drop_unseen: while loitering, forget a track whose predicted target lies
+        outside the detector's view (``_VIEW_MARGIN`` beyond the image's edges, or behind
+        the camera): nothing that could confirm it can be seen any more, and held on, it
+        gates the detections of the real target.  At 6 m/s in HuntForest-v0 a single
+        false positive (or a detection ranged on a tree in front of the mannequin) made a
+        track that the vehicle flew past within 2 s and that then rejected every detection
+        of the mannequin for 7 s (5 of 20 test episodes left the forest unconfirmed).
     :param nmpc: NMPC settings (horizon 2 s, N = 10, K = 10, r_safe, lambda, weights);
         default :data:`EXPERT_NMPC`.
     """
@@ -176,7 +185,8 @@ class HuntExpertConfig:
     delay_compensation: bool = True
     ground_targets: bool = True
     standoff: str = "path"
-    track_tilt_limit: float | None = math.radians(22.0)
+    track_tilt_limit: float | None = math.radians(20.0)
+    drop_unseen: bool = True
     nmpc: NmpcConfig = field(default_factory=lambda: EXPERT_NMPC)
 
     def __post_init__(self):
@@ -422,6 +432,18 @@ class HuntExpert:
         moving = (v_a * t < dist)[:, None]
         xref[:, V_RB] = np.where(moving, gap / dist * v_a, 0.0)
 
+    def _in_view(self) -> bool:
+        """Whether the tracking filter's predicted target is in the detector's view
+        (within ``_VIEW_MARGIN`` of the image, in front of the camera)."""
+        p_CT = self.tracking.predicted_target_in_camera()
+        if p_CT is None:
+            return False
+        cam = self.published.detector_camera
+        u = cam.fx * p_CT[0] / p_CT[2] + cam.cx
+        v = cam.fy * p_CT[1] / p_CT[2] + cam.cy
+        mu, mv = _VIEW_MARGIN * cam.width, _VIEW_MARGIN * cam.height
+        return -mu <= u <= cam.width + mu and -mv <= v <= cam.height + mv
+
     def _count_confirmations(self, obs: dict, applied: bool) -> None:
         """Count consecutive fresh detections the tracking filter accepted.
 
@@ -574,6 +596,9 @@ class HuntExpert:
         self.loiter.step(obs, self.dt)
         applied = self.tracking.step(obs, self.dt, v_RB_prior=self.loiter.v_RB)
         self._count_confirmations(obs, applied["detection"])
+        if self.config.drop_unseen and self.mode is Mode.LOITER and self.tracking.has_target and not self._in_view():
+            self.tracking.drop_target()
+            self._confirmed = 0
         self._since_detection = 0.0 if applied["detection"] else self._since_detection + self.dt
         if self.tracking.has_target:
             # Without detections the target's motion is unknown: the pseudo-measurement
