@@ -319,11 +319,14 @@ def test_the_target_path_starts_only_once_the_target_is_seen_to_move():
         env.close()
     dt = expert.dt
     rng = np.random.default_rng(0)
-    # Still: the estimate settles 3 m at 1.5 m/s in its first 2 s, then scatters by 0.5 m.
+    # Still: the estimate settles 3 m at 3.5 m/s in its first 2 s, scatters by 0.5 m, and
+    # from 4 to 5.5 s drifts 3 m more at 2 m/s (a range estimate converging, as in Forest).
     for k in range(int(10.0 / dt)):
         t = k * dt
-        expert._v_target_R = np.array([1.5 if t < 2.0 else 0.0, 0.0, 0.0])
-        p = np.array([min(1.5 * t, 3.0), 0.0]) + (rng.normal(0.0, 0.5, 2) if t >= 2.0 else 0.0)
+        speed = 3.5 if t < 2.0 else 2.0 if 4.0 <= t < 5.5 else 0.0
+        expert._v_target_R = np.array([speed, 0.0, 0.0])
+        x = min(3.5 * t, 3.0) + 2.0 * min(max(t - 4.0, 0.0), 1.5)
+        p = np.array([x, 0.0]) + (rng.normal(0.0, 0.5, 2) if t >= 2.0 else 0.0)
         expert._extend_path(p, detected=True)
     assert len(expert._target_path) == 0
     # Driving east at 4 m/s from x = 3 m (where it stood 2 s after the confirmation).

@@ -289,7 +289,8 @@ def test_tracking_detection_geometry_matches_hand_computation():
     # (lever arm 0.08 m), so the body sits at -10.08 m along x from the target.
     p, cov = ukf.detection_to_p_RB([1, 0.8, det_cam.cx, det_cam.cy, 10, 10, 10.0], [1, 0, 0, 0])
     assert np.allclose(p, [-10.08, 0.0, 0.0])
-    assert cov[0, 0] == pytest.approx((0.01 * 100) ** 2 + 2e-6 + 0.004**2 * 10.08**2, rel=1e-9)
+    # depth noise k d^2 along the axis, the attitude noise |p| sigma_tilt, the target's extent
+    assert cov[0, 0] == pytest.approx((0.01 * 100) ** 2 + 2e-6 + 0.004**2 * 10.08**2 + 0.15**2, rel=1e-9)
     # Heading 90 deg (body x = R +y, body right = R +x), box 40 px right of centre: the
     # target is 10 * 40 / fx m toward R +x, so the body sits at -x (and -y) from it.
     q = quat_from_yaw(math.pi / 2)

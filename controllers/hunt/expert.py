@@ -78,7 +78,7 @@ _MAX_TARGET_JUMP_M = 3.0  # a larger step of the target's ground position is a f
 _MIN_APPROACH_M = 1e-6  # closer to the standoff than this: the reference is the paper's
 _PATH_SPACING_M = 0.5  # the target's path is kept as ground points this far apart
 _PATH_POINTS = 96  # ... and this many of them (48 m, beyond any standoff)
-_PATH_MIN_SPEED = 1.0  # a target counts as moving above this estimated speed [m/s] ...
+_PATH_MIN_SPEED = 3.0  # a target counts as moving above this estimated speed [m/s] ...
 _PATH_MOVING_S = 1.0  # ... held this long [s] ...
 _PATH_SETTLE_S = 2.0  # ... after the estimate has settled this long past the confirmation [s] ...
 _PATH_MOVED_M = 3.0  # ... and gone this far from where it stood then [m]
@@ -506,10 +506,13 @@ class HuntExpert:
         m by more than the point spacing) and settles by metres in the first second
         after the confirmation, at up to 1.9 m/s; a path through those positions made
         the standoff wander (Forest and Urban success fell to 0.35-0.45; with a speed
-        test alone, Forest to 0.65).  So the target counts as moving only once, from
-        ``_PATH_SETTLE_S`` after the confirmation on, its estimated speed has exceeded
-        ``_PATH_MIN_SPEED`` for ``_PATH_MOVING_S`` and its estimate has gone
-        ``_PATH_MOVED_M`` from where it stood then.  A path dead-reckoned from the
+        test alone, Forest to 0.65).  A still target seen from 37 m away drifts along
+        the line of sight at up to 1.7 m/s for seconds while its range estimate
+        converges.  So the target counts as moving only once, from ``_PATH_SETTLE_S``
+        after the confirmation on, its estimated speed has exceeded ``_PATH_MIN_SPEED``
+        (3 m/s) for ``_PATH_MOVING_S`` and its estimate has gone ``_PATH_MOVED_M`` from
+        where it stood then.  HuntPursuit-v0's ATV passes 3 m/s a few seconds after it
+        drives off; the path then starts where it stood.  A path dead-reckoned from the
         velocity estimate instead does not scatter but lags the target's turns by the
         estimate's time constant (HuntPursuit-v0 in the corridor 68 % of the time,
         against 85 % through the detections)."""

@@ -104,6 +104,12 @@ class UKFConfig:
     :param imu_hold_steps: steps an IMU dropout is bridged with the last reading before
         neutral readings (zero acceleration and rate) take over.
     :param min_detection_confidence: detections below this confidence are not fused.
+    :param detection_extent: sigma of where on the target a detection's box centre falls
+        [m], added to each axis of the detection covariance: the box frames the visible
+        part, whose centre moves with occlusion and the image edge (a mannequin is 0.5 m
+        wide).  Without it the covariance shrinks with the square of the range, to 0.02 m
+        at 3 m, and the filter gated the real target's detections in the final approach
+        and ran off after its own prediction (HuntForest-v0 test seed 2 000 010).
     """
 
     alpha: float = 0.5
@@ -144,6 +150,7 @@ class UKFConfig:
     jitter: float = 1e-10
     imu_hold_steps: int = 5
     min_detection_confidence: float = 0.0
+    detection_extent: float = 0.15
 
     def __post_init__(self):
         for f in fields(self):

@@ -188,10 +188,11 @@ class TrackingUKF(ManifoldUKF):
 
         The covariance pushes the box-centre noise (``box_noise`` px) and the depth noise
         (``k d^2``) through the deprojection, rotates it into R and adds the attitude noise
-        (``|p| sigma_tilt``).  It is strongly elongated along the line of sight (9 m vs
-        0.3 m at 30 m), so its shape must not depend on this measurement's own noise:
-        with ``noise_at_prediction`` (used for fusion) it is evaluated at the *predicted*
-        target position and attitude of the filter.  Evaluating it at the measured ray and
+        (``|p| sigma_tilt``) and the target's extent (``detection_extent``).  It is
+        strongly elongated along the line of sight (9 m vs 0.3 m at 30 m), so its shape
+        must not depend on this measurement's own noise: with ``noise_at_prediction``
+        (used for fusion) it is evaluated at the *predicted* target position and attitude
+        of the filter.  Evaluating it at the measured ray and
         depth correlates the weights with the errors and biases the fused range short (by
         about 15 % at 30 m in the tests' simulation).
 
@@ -234,7 +235,8 @@ class TrackingUKF(ManifoldUKF):
         s_in = np.array([c.box_noise**2, c.box_noise**2, (c.detection_depth_noise * d_n**2) ** 2 + 1e-6])
         R_RC = R_RB_n @ self._R_BC
         # J diag(s_in) J^T, with the diagonal as a column scaling.
-        cov = R_RC @ ((J * s_in) @ J.T) @ R_RC.T + (c.attitude_tilt_noise**2 * r2 + 1e-6) * self._I[DP, DP]
+        floor = c.attitude_tilt_noise**2 * r2 + c.detection_extent**2 + 1e-6
+        cov = R_RC @ ((J * s_in) @ J.T) @ R_RC.T + floor * self._I[DP, DP]
         return p_RB, 0.5 * (cov + cov.T)
 
     def update_relative_velocity(self, v_RB, sigma: float) -> bool:
