@@ -78,7 +78,8 @@ _MAX_TARGET_JUMP_M = 3.0  # a larger step of the target's ground position is a f
 _MIN_APPROACH_M = 1e-6  # closer to the standoff than this: the reference is the paper's
 _PATH_SPACING_M = 0.5  # the target's path is kept as ground points this far apart
 _PATH_POINTS = 96  # ... and this many of them (48 m, beyond any standoff)
-_PATH_MIN_SPEED = 3.0  # a target counts as moving above this estimated speed [m/s] ...
+_PATH_MIN_SPEED = 2.5  # a target counts as moving above this estimated speed [m/s] ...
+_PATH_MIN_CROSS_SPEED = 1.0  # ... or above this speed across the line of sight [m/s] ...
 _PATH_MOVING_S = 1.0  # ... held this long [s] ...
 _PATH_SETTLE_S = 2.0  # ... after the estimate has settled this long past the confirmation [s] ...
 _PATH_MOVED_M = 3.0  # ... and gone this far from where it stood then [m]
@@ -510,9 +511,11 @@ class HuntExpert:
         the line of sight at up to 1.7 m/s for seconds while its range estimate
         converges.  So the target counts as moving only once, from ``_PATH_SETTLE_S``
         after the confirmation on, its estimated speed has exceeded ``_PATH_MIN_SPEED``
-        (3 m/s) for ``_PATH_MOVING_S`` and its estimate has gone ``_PATH_MOVED_M`` from
-        where it stood then.  HuntPursuit-v0's ATV passes 3 m/s a few seconds after it
-        drives off; the path then starts where it stood.  A path dead-reckoned from the
+        (2.5 m/s), or its speed across the line of sight (which a range error cannot
+        make) ``_PATH_MIN_CROSS_SPEED``, for ``_PATH_MOVING_S``, and its estimate has gone
+        ``_PATH_MOVED_M`` from where it stood then; the path then starts there.  (At 3
+        m/s alone, an ATV that drove its first street at 2.5 m/s got its path only after
+        its first turn: 0.24 of that episode in the corridor.)  A path dead-reckoned from the
         velocity estimate instead does not scatter but lags the target's turns by the
         estimate's time constant (HuntPursuit-v0 in the corridor 68 % of the time,
         against 85 % through the detections)."""
@@ -521,7 +524,10 @@ class HuntExpert:
             self._target_start = p_T_xy.copy()
             return
         v = self._v_target_R[:2]
-        self._moving_for = self._moving_for + self.dt if math.hypot(v[0], v[1]) > _PATH_MIN_SPEED else 0.0
+        los = self.tracking.p_RB[:2]
+        cross = abs(v[0] * los[1] - v[1] * los[0]) / max(math.hypot(los[0], los[1]), 1e-6)
+        moving = math.hypot(v[0], v[1]) > _PATH_MIN_SPEED or cross > _PATH_MIN_CROSS_SPEED
+        self._moving_for = self._moving_for + self.dt if moving else 0.0
         path = self._target_path
         if not path:
             if self._moving_for < _PATH_MOVING_S or math.hypot(*(p_T_xy - self._target_start)) < _PATH_MOVED_M:
