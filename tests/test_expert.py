@@ -359,3 +359,20 @@ def test_an_unconfirmed_track_out_of_view_is_dropped():
             assert expert._in_view()
     finally:
         env.close()
+
+
+def test_a_target_crossing_the_line_of_sight_slowly_counts_as_moving():
+    """1.5 m/s is under the speed test (2.5 m/s) but across the line of sight a range error
+    cannot make it: the path starts; the same speed along the line of sight does not."""
+    env = HuntEnv("HuntPursuit-v0", action_type="thrusts", depth=False)
+    try:
+        for across, starts in ((True, True), (False, False)):
+            expert = HuntExpert.for_env(env)
+            expert.tracking.p_RB = np.array([-10.0, 0.0, 9.0])  # the target 10 m ahead along x
+            v = np.array([0.0, 1.5, 0.0]) if across else np.array([1.5, 0.0, 0.0])
+            expert._v_target_R = v
+            for k in range(int(6.0 / expert.dt)):
+                expert._extend_path(v[:2] * k * expert.dt, detected=True)
+            assert (len(expert._target_path) > 0) is starts
+    finally:
+        env.close()
