@@ -19,7 +19,8 @@ reads the saved trajectories for the figures that need the expert's own mode:
 * Traverse (HuntTraverse-v0): collisions; a speed sweep at 2, 4, 6, 8 m/s.
 * Urban Search (HuntUrban-v0, held 12 s): displacement error after the expert switches to
   tracking (from 3 s after the switch on): ``[horizontal distance - d_xy, height - d_z]``,
-  its norm and each component against the paper's +-0.5 m.
+  its norm and each component against the paper's +-0.5 m; and the share within it once
+  settled (from the first step within it: the approach done).
 * Urban Pursuit (HuntPursuit-v0): lateral error while pursuing (the offset perpendicular
   to the target's direction of travel, target faster than 0.5 m/s, from 3 s after the
   switch on) against the paper's 1.2 m corridor (+-0.6 m).
@@ -137,15 +138,32 @@ def _after_switch(tr) -> np.ndarray:
 
 
 def displacement_errors(out: str) -> dict:
-    e_xy, e_z = [], []
-    for _, tr in _trajectories(out):
+    return displacement_figures(tr for _, tr in _trajectories(out))
+
+
+def displacement_figures(trajectories) -> dict:
+    """Urban Search's displacement error ``[horizontal distance - d_xy, height - d_z]``
+    over the trajectories (``t``, ``mode``, ``p_W``, ``target_p_W``, ``command``), from
+    ``SETTLE_S`` after the first switch to tracking, and, as ``*_settled``, from the first
+    step after the switch with both components within the tolerance (the approach done)."""
+    e_xy, e_z, settled, settle_s = [], [], [], []
+    for tr in trajectories:
         m = _after_switch(tr)
-        d = tr["p_W"][m] - tr["target_p_W"][m]
+        mode = np.asarray(tr["mode"]).astype(str)
+        d = tr["p_W"] - tr["target_p_W"]
         cmd = tr["command"]
-        e_xy.append(np.hypot(d[:, 0], d[:, 1]) - cmd[2])
-        e_z.append(d[:, 2] - cmd[3])
+        xy, z = np.hypot(d[:, 0], d[:, 1]) - cmd[2], d[:, 2] - cmd[3]
+        e_xy.append(xy[m])
+        e_z.append(z[m])
+        inside = (np.abs(xy) <= DISPLACEMENT_TOLERANCE_M) & (np.abs(z) <= DISPLACEMENT_TOLERANCE_M)
+        first = np.flatnonzero(inside & (mode == "track"))
+        if len(first):
+            window = (np.arange(len(mode)) >= first[0]) & (mode == "track")
+            settled.append(inside[window])
+            settle_s.append(float(tr["t"][first[0]] - tr["t"][np.flatnonzero(mode == "track")[0]]))
     e_xy, e_z = np.concatenate(e_xy), np.concatenate(e_z)
     norm = np.hypot(e_xy, e_z)
+    settled = np.concatenate(settled) if settled else np.zeros(0, bool)
     return {
         "samples": int(norm.size),
         "norm_mean_m": float(norm.mean()),
@@ -155,6 +173,9 @@ def displacement_errors(out: str) -> dict:
         "within_0.5m_fraction": float(
             np.mean((np.abs(e_xy) <= DISPLACEMENT_TOLERANCE_M) & (np.abs(e_z) <= DISPLACEMENT_TOLERANCE_M))
         ),
+        "settled_samples": int(settled.size),
+        "within_0.5m_fraction_settled": float(settled.mean()) if settled.size else None,
+        "settle_time_mean_s": float(np.mean(settle_s)) if settle_s else None,
     }
 
 

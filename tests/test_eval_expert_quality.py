@@ -81,3 +81,22 @@ def test_items_run_only_the_named_ones_and_keep_the_others_figures(tmp_path, mon
     assert q["ideal"] == {"pursuit": {"kept": 2}}
     with pytest.raises(ValueError, match="items"):
         expert_quality.Args(items=("lake",))
+
+
+def test_displacement_after_settling_starts_at_the_first_step_inside_the_tolerance():
+    import numpy as np
+
+    t = np.arange(0.0, 10.0, 0.5)  # 20 steps; tracking from t = 1 s
+    mode = np.array(["loiter", "loiter"] + ["track"] * 18)
+    # horizontal distance to the target: 20 m approaching to 10 m by t = 5 s, held after,
+    # one excursion of 0.8 m at t = 8 s; the height holds d_z = 10 exactly.
+    dist = np.where(t < 5.0, 20.0 - 2.0 * t, 10.0)
+    dist[t == 8.0] = 10.8
+    p_W = np.column_stack([dist, np.zeros_like(t), np.full_like(t, 10.0)])
+    tr = {"t": t, "mode": mode, "p_W": p_W, "target_p_W": np.zeros_like(p_W), "command": [12.0, 5.0, 10.0, 10.0]}
+    fig = expert_quality.displacement_figures([tr])
+    # from 3 s after the switch (t >= 4): 12 steps, outside at t = 4 and 4.5 (2 and 1 m off) and 8
+    assert fig["samples"] == 12 and fig["within_0.5m_fraction"] == pytest.approx(9 / 12)
+    # settled from the first inside step, t = 5 (4 s after the switch): 10 steps, one out
+    assert fig["settled_samples"] == 10 and fig["within_0.5m_fraction_settled"] == pytest.approx(0.9)
+    assert fig["settle_time_mean_s"] == pytest.approx(4.0)
