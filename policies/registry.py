@@ -5,8 +5,9 @@ Specs:
 ================  ==================================================================
 ``hunt``          the HUNT expert (``controllers.hunt.HuntExpert.for_env(env)``)
 ``hunt:<json>``   the expert with ``HuntExpertConfig`` fields set from a JSON object,
-                  its ``"nmpc"`` entry ``NmpcConfig`` fields, e.g.
-                  ``hunt:{"nmpc": {"tilt_limit": 0.785}}`` (angles in rad)
+                  its ``"nmpc"`` entry ``NmpcConfig`` fields over the expert's own
+                  (``EXPERT_NMPC``), e.g. ``hunt:{"nmpc": {"cbf_rate": 3.0}}``; angles
+                  in rad, ``null`` for None
 ``hover``         hover in place (:class:`policies.baselines.HoverPolicy`)
 ``random``        uniform random actions, seeded by ``reset(seed)``
 ``<prefix>:<arg>`` a registered loader, e.g. ``ppo:<zip>`` once a module registers ``ppo``
