@@ -65,7 +65,16 @@ from hunt_env.tasks import REWARD_VERSION
 from hunt_env.vehicle import STANDARD_GRAVITY
 from policies.safety_filter.policy import FILTER_STATUSES
 
-__all__ = ["episode_metrics", "METRIC_KEYS", "TIMING_KEYS", "OUTCOMES", "SETTLE_S", "MOVING_SPEED", "GRAVITY"]
+__all__ = [
+    "episode_metrics",
+    "METRIC_KEYS",
+    "FLIGHT_KEYS",
+    "TIMING_KEYS",
+    "OUTCOMES",
+    "SETTLE_S",
+    "MOVING_SPEED",
+    "GRAVITY",
+]
 
 GRAVITY = STANDARD_GRAVITY
 #: Settling time after acquisition before tracking errors count [s].
@@ -80,6 +89,15 @@ _PATH_BLOCK = 256
 #: Slack on the settling window's start, so that a step at exactly ``SETTLE_S`` counts [s].
 _TIME_TOLERANCE_S = 1e-9
 
+#: The velocity, effort and pitch figures over the flight phase (the paper's Table I columns).
+FLIGHT_KEYS = (
+    "flight_velocity_mean",
+    "flight_velocity_max",
+    "flight_effort_mean",
+    "flight_effort_max",
+    "flight_pitch_mean_deg",
+    "flight_pitch_max_deg",
+)
 #: Every metric :func:`episode_metrics` returns, in report order.
 METRIC_KEYS = (
     "outcome",
@@ -107,12 +125,7 @@ METRIC_KEYS = (
     "effort_max",
     "pitch_mean_deg",
     "pitch_max_deg",
-    "flight_velocity_mean",
-    "flight_velocity_max",
-    "flight_effort_mean",
-    "flight_effort_max",
-    "flight_pitch_mean_deg",
-    "flight_pitch_max_deg",
+    *FLIGHT_KEYS,
     "heading_error_mean_deg",
     "heading_error_max_deg",
     "course_error_mean_deg",

@@ -7,18 +7,13 @@ the metric keys of :mod:`eval.metrics` that the simulation reports for the same 
 
 from __future__ import annotations
 
+from eval.metrics import FLIGHT_KEYS
+
 __all__ = ["TABLE_I_COLUMNS", "PAPER_TABLE_I", "PAPER_STARRED", "STARRED_NOTE"]
 
 #: The simulation's figures over the flight phase (:mod:`eval.metrics`, ``flight_*``):
 #: from take-off on, not the hover before it, as a flight log from the field would be.
-TABLE_I_COLUMNS = (
-    "flight_velocity_mean",
-    "flight_velocity_max",
-    "flight_effort_mean",
-    "flight_effort_max",
-    "flight_pitch_mean_deg",
-    "flight_pitch_max_deg",
-)
+TABLE_I_COLUMNS = FLIGHT_KEYS
 
 #: Mission -> (the task that flies it, its Table I values in :data:`TABLE_I_COLUMNS` order).
 PAPER_TABLE_I = {
