@@ -110,8 +110,8 @@ class HuntExpertConfig:
     :param free_space_clearance: depth beyond which a pixel counts as free [m].
     :param max_heading_offset: the free-space heading is held within this angle of the
         take-off heading [rad].
-    :param max_accel: ramp rate of the commanded loiter speed and deceleration of the
-        tracking approach [m/s^2].
+    :param max_accel: ramp rate of the commanded loiter speed and of the tracking
+        approach speed, and the approach's deceleration [m/s^2].
     :param tau_up: loiter -> track when ``trace(P) <= tau_up`` [m^2].
     :param tau_down: track -> loiter when ``trace(P) >= tau_down`` [m^2].
     :param depth_stride: pixel stride of the point cloud.
