@@ -460,6 +460,7 @@ class HuntExpert:
             self._last_det = det
         if not self.tracking.has_target:
             self._confirmed = 0
+            self._forget_path()
         elif fresh:
             self._confirmed = self._confirmed + 1 if applied else 0
 
@@ -497,6 +498,10 @@ class HuntExpert:
         if confirmed:
             self._extend_path(p_T[:2], detected)
         return self.loiter.v_RB - self._v_target_R
+
+    def _forget_path(self) -> None:
+        self._target_path.clear()
+        self._track_age = self._moving_for = 0.0
 
     def _extend_path(self, p_T_xy: np.ndarray, detected: bool) -> None:
         """Follow the confirmed target's ground position ``p_T_xy`` and, once it is seen
@@ -636,8 +641,7 @@ class HuntExpert:
             self.loiter.reset(self.loiter.q_RB, float(alt), v, carry_from=self.loiter)
             self._psi_loiter = quat_yaw(self.loiter.q_RB)
             self._heading_bias = 0.0
-            self._target_path.clear()  # a new track starts a new path
-            self._track_age = self._moving_for = 0.0
+            self._forget_path()  # a new track starts a new path
 
     def _reference(self, obs: dict, est, altitude: float, speed: float, d_xy: float, d_z: float) -> np.ndarray:
         """The NMPC reference (N + 1, 13) of the current mode from the estimate ``est``."""
