@@ -159,13 +159,19 @@ def test_training_windows_equal_flight_steps(recurrent_zip):
     np.testing.assert_allclose(windowed, np.asarray(stepped), atol=1e-5)
 
 
-def test_fit_learns_the_labels(dataset):
+def test_fit_learns_the_labels(dataset, capsys):
+    import json
+
     episodes, metas = student.load_task_data([dataset], "velocity")
     args = student.Args(data=(dataset,), lstm_hidden=16, net_arch=(32,), seq_len=16, progress=False, lr=3e-3)
     model, _ = student.make_student(args, metas[0]["obs_dim"], np.zeros(4), 20.0)
     student.set_normalization(model.policy, episodes)
     losses = student.fit(model.policy, episodes, args, 40, "test")
     assert losses[-1] < 0.3 * losses[0]
+    # Without a progress bar, one log line per epoch with that epoch's loss.
+    lines = [json.loads(x) for x in capsys.readouterr().out.splitlines() if x.startswith('{"fit"')]
+    assert [x["epoch"] for x in lines] == list(range(1, 41))
+    assert [x["loss"] for x in lines] == pytest.approx(losses, abs=1e-6)
 
 
 def test_dataset_without_the_labels_is_refused(dataset, tmp_path):

@@ -342,9 +342,13 @@ def fit(policy, episodes: list[dict], args: Args, epochs: int, desc: str, lr: fl
     policy.train()
     history = []
     bar = tqdm(range(epochs), desc=desc, unit="epoch", disable=not args.progress)
-    for _ in bar:
+    t0 = time.perf_counter()
+    for epoch in bar:
         history.append(step(policy, opt, data, args, rng))
         bar.set_postfix(loss=f"{history[-1]:.4f}")
+        if not args.progress:  # a log line per epoch where no bar is drawn
+            line = {"fit": desc, "epoch": epoch + 1, "of": epochs, "loss": round(history[-1], 6)}
+            print(json.dumps({**line, "elapsed_s": round(time.perf_counter() - t0, 1)}), flush=True)
     policy.eval()
     return history
 
