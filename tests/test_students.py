@@ -202,6 +202,34 @@ def test_data_efficiency_points_come_from_the_selected_round(tmp_path):
     assert open(out, "rb").read(8) == b"\x89PNG\r\n\x1a\n"
 
 
+def test_rounds_figure_reads_every_validated_round(tmp_path):
+    import json
+
+    from train import figures
+
+    def val(f, u):
+        tasks = {"HuntForest-v0": {"success_rate": f}, "HuntUrban-v0": {"success_rate": u}}
+        return {"mean_success": (f + u) / 2, "tasks": tasks}
+
+    rounds = [{"round": 0, "expert_share": None, "validation": val(0.25, 0.0)},
+              {"round": 1, "expert_share": 0.31, "validation": val(0.5, 0.75)},
+              {"round": 2, "expert_share": 0.2, "validation": None}]  # fmt: skip
+    path = tmp_path / "h.json"
+    path.write_text(json.dumps({"rounds": rounds, "selected_round": 1}))
+    series = figures.round_series(str(path))
+    assert series["round"] == [0, 1]  # round 2 has no validation
+    assert series["mean"] == [0.125, 0.625]
+    assert series["tasks"]["HuntUrban-v0"] == [0.0, 0.75]
+    assert series["expert_share"] == [None, 0.31] and series["selected"] == 1
+    out = figures.main(["--rounds", str(path), "--out", str(tmp_path / "r.png")])
+    assert open(out, "rb").read(8) == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(ValueError, match="either --curve"):
+        figures.Args(curve=("a=b",), rounds=str(path))
+    (tmp_path / "empty.json").write_text(json.dumps({"rounds": [{"round": 0, "validation": None}]}))
+    with pytest.raises(SystemExit, match="no validated rounds"):
+        figures.round_series(str(tmp_path / "empty.json"))
+
+
 def test_dagger_rounds_are_saved_and_a_run_resumes(dataset, tmp_path):
     """A one-round DAgger run writes its round's data and progress; --resume with one more
     round continues from them (the first round is not flown again)."""

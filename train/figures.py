@@ -1,14 +1,19 @@
 """The distillation figures from ``train.student`` histories: validation success against
-the number of expert episodes (a data-efficiency curve), one line per label.
+the number of expert episodes (a data-efficiency curve), one line per label; or one run's
+validation success per task against its DAgger rounds (``--rounds``).
 
 ::
 
     python -m train.figures --curve "recurrent=runs/a_history.json+runs/b_history.json" \
         --reference "expert=1.0" --env HuntForest-v0 --out docs/students_data_efficiency.png
+    python -m train.figures --rounds checkpoints/dagger_all_velocity_history.json \
+        --out docs/students_rounds.png
 
 ``--curve`` is a comma-separated list of ``label=history+history+...``; a history's point is its selected
 round's validation success on ``--env`` (Wilson 95 % interval) at its expert-episode
 count for that task.  ``--reference label=success`` draws a horizontal line (the expert).
+``--rounds`` plots every task's validation success and their mean at each round of one
+history, the selected round marked, and the expert's share of the round's flown steps.
 """
 
 from __future__ import annotations
@@ -20,7 +25,7 @@ from eval.io import write_bytes_atomic
 from eval.stats import wilson_interval
 from hunt_env.cli import parse_args
 
-__all__ = ["Args", "curve_points", "plot_data_efficiency", "main"]
+__all__ = ["Args", "curve_points", "plot_data_efficiency", "round_series", "plot_rounds", "main"]
 
 
 @dataclass
@@ -31,10 +36,14 @@ class Args:
     """the task whose validation success is plotted"""
     reference: tuple[str, ...] = ()
     """label=success: a horizontal reference line (e.g. the expert on the same seeds)"""
+    rounds: str | None = None
+    """one train.student history.json: validation success per task against its rounds"""
     out: str = "students_data_efficiency.png"
     """the PNG written"""
 
     def __post_init__(self):
+        if bool(self.rounds) == bool(self.curve):
+            raise ValueError("give either --curve (data efficiency) or --rounds (one run's rounds)")
         for c in self.curve + self.reference:
             if "=" not in c:
                 raise ValueError(f"--curve / --reference entries are label=value, got {c!r}")
@@ -86,10 +95,63 @@ def plot_data_efficiency(curves: dict[str, list], env: str, references: dict[str
     return fig
 
 
+def round_series(path: str) -> dict:
+    """One history's validated rounds: ``{"round": [...], "mean": [...], "tasks": {env:
+    [...]}, "expert_share": [...] (None where the round flew no DAgger episodes),
+    "selected": round or None}``."""
+    with open(path) as fh:
+        h = json.load(fh)
+    rounds = [r for r in h.get("rounds", []) if r.get("validation")]
+    if not rounds:
+        raise SystemExit(f"{path}: no validated rounds (a train.student history.json with --val-episodes > 0)")
+    envs = list(rounds[0]["validation"]["tasks"])
+    return {
+        "round": [int(r["round"]) for r in rounds],
+        "mean": [float(r["validation"]["mean_success"]) for r in rounds],
+        "tasks": {e: [r["validation"]["tasks"].get(e, {}).get("success_rate") for r in rounds] for e in envs},
+        "expert_share": [r.get("expert_share") for r in rounds],
+        "selected": h.get("selected_round"),
+    }
+
+
+def plot_rounds(series: dict, title: str = "validation success over the DAgger rounds"):
+    """The figure of :func:`round_series`: one line per task, the mean bold, the expert's
+    share of the flown steps dashed, the selected round a vertical line."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from eval.board_page import task_name
+
+    fig, ax = plt.subplots(figsize=(6.4, 3.8))
+    x = series["round"]
+    for env, ys in series["tasks"].items():
+        ax.plot(x, [float("nan") if y is None else y for y in ys], marker="o", ms=3, lw=1.0, label=task_name(env))
+    ax.plot(x, series["mean"], color="k", lw=2.2, marker="o", label="mean over tasks")
+    share = [float("nan") if s is None else s for s in series["expert_share"]]
+    ax.plot(x, share, color="0.5", ls="--", lw=1.2, label="expert's share of flown steps")
+    if series["selected"] is not None:
+        ax.axvline(series["selected"], color="0.3", lw=0.8, ls=":", label=f"selected (round {series['selected']})")
+    ax.set_xticks(x)
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_xlabel("DAgger round (0: behaviour cloning)")
+    ax.set_ylabel("validation success")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.0, 0.5))
+    fig.tight_layout()
+    return fig
+
+
 def main(argv=None) -> str:
     from eval.plots import to_png
 
     args = parse_args(Args, argv, description=__doc__.split("\n\n")[0], prog="python -m train.figures")
+    if args.rounds:
+        write_bytes_atomic(args.out, to_png(plot_rounds(round_series(args.rounds))))
+        print(args.out)
+        return args.out
     curves = {}
     for entry in args.curve:
         label, paths = entry.split("=", 1)
