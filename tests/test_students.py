@@ -172,6 +172,12 @@ def test_fit_learns_the_labels(dataset, capsys):
     lines = [json.loads(x) for x in capsys.readouterr().out.splitlines() if x.startswith('{"fit"')]
     assert [x["epoch"] for x in lines] == list(range(1, 41))
     assert [x["loss"] for x in lines] == pytest.approx(losses, abs=1e-6)
+    assert {x["lr"] for x in lines} == {3e-3}
+    # --lr-anneal: the epochs' rates are epoch_lr's cosine.
+    annealed = student.Args(data=(dataset,), lstm_hidden=16, net_arch=(32,), seq_len=16, progress=False, lr_anneal=True)
+    student.fit(model.policy, episodes, annealed, 3, "test", lr=2e-3)
+    lines = [json.loads(x) for x in capsys.readouterr().out.splitlines() if x.startswith('{"fit"')]
+    assert [x["lr"] for x in lines] == pytest.approx([student.epoch_lr(2e-3, e, 3, True) for e in range(3)])
 
 
 def test_dataset_without_the_labels_is_refused(dataset, tmp_path):
@@ -286,6 +292,11 @@ def test_round_schedules_and_task_weights(dataset):
     args = student.Args(data=(dataset,), gate=0.5, gate_growth=1.2, gate_max=0.7, lr=1e-3, lr_decay=0.5)
     assert [student.round_gate(args, r) for r in (1, 2, 3, 9)] == pytest.approx([0.5, 0.6, 0.7, 0.7])
     assert [student.round_lr(args, r) for r in (0, 1, 2, 4)] == pytest.approx([1e-3, 1e-3, 5e-4, 1.25e-4])
+    # Within a fit: constant, or a cosine from the fit's rate to 5 % of it (epoch middles).
+    assert [student.epoch_lr(1e-3, e, 4, False) for e in range(4)] == [1e-3] * 4
+    annealed = [student.epoch_lr(1e-3, e, 4, True) for e in range(4)]
+    assert annealed == pytest.approx([9.638e-4, 7.068e-4, 3.432e-4, 0.862e-4], abs=1e-7)
+    assert student.epoch_lr(1e-3, 0, 1, True) == pytest.approx(5.25e-4)
     episodes = [{"env_id": "A", "obs": np.zeros((30, 2))}, {"env_id": "A", "obs": np.zeros((10, 2))},
                 {"env_id": "B", "obs": np.zeros((10, 2))}]  # fmt: skip
     w = student.task_weights(episodes)

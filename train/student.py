@@ -29,6 +29,7 @@ when the student's action strays more than the gate from its own; the gate of ro
 ``i`` is ``gate * gate_growth^(i-1)`` up to ``--gate-max`` (the student is trusted further as
 it improves; the cap keeps the expert on a share of the flown steps).  The refit after round
 ``i`` runs at ``lr * lr_decay^(i-1)``, so that late rounds refine rather than overwrite;
+``--lr-anneal`` lowers the rate along a cosine within each fit;
 ``--task-balance`` weights every task the same in the loss.
 Commanded speeds are drawn as in the expert data (``--speed-range``).  The data is
 aggregated and the student refitted (warm start) after every round; each round's
@@ -87,6 +88,10 @@ class Args(RolloutOptions):
     """Adam learning rate"""
     lr_decay: float = 1.0
     """the refit after DAgger round i runs at lr * lr_decay^(i-1) (1: the same every round)"""
+    lr_anneal: bool = False
+    """within each fit, the learning rate of epoch e of E follows a cosine from the fit's rate
+    down to 5 % of it (evaluated at (e + 0.5) / E), so that the weights kept are a settled
+    iterate rather than the last step at full rate"""
     task_balance: bool = False
     """weight each task's steps so that every task counts the same in the loss (the long
     Traverse and Canopy episodes otherwise outweigh the others)"""
@@ -306,6 +311,20 @@ def round_lr(args: Args, rnd: int) -> float:
     return args.lr * args.lr_decay ** max(rnd - 1, 0)
 
 
+#: ``--lr-anneal``'s last rate, as a share of the fit's first.
+LR_ANNEAL_FLOOR = 0.05
+
+
+def epoch_lr(lr: float, epoch: int, epochs: int, anneal: bool) -> float:
+    """The learning rate of ``epoch`` (0-based) of a fit of ``epochs`` starting at ``lr``:
+    ``lr`` throughout, or with ``anneal`` a cosine from ``lr`` to ``LR_ANNEAL_FLOOR * lr``
+    at the epoch's middle."""
+    if not anneal:
+        return lr
+    u = (epoch + 0.5) / epochs
+    return lr * (LR_ANNEAL_FLOOR + (1.0 - LR_ANNEAL_FLOOR) * 0.5 * (1.0 + math.cos(math.pi * u)))
+
+
 def task_weights(episodes: list[dict]) -> dict[str, float]:
     """Per task, the loss weight of its steps that gives every task the same total weight
     (mean 1 over all steps): ``steps / (tasks * task's steps)``."""
@@ -326,7 +345,8 @@ def fit(policy, episodes: list[dict], args: Args, epochs: int, desc: str, lr: fl
     from tqdm.auto import tqdm
 
     rng = np.random.default_rng(args.seed + len(episodes))
-    opt = th.optim.Adam(_actor_parameters(policy), lr=args.lr if lr is None else lr)
+    lr = args.lr if lr is None else lr
+    opt = th.optim.Adam(_actor_parameters(policy), lr=lr)
     per_task = task_weights(episodes) if args.task_balance else {}
     data = [
         (
@@ -344,10 +364,13 @@ def fit(policy, episodes: list[dict], args: Args, epochs: int, desc: str, lr: fl
     bar = tqdm(range(epochs), desc=desc, unit="epoch", disable=not args.progress)
     t0 = time.perf_counter()
     for epoch in bar:
+        for group in opt.param_groups:
+            group["lr"] = epoch_lr(lr, epoch, epochs, args.lr_anneal)
         history.append(step(policy, opt, data, args, rng))
         bar.set_postfix(loss=f"{history[-1]:.4f}")
         if not args.progress:  # a log line per epoch where no bar is drawn
-            line = {"fit": desc, "epoch": epoch + 1, "of": epochs, "loss": round(history[-1], 6)}
+            line = {"fit": desc, "epoch": epoch + 1, "of": epochs, "lr": opt.param_groups[0]["lr"]}
+            line["loss"] = round(history[-1], 6)
             print(json.dumps({**line, "elapsed_s": round(time.perf_counter() - t0, 1)}), flush=True)
     policy.eval()
     return history
