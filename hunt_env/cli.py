@@ -123,7 +123,7 @@ def parse_args(
     # The entry point's own options first, then those it derives (stable order within each).
     for f in sorted(dataclasses.fields(cls), key=lambda f: f.name not in own):
         tp, _ = _strip_optional(hints[f.name])
-        help_text = docs.get(f.name, "")
+        help_text = docs.get(f.name, "").replace("%", "%%")  # argparse %-formats help strings
         if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
             parser.add_argument(f.name, type=_converter(tp, f.name), help=help_text)  # required: positional
             continue

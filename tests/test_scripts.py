@@ -88,3 +88,18 @@ def test_controllers_bench_rates_flag_and_closed_loop():
     loop = cbench.closed_loop(ctrl_freq=200.0, depth_rate=60.0, seconds=0.1)
     assert loop["steps"] == 20 and loop["ctrl_freq"] == 200.0 and loop["depth_rate"] == 60.0
     assert loop["real_time_factor"] > 0 and 0 < loop["expert_share"] < 1
+
+
+def test_every_entry_point_prints_its_help(capsys):
+    """``--help`` of each command renders (a ``%`` in a field's docstring is escaped)."""
+    import importlib
+
+    for name in ("train.student", "train.distill", "train.ppo", "train.figures", "eval.leaderboard", "eval.run"):
+        module = importlib.import_module(name)
+        with pytest.raises(SystemExit) as stop:
+            parse_args(module.Args, ["--help"], prog=f"python -m {name}")
+        assert stop.value.code == 0
+        assert f"python -m {name}" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        parse_args(importlib.import_module("train.student").Args, ["--help"])
+    assert "down to 5 % of it" in " ".join(capsys.readouterr().out.split())
