@@ -303,8 +303,8 @@ def test_round_schedules_and_task_weights(dataset):
     assert w == pytest.approx({"A": 50 / 80, "B": 50 / 20})
     assert 40 * w["A"] == pytest.approx(10 * w["B"])  # each task's total weight
     assert sum(len(e["obs"]) * w[e["env_id"]] for e in episodes) == pytest.approx(50)  # mean 1
-    for bad in ({"lr_decay": 0.0}, {"lr_decay": 1.5}, {"gate_max": 0.0}):
-        with pytest.raises(ValueError, match="--lr-decay|--gate-max"):
+    for bad in ({"lr_decay": 0.0}, {"lr_decay": 1.5}, {"gate_max": 0.0}, {"gate_speed_ref": -1.0}):
+        with pytest.raises(ValueError, match="--lr-decay|--gate-max|--gate-speed-ref"):
             student.Args(data=(dataset,), **bad)
 
 
@@ -320,3 +320,22 @@ def test_task_balance_scales_the_loss_by_the_task_weight(dataset):
         losses.append(student.fit(model.policy, episodes, args, 2, "test"))
     assert student.task_weights(episodes) == {"HuntForest-v0": pytest.approx(1.0)}
     assert losses[0] == pytest.approx(losses[1], rel=1e-6)
+
+
+def test_dagger_round_passes_the_speed_gate_to_the_collection(dataset, monkeypatch, tmp_path):
+    from types import SimpleNamespace
+
+    from train import distill
+
+    seen = []
+
+    def collect(dargs, seeds, rnd, beta, spec, desc=""):
+        seen.append(dargs)
+        return [], []
+
+    monkeypatch.setattr(distill, "collect", collect)
+    args = student.Args(data=(dataset,), gate=0.5, gate_growth=1.0, gate_speed_ref=3.0, workers=0)
+    run = SimpleNamespace(args=args, env_ids=["HuntForest-v0", "HuntUrban-v0"], obs_dim=218, candidates=str(tmp_path))
+    assert student._dagger_round(run, [], 2, str(tmp_path / "s.zip")) == ([], [])
+    got = [(d.env, d.gate, d.gate_speed_ref) for d in seen]
+    assert got == [("HuntForest-v0", 0.5, 3.0), ("HuntUrban-v0", 0.5, 3.0)]

@@ -153,3 +153,30 @@ def test_training_and_evaluation_commands_share_the_task_checks():
         with pytest.raises(ValueError, match="--env must be one of HuntForest-v0"):
             cls(env="HuntJungle-v0")
         assert cls(env="HuntTraverse-v0", env_kwargs={"speed": 4.0}).gym_kwargs == {"speed": 4.0, "action_type": "ctbr"}
+
+
+def test_gate_shrinks_with_the_commanded_speed(monkeypatch):
+    """--gate-speed-ref: an episode commanded above the reference speed has its gate
+    scaled by ref / speed; one at the task's own speed or slower keeps the round's gate."""
+    from train import distill
+
+    assert distill.speed_gate(0.6, None, 2.0) == 0.6  # the task's own speed
+    assert distill.speed_gate(0.6, 1.5, 2.0) == 0.6
+    assert distill.speed_gate(0.6, 8.0, 2.0) == pytest.approx(0.15)
+    assert distill.speed_gate(None, 8.0, 2.0) is None and distill.speed_gate(0.6, 8.0, None) == 0.6
+    args = distill.Args(method="dagger", env="HuntForest-v0", gate=0.4, gate_growth=1.0, gate_speed_ref=2.0,
+                        speed_range=(2.0, 8.0), default_speed_share=0.5, workers=0)  # fmt: skip
+    seen = []
+    monkeypatch.setattr(distill.Args, "run", lambda self, specs, desc="": seen.extend(specs) or [])
+    monkeypatch.setattr(distill, "_dataset_episode", lambda *a: None)
+    seeds = list(range(12))
+    with pytest.raises(KeyError):  # no records come back from the stub: only the specs matter
+        distill.collect(args, seeds, 1, 0.0, "hover")
+    gates = {s.seed: s.policy_factory.gate for s in seen}
+    speeds = {s.seed: s.env_kwargs.get("speed") for s in seen}
+    assert any(v is None for v in speeds.values()) and any(v is not None for v in speeds.values())
+    for seed in seeds:
+        v = speeds[seed]
+        assert gates[seed] == pytest.approx(0.4 if v is None or v <= 2.0 else 0.4 * 2.0 / v)
+    with pytest.raises(ValueError, match="--gate-speed-ref"):
+        distill.Args(gate=0.4, gate_speed_ref=0.0)

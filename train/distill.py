@@ -136,6 +136,9 @@ class Args(TrainOptions, RolloutOptions):
     """expert-gated DAgger: the expert takes over past this action distance (None: beta coin)"""
     gate_growth: float = 1.5
     """the gate of round i is gate * gate_growth^(i-1)"""
+    gate_speed_ref: float | None = None
+    """[m/s]: an episode commanded faster than this has its gate scaled by ref / speed, so
+    that the expert takes over sooner where a stray action costs more (None: one gate)"""
     takeover_steps: int = 25
     """steps the expert flies after a gated takeover"""
     dataset: str | None = None
@@ -164,6 +167,8 @@ class Args(TrainOptions, RolloutOptions):
         if self.gate is not None:
             check_positive("--gate", self.gate)
         check_at_least("--gate-growth", self.gate_growth, 1.0)
+        if self.gate_speed_ref is not None:
+            check_positive("--gate-speed-ref", self.gate_speed_ref)
         check_at_least("--takeover-steps", self.takeover_steps, 1)
 
     @property
@@ -190,7 +195,9 @@ def collect(
     specs = []
     for s in seeds:
         coin_seed = s if rnd == 0 else args.seed * COIN_SEED_STRIDE + s
+        kwargs = episode_kwargs(args, s)
         gate = None if args.gate is None or rnd == 0 else args.gate * args.gate_growth ** (rnd - 1)
+        gate = speed_gate(gate, kwargs.get("speed"), args.gate_speed_ref)
         noise = args.noise_std if student is None else 0.0
         labelling = Labelling(args.expert, student, beta, coin_seed, gate, args.takeover_steps, noise)
         specs.append(
@@ -198,7 +205,7 @@ def collect(
                 args.env,
                 labelling.name,
                 s,
-                episode_kwargs(args, s),
+                kwargs,
                 timeout_s=args.episode_timeout,
                 policy_factory=labelling,
             )
@@ -213,6 +220,14 @@ def collect(
             continue
         episodes.append(_dataset_episode(record, rnd, beta))
     return episodes, failed
+
+
+def speed_gate(gate: float | None, speed: float | None, ref: float | None) -> float | None:
+    """The gate of an episode commanded at ``speed`` [m/s] (``None``: the task's own):
+    ``gate * ref / speed`` above ``ref``, else ``gate`` (and ``None`` stays ``None``)."""
+    if gate is None or ref is None or speed is None or speed <= ref:
+        return gate
+    return gate * ref / speed
 
 
 def episode_kwargs(args: Args, seed: int) -> dict:

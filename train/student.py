@@ -27,7 +27,8 @@ DAgger (``--method dagger``): each round flies the current student on
 (:class:`train.labelling.Labelling`): the expert takes over for ``--takeover-steps``
 when the student's action strays more than the gate from its own; the gate of round
 ``i`` is ``gate * gate_growth^(i-1)`` up to ``--gate-max`` (the student is trusted further as
-it improves; the cap keeps the expert on a share of the flown steps).  The refit after round
+it improves; the cap keeps the expert on a share of the flown steps); with
+``--gate-speed-ref`` an episode commanded faster than it has the gate scaled by ref / speed.  The refit after round
 ``i`` runs at ``lr * lr_decay^(i-1)``, so that late rounds refine rather than overwrite;
 ``--lr-anneal`` lowers the rate along a cosine within each fit;
 ``--task-balance`` weights every task the same in the loss.
@@ -117,6 +118,9 @@ class Args(RolloutOptions):
     """the gate of round i is gate * gate_growth^(i-1), at most --gate-max"""
     gate_max: float = math.inf
     """the largest gate (the expert keeps a share of the flown steps in later rounds)"""
+    gate_speed_ref: float | None = None
+    """[m/s]: a DAgger episode commanded faster than this has its round's gate scaled by
+    ref / speed (the expert takes over sooner at speed; None: one gate per round)"""
     takeover_steps: int = 25
     """steps the expert flies after a takeover"""
     speed_range: tuple[float, ...] = (2.0, 8.0)
@@ -165,6 +169,8 @@ class Args(RolloutOptions):
         check_positive("--gate", self.gate)
         check_at_least("--gate-growth", self.gate_growth, 1.0)
         check_positive("--gate-max", self.gate_max)
+        if self.gate_speed_ref is not None:
+            check_positive("--gate-speed-ref", self.gate_speed_ref)
         check_in_range("--lr-decay", self.lr_decay, 1e-3, 1.0)
         check_at_least("--tracking-weight", self.tracking_weight, 0.0)
         check_pair("--speed-range", self.speed_range, 0.1, 20.0)
@@ -564,6 +570,7 @@ def _dagger_round(run: _StudentRun, episodes: list[dict], rnd: int, student_path
             default_speed_share=args.default_speed_share,
             gate=round_gate(args, rnd),
             gate_growth=1.0,  # the round's gate, as round_gate gives it
+            gate_speed_ref=args.gate_speed_ref,
             takeover_steps=args.takeover_steps,
             workers=args.workers,
             backend=args.backend,
