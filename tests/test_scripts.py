@@ -94,12 +94,12 @@ def test_every_entry_point_prints_its_help(capsys):
     """``--help`` of each command renders (a ``%`` in a field's docstring is escaped)."""
     import importlib
 
+    helps = {}
     for name in ("train.student", "train.distill", "train.ppo", "train.figures", "eval.leaderboard", "eval.run"):
         module = importlib.import_module(name)
         with pytest.raises(SystemExit) as stop:
             parse_args(module.Args, ["--help"], prog=f"python -m {name}")
         assert stop.value.code == 0
-        assert f"python -m {name}" in capsys.readouterr().out
-    with pytest.raises(SystemExit):
-        parse_args(importlib.import_module("train.student").Args, ["--help"])
-    assert "down to 5 % of it" in " ".join(capsys.readouterr().out.split())
+        helps[name] = " ".join(capsys.readouterr().out.split())
+        assert f"python -m {name}" in helps[name]
+    assert "down to 5 % of it" in helps["train.student"]

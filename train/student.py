@@ -28,8 +28,9 @@ DAgger (``--method dagger``): each round flies the current student on
 when the student's action strays more than the gate from its own; the gate of round
 ``i`` is ``gate * gate_growth^(i-1)`` up to ``--gate-max`` (the student is trusted further as
 it improves; the cap keeps the expert on a share of the flown steps); with
-``--gate-speed-ref`` an episode commanded faster than it has the gate scaled by ref / speed.  The refit after round
-``i`` runs at ``lr * lr_decay^(i-1)``, so that late rounds refine rather than overwrite;
+``--gate-speed-ref`` an episode commanded faster than it has the gate scaled by ref /
+speed.  The refit after round ``i`` runs at ``lr * lr_decay^(i-1)``, so that late rounds
+refine rather than overwrite;
 ``--lr-anneal`` lowers the rate along a cosine within each fit;
 ``--task-balance`` weights every task the same in the loss.
 Commanded speeds are drawn as in the expert data (``--speed-range``).  The data is
@@ -375,9 +376,9 @@ def fit(policy, episodes: list[dict], args: Args, epochs: int, desc: str, lr: fl
         history.append(step(policy, opt, data, args, rng))
         bar.set_postfix(loss=f"{history[-1]:.4f}")
         if not args.progress:  # a log line per epoch where no bar is drawn
+            elapsed = round(time.perf_counter() - t0, 1)
             line = {"fit": desc, "epoch": epoch + 1, "of": epochs, "lr": opt.param_groups[0]["lr"]}
-            line["loss"] = round(history[-1], 6)
-            print(json.dumps({**line, "elapsed_s": round(time.perf_counter() - t0, 1)}), flush=True)
+            print(json.dumps({**line, "loss": round(history[-1], 6), "elapsed_s": elapsed}), flush=True)
     policy.eval()
     return history
 
