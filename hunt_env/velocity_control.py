@@ -46,6 +46,7 @@ __all__ = [
     "heading_of",
     "velocity_law",
     "velocity_controller",
+    "velocity_command_for",
     "NUMPY_OPS",
     "CASADI_OPS",
 ]
@@ -148,6 +149,49 @@ def velocity_controller(
     )
     limit = np.asarray(vehicle.max_body_rate)
     return float(collective), np.clip(omega, -limit, limit)
+
+
+def velocity_command_for(
+    vehicle: VehicleParams,
+    collective: float,
+    omega_cmd_B: np.ndarray,
+    observation: dict,
+    params: VelocityControlParams = VELOCITY_CONTROL,
+) -> tuple[np.ndarray, float]:
+    """The law's inverse: ``(v_cmd_H [m/s] (3,), yaw rate [rad/s])`` that
+    :func:`velocity_controller` turns into the ``ctbr`` command ``(collective [N],
+    omega_cmd_B [rad/s])`` at this observation (its ``attitude`` and ``velocity``).
+
+    Exact where no limit of the law binds (tilt, vertical acceleration, thrust); the tilt
+    error of ``omega_xy / K_tilt`` is held below 90 deg.  The HUNT expert's ``velocity``
+    label (``HuntExpertConfig.velocity_label="inverse"``): the command that flies its own
+    NMPC's ``ctbr`` command through the published loop::
+
+        w_H   = R_HB (omega_x, omega_y, 0) / K_tilt          (z_B x z_d = w_H)
+        z_d   = sqrt(1 - |w_H|^2) z_B + w_H x z_B,   a_H = collective / (m z_d . z_B) z_d
+        (K_v + D_H + Omega_r) v_cmd_H = a_H - g e_z + K_v v_H   (D_H: drag, Omega_r: the turn of H)
+    """
+    R_HB = heading_rotation(observation["attitude"])
+    v_H = R_HB @ np.asarray(observation["velocity"], dtype=float)
+    omega = np.asarray(omega_cmd_B, dtype=float)
+    z_B = R_HB[:, 2]
+    w = R_HB @ np.array([omega[0], omega[1], 0.0]) / params.tilt_gain
+    size = float(np.linalg.norm(w))
+    if size > _MAX_TILT_ERROR_SIN:
+        w *= _MAX_TILT_ERROR_SIN / size
+    z_d = math.sqrt(1.0 - float(w @ w)) * z_B + np.cross(w, z_B)
+    a_H = float(collective) / (vehicle.mass * float(z_d @ z_B)) * z_d
+    a_H[2] -= vehicle.gravity
+    r = float(omega[2])
+    gain = np.diag(params.velocity_gain)
+    drag = R_HB @ np.diag(vehicle.body_drag) @ R_HB.T / vehicle.mass
+    turn = np.array([[0.0, -r, 0.0], [r, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    v_cmd_H = np.linalg.solve(gain + drag + turn, a_H + gain @ v_H)
+    return v_cmd_H, r
+
+
+#: ``|z_B x z_d|`` at most (81.9 deg of tilt error) in :func:`velocity_command_for`.
+_MAX_TILT_ERROR_SIN = 0.99
 
 
 class _NumpyOps:

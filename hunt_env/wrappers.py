@@ -10,13 +10,45 @@ from hunt_env.camera import CameraParams
 from hunt_env.contract import DETECTOR_IMAGE_SIZE
 from hunt_env.vehicle import STANDARD_GRAVITY
 
-__all__ = ["FlattenHuntObservation", "min_pool", "OBSERVATION_SCALES", "DETECTION_DEPTH_SCALE"]
+__all__ = [
+    "FlattenHuntObservation",
+    "min_pool",
+    "flat_field",
+    "OBSERVATION_SCALES",
+    "DETECTION_DEPTH_SCALE",
+    "FLAT_FIELDS",
+]
 
 #: What :class:`FlattenHuntObservation` divides each observation by, to bring it to order 1:
 #: body rate [rad/s], specific force [m/s^2] (in g), altitude [m], velocity [m/s], command.
 OBSERVATION_SCALES = {"gyro": 10.0, "accel": STANDARD_GRAVITY, "altitude": 10.0, "velocity": 10.0, "command": 10.0}
 #: ... and the detection's depth [m] (its box is divided by the detector image size).
 DETECTION_DEPTH_SCALE = 20.0
+
+
+#: The flat observation's fields before the depth grid, in order, with their lengths.
+FLAT_FIELDS = (
+    ("attitude", 4),
+    ("gyro", 3),
+    ("accel", 3),
+    ("altitude", 1),
+    ("velocity", 3),
+    ("velocity_valid", 1),
+    ("detection", 7),
+    ("command", 4),
+)
+
+
+def flat_field(flat: np.ndarray, key: str) -> np.ndarray:
+    """The field ``key`` (one of :data:`FLAT_FIELDS` but ``detection``) of flat
+    observations ``flat`` (..., D) in its own units (the scale of
+    :data:`OBSERVATION_SCALES` undone)."""
+    start = 0
+    for name, size in FLAT_FIELDS:
+        if name == key and key != "detection":
+            return np.asarray(flat)[..., start : start + size] * OBSERVATION_SCALES.get(key, 1.0)
+        start += size
+    raise ValueError(f"flat_field: no field {key!r}; known: {[n for n, _ in FLAT_FIELDS if n != 'detection']}")
 
 
 def min_pool(depth: np.ndarray, shape: tuple[int, int], far: float) -> np.ndarray:
@@ -57,7 +89,7 @@ class FlattenHuntObservation(gym.ObservationWrapper):
             if not (1 <= depth_grid[0] <= h and 1 <= depth_grid[1] <= w):
                 raise ValueError(f"depth_grid {depth_grid} must fit in the depth image {h}x{w}")
         self.depth_grid = tuple(depth_grid)
-        n = 4 + 3 + 3 + 1 + 3 + 1 + 7 + 4 + (depth_grid[0] * depth_grid[1] if self.has_depth else 0)
+        n = sum(size for _, size in FLAT_FIELDS) + (depth_grid[0] * depth_grid[1] if self.has_depth else 0)
         self.observation_space = spaces.Box(-np.inf, np.inf, (n,), np.float32)
         W, H = DETECTOR_IMAGE_SIZE
         self._det_scale = np.array([1, 1, 1 / W, 1 / H, 1 / W, 1 / H, 1 / DETECTION_DEPTH_SCALE], np.float32)

@@ -24,11 +24,14 @@ recorded first; then, on exactly those observations:
   same flat observations with its state carried (only with onnx and onnxruntime installed,
   the ``onnx`` extra); ``onnx_max_abs_diff``: its largest action difference to torch there;
 * ``expert_to_student_ratio``: ``expert_step_ms / student_infer_ms``;
-* ``filter_replay``: the safety filter on the expert's own flight
-  (:func:`replay_filter`: the recorded observations and the expert's actions through
-  :class:`policies.safety_filter.ObservationFilter`, open loop): the count of each status
-  (``pass``, ``filtered``, ``infeasible``, ``solver_failed``), the share of steps changed
-  and infeasible, the whole filter step's median and the QP's;
+* ``filter_replay``: the safety filter on the expert's own ``ctbr`` flight (its native
+  interface, whatever the student's type; :func:`replay_filter`: the recorded observations
+  and the expert's actions through :class:`policies.safety_filter.ObservationFilter`, open
+  loop): the count of each status (``pass``, ``filtered``, ``infeasible``,
+  ``solver_failed``), the share of steps changed and infeasible, the whole filter step's
+  median and the QP's; ``filter_replay_by_action_type``: the same per action type flown
+  (``ctbr`` and the student's).  Open loop, a flight that comes nearer an obstacle than
+  ``r_safe`` stays there: the expert through ``velocity`` does (BENCHMARKS.md);
 * ``filter_median_ms``: the QP (OSQP update + solve, DAQP where OSQP stops short) of
   :class:`policies.safety_filter.SafetyFilter` (:func:`benchmark_filter`: states where
   braking after the proposal is marginal, most calls a QP);
@@ -113,7 +116,6 @@ def run(
     import torch as th
 
     import hunt_env  # noqa: F401
-    from controllers.hunt import HuntExpert
     from policies.learned import read_meta
     from policies.safety_filter.qp import FILTERED_ACTION_TYPES
 
@@ -121,20 +123,22 @@ def run(
     if action_type is None:
         meta = read_meta(student) if student and os.path.exists(student) else None
         action_type = (meta or {}).get("action_type", "ctbr")
+    # The filter on the expert's own ctbr flight (its native interface, the filter's
+    # minimal-intervention target), and on the student's action type where that differs.
+    replays = {}
+    if action_type != "ctbr":
+        env = gym.make("HuntForest-v0", action_type="ctbr")
+        try:
+            ctbr_record, ctbr_actions, _ = _expert_flight(env, steps, seed)
+            replays["ctbr"] = replay_filter(ctbr_record, ctbr_actions, env.unwrapped.published)
+        finally:
+            env.close()
     env = gym.make("HuntForest-v0", action_type=action_type)
     try:
-        expert = HuntExpert.for_env(env)
-        obs, _ = env.reset(seed=seed)
-        expert.reset(seed)
-        record, expert_actions = [], []
-        for _ in range(steps):
-            record.append(obs)
-            expert_actions.append(np.asarray(expert.act(obs), dtype=float))
-            obs, _, term, trunc, _ = env.step(expert_actions[-1])
-            if term or trunc:
-                break
+        record, expert_actions, expert = _expert_flight(env, steps, seed)
         filtered = action_type in FILTERED_ACTION_TYPES
-        replay = replay_filter(record, expert_actions, env.unwrapped.published) if filtered else None
+        if filtered:
+            replays[action_type] = replay_filter(record, expert_actions, env.unwrapped.published)
         # Expert, replayed on the recorded stream.
         expert.reset(seed)
         t_expert = []
@@ -167,7 +171,8 @@ def run(
         "filter_p95_ms": flt.get("filter_p95_ms"),
         "filter_step_median_ms": flt.get("filter_step_median_ms"),
         "filter_statuses": flt.get("statuses"),
-        "filter_replay": replay,
+        "filter_replay": replays.get("ctbr"),
+        "filter_replay_by_action_type": replays,
         "steps": len(record),
         "action_type": action_type,
         "student": student_desc,
@@ -176,6 +181,23 @@ def run(
             f"{platform.machine()} {platform.processor() or ''} {os.cpu_count()} cpus, Python {sys.version.split()[0]}"
         ).strip(),
     }
+
+
+def _expert_flight(env, steps: int, seed: int):
+    """One expert episode of at most ``steps`` steps: ``(observations, actions, expert)``."""
+    from controllers.hunt import HuntExpert
+
+    expert = HuntExpert.for_env(env)
+    obs, _ = env.reset(seed=seed)
+    expert.reset(seed)
+    record, expert_actions = [], []
+    for _ in range(steps):
+        record.append(obs)
+        expert_actions.append(np.asarray(expert.act(obs), dtype=float))
+        obs, _, term, trunc, _ = env.step(expert_actions[-1])
+        if term or trunc:
+            break
+    return record, expert_actions, expert
 
 
 def _time_student(pol, record, flats) -> tuple[list[float], list[float]]:

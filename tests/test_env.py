@@ -210,6 +210,12 @@ def test_flattened_observation_layout_and_scales():
         assert flat.dtype == np.float32 and flat.shape == (26,)
         np.testing.assert_allclose(flat, expected, rtol=1e-6)
         assert "accel / 9.81" in type(env).__doc__ and "depth / 20" in type(env).__doc__
+        # flat_field reads a field back in its own units, for a batch too.
+        for key in ("attitude", "gyro", "altitude", "velocity", "command"):
+            np.testing.assert_allclose(hunt_env.wrappers.flat_field(flat, key), obs[key], rtol=1e-6)
+        np.testing.assert_allclose(hunt_env.wrappers.flat_field(np.stack([flat, flat]), "velocity")[1], obs["velocity"])
+        with pytest.raises(ValueError, match="no field 'detection'"):
+            hunt_env.wrappers.flat_field(flat, "detection")
     finally:
         env.close()
 

@@ -196,4 +196,7 @@ def test_bench_times_a_student_in_torch_and_onnxruntime(tmp_path):
         assert out[key] > 0, key
     assert out["expert_to_student_ratio"] == pytest.approx(out["expert_step_ms"] / out["student_infer_ms"])
     assert out["onnx_max_abs_diff"] <= 1e-5
-    assert out["action_type"] == "velocity" and out["filter_replay"]["steps"] == out["steps"]
+    assert out["action_type"] == "velocity" and out["filter_replay_by_action_type"]["velocity"]["steps"] == out["steps"]
+    # The replay the filter's target is set on is the expert's own ctbr flight, flown apart.
+    assert out["filter_replay"] is out["filter_replay_by_action_type"]["ctbr"]
+    assert out["filter_replay"]["steps"] == 8 and sum(out["filter_replay"]["statuses"].values()) == 8

@@ -180,6 +180,19 @@ def test_fit_learns_the_labels(dataset, capsys):
     assert [x["lr"] for x in lines] == pytest.approx([student.epoch_lr(2e-3, e, 3, True) for e in range(3)])
 
 
+def test_velocity_labels_of_ctbr_data_are_the_experts_own(dataset):
+    """A velocity student of ctbr data learns the expert's inverse label, derived from
+    each ctbr label and its observation: it equals what the expert recorded while
+    flying (float32 observations: to 2e-3 of full scale)."""
+    from train.distill import load_dataset
+
+    arrays, _ = load_dataset(dataset)
+    derived = student.velocity_labels_from_ctbr(arrays["obs"], arrays["actions"])
+    np.testing.assert_allclose(derived, arrays["velocity_actions"], atol=2e-3)
+    episodes, _ = student.load_task_data([dataset], "velocity")
+    np.testing.assert_allclose(np.concatenate([e["labels"] for e in episodes]), derived, atol=1e-6)
+
+
 def test_dataset_without_the_labels_is_refused(dataset, tmp_path):
     with pytest.raises(SystemExit, match="without thrusts labels"):
         student.load_task_data([dataset], "thrusts")

@@ -11,7 +11,13 @@ import hunt_env  # noqa: F401
 from hunt_env.actions import ACTIONS
 from hunt_env.frames import quat_from_euler, quat_to_rotmat
 from hunt_env.vehicle import VehicleParams
-from hunt_env.velocity_control import VELOCITY_CONTROL, VelocityControlParams, heading_rotation, velocity_controller
+from hunt_env.velocity_control import (
+    VELOCITY_CONTROL,
+    VelocityControlParams,
+    heading_rotation,
+    velocity_command_for,
+    velocity_controller,
+)
 from tests.conftest import open_scene
 
 VEH = VehicleParams()
@@ -42,6 +48,28 @@ def test_forward_command_pitches_nose_down_and_tilt_is_limited():
     at_limit = {"attitude": quat_from_euler(0.0, VELOCITY_CONTROL.max_tilt, 0.0), "velocity": np.zeros(3)}
     _, omega = velocity_controller(VEH, np.array([10.0, 0.0, 0.0]), 0.0, at_limit)
     assert abs(omega[1]) < 0.05
+
+
+def test_the_inverse_gives_back_the_commanded_velocity():
+    """velocity_command_for undoes the law wherever no limit binds: 200 random attitudes,
+    velocities, commands and yaw rates round-trip to 1e-9; where the tilt limit binds, the
+    inverse is the (smaller) command that asks for the same tilt."""
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        obs = {
+            "attitude": quat_from_euler(*rng.uniform(-0.3, 0.3, 2), rng.uniform(-math.pi, math.pi)),
+            "velocity": rng.uniform(-3.0, 3.0, 3),
+        }
+        v_cmd, yaw_rate = obs["velocity"] + rng.uniform(-1.0, 1.0, 3), rng.uniform(-1.0, 1.0)
+        collective, omega = velocity_controller(VEH, v_cmd, yaw_rate, obs)
+        v_back, r_back = velocity_command_for(VEH, collective, omega, obs)
+        np.testing.assert_allclose(v_back, v_cmd, atol=1e-9)
+        assert r_back == pytest.approx(yaw_rate)
+    level = {"attitude": LEVEL, "velocity": np.zeros(3)}
+    collective, omega = velocity_controller(VEH, np.array([10.0, 0.0, 0.0]), 0.0, level)  # tilt-limited
+    v_back, _ = velocity_command_for(VEH, collective, omega, level)
+    assert 0.0 < v_back[0] < 10.0
+    np.testing.assert_allclose(velocity_controller(VEH, v_back, 0.0, level)[1], omega, atol=1e-9)
 
 
 def test_params_validate_themselves():
@@ -155,19 +183,45 @@ def test_the_expert_flies_velocity_from_its_plan():
         a = expert.act(obs)
         obs, _, terminated, _, info = env.step(a)
         assert not terminated
-    # After 2 s the loiter speed ramp (2 m/s^2) reaches the 2 m/s command: the plan asks for it.
-    assert 0.15 <= a[0] <= 0.4 and np.linalg.norm(info["v_W"][:2]) > 1.5
+    # After 2 s the loiter speed ramp (2 m/s^2) reaches the 2 m/s command and flies it.
+    assert np.linalg.norm(info["v_W"][:2]) > 1.5
+    # The inverse label: the published loop turns the action into the expert's own ctbr command.
+    ctbr, seen = expert._last_ctbr
+    v_cmd, yaw_rate = ACTIONS["velocity"].to_command(VEH, a)
+    collective, omega = velocity_controller(VEH, v_cmd, yaw_rate, seen)
+    want_collective, want_omega = ACTIONS["ctbr"].to_command(VEH, ctbr)
+    assert collective == pytest.approx(want_collective, rel=1e-5)
+    np.testing.assert_allclose(omega, want_omega, atol=1e-4)
+
+
+@pytest.mark.parametrize("label", ["lead", "inverse"])
+def test_each_velocity_label_flies_the_forest(label):
+    """Both labels fly 3 s of HuntForest-v0 at its 2 m/s through the velocity interface
+    without a crash, and the lead label asks for about the commanded speed ahead."""
+    from controllers.hunt import HuntExpert
+
+    env = gym.make("HuntForest-v0", action_type="velocity")
+    expert = HuntExpert.for_env(env, velocity_label=label)
+    obs, _ = env.reset(seed=1_000_001)
+    expert.reset(1_000_001)
+    for _ in range(150):
+        a = expert.act(obs)
+        obs, _, terminated, _, info = env.step(a)
+        assert not terminated
+    assert np.linalg.norm(info["v_W"][:2]) > 1.5
+    if label == "lead":
+        assert 0.15 <= a[0] <= 0.4  # 1.5-4 m/s of the 10 m/s full scale
 
 
 def test_the_velocity_label_is_over_the_ground_while_tracking():
-    """While tracking, the plan is relative to the target: the label adds the target's
+    """While tracking, the plan is relative to the target: the lead label adds the target's
     estimated velocity (in the heading frame, in units of max_velocity)."""
     from controllers.hunt import HuntExpert
     from controllers.hunt.switching import Mode
     from hunt_env.frames import quat_yaw, rotz
 
     env = gym.make("HuntPursuit-v0", action_type="velocity")
-    expert = HuntExpert.for_env(env)
+    expert = HuntExpert.for_env(env, velocity_label="lead")
     obs, _ = env.reset(seed=1_000_000)
     expert.reset(1_000_000)
     for _ in range(5):

@@ -55,12 +55,12 @@ import numpy as np
 
 from eval.io import write_json_atomic
 from eval.rollout import RolloutOptions, make_env, require_ray
-from hunt_env.actions import action_type, hover_action
+from hunt_env.actions import ACTIONS, action_type, hover_action
 from hunt_env.cli import parse_args, to_config
 from hunt_env.validation import check_at_least, check_choice, check_in_range, check_pair, check_positive
 from train.common import evaluate, policy_meta, set_torch_threads, summarise, write_policy_zip
 
-__all__ = ["Args", "load_task_data", "make_student", "fit", "window_means", "main"]
+__all__ = ["Args", "load_task_data", "velocity_labels_from_ctbr", "make_student", "fit", "window_means", "main"]
 
 ARCHS = ("recurrent", "mlp")
 STUDENT_ACTION_TYPES = ("ctbr", "velocity")
@@ -205,6 +205,8 @@ def load_task_data(paths, student_action_type: str, max_episodes: int = 0) -> tu
         arrays, meta = load_dataset(path)
         if meta["action_type"] == student_action_type:
             column = "actions"
+        elif student_action_type == "velocity" and meta["action_type"] == "ctbr":
+            column = "from_ctbr"
         elif student_action_type == "velocity" and "velocity_actions" in arrays:
             column = "velocity_actions"
         else:
@@ -220,7 +222,10 @@ def load_task_data(paths, student_action_type: str, max_episodes: int = 0) -> tu
             keep = {id(e) for e in expert[:max_episodes]}
             mine = [e for e in mine if e["round"] > 0 or id(e) in keep]
         for e in mine:
-            labels = e["velocity_actions"] if column == "velocity_actions" else e["actions"]
+            if column == "from_ctbr":
+                labels = velocity_labels_from_ctbr(e["obs"], e["actions"])
+            else:
+                labels = e["velocity_actions"] if column == "velocity_actions" else e["actions"]
             tracking = e["tracking"] if e.get("tracking") is not None else np.zeros(len(labels), np.uint8)
             episodes.append(
                 {
@@ -235,6 +240,31 @@ def load_task_data(paths, student_action_type: str, max_episodes: int = 0) -> tu
             )
         metas.append(meta)
     return episodes, metas
+
+
+def velocity_labels_from_ctbr(flat_obs: np.ndarray, ctbr_labels: np.ndarray, vehicle=None) -> np.ndarray:
+    """The ``velocity`` labels (N, 4) float32 of ``ctbr`` labels on flat observations:
+    the command the published velocity loop turns into each ``ctbr`` label at its
+    observation's attitude and velocity (:func:`hunt_env.velocity_control.velocity_command_for`),
+    which is the HUNT expert's ``velocity`` label (``velocity_label="inverse"``), so one
+    ``ctbr`` dataset labels both students.  Datasets of the older ``lead`` label keep it
+    in ``velocity_actions``; the ``ctbr`` labels supersede it.
+
+    :param vehicle: the published vehicle (``None``: the default every task flies)."""
+    from hunt_env.vehicle import VehicleParams
+    from hunt_env.velocity_control import velocity_command_for
+    from hunt_env.wrappers import flat_field
+
+    veh = vehicle or VehicleParams()
+    ctbr, velocity = ACTIONS["ctbr"], ACTIONS["velocity"]
+    attitude, v_B = flat_field(flat_obs, "attitude"), flat_field(flat_obs, "velocity")
+    out = np.empty((len(ctbr_labels), 4), np.float32)
+    for i, (a, q, v) in enumerate(zip(np.asarray(ctbr_labels, dtype=float), attitude, v_B)):
+        command = velocity_command_for(
+            veh, *ctbr.to_command(veh, np.clip(a, -1.0, 1.0)), {"attitude": q, "velocity": v}
+        )
+        out[i] = np.clip(velocity.from_command(veh, command), -1.0, 1.0)
+    return out
 
 
 def _dagger_episodes(run_episodes: list[dict], env_id: str) -> list[dict]:

@@ -63,14 +63,17 @@ from hunt_env.actions import ACTIONS
 from hunt_env.contract import DETECTION_FIELDS
 from hunt_env.frames import quat_rotate, quat_to_rotmat, quat_yaw, rotz, wrap_angle
 from hunt_env.validation import check_at_least, check_choice, check_in_range, check_positive
+from hunt_env.velocity_control import velocity_command_for
 
-__all__ = ["HuntExpertConfig", "HuntExpert", "HEADING_MODES", "STANDOFF_MODES", "EXPERT_NMPC"]
+__all__ = ["HuntExpertConfig", "HuntExpert", "HEADING_MODES", "STANDOFF_MODES", "VELOCITY_LABELS", "EXPERT_NMPC"]
 
 HEADING_MODES = ("takeoff", "free_space")
 #: Obstacle-point selections of the expert (``HuntExpertConfig.obstacle_selection``).
 OBSTACLE_SELECTIONS = ("paper", "spread")
 #: Where the tracking standoff sits (``HuntExpertConfig.standoff``).
 STANDOFF_MODES = ("radial", "path")
+#: How the ``velocity`` action is made of the plan (``HuntExpertConfig.velocity_label``).
+VELOCITY_LABELS = ("inverse", "lead")
 
 _FLAG_SET = 0.5  # observation flags (velocity_valid, detection valid) are 0 or 1
 _HEADING_SMOOTHING = 0.2  # low-pass gain per step on the free-space heading
@@ -130,10 +133,18 @@ class HuntExpertConfig:
         the K at least ``r_safe / 2`` apart.  ``spread`` leaves the expert at 2 m/s
         unchanged and costs it at 6 m/s (BENCHMARKS.md, "TTC point selection"), so it is
         opt-in; the safety filter uses it.
-    :param velocity_lead_s: the ``velocity`` action (and label) is the NMPC plan's
-        velocity this far ahead [s]: the onboard velocity loop's lag (``1 / K_v``) is
-        about 0.5 s, so leading the plan keeps the flown path near the planned one (0.6 s:
-        Forest 7/8 validation episodes, against 2/8 at 0.15 s and 3/8 at 0.9 s).
+    :param velocity_lead_s: with ``velocity_label="lead"``, the ``velocity`` action (and
+        label) is the NMPC plan's velocity this far ahead [s]: the onboard velocity loop's
+        lag (``1 / K_v``) is about 0.5 s, so leading the plan keeps the flown path near the
+        planned one (0.6 s: Forest 7/8 validation episodes, against 2/8 at 0.15 s and 3/8
+        at 0.9 s).
+    :param velocity_label: how the ``velocity`` action (and label) is made of the plan
+        (:meth:`HuntExpert.plan_velocity_action`): ``inverse`` (default), the velocity
+        command whose onboard loop output is the expert's ``ctbr`` command now, or
+        ``lead``, the planned velocity ``velocity_lead_s`` ahead.  Through the velocity
+        interface, HuntTraverse-v0 at 5 m/s, 8 validation seeds: ``inverse`` 8/8 (``ctbr``
+        7/8), ``lead`` 1/8: the plan's velocity ahead is where the NMPC means to be once
+        the obstacles let it, which the loop then flies at once (BENCHMARKS.md).
     :param delay_compensation: plan from the estimate rolled forward over the published
         sensor latency and command delay through the commands in flight
         (:mod:`controllers.hunt.delay`); nothing changes where both are zero (``"ideal"``).
@@ -183,6 +194,7 @@ class HuntExpertConfig:
     gap_sigma_rate: float = 1.0
     obstacle_selection: str = "paper"
     velocity_lead_s: float = 0.6
+    velocity_label: str = "inverse"
     delay_compensation: bool = True
     ground_targets: bool = True
     standoff: str = "path"
@@ -194,6 +206,7 @@ class HuntExpertConfig:
         check_choice("HuntExpertConfig.heading", self.heading, HEADING_MODES)
         check_choice("HuntExpertConfig.obstacle_selection", self.obstacle_selection, OBSTACLE_SELECTIONS)
         check_choice("HuntExpertConfig.standoff", self.standoff, STANDOFF_MODES)
+        check_choice("HuntExpertConfig.velocity_label", self.velocity_label, VELOCITY_LABELS)
         if self.track_tilt_limit is not None:
             if self.nmpc.tilt_limit is None:
                 raise ValueError("HuntExpertConfig.track_tilt_limit needs nmpc.tilt_limit set (the NMPC's tilt rows)")
@@ -298,6 +311,7 @@ class HuntExpert:
         self._since_detection = math.inf
         self._confirmed = 0
         self._last_det = None
+        self._last_ctbr: tuple[np.ndarray, dict] | None = None
         self._last_result = None
         self._since_ok = math.inf
         self.last_reference = None
@@ -676,16 +690,30 @@ class HuntExpert:
         return self._fallback()
 
     def plan_velocity_action(self) -> np.ndarray:
-        """The ``velocity`` action (4,) float32 of the current plan: the NMPC's planned
-        velocity ``velocity_lead_s`` ahead (over the ground: plus the target's estimated
-        velocity while tracking, where the plan is relative to the target) in the heading
-        frame H of the current estimate, and the plan's yaw rate at its first node; zero
-        (hover) without a plan.
+        """The ``velocity`` action (4,) float32 of the current plan, by
+        ``HuntExpertConfig.velocity_label``; zero (hover) without a plan.
+
+        * ``inverse`` (default): the command the published velocity loop turns into this
+          step's ``ctbr`` action at the observation it acted on
+          (:func:`hunt_env.velocity_control.velocity_command_for`), so a ``velocity``
+          environment flies the expert's own ``ctbr`` flight while no limit of the loop binds;
+        * ``lead``: the NMPC's planned velocity ``velocity_lead_s`` ahead (over the ground:
+          plus the target's estimated velocity while tracking, where the plan is relative
+          to the target) in the heading frame H of the current estimate, and the plan's
+          yaw rate at its first node.
+
         It is the expert's action in a ``velocity`` environment and the distillation
         label of ``velocity`` students."""
         res = self._last_result
         if res is None:
             return np.zeros(4, np.float32)
+        if self.config.velocity_label == "inverse":
+            if self._last_ctbr is None:
+                return np.zeros(4, np.float32)
+            command, obs = self._last_ctbr
+            v_H, yaw_rate = velocity_command_for(self.vehicle, *ACTIONS["ctbr"].to_command(self.vehicle, command), obs)
+            a = ACTIONS["velocity"].from_command(self.vehicle, (v_H, yaw_rate))
+            return np.clip(a, -1.0, 1.0).astype(np.float32)
         est = self.loiter if self.mode is Mode.LOITER else self.tracking
         t = self.nmpc.node_times_s
         lead = min(self.config.velocity_lead_s, float(t[-1]))
@@ -705,6 +733,12 @@ class HuntExpert:
         collective of ``u`` and the plan's body rate at its first node."""
         veh = self.vehicle
         thrusts = ACTIONS["thrusts"]
+        self._last_ctbr = None
+        if u is not None:  # the ctbr command of the plan, which the "inverse" velocity label flies
+            res = self._last_result
+            omega_B = res.states[1, OMEGA_B] if res is not None else np.zeros(3)
+            collective = float(np.sum(np.clip(np.asarray(u, dtype=float), 0.0, veh.max_motor_thrust)))
+            self._last_ctbr = (np.clip(ACTIONS["ctbr"].from_command(veh, (collective, omega_B)), -1.0, 1.0), obs)
         if self.published.action_type == "velocity":  # the plan, or zero velocity: brake and hover
             return self.plan_velocity_action() if u is not None else np.zeros(4, np.float32)
         if u is None:  # brake and hover, from the observation alone
