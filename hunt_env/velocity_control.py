@@ -47,6 +47,7 @@ __all__ = [
     "velocity_law",
     "velocity_controller",
     "velocity_command_for",
+    "velocity_commands_for",
     "NUMPY_OPS",
     "CASADI_OPS",
 ]
@@ -171,22 +172,43 @@ def velocity_command_for(
         z_d   = sqrt(1 - |w_H|^2) z_B + w_H x z_B,   a_H = collective / (m z_d . z_B) z_d
         (K_v + D_H + Omega_r) v_cmd_H = a_H - g e_z + K_v v_H   (D_H: drag, Omega_r: the turn of H)
     """
-    R_HB = heading_rotation(observation["attitude"])
-    v_H = R_HB @ np.asarray(observation["velocity"], dtype=float)
+    v_cmd_H, yaw_rate = velocity_commands_for(
+        vehicle,
+        np.array([collective], dtype=float),
+        np.asarray(omega_cmd_B, dtype=float)[None],
+        np.asarray(observation["attitude"], dtype=float)[None],
+        np.asarray(observation["velocity"], dtype=float)[None],
+        params,
+    )
+    return v_cmd_H[0], float(yaw_rate[0])
+
+
+def velocity_commands_for(vehicle, collective, omega_cmd_B, attitude, velocity, params=VELOCITY_CONTROL):
+    """:func:`velocity_command_for` on N rows at once: collectives (N,) [N], rate commands
+    (N, 3), attitudes ``q_RB`` (N, 4) and body velocities (N, 3) -> ``(v_cmd_H (N, 3),
+    yaw rates (N,))``."""
+    q = np.asarray(attitude, dtype=float)
+    R_RB = np.moveaxis(quat_to_rotmat(q.T), -1, 0)  # (N, 3, 3)
+    norm = np.sqrt(R_RB[:, 0, 0] ** 2 + R_RB[:, 1, 0] ** 2 + 1e-12)
+    c, s = R_RB[:, 0, 0] / norm, R_RB[:, 1, 0] / norm
+    zero, one = np.zeros_like(c), np.ones_like(c)
+    R_HR = np.stack([np.stack([c, s, zero], -1), np.stack([-s, c, zero], -1), np.stack([zero, zero, one], -1)], 1)
+    R_HB = R_HR @ R_RB
+    v_H = np.einsum("nij,nj->ni", R_HB, np.asarray(velocity, dtype=float))
     omega = np.asarray(omega_cmd_B, dtype=float)
-    z_B = R_HB[:, 2]
-    w = R_HB @ np.array([omega[0], omega[1], 0.0]) / params.tilt_gain
-    size = float(np.linalg.norm(w))
-    if size > _MAX_TILT_ERROR_SIN:
-        w *= _MAX_TILT_ERROR_SIN / size
-    z_d = math.sqrt(1.0 - float(w @ w)) * z_B + np.cross(w, z_B)
-    a_H = float(collective) / (vehicle.mass * float(z_d @ z_B)) * z_d
-    a_H[2] -= vehicle.gravity
-    r = float(omega[2])
+    z_B = R_HB[:, :, 2]
+    w = np.einsum("nij,nj->ni", R_HB, omega * [1.0, 1.0, 0.0]) / params.tilt_gain
+    size = np.linalg.norm(w, axis=1, keepdims=True)
+    w = np.where(size > _MAX_TILT_ERROR_SIN, w * _MAX_TILT_ERROR_SIN / np.maximum(size, 1e-12), w)
+    z_d = np.sqrt(1.0 - np.sum(w * w, axis=1, keepdims=True)) * z_B + np.cross(w, z_B)
+    a_H = (np.asarray(collective, dtype=float) / (vehicle.mass * np.sum(z_d * z_B, axis=1)))[:, None] * z_d
+    a_H[:, 2] -= vehicle.gravity
+    r = omega[:, 2]
     gain = np.diag(params.velocity_gain)
-    drag = R_HB @ np.diag(vehicle.body_drag) @ R_HB.T / vehicle.mass
-    turn = np.array([[0.0, -r, 0.0], [r, 0.0, 0.0], [0.0, 0.0, 0.0]])
-    v_cmd_H = np.linalg.solve(gain + drag + turn, a_H + gain @ v_H)
+    drag = R_HB @ np.diag(vehicle.body_drag) @ np.transpose(R_HB, (0, 2, 1)) / vehicle.mass
+    turn = np.zeros_like(drag)
+    turn[:, 0, 1], turn[:, 1, 0] = -r, r
+    v_cmd_H = np.linalg.solve(gain + drag + turn, (a_H + v_H @ gain.T)[:, :, None])[:, :, 0]
     return v_cmd_H, r
 
 

@@ -55,7 +55,7 @@ import numpy as np
 
 from eval.io import write_json_atomic
 from eval.rollout import RolloutOptions, make_env, require_ray
-from hunt_env.actions import ACTIONS, action_type, hover_action
+from hunt_env.actions import action_type, hover_action
 from hunt_env.cli import parse_args, to_config
 from hunt_env.validation import check_at_least, check_choice, check_in_range, check_pair, check_positive
 from train.common import evaluate, policy_meta, set_torch_threads, summarise, write_policy_zip
@@ -252,19 +252,19 @@ def velocity_labels_from_ctbr(flat_obs: np.ndarray, ctbr_labels: np.ndarray, veh
 
     :param vehicle: the published vehicle (``None``: the default every task flies)."""
     from hunt_env.vehicle import VehicleParams
-    from hunt_env.velocity_control import velocity_command_for
+    from hunt_env.velocity_control import VELOCITY_CONTROL, velocity_commands_for
     from hunt_env.wrappers import flat_field
 
     veh = vehicle or VehicleParams()
-    ctbr, velocity = ACTIONS["ctbr"], ACTIONS["velocity"]
-    attitude, v_B = flat_field(flat_obs, "attitude"), flat_field(flat_obs, "velocity")
-    out = np.empty((len(ctbr_labels), 4), np.float32)
-    for i, (a, q, v) in enumerate(zip(np.asarray(ctbr_labels, dtype=float), attitude, v_B)):
-        command = velocity_command_for(
-            veh, *ctbr.to_command(veh, np.clip(a, -1.0, 1.0)), {"attitude": q, "velocity": v}
-        )
-        out[i] = np.clip(velocity.from_command(veh, command), -1.0, 1.0)
-    return out
+    # The ctbr and velocity scalings of hunt_env.actions, on all rows at once.
+    a = np.clip(np.asarray(ctbr_labels, dtype=float), -1.0, 1.0)
+    collective = 0.5 * (a[:, 0] + 1.0) * 4 * veh.max_motor_thrust
+    omega = a[:, 1:4] * np.asarray(veh.max_body_rate, dtype=float)
+    v_H, yaw_rate = velocity_commands_for(
+        veh, collective, omega, flat_field(flat_obs, "attitude"), flat_field(flat_obs, "velocity")
+    )
+    scale = np.array([*VELOCITY_CONTROL.max_velocity, VELOCITY_CONTROL.max_yaw_rate])
+    return np.clip(np.column_stack([v_H, yaw_rate]) / scale, -1.0, 1.0).astype(np.float32)
 
 
 def _dagger_episodes(run_episodes: list[dict], env_id: str) -> list[dict]:
