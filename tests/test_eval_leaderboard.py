@@ -89,7 +89,7 @@ def test_tiny_leaderboard_writes_all_pages_and_reproduces(tmp_path):
 def test_discovered_checkpoints_run_where_and_how_they_were_trained():
     """The older shipped students are ctbr policies for one task each: the board makes
     their cells with that action type, on that task only (PPO's ``<name>/model.zip``
-    layout too); the multi-task student runs on every task it was trained on, as velocity."""
+    layout too); the multi-task students run on every task they were trained on, with their action type."""
     here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     entries = {}
     for e in leaderboard.discover_policies(os.path.join(here, "checkpoints")):
@@ -102,7 +102,9 @@ def test_discovered_checkpoints_run_where_and_how_they_were_trained():
     assert ppo.envs == ("HuntForest-v0",) and ppo.env_kwargs == {"action_type": "ctbr"}
     multi = entries["dagger:checkpoints/dagger_all_velocity.zip"]
     assert set(multi.envs) == set(hunt_env.ENV_IDS) and multi.env_kwargs == {"action_type": "velocity"}
-    assert len(entries) == 3 + 6
+    multi_ctbr = entries["dagger:checkpoints/dagger_all_ctbr.zip"]
+    assert set(multi_ctbr.envs) == set(hunt_env.ENV_IDS) and multi_ctbr.env_kwargs == {"action_type": "ctbr"}
+    assert len(entries) == 3 + 7
 
 
 def test_discovery_skips_unknown_and_corrupt_zips(tmp_path, capsys):
