@@ -104,7 +104,9 @@ def test_discovered_checkpoints_run_where_and_how_they_were_trained():
     assert set(multi.envs) == set(hunt_env.ENV_IDS) and multi.env_kwargs == {"action_type": "velocity"}
     multi_ctbr = entries["dagger:checkpoints/dagger_all_ctbr.zip"]
     assert set(multi_ctbr.envs) == set(hunt_env.ENV_IDS) and multi_ctbr.env_kwargs == {"action_type": "ctbr"}
-    assert len(entries) == 3 + 7
+    inverse = entries["dagger:checkpoints/dagger_all_velocity_inverse.zip"]
+    assert set(inverse.envs) == set(hunt_env.ENV_IDS) and inverse.env_kwargs == {"action_type": "velocity"}
+    assert len(entries) == 3 + 8
 
 
 def test_discovery_skips_unknown_and_corrupt_zips(tmp_path, capsys):

@@ -172,17 +172,24 @@ def test_the_filter_stops_a_velocity_policy_ramming_the_forest():
         assert info["termination"] == ("timeout" if filtered else "collision")
 
 
-def test_the_expert_flies_velocity_from_its_plan():
+def _fly_expert_forest(seed: int, steps: int, **config):
+    """The expert through the velocity interface on HuntForest-v0 for ``steps`` steps
+    without a termination: ``(expert, its last action, the last info)``."""
     from controllers.hunt import HuntExpert
 
     env = gym.make("HuntForest-v0", action_type="velocity")
-    expert = HuntExpert.for_env(env)
-    obs, _ = env.reset(seed=1_000_000)
-    expert.reset(1_000_000)
-    for _ in range(100):
+    expert = HuntExpert.for_env(env, **config)
+    obs, _ = env.reset(seed=seed)
+    expert.reset(seed)
+    for _ in range(steps):
         a = expert.act(obs)
         obs, _, terminated, _, info = env.step(a)
         assert not terminated
+    return expert, a, info
+
+
+def test_the_expert_flies_velocity_from_its_plan():
+    expert, a, info = _fly_expert_forest(1_000_000, 100)
     # After 2 s the loiter speed ramp (2 m/s^2) reaches the 2 m/s command and flies it.
     assert np.linalg.norm(info["v_W"][:2]) > 1.5
     # The inverse label: the published loop turns the action into the expert's own ctbr command.
@@ -198,16 +205,7 @@ def test_the_expert_flies_velocity_from_its_plan():
 def test_each_velocity_label_flies_the_forest(label):
     """Both labels fly 3 s of HuntForest-v0 at its 2 m/s through the velocity interface
     without a crash, and the lead label asks for about the commanded speed ahead."""
-    from controllers.hunt import HuntExpert
-
-    env = gym.make("HuntForest-v0", action_type="velocity")
-    expert = HuntExpert.for_env(env, velocity_label=label)
-    obs, _ = env.reset(seed=1_000_001)
-    expert.reset(1_000_001)
-    for _ in range(150):
-        a = expert.act(obs)
-        obs, _, terminated, _, info = env.step(a)
-        assert not terminated
+    _, a, info = _fly_expert_forest(1_000_001, 150, velocity_label=label)
     assert np.linalg.norm(info["v_W"][:2]) > 1.5
     if label == "lead":
         assert 0.15 <= a[0] <= 0.4  # 1.5-4 m/s of the 10 m/s full scale
