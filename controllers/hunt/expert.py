@@ -733,12 +733,8 @@ class HuntExpert:
         collective of ``u`` and the plan's body rate at its first node."""
         veh = self.vehicle
         thrusts = ACTIONS["thrusts"]
-        self._last_ctbr = None
-        if u is not None:  # the ctbr command of the plan, which the "inverse" velocity label flies
-            res = self._last_result
-            omega_B = res.states[1, OMEGA_B] if res is not None else np.zeros(3)
-            collective = float(np.sum(np.clip(np.asarray(u, dtype=float), 0.0, veh.max_motor_thrust)))
-            self._last_ctbr = (np.clip(ACTIONS["ctbr"].from_command(veh, (collective, omega_B)), -1.0, 1.0), obs)
+        # The plan's ctbr command, which the "inverse" velocity label flies.
+        self._last_ctbr = None if u is None else (self._ctbr_of(u), obs)
         if self.published.action_type == "velocity":  # the plan, or zero velocity: brake and hover
             return self.plan_velocity_action() if u is not None else np.zeros(4, np.float32)
         if u is None:  # brake and hover, from the observation alone
@@ -749,14 +745,19 @@ class HuntExpert:
             except (KeyError, TypeError, ValueError, IndexError):
                 a = thrusts.from_command(veh, np.full(4, veh.hover_thrust))
             u = thrusts.to_command(veh, np.asarray(a, dtype=float))
-        u = np.clip(np.asarray(u, dtype=float), 0.0, veh.max_motor_thrust)
         if self.published.action_type == "ctbr":
-            res = self._last_result
-            omega_B = res.states[1, OMEGA_B] if res is not None else np.zeros(3)
-            a = ACTIONS["ctbr"].from_command(veh, (float(np.sum(u)), omega_B))
-        else:
-            a = thrusts.from_command(veh, u)
+            return (self._last_ctbr[0] if self._last_ctbr is not None else self._ctbr_of(u)).astype(np.float32)
+        a = thrusts.from_command(veh, np.clip(np.asarray(u, dtype=float), 0.0, veh.max_motor_thrust))
         return np.clip(a, -1.0, 1.0).astype(np.float32)
+
+    def _ctbr_of(self, u: np.ndarray) -> np.ndarray:
+        """The normalised ``ctbr`` action (4,) of motor thrusts ``u`` [N]: their collective
+        (each clipped to the motor's range) and the plan's body rate at its first node."""
+        veh = self.vehicle
+        res = self._last_result
+        omega_B = res.states[1, OMEGA_B] if res is not None else np.zeros(3)
+        collective = float(np.sum(np.clip(np.asarray(u, dtype=float), 0.0, veh.max_motor_thrust)))
+        return np.clip(ACTIONS["ctbr"].from_command(veh, (collective, omega_B)), -1.0, 1.0)
 
     # ------------------------------------------------------------------ SB3 shape
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
