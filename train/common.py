@@ -29,6 +29,8 @@ __all__ = [
     "TaskOptions",
     "TrainOptions",
     "HoverOffsetAction",
+    "FilterPenalty",
+    "FILTER_INFO_KEYS",
     "TrainSeeds",
     "training_env",
     "env_factory",
@@ -124,6 +126,49 @@ class HoverOffsetAction(gym.ActionWrapper):
         return np.clip(np.asarray(action, dtype=np.float32) + self.offset, -1.0, 1.0)
 
 
+#: What :class:`FilterPenalty` adds to every step's ``info`` (the episode's counts so far),
+#: and so what ``Monitor`` records at an episode's end.
+FILTER_INFO_KEYS = ("filter_changed", "filter_infeasible", "filter_penalty")
+
+
+class FilterPenalty(gym.Wrapper):
+    """Safe RL's reward: ``reward - penalty * change`` of a
+    :class:`policies.safety_filter.SafetyFilterWrapper` inside it, where ``change`` is
+    ``|executed - proposed|_2`` in normalised action units (0 when the proposal passed).
+
+    The learner is paid for proposing what the filter admits, so that it does not lean on
+    the filter.  ``info`` carries the episode's counts so far (:data:`FILTER_INFO_KEYS`):
+    steps the filter changed (``filtered`` or ``infeasible``), steps it found infeasible
+    (the brake flew), and the penalty paid.
+    """
+
+    def __init__(self, env: gym.Env, penalty: float):
+        from policies.safety_filter import SafetyFilterWrapper
+
+        super().__init__(env)
+        check_at_least("filter penalty", penalty, 0.0)
+        inner = env
+        while not isinstance(inner, SafetyFilterWrapper):
+            if not isinstance(inner, gym.Wrapper):
+                raise TypeError("FilterPenalty needs a SafetyFilterWrapper inside it")
+            inner = inner.env
+        self.penalty = float(penalty)
+        self._counts = dict.fromkeys(FILTER_INFO_KEYS, 0.0)
+
+    def reset(self, **kwargs):
+        self._counts = dict.fromkeys(FILTER_INFO_KEYS, 0.0)
+        return self.env.reset(**kwargs)
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        report = info["safety_filter"]
+        cost = self.penalty * float(report["change"])
+        self._counts["filter_changed"] += report["status"] != "pass"
+        self._counts["filter_infeasible"] += report["status"] == "infeasible"
+        self._counts["filter_penalty"] += cost
+        return obs, float(reward) - cost, terminated, truncated, {**info, **self._counts}
+
+
 class TrainSeeds(gym.Wrapper):
     """Every ``reset`` without a seed draws one from a training suite (``eval.seeds``),
     so every training episode is a ``train`` seed; an explicit test seed is refused."""
@@ -149,23 +194,41 @@ class TrainSeeds(gym.Wrapper):
         return self.env.reset(seed=int(seed), options=options)
 
 
-def training_env(env_id: str, env_kwargs: Mapping[str, Any] | None = None) -> gym.Env:
+def training_env(
+    env_id: str, env_kwargs: Mapping[str, Any] | None = None, filter_penalty: float | None = None
+) -> gym.Env:
     """What a learner steps: :func:`eval.rollout.make_env` + :class:`HoverOffsetAction` +
-    :class:`hunt_env.FlattenHuntObservation`."""
+    :class:`hunt_env.FlattenHuntObservation`; with ``filter_penalty`` (safe RL) the safety
+    filter on the actions (:class:`policies.safety_filter.SafetyFilterWrapper`) and
+    :class:`FilterPenalty` between them, so that the filter sees the action flown."""
     import hunt_env
 
-    return hunt_env.FlattenHuntObservation(HoverOffsetAction(make_env(env_id, env_kwargs)))
+    env = make_env(env_id, env_kwargs)
+    if filter_penalty is not None:
+        from policies.safety_filter import SafetyFilterWrapper
+
+        env = FilterPenalty(SafetyFilterWrapper(env), filter_penalty)
+    return hunt_env.FlattenHuntObservation(HoverOffsetAction(env))
 
 
-def env_factory(env_id: str, env_kwargs: Mapping[str, Any], rank: int, seed: int, caller: str) -> Callable[[], gym.Env]:
+def env_factory(
+    env_id: str,
+    env_kwargs: Mapping[str, Any],
+    rank: int,
+    seed: int,
+    caller: str,
+    filter_penalty: float | None = None,
+) -> Callable[[], gym.Env]:
     """A picklable thunk for ``SubprocVecEnv``: :func:`training_env` on training seeds,
-    ``Monitor`` recording ``is_success`` and the termination reason."""
+    ``Monitor`` recording ``is_success`` and the termination reason (and, with the filter,
+    its counts :data:`FILTER_INFO_KEYS`)."""
 
     def thunk():
         from stable_baselines3.common.monitor import Monitor
 
-        env = TrainSeeds(training_env(env_id, env_kwargs), rng_seed=seed * 1000 + rank, caller=caller)
-        return Monitor(env, info_keywords=("is_success", "termination"))
+        env = TrainSeeds(training_env(env_id, env_kwargs, filter_penalty), rng_seed=seed * 1000 + rank, caller=caller)
+        keys = ("is_success", "termination") + (FILTER_INFO_KEYS if filter_penalty is not None else ())
+        return Monitor(env, info_keywords=keys)
 
     return thunk
 

@@ -9,6 +9,7 @@
     python -m train.ppo --env HuntForest-v0 --action-type velocity \
         --init-from checkpoints/dagger_all_velocity.zip --critic-warmup-steps 20000  # RecurrentPPO
     python -m train.ppo ... --curriculum --curriculum-window 50              # denser and faster as it learns
+    python -m train.ppo ... --safety-filter --filter-penalty 1.0             # safe RL: through the CBF filter
 
 Reads top to bottom: arguments, the vectorised environment (``SubprocVecEnv``,
 hover-centred actions, :class:`hunt_env.FlattenHuntObservation`, training seeds only,
@@ -43,6 +44,16 @@ rewards only (the inputs are normalised inside the network), and the saved zips 
 alike.  Its critic is untrained: ``--critic-warmup-steps`` freezes the actor for that
 many steps while the value function learns.
 
+``--safety-filter`` (safe RL) trains through the CBF safety filter
+(:class:`policies.safety_filter.SafetyFilterWrapper`): the learner's action is what the
+filter admits, and the reward loses ``--filter-penalty`` per unit of correction
+(:class:`train.common.FilterPenalty`).  ``episodes.csv`` then also counts, per episode,
+the steps the filter changed and found infeasible and the penalty paid;
+``result.json``'s ``training`` sums the training episodes' crashes either way, and
+``--eval-episodes`` evaluates the final policy with and without the filter.  The saved
+policy is the learner alone: fly it with the filter on (``eval.run --filter``) as it was
+trained.
+
 ``--resume`` continues the step count of a checkpoint (``reset_num_timesteps=False``)
 up to ``--total-timesteps``.  A checkpoint for another observation or action space, or
 an unreadable file, fails with a message saying which.
@@ -67,6 +78,7 @@ from hunt_env.cli import parse_args, to_config
 from hunt_env.validation import check_at_least
 from policies.learned import CheckpointError, check_compatible, read_meta
 from train.common import (
+    FILTER_INFO_KEYS,
     TrainOptions,
     env_factory,
     evaluate,
@@ -130,12 +142,18 @@ class Args(TrainOptions):
     """raise forest density and commanded speed with the training success rate (train.curriculum)"""
     curriculum_window: int = 50
     """finished training episodes per curriculum decision"""
+    safety_filter: bool = False
+    """safe RL: train with the CBF safety filter on the actions (policies.safety_filter) and
+    a reward penalty on its corrections (train.common.FilterPenalty)"""
+    filter_penalty: float = 1.0
+    """with --safety-filter: reward lost per step per unit of |executed - proposed|_2"""
 
     def __post_init__(self):
         super().__post_init__()
         for name in ("total_timesteps", "n_envs", "n_steps", "n_epochs", "curve_bin", "curriculum_window"):
             check_at_least(f"--{name.replace('_', '-')}", getattr(self, name), 1)
         check_at_least("--critic-warmup-steps", self.critic_warmup_steps, 0)
+        check_at_least("--filter-penalty", self.filter_penalty, 0.0)
         if self.resume and self.init_from:
             raise ValueError("--resume and --init-from exclude each other")
 
@@ -168,6 +186,8 @@ def _save_checkpoint(model, path: str, meta_fn) -> None:
 def _make_callbacks(args: Args, meta_fn, episodes_csv: str):
     from stable_baselines3.common.callbacks import BaseCallback
 
+    filter_keys = FILTER_INFO_KEYS if args.safety_filter else ()
+
     class AtomicCheckpoint(BaseCallback):
         """SB3's CheckpointCallback, but temp file + rename, and hunt_gym.json inside."""
 
@@ -195,7 +215,7 @@ def _make_callbacks(args: Args, meta_fn, episodes_csv: str):
             self._fh = open(episodes_csv, "a", newline="")
             self._w = csv.writer(self._fh)
             if new:
-                self._w.writerow(["timesteps", "return", "length", "is_success", "termination", "wall_s"])
+                self._w.writerow(["timesteps", "return", "length", "is_success", "termination", "wall_s", *filter_keys])
 
         def _on_step(self) -> bool:
             for info in self.locals.get("infos", []):
@@ -209,6 +229,7 @@ def _make_callbacks(args: Args, meta_fn, episodes_csv: str):
                             int(bool(info.get("is_success"))),
                             info.get("termination"),
                             f"{ep['t']:.1f}",
+                            *(f"{float(info[k]):.3f}" for k in filter_keys),
                         ]
                     )
             return True
@@ -258,6 +279,24 @@ class CriticWarmup(BaseCallback):
 
     def _on_training_end(self) -> None:
         self._release()
+
+
+def training_summary(episodes_csv: str) -> dict:
+    """What the training episodes did (``episodes.csv``): their count, success and crash
+    rates, terminations and, with ``--safety-filter``, the filter's totals."""
+    with open(episodes_csv) as fh:
+        rows = list(csv.DictReader(fh))
+    terms = [r["termination"] for r in rows]
+    out = {
+        "episodes": len(rows),
+        "success_rate": float(np.mean([int(r["is_success"]) for r in rows])) if rows else float("nan"),
+        "crash_rate": float(np.mean([t not in ("success", "timeout") for t in terms])) if rows else float("nan"),
+        "terminations": {t: terms.count(t) for t in sorted(set(terms))},
+    }
+    for key in FILTER_INFO_KEYS:
+        if rows and key in rows[0]:
+            out[f"{key}_total"] = float(sum(float(r[key]) for r in rows))
+    return out
 
 
 def learning_curve(episodes_csv: str, bin_steps: int, csv_out: str, png_out: str | None) -> list[dict]:
@@ -510,7 +549,18 @@ def main(argv=None) -> dict:
         if args.init_from and student_meta is None:
             raise SystemExit(f"--init-from: {args.init_from!r} has no hunt_gym.json; it is not a train.distill student")
 
-        fns = [env_factory(args.env, args.gym_kwargs, rank, args.seed, "train.ppo") for rank in range(args.n_envs)]
+        if args.resume:
+            trained_with = bool(((resume_meta or {}).get("train") or {}).get("safety_filter", False))
+            if trained_with != args.safety_filter:
+                raise SystemExit(
+                    f"--resume: the checkpoint was trained {'with' if trained_with else 'without'} the safety filter; "
+                    f"give {'--safety-filter' if trained_with else 'no --safety-filter'} to continue it"
+                )
+        penalty = args.filter_penalty if args.safety_filter else None
+        fns = [
+            env_factory(args.env, args.gym_kwargs, rank, args.seed, "train.ppo", filter_penalty=penalty)
+            for rank in range(args.n_envs)
+        ]
         venv = SubprocVecEnv(fns, start_method="spawn") if args.n_envs > 1 else DummyVecEnv(fns)
         try:
             if args.resume:
@@ -541,10 +591,14 @@ def main(argv=None) -> dict:
             os.path.join(args.out, "learning_curve.png"),
         )
         result["curve_end"] = curve[-1] if curve else None
+        result["training"] = training_summary(episodes_csv)
     if args.eval_episodes:
         options = RolloutOptions(workers=args.n_envs, progress=args.progress_bar)
-        recs = evaluate(f"ppo:{os.path.abspath(final)}", args.env, args.gym_kwargs, args.eval_episodes, options=options)
-        result["validation"] = summarise(recs)
+        spec = f"ppo:{os.path.abspath(final)}"
+        result["validation"] = summarise(evaluate(spec, args.env, args.gym_kwargs, args.eval_episodes, options=options))
+        if args.safety_filter:  # the policy flown as trained, too
+            recs = evaluate(spec, args.env, args.gym_kwargs, args.eval_episodes, safety_filter=True, options=options)
+            result["validation_filter"] = summarise(recs)
     write_json_atomic(os.path.join(args.out, "result.json"), result)
     print(json.dumps(result, default=str))
     return result
