@@ -9,6 +9,7 @@ no compile in the fast suite); one slow test checks the compiled rows against it
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import casadi as ca
@@ -726,3 +727,125 @@ def test_compiled_rows_match_the_virtual_machine():
         G2, b2 = vm.constraint_rows(x0, u, O, real, altitude=1.5)
         np.testing.assert_allclose(G1, G2, rtol=1e-9, atol=1e-9)
         np.testing.assert_allclose(b1, b2, rtol=1e-9, atol=1e-9)
+
+
+def _near_points(pts, real, within, n_offsets):
+    """The real obstacle points (not the unseen-space ones) nearer than ``within``."""
+    return [p for p, r in zip(pts[:n_offsets], real[:n_offsets]) if r and np.linalg.norm(p) < within]
+
+
+def test_a_trunk_inside_the_near_range_is_remembered_while_the_brake_holds_the_vehicle():
+    """A trunk 0.5 m ahead, then nothing (the camera's near range: 0.3 m from the lens):
+    held beside it for 10 s the trunk stays a point (at 3 s it was forgotten and a velocity
+    student crept into it, twice in 100 board episodes); flown 3.2 m back and forth to the
+    same place it is forgotten (dead-reckoned offsets drift with the distance flown)."""
+    camera = HuntEnv(task="HuntForest-v0", depth=False).published.camera
+    est = OnboardEstimate(camera, 0.02, SafetyFilterConfig())
+    n = est.config.n_rows - est.config.n_unseen
+    h, w = camera.height, camera.width
+    trunk = np.zeros((h, w), np.float32)
+    trunk[h // 2 - 2 : h // 2 + 2, w // 2 - 2 : w // 2 + 2] = 0.5
+
+    def blind(k):  # frames without returns, each a new one (a far pixel flickers)
+        d = np.zeros((h, w), np.float32)
+        d[0, 0] = 19.0 + 0.1 * (k % 2)
+        return d
+
+    _, pts, real, _ = est.update(dict(_level_obs((0.0, 0.0, 0.0)), depth=trunk))
+    assert _near_points(pts, real, 0.8, n)
+    for k in range(500):
+        _, pts, real, _ = est.update(dict(_level_obs((0.0, 0.0, 0.0)), depth=blind(k)))
+    assert _near_points(pts, real, 0.8, n), "the trunk beside the held vehicle was forgotten"
+    for k in range(160):
+        _, pts, real, _ = est.update(dict(_level_obs((0.0, 1.0 if k < 80 else -1.0, 0.0)), depth=blind(k)))
+    assert est.travel_m.size == 0 or est.travel_m.max() < 3.0
+    assert not _near_points(pts, real, 0.8, n)
+
+
+def test_recovery_velocity_points_away_from_what_lies_inside_r_safe(filters):
+    """0.3 m ahead (half inside the 0.6 m radius): 0.3 m/s straight back; a point above it
+    pushes only horizontally; two points either side balance; outside r_safe: hold."""
+    f = filters["ctbr"]
+    speed = f.config.recovery_speed
+    np.testing.assert_allclose(f.recovery_velocity(*points(f, [[0.3, 0.0, 0.0]])), [-speed, 0.0, 0.0], atol=1e-12)
+    v = f.recovery_velocity(*points(f, [[0.2, 0.2, 0.3]]))
+    np.testing.assert_allclose(v, [-speed / math.sqrt(2), -speed / math.sqrt(2), 0.0], atol=1e-12)
+    np.testing.assert_allclose(f.recovery_velocity(*points(f, [[0.0, 0.3, 0.0], [0.0, -0.3, 0.0]])), 0.0)
+    np.testing.assert_allclose(f.recovery_velocity(*points(f, [[0.7, 0.0, 0.0]])), 0.0)
+    # The nearer of two points on one side dominates.
+    v = f.recovery_velocity(*points(f, [[0.25, 0.0, 0.0], [0.0, 0.5, 0.0]]))
+    assert v[0] < -0.25 and -0.1 < v[1] < 0.0
+
+
+@pytest.mark.parametrize("action_type", ["ctbr", "thrusts", "velocity"])
+def test_infeasible_beside_a_trunk_the_brake_backs_away(action_type):
+    """Drifting at 0.2 m/s onto a point 0.25 m ahead (inside r_safe; no action keeps the
+    rows): the brake flies 0.3 m/s back instead of holding still, yawed 90 deg too.
+    Through the thrust and rate brakes that is the brake of the velocity offset by the
+    target (pitch back at rest); through the velocity controller, the command itself."""
+    f = SafetyFilter(VEH, action_type, CFG)
+    O, real = points(f, [[0.0, 0.25, 0.0]])
+    yawed = (math.cos(math.pi / 4), 0.0, 0.0, math.sin(math.pi / 4))  # body x along R's y
+    x0 = state(v=(0.0, 0.2, 0.0), q=yawed)
+    proposal = np.zeros(4, np.float32) if action_type == "velocity" else hover(action_type)
+    r = f.filter(proposal, x0, O, real)
+    assert r.status == "infeasible"
+    v_target = f.recovery_velocity(O, real)
+    np.testing.assert_allclose(v_target, [0.0, -CFG.recovery_speed, 0.0], atol=1e-12)
+    np.testing.assert_allclose(r.action, f.brake_action(x0, v_target))
+    if action_type == "velocity":
+        v_cmd_H, yaw_rate = ACTIONS["velocity"].to_command(VEH, r.action)
+        np.testing.assert_allclose(v_cmd_H, [-CFG.recovery_speed, 0.0, 0.0], atol=1e-6)  # back along the heading
+        assert yaw_rate == 0.0
+    else:
+        shifted = x0.copy()
+        shifted[V_RB] = x0[V_RB] - v_target
+        np.testing.assert_allclose(r.action, f.brake_action(shifted))
+        assert not np.allclose(r.action, f.brake_action(x0), atol=1e-3)  # not the plain brake
+    hold = SafetyFilter(VEH, action_type, dataclasses.replace(CFG, recovery_speed=0.0))
+    np.testing.assert_allclose(hold.filter(proposal, x0, O, real).action, hold.brake_action(x0))
+
+
+def _depth_of(camera, points_B, background=0.0):
+    """A z-depth image whose returns are ``points_B`` (body axes, level and at rest: R = B),
+    each on a 3x3 patch of pixels; elsewhere ``background`` (0: no return)."""
+    depth = np.full((camera.height, camera.width), background, np.float32)
+    for p in np.atleast_2d(points_B):
+        p_C = (np.asarray(p, float) - np.asarray(camera.p_BC, float)) @ camera.R_BC
+        u, v = np.floor(camera.project(p_C)).astype(int)
+        depth[max(v - 1, 0) : v + 2, max(u - 1, 0) : u + 2] = p_C[2]
+    return depth
+
+
+def test_a_bush_seen_beyond_a_nearer_trunk_becomes_a_row_when_the_body_reaches_it():
+    """A trunk 0.8 m ahead-left and a bush 1.2 m ahead, 0.4 m below; then nothing in view
+    while the body flies 1.2 m forward: the bush, under the body now, is a point row
+    within r_safe (only the 4 nearest of each frame were remembered before: the trunk's)."""
+    camera = HuntEnv(task="HuntForest-v0", depth=False).published.camera
+    est = OnboardEstimate(camera, 0.02, SafetyFilterConfig())
+    n = est.config.n_rows - est.config.n_unseen
+    frame = _depth_of(camera, [[0.8, 0.25, 0.0], [0.8, 0.3, 0.05], [1.2, 0.0, -0.4]])
+    est.update(dict(_level_obs((0.0, 0.0, 0.0)), depth=frame))
+    empty = np.zeros_like(frame)
+    for k in range(60):
+        empty[0, 0] = 19.0 + 0.1 * (k % 2)  # a new frame each step
+        _, pts, real, _ = est.update(dict(_level_obs((1.0, 0.0, 0.0)), depth=empty.copy()))
+    below = [p for p in _near_points(pts, real, est.config.r_safe, n) if p[2] < -0.2]
+    assert below, "the bush under the body is not a point row"
+    np.testing.assert_allclose(below[0], [0.0, 0.0, -0.4], atol=0.15)
+
+
+def test_a_remembered_point_the_frame_sees_through_is_dropped():
+    """A return 1.5 m ahead (a target that moves on): the next frame sees 4 m at its
+    pixel, and it is gone; one whose pixel has no return (sky, near range) stays."""
+    camera = HuntEnv(task="HuntForest-v0", depth=False).published.camera
+    est = OnboardEstimate(camera, 0.02, SafetyFilterConfig(n_obstacles=1))
+    here = [[1.5, 0.0, 0.0]]
+    est.update(dict(_level_obs((0.0, 0.0, 0.0)), depth=_depth_of(camera, here)))
+    assert np.min(np.linalg.norm(est.map_R - here[0], axis=1)) < 0.15
+    blank = _depth_of(camera, np.zeros((0, 3)))
+    blank[0, 0] = 19.0
+    est.update(dict(_level_obs((0.0, 0.0, 0.0)), depth=blank))  # no return at its pixel: kept
+    assert np.min(np.linalg.norm(est.map_R - here[0], axis=1)) < 0.15
+    est.update(dict(_level_obs((0.0, 0.0, 0.0)), depth=_depth_of(camera, [[4.0, 0.0, 0.0]])))
+    assert not len(est.map_R) or np.min(np.linalg.norm(est.map_R - here[0], axis=1)) > 0.5

@@ -25,10 +25,14 @@ __all__ = [
 #: returns out of the seen range, the accelerometer between odometry frames, the
 #: desaturated thrusts brake, the surface below a down-looking camera rising toward the body.
 #: 4: for the velocity type, the held odometry velocity and every return in the seen range again.
-FILTER_VERSION = 4
+#: 5: the nearest rows from a local map of every return within 3 m, forgotten by distance
+#: flown (``memory_travel``) or when seen through, not the 4 nearest of each frame for 3 s;
+#: the brake backs away from points inside ``r_safe`` (``recovery_speed``).
+FILTER_VERSION = 5
 #: The version of the filter each action type flies: a change that leaves an action
-#: type's filter as it was leaves its version (version 4 changed the velocity type only).
-FILTER_VERSIONS = {"thrusts": 3, "ctbr": 3, "velocity": 4}
+#: type's filter as it was leaves its version (version 4 changed the velocity type only,
+#: version 5 every type).
+FILTER_VERSIONS = {"thrusts": 5, "ctbr": 5, "velocity": 5}
 
 
 def filter_version(action_type: str) -> int:
@@ -66,6 +70,11 @@ class SafetyFilterConfig:
     :param brake_k_v: horizontal velocity gain of the brake [1/s].
     :param brake_k_vz: vertical velocity gain of the brake [1/s].
     :param brake_k_att: attitude gain of the brake [1/s].
+    :param recovery_speed: where no action is safe and obstacle points lie inside
+        ``r_safe``, the brake flies this horizontal speed away from them [m/s]
+        (:meth:`SafetyFilter.recovery_velocity`) instead of holding still: held by the
+        odometry's velocity beside a trunk, the vehicle drifted with the odometry's
+        bias into it (3 of 100 filtered board episodes of a velocity student).  0: hold.
     :param brake_max_tilt: tilt limit of the brake [rad].
     :param brake_max_rate: the brake's roll/pitch rate command saturates (smoothly) at
         this [rad/s]; below ``rate_max`` so that the brake keeps the rate row.
@@ -109,9 +118,18 @@ class SafetyFilterConfig:
         overshoot (about 0.15 m arresting a 3 m/s free fall) and the barometer's bias (0.2 m
         standard deviation, walking): at 0.5 m a zero-thrust fall was arrested 5 cm above
         the floor under a +0.3 m bias and the vehicle touched down.
-    :param memory_s: how long a point stays a candidate for the nearest rows after it
-        was last selected [s] (moved by ``-v dt`` meanwhile).
+    :param memory_s: how long a remembered return (the local map the nearest rows come
+        from) is kept after it was seen [s] (moved by ``-v dt`` meanwhile).  30 s: a vehicle held by
+        the brake within the camera's near range of a trunk never sees it again, and at
+        3 s the remembered trunk was forgotten and the proposal flew into it (2 of 100
+        filtered board episodes of a velocity student).
+    :param memory_travel: a remembered return is also forgotten once the body has flown
+        this far since it was seen [m]: the dead-reckoned offsets drift with the
+        distance flown, hardly while the brake holds the vehicle.
     :param memory_radius: only points nearer than this are remembered [m].
+    :param map_voxel: the remembered returns keep one point per cube of this edge [m].
+    :param carve_margin: a remembered point is dropped when the frame sees a return this
+        much beyond it at its pixel [m] (the depth noise, a trunk's curvature).
     :param unseen_distance: virtual points this far to the left, right and back of the
         body (horizontal, at the current heading) stand for the space the forward camera
         has not seen: unseen is treated as occupied, which bounds the speed toward it
@@ -173,6 +191,7 @@ class SafetyFilterConfig:
     brake_k_v: float = 5.0
     brake_k_vz: float = 3.0
     brake_k_att: float = 12.0
+    recovery_speed: float = 0.3
     brake_max_tilt: float = math.radians(35.0)
     brake_max_rate: float = 4.5
     tilt_max: float | None = math.radians(70.0)
@@ -186,7 +205,8 @@ class SafetyFilterConfig:
     depth_stride: int = 1
     ttc_max: float = 2.0
     ground_clearance: float | None = 0.9
-    memory_s: float = 3.0
+    memory_s: float = 30.0
+    memory_travel: float = 3.0
     unseen_distance: float | None = 1.5
     unseen_ahead_distance: float = 3.0
     unseen_above_distance: float = 2.0
@@ -198,6 +218,8 @@ class SafetyFilterConfig:
     fov_half_angle: float | None = None
     fov_speed: float = 0.5
     memory_radius: float = 3.0
+    map_voxel: float = 0.2
+    carve_margin: float = 0.3
     weights: tuple[float, float, float, float] | None = None
     sqp_iterations: int = 2
     relinearise_change: float = 0.1
@@ -226,7 +248,10 @@ class SafetyFilterConfig:
             "eps",
             "ttc_max",
             "memory_s",
+            "memory_travel",
             "memory_radius",
+            "map_voxel",
+            "carve_margin",
             "brake_k_v",
             "brake_k_vz",
             "brake_k_att",
@@ -278,8 +303,8 @@ class SafetyFilterConfig:
             raise ValueError(f"SafetyFilterConfig.seen_speed_min must be > 0, got {self.seen_speed_min!r}")
         if not 0 < self.brake_max_tilt < math.pi / 2:
             raise ValueError(f"SafetyFilterConfig.brake_max_tilt must be in (0, pi/2) rad, got {self.brake_max_tilt!r}")
-        for name in ("change_tol", "residual_tol", "margin"):
-            if not getattr(self, name) >= 0:
+        for name in ("change_tol", "residual_tol", "margin", "recovery_speed"):
+            if not (np.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
                 raise ValueError(f"SafetyFilterConfig.{name} must be >= 0, got {getattr(self, name)!r}")
 
     @property

@@ -12,9 +12,12 @@ body offsets between frames and moved by ``-v_RB dt`` as the expert does.  No de
 
 The points: the expert's own TTC selection
 (:func:`controllers.hunt.obstacles.select_obstacles_by_ttc`, shared code) for K = 10
-points, ranked with ``r_safe = 0`` and ``ttc_max = 2 s``, plus the 4 nearest points of
-the frame and of the points selected over the last 3 s within 3 m (moved with the body:
-a trunk inside the camera's 0.3 m near range or turned out of view is still there), and
+points, ranked with ``r_safe = 0`` and ``ttc_max = 2 s``, plus, every step, the 4
+nearest points of a local map: every return within 3 m, one per 0.2 m cube, moved with
+the body and kept until the body has flown 3 m (or 30 s passed) or a frame sees through
+it (a trunk inside the camera's 0.3 m near range or turned out of view is still there,
+however long the brake holds the vehicle beside it, and so is a bush that slid under
+the forward camera), and
 virtual points 1.5 m left, right and behind for the space the forward camera has not
 seen, one 2 m above (a trunk goes on above the part the camera saw), and, for a forward
 camera, one 3 m ahead while the heading is out of its view (the vehicle pitched beyond
@@ -99,8 +102,13 @@ class OnboardEstimate:
     def reset(self) -> None:
         self.motor_thrusts = np.full(4, self.vehicle.hover_thrust)
         self.v_RB = np.zeros(3)
-        self.offsets_R = np.zeros((0, 3))
+        self.offsets_R = np.zeros((0, 3))  # the point rows' offsets: TTC points, then nearest
         self.ages_s = np.zeros(0)
+        self.travel_m = np.zeros(0)  # distance flown since each offset was seen [m]
+        self._ttc_R = np.zeros((0, 3))  # the last frame's TTC points, moved with the body
+        self.map_R = np.zeros((0, 3))  # remembered returns (local map, body-centred R axes)
+        self.map_age_s = np.zeros(0)
+        self.map_travel_m = np.zeros(0)
         self._last_depth = None
         self.seen_range_m: float | None = None  # no depth frame yet
         # How far the unseen space is to the left, right, behind and (a down-looking
@@ -136,9 +144,10 @@ class OnboardEstimate:
         x0[Q_RB] = q
         x0[OMEGA_B] = np.where(np.isfinite(gyro), gyro, 0.0)
         # Between depth frames the body-relative offsets move opposite to the body.
-        if len(self.offsets_R):
-            self.offsets_R = self.offsets_R - self.v_RB * self.dt
-            self.ages_s = self.ages_s + self.dt
+        self._ttc_R = self._ttc_R - self.v_RB * self.dt
+        self.map_R = self.map_R - self.v_RB * self.dt
+        self.map_age_s = self.map_age_s + self.dt
+        self.map_travel_m = self.map_travel_m + float(np.linalg.norm(self.v_RB)) * self.dt
         self._advance_unseen(q)
         alt = obs.get("altitude")
         alt = float(np.asarray(alt, dtype=float).reshape(-1)[0]) if alt is not None else None
@@ -149,7 +158,8 @@ class OnboardEstimate:
             d = np.where(np.isfinite(depth), depth, 0.0)
             pts = depth_to_points_R(d, self.camera, q, np.zeros(3), stride=self.config.depth_stride)
             self.seen_range_m = self._seen_range(d, pts, alt)
-            self._select_points(pts)
+            self._select_points(pts, d, q)
+        self._nearest_rows()
         points, is_real = self._point_rows(q)
         cfg = self.config
         if self.unseen_m is not None and not self._mount_sees_heading() and cfg.ground_clearance is not None:
@@ -213,9 +223,10 @@ class OnboardEstimate:
             f_cmd = rate_loop(np.asarray(x0[OMEGA_B], dtype=float))
         self.motor_thrusts = motor_lag_step(self.motor_thrusts, f_cmd, self.dt, self.vehicle.motor_time_constant)
 
-    def _select_points(self, pts: np.ndarray) -> None:
-        """The offsets of a new depth frame (its returns ``pts`` in R axes about the
-        body, [m]): its TTC points, then the nearest of the frame's and the remembered points."""
+    def _select_points(self, pts: np.ndarray, depth: np.ndarray, q: np.ndarray) -> None:
+        """A new depth frame (its returns ``pts`` in R axes about the body [m], the
+        image ``depth`` it came from, the attitude ``q``): its TTC points, and the local
+        map of remembered returns (:meth:`_remember`)."""
         cfg = self.config
         if not self._mount_sees_heading() and len(pts):
             # The lower edge saw free space below only down to the returns there: the
@@ -241,23 +252,82 @@ class OnboardEstimate:
         # tangential ones rank first) within ttc_max; beyond it by distance, so that a
         # slow drift toward far points never pushes the nearest ones out of the K.
         sel = select_obstacles_by_ttc(pts, np.zeros(3), self.v_RB, K=cfg.n_obstacles, r_safe=0.0, ttc_max=cfg.ttc_max)
-        chosen = [sel.points_R[sel.is_real]]
-        ages = [np.zeros(int(sel.is_real.sum()))]
+        self._ttc_R = sel.points_R[sel.is_real]
         if cfg.n_nearest:
-            # The nearest points of this frame and of the remembered ones: a trunk
-            # closer than the camera's near range (0.3 m) or turned out of view
-            # is still there.
-            keep = (self.ages_s < cfg.memory_s) & (np.linalg.norm(self.offsets_R, axis=1) < cfg.memory_radius)
-            cand = np.concatenate([pts, self.offsets_R[keep]])
-            cand_age = np.concatenate([np.zeros(len(pts)), self.ages_s[keep]])
-            if len(cand):
-                dist = np.einsum("ij,ij->i", cand, cand)
-                k = min(cfg.n_nearest, len(cand))
-                idx = np.argpartition(dist, k - 1)[:k] if len(cand) > k else np.arange(len(cand))
-                chosen.append(cand[idx])
-                ages.append(cand_age[idx])
-        self.offsets_R = np.concatenate(chosen)
-        self.ages_s = np.concatenate(ages)
+            self._remember(pts, depth, q)
+
+    def _remember(self, pts: np.ndarray, depth: np.ndarray, q: np.ndarray) -> None:
+        """The local map the nearest rows come from: every return within
+        ``memory_radius``, one per ``map_voxel`` cube (the newest), moved with the body and
+        kept until the body has flown ``memory_travel`` (or ``memory_s`` passed).  A
+        remembered point that this frame sees through (a return beyond it at its pixel:
+        a moving target has gone, or the return was noise) is dropped; one the camera
+        cannot see (out of view, inside the near range, or hidden) is kept: a trunk
+        beside the body, a bush that slid under it.  Before, only the 4 nearest points of
+        each frame were kept, and a bush seen beyond a nearer trunk was forgotten before
+        the vehicle sank onto it."""
+        cfg = self.config
+        # A down-looking mount's crown points are lifted to body height (_select_points):
+        # not where their returns were, so the frame would see through them.
+        carve = self._mount_sees_heading()
+        keep = ~self._seen_through(self.map_R, depth, q) if carve else np.ones(len(self.map_R), dtype=bool)
+        near = np.einsum("ij,ij->i", pts, pts) < cfg.memory_radius**2
+        new = pts[near]
+        P = np.concatenate([new, self.map_R[keep]])
+        age = np.concatenate([np.zeros(len(new)), self.map_age_s[keep]])
+        travel = np.concatenate([np.zeros(len(new)), self.map_travel_m[keep]])
+        if len(P):
+            _, first = np.unique(np.floor(P / cfg.map_voxel).astype(np.int64), axis=0, return_index=True)
+            P, age, travel = P[first], age[first], travel[first]
+        self.map_R, self.map_age_s, self.map_travel_m = P, age, travel
+
+    def _seen_through(self, P: np.ndarray, depth: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """Which points ``P`` (R axes about the body) the frame ``depth`` sees through:
+        in view beyond the near range, with a return more than ``carve_margin`` beyond."""
+        if not len(P):
+            return np.zeros(0, dtype=bool)
+        cam = self.camera
+        H, W = depth.shape
+        cam = cam if (cam.width, cam.height) == (W, H) else cam.scaled(W, H)
+        p_C = ((P @ quat_to_rotmat(q)) - np.asarray(cam.p_BC, dtype=float)) @ cam.R_BC
+        z = p_C[:, 2]
+        ahead = z > cam.near
+        out = np.zeros(len(P), dtype=bool)
+        if not ahead.any():
+            return out
+        uv = np.floor(cam.project(p_C[ahead])).astype(np.int64)
+        inside = (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
+        idx = np.flatnonzero(ahead)[inside]
+        d = depth[uv[inside, 1], uv[inside, 0]]
+        out[idx] = (d > 0.0) & (d > z[idx] + self.config.carve_margin)
+        return out
+
+    def _nearest_rows(self) -> None:
+        """The point rows' offsets this step: the last frame's TTC points, then the
+        ``n_nearest`` nearest remembered returns (the map moves every step, so a point
+        beside or below the body becomes a row as the body nears it)."""
+        cfg = self.config
+        alive = (
+            (self.map_age_s < cfg.memory_s)
+            & (self.map_travel_m < cfg.memory_travel)
+            & (np.einsum("ij,ij->i", self.map_R, self.map_R) < cfg.memory_radius**2)
+        )
+        if not alive.all():
+            self.map_R, self.map_age_s, self.map_travel_m = (
+                self.map_R[alive],
+                self.map_age_s[alive],
+                self.map_travel_m[alive],
+            )
+        k = min(cfg.n_nearest, len(self.map_R))
+        if k:
+            dist = np.einsum("ij,ij->i", self.map_R, self.map_R)
+            idx = np.argpartition(dist, k - 1)[:k] if len(dist) > k else np.arange(len(dist))
+        else:
+            idx = np.zeros(0, dtype=np.int64)
+        n_ttc = len(self._ttc_R)
+        self.offsets_R = np.concatenate([self._ttc_R, self.map_R[idx]])
+        self.ages_s = np.concatenate([np.zeros(n_ttc), self.map_age_s[idx]])
+        self.travel_m = np.concatenate([np.zeros(n_ttc), self.map_travel_m[idx]])
 
     def _point_rows(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(points_R (K, 3), is_real (K,))``: the offsets, padding, then the unseen-space

@@ -22,7 +22,9 @@ Where OSQP stops short (its iteration limit, an inaccurate solve, a residual wor
 solves the same small dense problem, or proves it infeasible.  Infeasible problems (a
 violated row no input reaches, OSQP's or DAQP's infeasibility certificate) return the
 brake (:func:`policies.safety_filter.model.brake_function`) as ``infeasible``: no action
-satisfies the linearised rows, and the brake is what the rows assumed after any action.
+satisfies the linearised rows, and the brake is what the rows assumed after any action
+(where obstacle points lie inside ``r_safe`` it backs away from them at
+``recovery_speed``: :meth:`SafetyFilter.recovery_velocity`).
 ``solver_failed`` (the brake too) is left for DAQP failing as well.
 """
 
@@ -37,10 +39,11 @@ import osqp
 import scipy.sparse as sp
 
 from controllers.hunt.codegen import load_function
-from controllers.hunt.model import NU, NX, Q_RB, QuadrotorModel
+from controllers.hunt.model import NU, NX, Q_RB, V_RB, QuadrotorModel
 from hunt_env import actions
 from hunt_env.frames import quat_to_rotmat
 from hunt_env.vehicle import VehicleParams
+from hunt_env.velocity_control import NUMPY_OPS, heading_of
 from policies.safety_filter.config import DEFAULT_WEIGHTS, FilterResult, SafetyFilterConfig
 from policies.safety_filter.model import N_EXTRA_ROWS, N_FOV_ROWS, brake_function, lookahead_function, packed_function
 
@@ -277,12 +280,12 @@ class SafetyFilter:
         for iteration in range(int(cfg.sqp_iterations)):
             dead = active & ~np.any(G != 0.0, axis=1)
             if np.any(b[dead] > 0.0):  # a violated row no input reaches
-                return self._brake(u_l, x0, "infeasible", residual0, solve_ms)
+                return self._brake(u_l, x0, "infeasible", residual0, solve_ms, points_R, is_real)
             t0 = time.perf_counter()
             u, status = self._qp(u_l, G, b, active & ~dead)
             solve_ms += 1e3 * (time.perf_counter() - t0)
             if u is None:
-                return self._brake(u_l, x0, status, residual0, solve_ms)
+                return self._brake(u_l, x0, status, residual0, solve_ms, points_R, is_real)
             residual = float(np.min(G[active] @ u - b[active]))
             if iteration + 1 == cfg.sqp_iterations or np.linalg.norm(u - u_lin) < cfg.relinearise_change:
                 break
@@ -341,12 +344,40 @@ class SafetyFilter:
         self._solver.update(q=-2.0 * self._weights * u_l, Ax=self._Ax.reshape(-1), l=l)
         return self._solver.solve(raise_error=False)
 
-    def brake_action(self, x0: np.ndarray) -> np.ndarray:
-        """The brake (:mod:`policies.safety_filter.model`) at the estimate ``x0``, clipped to the bounds."""
-        a = np.asarray(self._brake_fn(np.asarray(x0, dtype=float))).ravel()
+    def brake_action(self, x0: np.ndarray, v_target_R: np.ndarray | None = None) -> np.ndarray:
+        """The brake (:mod:`policies.safety_filter.model`) at the estimate ``x0``, clipped
+        to the bounds; with ``v_target_R`` [m/s] it flies that velocity instead of zero
+        (the thrust and rate brakes are velocity feedback: fed ``v - v_target`` they track
+        ``v_target``; the velocity type commands it in the heading frame)."""
+        x = np.asarray(x0, dtype=float)
+        if v_target_R is not None and np.any(v_target_R):
+            if self.action_type == "velocity":
+                R_HR = heading_of(quat_to_rotmat(x[Q_RB]), NUMPY_OPS)
+                velocity = actions.ACTIONS["velocity"]
+                return np.clip(velocity.from_command(self.vehicle, (R_HR @ v_target_R, 0.0)), -1, 1).astype(np.float32)
+            x = x.copy()
+            x[V_RB] = x[V_RB] - v_target_R
+        a = np.asarray(self._brake_fn(x)).ravel()
         a = np.where(np.isfinite(a), a, 0.0)
         return np.clip(a, -1.0, 1.0).astype(np.float32)
 
-    def _brake(self, u_l, x0, status, residual, solve_ms) -> FilterResult:
-        a = self.brake_action(x0)
+    def recovery_velocity(self, points_R: np.ndarray, is_real: np.ndarray) -> np.ndarray:
+        """The brake's velocity [m/s] in R where no action is safe: ``recovery_speed``
+        horizontally away from the real points inside ``r_safe`` (each weighted by how far
+        inside it lies), zero where none is (or they balance).  Only the horizontal: the
+        obstacles are trunks and walls, and the ground keeps its own row."""
+        cfg = self.config
+        P = np.asarray(points_R, dtype=float).reshape(self.n_points, 3)[np.asarray(is_real, dtype=bool).ravel()]
+        d = np.linalg.norm(P, axis=1)
+        inside = (d < cfg.r_safe) & (d > 1e-6)
+        if cfg.recovery_speed <= 0.0 or not inside.any():
+            return np.zeros(3)
+        push = -(((cfg.r_safe - d[inside]) / (cfg.r_safe * d[inside]))[:, None] * P[inside]).sum(axis=0)
+        push[2] = 0.0
+        n = float(np.linalg.norm(push))
+        return np.zeros(3) if n < 1e-9 else cfg.recovery_speed * push / n
+
+    def _brake(self, u_l, x0, status, residual, solve_ms, points_R=None, is_real=None) -> FilterResult:
+        v_target = None if points_R is None else self.recovery_velocity(points_R, is_real)
+        a = self.brake_action(x0, v_target)
         return FilterResult(a, status, float(np.linalg.norm(a - u_l)), residual, solve_ms)
