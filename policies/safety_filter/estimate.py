@@ -277,7 +277,9 @@ class OnboardEstimate:
         age = np.concatenate([np.zeros(len(new)), self.map_age_s[keep]])
         travel = np.concatenate([np.zeros(len(new)), self.map_travel_m[keep]])
         if len(P):
-            _, first = np.unique(np.floor(P / cfg.map_voxel).astype(np.int64), axis=0, return_index=True)
+            # One key per cube: 21 bits per axis (np.unique on rows is ten times slower).
+            k = np.floor(P / cfg.map_voxel).astype(np.int64) + (1 << 20)
+            _, first = np.unique((k[:, 0] << 42) | (k[:, 1] << 21) | k[:, 2], return_index=True)
             P, age, travel = P[first], age[first], travel[first]
         self.map_R, self.map_age_s, self.map_travel_m = P, age, travel
 
