@@ -758,7 +758,7 @@ def test_a_trunk_inside_the_near_range_is_remembered_while_the_brake_holds_the_v
     assert _near_points(pts, real, 0.8, n), "the trunk beside the held vehicle was forgotten"
     for k in range(160):
         _, pts, real, _ = est.update(dict(_level_obs((0.0, 1.0 if k < 80 else -1.0, 0.0)), depth=blind(k)))
-    assert est.travel_m.size == 0 or est.travel_m.max() < 3.0
+    assert est.map_travel_m.size == 0 or est.map_travel_m.max() < 3.0
     assert not _near_points(pts, real, 0.8, n)
 
 

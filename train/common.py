@@ -137,9 +137,9 @@ class FilterPenalty(gym.Wrapper):
     ``|executed - proposed|_2`` in normalised action units (0 when the proposal passed).
 
     The learner is paid for proposing what the filter admits, so that it does not lean on
-    the filter.  ``info`` carries the episode's counts so far (:data:`FILTER_INFO_KEYS`):
-    steps the filter changed (``filtered`` or ``infeasible``), steps it found infeasible
-    (the brake flew), and the penalty paid.
+    the filter.  ``info`` carries the episode's counts so far (:data:`FILTER_INFO_KEYS`),
+    read from the filter's own ``filter_stats``: steps it changed (every status but
+    ``pass``), steps it found infeasible (the brake flew), and the penalty paid.
     """
 
     def __init__(self, env: gym.Env, penalty: float):
@@ -152,21 +152,19 @@ class FilterPenalty(gym.Wrapper):
             if not isinstance(inner, gym.Wrapper):
                 raise TypeError("FilterPenalty needs a SafetyFilterWrapper inside it")
             inner = inner.env
+        self.safety_filter_env = inner
         self.penalty = float(penalty)
-        self._counts = dict.fromkeys(FILTER_INFO_KEYS, 0.0)
-
-    def reset(self, **kwargs):
-        self._counts = dict.fromkeys(FILTER_INFO_KEYS, 0.0)
-        return self.env.reset(**kwargs)
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
-        report = info["safety_filter"]
-        cost = self.penalty * float(report["change"])
-        self._counts["filter_changed"] += report["status"] != "pass"
-        self._counts["filter_infeasible"] += report["status"] == "infeasible"
-        self._counts["filter_penalty"] += cost
-        return obs, float(reward) - cost, terminated, truncated, {**info, **self._counts}
+        stats = self.safety_filter_env.filter_stats
+        counts = {
+            "filter_changed": float(stats["steps"] - stats["pass"]),
+            "filter_infeasible": float(stats["infeasible"]),
+            "filter_penalty": self.penalty * stats["action_change_sum"],
+        }
+        cost = self.penalty * float(info["safety_filter"]["change"])
+        return obs, float(reward) - cost, terminated, truncated, {**info, **counts}
 
 
 class TrainSeeds(gym.Wrapper):

@@ -51,7 +51,7 @@ filter admits, and the reward loses ``--filter-penalty`` per unit of correction
 the steps the filter changed and found infeasible and the penalty paid;
 ``result.json``'s ``training`` sums the training episodes' crashes either way, and
 ``--eval-episodes`` evaluates the final policy with and without the filter.  The saved
-policy is the learner alone: fly it with the filter on (``eval.run --filter``) as it was
+policy is the learner alone: fly it with the filter on (``eval.run --safety-filter``) as it was
 trained.
 
 ``--resume`` continues the step count of a checkpoint (``reset_num_timesteps=False``)

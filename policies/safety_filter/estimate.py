@@ -103,8 +103,6 @@ class OnboardEstimate:
         self.motor_thrusts = np.full(4, self.vehicle.hover_thrust)
         self.v_RB = np.zeros(3)
         self.offsets_R = np.zeros((0, 3))  # the point rows' offsets: TTC points, then nearest
-        self.ages_s = np.zeros(0)
-        self.travel_m = np.zeros(0)  # distance flown since each offset was seen [m]
         self._ttc_R = np.zeros((0, 3))  # the last frame's TTC points, moved with the body
         self.map_R = np.zeros((0, 3))  # remembered returns (local map, body-centred R axes)
         self.map_age_s = np.zeros(0)
@@ -309,27 +307,19 @@ class OnboardEstimate:
         ``n_nearest`` nearest remembered returns (the map moves every step, so a point
         beside or below the body becomes a row as the body nears it)."""
         cfg = self.config
-        alive = (
-            (self.map_age_s < cfg.memory_s)
-            & (self.map_travel_m < cfg.memory_travel)
-            & (np.einsum("ij,ij->i", self.map_R, self.map_R) < cfg.memory_radius**2)
-        )
+        dist = np.einsum("ij,ij->i", self.map_R, self.map_R)
+        alive = (self.map_age_s < cfg.memory_s) & (self.map_travel_m < cfg.memory_travel)
+        alive &= dist < cfg.memory_radius**2
         if not alive.all():
-            self.map_R, self.map_age_s, self.map_travel_m = (
+            self.map_R, self.map_age_s, self.map_travel_m, dist = (
                 self.map_R[alive],
                 self.map_age_s[alive],
                 self.map_travel_m[alive],
+                dist[alive],
             )
-        k = min(cfg.n_nearest, len(self.map_R))
-        if k:
-            dist = np.einsum("ij,ij->i", self.map_R, self.map_R)
-            idx = np.argpartition(dist, k - 1)[:k] if len(dist) > k else np.arange(len(dist))
-        else:
-            idx = np.zeros(0, dtype=np.int64)
-        n_ttc = len(self._ttc_R)
-        self.offsets_R = np.concatenate([self._ttc_R, self.map_R[idx]])
-        self.ages_s = np.concatenate([np.zeros(n_ttc), self.map_age_s[idx]])
-        self.travel_m = np.concatenate([np.zeros(n_ttc), self.map_travel_m[idx]])
+        k = min(cfg.n_nearest, len(dist))
+        nearest = self.map_R[np.argpartition(dist, k - 1)[:k]] if 0 < k < len(dist) else self.map_R[:k]
+        self.offsets_R = np.concatenate([self._ttc_R, nearest])
 
     def _point_rows(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(points_R (K, 3), is_real (K,))``: the offsets, padding, then the unseen-space
