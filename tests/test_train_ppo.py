@@ -174,3 +174,46 @@ def th_equal(a, b) -> bool:
     import torch
 
     return bool(torch.equal(a, b))
+
+
+def test_fine_tuned_ctbr_student_flies_its_own_action(tiny_expert_dataset, tmp_path, monkeypatch):
+    """A self-contained student adds the hover action in its head: the fine-tune's
+    environments must take its output as it is.  With the Gaussian's spread at ~0 and the
+    actor frozen, the first action the environment receives is policies.load's action on
+    the first observation (an extra hover offset would halve the thrust and drop it)."""
+    import policies
+    from hunt_env.env import HuntEnv
+    from train import student
+
+    out = str(tmp_path / "s")
+    student.main(
+        ["--data", tiny_expert_dataset, "--method", "bc", "--epochs", "1", "--val-episodes", "0", "--out", out,
+         "--no-progress", "--lstm-hidden", "8", "--net-arch", "16", "--seq-len", "8", "--action-type", "ctbr"]
+    )  # fmt: skip
+    student_zip = os.path.join(out, "bc_all_ctbr_recurrent.zip")
+    seen: list = []
+    reset, step = HuntEnv.reset, HuntEnv.step
+
+    def spy_reset(self, *, seed=None, options=None):
+        obs, info = reset(self, seed=seed, options=options)
+        seen.append(("obs", obs))
+        return obs, info
+
+    def spy_step(self, action):
+        seen.append(("action", np.array(action, dtype=np.float32)))
+        return step(self, action)
+
+    monkeypatch.setattr(HuntEnv, "reset", spy_reset)
+    monkeypatch.setattr(HuntEnv, "step", spy_step)
+    argv = [*COMMON, "--init-from", student_zip, "--critic-warmup-steps", "10000", "--log-std-init", "-20",
+            "--total-timesteps", "64", "--n-envs", "1", "--out", str(tmp_path / "ft")]  # fmt: skip
+    main(argv)
+    monkeypatch.undo()
+    first_obs = next(v for k, v in seen if k == "obs")
+    first_action = next(v for k, v in seen if k == "action")
+    env = gym.make("HuntForest-v0", action_type="ctbr")
+    try:
+        expected = policies.load(f"dagger:{student_zip}", env).act(first_obs)
+    finally:
+        env.close()
+    np.testing.assert_allclose(first_action, expected, atol=1e-4)

@@ -193,12 +193,19 @@ class TrainSeeds(gym.Wrapper):
 
 
 def training_env(
-    env_id: str, env_kwargs: Mapping[str, Any] | None = None, filter_penalty: float | None = None
+    env_id: str,
+    env_kwargs: Mapping[str, Any] | None = None,
+    filter_penalty: float | None = None,
+    hover_offset: bool = True,
 ) -> gym.Env:
     """What a learner steps: :func:`eval.rollout.make_env` + :class:`HoverOffsetAction` +
     :class:`hunt_env.FlattenHuntObservation`; with ``filter_penalty`` (safe RL) the safety
     filter on the actions (:class:`policies.safety_filter.SafetyFilterWrapper`) and
-    :class:`FilterPenalty` between them, so that the filter sees the action flown."""
+    :class:`FilterPenalty` between them, so that the filter sees the action flown.
+
+    ``hover_offset=False`` leaves out :class:`HoverOffsetAction`: for a policy that adds
+    the hover action itself (a self-contained student, :class:`policies.students.OffsetHead`),
+    whose output is already the environment's action."""
     import hunt_env
 
     env = make_env(env_id, env_kwargs)
@@ -206,7 +213,7 @@ def training_env(
         from policies.safety_filter import SafetyFilterWrapper
 
         env = FilterPenalty(SafetyFilterWrapper(env), filter_penalty)
-    return hunt_env.FlattenHuntObservation(HoverOffsetAction(env))
+    return hunt_env.FlattenHuntObservation(HoverOffsetAction(env) if hover_offset else env)
 
 
 def env_factory(
@@ -216,6 +223,7 @@ def env_factory(
     seed: int,
     caller: str,
     filter_penalty: float | None = None,
+    hover_offset: bool = True,
 ) -> Callable[[], gym.Env]:
     """A picklable thunk for ``SubprocVecEnv``: :func:`training_env` on training seeds,
     ``Monitor`` recording ``is_success`` and the termination reason (and, with the filter,
@@ -224,7 +232,8 @@ def env_factory(
     def thunk():
         from stable_baselines3.common.monitor import Monitor
 
-        env = TrainSeeds(training_env(env_id, env_kwargs, filter_penalty), rng_seed=seed * 1000 + rank, caller=caller)
+        inner = training_env(env_id, env_kwargs, filter_penalty, hover_offset)
+        env = TrainSeeds(inner, rng_seed=seed * 1000 + rank, caller=caller)
         keys = ("is_success", "termination") + (FILTER_INFO_KEYS if filter_penalty is not None else ())
         return Monitor(env, info_keywords=keys)
 

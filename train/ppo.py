@@ -39,7 +39,9 @@ so ``--resume --curriculum`` continues at the checkpoint's level.
 ``--init-from`` a self-contained student (:mod:`policies.students`, ``student`` in its
 ``hunt_gym.json``) trains its own network, class and keywords: sb3-contrib's
 ``RecurrentPPO`` for a recurrent one, PPO otherwise; the VecNormalize then normalises
-rewards only (the inputs are normalised inside the network), and the saved zips keep the
+rewards only (the inputs are normalised inside the network), the environments take its
+actions as they are (the hover offset is in its action head, so no
+:class:`train.common.HoverOffsetAction`), and the saved zips keep the
 ``student`` entry, so ``policies.load`` and ``RecurrentPPO.load(zip).predict`` fly them
 alike.  Its critic is untrained: ``--critic-warmup-steps`` freezes the actor for that
 many steps while the value function learns.
@@ -557,8 +559,11 @@ def main(argv=None) -> dict:
                     f"give {'--safety-filter' if trained_with else 'no --safety-filter'} to continue it"
                 )
         penalty = args.filter_penalty if args.safety_filter else None
+        # A self-contained student (and PPO fine-tuned from one) adds the hover action in
+        # its own action head: the environments then take its output as it is.
+        offset = "student" not in ((resume_meta if args.resume else student_meta) or {})
         fns = [
-            env_factory(args.env, args.gym_kwargs, rank, args.seed, "train.ppo", filter_penalty=penalty)
+            env_factory(args.env, args.gym_kwargs, rank, args.seed, "train.ppo", penalty, hover_offset=offset)
             for rank in range(args.n_envs)
         ]
         venv = SubprocVecEnv(fns, start_method="spawn") if args.n_envs > 1 else DummyVecEnv(fns)
