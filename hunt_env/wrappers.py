@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
@@ -58,9 +60,18 @@ def min_pool(depth: np.ndarray, shape: tuple[int, int], far: float) -> np.ndarra
     ``np.linspace`` edges so any resolution pools to any smaller grid.
     """
     d = np.where(depth > 0, depth, far)
-    rows = np.linspace(0, d.shape[0], shape[0] + 1).astype(int)[:-1]
-    cols = np.linspace(0, d.shape[1], shape[1] + 1).astype(int)[:-1]
+    rows, cols = _pool_edges(d.shape[0], d.shape[1], int(shape[0]), int(shape[1]))
     return np.minimum.reduceat(np.minimum.reduceat(d, rows, axis=0), cols, axis=1)
+
+
+@functools.lru_cache(maxsize=16)
+def _pool_edges(height: int, width: int, rows: int, cols: int) -> tuple[np.ndarray, np.ndarray]:
+    """The first row and column of each cell of :func:`min_pool` (computed once per shape:
+    the two ``linspace`` calls cost a tenth of a student's step)."""
+    r = np.linspace(0, height, rows + 1).astype(int)[:-1]
+    c = np.linspace(0, width, cols + 1).astype(int)[:-1]
+    r.flags.writeable = c.flags.writeable = False
+    return r, c
 
 
 class FlattenHuntObservation(gym.ObservationWrapper):

@@ -27,7 +27,6 @@ keyword arguments are named in ``hunt_gym.json``).
 
 from __future__ import annotations
 
-import contextlib
 import warnings
 from collections.abc import Sequence
 
@@ -403,11 +402,16 @@ class StudentPolicy(FlatStudent):
         return np.clip(mean.numpy(), -1.0, 1.0), ((h, c) if self.recurrent else None)
 
 
-@contextlib.contextmanager
-def _plain_cpu_kernels():
-    """oneDNN off: its LSTM costs 0.13 ms at batch 1 against 0.04 ms without it (turning
-    it off warns about Intel GPUs, which do not matter here)."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)
-        with th.backends.mkldnn.flags(enabled=False):
-            yield
+class _plain_cpu_kernels:
+    """oneDNN off while in the block: its LSTM costs 0.13 ms at batch 1 against 0.04 ms
+    without it.  The one flag is toggled (``torch.backends.mkldnn.enabled``), not
+    ``torch.backends.mkldnn.flags()``, which sets four and costs 8 us a step."""
+
+    def __enter__(self):
+        self._was = th.backends.mkldnn.enabled
+        th.backends.mkldnn.enabled = False
+        return self
+
+    def __exit__(self, *exc):
+        th.backends.mkldnn.enabled = self._was
+        return False
