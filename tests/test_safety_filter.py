@@ -849,3 +849,75 @@ def test_a_remembered_point_the_frame_sees_through_is_dropped():
     assert np.min(np.linalg.norm(est.map_R - here[0], axis=1)) < 0.15
     est.update(dict(_level_obs((0.0, 0.0, 0.0)), depth=_depth_of(camera, [[4.0, 0.0, 0.0]])))
     assert not len(est.map_R) or np.min(np.linalg.norm(est.map_R - here[0], axis=1)) > 0.5
+
+
+@pytest.mark.parametrize("spacing, second_trunk_rowed", [(0.5, True), (0.0, False)])
+def test_nearest_rows_are_spread_over_trunks_not_stacked_on_one(spacing, second_trunk_rowed):
+    """Voxels of a trunk 1.0 m ahead-left and a second trunk 1.3 m ahead-right: with the
+    rows ``nearest_spacing`` apart the second trunk is a nearest row (and the spare rows
+    go to the first trunk's other voxels); four rows on the first trunk's voxels (spacing
+    0) left it without one while a PPO policy closed in on it at 3 m/s (filter version 5)."""
+    camera = HuntEnv(task="HuntForest-v0", depth=False).published.camera
+    cfg = SafetyFilterConfig(n_obstacles=1, nearest_spacing=spacing)
+    est = OnboardEstimate(camera, 0.02, cfg)
+    column = [[0.8, 0.6, z] for z in (-0.4, -0.2, 0.0, 0.2, 0.4)]
+    second = [1.1, -0.7, 0.0]
+    est.update(dict(_level_obs((0.0, 0.0, 0.0)), depth=_depth_of(camera, [*column, second])))
+    nearest = est.offsets_R[len(est._ttc_R) :]
+    assert len(nearest) == cfg.n_nearest
+    rowed = np.min(np.linalg.norm(nearest - np.asarray(second), axis=1)) < 0.2
+    assert rowed == second_trunk_rowed
+    if spacing:  # the first two rows one per trunk, the spare ones the nearest of the rest
+        assert np.linalg.norm(nearest[0] - nearest[1]) >= spacing
+        assert np.linalg.norm(nearest[2:] - np.asarray(second), axis=1).min() > 1.0
+    assert np.linalg.norm(nearest[0]) == pytest.approx(np.min(np.linalg.norm(est.map_R, axis=1)))
+
+
+def test_ground_ahead_takes_no_point_row_from_a_trunk_ahead():
+    """Level at 5 m/s, 1.5 m above the ground (barometer): ground returns 3-6 m ahead
+    have a shorter time to contact than a trunk 7 m ahead.  The trunk is a TTC point and
+    no point row lies on the ground (the ground row's); before, the ten TTC points and the
+    four nearest went to the ground and the trunk took a row at 3 m, too late to stop."""
+    camera = HuntEnv(task="HuntForest-v0", depth=False).published.camera
+    est = OnboardEstimate(camera, 0.02, SafetyFilterConfig())
+    ground = [[x, y, -1.5] for x in np.arange(3.0, 6.01, 0.25) for y in np.arange(-1.0, 1.01, 0.25)]
+    trunk = [[7.0, 0.0, z] for z in (-0.6, -0.3, 0.0, 0.3)]
+    obs = dict(_level_obs((5.0, 0.0, 0.0)), altitude=np.array([1.5]), depth=_depth_of(camera, [*ground, *trunk]))
+    _, pts, real, _ = est.update(obs)
+    rows = est.offsets_R
+    assert len(rows) and np.all(rows[:, 2] > -1.0), "a point row on the ground"
+    assert np.min(np.linalg.norm(est._ttc_R - [7.0, 0.0, 0.0], axis=1)) < 0.4, "the trunk ahead is not a TTC point"
+
+
+def _braking_min_h(D: float, v: float) -> float:
+    """The least ``h = d^2 - r_safe^2`` to a point ``D`` m ahead while the brake stops the
+    level vehicle from ``v`` m/s after one hover period (the filter's own model, 2.5 s)."""
+    from policies.safety_filter.model import N_EXTRA_ROWS, lookahead_function
+
+    cfg = SafetyFilterConfig(codegen=False, lookahead_s=2.5, lookahead_steps=50, check_points=50)
+    fn = _braking_min_h.fn = getattr(_braking_min_h, "fn", None) or lookahead_function(VEH, "ctbr", 0.02, cfg)
+    O = np.tile([0.0, 0.0, -1e3], (cfg.n_rows, 1)).T.copy()
+    O[:, 0] = [D, 0.0, 0.0]
+    out = fn(state(v=(v, 0, 0)), np.full(4, VEH.hover_thrust), HOVER_CTBR, O, CFG.r_safe, CFG.cbf_rate,
+             [1e3, 0.0], [0.0, 6.0, 1.5, 12.0], [1.0, 0.0, 0.5, 0.5])  # fmt: skip
+    return float(np.asarray(out[0]).reshape(-1, cfg.n_rows + N_EXTRA_ROWS)[:-1, 0].min())
+
+
+def test_terminal_braking_distance_admits_only_what_the_brake_stops(filters):
+    """Hover (keep flying) toward a point at 5.4 and 7 m/s from 2.5 to 7 m: every distance
+    the filter passes is one the brake then stops short of r_safe (checked over 2.5 s of
+    the filter's own model).  The first-order terminal row passed 5.4 m/s at 2.75 m, where
+    braking enters r_safe, and called 7 m/s at 5 m infeasible, where it does not."""
+    old = SafetyFilter(VEH, "ctbr", dataclasses.replace(CFG, terminal_deceleration=None))
+    passed, old_unsafe = 0, 0
+    for v in (5.4, 7.0):
+        for D in np.arange(2.5, 7.01, 0.5):
+            O, real = points(filters["ctbr"], [[D, 0.0, 0.0]])
+            x = state(v=(v, 0.0, 0.0))
+            stops = _braking_min_h(D, v) >= 0.0
+            if filters["ctbr"].filter(HOVER_CTBR, x, O, real).status == "pass":
+                passed += 1
+                assert stops, f"passed {v} m/s at {D} m, which the brake does not stop"
+            old_unsafe += old.filter(HOVER_CTBR, x, O, real).status == "pass" and not stops
+    assert passed >= 8
+    assert old_unsafe >= 1

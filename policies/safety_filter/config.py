@@ -28,11 +28,15 @@ __all__ = [
 #: 5: the nearest rows from a local map of every return within 3 m, forgotten by distance
 #: flown (``memory_travel``) or when seen through, not the 4 nearest of each frame for 3 s;
 #: the brake backs away from points inside ``r_safe`` (``recovery_speed``).
-FILTER_VERSION = 5
+#: 6: the nearest rows at least ``nearest_spacing`` apart (one per trunk, not four voxels of
+#: the nearest one while a second trunk closes in unrowed); no point rows on the ground
+#: (ground-band returns) and the TTC points' point ahead and spread on; the braking-distance
+#: terminal row (``terminal_deceleration``).
+FILTER_VERSION = 6
 #: The version of the filter each action type flies: a change that leaves an action
 #: type's filter as it was leaves its version (version 4 changed the velocity type only,
-#: version 5 every type).
-FILTER_VERSIONS = {"thrusts": 5, "ctbr": 5, "velocity": 5}
+#: versions 5 and 6 every type).
+FILTER_VERSIONS = {"thrusts": 6, "ctbr": 6, "velocity": 6}
 
 
 def filter_version(action_type: str) -> int:
@@ -58,6 +62,10 @@ class SafetyFilterConfig:
     :param n_nearest: nearest points added to them: K = ``n_obstacles + n_nearest`` rows.
         The TTC ranking alone fills all ten with one cluster (on a wall, the points
         above-ahead while climbing) and can drop the point straight ahead.
+    :param nearest_spacing: the nearest rows are picked nearest first, each at least this
+        far [m] from those already picked (0: the ``n_nearest`` nearest voxels): four rows
+        on the voxels of one trunk leave a second trunk beside it without a row while the
+        vehicle closes in on it (a PPO policy flew into one that way at 3.5 m/s).
     :param r_safe: safety radius [m] (the NMPC's 0.6 m: 0.19 m collision radius plus
         margin for depth noise and estimator drift).
     :param cbf_rate: barrier rate ``lam`` [1/s] (the NMPC's 3).
@@ -102,7 +110,15 @@ class SafetyFilterConfig:
     :param terminal_rate: ``lam_T`` [1/s] of the terminal rows ``psi_1 = h' + lam_T h >= 0``
         at the end of the look-ahead, where the brake may still be moving: the approach
         speed left toward each point must be one the brake stops from
-        (``lam_T (d^2 - r^2) / (2 d)``).
+        (``lam_T (d^2 - r^2) / (2 d)``).  The ground's terminal row; the points' and the
+        unseen space's too when ``terminal_deceleration`` is ``None``.
+    :param terminal_deceleration: ``a_T`` [m/s^2]: the terminal row of the points and the
+        unseen space is the braking distance, ``h_T = d - r_safe - max(0, s)^2 / (2 a_T)``
+        with ``s`` the approach speed left at the end of the look-ahead (the brake
+        decelerates at ~6 m/s^2 once tilted; 4 leaves margin for the lag and the odometry).
+        ``psi_1`` relaxes where it is negative now, and a fast approach from afar always
+        starts with it negative: each step admitted a little more approach than the brake
+        could take out, and a PPO policy braking at 5 m/s from 4.7 m still hit the trunk.
     :param depth_stride: pixel stride of the point cloud.
     :param fov_half_angle: the horizontal velocity is kept in a cone of this half angle
         about the heading (the depth camera's is 43.5 deg), ``|v_left| <= tan(a) v_fwd +
@@ -182,6 +198,7 @@ class SafetyFilterConfig:
 
     n_obstacles: int = 10
     n_nearest: int = 4
+    nearest_spacing: float = 0.5
     r_safe: float = 0.6
     cbf_rate: float = 3.0
     formulation: str = "lookahead"
@@ -202,6 +219,7 @@ class SafetyFilterConfig:
     seen_speed_min: float = 1.0
     ground_band: float | None = 0.5
     terminal_rate: float = 1.5
+    terminal_deceleration: float | None = 4.0
     depth_stride: int = 1
     ttc_max: float = 2.0
     ground_clearance: float | None = 0.9
@@ -235,6 +253,8 @@ class SafetyFilterConfig:
             raise ValueError(f"SafetyFilterConfig.formulation must be one of {FORMULATIONS}, got {self.formulation!r}")
         if isinstance(self.n_nearest, bool) or int(self.n_nearest) != self.n_nearest or self.n_nearest < 0:
             raise ValueError(f"SafetyFilterConfig.n_nearest must be an integer >= 0, got {self.n_nearest!r}")
+        if not (np.isfinite(self.nearest_spacing) and self.nearest_spacing >= 0):
+            raise ValueError(f"SafetyFilterConfig.nearest_spacing must be >= 0 [m], got {self.nearest_spacing!r}")
         if self.weights is not None and (len(self.weights) != 4 or min(self.weights) <= 0):
             raise ValueError(f"SafetyFilterConfig.weights must be 4 positive numbers, got {self.weights!r}")
         for name in ("n_obstacles", "lookahead_steps", "sqp_iterations", "check_points"):
@@ -289,7 +309,7 @@ class SafetyFilterConfig:
                 f"SafetyFilterConfig.rate_max must exceed brake_max_rate ({self.brake_max_rate}) or be None, "
                 f"got {self.rate_max!r}"
             )
-        for name in ("speed_max", "seen_deceleration"):
+        for name in ("speed_max", "seen_deceleration", "terminal_deceleration"):
             value = getattr(self, name)
             if value is not None and not (np.isfinite(value) and value > 0):
                 raise ValueError(f"SafetyFilterConfig.{name} must be > 0 or None, got {value!r}")

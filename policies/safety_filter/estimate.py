@@ -156,7 +156,7 @@ class OnboardEstimate:
             d = np.where(np.isfinite(depth), depth, 0.0)
             pts = depth_to_points_R(d, self.camera, q, np.zeros(3), stride=self.config.depth_stride)
             self.seen_range_m = self._seen_range(d, pts, alt)
-            self._select_points(pts, d, q)
+            self._select_points(pts, d, q, alt)
         self._nearest_rows()
         points, is_real = self._point_rows(q)
         cfg = self.config
@@ -221,11 +221,19 @@ class OnboardEstimate:
             f_cmd = rate_loop(np.asarray(x0[OMEGA_B], dtype=float))
         self.motor_thrusts = motor_lag_step(self.motor_thrusts, f_cmd, self.dt, self.vehicle.motor_time_constant)
 
-    def _select_points(self, pts: np.ndarray, depth: np.ndarray, q: np.ndarray) -> None:
+    def _select_points(self, pts: np.ndarray, depth: np.ndarray, q: np.ndarray, altitude: float | None) -> None:
         """A new depth frame (its returns ``pts`` in R axes about the body [m], the
-        image ``depth`` it came from, the attitude ``q``): its TTC points, and the local
-        map of remembered returns (:meth:`_remember`)."""
+        image ``depth`` it came from, the attitude ``q``, the barometric ``altitude``):
+        its TTC points, and the local map of remembered returns (:meth:`_remember`).
+
+        Under a forward camera, returns within ``ground_band`` of the barometric ground
+        are the ground row's and take no point row: flying fast and low, the ground
+        ahead-below has a shorter time to contact than a trunk 5 m ahead, and the ten TTC
+        points and the four nearest all went to the ground while a PPO policy flew into
+        the trunk at 5.7 m/s (the trunk took a row at 3 m, inside its braking distance)."""
         cfg = self.config
+        if altitude is not None and cfg.ground_band is not None and self._mount_sees_heading() and len(pts):
+            pts = pts[pts[:, 2] >= -(altitude - cfg.ground_band)]
         if not self._mount_sees_heading() and len(pts):
             # The lower edge saw free space below only down to the returns there: the
             # plane below comes back no further than the nearest return within reach.
@@ -249,7 +257,18 @@ class OnboardEstimate:
         # points already inside the radius get TTC <= 0 and the barely approaching,
         # tangential ones rank first) within ttc_max; beyond it by distance, so that a
         # slow drift toward far points never pushes the nearest ones out of the K.
-        sel = select_obstacles_by_ttc(pts, np.zeros(3), self.v_RB, K=cfg.n_obstacles, r_safe=0.0, ttc_max=cfg.ttc_max)
+        # The point ahead (the first a ball of r_safe flying on along v would touch) and the
+        # spread (r_safe / 2 apart) are the expert's; given here, r_safe = 0 turns them off.
+        sel = select_obstacles_by_ttc(
+            pts,
+            np.zeros(3),
+            self.v_RB,
+            K=cfg.n_obstacles,
+            r_safe=0.0,
+            ttc_max=cfg.ttc_max,
+            tube_radius=cfg.r_safe,
+            min_spacing=0.5 * cfg.r_safe,
+        )
         self._ttc_R = sel.points_R[sel.is_real]
         if cfg.n_nearest:
             self._remember(pts, depth, q)
@@ -304,8 +323,9 @@ class OnboardEstimate:
 
     def _nearest_rows(self) -> None:
         """The point rows' offsets this step: the last frame's TTC points, then the
-        ``n_nearest`` nearest remembered returns (the map moves every step, so a point
-        beside or below the body becomes a row as the body nears it)."""
+        ``n_nearest`` nearest remembered returns at least ``nearest_spacing`` apart (the
+        map moves every step, so a point beside or below the body becomes a row as the
+        body nears it)."""
         cfg = self.config
         dist = np.einsum("ij,ij->i", self.map_R, self.map_R)
         alive = (self.map_age_s < cfg.memory_s) & (self.map_travel_m < cfg.memory_travel)
@@ -317,9 +337,28 @@ class OnboardEstimate:
                 self.map_travel_m[alive],
                 dist[alive],
             )
+        self.offsets_R = np.concatenate([self._ttc_R, self._spaced_nearest(dist)])
+
+    def _spaced_nearest(self, dist: np.ndarray) -> np.ndarray:
+        """The ``n_nearest`` rows (3,) of the map: nearest first, each at least
+        ``nearest_spacing`` from the rows already picked (greedy, like non-maximum
+        suppression), and where fewer clusters than rows are in reach, the nearest of the
+        rest (``dist``: the squared distances to the body)."""
+        cfg = self.config
         k = min(cfg.n_nearest, len(dist))
-        nearest = self.map_R[np.argpartition(dist, k - 1)[:k]] if 0 < k < len(dist) else self.map_R[:k]
-        self.offsets_R = np.concatenate([self._ttc_R, nearest])
+        if cfg.nearest_spacing <= 0.0 or k <= 1:
+            return self.map_R[np.argpartition(dist, k - 1)[:k]] if 0 < k < len(dist) else self.map_R[:k]
+        candidates = self.map_R[np.argsort(dist)]
+        free = np.ones(len(candidates), dtype=bool)  # not within the spacing of a pick
+        picked = np.zeros(len(candidates), dtype=bool)
+        spacing2 = cfg.nearest_spacing**2
+        while picked.sum() < k and free.any():
+            i = int(np.argmax(free))  # the nearest free candidate
+            picked[i] = True
+            d = candidates - candidates[i]
+            free &= np.einsum("ij,ij->i", d, d) >= spacing2
+        rest = np.flatnonzero(~picked)[: k - int(picked.sum())]
+        return np.concatenate([candidates[picked], candidates[rest]])
 
     def _point_rows(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(points_R (K, 3), is_real (K,))``: the offsets, padding, then the unseen-space

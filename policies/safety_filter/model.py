@@ -46,9 +46,13 @@ it)::
 
     c_k(x(t_j; u)) >= min(0, exp(-lam t_j) c_k(x_0))            (floored discrete barrier)
 
-and, for the points, the unseen space and the ground, at ``T`` also the first-order
-HOCBF ``psi_1 = h' + lam_T h >= min(0, exp(-lam_T T) psi_1(x_0))``: the approach speed
-the brake still has left at ``T`` is one it stops from.  The floor is what makes the set
+and at ``T`` also a terminal row, floored the same way, that asks the approach speed the
+brake still has left at ``T`` to be one it stops from: for the points and the unseen
+space the braking distance ``d - r_safe - max(0, s)^2 / (2 a_T)`` (``s`` the approach
+speed, ``a_T = terminal_deceleration``), for the ground the first-order HOCBF
+``psi_1 = h' + lam_T h`` (also the points' with ``terminal_deceleration=None``; a fast
+approach from afar has ``psi_1 < 0`` now, so its floored row relaxed step after step
+and admitted approaches the brake could not stop).  The floor is what makes the set
 recursively feasible: an action admitted now leaves a state from which the brake's own
 prediction (the tail of the one just certified) is admitted again; the paper's
 ``psi_1(t_j) >= exp(-lam t_j) psi_1(x_0)`` without the floor is stricter at every step
@@ -315,16 +319,36 @@ def _unseen_plane(x, o, r):
     return d - r - ca.dot(x[P_RB], n), -ca.dot(x[V_RB], n)
 
 
-def _barrier_rows(terms, x, O, n_planes: int, r, lam, ground, limits, fov, terminal: bool) -> list:
+def _braking_distance_row(x, o, r, a_T, plane: bool):
+    """``d - r_safe - max(0, s)^2 / (2 a_T)`` [m]: the clearance left after braking at
+    ``a_T`` from the approach speed ``s`` toward the point ``o`` (toward the unseen-space
+    half-space beyond ``o`` for a ``plane``)."""
+    if plane:
+        d_o = ca.norm_2(o)
+        n = o / d_o
+        gap, s = d_o - ca.dot(x[P_RB], n), ca.dot(x[V_RB], n)
+    else:
+        e = o - x[P_RB]
+        gap = ca.sqrt(ca.dot(e, e) + 1e-9)
+        s = ca.dot(x[V_RB], e) / gap
+    return gap - r - ca.fmax(s, 0.0) ** 2 / (2.0 * a_T)
+
+
+def _barrier_rows(terms, x, O, n_planes: int, r, lam, ground, limits, fov, terminal: bool, a_T=None) -> list:
     """The rows at state ``x``: the ``K`` points (the last ``n_planes`` of them unseen-space
     half-spaces), then :data:`EXTRA_ROWS`; the points' and the ground's barrier is ``h``
-    along the look-ahead and ``psi_1 = h' + lam_T h`` at its end (``terminal``)."""
+    along the look-ahead and at its end (``terminal``) ``psi_1 = h' + lam_T h``, or for the
+    points the braking distance (:func:`_braking_distance_row`) where ``a_T`` is given."""
     zero_u = ca.SX.zeros(NU)  # h and h_dot do not depend on the input
     lam_T = limits[2]
     rows = []
     K = O.shape[1]
     for k in range(K):
-        if k >= K - n_planes:
+        plane = k >= K - n_planes
+        if terminal and a_T is not None:
+            rows.append(_braking_distance_row(x, O[:, k], r, a_T, plane))
+            continue
+        if plane:
             h_k, hd_k = _unseen_plane(x, O[:, k], r)
         else:
             h_k, hd_k, _, _ = terms(x, zero_u, O[:, k], r, lam)
@@ -381,9 +405,10 @@ def lookahead_function(
     limits = ca.SX.sym("limits", 4)  # [cos(tilt_max), rate_max [rad/s], lam_T [1/s], speed_max [m/s]]
     states, times = _predicted_states(params, action_type, cfg, period_s, x0, f0, u)
     args = (O, cfg.n_unseen, r, lam, ground, limits, fov)
-    psi_0 = ca.vertcat(*_barrier_rows(terms, x0, *args, False), *_barrier_rows(terms, x0, *args, True))
+    a_T = cfg.terminal_deceleration
+    psi_0 = ca.vertcat(*_barrier_rows(terms, x0, *args, False), *_barrier_rows(terms, x0, *args, True, a_T))
     blocks = [_barrier_rows(terms, xj, *args, False) for xj in states]
-    blocks.append(_barrier_rows(terms, states[-1], *args, True))
+    blocks.append(_barrier_rows(terms, states[-1], *args, True, a_T))
     psi_t = ca.vertcat(*[row for block in blocks for row in block])
     fn = ca.Function(
         "lookahead_cbf",
