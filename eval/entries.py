@@ -37,7 +37,9 @@ def discover_policies(checkpoints: str) -> list[Entry]:
     (``policies.learned.read_meta``, no torch needed) restricts it to the environment it
     was trained on (``env_ids`` of a multi-task student) and gives the ``action_type``
     its cells are made with; a plain SB3 zip without metadata runs where an environment
-    id appears in its path, else everywhere.
+    id appears in its path, else everywhere.  The intermediate checkpoints of a
+    ``train.ppo`` run folder (``ppo_x/checkpoints/*.zip``) are not entries: its
+    ``model.zip`` is.
     Other training keywords are not carried over: the board scores every policy on the
     same tasks.
     """
@@ -52,6 +54,8 @@ def discover_policies(checkpoints: str) -> list[Entry]:
     for path in sorted(glob.glob(os.path.join(checkpoints, "**", "*.zip"), recursive=True)):
         rel = os.path.relpath(path, checkpoints)
         parts = rel.split(os.sep)
+        if len(parts) >= 3 and parts[-2] == "checkpoints":  # a run's intermediate checkpoints
+            continue
         prefix = next((leading(part) for part in (parts[0], parts[-1]) if leading(part) in policies.LOADERS), None)
         if prefix is None:
             print(

@@ -106,7 +106,23 @@ def test_discovered_checkpoints_run_where_and_how_they_were_trained():
     assert set(multi_ctbr.envs) == set(hunt_env.ENV_IDS) and multi_ctbr.env_kwargs == {"action_type": "ctbr"}
     inverse = entries["dagger:checkpoints/dagger_all_velocity_inverse.zip"]
     assert set(inverse.envs) == set(hunt_env.ENV_IDS) and inverse.env_kwargs == {"action_type": "velocity"}
-    assert len(entries) == 3 + 8
+    tuned = entries["ppo:checkpoints/ppo_ft_forest_ctbr/model.zip"]
+    assert tuned.envs == ("HuntForest-v0",) and tuned.env_kwargs == {"action_type": "ctbr"}
+    assert len(entries) == 3 + 9
+
+
+def test_discovery_skips_a_runs_intermediate_checkpoints(tmp_path):
+    """A train.ppo run folder copied into checkpoints/ is one entry, its model.zip, not one
+    per intermediate checkpoint (which a board would fly as policies of their own)."""
+    import shutil
+
+    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    source = os.path.join(here, "checkpoints", "ppo_forest_ctbr", "model.zip")
+    (tmp_path / "ppo_run" / "checkpoints").mkdir(parents=True)
+    shutil.copy(source, tmp_path / "ppo_run" / "model.zip")
+    shutil.copy(source, tmp_path / "ppo_run" / "checkpoints" / "ppo_25000_steps.zip")
+    specs = [e.spec for e in leaderboard.discover_policies(str(tmp_path))]
+    assert specs == ["hunt", "hover", "random", f"ppo:{tmp_path / 'ppo_run' / 'model.zip'}"]
 
 
 def test_discovery_skips_unknown_and_corrupt_zips(tmp_path, capsys):
