@@ -31,12 +31,13 @@ __all__ = [
 #: 6: the nearest rows at least ``nearest_spacing`` apart (one per trunk, not four voxels of
 #: the nearest one while a second trunk closes in unrowed); no point rows on the ground
 #: (ground-band returns) and the TTC points' point ahead and spread on; the braking-distance
-#: terminal row (``terminal_deceleration``).
-FILTER_VERSION = 6
+#: terminal row (``terminal_deceleration``).  7: the braking distance beside ``psi_1``, not
+#: instead of it (every terminal row held).
+FILTER_VERSION = 7
 #: The version of the filter each action type flies: a change that leaves an action
 #: type's filter as it was leaves its version (version 4 changed the velocity type only,
-#: versions 5 and 6 every type).
-FILTER_VERSIONS = {"thrusts": 6, "ctbr": 6, "velocity": 6}
+#: versions 5-7 every type).
+FILTER_VERSIONS = {"thrusts": 7, "ctbr": 7, "velocity": 7}
 
 
 def filter_version(action_type: str) -> int:
@@ -112,13 +113,15 @@ class SafetyFilterConfig:
         speed left toward each point must be one the brake stops from
         (``lam_T (d^2 - r^2) / (2 d)``).  The ground's terminal row; the points' and the
         unseen space's too when ``terminal_deceleration`` is ``None``.
-    :param terminal_deceleration: ``a_T`` [m/s^2]: the terminal row of the points and the
-        unseen space is the braking distance, ``h_T = d - r_safe - max(0, s)^2 / (2 a_T)``
+    :param terminal_deceleration: ``a_T`` [m/s^2]: the points and the unseen space also
+        get the braking-distance terminal row ``h_T = d - r_safe - max(0, s)^2 / (2 a_T)``
         with ``s`` the approach speed left at the end of the look-ahead (the brake
-        decelerates at ~6 m/s^2 once tilted; 4 leaves margin for the lag and the odometry).
-        ``psi_1`` relaxes where it is negative now, and a fast approach from afar always
-        starts with it negative: each step admitted a little more approach than the brake
-        could take out, and a PPO policy braking at 5 m/s from 4.7 m still hit the trunk.
+        decelerates at ~6 m/s^2 once tilted; 4 leaves margin for the lag and the odometry),
+        beside ``psi_1``; ``None``: ``psi_1`` only.  ``psi_1`` relaxes where it is negative
+        now, and a fast approach from afar always starts with it negative: alone, each step
+        admitted a little more approach than the brake could take out, and a PPO policy
+        braking at 5 m/s from 4.7 m still hit the trunk.  The braking distance alone (filter
+        version 6) admitted tumbling random flight that ``psi_1`` rejects.
     :param depth_stride: pixel stride of the point cloud.
     :param fov_half_angle: the horizontal velocity is kept in a cone of this half angle
         about the heading (the depth camera's is 43.5 deg), ``|v_left| <= tan(a) v_fwd +

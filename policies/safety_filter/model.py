@@ -46,13 +46,14 @@ it)::
 
     c_k(x(t_j; u)) >= min(0, exp(-lam t_j) c_k(x_0))            (floored discrete barrier)
 
-and at ``T`` also a terminal row, floored the same way, that asks the approach speed the
-brake still has left at ``T`` to be one it stops from: for the points and the unseen
-space the braking distance ``d - r_safe - max(0, s)^2 / (2 a_T)`` (``s`` the approach
-speed, ``a_T = terminal_deceleration``), for the ground the first-order HOCBF
-``psi_1 = h' + lam_T h`` (also the points' with ``terminal_deceleration=None``; a fast
-approach from afar has ``psi_1 < 0`` now, so its floored row relaxed step after step
-and admitted approaches the brake could not stop).  The floor is what makes the set
+and at ``T`` also terminal rows, floored the same way, that ask the approach speed the
+brake still has left at ``T`` to be one it stops from: the first-order HOCBF
+``psi_1 = h' + lam_T h`` for the points, the unseen space and the ground, and for the
+points and the unseen space also the braking distance ``d - r_safe - max(0, s)^2 /
+(2 a_T)`` (``s`` the approach speed, ``a_T = terminal_deceleration``): a fast approach
+from afar has ``psi_1 < 0`` now, so its floored row relaxes step after step and alone
+admitted approaches the brake could not stop; the braking distance alone admitted
+tumbling random flight that ``psi_1`` rejects.  The floor is what makes the set
 recursively feasible: an action admitted now leaves a state from which the brake's own
 prediction (the tail of the one just certified) is admitted again; the paper's
 ``psi_1(t_j) >= exp(-lam t_j) psi_1(x_0)`` without the floor is stricter at every step
@@ -375,17 +376,20 @@ def lookahead_function(
     barriers from :func:`controllers.hunt.model.cbf_terms`.
 
     Blocks of ``M = K + len(EXTRA_ROWS)`` rows: the state after the period, the
-    ``check_points`` times (the last at ``T``), then the terminal block at ``T``
-    (``psi_1 = h' + lam_T h`` for the points, unseen space and ground; the other rows
-    repeated).
+    ``check_points`` times (the last at ``T``), then the terminal blocks at ``T``: with
+    ``terminal_deceleration`` the braking distance for the points and the unseen space,
+    then ``psi_1 = h' + lam_T h`` (the only terminal block without it; the ground's in
+    both; the other rows repeated).  Each row is held to both terminal blocks: the
+    braking distance alone admitted random policies' fast, tumbling approaches that
+    ``psi_1`` rejects (6 stress collisions against 2), ``psi_1`` alone admitted PPO's.
 
     :return: ``lookahead_cbf(x0[13], f0[4] (motor thrusts [N]), u[4], O_RO[3xK],
         r_safe, lam, ground[2] ([height above the ground, clearance] [m]),
         limits[4] ([cos(tilt_max), rate_max, lam_T, speed_max]), fov[4]) ->
-        (rows_t[B*M], drows_t_du[B*M x 4], rows_0[2*M], x_T[13])``: ``B = J + 2`` blocks,
-        row ``b M + k`` is row ``k`` of block ``b``; ``rows_0`` the zero-order block,
-        then the terminal one, at ``x0``.  The period's end and the check times are
-        ``fn.check_times_s`` (J + 1,) [s].
+        (rows_t[B*M], drows_t_du[B*M x 4], rows_0[(1 + n_T)*M], x_T[13])``: ``B = J + 1 +
+        n_T`` blocks (``n_T = fn.n_terminal``, 1 or 2), row ``b M + k`` is row ``k`` of
+        block ``b``; ``rows_0`` the zero-order block, then the terminal ones, at ``x0``.
+        The period's end and the check times are ``fn.check_times_s`` (J + 1,) [s].
     """
     actions.action_type(action_type)
     cfg = config or SafetyFilterConfig()
@@ -405,10 +409,13 @@ def lookahead_function(
     limits = ca.SX.sym("limits", 4)  # [cos(tilt_max), rate_max [rad/s], lam_T [1/s], speed_max [m/s]]
     states, times = _predicted_states(params, action_type, cfg, period_s, x0, f0, u)
     args = (O, cfg.n_unseen, r, lam, ground, limits, fov)
-    a_T = cfg.terminal_deceleration
-    psi_0 = ca.vertcat(*_barrier_rows(terms, x0, *args, False), *_barrier_rows(terms, x0, *args, True, a_T))
+    # The terminal blocks: the braking distance (if on), then psi_1.
+    terminal = [None] if cfg.terminal_deceleration is None else [cfg.terminal_deceleration, None]
+    psi_0 = ca.vertcat(
+        *_barrier_rows(terms, x0, *args, False), *[r for a_T in terminal for r in _barrier_rows(terms, x0, *args, True, a_T)]
+    )
     blocks = [_barrier_rows(terms, xj, *args, False) for xj in states]
-    blocks.append(_barrier_rows(terms, states[-1], *args, True, a_T))
+    blocks.extend(_barrier_rows(terms, states[-1], *args, True, a_T) for a_T in terminal)
     psi_t = ca.vertcat(*[row for block in blocks for row in block])
     fn = ca.Function(
         "lookahead_cbf",
@@ -418,6 +425,7 @@ def lookahead_function(
         ["rows_t", "drows_t_du", "rows_0", "x_T"],
     )
     fn.check_times_s = np.asarray(times)  # type: ignore[attr-defined]
+    fn.n_terminal = len(terminal)  # type: ignore[attr-defined]
     return fn
 
 

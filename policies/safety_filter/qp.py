@@ -108,8 +108,9 @@ class SafetyFilter:
         if cfg.formulation == "lookahead":
             self._rows = lookahead_function(vehicle, action_type, self.period_s, cfg)
             self._rows_eval = load_function(packed_function(self._rows, n_outputs=3), codegen=cfg.codegen)
-            # The end of the action's period, the J check times, then the terminal block at T.
-            times = np.append(self._rows.check_times_s, self._rows.check_times_s[-1])
+            # The end of the action's period, the J check times, then the terminal blocks at T.
+            self._n_terminal = int(self._rows.n_terminal)
+            times = np.append(self._rows.check_times_s, [self._rows.check_times_s[-1]] * self._n_terminal)
             self._decays = np.exp(-cfg.cbf_rate * times)
         else:
             self._model = QuadrotorModel(vehicle)
@@ -208,7 +209,7 @@ class SafetyFilter:
             min(cfg.speed_max or math.inf, speed_limit or math.inf) if cfg.speed_max else _NO_RATE_LIMIT,
         ]
         f0 = self._hover_thrusts if motor_thrusts is None else np.asarray(motor_thrusts, dtype=float)
-        n_blocks = self._decays.size  # the period's end, J check times, the terminal block
+        n_blocks = self._decays.size  # the period's end, J check times, the terminal blocks
         n = n_blocks * self.K
         fn = self._rows_eval
         fn.inp[:] = np.concatenate([x0, f0, proposal, O.reshape(-1), [cfg.r_safe, cfg.cbf_rate], ground, limits, fov])
@@ -217,10 +218,10 @@ class SafetyFilter:
         G_all = out[n : 5 * n].reshape(NU, n).T.reshape(n_blocks, self.K, NU)  # column-major Jacobian
         psi_0 = out[5 * n :]
         # row(t_j) >= min(0, exp(-lam t_j) row(0)), the zero-order rows against their
-        # value now, the terminal block against psi_1 now; per row the time with least
+        # value now, each terminal block against its own value now; per row the time with least
         # slack (in action-space distance) at the linearisation point becomes its row.
-        psi_0 = np.asarray(psi_0, dtype=float).reshape(2, self.K)
-        now = np.vstack([np.repeat(psi_0[:1], n_blocks - 1, axis=0), psi_0[1:]])
+        psi_0 = np.asarray(psi_0, dtype=float).reshape(1 + self._n_terminal, self.K)
+        now = np.vstack([np.repeat(psi_0[:1], n_blocks - self._n_terminal, axis=0), psi_0[1:]])
         bound = np.minimum(self._decays[:, None] * now, 0.0)
         slack = psi_t - bound
         dist = slack / np.maximum(np.linalg.norm(G_all, axis=2), 1e-12)
