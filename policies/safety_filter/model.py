@@ -411,9 +411,9 @@ def lookahead_function(
     args = (O, cfg.n_unseen, r, lam, ground, limits, fov)
     # The terminal blocks: the braking distance (if on), then psi_1.
     terminal = [None] if cfg.terminal_deceleration is None else [cfg.terminal_deceleration, None]
-    psi_0 = ca.vertcat(
-        *_barrier_rows(terms, x0, *args, False), *[r for a_T in terminal for r in _barrier_rows(terms, x0, *args, True, a_T)]
-    )
+    rows_now = _barrier_rows(terms, x0, *args, False)
+    rows_now += [r for a_T in terminal for r in _barrier_rows(terms, x0, *args, True, a_T)]
+    psi_0 = ca.vertcat(*rows_now)
     blocks = [_barrier_rows(terms, xj, *args, False) for xj in states]
     blocks.extend(_barrier_rows(terms, states[-1], *args, True, a_T) for a_T in terminal)
     psi_t = ca.vertcat(*[row for block in blocks for row in block])
