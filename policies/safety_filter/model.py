@@ -324,14 +324,12 @@ def _braking_distance_row(x, o, r, a_T, plane: bool):
     """``d - r_safe - max(0, s)^2 / (2 a_T)`` [m]: the clearance left after braking at
     ``a_T`` from the approach speed ``s`` toward the point ``o`` (toward the unseen-space
     half-space beyond ``o`` for a ``plane``)."""
-    if plane:
-        d_o = ca.norm_2(o)
-        n = o / d_o
-        gap, s = d_o - ca.dot(x[P_RB], n), ca.dot(x[V_RB], n)
-    else:
-        e = o - x[P_RB]
-        gap = ca.sqrt(ca.dot(e, e) + 1e-9)
-        s = ca.dot(x[V_RB], e) / gap
+    if plane:  # the half-space's own h = gap - r_safe, and s = -h'
+        h, h_dot = _unseen_plane(x, o, r)
+        return h - ca.fmax(-h_dot, 0.0) ** 2 / (2.0 * a_T)
+    e = o - x[P_RB]
+    gap = ca.sqrt(ca.dot(e, e) + 1e-9)
+    s = ca.dot(x[V_RB], e) / gap
     return gap - r - ca.fmax(s, 0.0) ** 2 / (2.0 * a_T)
 
 
