@@ -118,6 +118,7 @@ class BoardRun:
     :param invocations: every invocation that ran its episodes (``command``, ``wall_s``,
         ``episodes_run``), the last one this one.
     :param workers: parallel episodes.
+    :param only_filtered: only the cells with the safety filter ran (``--only-filtered``).
     """
 
     suite: str
@@ -129,6 +130,7 @@ class BoardRun:
     episode_count: int
     invocations: list[dict]
     workers: int
+    only_filtered: bool = False
 
 
 # --------------------------------------------------------------------------- cell text
@@ -172,12 +174,18 @@ def wall_text(invocations: list[dict]) -> str:
 
 
 # --------------------------------------------------------------------------- sections
+def _filter_text(run: BoardRun) -> str:
+    if run.only_filtered:
+        return "on every cell, the cells without it not run (`--only-filtered`)"
+    return "included" if run.safety_filter else "not run (`--no-safety-filter`)"
+
+
 def _introduction(page: Page, run: BoardRun):
     keywords = json.dumps(run.env_kwargs) if run.env_kwargs else "as registered"
     page.p(
         f"Suite `{run.suite}`: {_plural(run.episodes, 'held-out `test` seed')} per cell ({run.seed_range}), "
         f"environment keywords {keywords}; "
-        f"safety filter {'included' if run.safety_filter else 'not run (`--no-safety-filter`)'}. "
+        f"safety filter {_filter_text(run)}. "
         f"Command: `{run.command}`; {run.episode_count} episodes, {wall_text(run.invocations)} "
         f"on this machine ({run.workers} workers)."
     )

@@ -140,6 +140,8 @@ class Args(EvalOptions):
     """folder of shipped checkpoints, <prefix>/*.zip or <prefix>-*.zip (default: ./checkpoints, else the repo's)"""
     safety_filter: bool = True
     """also run every policy with the CBF safety filter"""
+    only_filtered: bool = False
+    """fly only the cells with the safety filter (the others do not change with the filter's version)"""
     field: bool | None = None
     """also fly every board cell under realism="field" (the field section; default: --suite standard only)"""
 
@@ -157,6 +159,8 @@ class Args(EvalOptions):
             raise ValueError(f"--speeds must lie in [{lo:g}, {hi:g}] m/s, got {self.speeds!r}")
         if "speed" in self.env_kwargs:
             raise ValueError("--env-kwargs may not set 'speed': the sweep sets it (use --speeds)")
+        if self.only_filtered and not self.safety_filter:
+            raise ValueError("--only-filtered flies the cells with the safety filter: drop --no-safety-filter")
         if self.field is None:
             self.field = self.suite == "standard"
         if self.field and "realism" in self.env_kwargs:
@@ -465,7 +469,7 @@ def build_leaderboard(args: Args, argv: list[str] | None = None) -> dict:
     suite = SUITES[args.suite]
     episodes = args.episodes or suite.episodes
     seeds = suite_seeds("test", episodes)
-    filters = (False, True) if args.safety_filter else (False,)
+    filters = (True,) if args.only_filtered else (False, True) if args.safety_filter else (False,)
     entries = [entry_for(p) for p in args.policies] if args.policies else discover_policies(args.checkpoints)
     board, field, sweep = _plan(args, suite, entries, filters)
     all_cells = list(dict.fromkeys(board + field + [c for pts in sweep.values() for _, c in pts]))
@@ -495,7 +499,8 @@ def build_leaderboard(args: Args, argv: list[str] | None = None) -> dict:
         },
         "seeds": seeds,
         "env_kwargs": dict(args.env_kwargs),
-        "safety_filter_available": len(filters) == 2,
+        "safety_filter_available": True in filters,
+        "unfiltered_available": False in filters,
         "board": [_cell_entry(c, summaries[c]) for c in board],
         "overall": overall,
         "speed_sweep": sweep_rows,
@@ -521,7 +526,8 @@ def build_leaderboard(args: Args, argv: list[str] | None = None) -> dict:
         episodes=episodes,
         seed_range=f"{seeds[0]}..{seeds[-1]}",
         env_kwargs=args.env_kwargs,
-        safety_filter=len(filters) == 2,
+        safety_filter=True in filters,
+        only_filtered=args.only_filtered,
         command=command,
         episode_count=len(specs),
         invocations=invocations,

@@ -72,9 +72,15 @@ def quat_normalize(q: np.ndarray) -> np.ndarray:
     return -q if q[0] < 0 else q
 
 
+def _float64_items(a):
+    """The items of a float64 vector as Python floats (the same IEEE operations as on
+    numpy's scalars, at half their cost); anything else (float32, symbols) as it is."""
+    return a.tolist() if type(a) is np.ndarray and a.dtype == np.float64 and a.ndim == 1 else a
+
+
 def quat_to_rotmat(q: np.ndarray) -> np.ndarray:
     """Rotation matrix ``R_AB`` of ``q_AB``."""
-    w, x, y, z = q
+    w, x, y, z = _float64_items(q)
     return np.array(
         [
             [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],

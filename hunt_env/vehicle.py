@@ -22,6 +22,7 @@ these values (:mod:`hunt_env.realism`).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -185,9 +186,25 @@ def rate_controller(
     ``tau = J K (omega_cmd - omega) + omega x J omega``, allocated to the motors together
     with the collective thrust [N] and clipped to ``[0, f_max]``.
     """
-    J = params.inertia_matrix
-    err = np.asarray(omega_cmd_B) - np.asarray(omega_B)
-    tau = J @ (np.asarray(params.rate_gain) * err) + np.cross(omega_B, J @ omega_B)
+    J, gain, A = _rate_loop_constants(params)
+    w = np.asarray(omega_B, dtype=float)
+    err = np.asarray(omega_cmd_B) - w
+    Jw = J @ w
+    # omega x J omega on scalars: the same products and differences as np.cross, at a
+    # tenth of its cost (this runs at every physics substep).
+    w0, w1, w2 = w.tolist()
+    j0, j1, j2 = Jw.tolist()
+    gyro = np.array([w1 * j2 - w2 * j1, w2 * j0 - w0 * j2, w0 * j1 - w1 * j0])
+    tau = J @ (gain * err) + gyro
     wrench = np.concatenate([[collective], tau])
-    f = np.linalg.solve(allocation_matrix(params), wrench)
+    f = np.linalg.solve(A, wrench)
     return np.clip(f, 0.0, params.max_motor_thrust)
+
+
+@functools.lru_cache(maxsize=64)
+def _rate_loop_constants(params: VehicleParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``J``, the rate gains and the allocation matrix of a vehicle, built once."""
+    constants = (params.inertia_matrix, np.asarray(params.rate_gain, dtype=float), allocation_matrix(params))
+    for array in constants:
+        array.setflags(write=False)
+    return constants

@@ -527,3 +527,21 @@ def test_field_flag_adds_a_field_cell_per_board_cell(tmp_path):
     assert leaderboard.Args(suite="short").field is False and leaderboard.Args(suite="standard").field is True
     with pytest.raises(ValueError, match="--no-field"):
         leaderboard.Args(env_kwargs={"realism": "field"}, field=True)
+
+
+def test_only_filtered_flies_the_filtered_cells_alone(tmp_path):
+    """After a filter change only the filtered cells need flying again: --only-filtered
+    plans and runs those, says so on the page, and refuses --no-safety-filter."""
+    out = str(tmp_path / "board")
+    argv = ["--envs", "HuntForest-v0", "--policies", "hover", "--episodes", "1", "--speeds", "2",
+            "--env-kwargs", json.dumps({"time_limit": 0.1, "depth": False}), "--workers", "0",
+            "--no-progress", "--no-field", "--out", out, "--only-filtered"]  # fmt: skip
+    content = leaderboard.main(argv)
+    assert [c["safety_filter"] for c in content["board"]] == [True]
+    assert content["safety_filter_available"] and not content["unfiltered_available"]
+    records = read_jsonl(os.path.join(out, "episodes.jsonl"))
+    assert [r["safety_filter"] for r in records] == [True]
+    with open(os.path.join(out, "leaderboard.md")) as f:
+        assert "the cells without it not run (`--only-filtered`)" in f.read()
+    with pytest.raises(ValueError, match="drop --no-safety-filter"):
+        leaderboard.Args(only_filtered=True, safety_filter=False)

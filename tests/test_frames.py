@@ -49,3 +49,23 @@ def test_positive_pitch_is_nose_down_and_integration():
         q = quat_integrate(q, [0, 0, 1.0], 0.01)  # 1 rad about z
     assert math.isclose(quat_to_euler(q)[2], 1.0, abs_tol=1e-9)
     assert math.isclose(float(wrap_angle(3 * math.pi)), -math.pi, abs_tol=1e-12)
+
+
+def test_rotation_matrix_of_float64_float32_and_lists_agree_with_the_formula():
+    """The float64 fast path computes the documented matrix with the same IEEE operations
+    as numpy's scalars; float32 input keeps float32 arithmetic."""
+    rng = np.random.default_rng(4)
+    for _ in range(100):
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        w, x, y, z = (np.float64(c) for c in q)
+        expected = np.array(
+            [
+                [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+            ]
+        )
+        assert np.array_equal(quat_to_rotmat(q), expected)
+        assert np.array_equal(quat_to_rotmat(list(q)), expected)
+        assert quat_to_rotmat(q.astype(np.float32)).dtype == np.float32

@@ -921,3 +921,22 @@ def test_terminal_braking_distance_admits_only_what_the_brake_stops(filters):
             old_unsafe += old.filter(HOVER_CTBR, x, O, real).status == "pass" and not stops
     assert passed >= 4
     assert old_unsafe >= 1
+
+
+def test_linear_quantile_is_numpys_quantile():
+    """The seen range's quantile from one partition equals np.quantile's default (linear)
+    method exactly, on ties, constant runs, both ends and non-finite input."""
+    from policies.safety_filter.estimate import linear_quantile
+
+    rng = np.random.default_rng(5)
+    for i in range(500):
+        n = int(rng.integers(1, 4000))
+        v = rng.exponential(5.0, n) if i % 2 else np.round(rng.uniform(0, 10, n), 1)
+        if i % 5 == 0:
+            v[: n // 2] = 20.0
+        for q in (0.0, 0.25, 0.5, float(rng.uniform()), 1.0):
+            assert linear_quantile(v, q) == float(np.quantile(v, q))
+    v = rng.uniform(0, 10, (48, 64))
+    v[3, 4] = np.inf
+    assert linear_quantile(v, 0.25) == float(np.quantile(v, 0.25))
+    assert linear_quantile(np.array([7.0]), 0.25) == 7.0

@@ -63,3 +63,21 @@ def test_bad_vehicle_params():
         VehicleParams(mass=-1)
     with pytest.raises(ValueError, match="thrust_to_weight"):
         VehicleParams(thrust_to_weight=0.9)
+
+
+def test_rate_controller_is_the_documented_law_bit_for_bit():
+    """The cached constants and the scalar cross product give exactly
+    ``solve(A, [F, J K (w_cmd - w) + w x J w])`` clipped, on random commands."""
+    p = VehicleParams()
+    J, K, A = p.inertia_matrix, np.asarray(p.rate_gain), allocation_matrix(p)
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        collective, w_cmd, w = rng.uniform(0, 40), rng.normal(0, 3, 3), rng.normal(0, 3, 3)
+        tau = J @ (K * (w_cmd - w)) + np.cross(w, J @ w)
+        expected = np.clip(np.linalg.solve(A, np.concatenate([[collective], tau])), 0.0, p.max_motor_thrust)
+        assert np.array_equal(rate_controller(p, collective, w_cmd, w), expected)
+    # another vehicle gets its own constants, not the first one's
+    heavy = VehicleParams(mass=2.4)
+    assert not np.array_equal(
+        rate_controller(heavy, 10.0, np.ones(3), np.zeros(3)), rate_controller(p, 10.0, np.ones(3), np.zeros(3))
+    )

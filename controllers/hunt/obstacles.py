@@ -11,6 +11,7 @@ filter share them.
 
 from __future__ import annotations
 
+import math
 from functools import lru_cache
 from typing import NamedTuple
 
@@ -68,11 +69,14 @@ def depth_to_points_R(depth, camera: CameraParams, q_RB, p_RB, stride: int = 1) 
     H, W = d.shape
     cam = camera if (camera.width, camera.height) == (W, H) else camera.scaled(W, H)
     rays_B = _body_rays(cam, int(stride))
-    d = d[::stride, ::stride]
-    valid = np.isfinite(d) & (d > 0)
-    p_BO = rays_B[valid] * d[valid][:, None] + np.asarray(cam.p_BC, dtype=float)
+    d = d[::stride, ::stride].ravel()
+    # The returns' indices, then take: a boolean mask on the (h, w, 3) rays is ten times slower.
+    valid = np.flatnonzero(np.isfinite(d) & (d > 0))
+    p_BO = rays_B.reshape(-1, 3).take(valid, axis=0) * d.take(valid)[:, None] + np.asarray(cam.p_BC, dtype=float)
     R_RB = quat_to_rotmat(quat_normalize(np.asarray(q_RB, dtype=float).reshape(4)))
-    return p_BO @ R_RB.T + np.asarray(p_RB, dtype=float).reshape(3)
+    p_RO = p_BO @ R_RB.T
+    p = np.asarray(p_RB, dtype=float).reshape(3)
+    return p_RO + p if p.any() else p_RO
 
 
 def select_obstacles_by_ttc(
@@ -128,14 +132,14 @@ def select_obstacles_by_ttc(
     """
     if isinstance(K, bool) or not isinstance(K, (int, np.integer)) or K < 1:
         raise ValueError(f"K must be an integer >= 1, got {K!r}")
-    if not (np.isfinite(r_safe) and r_safe >= 0):
+    if not (math.isfinite(r_safe) and r_safe >= 0):
         raise ValueError(f"r_safe must be finite and >= 0, got {r_safe!r}")
-    if not (np.isfinite(eps) and eps >= 0):
+    if not (math.isfinite(eps) and eps >= 0):
         raise ValueError(f"eps must be finite and >= 0, got {eps!r}")
     if not ttc_max > 0:
         raise ValueError(f"ttc_max must be > 0, got {ttc_max!r}")
     for name, value in (("tube_radius", tube_radius), ("min_spacing", min_spacing)):
-        if value is not None and not (np.isfinite(value) and value >= 0):
+        if value is not None and not (math.isfinite(value) and value >= 0):
             raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
     p = np.asarray(p_RB, dtype=float).reshape(3)
     v = np.asarray(v_RB, dtype=float).reshape(3)

@@ -40,6 +40,8 @@ let the point straight ahead drop out in tests.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from controllers.hunt.model import NX, OMEGA_B, Q_RB, V_RB
@@ -55,9 +57,10 @@ __all__ = ["OnboardEstimate"]
 _UNSEEN_MIN = 0.05
 
 
-def _heading_axes(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(fwd, left)``: the horizontal heading of ``q_RB`` and its left, unit vectors in R."""
-    R = quat_to_rotmat(q)
+def _heading_axes(q: np.ndarray, R: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(fwd, left)``: the horizontal heading of ``q_RB`` (or of its matrix ``R``) and its
+    left, unit vectors in R."""
+    R = quat_to_rotmat(q) if R is None else R
     fwd = np.array([R[0, 0], R[1, 0], 0.0])
     nf = np.linalg.norm(fwd)
     fwd = fwd / nf if nf > 1e-6 else np.array([1.0, 0.0, 0.0])
@@ -69,6 +72,21 @@ _PADDING_POINT = (0.0, 0.0, -1.0e3)
 _LEVEL = (1.0, 0.0, 0.0, 0.0)
 #: Readings above this count as true in the observation's validity flags.
 _VALID = 0.5
+
+
+def linear_quantile(values: np.ndarray, q: float) -> float:
+    """``np.quantile(values, q)`` (its default ``linear`` method, the same floating-point
+    steps) from one partition: a third of its cost on a frame's 3072 pixels, each step."""
+    v = np.asarray(values, dtype=float).ravel()
+    index = (v.size - 1) * float(q)
+    lo = math.floor(index)
+    if not (0.0 <= q <= 1.0) or lo + 1 >= v.size or not np.isfinite(v).all():
+        return float(np.quantile(values, q))
+    part = np.partition(v, (lo, lo + 1))
+    a, b = float(part[lo]), float(part[lo + 1])
+    gamma = index - lo
+    # numpy's _lerp: from below under a half, from above from a half on.
+    return b - (b - a) * (1.0 - gamma) if gamma >= 0.5 else a + (b - a) * gamma
 
 
 class OnboardEstimate:
@@ -97,6 +115,13 @@ class OnboardEstimate:
         # Thrust and rate commands (not the velocity type's onboard controller): the
         # accelerometer carries the velocity and ground returns leave the seen range.
         self._thrust_command = self.action.name != "velocity"
+        # How fast forward flight brings seen space beside and below the body, per m/s
+        # (_advance_unseen).
+        cam = camera
+        self._side_gain = float(np.tan(0.5 * cam.fov_h)) if cam is not None else 0.0
+        lower_edge = (cam.pitch + 0.5 * cam.fov_v) if cam is not None else 0.0
+        self._below_gain = float(np.tan(lower_edge)) if 0.0 < lower_edge < 0.5 * np.pi else 0.0
+        self._padding = np.tile(np.array(_PADDING_POINT), (config.n_rows, 1))
         self.reset()
 
     def reset(self) -> None:
@@ -146,7 +171,8 @@ class OnboardEstimate:
         self.map_R = self.map_R - self.v_RB * self.dt
         self.map_age_s = self.map_age_s + self.dt
         self.map_travel_m = self.map_travel_m + float(np.linalg.norm(self.v_RB)) * self.dt
-        self._advance_unseen(q)
+        R = quat_to_rotmat(q)
+        self._advance_unseen(q, R)
         alt = obs.get("altitude")
         alt = float(np.asarray(alt, dtype=float).reshape(-1)[0]) if alt is not None else None
         alt = alt if alt is not None and np.isfinite(alt) else None
@@ -158,7 +184,7 @@ class OnboardEstimate:
             self.seen_range_m = self._seen_range(d, pts, alt)
             self._select_points(pts, d, q, alt)
         self._nearest_rows()
-        points, is_real = self._point_rows(q)
+        points, is_real = self._point_rows(q, R)
         cfg = self.config
         if self.unseen_m is not None and not self._mount_sees_heading() and cfg.ground_clearance is not None:
             # Below a down-looking mount: the ground row at the unseen space below (the
@@ -196,7 +222,7 @@ class OnboardEstimate:
             ground = np.zeros_like(valid)
             ground[valid] = pts_R[:, 2] < -(altitude - cfg.ground_band)
             z = np.where(ground, far, z)
-        return float(np.quantile(z, cfg.seen_range_quantile))
+        return linear_quantile(z, cfg.seen_range_quantile)
 
     def speed_limit(self) -> float | None:
         """The speed the brake stops from within the range the camera sees,
@@ -352,28 +378,32 @@ class OnboardEstimate:
         free = np.ones(len(candidates), dtype=bool)  # not within the spacing of a pick
         picked = np.zeros(len(candidates), dtype=bool)
         spacing2 = cfg.nearest_spacing**2
-        while picked.sum() < k and free.any():
+        n_picked = 0
+        while n_picked < k:
             i = int(np.argmax(free))  # the nearest free candidate
+            if not free[i]:
+                break
             picked[i] = True
+            n_picked += 1
             d = candidates - candidates[i]
             free &= np.einsum("ij,ij->i", d, d) >= spacing2
-        rest = np.flatnonzero(~picked)[: k - int(picked.sum())]
+        rest = np.flatnonzero(~picked)[: k - n_picked]
         return np.concatenate([candidates[picked], candidates[rest]])
 
-    def _point_rows(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _point_rows(self, q: np.ndarray, R: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """``(points_R (K, 3), is_real (K,))``: the offsets, padding, then the unseen-space
         points left, right, behind and ahead of the current heading at body height (ahead
         only while the heading is out of view), and above."""
         cfg = self.config
         K = cfg.n_rows
-        points = np.tile(np.array(_PADDING_POINT), (K, 1))
+        points = self._padding.copy()
         is_real = np.zeros(K, dtype=bool)
         m = min(K - cfg.n_unseen, len(self.offsets_R))
         points[:m] = self.offsets_R[:m]
         is_real[:m] = True
         if cfg.n_unseen:
-            R = quat_to_rotmat(q)
-            fwd, left = _heading_axes(q)
+            R = quat_to_rotmat(q) if R is None else R
+            fwd, left = _heading_axes(q, R)
             d_left, d_right, d_behind, _ = self.unseen_m
             up = np.array([0.0, 0.0, cfg.unseen_above_distance])
             if self._mount_sees_heading():
@@ -389,7 +419,7 @@ class OnboardEstimate:
             is_real[K - N_UNSEEN :] = [True, True, True, fourth_real, True]
         return points, is_real
 
-    def _advance_unseen(self, q: np.ndarray) -> None:
+    def _advance_unseen(self, q: np.ndarray, R: np.ndarray | None = None) -> None:
         """Move the unseen-space planes with the ground, not with the body.
 
         A plane that rides along with the body bounds the speed toward unseen space, not
@@ -407,17 +437,17 @@ class OnboardEstimate:
         for recovery, and the brake holds the vehicle)."""
         if self.unseen_m is None or not self.config.unseen_anchored:
             return
-        fwd, left = _heading_axes(q)
+        fwd, left = _heading_axes(q, R)
         v = self.v_RB
         v_f, v_l = float(v @ fwd), float(v @ left)
         ahead = max(v_f, 0.0)
-        side = ahead * float(np.tan(0.5 * self.camera.fov_h)) if self.camera is not None else 0.0
-        lower_edge = (self.camera.pitch + 0.5 * self.camera.fov_v) if self.camera is not None else 0.0
-        below = ahead * float(np.tan(lower_edge)) if 0.0 < lower_edge < 0.5 * np.pi else 0.0
+        side = ahead * self._side_gain
+        below = ahead * self._below_gain
         cfg = self.config
         rate = np.array([side - v_l, side + v_l, v_f, below + float(v[2])])
         cap = np.array([cfg.unseen_distance] * 3 + [min(cfg.unseen_below_distance, self.seen_below_m)])
-        self.unseen_m = np.clip(self.unseen_m + rate * self.dt, _UNSEEN_MIN, cap)
+        # np.clip's operations (the cap wins where it lies below the least distance), without its overhead.
+        self.unseen_m = np.minimum(np.maximum(self.unseen_m + rate * self.dt, _UNSEEN_MIN), cap)
 
     def _mount_sees_heading(self) -> bool:
         """Whether the camera sees the heading in level flight: a forward mount does, one

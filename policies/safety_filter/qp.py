@@ -112,6 +112,10 @@ class SafetyFilter:
             self._n_terminal = int(self._rows.n_terminal)
             times = np.append(self._rows.check_times_s, [self._rows.check_times_s[-1]] * self._n_terminal)
             self._decays = np.exp(-cfg.cbf_rate * times)
+            # Each block's value now: the zero-order rows' (psi_0's first row), then each terminal block's own.
+            self._now_rows = np.concatenate(
+                [np.zeros(times.size - self._n_terminal, dtype=int), 1 + np.arange(self._n_terminal)]
+            )
         else:
             self._model = QuadrotorModel(vehicle)
         self._brake_fn = brake_function(vehicle, action_type, cfg)
@@ -187,8 +191,9 @@ class SafetyFilter:
             G, b = self._instant_rows(x0, O)
         norm = np.linalg.norm(G, axis=1)
         live = norm > 1e-9
-        G = np.where(live[:, None], G / np.where(live, norm, 1.0)[:, None], 0.0)
-        b = np.where(live, b / np.where(live, norm, 1.0), b)
+        scale = np.where(live, norm, 1.0)
+        G = np.where(live[:, None], G / scale[:, None], 0.0)
+        b = np.where(live, b / scale, b)
         G[~real] = 0.0
         b = np.where(real, b, -np.inf)
         return G, b
@@ -221,7 +226,7 @@ class SafetyFilter:
         # value now, each terminal block against its own value now; per row the time with least
         # slack (in action-space distance) at the linearisation point becomes its row.
         psi_0 = np.asarray(psi_0, dtype=float).reshape(1 + self._n_terminal, self.K)
-        now = np.vstack([np.repeat(psi_0[:1], n_blocks - self._n_terminal, axis=0), psi_0[1:]])
+        now = psi_0[self._now_rows]
         bound = np.minimum(self._decays[:, None] * now, 0.0)
         slack = psi_t - bound
         dist = slack / np.maximum(np.linalg.norm(G_all, axis=2), 1e-12)
@@ -268,7 +273,9 @@ class SafetyFilter:
             the camera sees); ``None``: ``speed_max``.
         """
         cfg = self.config
-        u_l = np.clip(np.nan_to_num(np.asarray(proposal, dtype=float).reshape(NU)), -1.0, 1.0)
+        u_l = np.asarray(proposal, dtype=float).reshape(NU)
+        # NaN -> 0, then the bounds (+-inf -> +-1): np.nan_to_num and np.clip at a fifth of their cost.
+        u_l = np.minimum(np.maximum(np.where(np.isnan(u_l), 0.0, u_l), -1.0), 1.0)
         x0 = np.asarray(x0, dtype=float).reshape(NX)
         G, b = self.constraint_rows(x0, u_l, points_R, is_real, altitude, motor_thrusts, speed_limit)
         self.last_rows = (G, b)
