@@ -940,3 +940,53 @@ def test_linear_quantile_is_numpys_quantile():
     v[3, 4] = np.inf
     assert linear_quantile(v, 0.25) == float(np.quantile(v, 0.25))
     assert linear_quantile(np.array([7.0]), 0.25) == 7.0
+
+
+def test_column_point_is_the_nearest_point_of_the_vertical_column():
+    """From the ground up to column_above over the point, or only up to the point for one
+    less than column_base above the ground."""
+    import casadi as ca
+
+    from policies.safety_filter.model import column_point
+
+    x, o, g = ca.SX.sym("x", NX), ca.SX.sym("o", 3), ca.SX.sym("g", 2)
+    fn = ca.Function("col", [x, o, g], [column_point(x, o, g, 2.0, 1.5)])
+
+    def nearest(p_z, o_z, altitude):
+        xv = np.zeros(NX)
+        xv[2] = p_z
+        return np.asarray(fn(xv, [0.7, 0.2, o_z], [altitude, 0.9])).ravel()
+
+    assert np.allclose(nearest(0.0, -1.0, 3.0), [0.7, 0.2, 0.0])  # beside the column: level with the body
+    assert np.allclose(nearest(0.0, -3.0, 5.0), [0.7, 0.2, -1.0])  # above its top (2 m over the point)
+    assert np.allclose(nearest(-5.0, 1.0, 3.0), [0.7, 0.2, -3.0])  # never below the ground
+    assert np.allclose(nearest(0.0, -1.5, 2.0), [0.7, 0.2, -1.5])  # 0.5 m above the ground: not extended up
+
+
+def test_column_rows_hold_a_climb_beside_a_trunk_seen_below():
+    """A vehicle climbing at 1.5 m/s while drifting at 1.5 m/s toward a trunk point seen
+    1.5 m below it, 0.75 m off horizontally (the climb of version 7's board collisions):
+    as a point (1.68 m away and receding) it passes; as the trunk's column it is held.
+    A ground return as near, 0.5 m above the ground, is not extended and passes."""
+    plain = SafetyFilter(VEH, "ctbr", dataclasses.replace(CFG, column_above=None))
+    column = SafetyFilter(VEH, "ctbr", CFG)
+    x = state(v=(1.5, 0.0, 1.5))
+    O, real = points(column, [[0.75, 0.0, -1.5]])
+    assert plain.filter(HOVER_CTBR, x, O, real, altitude=3.5).status == "pass"
+    held = column.filter(HOVER_CTBR, x, O, real, altitude=3.5)
+    assert held.status in ("filtered", "infeasible") and held.change > 0.05
+    assert column.filter(HOVER_CTBR, x, O, real, altitude=2.0).status == "pass"
+
+
+def test_down_looking_camera_keeps_points():
+    """Above the canopy the camera sees crowns from above: the observation filter builds
+    its rows without columns there, and with them under a forward camera."""
+    from policies.safety_filter.policy import ObservationFilter
+
+    for env_id, columns in (("HuntForest-v0", True), ("HuntCanopy-v0", False)):
+        env = gym.make(env_id)
+        try:
+            of = ObservationFilter(env.unwrapped.published, SafetyFilterConfig(codegen=False))
+            assert (of.safety_filter.config.column_above is not None) == columns
+        finally:
+            env.close()

@@ -32,12 +32,14 @@ __all__ = [
 #: the nearest one while a second trunk closes in unrowed); no point rows on the ground
 #: (ground-band returns) and the TTC points' point ahead and spread on; the braking-distance
 #: terminal row (``terminal_deceleration``).  7: the braking distance beside ``psi_1``, not
-#: instead of it (every terminal row held).
-FILTER_VERSION = 7
+#: instead of it (every terminal row held).  8: under a forward camera the obstacle points'
+#: rows stand for vertical columns (``column_above``; the three collisions of version 7's
+#: board flew along a trunk beyond the part the camera saw).
+FILTER_VERSION = 8
 #: The version of the filter each action type flies: a change that leaves an action
 #: type's filter as it was leaves its version (version 4 changed the velocity type only,
-#: versions 5-7 every type).
-FILTER_VERSIONS = {"thrusts": 7, "ctbr": 7, "velocity": 7}
+#: versions 5-8 every type).
+FILTER_VERSIONS = {"thrusts": 8, "ctbr": 8, "velocity": 8}
 
 
 def filter_version(action_type: str) -> int:
@@ -154,6 +156,17 @@ class SafetyFilterConfig:
         has not seen: unseen is treated as occupied, which bounds the speed toward it
         to what the brake stops within ``D - r_safe`` (and, ``unseen_anchored``, the
         distance flown into it).  ``None``: off (and no point ahead, no plane below).
+    :param column_above: each obstacle point's row stands for the vertical column through
+        it, from the barometric ground up to this far above the point [m] (the row's
+        point is the column's nearest to the body, so ``h`` and ``h'`` are the column's):
+        trunks and walls reach the ground and rise above the part the camera saw, and a
+        vehicle diving or climbing beside one saw its remembered points recede while the
+        bark neared (the three collisions of version 7's board).  For a forward camera
+        only: :class:`policies.safety_filter.ObservationFilter` keeps points under a camera
+        pitched down beyond its field of view (it sees crowns from above).  ``None``: points.
+    :param column_base: with ``column_above``, a point less than this above the
+        barometric ground is not extended upward [m] (grass and ground returns just
+        outside ``ground_band``, bushes): as columns, they walled in the expert above them.
     :param unseen_ahead_distance: a fourth virtual point this far ahead [m], present only
         while the horizontal heading is outside the depth camera's view (the vehicle
         pitched beyond the vertical field of view, the camera on the ground or the sky):
@@ -231,6 +244,8 @@ class SafetyFilterConfig:
     unseen_distance: float | None = 1.5
     unseen_ahead_distance: float = 3.0
     unseen_above_distance: float = 2.0
+    column_above: float | None = 2.0
+    column_base: float = 1.5
     unseen_below_distance: float = 1.5
     below_slope: float = 0.5
     unseen_anchored: bool = True
@@ -295,6 +310,10 @@ class SafetyFilterConfig:
             value = getattr(self, name)
             if not (np.isfinite(value) and value > self.r_safe):
                 raise ValueError(f"SafetyFilterConfig.{name} must exceed r_safe, got {value!r}")
+        if self.column_above is not None and not (np.isfinite(self.column_above) and self.column_above >= 0):
+            raise ValueError(f"SafetyFilterConfig.column_above must be >= 0 [m] or None, got {self.column_above!r}")
+        if not np.isfinite(self.column_base):
+            raise ValueError(f"SafetyFilterConfig.column_base must be finite [m], got {self.column_base!r}")
         if not (np.isfinite(self.below_slope) and self.below_slope >= 0):
             raise ValueError(f"SafetyFilterConfig.below_slope must be >= 0, got {self.below_slope!r}")
         if not 0 <= self.view_margin < math.pi / 4:

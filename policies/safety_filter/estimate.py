@@ -449,6 +449,10 @@ class OnboardEstimate:
         # np.clip's operations (the cap wins where it lies below the least distance), without its overhead.
         self.unseen_m = np.minimum(np.maximum(self.unseen_m + rate * self.dt, _UNSEEN_MIN), cap)
 
+    def mount_sees_heading(self) -> bool:
+        """Whether the camera sees the heading in level flight (:meth:`_mount_sees_heading`)."""
+        return self._mount_sees_heading()
+
     def _mount_sees_heading(self) -> bool:
         """Whether the camera sees the heading in level flight: a forward mount does, one
         pitched down beyond its vertical field of view (above the canopy) never does, and

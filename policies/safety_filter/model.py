@@ -29,7 +29,8 @@ the filter does agree.
 The rows (:data:`EXTRA_ROWS` after the points), each a barrier ``c(x) >= 0``:
 
 =============  ==========================================================================
-points         ``h_k = |p - o_k|^2 - r_safe^2``: the obstacle points (TTC and nearest)
+points         ``h_k = |p - o_k|^2 - r_safe^2``: the obstacle points (TTC and nearest),
+               or with ``column_above`` their vertical columns (:func:`column_point`)
 unseen space   ``h = D - r_safe - p . n``: a half-space beyond each virtual point ``D n``
                (left, right, behind, above; ahead while the camera looks away): climbing
                or sliding past a point does not get round unseen space
@@ -320,6 +321,18 @@ def _unseen_plane(x, o, r):
     return d - r - ca.dot(x[P_RB], n), -ca.dot(x[V_RB], n)
 
 
+def column_point(x, o, ground, above, base):
+    """The point of the vertical column through ``o`` nearest the body ``x[P_RB]``: the
+    column runs from the ground (``ground[0]`` below the body now) up to ``above`` over
+    ``o``, or only up to ``o`` for a point less than ``base`` above the ground (a return
+    of the grass or a bush, not of a trunk seen at flight height).  Its distance is the
+    column's, and so are ``h`` and ``h'`` of a point barrier at it (the nearest point
+    moves only along the column, normal to ``p - o'``)."""
+    top = o[2] + ca.if_else(o[2] + ground[0] >= base, above, 0.0)
+    z = ca.fmin(ca.fmax(x[P_RB][2], -ground[0]), top)
+    return ca.vertcat(o[0], o[1], z)
+
+
 def _braking_distance_row(x, o, r, a_T, plane: bool):
     """``d - r_safe - max(0, s)^2 / (2 a_T)`` [m]: the clearance left after braking at
     ``a_T`` from the approach speed ``s`` toward the point ``o`` (toward the unseen-space
@@ -333,24 +346,29 @@ def _braking_distance_row(x, o, r, a_T, plane: bool):
     return gap - r - ca.fmax(s, 0.0) ** 2 / (2.0 * a_T)
 
 
-def _barrier_rows(terms, x, O, n_planes: int, r, lam, ground, limits, fov, terminal: bool, a_T=None) -> list:
+def _barrier_rows(
+    terms, x, O, n_planes: int, r, lam, ground, limits, fov, terminal: bool, a_T=None, column_above=None
+) -> list:
     """The rows at state ``x``: the ``K`` points (the last ``n_planes`` of them unseen-space
     half-spaces), then :data:`EXTRA_ROWS`; the points' and the ground's barrier is ``h``
     along the look-ahead and at its end (``terminal``) ``psi_1 = h' + lam_T h``, or for the
-    points the braking distance (:func:`_braking_distance_row`) where ``a_T`` is given."""
+    points the braking distance (:func:`_braking_distance_row`) where ``a_T`` is given.
+    With ``column_above`` each obstacle point stands for its vertical column
+    (:func:`column_point`)."""
     zero_u = ca.SX.zeros(NU)  # h and h_dot do not depend on the input
     lam_T = limits[2]
     rows = []
     K = O.shape[1]
     for k in range(K):
         plane = k >= K - n_planes
+        o = O[:, k] if plane or column_above is None else column_point(x, O[:, k], ground, *column_above)
         if terminal and a_T is not None:
-            rows.append(_braking_distance_row(x, O[:, k], r, a_T, plane))
+            rows.append(_braking_distance_row(x, o, r, a_T, plane))
             continue
         if plane:
-            h_k, hd_k = _unseen_plane(x, O[:, k], r)
+            h_k, hd_k = _unseen_plane(x, o, r)
         else:
-            h_k, hd_k, _, _ = terms(x, zero_u, O[:, k], r, lam)
+            h_k, hd_k, _, _ = terms(x, zero_u, o, r, lam)
         rows.append(hd_k + lam_T * h_k if terminal else h_k)
     h_g = _ground_h(x, ground)
     rows.append(x[V_RB][2] + lam_T * h_g if terminal else h_g)
@@ -407,13 +425,14 @@ def lookahead_function(
     limits = ca.SX.sym("limits", 4)  # [cos(tilt_max), rate_max [rad/s], lam_T [1/s], speed_max [m/s]]
     states, times = _predicted_states(params, action_type, cfg, period_s, x0, f0, u)
     args = (O, cfg.n_unseen, r, lam, ground, limits, fov)
+    col = None if cfg.column_above is None else (cfg.column_above, cfg.column_base)
     # The terminal blocks: the braking distance (if on), then psi_1.
     terminal = [None] if cfg.terminal_deceleration is None else [cfg.terminal_deceleration, None]
-    rows_now = _barrier_rows(terms, x0, *args, False)
-    rows_now += [r for a_T in terminal for r in _barrier_rows(terms, x0, *args, True, a_T)]
+    rows_now = _barrier_rows(terms, x0, *args, False, column_above=col)
+    rows_now += [r for a_T in terminal for r in _barrier_rows(terms, x0, *args, True, a_T, column_above=col)]
     psi_0 = ca.vertcat(*rows_now)
-    blocks = [_barrier_rows(terms, xj, *args, False) for xj in states]
-    blocks.extend(_barrier_rows(terms, states[-1], *args, True, a_T) for a_T in terminal)
+    blocks = [_barrier_rows(terms, xj, *args, False, column_above=col) for xj in states]
+    blocks.extend(_barrier_rows(terms, states[-1], *args, True, a_T, column_above=col) for a_T in terminal)
     psi_t = ca.vertcat(*[row for block in blocks for row in block])
     fn = ca.Function(
         "lookahead_cbf",

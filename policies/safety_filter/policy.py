@@ -11,6 +11,7 @@ Usage::
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import numpy as np
@@ -79,10 +80,13 @@ class ObservationFilter:
     def __init__(self, published, config: SafetyFilterConfig):
         self.config = config
         period_s = 1.0 / published.ctrl_freq
-        self.safety_filter = SafetyFilter(published.vehicle, published.action_type, config, period_s)
         self.estimate = OnboardEstimate(
             published.camera, period_s, config, vehicle=published.vehicle, action_type=published.action_type
         )
+        # A down-looking camera sees crowns from above, not the trunks under them: its
+        # points stay points (the estimate lifts the crowns' returns to body height instead).
+        rows_config = config if self.estimate.mount_sees_heading() else dataclasses.replace(config, column_above=None)
+        self.safety_filter = SafetyFilter(published.vehicle, published.action_type, rows_config, period_s)
         self.reset()
 
     def reset(self) -> None:
