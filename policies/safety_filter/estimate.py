@@ -186,7 +186,7 @@ class OnboardEstimate:
         self._nearest_rows()
         points, is_real = self._point_rows(q, R)
         cfg = self.config
-        if self.unseen_m is not None and not self._mount_sees_heading() and cfg.ground_clearance is not None:
+        if self.unseen_m is not None and not self.mount_sees_heading() and cfg.ground_clearance is not None:
             # Below a down-looking mount: the ground row at the unseen space below (the
             # treetops there are nearer than the ground), h = d_below - r_safe.
             floor = float(self.unseen_m[3]) - cfg.r_safe + cfg.ground_clearance
@@ -258,9 +258,9 @@ class OnboardEstimate:
         points and the four nearest all went to the ground while a PPO policy flew into
         the trunk at 5.7 m/s (the trunk took a row at 3 m, inside its braking distance)."""
         cfg = self.config
-        if altitude is not None and cfg.ground_band is not None and self._mount_sees_heading() and len(pts):
+        if altitude is not None and cfg.ground_band is not None and self.mount_sees_heading() and len(pts):
             pts = pts[pts[:, 2] >= -(altitude - cfg.ground_band)]
-        if not self._mount_sees_heading() and len(pts):
+        if not self.mount_sees_heading() and len(pts):
             # The lower edge saw free space below only down to the returns there: the
             # plane below comes back no further than the nearest return within reach.
             reach = cfg.unseen_below_distance + cfg.r_safe
@@ -277,7 +277,7 @@ class OnboardEstimate:
             lift = (pts[:, 2] < 0.0) & (pts[:, 2] > -cfg.canopy_layer)
             pts = pts.copy()
             pts[lift, 2] = 0.0
-        elif not self._mount_sees_heading():
+        elif not self.mount_sees_heading():
             self.seen_below_m = np.inf
         # Ranked by pure time to contact (r_safe = 0 in the ranking: with r_safe in it,
         # points already inside the radius get TTC <= 0 and the barely approaching,
@@ -312,7 +312,7 @@ class OnboardEstimate:
         cfg = self.config
         # A down-looking mount's crown points are lifted to body height (_select_points):
         # not where their returns were, so the frame would see through them.
-        carve = self._mount_sees_heading()
+        carve = self.mount_sees_heading()
         keep = ~self._seen_through(self.map_R, depth, q) if carve else np.ones(len(self.map_R), dtype=bool)
         near = np.einsum("ij,ij->i", pts, pts) < cfg.memory_radius**2
         new = pts[near]
@@ -406,7 +406,7 @@ class OnboardEstimate:
             fwd, left = _heading_axes(q, R)
             d_left, d_right, d_behind, _ = self.unseen_m
             up = np.array([0.0, 0.0, cfg.unseen_above_distance])
-            if self._mount_sees_heading():
+            if self.mount_sees_heading():
                 # A forward mount: ahead while the heading is out of view (the fourth slot).
                 fourth = cfg.unseen_ahead_distance * fwd
                 fourth_real = not self.heading_in_view(R, fwd)
@@ -450,10 +450,6 @@ class OnboardEstimate:
         self.unseen_m = np.minimum(np.maximum(self.unseen_m + rate * self.dt, _UNSEEN_MIN), cap)
 
     def mount_sees_heading(self) -> bool:
-        """Whether the camera sees the heading in level flight (:meth:`_mount_sees_heading`)."""
-        return self._mount_sees_heading()
-
-    def _mount_sees_heading(self) -> bool:
         """Whether the camera sees the heading in level flight: a forward mount does, one
         pitched down beyond its vertical field of view (above the canopy) never does, and
         its tasks take the space ahead at body height as open (no point ahead)."""
