@@ -978,15 +978,62 @@ def test_column_rows_hold_a_climb_beside_a_trunk_seen_below():
     assert column.filter(HOVER_CTBR, x, O, real, altitude=2.0).status == "pass"
 
 
-def test_down_looking_camera_keeps_points():
-    """Above the canopy the camera sees crowns from above: the observation filter builds
-    its rows without columns there, and with them under a forward camera."""
+def test_down_looking_camera_columns_end_at_the_points():
+    """Above the canopy the camera sees crowns from above: the observation filter's
+    columns there run from the ground up to the points (lifted to body height when seen),
+    not 2 m beyond them as under a forward camera."""
     from policies.safety_filter.policy import ObservationFilter
 
-    for env_id, columns in (("HuntForest-v0", True), ("HuntCanopy-v0", False)):
+    for env_id, above in (("HuntForest-v0", 2.0), ("HuntCanopy-v0", 0.0)):
         env = gym.make(env_id)
         try:
             of = ObservationFilter(env.unwrapped.published, SafetyFilterConfig(codegen=False))
-            assert (of.safety_filter.config.column_above is not None) == columns
+            assert of.safety_filter.config.column_above == above
+            assert of.estimate.column_above() == above
         finally:
             env.close()
+
+
+def test_sinking_beside_a_crown_seen_from_above_is_held():
+    """A crown's return lifted to body height, 0.8 m off horizontally, and the body now
+    1.2 m below it and drifting toward it at 1.5 m/s (ZeroThrust's episode of version
+    8's stress suite sank beside the crown it had seen from above, and hit its side):
+    as a point (1.44 m away) the drift passes; as the column from the ground up to the
+    point it is held."""
+    plain = SafetyFilter(VEH, "ctbr", dataclasses.replace(CFG, column_above=None))
+    column = SafetyFilter(VEH, "ctbr", dataclasses.replace(CFG, column_above=0.0))
+    x = state(v=(1.5, 0.0, 0.0))
+    O, real = points(column, [[0.8, 0.0, 1.2]])
+    assert plain.filter(HOVER_CTBR, x, O, real, altitude=6.0).status == "pass"
+    held = column.filter(HOVER_CTBR, x, O, real, altitude=6.0)
+    assert held.status in ("filtered", "infeasible") and held.change > 0.05
+
+
+def test_a_forgotten_return_becomes_unseen_space():
+    """The map forgets a return after 3 m of flight; the space it stood in is then unseen,
+    and the plane along its larger horizontal offset comes in to it.  A student dithered
+    3 m beside a bush until its returns were forgotten, then slid into it (version 8's
+    board): here a return 0.5 m behind and 0.9 m left is remembered, 3 m of flight back
+    and forth later it is gone from the map and the left plane stands at 0.9 m; one
+    0.3 m ahead-right is the camera's and moves no plane; a return 2.5 m below (a bush's
+    top, its column not reaching the body) moves none either."""
+    camera = HuntEnv(task="HuntForest-v0", depth=False).published.camera
+    est = OnboardEstimate(camera, 0.02, SafetyFilterConfig())
+    est.update(dict(_level_obs((0.0, 0.0, 0.0)), altitude=np.array([3.0])))
+    est.map_R = np.array([[-0.5, 0.9, 0.0], [0.3, -0.2, 0.0], [0.2, -0.3, -2.5]])
+    est.map_age_s, est.map_travel_m = np.zeros(3), np.full(3, 2.99)
+    obs = dict(_level_obs((0.0, 0.0, 0.0)), altitude=np.array([3.0]))
+    est.update(obs)
+    assert len(est.map_R) == 3 and np.allclose(est.unseen_m[:3], 1.5)
+    est.map_travel_m[:] = 3.0
+    _, pts, real, _ = est.update(obs)
+    assert len(est.map_R) == 0
+    np.testing.assert_allclose(est.unseen_m[:3], [0.9, 1.5, 1.5])
+    left = len(pts) - SafetyFilterConfig().n_unseen
+    np.testing.assert_allclose(pts[left], [0.0, 0.9, 0.0], atol=1e-9)
+    assert real[left]
+    # Forgotten while the body flies forward it is behind: the behind plane, capped at 1.5 m.
+    est.map_R = np.array([[-1.2, 0.4, 0.0], [-0.7, -0.5, 0.0]])
+    est.map_age_s, est.map_travel_m = np.zeros(2), np.full(2, 3.0)
+    est.update(obs)
+    np.testing.assert_allclose(est.unseen_m[:3], [0.9, 1.5, 0.7])

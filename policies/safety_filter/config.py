@@ -34,12 +34,16 @@ __all__ = [
 #: terminal row (``terminal_deceleration``).  7: the braking distance beside ``psi_1``, not
 #: instead of it (every terminal row held).  8: under a forward camera the obstacle points'
 #: rows stand for vertical columns (``column_above``; the three collisions of version 7's
-#: board flew along a trunk beyond the part the camera saw).
-FILTER_VERSION = 8
+#: board flew along a trunk beyond the part the camera saw).  9: a return the local map
+#: forgets becomes unseen space (the plane beside or behind comes in to it), and under a
+#: down-looking camera the points' rows are columns from the ground up to them (version
+#: 8's two collisions: a bush forgotten after 3 m of dithering beside it, a crown's side
+#: reached by sinking below the returns seen on its top).
+FILTER_VERSION = 9
 #: The version of the filter each action type flies: a change that leaves an action
 #: type's filter as it was leaves its version (version 4 changed the velocity type only,
-#: versions 5-8 every type).
-FILTER_VERSIONS = {"thrusts": 8, "ctbr": 8, "velocity": 8}
+#: versions 5-9 every type).
+FILTER_VERSIONS = {"thrusts": 9, "ctbr": 9, "velocity": 9}
 
 
 def filter_version(action_type: str) -> int:

@@ -183,7 +183,7 @@ class OnboardEstimate:
             pts = depth_to_points_R(d, self.camera, q, np.zeros(3), stride=self.config.depth_stride)
             self.seen_range_m = self._seen_range(d, pts, alt)
             self._select_points(pts, d, q, alt)
-        self._nearest_rows()
+        self._fold_forgotten(self._nearest_rows(), q, R, alt)
         points, is_real = self._point_rows(q, R)
         cfg = self.config
         if self.unseen_m is not None and not self.mount_sees_heading() and cfg.ground_clearance is not None:
@@ -347,16 +347,17 @@ class OnboardEstimate:
         out[idx] = (d > 0.0) & (d > z[idx] + self.config.carve_margin)
         return out
 
-    def _nearest_rows(self) -> None:
+    def _nearest_rows(self) -> np.ndarray:
         """The point rows' offsets this step: the last frame's TTC points, then the
         ``n_nearest`` nearest remembered returns at least ``nearest_spacing`` apart (the
         map moves every step, so a point beside or below the body becomes a row as the
-        body nears it)."""
+        body nears it).  Returns the remembered points forgotten this step (M, 3)."""
         cfg = self.config
         dist = np.einsum("ij,ij->i", self.map_R, self.map_R)
         alive = (self.map_age_s < cfg.memory_s) & (self.map_travel_m < cfg.memory_travel)
         alive &= dist < cfg.memory_radius**2
-        if not alive.all():
+        forgotten = self.map_R[~alive]
+        if len(forgotten):
             self.map_R, self.map_age_s, self.map_travel_m, dist = (
                 self.map_R[alive],
                 self.map_age_s[alive],
@@ -364,6 +365,50 @@ class OnboardEstimate:
                 dist[alive],
             )
         self.offsets_R = np.concatenate([self._ttc_R, self._spaced_nearest(dist)])
+        return forgotten
+
+    def column_above(self) -> float | None:
+        """How far above an obstacle point its row's column reaches [m] (``None``: the
+        point alone).  Under a forward camera ``column_above`` (a trunk goes on above the
+        part the camera saw); under a down-looking one 0 (a crown seen from above is a
+        column from the ground up to its returns, which are lifted to body height when
+        seen: sinking below them beside the crown is flying into its side)."""
+        above = self.config.column_above
+        return above if above is None or self.mount_sees_heading() else 0.0
+
+    def _fold_forgotten(self, points_R: np.ndarray, q: np.ndarray, R: np.ndarray, altitude: float | None) -> None:
+        """A remembered return the map forgets (by distance flown, by age, or gone out of
+        ``memory_radius`` while its column still reaches the body) becomes unseen space:
+        the plane left, right or behind (the one along the point's larger horizontal
+        offset from the heading) comes in to it, and grows back only as the camera sees
+        the space (:meth:`_advance_unseen`).  Forgotten outright, a sphere the student
+        dithered beside for 3 m of flight was out of every row, and the next slide hit it.
+        Points ahead of the body are the camera's and are left out, and so are points
+        whose column passes more than ``r_safe`` above or below the body."""
+        if not len(points_R) or self.unseen_m is None:
+            return
+        cfg = self.config
+        z = points_R[:, 2]
+        above = self.column_above()
+        if above is None:
+            top, bottom = z, z
+        else:
+            grounded = np.ones(len(z), dtype=bool) if altitude is None else z + altitude >= cfg.column_base
+            top = z + np.where(grounded, above, 0.0)
+            bottom = np.full(len(z), -np.inf if altitude is None else -altitude)
+        reaches = (top > -cfg.r_safe) & (bottom < cfg.r_safe)
+        fwd, left = _heading_axes(q, R)
+        f, lat = points_R[reaches] @ fwd, points_R[reaches] @ left
+        behind = -f >= np.abs(lat)
+        side = ~behind & (f < np.abs(lat))
+        nearest = [
+            lat[side & (lat > 0.0)],  # left
+            -lat[side & (lat <= 0.0)],  # right
+            -f[behind],
+        ]
+        for i, d in enumerate(nearest):
+            if len(d):
+                self.unseen_m[i] = max(min(float(self.unseen_m[i]), float(np.min(d))), _UNSEEN_MIN)
 
     def _spaced_nearest(self, dist: np.ndarray) -> np.ndarray:
         """The ``n_nearest`` rows (3,) of the map: nearest first, each at least

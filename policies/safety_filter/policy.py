@@ -84,8 +84,8 @@ class ObservationFilter:
             published.camera, period_s, config, vehicle=published.vehicle, action_type=published.action_type
         )
         # A down-looking camera sees crowns from above, not the trunks under them: its
-        # points stay points (the estimate lifts the crowns' returns to body height instead).
-        rows_config = config if self.estimate.mount_sees_heading() else dataclasses.replace(config, column_above=None)
+        # columns end at the points (the estimate lifts the crowns' returns to body height).
+        rows_config = dataclasses.replace(config, column_above=self.estimate.column_above())
         self.safety_filter = SafetyFilter(published.vehicle, published.action_type, rows_config, period_s)
         self.reset()
 
