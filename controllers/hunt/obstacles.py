@@ -173,7 +173,7 @@ def select_obstacles_by_ttc(
 #: The spread choice looks at the best-ranked ``K * _POOL_PER_POINT`` points first, and
 #: at four times as many each time those are all within ``min_spacing`` of a choice (a
 #: wall seen close, the floor): the result is that of going down the whole ranking.
-_POOL_PER_POINT = 64
+_POOL_PER_POINT = 16
 
 
 def _ranking_key(dist: np.ndarray, along: np.ndarray, r_safe: float, eps: float, ttc_max: float) -> np.ndarray:
