@@ -231,3 +231,16 @@ def test_ttc_rejects_bad_tube_and_spacing():
     for kw in ({"tube_radius": -0.1}, {"min_spacing": np.nan}, {"min_spacing": np.inf}):
         with pytest.raises(ValueError, match=next(iter(kw))):
             select_obstacles_by_ttc(np.ones((3, 3)), ORIGIN, [1.0, 0, 0], **kw)
+
+
+def test_squared_norms_are_einsums_sums_bit_for_bit():
+    """The TTC selection's and the filter's squared distances: the same floats as
+    ``np.einsum("ij,ij->i", d, d)``, on clouds of every size the camera gives."""
+    from controllers.hunt.obstacles import squared_norms
+
+    rng = np.random.default_rng(11)
+    for n in (1, 2, 7, 64, 641, 2277, 3072):
+        d = rng.normal(size=(n, 3)) * rng.uniform(0.1, 20.0)
+        assert np.array_equal(squared_norms(d), np.einsum("ij,ij->i", d, d))
+    assert squared_norms(np.zeros((0, 3))).shape == (0,)
+    np.testing.assert_array_equal(squared_norms(np.array([[1.0, 2.0, 2.0]])), [9.0])

@@ -1037,3 +1037,14 @@ def test_a_forgotten_return_becomes_unseen_space():
     est.map_age_s, est.map_travel_m = np.zeros(2), np.full(2, 3.0)
     est.update(obs)
     np.testing.assert_allclose(est.unseen_m[:3], [0.9, 1.5, 0.7])
+
+
+def test_first_of_each_voxel_key_is_uniques_first_index():
+    """The local map's one point per cube: the first occurrence of each key, in key order,
+    as ``np.unique(keys, return_index=True)`` gives it."""
+    from policies.safety_filter.estimate import _first_of_each
+
+    rng = np.random.default_rng(2)
+    for n in (1, 2, 50, 900):
+        keys = rng.integers(0, max(2, n // 3), n).astype(np.int64) << 21
+        np.testing.assert_array_equal(_first_of_each(keys), np.unique(keys, return_index=True)[1])

@@ -21,6 +21,7 @@ from hunt_env.camera import CameraParams
 from hunt_env.frames import quat_normalize, quat_to_rotmat
 
 __all__ = [
+    "squared_norms",
     "SENTINEL_OFFSET_R",
     "ObstacleSelection",
     "depth_to_points_R",
@@ -48,6 +49,25 @@ def _body_rays(camera: CameraParams, stride: int) -> np.ndarray:
     return rays_B
 
 
+@lru_cache(maxsize=16)
+def _body_ray_columns(camera: CameraParams, stride: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The x, y and z components of :func:`_body_rays`, each contiguous over the pixels:
+    taking the returns' rays one component at a time is three times faster than taking
+    rows of three."""
+    rays_B = _body_rays(camera, stride).reshape(-1, 3)
+    columns = tuple(np.ascontiguousarray(rays_B[:, i]) for i in range(3))
+    for c in columns:
+        c.setflags(write=False)
+    return columns
+
+
+def squared_norms(d: np.ndarray) -> np.ndarray:
+    """``|d_i|^2`` of each row of ``d`` (N, 3), summed ``(x^2 + z^2) + y^2``: the sums
+    ``np.einsum("ij,ij->i", d, d)`` forms, at a third of its time on rows of three."""
+    s = d * d
+    return (s[:, 0] + s[:, 2]) + s[:, 1]
+
+
 def depth_to_points_R(depth, camera: CameraParams, q_RB, p_RB, stride: int = 1) -> np.ndarray:
     """Point cloud of a z-depth image in R [m], (M, 3).
 
@@ -68,11 +88,17 @@ def depth_to_points_R(depth, camera: CameraParams, q_RB, p_RB, stride: int = 1) 
         raise ValueError(f"depth must be an (H, W) image, got shape {d.shape}")
     H, W = d.shape
     cam = camera if (camera.width, camera.height) == (W, H) else camera.scaled(W, H)
-    rays_B = _body_rays(cam, int(stride))
+    rays = _body_ray_columns(cam, int(stride))
     d = d[::stride, ::stride].ravel()
     # The returns' indices, then take: a boolean mask on the (h, w, 3) rays is ten times slower.
     valid = np.flatnonzero(np.isfinite(d) & (d > 0))
-    p_BO = rays_B.reshape(-1, 3).take(valid, axis=0) * d.take(valid)[:, None] + np.asarray(cam.p_BC, dtype=float)
+    d_valid = d.take(valid)
+    p_BC = np.asarray(cam.p_BC, dtype=float).reshape(3)
+    p_BO = np.empty((3, valid.size))
+    for i in range(3):
+        np.multiply(rays[i].take(valid), d_valid, out=p_BO[i])
+        p_BO[i] += p_BC[i]
+    p_BO = p_BO.T
     R_RB = quat_to_rotmat(quat_normalize(np.asarray(q_RB, dtype=float).reshape(4)))
     p_RO = p_BO @ R_RB.T
     p = np.asarray(p_RB, dtype=float).reshape(3)
@@ -156,8 +182,8 @@ def select_obstacles_by_ttc(
         pts = pts[np.isfinite(pts).all(axis=1)]
     if pts.shape[0] == 0:
         return ObstacleSelection(out, is_real)
-    d = pts - p
-    dist2 = np.einsum("ij,ij->i", d, d)
+    d = pts - p if p.any() else pts
+    dist2 = squared_norms(d)
     dist = np.sqrt(dist2)
     along = d @ v  # |v| times the distance along the velocity ray
     key = _ranking_key(dist, along, r_safe, eps, ttc_max)
@@ -238,7 +264,7 @@ def _greedy_spaced(cand: np.ndarray, alive: np.ndarray, k: int, s2: float, taken
     ``alive`` one at a squared distance ``>= s2`` from the ``taken`` points and from those
     picked before it; ``alive`` is consumed."""
     # |a - b|^2 >= s2  <=>  a . b <= (|a|^2 - s2) / 2 + |b|^2 / 2: one product per point.
-    bound = 0.5 * (np.einsum("ij,ij->i", cand, cand) - s2)
+    bound = 0.5 * (squared_norms(cand) - s2)
     far = np.empty(len(cand), dtype=bool)
     for b in taken:
         np.less_equal(cand @ b, bound + 0.5 * (b @ b), out=far)

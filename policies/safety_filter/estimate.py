@@ -45,7 +45,7 @@ import math
 import numpy as np
 
 from controllers.hunt.model import NX, OMEGA_B, Q_RB, V_RB
-from controllers.hunt.obstacles import depth_to_points_R, select_obstacles_by_ttc
+from controllers.hunt.obstacles import depth_to_points_R, select_obstacles_by_ttc, squared_norms
 from hunt_env import actions
 from hunt_env.frames import quat_rotate, quat_to_rotmat
 from hunt_env.vehicle import VehicleParams, motor_lag_step
@@ -62,9 +62,21 @@ def _heading_axes(q: np.ndarray, R: np.ndarray | None = None) -> tuple[np.ndarra
     left, unit vectors in R."""
     R = quat_to_rotmat(q) if R is None else R
     fwd = np.array([R[0, 0], R[1, 0], 0.0])
-    nf = np.linalg.norm(fwd)
+    nf = math.sqrt(fwd.dot(fwd))  # np.linalg.norm's own sum, without its overhead
     fwd = fwd / nf if nf > 1e-6 else np.array([1.0, 0.0, 0.0])
     return fwd, np.array([-fwd[1], fwd[0], 0.0])
+
+
+def _first_of_each(keys: np.ndarray) -> np.ndarray:
+    """The index of each distinct key's first occurrence, in key order:
+    ``np.unique(keys, return_index=True)[1]`` by the same stable sort, without its
+    overhead."""
+    perm = keys.argsort(kind="stable")
+    sorted_keys = keys[perm]
+    first = np.empty(len(keys), dtype=bool)
+    first[:1] = True
+    np.not_equal(sorted_keys[1:], sorted_keys[:-1], out=first[1:])
+    return perm[first]
 
 
 #: A padded (not real) point: far below, never near the body [m].
@@ -143,7 +155,7 @@ class OnboardEstimate:
     def update(self, obs: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray, float | None]:
         """``(x0 (13,), points_R (K, 3), is_real (K,), altitude [m] or None)``."""
         q = np.asarray(obs["attitude"], dtype=float)
-        n = float(np.linalg.norm(q))
+        n = math.sqrt(q.dot(q))
         q = q / n if np.isfinite(n) and n > 1e-6 else np.array(_LEVEL)
         v_B = np.asarray(obs["velocity"], dtype=float)
         valid = np.asarray(obs.get("velocity_valid", [0.0]), dtype=float).reshape(-1)[0]
@@ -170,7 +182,7 @@ class OnboardEstimate:
         self._ttc_R = self._ttc_R - self.v_RB * self.dt
         self.map_R = self.map_R - self.v_RB * self.dt
         self.map_age_s = self.map_age_s + self.dt
-        self.map_travel_m = self.map_travel_m + float(np.linalg.norm(self.v_RB)) * self.dt
+        self.map_travel_m = self.map_travel_m + math.sqrt(self.v_RB.dot(self.v_RB)) * self.dt
         R = quat_to_rotmat(q)
         self._advance_unseen(q, R)
         alt = obs.get("altitude")
@@ -314,7 +326,7 @@ class OnboardEstimate:
         # not where their returns were, so the frame would see through them.
         carve = self.mount_sees_heading()
         keep = ~self._seen_through(self.map_R, depth, q) if carve else np.ones(len(self.map_R), dtype=bool)
-        near = np.einsum("ij,ij->i", pts, pts) < cfg.memory_radius**2
+        near = squared_norms(pts) < cfg.memory_radius**2
         new = pts[near]
         P = np.concatenate([new, self.map_R[keep]])
         age = np.concatenate([np.zeros(len(new)), self.map_age_s[keep]])
@@ -322,7 +334,7 @@ class OnboardEstimate:
         if len(P):
             # One key per cube: 21 bits per axis (np.unique on rows is ten times slower).
             k = np.floor(P / cfg.map_voxel).astype(np.int64) + (1 << 20)
-            _, first = np.unique((k[:, 0] << 42) | (k[:, 1] << 21) | k[:, 2], return_index=True)
+            first = _first_of_each((k[:, 0] << 42) | (k[:, 1] << 21) | k[:, 2])
             P, age, travel = P[first], age[first], travel[first]
         self.map_R, self.map_age_s, self.map_travel_m = P, age, travel
 
@@ -353,7 +365,7 @@ class OnboardEstimate:
         map moves every step, so a point beside or below the body becomes a row as the
         body nears it).  Returns the remembered points forgotten this step (M, 3)."""
         cfg = self.config
-        dist = np.einsum("ij,ij->i", self.map_R, self.map_R)
+        dist = squared_norms(self.map_R)
         alive = (self.map_age_s < cfg.memory_s) & (self.map_travel_m < cfg.memory_travel)
         alive &= dist < cfg.memory_radius**2
         forgotten = self.map_R[~alive]
@@ -431,7 +443,7 @@ class OnboardEstimate:
             picked[i] = True
             n_picked += 1
             d = candidates - candidates[i]
-            free &= np.einsum("ij,ij->i", d, d) >= spacing2
+            free &= squared_norms(d) >= spacing2
         rest = np.flatnonzero(~picked)[: k - n_picked]
         return np.concatenate([candidates[picked], candidates[rest]])
 

@@ -123,6 +123,12 @@ class SafetyFilter:
         self._weights = np.asarray(
             cfg.weights if cfg.weights is not None else DEFAULT_WEIGHTS[action_type], dtype=float
         )
+        # Which of the extra rows are live: the ground (when there is an altitude), then
+        # tilt, rate, speed and the field of view (fixed by the configuration).
+        lookahead = cfg.formulation == "lookahead"
+        fixed = [lookahead and limit is not None for limit in (cfg.tilt_max, cfg.rate_max, cfg.speed_max)]
+        fixed += [lookahead and cfg.fov_half_angle is not None] * N_FOV_ROWS
+        self._extra_real = {g: np.array([g, *fixed], dtype=bool) for g in (False, True)}
         self._setup_qp()
         self.last_rows: tuple[np.ndarray, np.ndarray] | None = None
 
@@ -175,21 +181,12 @@ class SafetyFilter:
             and altitude is not None
             and bool(np.isfinite(altitude))
         )
-        lookahead = cfg.formulation == "lookahead"
-        use_fov = lookahead and cfg.fov_half_angle is not None
-        real = np.concatenate(
-            [
-                np.asarray(is_real, dtype=bool).reshape(self.n_points),
-                [use_ground]
-                + [lookahead and limit is not None for limit in (cfg.tilt_max, cfg.rate_max, cfg.speed_max)],
-                [use_fov] * N_FOV_ROWS,
-            ]
-        )
+        real = np.concatenate([np.asarray(is_real, dtype=bool).reshape(self.n_points), self._extra_real[use_ground]])
         if cfg.formulation == "lookahead":
             G, b = self._lookahead_rows(x0, proposal, O, altitude if use_ground else None, motor_thrusts, speed_limit)
         else:
             G, b = self._instant_rows(x0, O)
-        norm = np.linalg.norm(G, axis=1)
+        norm = np.sqrt(np.add.reduce(G * G, axis=1))  # np.linalg.norm without its overhead
         live = norm > 1e-9
         scale = np.where(live, norm, 1.0)
         G = np.where(live[:, None], G / scale[:, None], 0.0)
@@ -204,7 +201,7 @@ class SafetyFilter:
         ground = [float(altitude) if altitude is not None else _NO_GROUND_HEIGHT, float(cfg.ground_clearance or 0.0)]
         R = quat_to_rotmat(np.asarray(x0[Q_RB], dtype=float))
         fwd = np.array([R[0, 0], R[1, 0]])
-        nf = float(np.linalg.norm(fwd))
+        nf = math.sqrt(fwd.dot(fwd))
         fwd = fwd / nf if nf > 1e-6 else np.array([1.0, 0.0])
         fov = [fwd[0], fwd[1], math.tan(cfg.fov_half_angle or _NO_FOV_HALF_ANGLE), cfg.fov_speed]
         limits = [
@@ -217,7 +214,13 @@ class SafetyFilter:
         n_blocks = self._decays.size  # the period's end, J check times, the terminal blocks
         n = n_blocks * self.K
         fn = self._rows_eval
-        fn.inp[:] = np.concatenate([x0, f0, proposal, O.reshape(-1), [cfg.r_safe, cfg.cbf_rate], ground, limits, fov])
+        # The packed input, x0, f0, the proposal, the points, then the scalars, in place.
+        inp, m = fn.inp, NX + 2 * NU + O.size
+        inp[:NX] = x0
+        inp[NX : NX + NU] = f0
+        inp[NX + NU : NX + 2 * NU] = proposal
+        inp[NX + 2 * NU : m] = O.reshape(-1)
+        inp[m:] = [cfg.r_safe, cfg.cbf_rate, *ground, *limits, *fov]
         out = fn()
         psi_t = out[:n].reshape(n_blocks, self.K)
         G_all = out[n : 5 * n].reshape(NU, n).T.reshape(n_blocks, self.K, NU)  # column-major Jacobian
@@ -229,7 +232,7 @@ class SafetyFilter:
         now = psi_0[self._now_rows]
         bound = np.minimum(self._decays[:, None] * now, 0.0)
         slack = psi_t - bound
-        dist = slack / np.maximum(np.linalg.norm(G_all, axis=2), 1e-12)
+        dist = slack / np.maximum(np.sqrt(np.add.reduce(G_all * G_all, axis=2)), 1e-12)
         j = np.argmin(dist, axis=0)
         idx = np.arange(self.K)
         G = G_all[j, idx]
