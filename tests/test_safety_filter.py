@@ -738,7 +738,8 @@ def test_a_trunk_inside_the_near_range_is_remembered_while_the_brake_holds_the_v
     """A trunk 0.5 m ahead, then nothing (the camera's near range: 0.3 m from the lens):
     held beside it for 10 s the trunk stays a point (at 3 s it was forgotten and a velocity
     student crept into it, twice in 100 board episodes); flown 3.2 m back and forth to the
-    same place it is forgotten (dead-reckoned offsets drift with the distance flown)."""
+    same place (a sway in place) it is still held; flown 3.2 m away it is forgotten
+    (dead-reckoned offsets drift with the distance flown)."""
     camera = HuntEnv(task="HuntForest-v0", depth=False).published.camera
     est = OnboardEstimate(camera, 0.02, SafetyFilterConfig())
     n = est.config.n_rows - est.config.n_unseen
@@ -758,7 +759,11 @@ def test_a_trunk_inside_the_near_range_is_remembered_while_the_brake_holds_the_v
     assert _near_points(pts, real, 0.8, n), "the trunk beside the held vehicle was forgotten"
     for k in range(160):
         _, pts, real, _ = est.update(dict(_level_obs((0.0, 1.0 if k < 80 else -1.0, 0.0)), depth=blind(k)))
-    assert est.map_travel_m.size == 0 or est.map_travel_m.max() < 3.0
+    assert _near_points(pts, real, 0.8, n), "swaying in place forgot the trunk"
+    assert np.abs(est.map_moved_R).max() < 1e-9
+    for k in range(160):
+        _, pts, real, _ = est.update(dict(_level_obs((0.0, -1.0, 0.0)), depth=blind(k)))
+    assert est.map_moved_R.size == 0 or np.linalg.norm(est.map_moved_R, axis=1).max() < 3.0
     assert not _near_points(pts, real, 0.8, n)
 
 
@@ -1010,22 +1015,22 @@ def test_sinking_beside_a_crown_seen_from_above_is_held():
 
 
 def test_a_forgotten_return_becomes_unseen_space():
-    """The map forgets a return after 3 m of flight; the space it stood in is then unseen,
+    """The map forgets a return 3 m from where it was seen; the space it stood in is then unseen,
     and the plane along its larger horizontal offset comes in to it.  A student dithered
     3 m beside a bush until its returns were forgotten, then slid into it (version 8's
-    board): here a return 0.5 m behind and 0.9 m left is remembered, 3 m of flight back
-    and forth later it is gone from the map and the left plane stands at 0.9 m; one
+    board): here a return 0.5 m behind and 0.9 m left is remembered, and once the body is
+    3 m from where it saw it, it is gone from the map and the left plane stands at 0.9 m; one
     0.3 m ahead-right is the camera's and moves no plane; a return 2.5 m below (a bush's
     top, its column not reaching the body) moves none either."""
     camera = HuntEnv(task="HuntForest-v0", depth=False).published.camera
     est = OnboardEstimate(camera, 0.02, SafetyFilterConfig())
     est.update(dict(_level_obs((0.0, 0.0, 0.0)), altitude=np.array([3.0])))
     est.map_R = np.array([[-0.5, 0.9, 0.0], [0.3, -0.2, 0.0], [0.2, -0.3, -2.5]])
-    est.map_age_s, est.map_travel_m = np.zeros(3), np.full(3, 2.99)
+    est.map_age_s, est.map_moved_R = np.zeros(3), np.tile([0.0, 2.99, 0.0], (3, 1))
     obs = dict(_level_obs((0.0, 0.0, 0.0)), altitude=np.array([3.0]))
     est.update(obs)
     assert len(est.map_R) == 3 and np.allclose(est.unseen_m[:3], 1.5)
-    est.map_travel_m[:] = 3.0
+    est.map_moved_R[:, 1] = 3.0
     _, pts, real, _ = est.update(obs)
     assert len(est.map_R) == 0
     np.testing.assert_allclose(est.unseen_m[:3], [0.9, 1.5, 1.5])
@@ -1034,7 +1039,7 @@ def test_a_forgotten_return_becomes_unseen_space():
     assert real[left]
     # Forgotten while the body flies forward it is behind: the behind plane, capped at 1.5 m.
     est.map_R = np.array([[-1.2, 0.4, 0.0], [-0.7, -0.5, 0.0]])
-    est.map_age_s, est.map_travel_m = np.zeros(2), np.full(2, 3.0)
+    est.map_age_s, est.map_moved_R = np.zeros(2), np.tile([3.0, 0.0, 0.0], (2, 1))
     est.update(obs)
     np.testing.assert_allclose(est.unseen_m[:3], [0.9, 1.5, 0.7])
 

@@ -39,11 +39,13 @@ __all__ = [
 #: down-looking camera the points' rows are columns from the ground up to them (version
 #: 8's two collisions: a bush forgotten after 3 m of dithering beside it, a crown's side
 #: reached by sinking below the returns seen on its top).
-FILTER_VERSION = 9
+#: 10: ``memory_travel`` is the distance from where a return was seen, not the path
+#: flown since (a sway in place under the brake forgot a bush, version 9's board collision).
+FILTER_VERSION = 10
 #: The version of the filter each action type flies: a change that leaves an action
 #: type's filter as it was leaves its version (version 4 changed the velocity type only,
-#: versions 5-9 every type).
-FILTER_VERSIONS = {"thrusts": 9, "ctbr": 9, "velocity": 9}
+#: versions 5-10 every type).
+FILTER_VERSIONS = {"thrusts": 10, "ctbr": 10, "velocity": 10}
 
 
 def filter_version(action_type: str) -> int:
@@ -148,9 +150,11 @@ class SafetyFilterConfig:
         the brake within the camera's near range of a trunk never sees it again, and at
         3 s the remembered trunk was forgotten and the proposal flew into it (2 of 100
         filtered board episodes of a velocity student).
-    :param memory_travel: a remembered return is also forgotten once the body has flown
-        this far since it was seen [m]: the dead-reckoned offsets drift with the
-        distance flown, hardly while the brake holds the vehicle.
+    :param memory_travel: a remembered return is also forgotten once the body is this
+        far from where it was when the return was seen [m]: the dead-reckoned offsets
+        drift with the distance flown.  The distance, not the path: a vehicle the brake
+        holds, swaying in place between two rows inside ``r_safe``, flew 3 m of path in
+        11 s and forgot the bush below it (version 9's board collision).
     :param memory_radius: only points nearer than this are remembered [m].
     :param map_voxel: the remembered returns keep one point per cube of this edge [m].
     :param carve_margin: a remembered point is dropped when the frame sees a return this

@@ -143,7 +143,7 @@ class OnboardEstimate:
         self._ttc_R = np.zeros((0, 3))  # the last frame's TTC points, moved with the body
         self.map_R = np.zeros((0, 3))  # remembered returns (local map, body-centred R axes)
         self.map_age_s = np.zeros(0)
-        self.map_travel_m = np.zeros(0)
+        self.map_moved_R = np.zeros((0, 3))  # how far the body has moved since each was seen
         self._last_depth = None
         self.seen_range_m: float | None = None  # no depth frame yet
         # How far the unseen space is to the left, right, behind and (a down-looking
@@ -182,7 +182,7 @@ class OnboardEstimate:
         self._ttc_R = self._ttc_R - self.v_RB * self.dt
         self.map_R = self.map_R - self.v_RB * self.dt
         self.map_age_s = self.map_age_s + self.dt
-        self.map_travel_m = self.map_travel_m + math.sqrt(self.v_RB.dot(self.v_RB)) * self.dt
+        self.map_moved_R = self.map_moved_R + self.v_RB * self.dt
         R = quat_to_rotmat(q)
         self._advance_unseen(q, R)
         alt = obs.get("altitude")
@@ -314,7 +314,8 @@ class OnboardEstimate:
     def _remember(self, pts: np.ndarray, depth: np.ndarray, q: np.ndarray) -> None:
         """The local map the nearest rows come from: every return within
         ``memory_radius``, one per ``map_voxel`` cube (the newest), moved with the body and
-        kept until the body has flown ``memory_travel`` (or ``memory_s`` passed).  A
+        kept until the body is ``memory_travel`` from where it was when the return was
+        seen (or ``memory_s`` passed).  A
         remembered point that this frame sees through (a return beyond it at its pixel:
         a moving target has gone, or the return was noise) is dropped; one the camera
         cannot see (out of view, inside the near range, or hidden) is kept: a trunk
@@ -330,13 +331,13 @@ class OnboardEstimate:
         new = pts[near]
         P = np.concatenate([new, self.map_R[keep]])
         age = np.concatenate([np.zeros(len(new)), self.map_age_s[keep]])
-        travel = np.concatenate([np.zeros(len(new)), self.map_travel_m[keep]])
+        moved = np.concatenate([np.zeros((len(new), 3)), self.map_moved_R[keep]])
         if len(P):
             # One key per cube: 21 bits per axis (np.unique on rows is ten times slower).
             k = np.floor(P / cfg.map_voxel).astype(np.int64) + (1 << 20)
             first = _first_of_each((k[:, 0] << 42) | (k[:, 1] << 21) | k[:, 2])
-            P, age, travel = P[first], age[first], travel[first]
-        self.map_R, self.map_age_s, self.map_travel_m = P, age, travel
+            P, age, moved = P[first], age[first], moved[first]
+        self.map_R, self.map_age_s, self.map_moved_R = P, age, moved
 
     def _seen_through(self, P: np.ndarray, depth: np.ndarray, q: np.ndarray) -> np.ndarray:
         """Which points ``P`` (R axes about the body) the frame ``depth`` sees through:
@@ -366,14 +367,14 @@ class OnboardEstimate:
         body nears it).  Returns the remembered points forgotten this step (M, 3)."""
         cfg = self.config
         dist = squared_norms(self.map_R)
-        alive = (self.map_age_s < cfg.memory_s) & (self.map_travel_m < cfg.memory_travel)
+        alive = (self.map_age_s < cfg.memory_s) & (squared_norms(self.map_moved_R) < cfg.memory_travel**2)
         alive &= dist < cfg.memory_radius**2
         forgotten = self.map_R[~alive]
         if len(forgotten):
-            self.map_R, self.map_age_s, self.map_travel_m, dist = (
+            self.map_R, self.map_age_s, self.map_moved_R, dist = (
                 self.map_R[alive],
                 self.map_age_s[alive],
-                self.map_travel_m[alive],
+                self.map_moved_R[alive],
                 dist[alive],
             )
         self.offsets_R = np.concatenate([self._ttc_R, self._spaced_nearest(dist)])
