@@ -14,7 +14,7 @@ The points: the expert's own TTC selection
 (:func:`controllers.hunt.obstacles.select_obstacles_by_ttc`, shared code) for K = 10
 points, ranked with ``r_safe = 0`` and ``ttc_max = 2 s``, plus, every step, the 4
 nearest points of a local map: every return within 3 m, one per 0.2 m cube, moved with
-the body and kept until the body has flown 3 m (or 30 s passed) or a frame sees through
+the body and kept until the body is 3 m from where it saw it (or 30 s passed) or a frame sees through
 it (a trunk inside the camera's 0.3 m near range or turned out of view is still there,
 however long the brake holds the vehicle beside it, and so is a bush that slid under
 the forward camera), and
