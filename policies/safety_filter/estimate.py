@@ -14,10 +14,10 @@ The points: the expert's own TTC selection
 (:func:`controllers.hunt.obstacles.select_obstacles_by_ttc`, shared code) for K = 10
 points, ranked with ``r_safe = 0`` and ``ttc_max = 2 s``, plus, every step, the 4
 nearest points of a local map: every return within 3 m, one per 0.2 m cube, moved with
-the body and kept until the body is 3 m from where it saw it (or 30 s passed) or a frame sees through
-it (a trunk inside the camera's 0.3 m near range or turned out of view is still there,
-however long the brake holds the vehicle beside it, and so is a bush that slid under
-the forward camera), and
+the body and kept until the body is 3 m from where it saw it (or 30 s passed) or a frame
+sees through it (a trunk inside the camera's 0.3 m near range or turned out of view is
+still there, however long the brake holds the vehicle beside it, and so is a bush that
+slid under the forward camera), and
 virtual points 1.5 m left, right and behind for the space the forward camera has not
 seen, one 2 m above (a trunk goes on above the part the camera saw), and, for a forward
 camera, one 3 m ahead while the heading is out of its view (the vehicle pitched beyond
@@ -143,7 +143,7 @@ class OnboardEstimate:
         self._ttc_R = np.zeros((0, 3))  # the last frame's TTC points, moved with the body
         self.map_R = np.zeros((0, 3))  # remembered returns (local map, body-centred R axes)
         self.map_age_s = np.zeros(0)
-        self.map_moved_R = np.zeros((0, 3))  # how far the body has moved since each was seen
+        self.map_moved_R = np.zeros((0, 3))  # the body's displacement since each was seen (R axes)
         self._last_depth = None
         self.seen_range_m: float | None = None  # no depth frame yet
         # How far the unseen space is to the left, right, behind and (a down-looking
