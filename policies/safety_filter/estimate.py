@@ -390,8 +390,10 @@ class OnboardEstimate:
         return above if above is None or self.mount_sees_heading() else 0.0
 
     def _fold_forgotten(self, points_R: np.ndarray, q: np.ndarray, R: np.ndarray, altitude: float | None) -> None:
-        """A remembered return the map forgets (by distance flown, by age, or gone out of
-        ``memory_radius`` while its column still reaches the body) becomes unseen space:
+        """A remembered return the map forgets (``memory_travel`` from where it was seen,
+        by age, or gone out of ``memory_radius`` while its column still reaches the body,
+        the vertical extent :func:`policies.safety_filter.model.column_point` gives its
+        row) becomes unseen space:
         the plane left, right or behind (the one along the point's larger horizontal
         offset from the heading) comes in to it, and grows back only as the camera sees
         the space (:meth:`_advance_unseen`).  Forgotten outright, a sphere the student
