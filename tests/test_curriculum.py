@@ -312,6 +312,26 @@ def test_resume_continues_at_the_checkpoints_level(tmp_path):
     assert _curriculum(args, probe, None).config.levels[0] == (None, 1.0)  # speed only without a forest
 
 
+def test_curriculum_levels_from_the_command_line(tmp_path):
+    """--curriculum-levels gives the callback its density:speed levels, checked as the
+    config checks them, and is refused without --curriculum or in another form."""
+    from train.ppo import Args, _curriculum, curriculum_levels
+
+    assert curriculum_levels(("0.02:2", "0.08:2", "0.132:2.5")) == ((0.02, 2.0), (0.08, 2.0), (0.132, 2.5))
+    args = Args(curriculum=True, curriculum_levels=("0.02:2", "0.132:2"), out=str(tmp_path))
+    probe = SimpleNamespace(unwrapped=SimpleNamespace(spec_task=TASKS["HuntTraverse-v0"]))
+    cb = _curriculum(args, probe, None)
+    assert cb.config.levels == ((0.02, 2.0), (0.132, 2.0)) and (cb.density, cb.speed) == (0.02, 2.0)
+    with pytest.raises(ValueError, match="needs --curriculum"):
+        Args(curriculum_levels=("0.02:2",))
+    with pytest.raises(ValueError, match="'0.02' is not density:speed"):
+        Args(curriculum=True, curriculum_levels=("0.02",))
+    with pytest.raises(ValueError, match="'a:2' is not density:speed"):
+        Args(curriculum=True, curriculum_levels=("a:2",))
+    with pytest.raises(ValueError, match="easy to hard"):
+        Args(curriculum=True, curriculum_levels=("0.08:2", "0.02:2"))
+
+
 # --------------------------------------------------------------------------- train.ppo
 def test_ppo_curriculum_run_records_its_level(tmp_path):
     from train.ppo import main

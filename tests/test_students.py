@@ -352,3 +352,32 @@ def test_dagger_round_passes_the_speed_gate_to_the_collection(dataset, monkeypat
     assert student._dagger_round(run, [], 2, str(tmp_path / "s.zip")) == ([], [])
     got = [(d.env, d.gate, d.gate_speed_ref) for d in seen]
     assert got == [("HuntForest-v0", 0.5, 3.0), ("HuntUrban-v0", 0.5, 3.0)]
+
+
+def test_validation_flies_every_task_at_every_val_speed(dataset, tmp_path, monkeypatch):
+    """--val-speeds: each task is validated at each speed (a cell keyed "<env>@<speed>"),
+    and the selection's mean is over the cells; a speed in --env-kwargs as well is refused."""
+    flown = []
+
+    def fake_evaluate(spec, env_id, kwargs, n, options=None):
+        flown.append((env_id, kwargs.get("speed"), n))
+        ok = kwargs.get("speed") == 2.0  # success at 2 m/s only
+        metrics = {"termination": "success" if ok else "collision", "return": 1.0, "duration_s": 9.0}
+        return [{"status": "ok", "seed": i, "metrics": metrics} for i in range(n)]
+
+    monkeypatch.setattr(student, "evaluate", fake_evaluate)
+    args = student.Args(data=(dataset,), val_episodes=3, val_speeds=(2.0, 6.0), lstm_hidden=8, net_arch=(16,),
+                        out=str(tmp_path), progress=False)  # fmt: skip
+    episodes, metas = student.load_task_data([dataset], "velocity")
+    run = student._StudentRun(args, metas)
+    try:
+        result = run.validate("x.zip", "bc")
+    finally:
+        run.probe.close()
+    assert flown == [("HuntForest-v0", 2.0, 3), ("HuntForest-v0", 6.0, 3)]
+    assert list(result["tasks"]) == ["HuntForest-v0@2", "HuntForest-v0@6"]
+    assert result["mean_success"] == 0.5 and result["crashes"] == 3
+    with pytest.raises(ValueError, match="--val-speeds"):
+        student.Args(data=(dataset,), val_speeds=(25.0,))
+    with pytest.raises(ValueError, match="not both"):
+        student.Args(data=(dataset,), val_speeds=(4.0,), env_kwargs={"speed": 4.0})

@@ -29,7 +29,9 @@ installed).
 
 ``--curriculum`` adds :class:`train.curriculum.CurriculumCallback` with its default
 levels (:data:`train.curriculum.DEFAULT_LEVELS`: forest density 0.02 -> 0.13 trees/m^2
-and commanded speed 1 -> 4 m/s; speed only on tasks without a forest): one level up when
+and commanded speed 1 -> 4 m/s; speed only on tasks without a forest) or those of
+``--curriculum-levels`` (``density:speed`` pairs, e.g. ``0.02:2,0.08:2,0.132:2``: density
+alone at the task's speed): one level up when
 at least 70 % of the last ``--curriculum-window`` training episodes succeeded, one down
 below 30 %.  The environments fly the start level from their first episode.  Every change
 is a row of ``curriculum.csv``; where it ended is ``result.json``'s ``curriculum`` (level,
@@ -144,6 +146,9 @@ class Args(TrainOptions):
     """raise forest density and commanded speed with the training success rate (train.curriculum)"""
     curriculum_window: int = 50
     """finished training episodes per curriculum decision"""
+    curriculum_levels: tuple[str, ...] = ()
+    """the curriculum's levels from easy to hard as density:speed pairs [trees/m^2 : m/s],
+    e.g. 0.02:2,0.08:2,0.132:2 (none: train.curriculum.DEFAULT_LEVELS)"""
     safety_filter: bool = False
     """safe RL: train with the CBF safety filter on the actions (policies.safety_filter) and
     a reward penalty on its corrections (train.common.FilterPenalty)"""
@@ -158,6 +163,30 @@ class Args(TrainOptions):
         check_at_least("--filter-penalty", self.filter_penalty, 0.0)
         if self.resume and self.init_from:
             raise ValueError("--resume and --init-from exclude each other")
+        if self.curriculum_levels:
+            if not self.curriculum:
+                raise ValueError("--curriculum-levels needs --curriculum")
+            curriculum_levels(self.curriculum_levels)  # checked here, before any environment starts
+
+
+def curriculum_levels(pairs) -> tuple[tuple[float, float], ...]:
+    """``("0.02:2", "0.08:3")`` -> ``((0.02, 2.0), (0.08, 3.0))``, checked as
+    :class:`train.curriculum.CurriculumConfig` checks its levels.
+
+    :raises ValueError: naming the pair that is not ``density:speed``.
+    """
+    from train.curriculum import CurriculumConfig
+
+    levels = []
+    for pair in pairs:
+        density, sep, speed = str(pair).partition(":")
+        try:
+            levels.append((float(density), float(speed)))
+        except ValueError:
+            raise ValueError(f"--curriculum-levels: {pair!r} is not density:speed (e.g. 0.08:2)") from None
+        if not sep:
+            raise ValueError(f"--curriculum-levels: {pair!r} is not density:speed (e.g. 0.08:2)")
+    return CurriculumConfig(levels=tuple(levels)).levels
 
 
 # --------------------------------------------------------------------------- helpers
@@ -480,6 +509,8 @@ def _curriculum(args: Args, probe, resume_meta: dict | None):
     from train.curriculum import CurriculumCallback, CurriculumConfig
 
     config = CurriculumConfig(window=args.curriculum_window)
+    if args.curriculum_levels:
+        config = replace(config, levels=curriculum_levels(args.curriculum_levels))
     if probe.unwrapped.spec_task.scene != "forest":
         config = config.speeds_only()
     saved = ((resume_meta or {}).get("train") or {}).get("curriculum")

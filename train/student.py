@@ -130,6 +130,9 @@ class Args(RolloutOptions):
     """share of DAgger episodes at the task's own speed"""
     val_episodes: int = 10
     """validation episodes per task for selecting among rounds (0: the last round)"""
+    val_speeds: tuple[float, ...] = ()
+    """commanded speeds [m/s] of the validation episodes, every task flown at each (none:
+    the task's own); the selection is on the mean over tasks and speeds"""
     expert: str = "hunt"
     """policies.load spec of the expert"""
     env_kwargs: dict = field(default_factory=dict)
@@ -175,6 +178,10 @@ class Args(RolloutOptions):
         check_in_range("--lr-decay", self.lr_decay, 1e-3, 1.0)
         check_at_least("--tracking-weight", self.tracking_weight, 0.0)
         check_pair("--speed-range", self.speed_range, 0.1, 20.0)
+        for speed in self.val_speeds:
+            check_in_range("--val-speeds", speed, 0.1, 20.0)
+        if "speed" in self.env_kwargs and self.val_speeds:
+            raise ValueError("give the validation speeds with --val-speeds or a speed in --env-kwargs, not both")
         check_in_range("--default-speed-share", self.default_speed_share, 0.0, 1.0)
         check_at_least("--init-round", self.init_round, 0)
         if self.init_round and not self.init_from:
@@ -566,18 +573,17 @@ class _StudentRun:
         self.load_weights(path)
 
     def validate(self, path: str, method: str) -> dict:
-        """Per task summary on ``--val-episodes`` validation seeds, and their mean success."""
+        """Per task summary on ``--val-episodes`` validation seeds, and their mean success
+        (with ``--val-speeds``, per task and speed, keyed ``"<env id>@<speed>"``)."""
         args = self.args
         per_task = {}
         for env_id in self.env_ids:
-            records = evaluate(
-                f"{method}:{os.path.abspath(path)}",
-                env_id,
-                {**args.env_kwargs, "action_type": args.action_type},
-                args.val_episodes,
-                options=args,
-            )
-            per_task[env_id] = summarise(records)
+            for speed in args.val_speeds or (None,):
+                kwargs = {**args.env_kwargs, "action_type": args.action_type}
+                if speed is not None:
+                    kwargs["speed"] = float(speed)
+                records = evaluate(f"{method}:{os.path.abspath(path)}", env_id, kwargs, args.val_episodes, options=args)
+                per_task[env_id if speed is None else f"{env_id}@{speed:g}"] = summarise(records)
         success = float(np.mean([s["success_rate"] for s in per_task.values()]))
         crashes = int(sum(s["crashes"] for s in per_task.values()))
         return {"mean_success": success, "crashes": crashes, "tasks": per_task}
