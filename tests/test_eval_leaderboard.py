@@ -108,7 +108,9 @@ def test_discovered_checkpoints_run_where_and_how_they_were_trained():
     assert set(inverse.envs) == set(hunt_env.ENV_IDS) and inverse.env_kwargs == {"action_type": "velocity"}
     tuned = entries["ppo:checkpoints/ppo_ft_forest_ctbr/model.zip"]
     assert tuned.envs == ("HuntForest-v0",) and tuned.env_kwargs == {"action_type": "ctbr"}
-    assert len(entries) == 3 + 9
+    speed = entries["dagger:checkpoints/dagger_forest_speed_ctbr.zip"]
+    assert speed.envs == ("HuntForest-v0",) and speed.env_kwargs == {"action_type": "ctbr"}
+    assert len(entries) == 3 + 10
 
 
 def test_discovery_skips_a_runs_intermediate_checkpoints(tmp_path):
