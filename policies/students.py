@@ -380,7 +380,10 @@ class StudentPolicy(FlatStudent):
             with th.inference_mode(False), th.no_grad(), _plain_cpu_kernels(), warnings.catch_warnings():
                 warnings.simplefilter("ignore", th.jit.TracerWarning)
                 warnings.simplefilter("ignore", DeprecationWarning)
-                self._path = th.jit.trace(self._path, (th.zeros(1, n), *self._zero_state(1)), check_trace=False)
+                traced_path = th.jit.trace(self._path, (th.zeros(1, n), *self._zero_state(1)), check_trace=False)
+                # Frozen: the weights become constants of the graph (the same numbers bit
+                # for bit, a few attribute look-ups fewer per call).
+                self._path = th.jit.freeze(traced_path)
 
     def _zero_state(self, n: int) -> tuple[th.Tensor, th.Tensor]:
         layers, width = self._state_shape
