@@ -25,7 +25,7 @@ temporary file and renamed, so an interrupted run never leaves a half-written on
 ``episodes.csv`` (every training episode: steps, return, success, termination),
 ``learning_curve.csv`` and ``learning_curve.png`` (success rate and mean return of the
 training episodes in bins of steps), and ``tb/`` (TensorBoard logs, when tensorboard is
-installed).
+installed: ``pip install -e ".[tensorboard]"``).
 
 ``--curriculum`` adds :class:`train.curriculum.CurriculumCallback` with its default
 levels (:data:`train.curriculum.DEFAULT_LEVELS`: forest density 0.02 -> 0.13 trees/m^2
