@@ -110,7 +110,9 @@ def test_discovered_checkpoints_run_where_and_how_they_were_trained():
     assert tuned.envs == ("HuntForest-v0",) and tuned.env_kwargs == {"action_type": "ctbr"}
     speed = entries["dagger:checkpoints/dagger_forest_speed_ctbr.zip"]
     assert speed.envs == ("HuntForest-v0",) and speed.env_kwargs == {"action_type": "ctbr"}
-    assert len(entries) == 3 + 10
+    scratch = entries["ppo:checkpoints/ppo_traverse_velocity/model.zip"]
+    assert scratch.envs == ("HuntTraverse-v0",) and scratch.env_kwargs == {"action_type": "velocity"}
+    assert len(entries) == 3 + 11
 
 
 def test_discovery_skips_a_runs_intermediate_checkpoints(tmp_path):
