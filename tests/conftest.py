@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-import hunt_env  # noqa: F401  (registers the ids)
+import hunt_env  # registers the ids; FlattenHuntObservation below
 from hunt_env.env import HuntEnv
 from hunt_env.scenes.base import Obstacle, Scene, Target, TargetPath
 
@@ -54,3 +54,27 @@ def clean_env():
 
 
 __all__ = ["open_scene", "wall", "mannequin_at", "Obstacle", "Scene", "Target", "TargetPath"]
+
+
+def assert_sb3_agrees(ours, sb3_model, env, seed: int, steps: int, also=(), atol: float = 1e-6) -> int:
+    """Fly ``ours`` (a ``policies.load`` policy) closed loop from ``env.reset(seed)`` and
+    assert at every step that SB3's ``predict(flat_obs, state, episode_start,
+    deterministic=True)`` on ``sb3_model`` (and ``act`` of every policy in ``also``) gives
+    its action within ``atol``.  Returns the steps flown (fewer when the episode ends)."""
+    import numpy as np
+
+    flat = hunt_env.FlattenHuntObservation(env)
+    obs, _ = env.reset(seed=seed)
+    ours.reset()
+    state, start = None, np.array([True])
+    for k in range(steps):
+        a = ours.act(obs)
+        b, state = sb3_model.predict(flat.observation(obs)[None], state=state, episode_start=start, deterministic=True)
+        start = np.array([False])
+        np.testing.assert_allclose(a, b[0], atol=atol)
+        for other in also:
+            np.testing.assert_allclose(a, other.act(obs), atol=atol)
+        obs, _, term, trunc, _ = env.step(a)
+        if term or trunc:
+            return k + 1
+    return steps

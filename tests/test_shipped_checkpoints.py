@@ -5,10 +5,9 @@ action ``policies.load`` gives, step by step in closed loop on the task it was t
 import os
 
 import gymnasium as gym
-import numpy as np
 import pytest
+from conftest import assert_sb3_agrees
 
-import hunt_env
 import policies
 from eval.entries import discover_policies
 from policies.learned import read_meta
@@ -35,18 +34,6 @@ def test_sb3_loader_gives_policies_load_action(entry):
     env = gym.make(entry.envs[0], time_limit=2.0, **entry.env_kwargs)
     try:
         ours = policies.load(entry.spec, env)
-        theirs = Algorithm.load(path, device="cpu")
-        flat = hunt_env.FlattenHuntObservation(env)
-        obs, _ = env.reset(seed=1_000_001)
-        ours.reset()
-        state, start = None, np.array([True])
-        for _ in range(30):
-            a = ours.act(obs)
-            b, state = theirs.predict(flat.observation(obs)[None], state=state, episode_start=start, deterministic=True)
-            start = np.array([False])
-            np.testing.assert_allclose(a, b[0], atol=1e-6)
-            obs, _, term, trunc, _ = env.step(a)
-            if term or trunc:
-                break
+        assert assert_sb3_agrees(ours, Algorithm.load(path, device="cpu"), env, seed=1_000_001, steps=30) >= 1
     finally:
         env.close()

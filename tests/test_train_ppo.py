@@ -10,6 +10,7 @@ import os
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import assert_sb3_agrees
 
 import hunt_env
 from policies.learned import load_learned
@@ -158,16 +159,8 @@ def test_recurrent_student_fine_tunes_with_recurrent_ppo(recurrent_student, tmp_
     env = gym.make("HuntForest-v0", action_type="velocity")
     tuned, original = policies.load(f"ppo:{frozen}", env), policies.load(f"dagger:{recurrent_student}", env)
     sb3 = RecurrentPPO.load(frozen, device="cpu")
-    flat = hunt_env.FlattenHuntObservation(env)
-    obs, _ = env.reset(seed=1_000_002)
-    state, start = None, np.array([True])
-    for _ in range(10):
-        a = tuned.act(obs)
-        b, state = sb3.predict(flat.observation(obs)[None], state=state, episode_start=start, deterministic=True)
-        start = np.array([False])
-        np.testing.assert_allclose(a, b[0], atol=1e-6)
-        np.testing.assert_allclose(a, original.act(obs), atol=1e-6)
-        obs, *_ = env.step(a)
+    original.reset()
+    assert assert_sb3_agrees(tuned, sb3, env, seed=1_000_002, steps=10, also=(original,)) == 10
 
 
 def th_equal(a, b) -> bool:
