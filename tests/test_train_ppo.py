@@ -210,3 +210,90 @@ def test_fine_tuned_ctbr_student_flies_its_own_action(tiny_expert_dataset, tmp_p
     finally:
         env.close()
     np.testing.assert_allclose(first_action, expected, atol=1e-4)
+
+
+def _forward_speed(centre: str, speed: float | None = None, seconds: float = 3.0) -> float:
+    """Body-x velocity [m/s] after ``seconds`` of zero actions through the training stack."""
+    from train.common import training_env
+
+    kwargs = {"action_type": "velocity", "time_limit": 10, **({"speed": speed} if speed else {})}
+    env = training_env("HuntTraverse-v0", kwargs, centre=centre)
+    try:
+        env.reset(seed=1_000_003)
+        for _ in range(int(seconds / env.unwrapped.ctrl_dt)):
+            env.step(np.zeros(4, np.float32))
+        return float(env.unwrapped._state.v_WB @ env.unwrapped.task.heading)
+    finally:
+        env.close()
+
+
+def test_cruise_centre_flies_ahead_at_the_task_speed():
+    """--action-centre cruise: the zero action is ahead at the commanded speed (2 m/s on
+    HuntTraverse-v0, 0.2 of the velocity action's 10 m/s), the hover centre's stays put."""
+    from train.common import centre_action
+
+    env = gym.make("HuntTraverse-v0", action_type="velocity", speed=4.0)
+    try:
+        np.testing.assert_allclose(centre_action(env, "cruise"), [0.4, 0.0, 0.0, 0.0], atol=1e-7)
+        np.testing.assert_array_equal(centre_action(env, "hover"), np.zeros(4))
+        with pytest.raises(ValueError, match="action centre must be one of"):
+            centre_action(env, "glide")
+    finally:
+        env.close()
+    ctbr = gym.make("HuntTraverse-v0", action_type="ctbr")
+    try:
+        with pytest.raises(ValueError, match="cruise action centre needs the velocity action type"):
+            centre_action(ctbr, "cruise")
+    finally:
+        ctbr.close()
+    assert 1.8 < _forward_speed("cruise") < 2.2
+    assert abs(_forward_speed("hover")) < 0.2
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--action-type", "ctbr"], "--action-centre cruise needs --action-type velocity"),
+        (["--action-type", "velocity", "--init-from", "s.zip"], "exclude each other"),
+    ],
+)
+def test_cruise_centre_refuses_what_it_cannot_centre(extra, message, tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        main([*COMMON, *extra, "--action-centre", "cruise", "--out", str(tmp_path)])
+    assert message in capsys.readouterr().err
+
+
+def test_cruise_centred_policy_carries_its_offset(tmp_path):
+    """A cruise-centred run saves the offset in hunt_gym.json; converted, SB3's loader
+    gives policies.load's action in closed loop; resuming it hover-centred is refused."""
+    from stable_baselines3 import PPO
+
+    from policies import load
+    from train.convert import convert
+
+    kwargs = {"time_limit": 2}
+    argv = ["--env", "HuntTraverse-v0", "--action-type", "velocity", "--env-kwargs", json.dumps(kwargs),
+            "--n-steps", "64", "--batch-size", "64", "--n-epochs", "1", "--checkpoint-freq", "0",
+            "--no-progress-bar", "--no-tensorboard", "--total-timesteps", "64", "--n-envs", "1"]  # fmt: skip
+    out = str(tmp_path / "run")
+    main([*argv, "--action-centre", "cruise", "--out", out])
+    zip_path = os.path.join(out, "model.zip")
+    from policies.learned import read_meta
+
+    meta = read_meta(zip_path)
+    np.testing.assert_allclose(meta["action_offset"], [0.2, 0.0, 0.0, 0.0], atol=1e-7)
+    assert meta["train"]["action_centre"] == "cruise"
+    converted = str(tmp_path / "converted.zip")
+    convert(zip_path, converted)
+    env = gym.make("HuntTraverse-v0", action_type="velocity", **kwargs)
+    try:
+        ours = load(f"ppo:{converted}", env)
+        assert assert_sb3_agrees(ours, PPO.load(converted, device="cpu"), env, seed=1_000_004, steps=40) > 10
+        original = load(f"ppo:{zip_path}", env)
+        obs, _ = env.reset(seed=1_000_004)
+        np.testing.assert_allclose(original.act(obs), ours.act(obs), atol=1e-6)
+        assert original.act(obs)[0] > 0.1  # the offset is in the action flown
+    finally:
+        env.close()
+    with pytest.raises(SystemExit, match="trained with --action-centre cruise"):
+        main([*argv, "--total-timesteps", "128", "--out", str(tmp_path / "r"), "--resume", zip_path])

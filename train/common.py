@@ -28,6 +28,8 @@ from policies.learned import FORMAT, META_NAME
 __all__ = [
     "TaskOptions",
     "TrainOptions",
+    "ACTION_CENTRES",
+    "centre_action",
     "HoverOffsetAction",
     "FilterPenalty",
     "FILTER_INFO_KEYS",
@@ -108,18 +110,46 @@ class TrainOptions(TaskOptions):
         check_at_least("--eval-episodes", self.eval_episodes, 0)
 
 
+#: What a learner's zero action flies (``--action-centre``): ``hover`` (every action type)
+#: or ``cruise`` (``velocity`` only: straight ahead at the task's commanded speed).
+ACTION_CENTRES = ("hover", "cruise")
+
+
+def centre_action(env: gym.Env, centre: str = "hover") -> np.ndarray:
+    """The normalised action (4,) float32 a learner's zero action stands for.
+
+    ``hover``: the action type's hover action (:func:`hunt_env.actions.hover_action`).
+    ``cruise`` (``velocity`` only): forward at the task's commanded speed ``v^loiter`` in
+    the heading frame, level, no yaw rate, the start Aerial Gym's depth-navigation PPO
+    flies from; the policy learns the deviations (dodging, climbing, turning).  A
+    curriculum that changes the commanded speed leaves this offset at the task's own.
+    """
+    if centre not in ACTION_CENTRES:
+        raise ValueError(f"action centre must be one of {ACTION_CENTRES}, got {centre!r}")
+    published = env.unwrapped.published
+    if centre == "hover":
+        return hover_action(published.action_type, published.vehicle)
+    if published.action_type != "velocity":
+        raise ValueError(f"the cruise action centre needs the velocity action type, got {published.action_type!r}")
+    speed = float(env.unwrapped.spec_task.speed)
+    cruise = action_type("velocity").from_command(published.vehicle, ((speed, 0.0, 0.0), 0.0))
+    if abs(cruise[0]) > 1.0:
+        raise ValueError(f"the task's speed {speed} m/s exceeds the velocity action's full scale")
+    return cruise.astype(np.float32)
+
+
 class HoverOffsetAction(gym.ActionWrapper):
-    """Steps the environment with ``clip(a + hover, -1, 1)``: a learner's zero action
-    hovers (``hunt_env.actions.hover_action``).
+    """Steps the environment with ``clip(a + offset, -1, 1)``: a learner's zero action
+    hovers (``hunt_env.actions.hover_action``), or with ``centre="cruise"`` flies ahead at
+    the commanded speed (:func:`centre_action`).
 
     PPO's initial Gaussian is centred on zero; centred on the raw action space it would
     command half of full thrust (two g) and leave through the ceiling.
     """
 
-    def __init__(self, env: gym.Env):
+    def __init__(self, env: gym.Env, centre: str = "hover"):
         super().__init__(env)
-        published = env.unwrapped.published
-        self.offset = hover_action(published.action_type, published.vehicle)
+        self.offset = centre_action(env, centre)
         self.action_space = spaces.Box(-1.0, 1.0, (4,), np.float32)
 
     def action(self, action):
@@ -197,6 +227,7 @@ def training_env(
     env_kwargs: Mapping[str, Any] | None = None,
     filter_penalty: float | None = None,
     hover_offset: bool = True,
+    centre: str = "hover",
 ) -> gym.Env:
     """What a learner steps: :func:`eval.rollout.make_env` + :class:`HoverOffsetAction` +
     :class:`hunt_env.FlattenHuntObservation`; with ``filter_penalty`` (safe RL) the safety
@@ -205,7 +236,8 @@ def training_env(
 
     ``hover_offset=False`` leaves out :class:`HoverOffsetAction`: for a policy that adds
     the hover action itself (a self-contained student, :class:`policies.students.OffsetHead`),
-    whose output is already the environment's action."""
+    whose output is already the environment's action.  ``centre``: what the learner's zero
+    action flies (:func:`centre_action`)."""
     import hunt_env
 
     env = make_env(env_id, env_kwargs)
@@ -213,7 +245,7 @@ def training_env(
         from policies.safety_filter import SafetyFilterWrapper
 
         env = FilterPenalty(SafetyFilterWrapper(env), filter_penalty)
-    return hunt_env.FlattenHuntObservation(HoverOffsetAction(env) if hover_offset else env)
+    return hunt_env.FlattenHuntObservation(HoverOffsetAction(env, centre) if hover_offset else env)
 
 
 def env_factory(
@@ -224,6 +256,7 @@ def env_factory(
     caller: str,
     filter_penalty: float | None = None,
     hover_offset: bool = True,
+    centre: str = "hover",
 ) -> Callable[[], gym.Env]:
     """A picklable thunk for ``SubprocVecEnv``: :func:`training_env` on training seeds,
     ``Monitor`` recording ``is_success`` and the termination reason (and, with the filter,
@@ -232,7 +265,7 @@ def env_factory(
     def thunk():
         from stable_baselines3.common.monitor import Monitor
 
-        inner = training_env(env_id, env_kwargs, filter_penalty, hover_offset)
+        inner = training_env(env_id, env_kwargs, filter_penalty, hover_offset, centre)
         env = TrainSeeds(inner, rng_seed=seed * 1000 + rank, caller=caller)
         keys = ("is_success", "termination") + (FILTER_INFO_KEYS if filter_penalty is not None else ())
         return Monitor(env, info_keywords=keys)
@@ -261,10 +294,13 @@ def policy_meta(
     obs_norm: dict | None,
     train_config: Mapping[str, Any],
     log_std_init: float = 0.0,
+    centre: str = "hover",
 ) -> dict:
     """The ``hunt_gym.json`` of a policy (see :mod:`policies.learned`).
 
     :param probe_env: the Dict environment (for spaces and published parameters).
+    :param centre: what the policy's zero action flies; its :func:`centre_action` is the
+        ``action_offset``.
     """
     from policies.learned import flat_observation_info
 
@@ -278,7 +314,7 @@ def policy_meta(
         "obs_dim": obs_dim,
         "depth_grid": list(grid) if grid else None,
         "action_dim": 4,
-        "action_offset": hover_action(action_name, probe_env.unwrapped.published.vehicle).tolist(),
+        "action_offset": centre_action(probe_env, centre).tolist(),
         "net_arch": {"pi": list(net_arch["pi"]), "vf": list(net_arch["vf"])},
         "activation": activation,
         "log_std_init": float(log_std_init),

@@ -10,6 +10,7 @@
         --init-from checkpoints/dagger_all_velocity.zip --critic-warmup-steps 20000  # RecurrentPPO
     python -m train.ppo ... --curriculum --curriculum-window 50              # denser and faster as it learns
     python -m train.ppo ... --safety-filter --filter-penalty 1.0             # safe RL: through the CBF filter
+    python -m train.ppo --env HuntTraverse-v0 --action-type velocity --action-centre cruise  # zero action: ahead
 
 Reads top to bottom: arguments, the vectorised environment (``SubprocVecEnv``,
 hover-centred actions, :class:`hunt_env.FlattenHuntObservation`, training seeds only,
@@ -82,6 +83,7 @@ from hunt_env.cli import parse_args, to_config
 from hunt_env.validation import check_at_least
 from policies.learned import CheckpointError, check_compatible, read_meta
 from train.common import (
+    ACTION_CENTRES,
     FILTER_INFO_KEYS,
     TrainOptions,
     env_factory,
@@ -154,6 +156,9 @@ class Args(TrainOptions):
     a reward penalty on its corrections (train.common.FilterPenalty)"""
     filter_penalty: float = 1.0
     """with --safety-filter: reward lost per step per unit of |executed - proposed|_2"""
+    action_centre: str = "hover"
+    """what the learner's zero action flies: hover, or cruise (velocity only: ahead at the
+    task's speed, train.common.centre_action); the offset is saved in the policy"""
 
     def __post_init__(self):
         super().__post_init__()
@@ -163,6 +168,13 @@ class Args(TrainOptions):
         check_at_least("--filter-penalty", self.filter_penalty, 0.0)
         if self.resume and self.init_from:
             raise ValueError("--resume and --init-from exclude each other")
+        if self.action_centre not in ACTION_CENTRES:
+            raise ValueError(f"--action-centre must be one of {', '.join(ACTION_CENTRES)}, got {self.action_centre!r}")
+        if self.action_centre == "cruise":
+            if self.action_type != "velocity":
+                raise ValueError("--action-centre cruise needs --action-type velocity")
+            if self.init_from:
+                raise ValueError("--action-centre cruise and --init-from exclude each other (a student has its offset)")
         if self.curriculum_levels:
             if not self.curriculum:
                 raise ValueError("--curriculum-levels needs --curriculum")
@@ -538,7 +550,9 @@ def _meta_function(args: Args, probe, config: dict, net_arch, activation: str, c
         train_config = {**config, "num_timesteps": m.num_timesteps}
         if curriculum is not None:
             train_config["curriculum"] = curriculum.state()
-        meta = policy_meta("ppo", args.env, args.gym_kwargs, probe, net_arch, activation, norm, train_config)
+        meta = policy_meta(
+            "ppo", args.env, args.gym_kwargs, probe, net_arch, activation, norm, train_config, centre=args.action_centre
+        )
         if student is not None:
             meta["student"] = dict(student)
         return meta
@@ -589,12 +603,15 @@ def main(argv=None) -> dict:
                     f"--resume: the checkpoint was trained {'with' if trained_with else 'without'} the safety filter; "
                     f"give {'--safety-filter' if trained_with else 'no --safety-filter'} to continue it"
                 )
+            centred = ((resume_meta or {}).get("train") or {}).get("action_centre", "hover")
+            if centred != args.action_centre:
+                raise SystemExit(f"--resume: the checkpoint was trained with --action-centre {centred}; give it")
         penalty = args.filter_penalty if args.safety_filter else None
         # A self-contained student (and PPO fine-tuned from one) adds the hover action in
         # its own action head: the environments then take its output as it is.
         offset = "student" not in ((resume_meta if args.resume else student_meta) or {})
         fns = [
-            env_factory(args.env, args.gym_kwargs, rank, args.seed, "train.ppo", penalty, hover_offset=offset)
+            env_factory(args.env, args.gym_kwargs, rank, args.seed, "train.ppo", penalty, offset, args.action_centre)
             for rank in range(args.n_envs)
         ]
         venv = SubprocVecEnv(fns, start_method="spawn") if args.n_envs > 1 else DummyVecEnv(fns)
