@@ -55,9 +55,16 @@ def test_256_step_run_completes_with_its_outputs(run_dir):
 def test_resume_continues_the_step_count(run_dir, tmp_path):
     out, _ = run_dir
     ckpt = os.path.join(out, "checkpoints", "ppo_128_steps.zip")
-    result = main([*COMMON, "--total-timesteps", "320", "--n-envs", "1", "--out", str(tmp_path), "--resume", ckpt])
+    argv = ["--total-timesteps", "320", "--n-envs", "1", "--out", str(tmp_path), "--resume", ckpt]
+    result = main([*COMMON, *argv, "--learning-rate", "1e-5", "--n-epochs", "2", "--clip-range", "0.1"])
     assert result["num_timesteps"] >= 320
     assert os.path.exists(os.path.join(tmp_path, "checkpoints", "ppo_256_steps.zip"))
+    from stable_baselines3 import PPO
+
+    # the command's keywords, not the checkpoint's
+    resumed = PPO.load(os.path.join(tmp_path, "model.zip"), device="cpu")
+    assert (resumed.learning_rate, resumed.n_epochs, resumed.clip_range(1.0)) == (1e-5, 2, 0.1)
+    assert resumed.lr_schedule(1.0) == pytest.approx(1e-5)
 
 
 def test_saved_policy_reloads_and_predicts_like_sb3(run_dir):

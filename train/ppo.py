@@ -60,8 +60,10 @@ policy is the learner alone: fly it with the filter on (``eval.run --safety-filt
 trained.
 
 ``--resume`` continues the step count of a checkpoint (``reset_num_timesteps=False``)
-up to ``--total-timesteps``.  A checkpoint for another observation or action space, or
-an unreadable file, fails with a message saying which.
+up to ``--total-timesteps``, with this command's PPO keywords (learning rate, rollout
+and batch sizes, epochs, discount, GAE lambda, clip range, entropy coefficient).  A
+checkpoint for another observation or action space, or an unreadable file, fails with a
+message saying which.
 """
 
 from __future__ import annotations
@@ -476,8 +478,13 @@ def _resume(args: Args, venv, resume_meta: dict | None):
         if os.path.exists(vn_path)
         else VecNormalize(venv, norm_obs=not inside, norm_reward=args.norm_reward)
     )
+    # The command line's training keywords replace the checkpoint's (SB3's load rebuilds
+    # the schedules and the rollout buffer from them), so a resumed run can, say, anneal
+    # the learning rate.
+    keep = ("n_steps", "batch_size", "n_epochs", "learning_rate", "gamma", "gae_lambda", "clip_range", "ent_coef")
+    overrides = {k: v for k, v in _algorithm_kwargs(args).items() if k in keep}
     try:
-        model = _algorithm(resume_meta).load(args.resume, env=venv, device="cpu")
+        model = _algorithm(resume_meta).load(args.resume, env=venv, device="cpu", **overrides)
     except (ValueError, KeyError, RuntimeError) as exc:
         raise SystemExit(f"--resume: unreadable checkpoint {args.resume!r}: {exc}") from None
     net_arch = (resume_meta or {}).get("net_arch")
