@@ -242,7 +242,7 @@ def test_rounds_figure_reads_every_validated_round(tmp_path):
     assert series["expert_share"] == [None, 0.31] and series["selected"] == 1
     out = figures.main(["--rounds", str(path), "--out", str(tmp_path / "r.png")])
     assert open(out, "rb").read(8) == b"\x89PNG\r\n\x1a\n"
-    with pytest.raises(ValueError, match="either --curve"):
+    with pytest.raises(ValueError, match="give one of --curve"):
         figures.Args(curve=("a=b",), rounds=str(path))
     (tmp_path / "empty.json").write_text(json.dumps({"rounds": [{"round": 0, "validation": None}]}))
     with pytest.raises(SystemExit, match="no validated rounds"):

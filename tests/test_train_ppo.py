@@ -304,3 +304,28 @@ def test_cruise_centred_policy_carries_its_offset(tmp_path):
         env.close()
     with pytest.raises(SystemExit, match="trained with --action-centre cruise"):
         main([*argv, "--total-timesteps", "128", "--out", str(tmp_path / "r"), "--resume", zip_path])
+
+
+def test_ppo_figure_bins_the_runs_and_reads_their_curricula(tmp_path):
+    """train.figures --ppo: each run's episodes in bins (success, crash) and its curriculum
+    levels; a PNG is written; a folder without episodes.csv is refused by name."""
+    from train import figures
+
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "episodes.csv").write_text(
+        "timesteps,return,length,is_success,termination,wall_s\n"
+        "40,-10,40,0,collision,1\n90,11,50,1,success,2\n150,-10,60,0,floor,3\n190,0.2,40,0,timeout,4\n"
+    )
+    (run / "curriculum.csv").write_text("timesteps,level,density,speed,success\n0,0,0.02,2,\n120,1,0.05,2,0.700\n")
+    series = figures.ppo_series(str(run), 100)
+    assert [(b["timesteps"], b["episodes"], b["success_rate"], b["crash_rate"]) for b in series["bins"]] == [
+        (100, 2, 0.5, 0.5),
+        (190, 2, 0.0, 0.5),
+    ]
+    assert series["curriculum"] == [(0, 0.02), (120, 0.05)]
+    out = tmp_path / "cmp.png"
+    figures.main(["--ppo", f"a={run},b={run}", "--bin", "100", "--out", str(out)])
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(SystemExit, match="no episodes.csv"):
+        figures.ppo_series(str(tmp_path), 100)

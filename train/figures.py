@@ -8,12 +8,18 @@ validation success per task against its DAgger rounds (``--rounds``).
         --reference "expert=1.0" --env HuntForest-v0 --out docs/students_data_efficiency.png
     python -m train.figures --rounds checkpoints/dagger_all_velocity_history.json \
         --out docs/students_rounds.png
+    python -m train.figures --ppo "hover=checkpoints/ppo_traverse_velocity,cruise=checkpoints/ppo_traverse_cruise" \
+        --bin 50000 --out docs/ppo_traverse_curves.png
 
 ``--curve`` is a comma-separated list of ``label=history+history+...``; a history's point is its selected
 round's validation success on ``--env`` (Wilson 95 % interval) at its expert-episode
 count for that task.  ``--reference label=success`` draws a horizontal line (the expert).
 ``--rounds`` plots every task's validation success and their mean at each round of one
 history, the selected round marked, and the expert's share of the round's flown steps.
+``--ppo`` compares ``train.ppo`` runs (``label=run folder``): the success and crash
+rates of their training episodes in bins of ``--bin`` steps
+(:func:`train.ppo.binned_episodes` of each folder's ``episodes.csv``), and, where the
+folder has a ``curriculum.csv``, the forest density of its curriculum levels.
 """
 
 from __future__ import annotations
@@ -25,7 +31,16 @@ from eval.io import write_bytes_atomic
 from eval.stats import wilson_interval
 from hunt_env.cli import parse_args
 
-__all__ = ["Args", "curve_points", "plot_data_efficiency", "round_series", "plot_rounds", "main"]
+__all__ = [
+    "Args",
+    "curve_points",
+    "plot_data_efficiency",
+    "round_series",
+    "plot_rounds",
+    "ppo_series",
+    "plot_ppo",
+    "main",
+]
 
 
 @dataclass
@@ -38,15 +53,21 @@ class Args:
     """label=success: a horizontal reference line (e.g. the expert on the same seeds)"""
     rounds: str | None = None
     """one train.student history.json: validation success per task against its rounds"""
+    ppo: tuple[str, ...] = ()
+    """label=train.ppo run folder, comma-separated: training success and crash rates"""
+    bin: int = 50_000
+    """with --ppo: environment steps per bin"""
     out: str = "students_data_efficiency.png"
     """the PNG written"""
 
     def __post_init__(self):
-        if bool(self.rounds) == bool(self.curve):
-            raise ValueError("give either --curve (data efficiency) or --rounds (one run's rounds)")
-        for c in self.curve + self.reference:
+        if sum(map(bool, (self.rounds, self.curve, self.ppo))) != 1:
+            raise ValueError("give one of --curve (data efficiency), --rounds (one run's rounds) or --ppo (PPO runs)")
+        for c in self.curve + self.reference + self.ppo:
             if "=" not in c:
-                raise ValueError(f"--curve / --reference entries are label=value, got {c!r}")
+                raise ValueError(f"--curve / --reference / --ppo entries are label=value, got {c!r}")
+        if self.bin < 1:
+            raise ValueError(f"--bin must be >= 1, got {self.bin!r}")
 
 
 def curve_points(histories: list[str], env: str) -> list[tuple[int, float, tuple[float, float] | None]]:
@@ -144,12 +165,73 @@ def plot_rounds(series: dict, title: str = "validation success over the DAgger r
     return fig
 
 
+def ppo_series(folder: str, bin_steps: int) -> dict:
+    """One ``train.ppo`` run folder: ``{"bins": binned episodes, "curriculum": [(step,
+    density), ...] or None}``."""
+    import csv
+    import os
+
+    from train.ppo import binned_episodes
+
+    episodes = os.path.join(folder, "episodes.csv")
+    if not os.path.exists(episodes):
+        raise SystemExit(f"{folder}: no episodes.csv (a train.ppo output folder)")
+    levels = None
+    path = os.path.join(folder, "curriculum.csv")
+    if os.path.exists(path):
+        with open(path) as fh:
+            levels = [(int(r["timesteps"]), float(r["density"])) for r in csv.DictReader(fh)]
+    return {"bins": binned_episodes(episodes, bin_steps), "curriculum": levels}
+
+
+def plot_ppo(runs: dict[str, dict], title: str = "PPO training episodes"):
+    """The figure of :func:`ppo_series` per label: success (solid) and crash rate
+    (dotted) against steps; below, each curriculum's density."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    with_levels = any(r["curriculum"] for r in runs.values())
+    fig, axes = plt.subplots(
+        2 if with_levels else 1, 1, figsize=(7.0, 5.0 if with_levels else 3.6), sharex=True, squeeze=False,
+        gridspec_kw={"height_ratios": [3, 1]} if with_levels else None,
+    )  # fmt: skip
+    ax = axes[0, 0]
+    for label, run in runs.items():
+        t = [b["timesteps"] for b in run["bins"]]
+        (line,) = ax.plot(t, [b["success_rate"] for b in run["bins"]], lw=1.8, label=f"{label}: success")
+        crash = [b["crash_rate"] for b in run["bins"]]
+        ax.plot(t, crash, lw=1.0, ls=":", color=line.get_color(), label=f"{label}: crash")
+        if with_levels and run["curriculum"]:
+            end = t[-1] if t else 0
+            steps = [s for s, _ in run["curriculum"]] + [end]
+            dens = [d for _, d in run["curriculum"]]
+            axes[1, 0].step(steps, dens + dens[-1:], where="post", color=line.get_color(), label=label)
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_ylabel("rate per bin")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.0, 0.5))
+    if with_levels:
+        axes[1, 0].set_ylabel("curriculum\ndensity [1/m^2]")
+        axes[1, 0].grid(alpha=0.3)
+    axes[-1, 0].set_xlabel("environment steps")
+    fig.tight_layout()
+    return fig
+
+
 def main(argv=None) -> str:
     from eval.plots import to_png
 
     args = parse_args(Args, argv, description=__doc__.split("\n\n")[0], prog="python -m train.figures")
     if args.rounds:
         write_bytes_atomic(args.out, to_png(plot_rounds(round_series(args.rounds))))
+        print(args.out)
+        return args.out
+    if args.ppo:
+        runs = {label: ppo_series(folder, args.bin) for label, folder in (e.split("=", 1) for e in args.ppo)}
+        write_bytes_atomic(args.out, to_png(plot_ppo(runs)))
         print(args.out)
         return args.out
     curves = {}

@@ -98,7 +98,7 @@ from train.common import (
     write_vecnormalize,
 )
 
-__all__ = ["Args", "main", "build_model", "learning_curve"]
+__all__ = ["Args", "main", "build_model", "binned_episodes", "learning_curve"]
 
 
 @dataclass
@@ -344,9 +344,10 @@ def training_summary(episodes_csv: str) -> dict:
     return out
 
 
-def learning_curve(episodes_csv: str, bin_steps: int, csv_out: str, png_out: str | None) -> list[dict]:
-    """Success rate and mean return of the training episodes per bin of ``bin_steps``
-    (by the step at which each episode ended); CSV and, with matplotlib, a PNG."""
+def binned_episodes(episodes_csv: str, bin_steps: int) -> list[dict]:
+    """The training episodes of ``episodes_csv`` in bins of ``bin_steps`` (by the step at
+    which each episode ended): per bin its last step, episodes, success rate, mean return
+    and crash rate (every end but success and timeout)."""
     rows = []
     with open(episodes_csv) as fh:
         for r in csv.DictReader(fh):
@@ -367,6 +368,13 @@ def learning_curve(episodes_csv: str, bin_steps: int, csv_out: str, png_out: str
                     "crash_rate": float(np.mean([x[3] not in ("success", "timeout") for x in b])),
                 }
             )
+    return curve
+
+
+def learning_curve(episodes_csv: str, bin_steps: int, csv_out: str, png_out: str | None) -> list[dict]:
+    """Success rate and mean return of the training episodes per bin of ``bin_steps``
+    (:func:`binned_episodes`); CSV and, with matplotlib, a PNG."""
+    curve = binned_episodes(episodes_csv, bin_steps)
     text = io.StringIO(newline="")
     w = csv.DictWriter(text, ["timesteps", "episodes", "success_rate", "mean_return", "crash_rate"])
     w.writeheader()
