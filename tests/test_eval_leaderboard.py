@@ -112,7 +112,9 @@ def test_discovered_checkpoints_run_where_and_how_they_were_trained():
     assert speed.envs == ("HuntForest-v0",) and speed.env_kwargs == {"action_type": "ctbr"}
     scratch = entries["ppo:checkpoints/ppo_traverse_velocity/model.zip"]
     assert scratch.envs == ("HuntTraverse-v0",) and scratch.env_kwargs == {"action_type": "velocity"}
-    assert len(entries) == 3 + 11
+    cruise = entries["ppo:checkpoints/ppo_traverse_cruise/model.zip"]
+    assert cruise.envs == ("HuntTraverse-v0",) and cruise.env_kwargs == {"action_type": "velocity"}
+    assert len(entries) == 3 + 12
 
 
 def test_discovery_skips_a_runs_intermediate_checkpoints(tmp_path):

@@ -20,7 +20,8 @@ def test_every_shipped_checkpoint_is_found():
     names = sorted(os.path.relpath(e.spec.partition(":")[2], HERE) for e in SHIPPED)
     assert "checkpoints/dagger_forest_speed_ctbr.zip" in names
     assert "checkpoints/ppo_traverse_velocity/model.zip" in names
-    assert len(names) == 11
+    assert "checkpoints/ppo_traverse_cruise/model.zip" in names
+    assert len(names) == 12
 
 
 @pytest.mark.parametrize("entry", SHIPPED, ids=lambda e: os.path.relpath(e.spec.partition(":")[2], HERE))

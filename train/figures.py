@@ -214,7 +214,7 @@ def plot_ppo(runs: dict[str, dict], title: str = "PPO training episodes"):
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.0, 0.5))
     if with_levels:
-        axes[1, 0].set_ylabel("curriculum\ndensity [1/m^2]")
+        axes[1, 0].set_ylabel("forest density\n[trees/m^2]")
         axes[1, 0].grid(alpha=0.3)
     axes[-1, 0].set_xlabel("environment steps")
     fig.tight_layout()
