@@ -219,12 +219,12 @@ def test_fine_tuned_ctbr_student_flies_its_own_action(tiny_expert_dataset, tmp_p
     np.testing.assert_allclose(first_action, expected, atol=1e-4)
 
 
-def _forward_speed(centre: str, speed: float | None = None, seconds: float = 3.0) -> float:
-    """Body-x velocity [m/s] after ``seconds`` of zero actions through the training stack."""
+def _forward_speed(centre: str, seconds: float = 3.0) -> float:
+    """Velocity along the take-off heading [m/s] after ``seconds`` of zero actions through
+    the training stack."""
     from train.common import training_env
 
-    kwargs = {"action_type": "velocity", "time_limit": 10, **({"speed": speed} if speed else {})}
-    env = training_env("HuntTraverse-v0", kwargs, centre=centre)
+    env = training_env("HuntTraverse-v0", {"action_type": "velocity", "time_limit": 10}, centre=centre)
     try:
         env.reset(seed=1_000_003)
         for _ in range(int(seconds / env.unwrapped.ctrl_dt)):
@@ -276,6 +276,7 @@ def test_cruise_centred_policy_carries_its_offset(tmp_path):
     from stable_baselines3 import PPO
 
     from policies import load
+    from policies.learned import read_meta
     from train.convert import convert
 
     kwargs = {"time_limit": 2}
@@ -285,8 +286,6 @@ def test_cruise_centred_policy_carries_its_offset(tmp_path):
     out = str(tmp_path / "run")
     main([*argv, "--action-centre", "cruise", "--out", out])
     zip_path = os.path.join(out, "model.zip")
-    from policies.learned import read_meta
-
     meta = read_meta(zip_path)
     np.testing.assert_allclose(meta["action_offset"], [0.2, 0.0, 0.0, 0.0], atol=1e-7)
     assert meta["train"]["action_centre"] == "cruise"
