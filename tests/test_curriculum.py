@@ -332,6 +332,19 @@ def test_curriculum_levels_from_the_command_line(tmp_path):
         Args(curriculum=True, curriculum_levels=("0.08:2", "0.02:2"))
 
 
+def test_curriculum_demotion_threshold_from_the_command_line(tmp_path):
+    """--curriculum-demote sets the callback's demotion threshold (0: never down) and is
+    checked as CurriculumConfig checks it, before any environment starts."""
+    from train.ppo import Args, _curriculum
+
+    probe = SimpleNamespace(unwrapped=SimpleNamespace(spec_task=TASKS["HuntTraverse-v0"]))
+    assert _curriculum(Args(curriculum=True, out=str(tmp_path)), probe, None).config.demote == 0.3
+    never = _curriculum(Args(curriculum=True, curriculum_demote=0.0, out=str(tmp_path)), probe, None)
+    assert never.config.demote == 0.0
+    with pytest.raises(ValueError, match="--curriculum-demote: .*demote"):
+        Args(curriculum=True, curriculum_demote=0.8)
+
+
 # --------------------------------------------------------------------------- train.ppo
 def test_ppo_curriculum_run_records_its_level(tmp_path):
     from train.ppo import main

@@ -34,7 +34,8 @@ and commanded speed 1 -> 4 m/s; speed only on tasks without a forest) or those o
 ``--curriculum-levels`` (``density:speed`` pairs, e.g. ``0.02:2,0.08:2,0.132:2``: density
 alone at the task's speed): one level up when
 at least 70 % of the last ``--curriculum-window`` training episodes succeeded, one down
-below 30 %.  The environments fly the start level from their first episode.  Every change
+below ``--curriculum-demote`` (30 %; 0: never down, so that the learner is not sent back
+to a level it may have forgotten).  The environments fly the start level from their first episode.  Every change
 is a row of ``curriculum.csv``; where it ended is ``result.json``'s ``curriculum`` (level,
 density, speed, changes) and every checkpoint's ``hunt_gym.json`` (``train.curriculum``),
 so ``--resume --curriculum`` continues at the checkpoint's level.
@@ -150,6 +151,9 @@ class Args(TrainOptions):
     """raise forest density and commanded speed with the training success rate (train.curriculum)"""
     curriculum_window: int = 50
     """finished training episodes per curriculum decision"""
+    curriculum_demote: float = 0.3
+    """move one level down when the window's success falls below this (0: never down;
+    below the promotion threshold, 0.7)"""
     curriculum_levels: tuple[str, ...] = ()
     """the curriculum's levels from easy to hard as density:speed pairs [trees/m^2 : m/s],
     e.g. 0.02:2,0.08:2,0.132:2 (none: train.curriculum.DEFAULT_LEVELS)"""
@@ -177,6 +181,13 @@ class Args(TrainOptions):
                 raise ValueError("--action-centre cruise needs --action-type velocity")
             if self.init_from:
                 raise ValueError("--action-centre cruise and --init-from exclude each other (a student has its offset)")
+        if self.curriculum:
+            from train.curriculum import CurriculumConfig
+
+            try:  # checked here, before any environment starts
+                CurriculumConfig(window=self.curriculum_window, demote=self.curriculum_demote)
+            except ValueError as exc:
+                raise ValueError(f"--curriculum-demote: {exc}") from None
         if self.curriculum_levels:
             if not self.curriculum:
                 raise ValueError("--curriculum-levels needs --curriculum")
@@ -535,7 +546,7 @@ def _curriculum(args: Args, probe, resume_meta: dict | None):
     the ``--resume`` checkpoint's level when it has one."""
     from train.curriculum import CurriculumCallback, CurriculumConfig
 
-    config = CurriculumConfig(window=args.curriculum_window)
+    config = CurriculumConfig(window=args.curriculum_window, demote=args.curriculum_demote)
     if args.curriculum_levels:
         config = replace(config, levels=curriculum_levels(args.curriculum_levels))
     if probe.unwrapped.spec_task.scene != "forest":
