@@ -9,7 +9,7 @@ validation success per task against its DAgger rounds (``--rounds``).
     python -m train.figures --rounds checkpoints/dagger_all_velocity_history.json \
         --out docs/students_rounds.png
     python -m train.figures --ppo "hover=checkpoints/ppo_traverse_velocity,cruise=checkpoints/ppo_traverse_cruise" \
-        --bin 50000 --out docs/ppo_traverse_curves.png
+        --bin 50000 --out checkpoints/ppo_traverse_cruise/hover_vs_cruise.png
 
 ``--curve`` is a comma-separated list of ``label=history+history+...``; a history's point is its selected
 round's validation success on ``--env`` (Wilson 95 % interval) at its expert-episode
