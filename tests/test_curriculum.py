@@ -345,6 +345,22 @@ def test_curriculum_demotion_threshold_from_the_command_line(tmp_path):
         Args(curriculum=True, curriculum_demote=0.8)
 
 
+def test_curriculum_promotion_threshold_from_the_command_line(tmp_path):
+    """--curriculum-promote sets the callback's promotion threshold, checked against the
+    demotion threshold before any environment starts."""
+    from train.ppo import Args, _curriculum
+
+    probe = SimpleNamespace(unwrapped=SimpleNamespace(spec_task=TASKS["HuntForest-v0"]))
+    assert _curriculum(Args(curriculum=True, out=str(tmp_path)), probe, None).config.promote == 0.7
+    args = Args(curriculum=True, curriculum_promote=0.4, curriculum_demote=0.0, out=str(tmp_path))
+    low = _curriculum(args, probe, None)
+    assert (low.config.promote, low.config.demote) == (0.4, 0.0)
+    with pytest.raises(ValueError, match=r"--curriculum-promote.*demote \(0.3\) must be below promote \(0.2\)"):
+        Args(curriculum=True, curriculum_promote=0.2)
+    with pytest.raises(ValueError, match="--curriculum-promote.*promote"):
+        Args(curriculum=True, curriculum_promote=1.5)
+
+
 # --------------------------------------------------------------------------- train.ppo
 def test_ppo_curriculum_run_records_its_level(tmp_path):
     from train.ppo import main

@@ -33,7 +33,7 @@ levels (:data:`train.curriculum.DEFAULT_LEVELS`: forest density 0.02 -> 0.13 tre
 and commanded speed 1 -> 4 m/s; speed only on tasks without a forest) or those of
 ``--curriculum-levels`` (``density:speed`` pairs, e.g. ``0.02:2,0.08:2,0.132:2``: density
 alone at the task's speed): one level up when
-at least 70 % of the last ``--curriculum-window`` training episodes succeeded, one down
+at least ``--curriculum-promote`` (70 %) of the last ``--curriculum-window`` training episodes succeeded, one down
 below ``--curriculum-demote`` (30 %; 0: never down, so that the learner is not sent back
 to a level it may have forgotten).  The environments fly the start level from their first episode.  Every change
 is a row of ``curriculum.csv``; where it ended is ``result.json``'s ``curriculum`` (level,
@@ -151,9 +151,11 @@ class Args(TrainOptions):
     """raise forest density and commanded speed with the training success rate (train.curriculum)"""
     curriculum_window: int = 50
     """finished training episodes per curriculum decision"""
+    curriculum_promote: float = 0.7
+    """move one level up when the window's success is at least this"""
     curriculum_demote: float = 0.3
     """move one level down when the window's success falls below this (0: never down;
-    below the promotion threshold, 0.7)"""
+    below --curriculum-promote)"""
     curriculum_levels: tuple[str, ...] = ()
     """the curriculum's levels from easy to hard as density:speed pairs [trees/m^2 : m/s],
     e.g. 0.02:2,0.08:2,0.132:2 (none: train.curriculum.DEFAULT_LEVELS)"""
@@ -185,13 +187,16 @@ class Args(TrainOptions):
             from train.curriculum import CurriculumConfig
 
             try:  # checked here, before any environment starts
-                CurriculumConfig(window=self.curriculum_window, demote=self.curriculum_demote)
+                CurriculumConfig(window=self.curriculum_window, **self._thresholds())
             except ValueError as exc:
-                raise ValueError(f"--curriculum-demote: {exc}") from None
+                raise ValueError(f"--curriculum-promote / --curriculum-demote: {exc}") from None
         if self.curriculum_levels:
             if not self.curriculum:
                 raise ValueError("--curriculum-levels needs --curriculum")
             curriculum_levels(self.curriculum_levels)  # checked here, before any environment starts
+
+    def _thresholds(self) -> dict:
+        return {"promote": self.curriculum_promote, "demote": self.curriculum_demote}
 
 
 def curriculum_levels(pairs) -> tuple[tuple[float, float], ...]:
@@ -546,7 +551,7 @@ def _curriculum(args: Args, probe, resume_meta: dict | None):
     the ``--resume`` checkpoint's level when it has one."""
     from train.curriculum import CurriculumCallback, CurriculumConfig
 
-    config = CurriculumConfig(window=args.curriculum_window, demote=args.curriculum_demote)
+    config = CurriculumConfig(window=args.curriculum_window, **args._thresholds())
     if args.curriculum_levels:
         config = replace(config, levels=curriculum_levels(args.curriculum_levels))
     if probe.unwrapped.spec_task.scene != "forest":
