@@ -3,8 +3,8 @@
 ::
 
     python -m train.ppo --env HuntForest-v0 --action-type ctbr --total-timesteps 100000 \
-        --out checkpoints/ppo_forest_ctbr
-    python -m train.ppo ... --resume checkpoints/ppo_forest_ctbr/checkpoints/ppo_50000_steps.zip
+        --out runs/ppo_forest_ctbr
+    python -m train.ppo ... --resume runs/ppo_forest_ctbr/checkpoints/ppo_50000_steps.zip
     python -m train.ppo ... --init-from checkpoints/dagger_forest_ctbr.zip   # fine-tune a student
     python -m train.ppo --env HuntForest-v0 --action-type velocity \
         --init-from checkpoints/dagger_all_velocity.zip --critic-warmup-steps 20000  # RecurrentPPO
