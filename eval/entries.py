@@ -33,7 +33,7 @@ def discover_policies(checkpoints: str) -> list[Entry]:
 
     A checkpoint is a ``.zip`` under ``checkpoints`` whose first folder or file name has a
     registered loader prefix (``policies.LOADERS``) as its leading token (``dagger/x.zip``,
-    ``dagger-forest.zip``, ``ppo_forest_ctbr/model.zip``).  Its metadata
+    ``dagger-forest.zip``, ``ppo_forest_cruise/model.zip``).  Its metadata
     (``policies.learned.read_meta``, no torch needed) restricts it to the environment it
     was trained on (``env_ids`` of a multi-task student) and gives the ``action_type``
     its cells are made with; a plain SB3 zip without metadata runs where an environment

@@ -98,8 +98,8 @@ def test_discovered_checkpoints_run_where_and_how_they_were_trained():
     assert entries["hunt"] == leaderboard.Entry("hunt", None, {})
     assert entries["bc:checkpoints/bc_forest_ctbr.zip"].envs == ("HuntForest-v0",)
     assert entries["dagger:checkpoints/dagger_traverse_ctbr.zip"].envs == ("HuntTraverse-v0",)
-    ppo = entries["ppo:checkpoints/ppo_forest_ctbr/model.zip"]
-    assert ppo.envs == ("HuntForest-v0",) and ppo.env_kwargs == {"action_type": "ctbr"}
+    ppo = entries["ppo:checkpoints/ppo_forest_cruise/model.zip"]
+    assert ppo.envs == ("HuntForest-v0",) and ppo.env_kwargs == {"action_type": "velocity"}
     multi = entries["dagger:checkpoints/dagger_all_velocity.zip"]
     assert set(multi.envs) == set(hunt_env.ENV_IDS) and multi.env_kwargs == {"action_type": "velocity"}
     multi_ctbr = entries["dagger:checkpoints/dagger_all_ctbr.zip"]
@@ -123,7 +123,7 @@ def test_discovery_skips_a_runs_intermediate_checkpoints(tmp_path):
     import shutil
 
     here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    source = os.path.join(here, "checkpoints", "ppo_forest_ctbr", "model.zip")
+    source = os.path.join(here, "checkpoints", "ppo_forest_cruise", "model.zip")
     (tmp_path / "ppo_run" / "checkpoints").mkdir(parents=True)
     shutil.copy(source, tmp_path / "ppo_run" / "model.zip")
     shutil.copy(source, tmp_path / "ppo_run" / "checkpoints" / "ppo_25000_steps.zip")
@@ -235,7 +235,7 @@ def test_figure_labels_name_checkpoints_by_file():
     from eval.plots import short_label
 
     assert short_label("bc:checkpoints/bc_forest_ctbr.zip + filter") == "bc_forest_ctbr + filter"
-    assert short_label("ppo:checkpoints/ppo_forest_ctbr/model.zip") == "ppo_forest_ctbr"
+    assert short_label("ppo:checkpoints/ppo_forest_cruise/model.zip") == "ppo_forest_cruise"
     assert short_label("ppo:runs/forest.zip") == "ppo:forest"
     assert short_label("hunt + filter") == "hunt + filter"
     assert short_label("mypkg.pilots:Pilot") == "mypkg.pilots:Pilot"

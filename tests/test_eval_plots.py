@@ -34,7 +34,7 @@ def _board_curves(labels_by_env):
         ("bc:checkpoints/bc_forest_ctbr.zip", "distilled students"),
         ("dagger:checkpoints/dagger_traverse_ctbr.zip + filter", "distilled students"),
         ("recurrent:checkpoints/recurrent_forest_velocity.zip", "distilled students"),
-        ("ppo:checkpoints/ppo_forest_ctbr/model.zip", "PPO"),
+        ("ppo:checkpoints/ppo_forest_cruise/model.zip", "PPO"),
         ("hover + filter", "baselines"),
         ("random", "baselines"),
         ("mypkg.pilots:Pilot", "other"),
@@ -55,7 +55,7 @@ def _line(ax, gid):
 
 def test_one_row_per_task_one_panel_per_family_with_the_expert_in_each():
     forest = ["hunt", "hunt + filter", "hover", "random", "bc:checkpoints/bc_forest_ctbr.zip"]
-    forest += ["bc:checkpoints/bc_forest_ctbr.zip + filter", "ppo:checkpoints/ppo_forest_ctbr/model.zip"]
+    forest += ["bc:checkpoints/bc_forest_ctbr.zip + filter", "ppo:checkpoints/ppo_forest_cruise/model.zip"]
     traverse = ["hunt", "hunt + filter", "hover", "dagger:checkpoints/dagger_traverse_ctbr.zip"]
     fig = plot_speed_sweep(_board_curves({FOREST: forest, TRAVERSE: traverse}))
     families = ["expert", "distilled students", "PPO", "baselines"]
