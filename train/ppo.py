@@ -183,20 +183,24 @@ class Args(TrainOptions):
                 raise ValueError("--action-centre cruise needs --action-type velocity")
             if self.init_from:
                 raise ValueError("--action-centre cruise and --init-from exclude each other (a student has its offset)")
+        if self.curriculum_levels and not self.curriculum:
+            raise ValueError("--curriculum-levels needs --curriculum")
         if self.curriculum:
-            from train.curriculum import CurriculumConfig
+            self.curriculum_config()  # checked here, before any environment starts
 
-            try:  # checked here, before any environment starts
-                CurriculumConfig(window=self.curriculum_window, **self._thresholds())
-            except ValueError as exc:
-                raise ValueError(f"--curriculum-promote / --curriculum-demote: {exc}") from None
+    def curriculum_config(self):
+        """The :class:`train.curriculum.CurriculumConfig` of the ``--curriculum-*`` options."""
+        from train.curriculum import CurriculumConfig
+
+        try:
+            config = CurriculumConfig(
+                window=self.curriculum_window, promote=self.curriculum_promote, demote=self.curriculum_demote
+            )
+        except ValueError as exc:
+            raise ValueError(f"--curriculum-promote / --curriculum-demote: {exc}") from None
         if self.curriculum_levels:
-            if not self.curriculum:
-                raise ValueError("--curriculum-levels needs --curriculum")
-            curriculum_levels(self.curriculum_levels)  # checked here, before any environment starts
-
-    def _thresholds(self) -> dict:
-        return {"promote": self.curriculum_promote, "demote": self.curriculum_demote}
+            config = replace(config, levels=curriculum_levels(self.curriculum_levels))
+        return config
 
 
 def curriculum_levels(pairs) -> tuple[tuple[float, float], ...]:
@@ -549,11 +553,9 @@ def _start(args: Args, venv, student_meta: dict | None):
 def _curriculum(args: Args, probe, resume_meta: dict | None):
     """The ``--curriculum`` callback: default levels (speed only without a forest), at
     the ``--resume`` checkpoint's level when it has one."""
-    from train.curriculum import CurriculumCallback, CurriculumConfig
+    from train.curriculum import CurriculumCallback
 
-    config = CurriculumConfig(window=args.curriculum_window, **args._thresholds())
-    if args.curriculum_levels:
-        config = replace(config, levels=curriculum_levels(args.curriculum_levels))
+    config = args.curriculum_config()
     if probe.unwrapped.spec_task.scene != "forest":
         config = config.speeds_only()
     saved = ((resume_meta or {}).get("train") or {}).get("curriculum")
