@@ -34,13 +34,15 @@ from hunt_env.vehicle import VehicleParams
 from hunt_env.wind import CALM_INFO, draw_wind
 from hunt_env.world import World
 
-__all__ = ["HuntEnv", "PublishedParams"]
+__all__ = ["HuntEnv", "PublishedParams", "DEFAULT_CTRL_FREQ"]
 
 _TILT_LIMIT = math.radians(85.0)
 #: Below this height of the body centre [m] the vehicle is on the floor (a crash).
 _FLOOR_HEIGHT = 0.05
 #: The physics runs at the smallest multiple of the control rate at or above this [Hz].
 _MIN_PHYSICS_FREQ = 240.0
+#: The control rate [Hz] of an environment made without ``ctrl_freq``.
+DEFAULT_CTRL_FREQ = 50.0
 _RENDERERS = ("tiny", "egl")
 #: Keys of ``reset(options=...)``.
 _RESET_OPTIONS = ("density", "scene", "speed")
@@ -159,7 +161,7 @@ class HuntEnv(gym.Env):
     def __init__(
         self,
         task: str = "HuntForest-v0",
-        ctrl_freq: float = 50.0,
+        ctrl_freq: float = DEFAULT_CTRL_FREQ,
         physics_freq: float | None = None,
         action_type: str = "thrusts",
         depth: bool = True,

@@ -328,3 +328,31 @@ def test_ppo_figure_bins_the_runs_and_reads_their_curricula(tmp_path):
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with pytest.raises(SystemExit, match="no episodes.csv"):
         figures.ppo_series(str(tmp_path), 100)
+
+
+def test_ppo_figure_in_flight_time_uses_each_runs_control_rate(tmp_path):
+    """train.figures --ppo --x flight: a 10 Hz run's bins span ctrl_freq * bin seconds of
+    steps and its axis is hours of flight (steps / 10 / 3600); a run without a config
+    is taken at the environments' 50 Hz; an unknown axis is refused by name."""
+    from train import figures
+
+    episodes = (
+        "timesteps,return,length,is_success,termination,wall_s\n"
+        "40,-10,40,0,collision,1\n90,11,50,1,success,2\n150,-10,60,0,floor,3\n190,0.2,40,0,timeout,4\n"
+    )
+    slow, default = tmp_path / "slow", tmp_path / "default"
+    for run in (slow, default):
+        run.mkdir()
+        (run / "episodes.csv").write_text(episodes)
+    (slow / "config.json").write_text(json.dumps({"env_kwargs": {"action_type": "velocity", "ctrl_freq": 10}}))
+    assert figures.run_ctrl_freq(str(slow)) == 10.0 and figures.run_ctrl_freq(str(default)) == 50.0
+    series = figures.ppo_series(str(slow), 10, x="flight")  # 10 s of flight = 100 steps at 10 Hz
+    assert [(b["timesteps"], b["episodes"]) for b in series["bins"]] == [(100, 2), (190, 2)]
+    np.testing.assert_allclose(series["x"], [100 / 10 / 3600, 190 / 10 / 3600])
+    series = figures.ppo_series(str(default), 2, x="flight")  # 2 s = 100 steps at 50 Hz
+    np.testing.assert_allclose(series["x"], [100 / 50 / 3600, 190 / 50 / 3600])
+    out = tmp_path / "rate.png"
+    figures.main(["--ppo", f"10 Hz={slow},50 Hz={default}", "--x", "flight", "--bin", "10", "--out", str(out)])
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(ValueError, match="--x must be one of"):
+        figures.Args(ppo=(f"a={slow}",), x="wall")

@@ -19,7 +19,14 @@ history, the selected round marked, and the expert's share of the round's flown 
 ``--ppo`` compares ``train.ppo`` runs (``label=run folder``): the success and crash
 rates of their training episodes in bins of ``--bin`` steps
 (:func:`train.ppo.binned_episodes` of each folder's ``episodes.csv``), and, where the
-folder has a ``curriculum.csv``, the forest density of its curriculum levels.
+folder has a ``curriculum.csv``, the forest density of its curriculum levels.  With
+``--x flight`` the axis is hours of simulated flight instead (each run's steps over its
+control rate, ``ctrl_freq`` of its ``config.json``'s ``env_kwargs``, else the
+environments' default) and ``--bin`` is in seconds of flight, so runs at different
+control rates compare on the experience they had::
+
+    python -m train.figures --ppo "50 Hz=checkpoints/ppo_traverse_cruise,10 Hz=checkpoints/ppo_traverse_10hz" \
+        --x flight --bin 1000 --out checkpoints/ppo_traverse_10hz/rate_50_vs_10.png
 """
 
 from __future__ import annotations
@@ -37,10 +44,15 @@ __all__ = [
     "plot_data_efficiency",
     "round_series",
     "plot_rounds",
+    "run_ctrl_freq",
     "ppo_series",
     "plot_ppo",
     "main",
 ]
+
+
+#: ``--x``: the PPO figure's axis.
+PPO_AXES = ("steps", "flight")
 
 
 @dataclass
@@ -56,7 +68,9 @@ class Args:
     ppo: tuple[str, ...] = ()
     """label=train.ppo run folder, comma-separated: training success and crash rates"""
     bin: int = 50_000
-    """with --ppo: environment steps per bin"""
+    """with --ppo: environment steps per bin (seconds of flight with --x flight)"""
+    x: str = "steps"
+    """with --ppo: the x axis, steps or flight (hours of simulated flight)"""
     out: str = "students_data_efficiency.png"
     """the PNG written"""
 
@@ -68,6 +82,8 @@ class Args:
                 raise ValueError(f"--curve / --reference / --ppo entries are label=value, got {c!r}")
         if self.bin < 1:
             raise ValueError(f"--bin must be >= 1, got {self.bin!r}")
+        if self.x not in PPO_AXES:
+            raise ValueError(f"--x must be one of {PPO_AXES}, got {self.x!r}")
 
 
 def curve_points(histories: list[str], env: str) -> list[tuple[int, float, tuple[float, float] | None]]:
@@ -165,28 +181,52 @@ def plot_rounds(series: dict, title: str = "validation success over the DAgger r
     return fig
 
 
-def ppo_series(folder: str, bin_steps: int) -> dict:
-    """One ``train.ppo`` run folder: ``{"bins": binned episodes, "curriculum": [(step,
-    density), ...] or None}``."""
+def run_ctrl_freq(folder: str) -> float:
+    """The control rate [Hz] a ``train.ppo`` run trained at: ``ctrl_freq`` of its
+    ``config.json``'s ``env_kwargs``, else the environments' default."""
+    import os
+
+    from hunt_env.env import DEFAULT_CTRL_FREQ as default
+
+    path = os.path.join(folder, "config.json")
+    if not os.path.exists(path):
+        return default
+    with open(path) as fh:
+        return float((json.load(fh).get("env_kwargs") or {}).get("ctrl_freq", default))
+
+
+def ppo_series(folder: str, bin_steps: int, x: str = "steps") -> dict:
+    """One ``train.ppo`` run folder: ``{"bins": binned episodes, "curriculum": [(x,
+    density), ...] or None, "x": [bin ends]}``.  ``x="flight"``: ``bin_steps`` is in
+    seconds of flight (converted with :func:`run_ctrl_freq`) and the bin ends and
+    curriculum steps are hours of flight."""
     import csv
     import os
 
     from train.ppo import binned_episodes
 
+    if x not in PPO_AXES:
+        raise ValueError(f"x must be one of {PPO_AXES}, got {x!r}")
     episodes = os.path.join(folder, "episodes.csv")
     if not os.path.exists(episodes):
         raise SystemExit(f"{folder}: no episodes.csv (a train.ppo output folder)")
+    per_step = 1.0  # x per step
+    if x == "flight":
+        ctrl_freq = run_ctrl_freq(folder)
+        bin_steps, per_step = max(1, round(bin_steps * ctrl_freq)), 1.0 / (3600.0 * ctrl_freq)
     levels = None
     path = os.path.join(folder, "curriculum.csv")
     if os.path.exists(path):
         with open(path) as fh:
-            levels = [(int(r["timesteps"]), float(r["density"])) for r in csv.DictReader(fh)]
-    return {"bins": binned_episodes(episodes, bin_steps), "curriculum": levels}
+            levels = [(int(r["timesteps"]) * per_step, float(r["density"])) for r in csv.DictReader(fh)]
+    bins = binned_episodes(episodes, bin_steps)
+    return {"bins": bins, "curriculum": levels, "x": [b["timesteps"] * per_step for b in bins]}
 
 
-def plot_ppo(runs: dict[str, dict], title: str = "PPO training episodes"):
+def plot_ppo(runs: dict[str, dict], title: str = "PPO training episodes", x: str = "steps"):
     """The figure of :func:`ppo_series` per label: success (solid) and crash rate
-    (dotted) against steps; below, each curriculum's density."""
+    (dotted) against steps (``x="flight"``: hours of flight); below, each curriculum's
+    density."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -199,7 +239,7 @@ def plot_ppo(runs: dict[str, dict], title: str = "PPO training episodes"):
     )  # fmt: skip
     ax = axes[0, 0]
     for label, run in runs.items():
-        t = [b["timesteps"] for b in run["bins"]]
+        t = run["x"]
         (line,) = ax.plot(t, [b["success_rate"] for b in run["bins"]], lw=1.8, label=f"{label}: success")
         crash = [b["crash_rate"] for b in run["bins"]]
         ax.plot(t, crash, lw=1.0, ls=":", color=line.get_color(), label=f"{label}: crash")
@@ -216,7 +256,7 @@ def plot_ppo(runs: dict[str, dict], title: str = "PPO training episodes"):
     if with_levels:
         axes[1, 0].set_ylabel("forest density\n[trees/m^2]")
         axes[1, 0].grid(alpha=0.3)
-    axes[-1, 0].set_xlabel("environment steps")
+    axes[-1, 0].set_xlabel("hours of simulated flight" if x == "flight" else "environment steps")
     fig.tight_layout()
     return fig
 
@@ -230,8 +270,8 @@ def main(argv=None) -> str:
         print(args.out)
         return args.out
     if args.ppo:
-        runs = {label: ppo_series(folder, args.bin) for label, folder in (e.split("=", 1) for e in args.ppo)}
-        write_bytes_atomic(args.out, to_png(plot_ppo(runs)))
+        runs = {label: ppo_series(folder, args.bin, args.x) for label, folder in (e.split("=", 1) for e in args.ppo)}
+        write_bytes_atomic(args.out, to_png(plot_ppo(runs, x=args.x)))
         print(args.out)
         return args.out
     curves = {}
