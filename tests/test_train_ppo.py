@@ -356,3 +356,22 @@ def test_ppo_figure_in_flight_time_uses_each_runs_control_rate(tmp_path):
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with pytest.raises(ValueError, match="--x must be one of"):
         figures.Args(ppo=(f"a={slow}",), x="wall")
+
+
+def test_training_keywords_reach_the_environments_and_the_saved_policy(tmp_path):
+    """--env-kwargs ctrl_freq=10 (depth_rate=10): the environments decide at 10 Hz (a 2 s
+    episode of hover-centred velocity, which holds its place, times out after 20 steps,
+    not 100), the saved zip's hunt_gym.json records the keywords, and the flight-time
+    figure reads the run's rate from its config.json."""
+    from policies.learned import read_meta
+    from train import figures
+
+    out = tmp_path / "slow"
+    slow = json.dumps({"time_limit": 2, "ctrl_freq": 10, "depth_rate": 10})
+    argv = [{"ctbr": "velocity", json.dumps({"time_limit": 2}): slow}.get(a, a) for a in COMMON]
+    main([*argv, "--total-timesteps", "64", "--n-envs", "1", "--log-std-init", "-3", "--out", str(out)])
+    rows = [r.split(",") for r in (out / "episodes.csv").read_text().splitlines()[1:]]
+    assert [(r[2], r[4]) for r in rows] == [("20", "timeout")] * 3
+    meta = read_meta(str(out / "model.zip"))
+    assert meta["env_kwargs"] == {"time_limit": 2, "ctrl_freq": 10, "depth_rate": 10, "action_type": "velocity"}
+    assert figures.run_ctrl_freq(str(out)) == 10.0

@@ -11,6 +11,8 @@
     python -m train.ppo ... --curriculum --curriculum-window 50              # denser and faster as it learns
     python -m train.ppo ... --safety-filter --filter-penalty 1.0             # safe RL: through the CBF filter
     python -m train.ppo --env HuntTraverse-v0 --action-type velocity --action-centre cruise  # zero action: ahead
+    python -m train.ppo --env HuntTraverse-v0 --action-type velocity --action-centre cruise \
+        --env-kwargs '{"ctrl_freq": 10, "depth_rate": 10}' --gamma 0.99  # decide at 10 Hz
 
 Reads top to bottom: arguments, the vectorised environment (``SubprocVecEnv``,
 hover-centred actions, :class:`hunt_env.FlattenHuntObservation`, training seeds only,
@@ -59,6 +61,12 @@ the steps the filter changed and found infeasible and the penalty paid;
 ``--eval-episodes`` evaluates the final policy with and without the filter.  The saved
 policy is the learner alone: fly it with the filter on (``eval.run --safety-filter``) as it was
 trained.
+
+``--env-kwargs`` reach every training environment's ``gym.make`` and are recorded in the
+saved zips' ``hunt_gym.json`` (``env_kwargs``); a board flies every policy on the
+registered task whatever its training keywords (:func:`eval.entries.discover_policies`),
+so a policy trained at ``ctrl_freq=10`` is scored at the default 50 Hz unless the board
+is given the keywords too (``eval.leaderboard --env-kwargs``).
 
 ``--resume`` continues the step count of a checkpoint (``reset_num_timesteps=False``)
 up to ``--total-timesteps``, with this command's PPO keywords (learning rate, rollout
