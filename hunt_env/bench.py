@@ -7,6 +7,7 @@ Usage::
     python -m hunt_env.bench --env HuntForest-v0 --seconds 20 --resets 1000
     python -m hunt_env.bench --env HuntForest-v0,HuntUrban-v0
     python -m hunt_env.bench --env HuntForest-v0 --realism ideal,field   # the cost of "field"
+    python -m hunt_env.bench --env HuntTraverse-v0 --ctrl-freq 50,10      # deciding at 10 Hz
 
 The vehicle hovers on the motors' hover thrust with sensor noise on (the camera sees a
 steady view of the scene, as in flight; an episode that ends restarts on the same scene
@@ -16,7 +17,10 @@ depth at 30 Hz and 50 Hz control >= 15x real time, depth off >= 60x, reset <= 50
 <= 300 MB resident per environment, and no memory growth over 1000 resets.  With
 ``--realism ideal,field`` every configuration runs under both and the ``field`` row
 carries ``steps_ratio_to_ideal`` (its steps per second over the ideal row's, same run;
-target >= 0.85).
+target >= 0.85).  ``--ctrl-freq`` times each configuration at each control rate, the
+depth camera at the default 30 Hz or the control rate where that is lower (as a
+learner deciding at 10 Hz trains, ``ctrl_freq=10, depth_rate=10``); the real-time factor
+compares the rates on simulated flight per second.
 """
 
 from __future__ import annotations
@@ -29,7 +33,7 @@ import time
 from dataclasses import dataclass
 
 from hunt_env.cli import parse_args
-from hunt_env.validation import check_at_least, check_positive
+from hunt_env.validation import check_at_least, check_in_range, check_positive
 
 
 def _rss_mb() -> float:
@@ -48,11 +52,13 @@ def measure(
 
     import hunt_env  # noqa: F401
     from hunt_env.actions import hover_action
-    from hunt_env.env import HuntEnv
+    from hunt_env.env import DEFAULT_DEPTH_RATE, HuntEnv
     from hunt_env.envs import ENV_CLASSES
 
     rss_start = _rss_mb()
-    env = ENV_CLASSES[env_id](depth=depth, ctrl_freq=ctrl_freq, realism=realism)
+    env = ENV_CLASSES[env_id](
+        depth=depth, ctrl_freq=ctrl_freq, depth_rate=min(DEFAULT_DEPTH_RATE, ctrl_freq), realism=realism
+    )
     hover = hover_action(env.action_type, env.vehicle)
     env.reset(seed=0)
     n = int(seconds * ctrl_freq)
@@ -115,6 +121,8 @@ class Args:
     """one JSON object per line"""
     realism: tuple[str, ...] = ("ideal",)
     """realism presets to time, comma-separated (ideal, field)"""
+    ctrl_freq: tuple[float, ...] = (50.0,)
+    """control rates to time [Hz], comma-separated (depth at min(30, rate))"""
 
     def __post_init__(self):
         from hunt_env import ENV_IDS
@@ -127,6 +135,10 @@ class Args:
         bad = [r for r in self.realism if r not in ("ideal", "field")]
         if bad or not self.realism:
             raise ValueError(f"--realism must name presets of ('ideal', 'field'), got {list(self.realism)}")
+        if not self.ctrl_freq:
+            raise ValueError("--ctrl-freq needs at least one rate")
+        for rate in self.ctrl_freq:
+            check_in_range("--ctrl-freq", rate, 10.0, 500.0)
 
 
 def main(argv=None) -> None:
@@ -136,29 +148,30 @@ def main(argv=None) -> None:
     ctx = mp.get_context("spawn")
     rows = []
     for env_id in args.env or ENV_IDS:
-        for depth in (True, False):
-            ideal = None
-            for realism in args.realism:
-                q = ctx.Queue()
-                p = ctx.Process(target=_worker, args=((env_id, depth, args.seconds, args.resets, 50.0, realism), q))
-                p.start()
-                row = q.get()
-                p.join()
-                row["machine"] = f"{platform.machine()} {os.cpu_count()} cores, Python {platform.python_version()}"
-                if realism == "ideal":
-                    ideal = row
-                elif ideal is not None:
-                    row["steps_ratio_to_ideal"] = row["steps_per_s"] / ideal["steps_per_s"]
-                rows.append(row)
-                if args.json:
-                    print(json.dumps(row), flush=True)
+        for rate in args.ctrl_freq:
+            for depth in (True, False):
+                ideal = None
+                for realism in args.realism:
+                    q = ctx.Queue()
+                    p = ctx.Process(target=_worker, args=((env_id, depth, args.seconds, args.resets, rate, realism), q))
+                    p.start()
+                    row = q.get()
+                    p.join()
+                    row["machine"] = f"{platform.machine()} {os.cpu_count()} cores, Python {platform.python_version()}"
+                    if realism == "ideal":
+                        ideal = row
+                    elif ideal is not None:
+                        row["steps_ratio_to_ideal"] = row["steps_per_s"] / ideal["steps_per_s"]
+                    rows.append(row)
+                    if args.json:
+                        print(json.dumps(row), flush=True)
     if not args.json:
-        head = ("realism", "depth", "steps/s", "RTF", "reset ms", "RSS MB", "growth")
-        widths = (7, 5, 9, 7, 9, 7, 7)
+        head = ("Hz", "realism", "depth", "steps/s", "RTF", "reset ms", "RSS MB", "growth")
+        widths = (4, 7, 5, 9, 7, 9, 7, 7)
         print(f"{'env':18s} " + " ".join(f"{h:>{w}s}" for h, w in zip(head, widths)))
         for r in rows:
             print(
-                f"{r['env']:18s} {r['realism']:>7s} {str(r['depth']):>5s} {r['steps_per_s']:9.0f} "
+                f"{r['env']:18s} {r['ctrl_freq']:4g} {r['realism']:>7s} {str(r['depth']):>5s} {r['steps_per_s']:9.0f} "
                 f"{r['real_time_factor']:7.1f} {r['reset_ms_median']:9.1f} {r['rss_mb']:7.0f} {r['rss_growth_mb']:7.1f}"
             )
 

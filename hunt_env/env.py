@@ -34,7 +34,7 @@ from hunt_env.vehicle import VehicleParams
 from hunt_env.wind import CALM_INFO, draw_wind
 from hunt_env.world import World
 
-__all__ = ["HuntEnv", "PublishedParams", "DEFAULT_CTRL_FREQ"]
+__all__ = ["HuntEnv", "PublishedParams", "DEFAULT_CTRL_FREQ", "DEFAULT_DEPTH_RATE"]
 
 _TILT_LIMIT = math.radians(85.0)
 #: Below this height of the body centre [m] the vehicle is on the floor (a crash).
@@ -43,6 +43,8 @@ _FLOOR_HEIGHT = 0.05
 _MIN_PHYSICS_FREQ = 240.0
 #: The control rate [Hz] of an environment made without ``ctrl_freq``.
 DEFAULT_CTRL_FREQ = 50.0
+#: The depth / odometry / detector rate [Hz] of an environment made without ``depth_rate``.
+DEFAULT_DEPTH_RATE = 30.0
 _RENDERERS = ("tiny", "egl")
 #: Keys of ``reset(options=...)``.
 _RESET_OPTIONS = ("density", "scene", "speed")
@@ -166,7 +168,7 @@ class HuntEnv(gym.Env):
         action_type: str = "thrusts",
         depth: bool = True,
         depth_resolution: tuple[int, int] = (64, 48),
-        depth_rate: float = 30.0,
+        depth_rate: float = DEFAULT_DEPTH_RATE,
         camera_mount: str | None = None,
         noise_scale: float = 1.0,
         speed: float | None = None,

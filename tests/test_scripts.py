@@ -18,6 +18,15 @@ def test_bench_flags():
     assert (args.env, args.seconds, args.resets, args.json) == (("HuntForest-v0", "HuntUrban-v0"), 10.0, 100, False)
     assert args.realism == ("ideal",)
     assert parse_args(bench.Args, ["--realism", "ideal,field"]).realism == ("ideal", "field")
+    assert args.ctrl_freq == (50.0,) and parse_args(bench.Args, ["--ctrl-freq", "50,10"]).ctrl_freq == (50.0, 10.0)
+
+
+def test_bench_times_a_lower_control_rate_with_its_camera():
+    """At 10 Hz the camera runs at 10 Hz (30 Hz cannot exceed the control rate): 0.5 s of
+    flight is 5 steps, and the real-time factor is flight seconds per wall second."""
+    row = bench.measure("HuntTraverse-v0", True, 0.5, 1, ctrl_freq=10.0)
+    assert (row["ctrl_freq"], row["steps"]) == (10.0, 5)
+    assert row["real_time_factor"] == pytest.approx(row["steps_per_s"] / 10.0)
 
 
 def test_bench_times_field_realism_beside_ideal():
@@ -28,7 +37,8 @@ def test_bench_times_field_realism_beside_ideal():
 
 
 @pytest.mark.parametrize(
-    "argv", [["--env", "HuntMars-v0"], ["--seconds", "0"], ["--resets", "-1"], ["--realism", "windy"]]
+    "argv",
+    [["--env", "HuntMars-v0"], ["--seconds", "0"], ["--resets", "-1"], ["--realism", "windy"], ["--ctrl-freq", "5"]],
 )
 def test_bench_bad_flags_are_usage_errors(argv, capsys):
     with pytest.raises(SystemExit) as exc:
