@@ -26,7 +26,7 @@ environments' default) and ``--bin`` is in seconds of flight, so runs at differe
 control rates compare on the experience they had::
 
     python -m train.figures --ppo "50 Hz=checkpoints/ppo_traverse_cruise,10 Hz=checkpoints/ppo_traverse_10hz" \
-        --x flight --bin 1000 --out checkpoints/ppo_traverse_10hz/rate_50_vs_10.png
+        --x flight --bin 2000 --out checkpoints/ppo_traverse_10hz/rate_50_vs_10.png
 """
 
 from __future__ import annotations
