@@ -33,6 +33,7 @@ import time
 from dataclasses import dataclass
 
 from hunt_env.cli import parse_args
+from hunt_env.env import DEFAULT_CTRL_FREQ
 from hunt_env.validation import check_at_least, check_in_range, check_positive
 
 
@@ -45,7 +46,7 @@ def _rss_mb() -> float:
 
 
 def measure(
-    env_id: str, depth: bool, seconds: float, resets: int, ctrl_freq: float = 50.0, realism: str = "ideal"
+    env_id: str, depth: bool, seconds: float, resets: int, ctrl_freq: float = DEFAULT_CTRL_FREQ, realism: str = "ideal"
 ) -> dict:
     """Time ``seconds`` of simulated flight and ``resets`` resets of one environment."""
     import numpy as np
@@ -121,7 +122,7 @@ class Args:
     """one JSON object per line"""
     realism: tuple[str, ...] = ("ideal",)
     """realism presets to time, comma-separated (ideal, field)"""
-    ctrl_freq: tuple[float, ...] = (50.0,)
+    ctrl_freq: tuple[float, ...] = (DEFAULT_CTRL_FREQ,)
     """control rates to time [Hz], comma-separated (depth at min(30, rate))"""
 
     def __post_init__(self):
