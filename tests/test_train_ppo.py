@@ -303,6 +303,11 @@ def test_cruise_centred_policy_carries_its_offset(tmp_path):
         env.close()
     with pytest.raises(SystemExit, match="trained with --action-centre cruise"):
         main([*argv, "--total-timesteps", "128", "--out", str(tmp_path / "r"), "--resume", zip_path])
+    # the converted zip resumes, its step count (kept in hunt_gym.json) continued
+    resumed = main([*argv, "--action-centre", "cruise", "--total-timesteps", "128", "--out", str(tmp_path / "c"),
+                    "--resume", converted])  # fmt: skip
+    assert resumed["num_timesteps"] == 128
+    assert read_meta(resumed["model"])["student"]["policy_class"] == "HuntNormalizedMlpPolicy"
 
 
 def test_ppo_figure_bins_the_runs_and_reads_their_curricula(tmp_path):

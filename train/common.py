@@ -33,6 +33,7 @@ __all__ = [
     "HoverOffsetAction",
     "FilterPenalty",
     "FILTER_INFO_KEYS",
+    "ClearancePenalty",
     "TrainSeeds",
     "training_env",
     "env_factory",
@@ -197,6 +198,43 @@ class FilterPenalty(gym.Wrapper):
         return obs, float(reward) - cost, terminated, truncated, {**info, **counts}
 
 
+class ClearancePenalty(gym.Wrapper):
+    """A training-only shaping term for obstacle avoidance: each step the reward loses
+    ``weight * max(0, 1 - d / margin) * dt / time_limit``, where ``d`` is
+    ``info["nearest_obstacle"]`` (ground truth, metres from the body centre to the nearest
+    obstacle surface; the learner never observes it).
+
+    Like the environment's own shaping terms (:class:`hunt_env.tasks._Task`) it is paid
+    per second of flight as a share of the time limit, so its episode total lies in
+    ``[-weight, 0]``: below the crash penalty and the success bonus (10 each) for
+    ``weight < 10``, which keeps success > timeout > crash in return.  The environment's
+    reward, and every leaderboard figure, stay as they are; ``info["clearance_penalty"]``
+    is the episode's total so far.
+    """
+
+    def __init__(self, env: gym.Env, weight: float, margin: float):
+        super().__init__(env)
+        check_at_least("clearance penalty weight", weight, 0.0)
+        if not margin > 0.0:
+            raise ValueError(f"clearance margin must be > 0 m, got {margin!r}")
+        if weight >= 10.0:
+            raise ValueError(f"clearance penalty weight must be below the crash penalty (10), got {weight!r}")
+        self.weight = float(weight)
+        self.margin = float(margin)
+        self._total = 0.0
+
+    def reset(self, **kwargs):
+        self._total = 0.0
+        return self.env.reset(**kwargs)
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        closeness = max(0.0, 1.0 - float(info["nearest_obstacle"]) / self.margin)
+        cost = self.weight * closeness * self.env.unwrapped.task.share
+        self._total += cost
+        return obs, float(reward) - cost, terminated, truncated, {**info, "clearance_penalty": self._total}
+
+
 class TrainSeeds(gym.Wrapper):
     """Every ``reset`` without a seed draws one from a training suite (``eval.seeds``),
     so every training episode is a ``train`` seed; an explicit test seed is refused."""
@@ -228,6 +266,7 @@ def training_env(
     filter_penalty: float | None = None,
     hover_offset: bool = True,
     centre: str = "hover",
+    clearance: tuple[float, float] | None = None,
 ) -> gym.Env:
     """What a learner steps: :func:`eval.rollout.make_env` + :class:`HoverOffsetAction` +
     :class:`hunt_env.FlattenHuntObservation`; with ``filter_penalty`` (safe RL) the safety
@@ -237,10 +276,13 @@ def training_env(
     ``hover_offset=False`` leaves out :class:`HoverOffsetAction`: for a policy that adds
     the hover action itself (a self-contained student, :class:`policies.students.OffsetHead`),
     whose output is already the environment's action.  ``centre``: what the learner's zero
-    action flies (:func:`centre_action`)."""
+    action flies (:func:`centre_action`).  ``clearance``: ``(weight, margin)`` of
+    :class:`ClearancePenalty` on the reward (the environment's own first)."""
     import hunt_env
 
     env = make_env(env_id, env_kwargs)
+    if clearance is not None:
+        env = ClearancePenalty(env, *clearance)
     if filter_penalty is not None:
         from policies.safety_filter import SafetyFilterWrapper
 
@@ -257,6 +299,7 @@ def env_factory(
     filter_penalty: float | None = None,
     hover_offset: bool = True,
     centre: str = "hover",
+    clearance: tuple[float, float] | None = None,
 ) -> Callable[[], gym.Env]:
     """A picklable thunk for ``SubprocVecEnv``: :func:`training_env` on training seeds,
     ``Monitor`` recording ``is_success`` and the termination reason (and, with the filter,
@@ -265,9 +308,13 @@ def env_factory(
     def thunk():
         from stable_baselines3.common.monitor import Monitor
 
-        inner = training_env(env_id, env_kwargs, filter_penalty, hover_offset, centre)
+        inner = training_env(env_id, env_kwargs, filter_penalty, hover_offset, centre, clearance)
         env = TrainSeeds(inner, rng_seed=seed * 1000 + rank, caller=caller)
-        keys = ("is_success", "termination") + (FILTER_INFO_KEYS if filter_penalty is not None else ())
+        keys = (
+            ("is_success", "termination")
+            + (FILTER_INFO_KEYS if filter_penalty is not None else ())
+            + (("clearance_penalty",) if clearance is not None else ())
+        )
         return Monitor(env, info_keywords=keys)
 
     return thunk

@@ -62,6 +62,14 @@ the steps the filter changed and found infeasible and the penalty paid;
 policy is the learner alone: fly it with the filter on (``eval.run --safety-filter``) as it was
 trained.
 
+``--clearance-penalty`` adds a training-only shaping term on the ground-truth clearance
+(:class:`train.common.ClearancePenalty`): the reward loses up to that much per episode
+for flying close to obstacles, from ``--clearance-margin`` metres down to contact.  The
+learner never observes the clearance, the environment's reward and the leaderboard
+stay as they are, and ``episodes.csv`` gains the episode's ``clearance_penalty``.
+``--target-kl`` stops an update's epochs early when the policy has moved that far
+(SB3's ``target_kl``).
+
 ``--env-kwargs`` reach every training environment's ``gym.make`` and are recorded in the
 saved zips' ``hunt_gym.json`` (``env_kwargs``); a board flies every policy on the
 registered task whatever its training keywords (:func:`eval.entries.discover_policies`),
@@ -70,7 +78,8 @@ is given the keywords too (``eval.leaderboard --env-kwargs``).
 
 ``--resume`` continues the step count of a checkpoint (``reset_num_timesteps=False``)
 up to ``--total-timesteps``, with this command's PPO keywords (learning rate, rollout
-and batch sizes, epochs, discount, GAE lambda, clip range, entropy coefficient).  A
+and batch sizes, epochs, discount, GAE lambda, clip range, entropy coefficient, target
+KL); the reward's shaping is this command's too.  A
 checkpoint for another observation or action space, or an unreadable file, fails with a
 message saying which.
 """
@@ -172,6 +181,16 @@ class Args(TrainOptions):
     a reward penalty on its corrections (train.common.FilterPenalty)"""
     filter_penalty: float = 1.0
     """with --safety-filter: reward lost per step per unit of |executed - proposed|_2"""
+    clearance_penalty: float = 0.0
+    """training-only shaping: reward lost per episode for flying its whole time limit at
+    an obstacle's surface, falling linearly to 0 at --clearance-margin
+    (train.common.ClearancePenalty; 0: off; below the crash penalty, 10)"""
+    clearance_margin: float = 1.0
+    """with --clearance-penalty: the clearance [m] from the body centre below which the
+    penalty starts"""
+    target_kl: float | None = None
+    """stop an update's epochs early once the approximate KL to the rollout's policy
+    passes 1.5x this (SB3's target_kl; none: all --n-epochs)"""
     action_centre: str = "hover"
     """what the learner's zero action flies: hover, or cruise (velocity only: ahead at the
     task's speed, train.common.centre_action); the offset is saved in the policy"""
@@ -182,6 +201,13 @@ class Args(TrainOptions):
             check_at_least(f"--{name.replace('_', '-')}", getattr(self, name), 1)
         check_at_least("--critic-warmup-steps", self.critic_warmup_steps, 0)
         check_at_least("--filter-penalty", self.filter_penalty, 0.0)
+        check_at_least("--clearance-penalty", self.clearance_penalty, 0.0)
+        if self.clearance_penalty >= 10.0:
+            raise ValueError(f"--clearance-penalty must be below the crash penalty (10), got {self.clearance_penalty}")
+        if not self.clearance_margin > 0.0:
+            raise ValueError(f"--clearance-margin must be > 0 m, got {self.clearance_margin}")
+        if self.target_kl is not None and not self.target_kl > 0.0:
+            raise ValueError(f"--target-kl must be > 0, got {self.target_kl}")
         if self.resume and self.init_from:
             raise ValueError("--resume and --init-from exclude each other")
         if self.action_centre not in ACTION_CENTRES:
@@ -256,10 +282,34 @@ def _save_checkpoint(model, path: str, meta_fn) -> None:
         write_vecnormalize(venv, _vecnormalize_path(path))
 
 
+def _episode_columns(args: Args) -> list[str]:
+    """``episodes.csv``'s header: the filter's counts and the clearance penalty's total
+    when this run has them."""
+    extra = (FILTER_INFO_KEYS if args.safety_filter else ()) + (
+        ("clearance_penalty",) if args.clearance_penalty > 0 else ()
+    )
+    return ["timesteps", "return", "length", "is_success", "termination", "wall_s", *extra]
+
+
+def _check_episode_log(args: Args, episodes_csv: str) -> None:
+    """Refuse to append to an ``episodes.csv`` with other columns (before anything is written)."""
+    if not os.path.exists(episodes_csv):
+        return
+    header = _episode_columns(args)
+    with open(episodes_csv, newline="") as fh:
+        old = next(csv.reader(fh), header)
+    if old != header:
+        raise SystemExit(
+            f"{episodes_csv} has the columns {old}, this run writes {header} "
+            "(--safety-filter or --clearance-penalty differ): give another --out"
+        )
+
+
 def _make_callbacks(args: Args, meta_fn, episodes_csv: str):
     from stable_baselines3.common.callbacks import BaseCallback
 
-    filter_keys = FILTER_INFO_KEYS if args.safety_filter else ()
+    header = _episode_columns(args)
+    extra_keys = header[6:]
 
     class AtomicCheckpoint(BaseCallback):
         """SB3's CheckpointCallback, but temp file + rename, and hunt_gym.json inside."""
@@ -288,7 +338,7 @@ def _make_callbacks(args: Args, meta_fn, episodes_csv: str):
             self._fh = open(episodes_csv, "a", newline="")
             self._w = csv.writer(self._fh)
             if new:
-                self._w.writerow(["timesteps", "return", "length", "is_success", "termination", "wall_s", *filter_keys])
+                self._w.writerow(header)
 
         def _on_step(self) -> bool:
             for info in self.locals.get("infos", []):
@@ -302,7 +352,7 @@ def _make_callbacks(args: Args, meta_fn, episodes_csv: str):
                             int(bool(info.get("is_success"))),
                             info.get("termination"),
                             f"{ep['t']:.1f}",
-                            *(f"{float(info[k]):.3f}" for k in filter_keys),
+                            *(f"{float(info[k]):.3f}" for k in extra_keys),
                         ]
                     )
             return True
@@ -461,6 +511,7 @@ def _algorithm_kwargs(args: Args) -> dict:
         gae_lambda=args.gae_lambda,
         clip_range=args.clip_range,
         ent_coef=args.ent_coef,
+        target_kl=args.target_kl,
         tensorboard_log=os.path.join(args.out, "tb")
         if args.tensorboard and importlib.util.find_spec("tensorboard")
         else None,
@@ -517,12 +568,25 @@ def _resume(args: Args, venv, resume_meta: dict | None):
     # The command line's training keywords replace the checkpoint's (SB3's load rebuilds
     # the schedules and the rollout buffer from them), so a resumed run can, say, anneal
     # the learning rate.
-    keep = ("n_steps", "batch_size", "n_epochs", "learning_rate", "gamma", "gae_lambda", "clip_range", "ent_coef")
+    keep = (
+        "n_steps",
+        "batch_size",
+        "n_epochs",
+        "learning_rate",
+        "gamma",
+        "gae_lambda",
+        "clip_range",
+        "ent_coef",
+        "target_kl",
+    )
     overrides = {k: v for k, v in _algorithm_kwargs(args).items() if k in keep}
     try:
         model = _algorithm(resume_meta).load(args.resume, env=venv, device="cpu", **overrides)
     except (ValueError, KeyError, RuntimeError) as exc:
         raise SystemExit(f"--resume: unreadable checkpoint {args.resume!r}: {exc}") from None
+    saved_steps = int(((resume_meta or {}).get("train") or {}).get("num_timesteps", 0))
+    if model.num_timesteps == 0 and saved_steps > 0:  # a train.convert zip keeps its count in hunt_gym.json only
+        model.num_timesteps = saved_steps
     net_arch = (resume_meta or {}).get("net_arch")
     activation = (resume_meta or {}).get("activation", args.activation)
     if args.tensorboard and importlib.util.find_spec("tensorboard"):
@@ -626,6 +690,7 @@ def main(argv=None) -> dict:
 
     set_torch_threads(args.torch_threads)
     t_start = time.perf_counter()
+    _check_episode_log(args, os.path.join(args.out, "episodes.csv"))
     os.makedirs(os.path.join(args.out, "checkpoints"), exist_ok=True)
     config = to_config(args)
     write_json_atomic(os.path.join(args.out, "config.json"), config)
@@ -648,11 +713,14 @@ def main(argv=None) -> dict:
             if centred != args.action_centre:
                 raise SystemExit(f"--resume: the checkpoint was trained with --action-centre {centred}; give it")
         penalty = args.filter_penalty if args.safety_filter else None
+        clearance = (args.clearance_penalty, args.clearance_margin) if args.clearance_penalty > 0 else None
         # A self-contained student (and PPO fine-tuned from one) adds the hover action in
         # its own action head: the environments then take its output as it is.
         offset = "student" not in ((resume_meta if args.resume else student_meta) or {})
         fns = [
-            env_factory(args.env, args.gym_kwargs, rank, args.seed, "train.ppo", penalty, offset, args.action_centre)
+            env_factory(
+                args.env, args.gym_kwargs, rank, args.seed, "train.ppo", penalty, offset, args.action_centre, clearance
+            )
             for rank in range(args.n_envs)
         ]
         venv = SubprocVecEnv(fns, start_method="spawn") if args.n_envs > 1 else DummyVecEnv(fns)
