@@ -33,7 +33,8 @@ __all__ = [
     "HoverOffsetAction",
     "FilterPenalty",
     "FILTER_INFO_KEYS",
-    "ClearancePenalty",
+    "Shaping",
+    "ShapingPenalty",
     "TrainSeeds",
     "training_env",
     "env_factory",
@@ -198,41 +199,95 @@ class FilterPenalty(gym.Wrapper):
         return obs, float(reward) - cost, terminated, truncated, {**info, **counts}
 
 
-class ClearancePenalty(gym.Wrapper):
-    """A training-only shaping term for obstacle avoidance: each step the reward loses
-    ``weight * max(0, 1 - d / margin) * dt / time_limit``, where ``d`` is
-    ``info["nearest_obstacle"]`` (ground truth, metres from the body centre to the nearest
-    obstacle surface; the learner never observes it).
+#: Horizontal speed [m/s] above which a flight direction outside the camera's view is penalised.
+VIEW_MIN_SPEED = 0.5
 
-    Like the environment's own shaping terms (:class:`hunt_env.tasks._Task`) it is paid
-    per second of flight as a share of the time limit, so its episode total lies in
-    ``[-weight, 0]``: below the crash penalty and the success bonus (10 each) for
-    ``weight < 10``, which keeps success > timeout > crash in return.  The environment's
-    reward, and every leaderboard figure, stay as they are; ``info["clearance_penalty"]``
-    is the episode's total so far.
+
+@dataclass(frozen=True)
+class Shaping:
+    """Training-only shaping weights (:class:`ShapingPenalty`), each per second of flight."""
+
+    clearance: float = 0.0
+    """reward lost per second at an obstacle's surface, falling linearly to 0 at ``margin``"""
+    margin: float = 1.0
+    """clearance [m] from the body centre below which the clearance term starts"""
+    view: float = 0.0
+    """reward lost per second flown (faster than :data:`VIEW_MIN_SPEED`) in a horizontal
+    direction outside the depth camera's horizontal field of view"""
+    cap: float = 5.0
+    """the most an episode loses to the shaping in all"""
+
+    def __post_init__(self):
+        for name in ("clearance", "view", "cap"):
+            check_at_least(f"shaping {name}", getattr(self, name), 0.0)
+        if not self.margin > 0.0:
+            raise ValueError(f"shaping margin must be > 0 m, got {self.margin!r}")
+
+    @property
+    def active(self) -> bool:
+        return self.cap > 0.0 and (self.clearance > 0.0 or self.view > 0.0)
+
+
+def _return_gap(task) -> float:
+    """The smallest gap between the return ranges of a crash, a timeout and a success
+    (:meth:`hunt_env.tasks._Task.return_bounds`): what a penalty may take from an episode
+    without reordering them."""
+    b = task.return_bounds()
+    return min(b["timeout"][0] - b["crash"][1], b["success"][0] - b["timeout"][1])
+
+
+class ShapingPenalty(gym.Wrapper):
+    """Training-only shaping on ground truth the learner never observes: each step the
+    reward loses ``dt * (clearance * max(0, 1 - d / margin) + view * out_of_view)``, where
+    ``d`` is ``info["nearest_obstacle"]`` (metres from the body centre to the nearest
+    obstacle surface) and ``out_of_view`` is 1 when the true horizontal velocity is faster
+    than :data:`VIEW_MIN_SPEED` and outside the depth camera's horizontal field of view.
+
+    Both are paid per second, so that a second of risky flight costs the same at any
+    control rate and is felt at once (a share of the time limit, like the environment's
+    own shaping terms, is too faint beside the crash penalty to teach avoidance).  The
+    episode's total is capped at ``cap``, and the cap must be below the gap between the
+    task's crash, timeout and success returns (:meth:`hunt_env.tasks._Task.return_bounds`),
+    so every success still out-earns every timeout and every timeout every crash.  The
+    environment's reward and every leaderboard figure stay as they are;
+    ``info["shaping_penalty"]`` is the episode's total so far.
     """
 
-    def __init__(self, env: gym.Env, weight: float, margin: float):
+    def __init__(self, env: gym.Env, shaping: Shaping):
         super().__init__(env)
-        check_at_least("clearance penalty weight", weight, 0.0)
-        if not margin > 0.0:
-            raise ValueError(f"clearance margin must be > 0 m, got {margin!r}")
-        if weight >= 10.0:
-            raise ValueError(f"clearance penalty weight must be below the crash penalty (10), got {weight!r}")
-        self.weight = float(weight)
-        self.margin = float(margin)
+        gap = _return_gap(env.unwrapped.task)
+        if not shaping.cap < gap:
+            raise ValueError(
+                f"shaping cap {shaping.cap} must be below {gap:.2f}, the gap between this task's "
+                "crash, timeout and success returns"
+            )
+        self.shaping = shaping
         self._total = 0.0
 
     def reset(self, **kwargs):
         self._total = 0.0
         return self.env.reset(**kwargs)
 
+    def terms(self, info: Mapping[str, Any]) -> tuple[float, float]:
+        """``(closeness, out_of_view)`` of a step's ``info``, each in [0, 1]."""
+        from hunt_env.frames import quat_yaw, wrap_angle
+
+        closeness = max(0.0, 1.0 - float(info["nearest_obstacle"]) / self.shaping.margin)
+        v = info["v_W"]
+        out = 0.0
+        if float(np.hypot(v[0], v[1])) > VIEW_MIN_SPEED:
+            bearing = wrap_angle(np.arctan2(v[1], v[0]) - quat_yaw(info["q_W"]))
+            out = float(abs(bearing) > 0.5 * self.env.unwrapped.camera.fov_h)
+        return closeness, out
+
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
-        closeness = max(0.0, 1.0 - float(info["nearest_obstacle"]) / self.margin)
-        cost = self.weight * closeness * self.env.unwrapped.task.share
+        s = self.shaping
+        closeness, out = self.terms(info)
+        rate = s.clearance * closeness + s.view * out
+        cost = min(rate * self.env.unwrapped.ctrl_dt, s.cap - self._total)
         self._total += cost
-        return obs, float(reward) - cost, terminated, truncated, {**info, "clearance_penalty": self._total}
+        return obs, float(reward) - cost, terminated, truncated, {**info, "shaping_penalty": self._total}
 
 
 class TrainSeeds(gym.Wrapper):
@@ -266,7 +321,7 @@ def training_env(
     filter_penalty: float | None = None,
     hover_offset: bool = True,
     centre: str = "hover",
-    clearance: tuple[float, float] | None = None,
+    shaping: Shaping | None = None,
 ) -> gym.Env:
     """What a learner steps: :func:`eval.rollout.make_env` + :class:`HoverOffsetAction` +
     :class:`hunt_env.FlattenHuntObservation`; with ``filter_penalty`` (safe RL) the safety
@@ -276,13 +331,13 @@ def training_env(
     ``hover_offset=False`` leaves out :class:`HoverOffsetAction`: for a policy that adds
     the hover action itself (a self-contained student, :class:`policies.students.OffsetHead`),
     whose output is already the environment's action.  ``centre``: what the learner's zero
-    action flies (:func:`centre_action`).  ``clearance``: ``(weight, margin)`` of
-    :class:`ClearancePenalty` on the reward (the environment's own first)."""
+    action flies (:func:`centre_action`).  ``shaping``: :class:`ShapingPenalty` on the
+    reward, next to the environment's own."""
     import hunt_env
 
     env = make_env(env_id, env_kwargs)
-    if clearance is not None:
-        env = ClearancePenalty(env, *clearance)
+    if shaping is not None and shaping.active:
+        env = ShapingPenalty(env, shaping)
     if filter_penalty is not None:
         from policies.safety_filter import SafetyFilterWrapper
 
@@ -299,7 +354,7 @@ def env_factory(
     filter_penalty: float | None = None,
     hover_offset: bool = True,
     centre: str = "hover",
-    clearance: tuple[float, float] | None = None,
+    shaping: Shaping | None = None,
 ) -> Callable[[], gym.Env]:
     """A picklable thunk for ``SubprocVecEnv``: :func:`training_env` on training seeds,
     ``Monitor`` recording ``is_success`` and the termination reason (and, with the filter,
@@ -308,12 +363,12 @@ def env_factory(
     def thunk():
         from stable_baselines3.common.monitor import Monitor
 
-        inner = training_env(env_id, env_kwargs, filter_penalty, hover_offset, centre, clearance)
+        inner = training_env(env_id, env_kwargs, filter_penalty, hover_offset, centre, shaping)
         env = TrainSeeds(inner, rng_seed=seed * 1000 + rank, caller=caller)
         keys = (
             ("is_success", "termination")
             + (FILTER_INFO_KEYS if filter_penalty is not None else ())
-            + (("clearance_penalty",) if clearance is not None else ())
+            + (("shaping_penalty",) if shaping is not None and shaping.active else ())
         )
         return Monitor(env, info_keywords=keys)
 

@@ -12,8 +12,11 @@ weights, the statistics as buffers of its :class:`policies.students.NormalizingE
 and the offset in its action head, computing the same action
 (``clip(clip(mean, -1, 1) + offset, -1, 1)``), so ``PPO.load(zip).predict(flat_obs,
 deterministic=True)`` is the action.  ``hunt_gym.json`` keeps every other key and gains
-``student`` (the class and its keywords) and ``converted_from``.  A PPO run's
-``--resume`` needs the original zip and its ``_vecnormalize.pkl``, not this one.
+``student`` (the class and its keywords) and ``converted_from``.  ``train.ppo --resume``
+takes the converted zip too, at the step count and curriculum level of its
+``hunt_gym.json``, but not what the original run had besides the weights: its optimiser
+state and reward statistics start afresh (the original zip and its
+``_vecnormalize.pkl`` continue exactly).
 """
 
 from __future__ import annotations

@@ -62,11 +62,13 @@ the steps the filter changed and found infeasible and the penalty paid;
 policy is the learner alone: fly it with the filter on (``eval.run --safety-filter``) as it was
 trained.
 
-``--clearance-penalty`` adds a training-only shaping term on the ground-truth clearance
-(:class:`train.common.ClearancePenalty`): the reward loses up to that much per episode
-for flying close to obstacles, from ``--clearance-margin`` metres down to contact.  The
-learner never observes the clearance, the environment's reward and the leaderboard
-stay as they are, and ``episodes.csv`` gains the episode's ``clearance_penalty``.
+``--clearance-penalty`` and ``--view-penalty`` add training-only shaping on ground
+truth the learner never observes (:class:`train.common.ShapingPenalty`): per second of
+flight, a cost for flying within ``--clearance-margin`` metres of an obstacle (linear
+down to contact) and for flying in a horizontal direction outside the depth camera's
+view; an episode loses at most ``--shaping-cap``, which must leave crash < timeout <
+success in return.  The environment's reward and the leaderboard stay as they are, and
+``episodes.csv`` gains the episode's ``shaping_penalty``.
 ``--target-kl`` stops an update's epochs early when the policy has moved that far
 (SB3's ``target_kl``).
 
@@ -105,6 +107,8 @@ from policies.learned import CheckpointError, check_compatible, read_meta
 from train.common import (
     ACTION_CENTRES,
     FILTER_INFO_KEYS,
+    Shaping,
+    ShapingPenalty,
     TrainOptions,
     env_factory,
     evaluate,
@@ -182,12 +186,16 @@ class Args(TrainOptions):
     filter_penalty: float = 1.0
     """with --safety-filter: reward lost per step per unit of |executed - proposed|_2"""
     clearance_penalty: float = 0.0
-    """training-only shaping: reward lost per episode for flying its whole time limit at
-    an obstacle's surface, falling linearly to 0 at --clearance-margin
-    (train.common.ClearancePenalty; 0: off; below the crash penalty, 10)"""
+    """training-only shaping (train.common.ShapingPenalty): reward lost per second of
+    flight at an obstacle's surface, falling linearly to 0 at --clearance-margin (0: off)"""
     clearance_margin: float = 1.0
-    """with --clearance-penalty: the clearance [m] from the body centre below which the
-    penalty starts"""
+    """with --clearance-penalty: the clearance [m] from the body centre below which it starts"""
+    view_penalty: float = 0.0
+    """training-only shaping: reward lost per second flown in a horizontal direction the
+    depth camera does not see (0: off)"""
+    shaping_cap: float = 5.0
+    """the most an episode loses to --clearance-penalty and --view-penalty together (below
+    the gap between the task's crash, timeout and success returns)"""
     target_kl: float | None = None
     """stop an update's epochs early once the approximate KL to the rollout's policy
     passes 1.5x this (SB3's target_kl; none: all --n-epochs)"""
@@ -201,9 +209,8 @@ class Args(TrainOptions):
             check_at_least(f"--{name.replace('_', '-')}", getattr(self, name), 1)
         check_at_least("--critic-warmup-steps", self.critic_warmup_steps, 0)
         check_at_least("--filter-penalty", self.filter_penalty, 0.0)
-        check_at_least("--clearance-penalty", self.clearance_penalty, 0.0)
-        if self.clearance_penalty >= 10.0:
-            raise ValueError(f"--clearance-penalty must be below the crash penalty (10), got {self.clearance_penalty}")
+        for name in ("clearance_penalty", "view_penalty", "shaping_cap"):
+            check_at_least(f"--{name.replace('_', '-')}", getattr(self, name), 0.0)
         if not self.clearance_margin > 0.0:
             raise ValueError(f"--clearance-margin must be > 0 m, got {self.clearance_margin}")
         if self.target_kl is not None and not self.target_kl > 0.0:
@@ -221,6 +228,11 @@ class Args(TrainOptions):
             raise ValueError("--curriculum-levels needs --curriculum")
         if self.curriculum:
             self.curriculum_config()  # checked here, before any environment starts
+
+    def shaping(self):
+        """The :class:`train.common.Shaping` of the shaping options, or ``None`` when off."""
+        shaping = Shaping(self.clearance_penalty, self.clearance_margin, self.view_penalty, self.shaping_cap)
+        return shaping if shaping.active else None
 
     def curriculum_config(self):
         """The :class:`train.curriculum.CurriculumConfig` of the ``--curriculum-*`` options."""
@@ -285,9 +297,7 @@ def _save_checkpoint(model, path: str, meta_fn) -> None:
 def _episode_columns(args: Args) -> list[str]:
     """``episodes.csv``'s header: the filter's counts and the clearance penalty's total
     when this run has them."""
-    extra = (FILTER_INFO_KEYS if args.safety_filter else ()) + (
-        ("clearance_penalty",) if args.clearance_penalty > 0 else ()
-    )
+    extra = (FILTER_INFO_KEYS if args.safety_filter else ()) + (("shaping_penalty",) if args.shaping() else ())
     return ["timesteps", "return", "length", "is_success", "termination", "wall_s", *extra]
 
 
@@ -301,7 +311,7 @@ def _check_episode_log(args: Args, episodes_csv: str) -> None:
     if old != header:
         raise SystemExit(
             f"{episodes_csv} has the columns {old}, this run writes {header} "
-            "(--safety-filter or --clearance-penalty differ): give another --out"
+            "(--safety-filter or the shaping differ): give another --out"
         )
 
 
@@ -691,11 +701,14 @@ def main(argv=None) -> dict:
     set_torch_threads(args.torch_threads)
     t_start = time.perf_counter()
     _check_episode_log(args, os.path.join(args.out, "episodes.csv"))
-    os.makedirs(os.path.join(args.out, "checkpoints"), exist_ok=True)
     config = to_config(args)
-    write_json_atomic(os.path.join(args.out, "config.json"), config)
     probe = make_env(args.env, args.gym_kwargs)
     try:
+        if args.shaping() is not None:  # its cap against this task's returns, before any worker starts
+            try:
+                ShapingPenalty(probe, args.shaping())
+            except ValueError as exc:
+                raise SystemExit(f"--shaping-cap: {exc}") from None
         # Checkpoints are checked before any worker process starts.
         resume_meta = _validate_checkpoint(args.resume, probe, "--resume") if args.resume else None
         student_meta = _validate_checkpoint(args.init_from, probe, "--init-from") if args.init_from else None
@@ -712,14 +725,24 @@ def main(argv=None) -> dict:
             centred = ((resume_meta or {}).get("train") or {}).get("action_centre", "hover")
             if centred != args.action_centre:
                 raise SystemExit(f"--resume: the checkpoint was trained with --action-centre {centred}; give it")
+        # Everything is checked: the run's folder and config.
+        os.makedirs(os.path.join(args.out, "checkpoints"), exist_ok=True)
+        write_json_atomic(os.path.join(args.out, "config.json"), config)
         penalty = args.filter_penalty if args.safety_filter else None
-        clearance = (args.clearance_penalty, args.clearance_margin) if args.clearance_penalty > 0 else None
         # A self-contained student (and PPO fine-tuned from one) adds the hover action in
         # its own action head: the environments then take its output as it is.
         offset = "student" not in ((resume_meta if args.resume else student_meta) or {})
         fns = [
             env_factory(
-                args.env, args.gym_kwargs, rank, args.seed, "train.ppo", penalty, offset, args.action_centre, clearance
+                args.env,
+                args.gym_kwargs,
+                rank,
+                args.seed,
+                "train.ppo",
+                penalty,
+                offset,
+                args.action_centre,
+                args.shaping(),
             )
             for rank in range(args.n_envs)
         ]
