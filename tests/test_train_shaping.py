@@ -1,5 +1,5 @@
 """train.ppo's training-only reward shaping and update limit: ``ShapingPenalty`` costs
-``dt * (clearance * max(0, 1 - d / margin) + view * out_of_view)`` per step on ground
+``clearance * max(0, 1 - d / margin)`` and ``view * out_of_view`` per metre flown, on ground
 truth, caps an episode's total below the gap between crash, timeout and success returns,
 its total reaches episodes.csv, and ``--target-kl`` reaches SB3."""
 
@@ -40,35 +40,41 @@ def _rollout(shaping: Shaping | None, action=HOVER, steps: int = 30):
         env.close()
 
 
-def test_clearance_term_is_the_closeness_times_the_weight_per_second():
-    free = _rollout(None)
-    paid = _rollout(Shaping(clearance=3.0, margin=40.0))  # a 40 m margin: every tree in the scene is near
+def test_clearance_term_is_the_closeness_times_the_weight_per_metre():
+    free = _rollout(None, SIDEWAYS)
+    paid = _rollout(Shaping(clearance=3.0, margin=40.0), SIDEWAYS)  # a 40 m margin: every tree is near
     assert len(free) == len(paid) == 30
     d = np.array([info["nearest_obstacle"] for _, info in paid])
     np.testing.assert_allclose([info["nearest_obstacle"] for _, info in free], d, atol=1e-12)  # the same flight
     assert 0.0 < d.min() and d.max() < 40.0
-    cost = 3.0 * (1.0 - d / 40.0) * 0.02  # per second, at 50 Hz
+    metres = np.array([np.linalg.norm(info["v_W"]) for _, info in paid]) * 0.02  # flown per 50 Hz step
+    assert metres.sum() > 0.3
+    cost = 3.0 * (1.0 - d / 40.0) * metres
     np.testing.assert_allclose([r for r, _ in free], np.array([r for r, _ in paid]) + cost, rtol=0, atol=1e-12)
     assert paid[-1][1]["shaping_penalty"] == pytest.approx(cost.sum(), abs=1e-12)
     # beyond the margin nothing is paid
-    far = _rollout(Shaping(clearance=3.0, margin=0.05))
+    far = _rollout(Shaping(clearance=3.0, margin=0.05), SIDEWAYS)
     assert [r for r, _ in far] == [r for r, _ in free]
+    # hovering in place flies (almost) no metres, so (almost) nothing is paid
+    still = _rollout(Shaping(clearance=3.0, margin=40.0))
+    assert 0.0 < still[-1][1]["shaping_penalty"] < 0.05 * paid[-1][1]["shaping_penalty"]
 
 
 def test_view_term_pays_for_flying_where_the_camera_does_not_look():
-    ahead = _rollout(Shaping(view=2.0), HOVER, steps=100)
+    ahead = _rollout(Shaping(view=1.0), HOVER, steps=100)
     assert ahead[-1][1]["shaping_penalty"] == 0.0  # hovering: too slow to count
-    side = _rollout(Shaping(view=2.0), SIDEWAYS, steps=100)
+    side = _rollout(Shaping(view=1.0), SIDEWAYS, steps=100)
     free = _rollout(None, SIDEWAYS, steps=100)
-    speeds = [math.hypot(*info["v_W"][:2]) for _, info in side]
-    fast = np.array(speeds) > 0.5
+    speeds = np.array([math.hypot(*info["v_W"][:2]) for _, info in side])
+    fast = speeds > 0.5
     assert fast.sum() > 50  # most of the 2 s flown sideways faster than 0.5 m/s
     cost = np.array([r0 - r for (r, _), (r0, _) in zip(side, free)])
-    np.testing.assert_allclose(cost, 2.0 * 0.02 * fast, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(cost, 1.0 * speeds * 0.02 * fast, rtol=0, atol=1e-12)
+    assert 1.0 < cost.sum() < 5.0  # 1 per metre, over more than a metre, under the cap
 
 
 def test_cap_bounds_the_episode_and_keeps_the_return_order():
-    capped = _rollout(Shaping(clearance=100.0, margin=40.0, cap=0.5))
+    capped = _rollout(Shaping(clearance=100.0, margin=40.0, cap=0.5), SIDEWAYS)
     totals = [info["shaping_penalty"] for _, info in capped]
     assert totals[-1] == pytest.approx(0.5) and max(totals) <= 0.5 + 1e-12
     b = TraverseTask.return_bounds()
@@ -106,7 +112,7 @@ def test_shaped_run_logs_the_penalty_and_limits_its_updates(tmp_path):
         rows = list(csv.DictReader(fh))
     assert len(rows) >= 2  # 1 s episodes at 50 Hz
     paid = [float(r["shaping_penalty"]) for r in rows]
-    assert all(0.0 < p <= 3.0 * float(r["length"]) * 0.02 + 1e-3 for p, r in zip(paid, rows))  # <= 3 per second
+    assert all(0.0 < p <= 5.0 for p in paid)  # the cap
     assert PPO.load(os.path.join(out, "model.zip"), device="cpu").target_kl == 0.01
     # the log's columns are this run's: a run without the shaping needs another folder,
     # and is refused before it writes anything there

@@ -205,14 +205,14 @@ VIEW_MIN_SPEED = 0.5
 
 @dataclass(frozen=True)
 class Shaping:
-    """Training-only shaping weights (:class:`ShapingPenalty`), each per second of flight."""
+    """Training-only shaping weights (:class:`ShapingPenalty`), each per metre flown."""
 
     clearance: float = 0.0
-    """reward lost per second at an obstacle's surface, falling linearly to 0 at ``margin``"""
+    """reward lost per metre flown at an obstacle's surface, falling linearly to 0 at ``margin``"""
     margin: float = 1.0
     """clearance [m] from the body centre below which the clearance term starts"""
     view: float = 0.0
-    """reward lost per second flown (faster than :data:`VIEW_MIN_SPEED`) in a horizontal
+    """reward lost per metre flown (faster than :data:`VIEW_MIN_SPEED`) in a horizontal
     direction outside the depth camera's horizontal field of view"""
     cap: float = 5.0
     """the most an episode loses to the shaping in all"""
@@ -238,14 +238,17 @@ def _return_gap(task) -> float:
 
 class ShapingPenalty(gym.Wrapper):
     """Training-only shaping on ground truth the learner never observes: each step the
-    reward loses ``dt * (clearance * max(0, 1 - d / margin) + view * out_of_view)``, where
-    ``d`` is ``info["nearest_obstacle"]`` (metres from the body centre to the nearest
-    obstacle surface) and ``out_of_view`` is 1 when the true horizontal velocity is faster
-    than :data:`VIEW_MIN_SPEED` and outside the depth camera's horizontal field of view.
+    reward loses ``dt * (clearance * max(0, 1 - d / margin) * |v| + view * out_of_view *
+    |v_xy|)``, where ``d`` is ``info["nearest_obstacle"]`` (metres from the body centre to
+    the nearest obstacle surface), ``v`` the true velocity and ``out_of_view`` 1 when the
+    horizontal velocity ``v_xy`` is faster than :data:`VIEW_MIN_SPEED` and outside the
+    depth camera's horizontal field of view.
 
-    Both are paid per second, so that a second of risky flight costs the same at any
-    control rate and is felt at once (a share of the time limit, like the environment's
-    own shaping terms, is too faint beside the crash penalty to teach avoidance).  The
+    Both are paid per metre flown: per second of flight they would pay the learner to
+    rush to the goal (the episode ends sooner, with less paid), and as a share of the
+    time limit, like the environment's own shaping terms, they are too faint beside the
+    crash penalty to teach avoidance.  The same path costs the same at any speed and
+    control rate.  The
     episode's total is capped at ``cap``, and the cap must be below the gap between the
     task's crash, timeout and success returns (:meth:`hunt_env.tasks._Task.return_bounds`),
     so every success still out-earns every timeout and every timeout every crash.  The
@@ -284,8 +287,9 @@ class ShapingPenalty(gym.Wrapper):
         obs, reward, terminated, truncated, info = self.env.step(action)
         s = self.shaping
         closeness, out = self.terms(info)
-        rate = s.clearance * closeness + s.view * out
-        cost = min(rate * self.env.unwrapped.ctrl_dt, s.cap - self._total)
+        v = np.asarray(info["v_W"], dtype=float)
+        per_second = s.clearance * closeness * float(np.linalg.norm(v)) + s.view * out * float(np.hypot(v[0], v[1]))
+        cost = min(per_second * self.env.unwrapped.ctrl_dt, s.cap - self._total)
         self._total += cost
         return obs, float(reward) - cost, terminated, truncated, {**info, "shaping_penalty": self._total}
 

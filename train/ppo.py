@@ -63,8 +63,8 @@ policy is the learner alone: fly it with the filter on (``eval.run --safety-filt
 trained.
 
 ``--clearance-penalty`` and ``--view-penalty`` add training-only shaping on ground
-truth the learner never observes (:class:`train.common.ShapingPenalty`): per second of
-flight, a cost for flying within ``--clearance-margin`` metres of an obstacle (linear
+truth the learner never observes (:class:`train.common.ShapingPenalty`): per metre
+flown, a cost for flying within ``--clearance-margin`` metres of an obstacle (linear
 down to contact) and for flying in a horizontal direction outside the depth camera's
 view; an episode loses at most ``--shaping-cap``, which must leave crash < timeout <
 success in return.  The environment's reward and the leaderboard stay as they are, and
@@ -186,12 +186,12 @@ class Args(TrainOptions):
     filter_penalty: float = 1.0
     """with --safety-filter: reward lost per step per unit of |executed - proposed|_2"""
     clearance_penalty: float = 0.0
-    """training-only shaping (train.common.ShapingPenalty): reward lost per second of
-    flight at an obstacle's surface, falling linearly to 0 at --clearance-margin (0: off)"""
+    """training-only shaping (train.common.ShapingPenalty): reward lost per metre flown at
+    an obstacle's surface, falling linearly to 0 at --clearance-margin (0: off)"""
     clearance_margin: float = 1.0
     """with --clearance-penalty: the clearance [m] from the body centre below which it starts"""
     view_penalty: float = 0.0
-    """training-only shaping: reward lost per second flown in a horizontal direction the
+    """training-only shaping: reward lost per metre flown in a horizontal direction the
     depth camera does not see (0: off)"""
     shaping_cap: float = 5.0
     """the most an episode loses to --clearance-penalty and --view-penalty together (below
