@@ -40,6 +40,10 @@ Definitions (W world frame, z up, ``g = 9.81 m/s^2``):
   the body heading against the take-off heading (ground truth).
 * ``course_error_{mean,max}_deg``: search phase where the horizontal speed exceeds
   ``MOVING_SPEED``, ``|wrap(atan2(v_y, v_x) - start_yaw)|`` [deg].
+* ``blind_course_share``: of the steps whose horizontal speed exceeds ``MOVING_SPEED``,
+  the share whose horizontal velocity points outside the depth camera's horizontal field
+  of view about the body heading (:func:`hunt_env.camera.course_outside_view`, 87 deg):
+  flight the policy cannot see ahead of.
 * ``policy_ms_{mean,p95,max}``: wall time of ``policy.act`` per step [ms] (a timing: not
   reproducible, kept apart from the other figures by the leaderboard).
 * ``filter_intervention_rate``, ``filter_mean_action_change``: from a safety-filtered
@@ -60,6 +64,7 @@ from typing import Any
 
 import numpy as np
 
+from hunt_env.camera import course_outside_view
 from hunt_env.frames import quat_to_euler, wrap_angle
 from hunt_env.tasks import REWARD_VERSION
 from hunt_env.vehicle import STANDARD_GRAVITY
@@ -130,6 +135,7 @@ METRIC_KEYS = (
     "heading_error_max_deg",
     "course_error_mean_deg",
     "course_error_max_deg",
+    "blind_course_share",
     "policy_ms_mean",
     "policy_ms_p95",
     "policy_ms_max",
@@ -339,3 +345,7 @@ def _flight(m: dict, steps: list[dict], phase: np.ndarray, start_yaw: float, gra
     flying = search & (speed_xy > MOVING_SPEED)
     course = np.degrees(np.abs(wrap_angle(np.arctan2(v[flying, 1], v[flying, 0]) - start_yaw)))
     m.update(course_error_mean_deg=_mean(course), course_error_max_deg=_max(course))
+    q = np.array([i["q_W"] for i in steps], dtype=float).reshape(-1, 4)
+    moving_all = speed_xy > MOVING_SPEED
+    blind = course_outside_view(v[moving_all], q[moving_all], min_speed=MOVING_SPEED)
+    m["blind_course_share"] = float(np.mean(blind)) if blind.size else None

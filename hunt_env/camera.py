@@ -18,7 +18,7 @@ import numpy as np
 
 from hunt_env.frames import rotmat_to_quat
 
-__all__ = ["CameraParams", "MOUNTS"]
+__all__ = ["CameraParams", "MOUNTS", "course_outside_view"]
 
 #: Camera pitch-down angle of each mount [rad]: forward under canopy, 45 deg down above it.
 MOUNTS = {"forward": 0.0, "down45": math.radians(45.0)}
@@ -119,3 +119,15 @@ class CameraParams:
             [self.fx * p_C[..., 0] / p_C[..., 2] + self.cx, self.fy * p_C[..., 1] / p_C[..., 2] + self.cy],
             axis=-1,
         )
+
+
+def course_outside_view(v_W, q_WB, fov_h: float = CameraParams.fov_h, min_speed: float = 0.5) -> np.ndarray:
+    """Whether the vehicle flies where its forward camera does not look: the horizontal
+    velocity ``v_W[..., :2]`` is faster than ``min_speed`` [m/s] and its bearing from the
+    body heading (yaw of ``q_WB`` [w, x, y, z]) exceeds half the horizontal field of view
+    ``fov_h`` [rad].  ``v_W`` (..., 3) and ``q_WB`` (..., 4) broadcast; a bool array."""
+    v = np.asarray(v_W, dtype=float)
+    w, x, y, z = np.moveaxis(np.asarray(q_WB, dtype=float), -1, 0)
+    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    bearing = np.angle(np.exp(1j * (np.arctan2(v[..., 1], v[..., 0]) - yaw)))
+    return (np.hypot(v[..., 0], v[..., 1]) > min_speed) & (np.abs(bearing) > 0.5 * fov_h)

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from eval.metrics import METRIC_KEYS, episode_metrics
+from hunt_env.camera import course_outside_view
 from hunt_env.frames import quat_from_euler
 from hunt_env.tasks import REWARD_VERSION
 
@@ -66,6 +67,7 @@ def test_search_episode_that_crashes():
     assert m["heading_error_mean_deg"] == pytest.approx(15.0) and m["heading_error_max_deg"] == pytest.approx(30.0)
     # Course only where moving (> 0.5 m/s): the first step, atan2(4, 3).
     assert m["course_error_mean_deg"] == pytest.approx(math.degrees(math.atan2(4, 3)))
+    assert m["blind_course_share"] == 0.0  # 53 deg course, 30 deg heading: 23 deg off, inside 87 / 2
     assert m["min_clearance_m"] == 0.5
     assert m["policy_ms_mean"] == 2.0 and m["policy_ms_max"] == 3.0 and m["policy_ms_p95"] == pytest.approx(2.9)
     for k in (
@@ -76,6 +78,21 @@ def test_search_episode_that_crashes():
         "nmpc_failed",
     ):
         assert m[k] is None
+
+
+def test_blind_course_share_counts_flight_outside_the_cameras_view():
+    infos = [info(0, (0, 0, 2))]
+    for k, (course_deg, yaw_deg, speed) in enumerate([(0, 0, 2), (60, 0, 2), (-50, 0, 2), (40, 0, 2), (90, 0, 0.3),
+                                                      (200, 170, 2)]):  # fmt: skip
+        c = math.radians(course_deg)
+        infos.append(info(k + 1, (k, 0, 2), v=(speed * math.cos(c), speed * math.sin(c), 0), yaw_deg=yaw_deg))
+    m = episode_metrics(infos, TASK, rewards=[0.0] * 6)
+    # moving: five steps (0.3 m/s is not); outside 43.5 deg: 60 and -50 (200 - 170 = 30 is inside)
+    assert m["blind_course_share"] == pytest.approx(2 / 5)
+    v = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
+    q_back = [0.0, 0.0, 0.0, 1.0]  # yaw 180 deg
+    np.testing.assert_array_equal(course_outside_view(v, q_back), [True, True, False])
+    np.testing.assert_array_equal(course_outside_view(v, q_back, fov_h=math.radians(190)), [True, False, False])
 
 
 def test_table_i_columns_are_over_the_flight_phase():

@@ -272,15 +272,13 @@ class ShapingPenalty(gym.Wrapper):
         return self.env.reset(**kwargs)
 
     def terms(self, info: Mapping[str, Any]) -> tuple[float, float]:
-        """``(closeness, out_of_view)`` of a step's ``info``, each in [0, 1]."""
-        from hunt_env.frames import quat_yaw, wrap_angle
+        """``(closeness, out_of_view)`` of a step's ``info``, each in [0, 1]
+        (:func:`hunt_env.camera.course_outside_view`)."""
+        from hunt_env.camera import course_outside_view
 
         closeness = max(0.0, 1.0 - float(info["nearest_obstacle"]) / self.shaping.margin)
-        v = info["v_W"]
-        out = 0.0
-        if float(np.hypot(v[0], v[1])) > VIEW_MIN_SPEED:
-            bearing = wrap_angle(np.arctan2(v[1], v[0]) - quat_yaw(info["q_W"]))
-            out = float(abs(bearing) > 0.5 * self.env.unwrapped.camera.fov_h)
+        fov_h = self.env.unwrapped.camera.fov_h
+        out = float(course_outside_view(info["v_W"], info["q_W"], fov_h, VIEW_MIN_SPEED))
         return closeness, out
 
     def step(self, action):
