@@ -368,7 +368,7 @@ def test_board_page_renders_markdown_and_html(tmp_path):
     row = next(line for line in lines if line.startswith("| hunt | 1.00 ["))
     assert row.split(" | ")[4:6] == ["0", "7.5 [5.0, 10.0]"]  # failed count, return IQM with its CI
     # The filter's figures: interventions and infeasible (brake) steps, as shares of its steps.
-    assert "| hunt + filter | 11.0 | 0.75 | 2.00 / 3.50 | - / - | - / - | - | - | 0.25 | 0.05 | - |" in lines
+    assert "| hunt + filter | 11.0 | 0.75 | 2.00 / 3.50 | - / - | - / - | - | - | - | 0.25 | 0.05 | - |" in lines
     assert "Failed episodes: hunt + filter, seed 2: RuntimeError: <boom> & more" in lines
     assert "| HuntForest-v0 | hunt | 1.00 [0.30, 1.00] |" in lines
     assert "| Forest Search | simulation (HuntForest-v0): not run | - | - | - | - | - | - |" in lines
