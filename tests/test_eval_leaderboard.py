@@ -116,7 +116,9 @@ def test_discovered_checkpoints_run_where_and_how_they_were_trained():
     assert cruise.envs == ("HuntTraverse-v0",) and cruise.env_kwargs == {"action_type": "velocity"}
     slow = entries["ppo:checkpoints/ppo_traverse_10hz/model.zip"]  # trained at 10 Hz, flown as the board's task
     assert slow.envs == ("HuntTraverse-v0",) and slow.env_kwargs == {"action_type": "velocity"}
-    assert len(entries) == 3 + 13
+    wide = entries["ppo:checkpoints/ppo_traverse_256/model.zip"]
+    assert wide.envs == ("HuntTraverse-v0",) and wide.env_kwargs == {"action_type": "velocity"}
+    assert len(entries) == 3 + 14
 
 
 def test_discovery_skips_a_runs_intermediate_checkpoints(tmp_path):
