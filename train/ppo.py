@@ -473,6 +473,7 @@ def learning_curve(episodes_csv: str, bin_steps: int, csv_out: str, png_out: str
 
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
+        import matplotlib.ticker
 
         t = [c["timesteps"] for c in curve]
         fig, ax = plt.subplots(1, 2, figsize=(9, 3.2))
@@ -482,6 +483,8 @@ def learning_curve(episodes_csv: str, bin_steps: int, csv_out: str, png_out: str
         ax[1].plot(t, [c["crash_rate"] for c in curve], marker="x", label="crash")
         ax[1].set(xlabel="environment steps", ylabel="rate", ylim=(-0.05, 1.05), title="training episodes")
         ax[1].legend()
+        for a in ax:  # 100 000 steps as "100k": plain tick labels run into each other
+            a.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda x, _: f"{x / 1000:g}k"))
         fig.tight_layout()
         png = io.BytesIO()
         fig.savefig(png, format="png", dpi=90)
