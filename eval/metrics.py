@@ -64,7 +64,7 @@ from typing import Any
 
 import numpy as np
 
-from hunt_env.camera import course_outside_view
+from hunt_env.camera import CameraParams, course_outside_view
 from hunt_env.frames import quat_to_euler, wrap_angle
 from hunt_env.tasks import REWARD_VERSION
 from hunt_env.vehicle import STANDARD_GRAVITY
@@ -86,6 +86,8 @@ GRAVITY = STANDARD_GRAVITY
 SETTLE_S = 2.0
 #: Speed above which a direction of travel is defined [m/s].
 MOVING_SPEED = 0.5
+#: The depth camera's horizontal field of view [rad] (``blind_course_share``).
+DEPTH_FOV_H = CameraParams.fov_h
 OUTCOMES = ("success", "crash", "timeout")
 #: Half the paper's pursuit corridor (1.2 m wide) [m].
 CORRIDOR_HALF_WIDTH_M = 0.6
@@ -346,6 +348,5 @@ def _flight(m: dict, steps: list[dict], phase: np.ndarray, start_yaw: float, gra
     course = np.degrees(np.abs(wrap_angle(np.arctan2(v[flying, 1], v[flying, 0]) - start_yaw)))
     m.update(course_error_mean_deg=_mean(course), course_error_max_deg=_max(course))
     q = np.array([i["q_W"] for i in steps], dtype=float).reshape(-1, 4)
-    moving_all = speed_xy > MOVING_SPEED
-    blind = course_outside_view(v[moving_all], q[moving_all], min_speed=MOVING_SPEED)
-    m["blind_course_share"] = float(np.mean(blind)) if blind.size else None
+    blind = course_outside_view(v, q, DEPTH_FOV_H, MOVING_SPEED)  # False where not moving
+    m["blind_course_share"] = float(blind.sum() / moving.size) if moving.size else None

@@ -121,7 +121,7 @@ class CameraParams:
         )
 
 
-def course_outside_view(v_W, q_WB, fov_h: float = CameraParams.fov_h, min_speed: float = 0.5) -> np.ndarray:
+def course_outside_view(v_W, q_WB, fov_h: float, min_speed: float) -> np.ndarray:
     """Whether the vehicle flies where its forward camera does not look: the horizontal
     velocity ``v_W[..., :2]`` is faster than ``min_speed`` [m/s] and its bearing from the
     body heading (yaw of ``q_WB`` [w, x, y, z]) exceeds half the horizontal field of view

@@ -78,3 +78,17 @@ def assert_sb3_agrees(ours, sb3_model, env, seed: int, steps: int, also=(), atol
         if term or trunc:
             return k + 1
     return steps
+
+
+def tiny_ppo_argv(env: str, action_type: str, time_limit: float, batch_size: int = 64, n_epochs: int = 1,
+                  checkpoint_freq: int = 64, n_envs: int | None = 1) -> list[str]:  # fmt: skip
+    """``train.ppo`` options of a run that finishes in seconds: 64-step rollouts, short
+    episodes, no progress bar or TensorBoard (``n_envs=None`` leaves the option out)."""
+    import json
+
+    argv = [
+        "--env", env, "--action-type", action_type, "--env-kwargs", json.dumps({"time_limit": time_limit}),
+        "--n-steps", "64", "--batch-size", str(batch_size), "--n-epochs", str(n_epochs),
+        "--checkpoint-freq", str(checkpoint_freq), "--curve-bin", "64", "--no-progress-bar", "--no-tensorboard",
+    ]  # fmt: skip
+    return argv + (["--n-envs", str(n_envs)] if n_envs is not None else [])

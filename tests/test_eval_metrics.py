@@ -91,8 +91,9 @@ def test_blind_course_share_counts_flight_outside_the_cameras_view():
     assert m["blind_course_share"] == pytest.approx(2 / 5)
     v = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
     q_back = [0.0, 0.0, 0.0, 1.0]  # yaw 180 deg
-    np.testing.assert_array_equal(course_outside_view(v, q_back), [True, True, False])
-    np.testing.assert_array_equal(course_outside_view(v, q_back, fov_h=math.radians(190)), [True, False, False])
+    np.testing.assert_array_equal(course_outside_view(v, q_back, math.radians(87), 0.5), [True, True, False])
+    np.testing.assert_array_equal(course_outside_view(v, q_back, math.radians(190), 0.5), [True, False, False])
+    np.testing.assert_array_equal(course_outside_view(v, q_back, math.radians(87), 1.0), [False, False, False])
 
 
 def test_table_i_columns_are_over_the_flight_phase():

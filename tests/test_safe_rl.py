@@ -11,6 +11,7 @@ import os
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import tiny_ppo_argv
 
 import hunt_env  # noqa: F401  (registers the environments)
 from policies.safety_filter import SafetyFilterWrapper
@@ -63,11 +64,7 @@ def test_penalty_needs_the_filter_inside_it():
         env.close()
 
 
-COMMON = [
-    "--env", "HuntForest-v0", "--action-type", "ctbr", "--env-kwargs", json.dumps({"time_limit": 1}),
-    "--n-steps", "64", "--batch-size", "64", "--n-epochs", "1", "--checkpoint-freq", "64",
-    "--curve-bin", "64", "--no-progress-bar", "--no-tensorboard", "--n-envs", "1",
-]  # fmt: skip
+COMMON = tiny_ppo_argv("HuntForest-v0", "ctbr", time_limit=1)
 
 
 def test_safe_ppo_run_logs_the_filter_and_evaluates_with_and_without_it(tmp_path):

@@ -10,17 +10,13 @@ import os
 import gymnasium as gym
 import numpy as np
 import pytest
-from conftest import assert_sb3_agrees
+from conftest import assert_sb3_agrees, tiny_ppo_argv
 
 import hunt_env
 from policies.learned import load_learned
 from train.ppo import main
 
-COMMON = [
-    "--env", "HuntForest-v0", "--action-type", "ctbr", "--env-kwargs", json.dumps({"time_limit": 2}),
-    "--n-steps", "64", "--batch-size", "64", "--n-epochs", "1", "--checkpoint-freq", "128",
-    "--curve-bin", "64", "--no-progress-bar", "--no-tensorboard",
-]  # fmt: skip
+COMMON = tiny_ppo_argv("HuntForest-v0", "ctbr", time_limit=2, checkpoint_freq=128, n_envs=None)
 
 
 @pytest.fixture(scope="module")

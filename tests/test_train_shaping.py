@@ -13,6 +13,7 @@ import os
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import tiny_ppo_argv
 
 import hunt_env  # noqa: F401  (registers the environments)
 from hunt_env.tasks import TraverseTask
@@ -92,11 +93,7 @@ def test_cap_bounds_the_episode_and_keeps_the_return_order():
             Shaping(**bad)
 
 
-COMMON = [
-    "--env", "HuntTraverse-v0", "--action-type", "velocity", "--env-kwargs", json.dumps({"time_limit": 1}),
-    "--n-steps", "64", "--batch-size", "32", "--n-epochs", "4", "--checkpoint-freq", "64",
-    "--curve-bin", "64", "--no-progress-bar", "--no-tensorboard", "--n-envs", "1",
-]  # fmt: skip
+COMMON = tiny_ppo_argv("HuntTraverse-v0", "velocity", time_limit=1, batch_size=32, n_epochs=4)
 
 
 def test_shaped_run_logs_the_penalty_and_limits_its_updates(tmp_path):

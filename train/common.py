@@ -20,8 +20,10 @@ import numpy as np
 from gymnasium import spaces
 
 from eval.io import dumps, write_bytes_atomic
+from eval.metrics import MOVING_SPEED
 from eval.rollout import EpisodeSpec, RolloutOptions, make_env
 from hunt_env.actions import action_type, hover_action
+from hunt_env.camera import course_outside_view
 from hunt_env.validation import check_at_least
 from policies.learned import FORMAT, META_NAME
 
@@ -35,6 +37,7 @@ __all__ = [
     "FILTER_INFO_KEYS",
     "Shaping",
     "ShapingPenalty",
+    "episode_info_keys",
     "TrainSeeds",
     "training_env",
     "env_factory",
@@ -199,10 +202,6 @@ class FilterPenalty(gym.Wrapper):
         return obs, float(reward) - cost, terminated, truncated, {**info, **counts}
 
 
-#: Horizontal speed [m/s] above which a flight direction outside the camera's view is penalised.
-VIEW_MIN_SPEED = 0.5
-
-
 @dataclass(frozen=True)
 class Shaping:
     """Training-only shaping weights (:class:`ShapingPenalty`), each per metre flown."""
@@ -212,8 +211,8 @@ class Shaping:
     margin: float = 1.0
     """clearance [m] from the body centre below which the clearance term starts"""
     view: float = 0.0
-    """reward lost per metre flown (faster than :data:`VIEW_MIN_SPEED`) in a horizontal
-    direction outside the depth camera's horizontal field of view"""
+    """reward lost per metre flown (faster than :data:`eval.metrics.MOVING_SPEED`) in a
+    horizontal direction outside the depth camera's horizontal field of view"""
     cap: float = 5.0
     """the most an episode loses to the shaping in all"""
 
@@ -227,13 +226,18 @@ class Shaping:
     def active(self) -> bool:
         return self.cap > 0.0 and (self.clearance > 0.0 or self.view > 0.0)
 
-
-def _return_gap(task) -> float:
-    """The smallest gap between the return ranges of a crash, a timeout and a success
-    (:meth:`hunt_env.tasks._Task.return_bounds`): what a penalty may take from an episode
-    without reordering them."""
-    b = task.return_bounds()
-    return min(b["timeout"][0] - b["crash"][1], b["success"][0] - b["timeout"][1])
+    def check_cap(self, task) -> None:
+        """Raise ``ValueError`` unless ``cap`` is below the smallest gap between the return
+        ranges of ``task``'s crash, timeout and success
+        (:meth:`hunt_env.tasks._Task.return_bounds`): what the shaping may take from an
+        episode without reordering them."""
+        b = task.return_bounds()
+        gap = min(b["timeout"][0] - b["crash"][1], b["success"][0] - b["timeout"][1])
+        if not self.cap < gap:
+            raise ValueError(
+                f"shaping cap {self.cap} must be below {gap:.2f}, the gap between this task's "
+                "crash, timeout and success returns"
+            )
 
 
 class ShapingPenalty(gym.Wrapper):
@@ -241,30 +245,27 @@ class ShapingPenalty(gym.Wrapper):
     reward loses ``dt * (clearance * max(0, 1 - d / margin) * |v| + view * out_of_view *
     |v_xy|)``, where ``d`` is ``info["nearest_obstacle"]`` (metres from the body centre to
     the nearest obstacle surface), ``v`` the true velocity and ``out_of_view`` 1 when the
-    horizontal velocity ``v_xy`` is faster than :data:`VIEW_MIN_SPEED` and outside the
-    depth camera's horizontal field of view.
+    horizontal velocity ``v_xy`` is faster than :data:`eval.metrics.MOVING_SPEED` and
+    outside the depth camera's horizontal field of view (the board's ``blind_course_share``
+    counts the same steps).
 
     Both are paid per metre flown: per second of flight they would pay the learner to
     rush to the goal (the episode ends sooner, with less paid), and as a share of the
     time limit, like the environment's own shaping terms, they are too faint beside the
     crash penalty to teach avoidance.  The same path costs the same at any speed and
-    control rate.  The
-    episode's total is capped at ``cap``, and the cap must be below the gap between the
-    task's crash, timeout and success returns (:meth:`hunt_env.tasks._Task.return_bounds`),
-    so every success still out-earns every timeout and every timeout every crash.  The
+    control rate.  The episode's total is capped at ``cap``, below the gap between the
+    task's crash, timeout and success returns (:meth:`Shaping.check_cap`), so every
+    success still out-earns every timeout and every timeout every crash.  The
     environment's reward and every leaderboard figure stay as they are;
     ``info["shaping_penalty"]`` is the episode's total so far.
     """
 
     def __init__(self, env: gym.Env, shaping: Shaping):
         super().__init__(env)
-        gap = _return_gap(env.unwrapped.task)
-        if not shaping.cap < gap:
-            raise ValueError(
-                f"shaping cap {shaping.cap} must be below {gap:.2f}, the gap between this task's "
-                "crash, timeout and success returns"
-            )
+        shaping.check_cap(env.unwrapped.task)
         self.shaping = shaping
+        self._fov_h = env.unwrapped.camera.fov_h
+        self._dt = env.unwrapped.ctrl_dt
         self._total = 0.0
 
     def reset(self, **kwargs):
@@ -274,11 +275,8 @@ class ShapingPenalty(gym.Wrapper):
     def terms(self, info: Mapping[str, Any]) -> tuple[float, float]:
         """``(closeness, out_of_view)`` of a step's ``info``, each in [0, 1]
         (:func:`hunt_env.camera.course_outside_view`)."""
-        from hunt_env.camera import course_outside_view
-
         closeness = max(0.0, 1.0 - float(info["nearest_obstacle"]) / self.shaping.margin)
-        fov_h = self.env.unwrapped.camera.fov_h
-        out = float(course_outside_view(info["v_W"], info["q_W"], fov_h, VIEW_MIN_SPEED))
+        out = float(course_outside_view(info["v_W"], info["q_W"], self._fov_h, MOVING_SPEED))
         return closeness, out
 
     def step(self, action):
@@ -287,9 +285,15 @@ class ShapingPenalty(gym.Wrapper):
         closeness, out = self.terms(info)
         v = np.asarray(info["v_W"], dtype=float)
         per_second = s.clearance * closeness * float(np.linalg.norm(v)) + s.view * out * float(np.hypot(v[0], v[1]))
-        cost = min(per_second * self.env.unwrapped.ctrl_dt, s.cap - self._total)
+        cost = min(per_second * self._dt, s.cap - self._total)
         self._total += cost
         return obs, float(reward) - cost, terminated, truncated, {**info, "shaping_penalty": self._total}
+
+
+def episode_info_keys(safety_filter: bool, shaping: bool) -> tuple[str, ...]:
+    """The per-episode counts a training environment adds to ``Monitor``'s record: the
+    filter's (:data:`FILTER_INFO_KEYS`) and the shaping's total."""
+    return (FILTER_INFO_KEYS if safety_filter else ()) + (("shaping_penalty",) if shaping else ())
 
 
 class TrainSeeds(gym.Wrapper):
@@ -367,12 +371,8 @@ def env_factory(
 
         inner = training_env(env_id, env_kwargs, filter_penalty, hover_offset, centre, shaping)
         env = TrainSeeds(inner, rng_seed=seed * 1000 + rank, caller=caller)
-        keys = (
-            ("is_success", "termination")
-            + (FILTER_INFO_KEYS if filter_penalty is not None else ())
-            + (("shaping_penalty",) if shaping is not None and shaping.active else ())
-        )
-        return Monitor(env, info_keywords=keys)
+        extra = episode_info_keys(filter_penalty is not None, shaping is not None and shaping.active)
+        return Monitor(env, info_keywords=("is_success", "termination", *extra))
 
     return thunk
 

@@ -108,9 +108,9 @@ from train.common import (
     ACTION_CENTRES,
     FILTER_INFO_KEYS,
     Shaping,
-    ShapingPenalty,
     TrainOptions,
     env_factory,
+    episode_info_keys,
     evaluate,
     obs_norm_dict,
     policy_meta,
@@ -294,11 +294,18 @@ def _save_checkpoint(model, path: str, meta_fn) -> None:
         write_vecnormalize(venv, _vecnormalize_path(path))
 
 
+#: ``episodes.csv``'s columns of every run (then those of :func:`train.common.episode_info_keys`).
+EPISODE_COLUMNS = ("timesteps", "return", "length", "is_success", "termination", "wall_s")
+
+
+def _extra_keys(args: Args) -> tuple[str, ...]:
+    return episode_info_keys(args.safety_filter, args.shaping() is not None)
+
+
 def _episode_columns(args: Args) -> list[str]:
-    """``episodes.csv``'s header: the filter's counts and the clearance penalty's total
-    when this run has them."""
-    extra = (FILTER_INFO_KEYS if args.safety_filter else ()) + (("shaping_penalty",) if args.shaping() else ())
-    return ["timesteps", "return", "length", "is_success", "termination", "wall_s", *extra]
+    """``episodes.csv``'s header: the filter's counts and the shaping's total when this run
+    has them."""
+    return [*EPISODE_COLUMNS, *_extra_keys(args)]
 
 
 def _check_episode_log(args: Args, episodes_csv: str) -> None:
@@ -319,7 +326,7 @@ def _make_callbacks(args: Args, meta_fn, episodes_csv: str):
     from stable_baselines3.common.callbacks import BaseCallback
 
     header = _episode_columns(args)
-    extra_keys = header[6:]
+    extra_keys = _extra_keys(args)
 
     class AtomicCheckpoint(BaseCallback):
         """SB3's CheckpointCallback, but temp file + rename, and hunt_gym.json inside."""
@@ -709,7 +716,7 @@ def main(argv=None) -> dict:
     try:
         if args.shaping() is not None:  # its cap against this task's returns, before any worker starts
             try:
-                ShapingPenalty(probe, args.shaping())
+                args.shaping().check_cap(probe.unwrapped.task)
             except ValueError as exc:
                 raise SystemExit(f"--shaping-cap: {exc}") from None
         # Checkpoints are checked before any worker process starts.
