@@ -63,6 +63,28 @@ def test_resume_continues_the_step_count(run_dir, tmp_path):
     assert resumed.lr_schedule(1.0) == pytest.approx(1e-5)
 
 
+def test_resumed_anneal_starts_at_the_checkpoint_step(run_dir, tmp_path):
+    """--lr-final anneals over this command's steps: 1e-3 at the checkpoint's step 128,
+    5.5e-4 half way to 384, 1e-4 at the end, in the schedule SB3 saved with the model."""
+    from stable_baselines3 import PPO
+
+    out, _ = run_dir
+    ckpt = os.path.join(out, "checkpoints", "ppo_128_steps.zip")
+    argv = ["--total-timesteps", "384", "--n-envs", "1", "--out", str(tmp_path), "--resume", ckpt]
+    main([*COMMON, *argv, "--learning-rate", "1e-3", "--lr-final", "1e-4"])
+    schedule = PPO.load(os.path.join(tmp_path, "model.zip"), device="cpu").lr_schedule
+    for step, rate in ((128, 1e-3), (256, 5.5e-4), (384, 1e-4)):
+        assert schedule(1.0 - step / 384) == pytest.approx(rate), step
+    # a fresh run's anneal starts at step 0 (progress remaining 1)
+    from train.ppo import Args, learning_rate
+
+    fresh = learning_rate(Args(learning_rate=1e-3, lr_final=0.0, total_timesteps=1000))
+    assert (fresh(1.0), fresh(0.25)) == (pytest.approx(1e-3), pytest.approx(2.5e-4))
+    assert learning_rate(Args(learning_rate=1e-3)) == 1e-3  # constant without --lr-final
+    with pytest.raises(ValueError, match="--lr-final must lie in"):
+        Args(learning_rate=1e-4, lr_final=1e-3)
+
+
 def test_saved_policy_reloads_and_predicts_like_sb3(run_dir):
     import pickle
 

@@ -70,7 +70,9 @@ view; an episode loses at most ``--shaping-cap``, which must leave crash < timeo
 success in return.  The environment's reward and the leaderboard stay as they are, and
 ``episodes.csv`` gains the episode's ``shaping_penalty``.
 ``--target-kl`` stops an update's epochs early when the policy has moved that far
-(SB3's ``target_kl``).
+(SB3's ``target_kl``).  ``--lr-final`` anneals the learning rate linearly over this
+command's steps, from ``--learning-rate`` at its first (a resumed checkpoint's step) to
+``--lr-final`` at ``--total-timesteps`` (:func:`learning_rate`).
 
 ``--env-kwargs`` reach every training environment's ``gym.make`` and are recorded in the
 saved zips' ``hunt_gym.json`` (``env_kwargs``); a board flies every policy on the
@@ -135,6 +137,9 @@ class Args(TrainOptions):
     """epochs per update"""
     learning_rate: float = 3e-4
     """Adam learning rate"""
+    lr_final: float | None = None
+    """anneal the learning rate linearly from --learning-rate at this command's first step
+    (a resumed run's checkpoint step) to this at --total-timesteps (none: constant)"""
     gamma: float = 0.99
     """discount"""
     gae_lambda: float = 0.95
@@ -213,6 +218,8 @@ class Args(TrainOptions):
             check_at_least(f"--{name.replace('_', '-')}", getattr(self, name), 0.0)
         if not self.clearance_margin > 0.0:
             raise ValueError(f"--clearance-margin must be > 0 m, got {self.clearance_margin}")
+        if self.lr_final is not None and not 0.0 <= self.lr_final <= self.learning_rate:
+            raise ValueError(f"--lr-final must lie in [0, --learning-rate {self.learning_rate}], got {self.lr_final}")
         if self.target_kl is not None and not self.target_kl > 0.0:
             raise ValueError(f"--target-kl must be > 0, got {self.target_kl}")
         if self.resume and self.init_from:
@@ -520,13 +527,33 @@ def build_model(args: Args, venv, student_meta: dict | None = None):
     return model, net_arch, activation
 
 
+def learning_rate(args: Args, start_step: int = 0):
+    """The command's learning rate: ``--learning-rate``, or with ``--lr-final`` SB3's
+    :class:`LinearSchedule` from it at ``start_step`` to ``--lr-final`` at
+    ``--total-timesteps``.
+
+    SB3 hands a schedule the progress remaining of the whole count, ``1 - step / total``;
+    a resumed run starts part way, at ``p0 = 1 - start_step / total``, so the schedule's
+    value at progress 1 is extrapolated to make it give ``--learning-rate`` at ``p0``.
+    """
+    if args.lr_final is None:
+        return args.learning_rate
+    from stable_baselines3.common.utils import LinearSchedule
+
+    p0 = 1.0 - start_step / args.total_timesteps
+    if p0 <= 0.0:  # nothing left to train: the final rate
+        return args.lr_final
+    start = args.lr_final + (args.learning_rate - args.lr_final) / p0
+    return LinearSchedule(start, args.lr_final, 1.0)
+
+
 def _algorithm_kwargs(args: Args) -> dict:
     """The PPO keywords of the command line (every model this command builds)."""
     return dict(
         n_steps=args.n_steps,
         batch_size=args.batch_size,
         n_epochs=args.n_epochs,
-        learning_rate=args.learning_rate,
+        learning_rate=learning_rate(args),
         gamma=args.gamma,
         gae_lambda=args.gae_lambda,
         clip_range=args.clip_range,
@@ -607,6 +634,11 @@ def _resume(args: Args, venv, resume_meta: dict | None):
     saved_steps = int(((resume_meta or {}).get("train") or {}).get("num_timesteps", 0))
     if model.num_timesteps == 0 and saved_steps > 0:  # a train.convert zip keeps its count in hunt_gym.json only
         model.num_timesteps = saved_steps
+    if args.lr_final is not None:  # the anneal starts at the checkpoint's step, not at 0
+        from stable_baselines3.common.utils import FloatSchedule
+
+        model.learning_rate = learning_rate(args, model.num_timesteps)
+        model.lr_schedule = FloatSchedule(model.learning_rate)
     net_arch = (resume_meta or {}).get("net_arch")
     activation = (resume_meta or {}).get("activation", args.activation)
     if args.tensorboard and importlib.util.find_spec("tensorboard"):
