@@ -118,7 +118,9 @@ def test_discovered_checkpoints_run_where_and_how_they_were_trained():
     assert slow.envs == ("HuntTraverse-v0",) and slow.env_kwargs == {"action_type": "velocity"}
     wide = entries["ppo:checkpoints/ppo_traverse_256/model.zip"]
     assert wide.envs == ("HuntTraverse-v0",) and wide.env_kwargs == {"action_type": "velocity"}
-    assert len(entries) == 3 + 14
+    annealed = entries["ppo:checkpoints/ppo_traverse_256_anneal/model.zip"]
+    assert annealed.envs == ("HuntTraverse-v0",) and annealed.env_kwargs == {"action_type": "velocity"}
+    assert len(entries) == 3 + 15
 
 
 def test_discovery_skips_a_runs_intermediate_checkpoints(tmp_path):

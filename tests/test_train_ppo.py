@@ -398,3 +398,30 @@ def test_training_keywords_reach_the_environments_and_the_saved_policy(tmp_path)
     meta = read_meta(str(out / "model.zip"))
     assert meta["env_kwargs"] == {"time_limit": 2, "ctrl_freq": 10, "depth_rate": 10, "action_type": "velocity"}
     assert figures.run_ctrl_freq(str(out)) == 10.0
+
+
+def test_learning_curve_bins_join_a_short_last_bin(tmp_path):
+    """Bins of 100 steps by each episode's end: a last bin shorter than half a bin (200 to
+    205) joins the one before; one of 60 steps (200 to 260) stands alone."""
+    import csv
+
+    from train.ppo import binned_episodes
+
+    def curve(ends, successes):
+        path = tmp_path / "episodes.csv"
+        with open(path, "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(["timesteps", "return", "length", "is_success", "termination", "wall_s"])
+            for t, ok in zip(ends, successes):
+                w.writerow([t, 10.0 if ok else -10.0, 10, int(ok), "success" if ok else "collision", 0.0])
+        return [
+            (b["timesteps"], b["episodes"], b["success_rate"], b["crash_rate"]) for b in binned_episodes(str(path), 100)
+        ]
+
+    assert curve([10, 90, 110, 190, 205], [0, 1, 1, 1, 0]) == [(100, 2, 0.5, 0.5), (205, 3, 2 / 3, 1 / 3)]
+    assert curve([10, 90, 110, 190, 260], [0, 1, 1, 1, 0]) == [
+        (100, 2, 0.5, 0.5),
+        (200, 2, 1.0, 0.0),
+        (260, 1, 0.0, 1.0),
+    ]
+    assert curve([50, 100], [1, 1]) == [(100, 2, 1.0, 0.0)]  # a run ending on a bin's edge

@@ -449,21 +449,26 @@ def training_summary(episodes_csv: str) -> dict:
 def binned_episodes(episodes_csv: str, bin_steps: int) -> list[dict]:
     """The training episodes of ``episodes_csv`` in bins of ``bin_steps`` (by the step at
     which each episode ended): per bin its last step, episodes, success rate, mean return
-    and crash rate (every end but success and timeout)."""
+    and crash rate (every end but success and timeout).  A last bin shorter than half of
+    ``bin_steps`` (training stopped just past a bin's end) joins the bin before, so that
+    no point of the curve stands on a handful of episodes."""
     rows = []
     with open(episodes_csv) as fh:
         for r in csv.DictReader(fh):
             rows.append((int(r["timesteps"]), float(r["return"]), int(r["is_success"]), r["termination"]))
+    if not rows:
+        return []
+    top = max(t for t, *_ in rows)
+    edges = list(range(0, top, bin_steps)) + [top]  # bins (edges[i], edges[i + 1]]
+    if len(edges) > 2 and edges[-1] - edges[-2] < bin_steps / 2:
+        del edges[-2]
     curve = []
-    if rows:
-        top = max(t for t, *_ in rows)
-        for lo in range(0, top + 1, bin_steps):
-            b = [x for x in rows if lo < x[0] <= lo + bin_steps]
-            if not b:
-                continue
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        b = [x for x in rows if lo < x[0] <= hi]
+        if b:
             curve.append(
                 {
-                    "timesteps": min(lo + bin_steps, top),  # the last bin ends where training did
+                    "timesteps": hi,
                     "episodes": len(b),
                     "success_rate": float(np.mean([x[2] for x in b])),
                     "mean_return": float(np.mean([x[1] for x in b])),
