@@ -120,7 +120,9 @@ def test_discovered_checkpoints_run_where_and_how_they_were_trained():
     assert wide.envs == ("HuntTraverse-v0",) and wide.env_kwargs == {"action_type": "velocity"}
     annealed = entries["ppo:checkpoints/ppo_traverse_256_anneal/model.zip"]
     assert annealed.envs == ("HuntTraverse-v0",) and annealed.env_kwargs == {"action_type": "velocity"}
-    assert len(entries) == 3 + 15
+    rates = entries["ppo:checkpoints/ppo_traverse_ctbr/model.zip"]
+    assert rates.envs == ("HuntTraverse-v0",) and rates.env_kwargs == {"action_type": "ctbr"}
+    assert len(entries) == 3 + 16
 
 
 def test_discovery_skips_a_runs_intermediate_checkpoints(tmp_path):
