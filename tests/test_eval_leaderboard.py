@@ -98,30 +98,26 @@ def test_discovered_checkpoints_run_where_and_how_they_were_trained():
     assert entries["hunt"] == leaderboard.Entry("hunt", None, {})
     assert entries["bc:checkpoints/bc_forest_ctbr.zip"].envs == ("HuntForest-v0",)
     assert entries["dagger:checkpoints/dagger_traverse_ctbr.zip"].envs == ("HuntTraverse-v0",)
-    ppo = entries["ppo:checkpoints/ppo_forest_cruise/model.zip"]
-    assert ppo.envs == ("HuntForest-v0",) and ppo.env_kwargs == {"action_type": "velocity"}
-    multi = entries["dagger:checkpoints/dagger_all_velocity.zip"]
-    assert set(multi.envs) == set(hunt_env.ENV_IDS) and multi.env_kwargs == {"action_type": "velocity"}
-    multi_ctbr = entries["dagger:checkpoints/dagger_all_ctbr.zip"]
-    assert set(multi_ctbr.envs) == set(hunt_env.ENV_IDS) and multi_ctbr.env_kwargs == {"action_type": "ctbr"}
-    inverse = entries["dagger:checkpoints/dagger_all_velocity_inverse.zip"]
-    assert set(inverse.envs) == set(hunt_env.ENV_IDS) and inverse.env_kwargs == {"action_type": "velocity"}
-    tuned = entries["ppo:checkpoints/ppo_ft_forest_ctbr/model.zip"]
-    assert tuned.envs == ("HuntForest-v0",) and tuned.env_kwargs == {"action_type": "ctbr"}
-    speed = entries["dagger:checkpoints/dagger_forest_speed_ctbr.zip"]
-    assert speed.envs == ("HuntForest-v0",) and speed.env_kwargs == {"action_type": "ctbr"}
-    scratch = entries["ppo:checkpoints/ppo_traverse_velocity/model.zip"]
-    assert scratch.envs == ("HuntTraverse-v0",) and scratch.env_kwargs == {"action_type": "velocity"}
-    cruise = entries["ppo:checkpoints/ppo_traverse_cruise/model.zip"]
-    assert cruise.envs == ("HuntTraverse-v0",) and cruise.env_kwargs == {"action_type": "velocity"}
-    slow = entries["ppo:checkpoints/ppo_traverse_10hz/model.zip"]  # trained at 10 Hz, flown as the board's task
-    assert slow.envs == ("HuntTraverse-v0",) and slow.env_kwargs == {"action_type": "velocity"}
-    wide = entries["ppo:checkpoints/ppo_traverse_256/model.zip"]
-    assert wide.envs == ("HuntTraverse-v0",) and wide.env_kwargs == {"action_type": "velocity"}
-    annealed = entries["ppo:checkpoints/ppo_traverse_256_anneal/model.zip"]
-    assert annealed.envs == ("HuntTraverse-v0",) and annealed.env_kwargs == {"action_type": "velocity"}
-    rates = entries["ppo:checkpoints/ppo_traverse_ctbr/model.zip"]
-    assert rates.envs == ("HuntTraverse-v0",) and rates.env_kwargs == {"action_type": "ctbr"}
+    # each single-task checkpoint: its task and action type, from its own metadata (the
+    # 10 Hz-trained PPO runs are flown as the board's task, without their training keywords)
+    single = {
+        "ppo:checkpoints/ppo_forest_cruise/model.zip": ("HuntForest-v0", "velocity"),
+        "ppo:checkpoints/ppo_ft_forest_ctbr/model.zip": ("HuntForest-v0", "ctbr"),
+        "dagger:checkpoints/dagger_forest_speed_ctbr.zip": ("HuntForest-v0", "ctbr"),
+        "ppo:checkpoints/ppo_traverse_velocity/model.zip": ("HuntTraverse-v0", "velocity"),
+        "ppo:checkpoints/ppo_traverse_cruise/model.zip": ("HuntTraverse-v0", "velocity"),
+        "ppo:checkpoints/ppo_traverse_10hz/model.zip": ("HuntTraverse-v0", "velocity"),
+        "ppo:checkpoints/ppo_traverse_256/model.zip": ("HuntTraverse-v0", "velocity"),
+        "ppo:checkpoints/ppo_traverse_256_anneal/model.zip": ("HuntTraverse-v0", "velocity"),
+        "ppo:checkpoints/ppo_traverse_ctbr/model.zip": ("HuntTraverse-v0", "ctbr"),
+    }
+    for spec, (env_id, action_type) in single.items():
+        assert (entries[spec].envs, entries[spec].env_kwargs) == ((env_id,), {"action_type": action_type}), spec
+    # the students of every task
+    for spec, action_type in (("dagger_all_velocity", "velocity"), ("dagger_all_ctbr", "ctbr"),
+                              ("dagger_all_velocity_inverse", "velocity")):  # fmt: skip
+        multi = entries[f"dagger:checkpoints/{spec}.zip"]
+        assert set(multi.envs) == set(hunt_env.ENV_IDS) and multi.env_kwargs == {"action_type": action_type}, spec
     assert len(entries) == 3 + 16
 
 
