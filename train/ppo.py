@@ -608,6 +608,7 @@ def _student_model(args: Args, venv, student_meta: dict):
 def _resume(args: Args, venv, resume_meta: dict | None):
     """The ``--resume`` checkpoint on ``venv``, with the VecNormalize saved beside it (a
     fresh one when there is none): ``(venv, model, net_arch, activation)``."""
+    from stable_baselines3.common.utils import FloatSchedule
     from stable_baselines3.common.vec_env import VecNormalize
 
     vn_path = _vecnormalize_path(args.resume)
@@ -618,13 +619,12 @@ def _resume(args: Args, venv, resume_meta: dict | None):
         else VecNormalize(venv, norm_obs=not inside, norm_reward=args.norm_reward)
     )
     # The command line's training keywords replace the checkpoint's (SB3's load rebuilds
-    # the schedules and the rollout buffer from them), so a resumed run can, say, anneal
-    # the learning rate.
+    # the schedules and the rollout buffer from them); the learning rate is set after the
+    # load, as its anneal starts at the checkpoint's step.
     keep = (
         "n_steps",
         "batch_size",
         "n_epochs",
-        "learning_rate",
         "gamma",
         "gae_lambda",
         "clip_range",
@@ -639,11 +639,8 @@ def _resume(args: Args, venv, resume_meta: dict | None):
     saved_steps = int(((resume_meta or {}).get("train") or {}).get("num_timesteps", 0))
     if model.num_timesteps == 0 and saved_steps > 0:  # a train.convert zip keeps its count in hunt_gym.json only
         model.num_timesteps = saved_steps
-    if args.lr_final is not None:  # the anneal starts at the checkpoint's step, not at 0
-        from stable_baselines3.common.utils import FloatSchedule
-
-        model.learning_rate = learning_rate(args, model.num_timesteps)
-        model.lr_schedule = FloatSchedule(model.learning_rate)
+    model.learning_rate = learning_rate(args, model.num_timesteps)
+    model.lr_schedule = FloatSchedule(model.learning_rate)
     net_arch = (resume_meta or {}).get("net_arch")
     activation = (resume_meta or {}).get("activation", args.activation)
     if args.tensorboard and importlib.util.find_spec("tensorboard"):
