@@ -199,14 +199,17 @@ class _StubTask(gym.Env):
         raise RuntimeError("stub")
 
 
-def _driven(tmp_path, task="HuntForest-v0", **config):
-    """A callback on VecNormalize(DummyVecEnv(2 stubs)), started as SB3's learn starts it."""
+def _driven(tmp_path, task="HuntForest-v0", between=False, **config):
+    """A callback on VecNormalize(DummyVecEnv(2 stubs)), started as SB3's learn starts it
+    (``between``: levels_between_rollouts)."""
     from stable_baselines3.common.logger import Logger
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
     venv = VecNormalize(DummyVecEnv([lambda: _StubTask(task)] * 2))
     model = SimpleNamespace(num_timesteps=0, logger=Logger(None, []), get_env=lambda: venv)
-    cb = CurriculumCallback(CurriculumConfig(window=4, **config), csv_path=str(tmp_path / "curriculum.csv"))
+    cb = CurriculumCallback(
+        CurriculumConfig(window=4, **config), csv_path=str(tmp_path / "curriculum.csv"), levels_between_rollouts=between
+    )
     cb.init_callback(model)
     cb.on_training_start({}, {})
     return cb, venv, model
@@ -270,6 +273,26 @@ def test_callback_promotes_after_a_window_of_successes_and_demotes_after_failure
         "window_episodes": 4,
         "window_success": 0.0,
     }
+
+
+def test_levels_between_rollouts_leave_out_the_rest_of_the_rollout(tmp_path):
+    """With rollouts replayed after they were flown (train.rollouts.WorkerPPO), a level
+    reaches the environments at the next rollout: after a promotion the rollout's later
+    episodes and those in flight at its end count for no level; the next ones do."""
+    cb, venv, model = _driven(tmp_path, between=True)
+    _finish(cb, model, ["timeout", "timeout"])  # in flight at the start
+    _finish(cb, model, ["success", "success"])
+    _finish(cb, model, ["success", "success"])  # 4 of 4: up
+    assert cb.level == 1 and len(cb.window) == 0
+    _finish(cb, model, ["collision", "collision"])  # the same rollout: flown at level 0
+    _finish(cb, model, ["collision", None])
+    assert len(cb.window) == 0 and cb.level == 1
+    cb.on_rollout_end()
+    _finish(cb, model, ["success", "success"])  # in flight at the rollout's end: level 0
+    _finish(cb, model, ["timeout", None])  # env 0 began in the new rollout: counted
+    assert list(cb.window) == [False] and cb.level == 1
+    _finish(cb, model, [None, "success"])  # env 1's in-flight episode ended above; this one counts
+    assert list(cb.window) == [False, True]
 
 
 def test_callback_stays_at_the_top_level_and_skips_a_set_level(tmp_path):

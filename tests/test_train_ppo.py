@@ -86,11 +86,16 @@ def test_resumed_anneal_starts_at_the_checkpoint_step(run_dir, tmp_path):
 
 
 def test_saved_policy_reloads_and_predicts_like_sb3(run_dir):
+    _assert_flies_like_sb3(run_dir[0])
+
+
+def _assert_flies_like_sb3(out: str) -> None:
+    """``out``'s model.zip through policies.load acts as SB3's PPO.load on the
+    VecNormalize-normalised observation (plus the hover offset), and reloads the same."""
     import pickle
 
     from stable_baselines3 import PPO
 
-    out, _ = run_dir
     env = gym.make("HuntForest-v0", action_type="ctbr")
     try:
         pol = load_learned(os.path.join(out, "model.zip"), env)
@@ -425,3 +430,34 @@ def test_learning_curve_bins_join_a_short_last_bin(tmp_path):
         (260, 1, 0.0, 1.0),
     ]
     assert curve([50, 100], [1, 1]) == [(100, 2, 1.0, 0.0)]  # a run ending on a bin's edge
+
+
+def test_worker_rollouts_train_and_save_an_ordinary_ppo_zip(run_dir, tmp_path):
+    """--rollouts workers (train.rollouts.WorkerPPO in SubprocVecEnv workers) trains to the
+    step count, logs its episodes, saves a zip that SB3's PPO.load and policies.load fly
+    alike, and resumes a lock-step checkpoint."""
+    import csv
+
+    out = str(tmp_path / "workers")
+    result = main([*COMMON, "--total-timesteps", "256", "--n-envs", "2", "--rollouts", "workers", "--out", out])
+    assert result["num_timesteps"] == 256
+    with open(os.path.join(out, "episodes.csv")) as fh:
+        rows = list(csv.DictReader(fh))
+    assert rows and all(r["termination"] for r in rows)  # 2 s episodes end within 256 steps
+    assert max(int(r["length"]) for r in rows) <= 100  # 2 s at 50 Hz
+    _assert_flies_like_sb3(out)
+    lock_ckpt = os.path.join(run_dir[0], "checkpoints", "ppo_128_steps.zip")
+    again = main([*COMMON, "--total-timesteps", "256", "--n-envs", "2", "--rollouts", "workers",
+                  "--out", str(tmp_path / "resumed"), "--resume", lock_ckpt])  # fmt: skip
+    assert again["num_timesteps"] == 256
+
+
+def test_worker_rollouts_refuse_what_they_cannot_fly(recurrent_student, tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        main([*COMMON, "--rollouts", "async", "--out", str(tmp_path)])
+    assert "--rollouts must be one of lockstep, workers, got 'async'" in capsys.readouterr().err
+    with pytest.raises(SystemExit, match="recurrent student needs lockstep"):
+        main(
+            [*COMMON, "--action-type", "velocity", "--init-from", recurrent_student, "--rollouts", "workers"]
+            + ["--out", str(tmp_path)]
+        )

@@ -4,6 +4,7 @@
 
     python -m train.bench --json
     python -m train.bench --env HuntTraverse-v0 --action-type ctbr --steps 16384 --n-envs 2
+    python -m train.bench --rollouts lockstep,workers --json   # both collections, one run
 
 In one run, on the training stack of :mod:`train.ppo` (:func:`train.common.env_factory`:
 hover-centred actions, the flattened observation, ``Monitor``, training seeds;
@@ -17,7 +18,10 @@ hover-centred actions, the flattened observation, ``Monitor``, training seeds;
   uniform random actions instead, which crash within about a second;
 * ``ppo_steps_per_s``: environment steps per second of ``PPO.learn`` over ``--steps``
   steps with ``--n-envs`` environments (``SubprocVecEnv``), start-up excluded (the clock
-  starts at the first rollout);
+  starts at the first rollout), collected as ``--rollouts`` says (``train.ppo
+  --rollouts``: ``lockstep``, SB3's PPO, or ``workers``, :class:`train.rollouts.WorkerPPO`;
+  several, comma-separated, are timed one after the other in the same run: the first
+  gives the top-level figures, all of them are under ``by_rollouts``);
 * ``ratio_to_ideal``: ``ppo_steps_per_s / (n_envs * single_env_steps_per_s)``: the share
   of the environments' own rate that training keeps (target >= 0.75 with 2 environments);
 * ``rollout_s`` / ``update_s``: the learner's wall time collecting rollouts and updating
@@ -45,6 +49,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from hunt_env.cli import parse_args
 from hunt_env.validation import check_at_least
 from train.common import TaskOptions, env_factory, set_torch_threads, training_env
+from train.rollouts import ROLLOUT_MODES
 
 __all__ = ["Args", "LOG_STD_INIT", "single_env_rate", "ppo_rate", "main"]
 
@@ -69,6 +74,9 @@ class Args(TaskOptions):
     """PPO minibatch size"""
     n_epochs: int = 10
     """PPO epochs per update"""
+    rollouts: tuple[str, ...] = ("lockstep",)
+    """rollout collection(s) timed, comma-separated: lockstep (SB3's PPO) and/or workers
+    (train.rollouts.WorkerPPO)"""
     torch_threads: int = 1
     """torch threads of the learner"""
     json: bool = False
@@ -78,6 +86,11 @@ class Args(TaskOptions):
         super().__post_init__()
         for name in ("steps", "single_steps", "n_envs", "n_steps", "batch_size", "n_epochs"):
             check_at_least(f"--{name.replace('_', '-')}", getattr(self, name), 1)
+        for mode in self.rollouts:
+            if mode not in ROLLOUT_MODES:
+                raise ValueError(f"--rollouts must be {' and/or '.join(ROLLOUT_MODES)}, got {mode!r}")
+        if not self.rollouts:
+            raise ValueError("--rollouts needs at least one of lockstep, workers")
         if self.single_actions not in SINGLE_ACTIONS:
             raise ValueError(f"--single-actions must be policy or uniform, got {self.single_actions!r}")
 
@@ -145,16 +158,23 @@ class _Clock(BaseCallback):
         self.update_s += time.perf_counter() - self._mark
 
 
-def ppo_rate(args: Args) -> dict:
-    """``PPO.learn`` over ``args.steps`` steps: steps per second and the time split."""
+def ppo_rate(args: Args, rollouts: str = "lockstep") -> dict:
+    """``PPO.learn`` over ``args.steps`` steps, its rollouts collected as ``rollouts``
+    says: steps per second and the time split."""
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
 
-    fns = [env_factory(args.env, args.gym_kwargs, rank, 0, "train.bench") for rank in range(args.n_envs)]
+    from train.rollouts import WorkerPPO
+
+    workers = rollouts == "workers"
+    fns = [
+        env_factory(args.env, args.gym_kwargs, rank, 0, "train.bench", worker_rollouts=workers)
+        for rank in range(args.n_envs)
+    ]
     venv = SubprocVecEnv(fns, start_method="spawn") if args.n_envs > 1 else DummyVecEnv(fns)
     try:
         venv = VecNormalize(venv, norm_obs=True, norm_reward=True, clip_obs=10.0)
-        model = PPO(
+        model = (WorkerPPO if workers else PPO)(
             "MlpPolicy",
             venv,
             n_steps=args.n_steps,
@@ -184,7 +204,11 @@ def main(argv=None) -> dict:
     args = parse_args(Args, argv, description=__doc__.split("\n\n")[0], prog="python -m train.bench")
     set_torch_threads(args.torch_threads)
     single = single_env_rate(args.env, args.gym_kwargs, args.single_steps, actions=args.single_actions)
-    ppo = ppo_rate(args)
+    by_mode = {}
+    for mode in args.rollouts:
+        rate = ppo_rate(args, mode)
+        by_mode[mode] = {**rate, "ratio_to_ideal": rate["ppo_steps_per_s"] / (args.n_envs * single)}
+    ppo = by_mode[args.rollouts[0]]
     out = {
         "env": args.env,
         "action_type": args.action_type,
@@ -192,8 +216,9 @@ def main(argv=None) -> dict:
         "n_envs": args.n_envs,
         "single_actions": args.single_actions,
         "single_env_steps_per_s": single,
+        "rollouts": args.rollouts[0],
         **ppo,
-        "ratio_to_ideal": ppo["ppo_steps_per_s"] / (args.n_envs * single),
+        "by_rollouts": by_mode,
         "torch_threads": args.torch_threads,
         "machine": f"{platform.machine()} {os.cpu_count()} cores, Python {platform.python_version()}",
     }
@@ -201,7 +226,11 @@ def main(argv=None) -> dict:
         print(json.dumps(out))
     else:
         for k, v in out.items():
-            print(f"{k:24s} {v:.4g}" if isinstance(v, float) else f"{k:24s} {v}")
+            if k == "by_rollouts":
+                for mode, rate in v.items():
+                    print(f"{mode:24s} {rate['ppo_steps_per_s']:.4g} steps/s, ratio {rate['ratio_to_ideal']:.3f}")
+            else:
+                print(f"{k:24s} {v:.4g}" if isinstance(v, float) else f"{k:24s} {v}")
     return out
 
 

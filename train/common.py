@@ -361,10 +361,13 @@ def env_factory(
     hover_offset: bool = True,
     centre: str = "hover",
     shaping: Shaping | None = None,
+    worker_rollouts: bool = False,
 ) -> Callable[[], gym.Env]:
     """A picklable thunk for ``SubprocVecEnv``: :func:`training_env` on training seeds,
     ``Monitor`` recording ``is_success`` and the termination reason (and, with the filter,
-    its counts :data:`FILTER_INFO_KEYS`)."""
+    its counts :data:`FILTER_INFO_KEYS`); with ``worker_rollouts``
+    :class:`train.rollouts.RolloutWorker` outermost, for :class:`train.rollouts.WorkerPPO`
+    (its sampling seeded from ``seed`` and ``rank``)."""
 
     def thunk():
         from stable_baselines3.common.monitor import Monitor
@@ -372,7 +375,12 @@ def env_factory(
         inner = training_env(env_id, env_kwargs, filter_penalty, hover_offset, centre, shaping)
         env = TrainSeeds(inner, rng_seed=seed * 1000 + rank, caller=caller)
         extra = episode_info_keys(filter_penalty is not None, shaping is not None and shaping.active)
-        return Monitor(env, info_keywords=("is_success", "termination", *extra))
+        env = Monitor(env, info_keywords=("is_success", "termination", *extra))
+        if worker_rollouts:
+            from train.rollouts import RolloutWorker
+
+            env = RolloutWorker(env, seed=seed * 1000 + rank)
+        return env
 
     return thunk
 

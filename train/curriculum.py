@@ -123,10 +123,22 @@ class CurriculumCallback(BaseCallback):
     :param config: levels and thresholds.
     :param csv_path: append the start and every change here (``None``: no CSV).
     :param verbose: 1 prints every change.
+    :param levels_between_rollouts: the environments take a new level only between
+        rollouts (:class:`train.rollouts.WorkerPPO` replays a rollout's steps after it was
+        flown): after a change, the rest of the rollout's episodes and the episodes in
+        flight at its end were flown at the old level, and are left out of the window.
     """
 
-    def __init__(self, config: CurriculumConfig | None = None, csv_path: str | None = None, verbose: int = 0):
+    def __init__(
+        self,
+        config: CurriculumConfig | None = None,
+        csv_path: str | None = None,
+        verbose: int = 0,
+        levels_between_rollouts: bool = False,
+    ):
         super().__init__(verbose)
+        self.levels_between_rollouts = bool(levels_between_rollouts)
+        self._held = False  # a level changed in this rollout: its later episodes are the old level's
         self.config = config if config is not None else CurriculumConfig()
         self.csv_path = csv_path
         self.level = self.config.start_level
@@ -189,6 +201,7 @@ class CurriculumCallback(BaseCallback):
         self.changes += 1
         self.window.clear()
         self.apply(self.training_env)
+        self._held = self.levels_between_rollouts
         self._append_row(rate)
         if self.verbose > 0:
             print(
@@ -218,6 +231,8 @@ class CurriculumCallback(BaseCallback):
         dones, infos = self.locals["dones"], self.locals["infos"]
         moved = False
         for i in np.flatnonzero(dones):
+            if self._held:  # flown at the level just left (levels_between_rollouts)
+                continue
             if moved:  # flown at the level just left (and the next one began there: marked by apply)
                 continue
             if self._in_flight_old[i]:  # began at the previous level
@@ -236,6 +251,9 @@ class CurriculumCallback(BaseCallback):
         return True
 
     def _on_rollout_end(self) -> None:
+        if self._held:  # the episodes in flight began at the old level
+            self._in_flight_old[:] = True
+            self._held = False
         self.logger.record("curriculum/level", self.level)
         if self.density is not None:
             self.logger.record("curriculum/density", self.density)

@@ -74,6 +74,13 @@ success in return.  The environment's reward and the leaderboard stay as they ar
 command's steps, from ``--learning-rate`` at its first (a resumed checkpoint's step) to
 ``--lr-final`` at ``--total-timesteps`` (:func:`learning_rate`).
 
+``--rollouts workers`` flies each rollout inside the environments' workers, each with a
+copy of the policy (:class:`train.rollouts.WorkerPPO`), instead of SB3's lock step, in
+which the learner steps every environment at every step and the cores wait on the
+slowest; the saved zips are ordinary PPO zips.  Within a rollout the observation
+statistics are those of its start, and a curriculum level reaches the environments at
+the next rollout (``train.rollouts`` lists the differences).  Not for a recurrent student.
+
 ``--env-kwargs`` reach every training environment's ``gym.make`` and are recorded in the
 saved zips' ``hunt_gym.json`` (``env_kwargs``); a board flies every policy on the
 registered task whatever its training keywords (:func:`eval.entries.discover_policies`),
@@ -121,6 +128,7 @@ from train.common import (
     write_policy_zip,
     write_vecnormalize,
 )
+from train.rollouts import ROLLOUT_MODES
 
 __all__ = ["Args", "main", "build_model", "binned_episodes", "learning_curve"]
 
@@ -204,6 +212,10 @@ class Args(TrainOptions):
     target_kl: float | None = None
     """stop an update's epochs early once the approximate KL to the rollout's policy
     passes 1.5x this (SB3's target_kl; none: all --n-epochs)"""
+    rollouts: str = "lockstep"
+    """how rollouts are collected: lockstep (SB3's PPO: the learner steps every environment
+    each step) or workers (train.rollouts.WorkerPPO: each environment's worker flies its
+    n_steps with a copy of the policy; not for a recurrent student)"""
     action_centre: str = "hover"
     """what the learner's zero action flies: hover, or cruise (velocity only: ahead at the
     task's speed, train.common.centre_action); the offset is saved in the policy"""
@@ -224,6 +236,8 @@ class Args(TrainOptions):
             raise ValueError(f"--target-kl must be > 0, got {self.target_kl}")
         if self.resume and self.init_from:
             raise ValueError("--resume and --init-from exclude each other")
+        if self.rollouts not in ROLLOUT_MODES:
+            raise ValueError(f"--rollouts must be one of {', '.join(ROLLOUT_MODES)}, got {self.rollouts!r}")
         if self.action_centre not in ACTION_CENTRES:
             raise ValueError(f"--action-centre must be one of {', '.join(ACTION_CENTRES)}, got {self.action_centre!r}")
         if self.action_centre == "cruise":
@@ -515,7 +529,6 @@ def learning_curve(episodes_csv: str, bin_steps: int, csv_out: str, png_out: str
 def build_model(args: Args, venv, student_meta: dict | None = None):
     """A fresh PPO, or one whose policy is the student's (``--init-from``)."""
     import torch as th
-    from stable_baselines3 import PPO
 
     if student_meta is not None:
         net_arch = dict(student_meta["net_arch"])
@@ -528,7 +541,7 @@ def build_model(args: Args, venv, student_meta: dict | None = None):
         activation_fn={"relu": th.nn.ReLU, "tanh": th.nn.Tanh}[activation],
         log_std_init=args.log_std_init,
     )
-    model = PPO("MlpPolicy", venv, policy_kwargs=policy_kwargs, **_algorithm_kwargs(args))
+    model = _algorithm(args, None)("MlpPolicy", venv, policy_kwargs=policy_kwargs, **_algorithm_kwargs(args))
     return model, net_arch, activation
 
 
@@ -573,12 +586,21 @@ def _algorithm_kwargs(args: Args) -> dict:
     )
 
 
-def _algorithm(meta: dict | None):
-    """PPO, or sb3-contrib's RecurrentPPO for a recurrent student's checkpoint."""
-    if meta is not None and (meta.get("student") or {}).get("recurrent"):
+def _recurrent(meta: dict | None) -> bool:
+    return meta is not None and bool((meta.get("student") or {}).get("recurrent"))
+
+
+def _algorithm(args: Args, meta: dict | None):
+    """PPO (:class:`train.rollouts.WorkerPPO` with ``--rollouts workers``), or
+    sb3-contrib's RecurrentPPO for a recurrent student's checkpoint."""
+    if _recurrent(meta):
         from sb3_contrib import RecurrentPPO
 
         return RecurrentPPO
+    if args.rollouts == "workers":
+        from train.rollouts import WorkerPPO
+
+        return WorkerPPO
     from stable_baselines3 import PPO
 
     return PPO
@@ -594,7 +616,7 @@ def _student_model(args: Args, venv, student_meta: dict):
     from policies.students import student_class
 
     cls, kwargs = student_class(student_meta)
-    model = _algorithm(student_meta)(
+    model = _algorithm(args, student_meta)(
         cls, venv, policy_kwargs={**kwargs, "log_std_init": args.log_std_init}, **_algorithm_kwargs(args)
     )
     _, params, _ = load_from_zip_file(args.init_from, load_data=False, device="cpu")
@@ -633,7 +655,7 @@ def _resume(args: Args, venv, resume_meta: dict | None):
     )
     overrides = {k: v for k, v in _algorithm_kwargs(args).items() if k in keep}
     try:
-        model = _algorithm(resume_meta).load(args.resume, env=venv, device="cpu", **overrides)
+        model = _algorithm(args, resume_meta).load(args.resume, env=venv, device="cpu", **overrides)
     except (ValueError, KeyError, RuntimeError) as exc:
         raise SystemExit(f"--resume: unreadable checkpoint {args.resume!r}: {exc}") from None
     saved_steps = int(((resume_meta or {}).get("train") or {}).get("num_timesteps", 0))
@@ -693,7 +715,12 @@ def _curriculum(args: Args, probe, resume_meta: dict | None):
                 f"{[list(lv) for lv in config.levels]}"
             )
         config = replace(config, start_level=int(saved["level"]))
-    return CurriculumCallback(config, csv_path=os.path.join(args.out, "curriculum.csv"), verbose=args.verbose)
+    return CurriculumCallback(
+        config,
+        csv_path=os.path.join(args.out, "curriculum.csv"),
+        verbose=args.verbose,
+        levels_between_rollouts=args.rollouts == "workers",
+    )
 
 
 def _meta_function(args: Args, probe, config: dict, net_arch, activation: str, curriculum=None, student=None):
@@ -759,6 +786,8 @@ def main(argv=None) -> dict:
         if args.init_from and student_meta is None:
             raise SystemExit(f"--init-from: {args.init_from!r} has no hunt_gym.json; it is not a train.distill student")
 
+        if args.rollouts == "workers" and _recurrent(resume_meta if args.resume else student_meta):
+            raise SystemExit("--rollouts workers flies feed-forward policies; a recurrent student needs lockstep")
         if args.resume:
             trained_with = bool(((resume_meta or {}).get("train") or {}).get("safety_filter", False))
             if trained_with != args.safety_filter:
@@ -787,6 +816,7 @@ def main(argv=None) -> dict:
                 offset,
                 args.action_centre,
                 args.shaping(),
+                args.rollouts == "workers",
             )
             for rank in range(args.n_envs)
         ]
