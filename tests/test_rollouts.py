@@ -16,7 +16,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
 
-from train.rollouts import RolloutWorker, WorkerPPO, normalise_obs
+from train.rollouts import NumpyMlpPolicy, RolloutWorker, WorkerPPO, normalise_obs
 
 N_STEPS = 16
 
@@ -74,12 +74,21 @@ class Record(BaseCallback):
         self.rollout_ends += 1
 
 
-def _collected(cls, norm_obs: bool, subproc: bool = False):
+def _collected(cls, norm_obs: bool, subproc: bool = False, activation=th.nn.Tanh):
     """``cls`` after one rollout of N_STEPS on two clocks (time limit; terminal at 4)."""
     fns = [_clock(None, 0), _clock(4, 1)]
     venv = SubprocVecEnv(fns, start_method="spawn") if subproc else DummyVecEnv(fns)
     venv = VecNormalize(venv, norm_obs=norm_obs, norm_reward=True, gamma=0.9)
-    model = cls("MlpPolicy", venv, n_steps=N_STEPS, batch_size=N_STEPS, gamma=0.9, seed=0, device="cpu")
+    model = cls(
+        "MlpPolicy",
+        venv,
+        n_steps=N_STEPS,
+        batch_size=N_STEPS,
+        gamma=0.9,
+        seed=0,
+        device="cpu",
+        policy_kwargs={"activation_fn": activation},
+    )
     record = Record()
     _, callback = model._setup_learn(10 * N_STEPS, record)
     callback.on_training_start(locals(), globals())
@@ -157,12 +166,15 @@ def test_callbacks_see_every_step_and_episode(pair):
     assert rec_worker.rollout_ends == rec_lock.rollout_ends == 1
 
 
-def test_stored_log_probs_and_values_are_the_learners_for_the_stored_obs():
+@pytest.mark.parametrize("activation, numpy_path", [(th.nn.Tanh, True), (th.nn.LeakyReLU, False)])
+def test_stored_log_probs_and_values_are_the_learners_for_the_stored_obs(activation, numpy_path):
     """With observation normalisation: what the worker computed on its normalised
-    observations is what the learner computes on the buffer's, so PPO's ratio starts at 1;
-    the statistics end as lock-step PPO's (the same observations, in another order)."""
-    worker, _, venv = _collected(WorkerPPO, norm_obs=True)
-    lock, _, venv_lock = _collected(PPO, norm_obs=True)
+    observations is what the learner computes on the buffer's, so PPO's ratio starts at 1
+    (in numpy for an MlpPolicy of Tanh layers, in torch for one it does not mirror); the
+    statistics end as lock-step PPO's (the same observations, in another order)."""
+    worker, _, venv = _collected(WorkerPPO, norm_obs=True, activation=activation)
+    lock, _, venv_lock = _collected(PPO, norm_obs=True, activation=activation)
+    assert (NumpyMlpPolicy.of(worker.policy) is not None) == numpy_path
     try:
         b = worker.rollout_buffer
         obs = th.as_tensor(b.observations.reshape(-1, 3))
@@ -191,6 +203,31 @@ def test_workers_in_subprocesses_fill_the_same_buffer(pair):
         np.testing.assert_allclose(sub.rollout_buffer.log_probs, in_process.rollout_buffer.log_probs, atol=1e-6)
     finally:
         venv.close()
+
+
+def test_numpy_policy_is_the_torch_policy():
+    """NumpyMlpPolicy's mean, log-std and value are SB3's for a ReLU MlpPolicy of 32-16."""
+    venv = DummyVecEnv([_clock(None, 0)])
+    model = PPO(
+        "MlpPolicy",
+        venv,
+        seed=3,
+        device="cpu",
+        policy_kwargs={"net_arch": [32, 16], "activation_fn": th.nn.ReLU, "log_std_init": -0.7},
+    )
+    fast = NumpyMlpPolicy.of(model.policy)
+    fast.load({k: v.numpy() for k, v in model.policy.state_dict().items()})
+    x = np.random.default_rng(0).normal(size=(5, 3)).astype(np.float32)
+    with th.no_grad():
+        gauss = model.policy.get_distribution(th.as_tensor(x)).distribution
+        v = model.policy.predict_values(th.as_tensor(x)).numpy().ravel()
+    for i in range(5):
+        mean, log_std = fast.distribution(x[i])
+        np.testing.assert_allclose(mean, gauss.mean[i].numpy(), atol=1e-6)
+        np.testing.assert_allclose(np.exp(log_std), gauss.stddev[i].numpy(), rtol=1e-6)
+        assert fast.value(x[i]) == pytest.approx(float(v[i]), abs=1e-6)
+    assert abs(float(v[0])) > 1e-3 and np.exp(log_std)[0] == pytest.approx(np.exp(-0.7), rel=1e-6)
+    venv.close()
 
 
 def test_normalise_obs_is_vecnormalizes_formula():

@@ -27,8 +27,11 @@ What differs from PPO's own collection:
   (:class:`train.curriculum.CurriculumCallback` knows it:
   ``levels_between_rollouts``).  Stopping from a callback stops at the step it returns
   ``False``.
-* **Sampling**: each worker draws its actions from a torch generator of its own, seeded
-  from the run's seed and its rank.
+* **Sampling**: each worker draws its actions from a generator of its own, seeded from
+  the run's seed and its rank.  For SB3's ``MlpPolicy`` (flattened input, Linear / Tanh /
+  ReLU layers) the worker runs the network in numpy (:class:`NumpyMlpPolicy`: a
+  batch-of-one forward there costs a fraction of torch's per-call overhead); any other
+  policy runs in torch.
 
 The saved model is an ordinary PPO zip: ``PPO.load`` reads it.  Box actions only, no
 gSDE, no recurrent policy.
@@ -47,7 +50,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.distributions import DiagGaussianDistribution
 from stable_baselines3.common.vec_env import VecEnv
 
-__all__ = ["ROLLOUT_MODES", "RolloutWorker", "WorkerPPO", "normalise_obs"]
+__all__ = ["ROLLOUT_MODES", "NumpyMlpPolicy", "RolloutWorker", "WorkerPPO", "normalise_obs"]
 
 #: ``train.ppo --rollouts``: SB3's lock-step collection, or :class:`WorkerPPO`'s.
 ROLLOUT_MODES = ("lockstep", "workers")
@@ -63,6 +66,59 @@ def normalise_obs(obs: np.ndarray, stats: tuple | None) -> np.ndarray:
     return np.clip((obs - mean) / np.sqrt(var + epsilon), -clip, clip).astype(np.float32)
 
 
+class NumpyMlpPolicy:
+    """The Gaussian mean, log-std and value of an SB3 ``MlpPolicy`` in numpy, for one
+    observation at a time; :meth:`of` gives ``None`` for any other policy."""
+
+    _ACTIVATIONS = {th.nn.Tanh: np.tanh, th.nn.ReLU: lambda x: np.maximum(x, 0.0)}
+
+    def __init__(self, pi_layers: list, vf_layers: list):
+        self._pi_layers, self._vf_layers = pi_layers, vf_layers  # ("mlp_extractor.policy_net.0", fn) ...
+        self._w: dict[str, np.ndarray] = {}
+
+    @classmethod
+    def of(cls, policy) -> NumpyMlpPolicy | None:
+        from stable_baselines3.common.policies import ActorCriticPolicy
+        from stable_baselines3.common.torch_layers import FlattenExtractor
+
+        if type(policy) is not ActorCriticPolicy or not isinstance(policy.action_dist, DiagGaussianDistribution):
+            return None
+        if not all(
+            isinstance(f, FlattenExtractor) for f in (policy.pi_features_extractor, policy.vf_features_extractor)
+        ):
+            return None
+        layers = []
+        for name in ("policy_net", "value_net"):
+            seq, plan = getattr(policy.mlp_extractor, name), []
+            for i, module in enumerate(seq):
+                if isinstance(module, th.nn.Linear):
+                    plan.append((f"mlp_extractor.{name}.{i}", None))
+                elif type(module) in cls._ACTIVATIONS:
+                    plan.append((None, cls._ACTIVATIONS[type(module)]))
+                else:
+                    return None
+            layers.append(plan)
+        return cls(*layers)
+
+    def load(self, weights: dict) -> None:
+        """The policy's ``state_dict`` as numpy arrays."""
+        self._w = {k: np.asarray(v, dtype=np.float32) for k, v in weights.items()}
+
+    def _latent(self, x: np.ndarray, plan: list) -> np.ndarray:
+        for name, fn in plan:
+            x = x @ self._w[f"{name}.weight"].T + self._w[f"{name}.bias"] if name is not None else fn(x)
+        return x
+
+    def distribution(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(mean, log_std)`` of the action for the flat observation ``x``."""
+        latent = self._latent(np.ravel(x).astype(np.float32), self._pi_layers)
+        return latent @ self._w["action_net.weight"].T + self._w["action_net.bias"], self._w["log_std"]
+
+    def value(self, x: np.ndarray) -> float:
+        latent = self._latent(np.ravel(x).astype(np.float32), self._vf_layers)
+        return float((latent @ self._w["value_net.weight"].T + self._w["value_net.bias"])[0])
+
+
 class RolloutWorker(gym.Wrapper):
     """The outermost wrapper of a training environment: remembers the last observation
     and flies whole rollouts with a copy of the learner's policy (:meth:`collect`, called
@@ -74,7 +130,8 @@ class RolloutWorker(gym.Wrapper):
     def __init__(self, env: gym.Env, seed: int = 0):
         super().__init__(env)
         self.sample_seed = int(seed)
-        self._policy = None
+        self._policy = self._fast = None
+        self._rng = np.random.default_rng(self.sample_seed)
         self._generator: th.Generator | None = None
         self._obs: np.ndarray | None = None
         self._episode_start = True
@@ -88,6 +145,20 @@ class RolloutWorker(gym.Wrapper):
         obs, reward, terminated, truncated, info = self.env.step(action)
         self._obs, self._episode_start = obs, bool(terminated or truncated)
         return obs, reward, terminated, truncated, info
+
+    def _torch_step(self, x: np.ndarray) -> tuple[np.ndarray, float, float]:
+        """Action, its log-probability and the value for ``x``, by the torch policy."""
+        with th.no_grad():
+            x = th.as_tensor(x[None])
+            gauss = self._policy.get_distribution(x).distribution  # a Normal (WorkerPPO checks)
+            a = gauss.mean + gauss.stddev * th.randn(gauss.mean.shape, generator=self._generator)
+            return a.numpy(), float(gauss.log_prob(a).sum()), float(self._policy.predict_values(x))
+
+    def _value(self, x: np.ndarray) -> float:
+        if self._fast is not None:
+            return self._fast.value(x)
+        with th.no_grad():
+            return float(self._policy.predict_values(th.as_tensor(x[None])))
 
     def collect(self, n_steps: int, weights: dict, obs_stats: tuple | None, policy: bytes | None = None) -> dict:
         """Fly ``n_steps`` steps from the last observation with the policy of
@@ -105,14 +176,19 @@ class RolloutWorker(gym.Wrapper):
         """
         if policy is not None:
             self._policy = th.load(io.BytesIO(policy), weights_only=False)
+            self._fast = NumpyMlpPolicy.of(self._policy)
             self._generator = th.Generator().manual_seed(self.sample_seed)
+            self._rng = np.random.default_rng(self.sample_seed)
         if self._policy is None:
             raise RuntimeError("RolloutWorker.collect: the first call must pass the policy")
         if self._obs is None:
             raise RuntimeError("RolloutWorker.collect: reset the environment first")
-        pi = self._policy
-        pi.load_state_dict({k: th.as_tensor(v) for k, v in weights.items()})
-        pi.set_training_mode(False)
+        pi, fast = self._policy, self._fast
+        if fast is not None:
+            fast.load(weights)
+        else:
+            pi.load_state_dict({k: th.as_tensor(v) for k, v in weights.items()})
+            pi.set_training_mode(False)
         box = self.action_space
         n_act = int(np.prod(box.shape))
         obs_rows, actions, rewards = [self._obs], np.zeros((n_steps, n_act), np.float32), np.zeros(n_steps)
@@ -120,13 +196,16 @@ class RolloutWorker(gym.Wrapper):
         values, log_probs, bootstrap = np.zeros(n_steps, np.float32), np.zeros(n_steps, np.float32), np.zeros(n_steps)
         infos = {}
         for t in range(n_steps):
-            x = th.as_tensor(normalise_obs(self._obs, obs_stats)[None])
-            with th.no_grad():
-                gauss = pi.get_distribution(x).distribution  # a Normal (WorkerPPO checks)
-                a = gauss.mean + gauss.stddev * th.randn(gauss.mean.shape, generator=self._generator)
-                log_probs[t] = float(gauss.log_prob(a).sum())
-                values[t] = float(pi.predict_values(x))
-            a = a.numpy().reshape(box.shape)
+            x = normalise_obs(self._obs, obs_stats)
+            if fast is not None:
+                mean, log_std = fast.distribution(x)
+                std = np.exp(log_std)
+                a = mean + std * self._rng.standard_normal(mean.shape).astype(np.float32)
+                log_probs[t] = np.sum(-0.5 * ((a - mean) / std) ** 2 - log_std - 0.5 * np.log(2.0 * np.pi))
+                values[t] = fast.value(x)
+            else:
+                a, log_probs[t], values[t] = self._torch_step(x)
+            a = np.asarray(a, np.float32).reshape(box.shape)
             actions[t] = a.reshape(-1)
             starts[t] = self._episode_start
             obs, reward, terminated, truncated, info = self.env.step(np.clip(a, box.low, box.high))
@@ -135,14 +214,12 @@ class RolloutWorker(gym.Wrapper):
                 dones[t] = True
                 info = dict(info, **{"TimeLimit.truncated": bool(truncated and not terminated)})
                 if truncated and not terminated:
-                    with th.no_grad():
-                        bootstrap[t] = float(pi.predict_values(th.as_tensor(normalise_obs(obs, obs_stats)[None])))
+                    bootstrap[t] = self._value(normalise_obs(obs, obs_stats))
                 infos[t] = info
                 obs, _ = self.env.reset()
             self._obs, self._episode_start = obs, bool(dones[t])
             obs_rows.append(obs)
-        with th.no_grad():
-            last_value = float(pi.predict_values(th.as_tensor(normalise_obs(self._obs, obs_stats)[None])))
+        last_value = self._value(normalise_obs(self._obs, obs_stats))
         return {
             "obs": np.asarray(obs_rows),
             "actions": actions,
