@@ -86,3 +86,15 @@ def test_safe_ppo_run_logs_the_filter_and_evaluates_with_and_without_it(tmp_path
     ckpt = os.path.join(out, "checkpoints", "ppo_64_steps.zip")
     with pytest.raises(SystemExit, match="with the safety filter"):
         main([*COMMON, "--total-timesteps", "192", "--out", str(tmp_path / "r"), "--resume", ckpt])
+
+
+def test_safe_ppo_with_worker_rollouts_logs_the_filters_counts(tmp_path):
+    """--rollouts workers: the filter's per-episode counts reach episodes.csv through the
+    workers' episode infos as they do in lock step."""
+    out = str(tmp_path / "safe_workers")
+    result = main([*COMMON, "--total-timesteps", "128", "--safety-filter", "--rollouts", "workers", "--out", out])
+    with open(os.path.join(out, "episodes.csv")) as fh:
+        rows = list(csv.DictReader(fh))
+    assert rows and all(k in rows[0] for k in FILTER_INFO_KEYS)
+    assert result["training"]["filter_changed_total"] == pytest.approx(sum(float(r["filter_changed"]) for r in rows))
+    assert all(0 <= float(r["filter_changed"]) <= int(r["length"]) for r in rows)
