@@ -16,8 +16,8 @@ What differs from PPO's own collection:
 
 * **Observation statistics** (``VecNormalize``): the rollout is normalised with the
   statistics of its start; they are updated at its end with every observation the
-  environments returned in it (the same running mean and variance as PPO's step by step
-  update, which also normalises each step with the statistics of that step).
+  environments returned in it (the running mean and variance of PPO's step by step update,
+  up to float32 rounding; PPO also normalises each step with the statistics of that step).
 * **Rewards**: ``VecNormalize``'s running return and its normalisation are replayed step
   by step in the learner, exactly as PPO's ``VecNormalize`` does them; a time-limit
   truncation is bootstrapped with the value of the terminal observation, as PPO does.
