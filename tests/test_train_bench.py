@@ -11,7 +11,7 @@ def test_bench_reports_throughput_and_its_split(capsys):
     out = bench.main(
         ["--env", "HuntForest-v0", "--action-type", "ctbr", "--env-kwargs", json.dumps({"time_limit": 1.0}),
          "--steps", "128", "--n-steps", "64", "--batch-size", "64", "--n-epochs", "1", "--n-envs", "1",
-         "--single-steps", "20", "--json"]
+         "--single-steps", "20", "--rollouts", "lockstep", "--json"]
     )  # fmt: skip
     assert out["ppo_steps"] == 128 and out["single_env_steps_per_s"] > 0
     assert out["ppo_steps_per_s"] == pytest.approx(out["ppo_steps"] / out["ppo_wall_s"])

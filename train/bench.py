@@ -4,7 +4,7 @@
 
     python -m train.bench --json
     python -m train.bench --env HuntTraverse-v0 --action-type ctbr --steps 16384 --n-envs 2
-    python -m train.bench --rollouts lockstep,workers --json   # both collections, one run
+    python -m train.bench --rollouts workers --json   # one collection only
 
 In one run, on the training stack of :mod:`train.ppo` (:func:`train.common.env_factory`:
 hover-centred actions, the flattened observation, ``Monitor``, training seeds;
@@ -74,9 +74,10 @@ class Args(TaskOptions):
     """PPO minibatch size"""
     n_epochs: int = 10
     """PPO epochs per update"""
-    rollouts: tuple[str, ...] = ("lockstep",)
-    """rollout collection(s) timed, comma-separated: lockstep (SB3's PPO) and/or workers
-    (train.rollouts.WorkerPPO)"""
+    rollouts: tuple[str, ...] = ("lockstep", "workers")
+    """rollout collection(s) timed, comma-separated, one after the other: lockstep (SB3's
+    PPO, train.ppo's default) and/or workers (train.rollouts.WorkerPPO); the first gives
+    the top-level figures"""
     torch_threads: int = 1
     """torch threads of the learner"""
     json: bool = False
