@@ -110,6 +110,7 @@ def test_discovered_checkpoints_run_where_and_how_they_were_trained():
         "ppo:checkpoints/ppo_traverse_256/model.zip": ("HuntTraverse-v0", "velocity"),
         "ppo:checkpoints/ppo_traverse_256_anneal/model.zip": ("HuntTraverse-v0", "velocity"),
         "ppo:checkpoints/ppo_traverse_ctbr/model.zip": ("HuntTraverse-v0", "ctbr"),
+        "ppo:checkpoints/ppo_traverse_ctbr_long/model.zip": ("HuntTraverse-v0", "ctbr"),
     }
     for spec, (env_id, action_type) in single.items():
         assert (entries[spec].envs, entries[spec].env_kwargs) == ((env_id,), {"action_type": action_type}), spec
@@ -118,7 +119,7 @@ def test_discovered_checkpoints_run_where_and_how_they_were_trained():
                               ("dagger_all_velocity_inverse", "velocity")):  # fmt: skip
         multi = entries[f"dagger:checkpoints/{spec}.zip"]
         assert set(multi.envs) == set(hunt_env.ENV_IDS) and multi.env_kwargs == {"action_type": action_type}, spec
-    assert len(entries) == 3 + 16
+    assert len(entries) == 3 + 17
 
 
 def test_discovery_skips_a_runs_intermediate_checkpoints(tmp_path):

@@ -25,9 +25,10 @@ def test_every_shipped_checkpoint_is_found():
     assert "checkpoints/ppo_traverse_256/model.zip" in names
     assert "checkpoints/ppo_traverse_256_anneal/model.zip" in names
     assert "checkpoints/ppo_traverse_ctbr/model.zip" in names
+    assert "checkpoints/ppo_traverse_ctbr_long/model.zip" in names
     assert "checkpoints/ppo_forest_cruise/model.zip" in names
     assert "checkpoints/ppo_forest_ctbr/model.zip" not in names  # the 100 k-step run it replaced
-    assert len(names) == 16
+    assert len(names) == 17
 
 
 @pytest.mark.parametrize("entry", SHIPPED, ids=lambda e: os.path.relpath(e.spec.partition(":")[2], HERE))
