@@ -246,5 +246,12 @@ def test_worker_ppo_needs_rollout_workers():
     model = WorkerPPO("MlpPolicy", venv, n_steps=8, batch_size=8, device="cpu")
     with pytest.raises(ValueError, match="RolloutWorker as their outermost wrapper"):
         model.learn(8)
+    trained = WorkerPPO("MlpPolicy", DummyVecEnv([_clock(None, 0)]), n_steps=8, batch_size=8, device="cpu")
+    trained.learn(8)
+    assert trained._workers_have_policy
+    trained.set_env(DummyVecEnv([_clock(None, 1)]))  # fresh workers: the policy goes again
+    assert not trained._workers_have_policy
+    trained.learn(8, reset_num_timesteps=False)
+    assert trained.num_timesteps == 16
     with pytest.raises(RuntimeError, match="first call must pass the policy"):
         RolloutWorker(Clock()).collect(4, {}, None)

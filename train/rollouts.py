@@ -246,6 +246,11 @@ class WorkerPPO(PPO):
             raise ValueError("WorkerPPO flies a diagonal Gaussian policy on Box actions (no gSDE)")
         self._workers_have_policy = False
 
+    def set_env(self, env, force_reset: bool = True) -> None:
+        """SB3's ``set_env``; new environments' workers get the whole policy again."""
+        super().set_env(env, force_reset)
+        self._workers_have_policy = False
+
     def collect_rollouts(
         self, env: VecEnv, callback: BaseCallback, rollout_buffer: RolloutBuffer, n_rollout_steps: int
     ) -> bool:
