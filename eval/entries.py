@@ -13,7 +13,15 @@ import re
 import sys
 from dataclasses import dataclass, field
 
-__all__ = ["BASELINES", "Entry", "discover_policies", "entry_for"]
+__all__ = [
+    "BASELINES",
+    "INTERFACE_KWARGS",
+    "Entry",
+    "checkpoint_interface",
+    "discover_policies",
+    "entry_for",
+    "interface_kwargs",
+]
 
 BASELINES = ("hunt", "hover", "random")
 
@@ -21,7 +29,8 @@ BASELINES = ("hunt", "hover", "random")
 @dataclass(frozen=True)
 class Entry:
     """One policy of the board: its spec, the environments it runs on (``None``: every
-    one) and the ``gym.make`` keywords it needs (a checkpoint's ``action_type``)."""
+    one) and the ``gym.make`` keywords of its interface (a checkpoint's action type and
+    rates)."""
 
     spec: str
     envs: tuple[str, ...] | None = None
@@ -40,8 +49,8 @@ def discover_policies(checkpoints: str) -> list[Entry]:
     id appears in its path, else everywhere.  The intermediate checkpoints of a
     ``train.ppo`` run folder (``ppo_x/checkpoints/*.zip``) are not entries: its
     ``model.zip`` is.
-    Other training keywords are not carried over: the board scores every policy on the
-    same tasks.
+    Its interface keywords (:data:`INTERFACE_KWARGS`: action type, rates) are carried
+    over; the task-defining ones are not: the board scores every policy on the same tasks.
     """
     import hunt_env
     import policies
@@ -74,14 +83,39 @@ def discover_policies(checkpoints: str) -> list[Entry]:
             envs = (meta["env_id"],)
         else:
             envs = tuple(e for e in hunt_env.ENV_IDS if e in rel) or None
-        found.append(Entry(f"{prefix}:{path}", envs, _needed_kwargs(meta)))
+        found.append(Entry(f"{prefix}:{path}", envs, interface_kwargs(meta)))
     return found
 
 
-def _needed_kwargs(meta: dict) -> dict:
-    """The ``gym.make`` keywords a checkpoint cannot run without: its ``action_type``."""
-    action_type = meta.get("action_type", "thrusts")
-    return {"action_type": action_type} if action_type != "thrusts" else {}
+#: The ``gym.make`` keywords that define a policy's interface (what it sees, how often,
+#: and what its actions mean).  A checkpoint trained with any of them flies with them on
+#: every board and in ``eval.run``; the task-defining keywords (``speed``, ``density``,
+#: ``realism``, ...) are not carried over: the board scores every policy on the same tasks.
+INTERFACE_KWARGS = ("action_type", "ctrl_freq", "physics_freq", "depth", "depth_resolution", "depth_rate")
+
+
+def interface_kwargs(meta: dict) -> dict:
+    """The interface keywords (:data:`INTERFACE_KWARGS`) a checkpoint was trained with,
+    from its metadata (``env_kwargs``; an older zip's ``action_type`` alone), without
+    those at their defaults' ``action_type="thrusts"``."""
+    trained = dict(meta.get("env_kwargs") or {})
+    trained.setdefault("action_type", meta.get("action_type", "thrusts"))
+    out = {k: trained[k] for k in INTERFACE_KWARGS if k in trained}
+    if out.get("action_type") == "thrusts":
+        del out["action_type"]
+    return out
+
+
+def checkpoint_interface(spec: str) -> dict:
+    """:func:`interface_kwargs` of the checkpoint a ``<prefix>:<file.zip>`` policy spec
+    loads (``{}`` for a built-in policy or a plain SB3 zip)."""
+    import policies
+    from policies.learned import read_meta
+
+    prefix, _, arg = spec.partition(":")
+    if prefix in policies.LOADERS and arg.endswith(".zip") and os.path.isfile(arg):
+        return interface_kwargs(read_meta(arg) or {})
+    return {}
 
 
 def entry_for(spec: str) -> Entry:
@@ -93,7 +127,7 @@ def entry_for(spec: str) -> Entry:
     prefix, _, arg = spec.partition(":")
     if prefix in policies.LOADERS and arg.endswith(".zip") and os.path.isfile(arg):
         try:
-            return Entry(spec, None, _needed_kwargs(read_meta(arg) or {}))
+            return Entry(spec, None, interface_kwargs(read_meta(arg) or {}))
         except CheckpointError as exc:
             raise SystemExit(f"eval.leaderboard: --policies {spec!r}: {exc}") from None
     return Entry(spec)

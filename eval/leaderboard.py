@@ -52,7 +52,6 @@ it.
 from __future__ import annotations
 
 import datetime
-import hashlib
 import json
 import os
 import re
@@ -69,6 +68,7 @@ from eval.entries import Entry, discover_policies, entry_for
 from eval.io import append_jsonl, dumps, read_jsonl, write_json_atomic, write_text_atomic
 from eval.options import EvalOptions
 from eval.paper import PAPER_TABLE_I, TABLE_I_COLUMNS
+from eval.provenance import build_info, provenance
 from eval.rollout import EpisodeSpec, require_ray
 from eval.seeds import suite_seeds
 from eval.stats import bootstrap_ci
@@ -105,7 +105,7 @@ class Suite:
 
 
 SUITES = {
-    "short": Suite("short", episodes=2, speeds=(2.0, 4.0, 8.0)),
+    "short": Suite("short", episodes=2, speeds=()),
     "standard": Suite("standard", episodes=20, speeds=(2.0, 4.0, 6.0, 8.0)),
 }
 SWEEP_ENVS = ("HuntTraverse-v0", "HuntForest-v0")
@@ -116,6 +116,9 @@ _SPEED_TOLERANCE = 1e-9
 #: Significant digits of the figures in ``leaderboard.json``.
 JSON_SIGNIFICANT_DIGITS = 6
 EXPERT = "hunt"
+#: Baselines left out of the speed sweep: hovering and random actions do not depend on
+#: the commanded speed.
+SWEEP_SKIPS = ("hover", "random")
 #: The keywords that turn a board cell into its field cell (:mod:`hunt_env.realism`).
 FIELD_KWARGS = {"realism": "field"}
 _REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -224,6 +227,8 @@ def _plan(args: Args, suite: Suite, entries: list[Entry], filters: tuple[bool, .
     sweep: dict[tuple[str, str], list[tuple[float, Cell]]] = {}
     for env in (e for e in SWEEP_ENVS if e in envs):
         for p, f in applicable(env):
+            if p.spec in SWEEP_SKIPS:
+                continue
             for s in speeds:
                 kw = {**args.env_kwargs, **p.env_kwargs}
                 if abs(s - TASKS[env].speed) > _SPEED_TOLERANCE:  # at the task's own speed the board cell is the point
@@ -360,57 +365,42 @@ def _earlier_invocations(out: str) -> list[dict]:
     return []
 
 
-def checkpoint_digest(policy: str) -> str | None:
-    """SHA-256 of the file a ``<prefix>:<path>`` policy loads (``None`` for a built-in)."""
-    _, sep, path = policy.partition(":")
-    if not (sep and os.path.isfile(path)):
-        return None
-    with open(path, "rb") as fh:
-        return hashlib.sha256(fh.read()).hexdigest()
-
-
 def _run_missing(args: Args, specs: dict[str, EpisodeSpec], board_cells: int) -> tuple[dict[str, dict], int]:
     """Every episode's record: those already in ``<out>/episodes.jsonl`` on a ``--resume``,
     the others run now (appended as they finish).  Returns the records by key and how many
     episodes ran.
 
-    Each record of a checkpoint carries the file's SHA-256 (``checkpoint_sha256``): a
-    ``--resume`` after the file changed runs its episodes again (records from before
-    digests were kept carry none and are reused).  Each filtered episode's record carries
-    the version of the filter its action type flies
-    (:func:`policies.safety_filter.filter_version`, ``filter_version``): a ``--resume``
-    flies the filtered episodes of another version (or of none, from before versions
-    were kept) again."""
-    from policies.safety_filter import filter_version
-
-    def version(spec: EpisodeSpec) -> int:
-        return filter_version(spec.env_kwargs.get("action_type", "thrusts"))
-
+    Each record carries its provenance (:func:`eval.provenance.provenance`: the task's
+    version, the realism preset, the rates, the policy's identity, the filter's version
+    where worn) and, for information, the build that flew it.  A ``--resume`` reuses a
+    record only while its provenance equals what the current code writes for its
+    episode: changing a checkpoint, the expert's configuration, a task's version or the
+    filter's version flies exactly the affected episodes again."""
     jsonl = os.path.join(args.out, "episodes.jsonl")
-    digests = {s.policy: checkpoint_digest(s.policy) for s in specs.values()}
-
-    def current(r: dict, spec: EpisodeSpec) -> bool:
-        same_file = r.get("checkpoint_sha256", digests[spec.policy]) == digests[spec.policy]
-        return same_file and (not spec.safety_filter or r.get("filter_version") == version(spec))
-
+    current = {k: provenance(s.env_id, s.env_kwargs, s.policy, s.safety_filter) for k, s in specs.items()}
     records: dict[str, dict] = {}
+    stale = 0
     if args.resume:
         for r in read_jsonl(jsonl, repair=True):
-            spec = specs.get(r.get("key"))
-            if spec is not None and current(r, spec):
-                records[r["key"]] = r
+            key = r.get("key")
+            if key not in specs:
+                continue
+            if r.get("provenance") == current[key]:
+                records[key] = r
+            else:
+                stale += 1
     elif os.path.exists(jsonl):
         os.remove(jsonl)
     todo = [s for k, s in specs.items() if k not in records]
     print(
-        f"eval.leaderboard: {board_cells} board cells, {len(specs)} episodes ({len(todo)} to run), "
-        f"{args.workers} workers"
+        f"eval.leaderboard: {board_cells} board cells, {len(specs)} episodes ({len(todo)} to run"
+        + (f", {stale} earlier records of another provenance" if stale else "")
+        + f"), {args.workers} workers"
     )
+    build = build_info()
     for record in args.run(todo, desc="leaderboard"):
-        if digests[record["policy"]] is not None:
-            record["checkpoint_sha256"] = digests[record["policy"]]
-        if record.get("safety_filter"):
-            record["filter_version"] = version(specs[record["key"]])
+        record["provenance"] = current[record["key"]]
+        record["build"] = build
         append_jsonl(jsonl, [record])
         records[record["key"]] = record
     return records, len(todo)

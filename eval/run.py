@@ -18,6 +18,10 @@ failed episode, not a failed run.  Outputs in ``--out``:
 ``summary.json``                    rates, Wilson and bootstrap intervals, IQM of return
 ==================================  ===================================================
 
+A checkpoint flies with the interface keywords it was trained with
+(``eval.entries.INTERFACE_KWARGS``: ``action_type``, ``ctrl_freq``, ``depth_rate``, ...),
+read from its metadata; ``--env-kwargs`` sets any of them otherwise.
+
 ``--resume`` skips the seeds already in ``episodes.jsonl``: an interruption loses at most
 the episodes in flight.
 """
@@ -66,6 +70,15 @@ class Args(EvalOptions):
 
     def __post_init__(self):
         super().__post_init__()
+        from eval.entries import checkpoint_interface
+
+        try:
+            trained = checkpoint_interface(self.policy)
+        except ValueError as exc:  # an unreadable checkpoint (policies.learned.CheckpointError)
+            raise ValueError(f"--policy {self.policy!r}: {exc}") from None
+        # A checkpoint flies with the interface it was trained with (action type, rates);
+        # a keyword given in --env-kwargs wins.
+        self.env_kwargs = {**trained, **self.env_kwargs}
         if self.out is None:
             self.out = os.path.join("runs", f"{self.env}-{re.sub(r'[^A-Za-z0-9_.-]+', '_', self.policy)}")
 

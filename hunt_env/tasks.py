@@ -27,6 +27,8 @@ __all__ = [
     "SearchTask",
     "TraverseTask",
     "TASKS",
+    "TASK_VERSIONS",
+    "task_version",
     "make_task",
     "StepOutcome",
     "SETPOINT_LIMITS",
@@ -165,6 +167,27 @@ TASKS = {
         goal_distance=150.0,
     ),
 }
+
+
+#: Behaviour version of each registered task: bumped whenever what decides an episode's
+#: outcome changes (scene generation, dynamics, sensors, reward, scoring), so that a
+#: board never reuses an episode flown under another behaviour (``eval.provenance``).
+#: ``tests/test_task_fingerprints.py`` fails when a task's first steps move without a
+#: bump.  The history of each is in ``CHANGELOG.md`` and in the environment's docstring.
+TASK_VERSIONS = {
+    "HuntForest-v0": 1,
+    "HuntUrban-v0": 1,
+    "HuntPursuit-v0": 1,
+    "HuntTraverse-v0": 1,
+    "HuntCanopy-v0": 1,
+}
+assert set(TASK_VERSIONS) == set(TASKS), "every registered task needs a version"
+
+
+def task_version(env_id: str) -> int:
+    """The behaviour version of the registered task ``env_id`` (:data:`TASK_VERSIONS`)."""
+    check_choice("env_id", env_id, tuple(TASK_VERSIONS))
+    return TASK_VERSIONS[env_id]
 
 
 def build_scene(spec: TaskSpec, rng: np.random.Generator) -> Scene:

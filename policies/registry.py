@@ -56,10 +56,18 @@ def _load_hunt(env) -> Policy:
 def load_hunt_with(arg: str, env) -> Policy:
     """``hunt:<json>``: the expert with the JSON object's ``HuntExpertConfig`` fields (its
     ``"nmpc"`` object: ``NmpcConfig`` fields); a ``ValueError`` names a bad JSON or field."""
+    from controllers.hunt import HuntExpert
+
+    return HuntExpert.for_env(env, **hunt_overrides(arg))
+
+
+def hunt_overrides(arg: str) -> dict:
+    """The ``HuntExpertConfig`` keywords of a ``hunt:<json>`` spec's ``arg`` (its
+    ``"nmpc"`` entry an ``NmpcConfig`` over the expert's own); a ``ValueError`` names a
+    bad JSON or field."""
     import json
     from dataclasses import fields, replace
 
-    from controllers.hunt import HuntExpert
     from controllers.hunt.expert import HuntExpertConfig
     from controllers.hunt.nmpc import NmpcConfig
 
@@ -78,7 +86,7 @@ def load_hunt_with(arg: str, env) -> Policy:
     if "nmpc" in overrides:
         # fields not given keep the expert's own NMPC settings (HuntExpertConfig's default)
         overrides["nmpc"] = replace(HuntExpertConfig().nmpc, **overrides["nmpc"])
-    return HuntExpert.for_env(env, **overrides)
+    return overrides
 
 
 def _load_hover(env) -> Policy:

@@ -9,6 +9,7 @@ import pytest
 import hunt_env
 from eval import board_page, leaderboard
 from eval.io import read_jsonl
+from eval.provenance import file_digest
 
 TINY = [
     "--envs",
@@ -87,39 +88,30 @@ def test_tiny_leaderboard_writes_all_pages_and_reproduces(tmp_path):
 
 
 def test_discovered_checkpoints_run_where_and_how_they_were_trained():
-    """The older shipped students are ctbr policies for one task each: the board makes
-    their cells with that action type, on that task only (PPO's ``<name>/model.zip``
-    layout too); the multi-task students run on every task they were trained on, with their action type."""
+    """Each shipped checkpoint's cells are made on the tasks it was trained on (its own
+    metadata) with the interface it was trained with: action type and rates (the 10 Hz
+    PPO run flies at 10 Hz); the multi-task students run on every task."""
     here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     entries = {}
     for e in leaderboard.discover_policies(os.path.join(here, "checkpoints")):
         prefix, _, path = e.spec.partition(":")
         entries[f"{prefix}:{os.path.relpath(path, here)}" if path else prefix] = e
     assert entries["hunt"] == leaderboard.Entry("hunt", None, {})
-    assert entries["bc:checkpoints/bc_forest_ctbr.zip"].envs == ("HuntForest-v0",)
-    assert entries["dagger:checkpoints/dagger_traverse_ctbr.zip"].envs == ("HuntTraverse-v0",)
-    # each single-task checkpoint: its task and action type, from its own metadata (the
-    # 10 Hz-trained PPO runs are flown as the board's task, without their training keywords)
     single = {
-        "ppo:checkpoints/ppo_forest_cruise/model.zip": ("HuntForest-v0", "velocity"),
-        "ppo:checkpoints/ppo_ft_forest_ctbr/model.zip": ("HuntForest-v0", "ctbr"),
-        "dagger:checkpoints/dagger_forest_speed_ctbr.zip": ("HuntForest-v0", "ctbr"),
-        "ppo:checkpoints/ppo_traverse_velocity/model.zip": ("HuntTraverse-v0", "velocity"),
-        "ppo:checkpoints/ppo_traverse_cruise/model.zip": ("HuntTraverse-v0", "velocity"),
-        "ppo:checkpoints/ppo_traverse_10hz/model.zip": ("HuntTraverse-v0", "velocity"),
-        "ppo:checkpoints/ppo_traverse_256/model.zip": ("HuntTraverse-v0", "velocity"),
-        "ppo:checkpoints/ppo_traverse_256_anneal/model.zip": ("HuntTraverse-v0", "velocity"),
-        "ppo:checkpoints/ppo_traverse_ctbr/model.zip": ("HuntTraverse-v0", "ctbr"),
-        "ppo:checkpoints/ppo_traverse_ctbr_long/model.zip": ("HuntTraverse-v0", "ctbr"),
+        "bc:checkpoints/bc_traverse_ctbr/model.zip": ("HuntTraverse-v0", {"action_type": "ctbr"}),
+        "ppo:checkpoints/ppo_ft_forest_ctbr/model.zip": ("HuntForest-v0", {"action_type": "ctbr"}),
+        "dagger:checkpoints/dagger_forest_speed_ctbr/model.zip": ("HuntForest-v0", {"action_type": "ctbr"}),
+        "ppo:checkpoints/ppo_traverse_ctbr_long/model.zip": (
+            "HuntTraverse-v0",
+            {"action_type": "ctbr", "ctrl_freq": 10, "depth_rate": 10},
+        ),
     }
-    for spec, (env_id, action_type) in single.items():
-        assert (entries[spec].envs, entries[spec].env_kwargs) == ((env_id,), {"action_type": action_type}), spec
-    # the students of every task
-    for spec, action_type in (("dagger_all_velocity", "velocity"), ("dagger_all_ctbr", "ctbr"),
-                              ("dagger_all_velocity_inverse", "velocity")):  # fmt: skip
-        multi = entries[f"dagger:checkpoints/{spec}.zip"]
-        assert set(multi.envs) == set(hunt_env.ENV_IDS) and multi.env_kwargs == {"action_type": action_type}, spec
-    assert len(entries) == 3 + 17
+    for spec, (env_id, kwargs) in single.items():
+        assert (entries[spec].envs, entries[spec].env_kwargs) == ((env_id,), kwargs), spec
+    for name, action_type in (("dagger_all_velocity", "velocity"), ("dagger_all_ctbr", "ctbr")):
+        multi = entries[f"dagger:checkpoints/{name}/model.zip"]
+        assert set(multi.envs) == set(hunt_env.ENV_IDS) and multi.env_kwargs == {"action_type": action_type}, name
+    assert len(entries) == 3 + 6
 
 
 def test_discovery_skips_a_runs_intermediate_checkpoints(tmp_path):
@@ -128,7 +120,7 @@ def test_discovery_skips_a_runs_intermediate_checkpoints(tmp_path):
     import shutil
 
     here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    source = os.path.join(here, "checkpoints", "ppo_forest_cruise", "model.zip")
+    source = os.path.join(here, "checkpoints", "ppo_ft_forest_ctbr", "model.zip")
     (tmp_path / "ppo_run" / "checkpoints").mkdir(parents=True)
     shutil.copy(source, tmp_path / "ppo_run" / "model.zip")
     shutil.copy(source, tmp_path / "ppo_run" / "checkpoints" / "ppo_25000_steps.zip")
@@ -147,14 +139,16 @@ def test_discovery_skips_unknown_and_corrupt_zips(tmp_path, capsys):
 
 def test_policies_flag_carries_the_checkpoint_action_type():
     here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    spec = "bc:" + os.path.join(here, "checkpoints", "bc_traverse_ctbr.zip")
+    spec = "bc:" + os.path.join(here, "checkpoints", "bc_traverse_ctbr", "model.zip")
     assert leaderboard.entry_for(spec).env_kwargs == {"action_type": "ctbr"}
+    spec = "ppo:" + os.path.join(here, "checkpoints", "ppo_traverse_ctbr_long", "model.zip")
+    assert leaderboard.entry_for(spec).env_kwargs == {"action_type": "ctbr", "ctrl_freq": 10, "depth_rate": 10}
     assert leaderboard.entry_for("hover") == leaderboard.Entry("hover")
 
 
 def test_student_cells_run_with_their_action_type(tmp_path):
     here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    spec = "dagger:" + os.path.join(here, "checkpoints", "dagger_traverse_ctbr.zip")
+    spec = "bc:" + os.path.join(here, "checkpoints", "bc_traverse_ctbr", "model.zip")
     out = str(tmp_path / "board")
     content = leaderboard.main(
         [
@@ -182,7 +176,10 @@ def test_student_cells_run_with_their_action_type(tmp_path):
     assert record.get("error") is None, record.get("error")
     assert record["status"] == "ok" and record["metrics"]["steps"] == 50
     assert record["metrics"]["distance_m"] > 0.3  # it flies (1 s from hover)
-    assert record["checkpoint_sha256"] == leaderboard.checkpoint_digest(spec) and len(record["checkpoint_sha256"]) == 64
+    identity = record["provenance"]["policy"]
+    assert identity == {"kind": "checkpoint", "sha256": file_digest(spec.partition(":")[2])}
+    assert len(identity["sha256"]) == 64
+    assert record["provenance"]["rates"] == {"ctrl_freq": 50.0, "depth_rate": 30.0}
 
 
 def test_a_resume_runs_again_the_episodes_of_a_changed_checkpoint(tmp_path):
@@ -191,7 +188,7 @@ def test_a_resume_runs_again_the_episodes_of_a_changed_checkpoint(tmp_path):
 
     here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     zip_path = str(tmp_path / "student.zip")
-    shutil.copy(os.path.join(here, "checkpoints", "dagger_traverse_ctbr.zip"), zip_path)
+    shutil.copy(os.path.join(here, "checkpoints", "bc_traverse_ctbr", "model.zip"), zip_path)
     out = str(tmp_path / "board")
     argv = ["--envs", "HuntTraverse-v0", "--policies", f"dagger:{zip_path}", "--episodes", "1", "--speeds", "2",
             "--env-kwargs", json.dumps({"time_limit": 0.2}), "--workers", "1", "--no-progress",
@@ -200,10 +197,10 @@ def test_a_resume_runs_again_the_episodes_of_a_changed_checkpoint(tmp_path):
     leaderboard.main(argv)
     leaderboard.main(argv)
     assert len(read_jsonl(jsonl)) == 1  # the same file: reused
-    shutil.copy(os.path.join(here, "checkpoints", "dagger_forest_ctbr.zip"), zip_path)
+    shutil.copy(os.path.join(here, "checkpoints", "dagger_all_ctbr", "model.zip"), zip_path)
     leaderboard.main(argv)
-    first, second = read_jsonl(jsonl)
-    assert first["checkpoint_sha256"] != second["checkpoint_sha256"] == leaderboard.checkpoint_digest(f"x:{zip_path}")
+    first, second = (r["provenance"]["policy"]["sha256"] for r in read_jsonl(jsonl))
+    assert first != second == file_digest(zip_path)
 
 
 def test_a_resume_flies_filtered_episodes_of_another_filter_version_again(tmp_path, monkeypatch):
@@ -219,8 +216,9 @@ def test_a_resume_flies_filtered_episodes_of_another_filter_version_again(tmp_pa
     leaderboard.main(argv)
     records = read_jsonl(jsonl)
     assert sorted(r["safety_filter"] for r in records) == [False, True]
-    assert [r["filter_version"] for r in records if r["safety_filter"]] == [safety_filter.filter_version("thrusts")]
-    assert all("filter_version" not in r for r in records if not r["safety_filter"])
+    versions = [r["provenance"].get("filter_version") for r in records if r["safety_filter"]]
+    assert versions == [safety_filter.filter_version("thrusts")]
+    assert all("filter_version" not in r["provenance"] for r in records if not r["safety_filter"])
     leaderboard.main(argv)
     assert len(read_jsonl(jsonl)) == 2  # the same version: reused
     # A new version for another action type leaves the thrusts records as they are.
@@ -231,7 +229,8 @@ def test_a_resume_flies_filtered_episodes_of_another_filter_version_again(tmp_pa
     leaderboard.main(argv)
     records = read_jsonl(jsonl)
     assert len(records) == 3 and sum(not r["safety_filter"] for r in records) == 1
-    assert records[-1]["safety_filter"] and records[-1]["filter_version"] == safety_filter.FILTER_VERSIONS["thrusts"]
+    assert records[-1]["safety_filter"]
+    assert records[-1]["provenance"]["filter_version"] == safety_filter.FILTER_VERSIONS["thrusts"]
     with pytest.raises(ValueError, match="no safety filter version for action type 'rpm'"):
         safety_filter.filter_version("rpm")
 

@@ -8,6 +8,7 @@ import gymnasium as gym
 import pytest
 from conftest import assert_sb3_agrees
 
+import hunt_env
 import policies
 from eval.entries import discover_policies
 from policies.learned import read_meta
@@ -16,19 +17,30 @@ HERE = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SHIPPED = [e for e in discover_policies(os.path.join(HERE, "checkpoints")) if ":" in e.spec]
 
 
-def test_every_shipped_checkpoint_is_found():
-    names = sorted(os.path.relpath(e.spec.partition(":")[2], HERE) for e in SHIPPED)
-    assert "checkpoints/dagger_forest_speed_ctbr.zip" in names
-    assert "checkpoints/ppo_traverse_velocity/model.zip" in names
-    assert "checkpoints/ppo_traverse_cruise/model.zip" in names
-    assert "checkpoints/ppo_traverse_10hz/model.zip" in names
-    assert "checkpoints/ppo_traverse_256/model.zip" in names
-    assert "checkpoints/ppo_traverse_256_anneal/model.zip" in names
-    assert "checkpoints/ppo_traverse_ctbr/model.zip" in names
-    assert "checkpoints/ppo_traverse_ctbr_long/model.zip" in names
-    assert "checkpoints/ppo_forest_cruise/model.zip" in names
-    assert "checkpoints/ppo_forest_ctbr/model.zip" not in names  # the 100 k-step run it replaced
-    assert len(names) == 17
+#: The release's shipped set: one folder per policy, the best of each family.
+SHIPPED_SET = {
+    "bc_traverse_ctbr": ("bc", ("HuntTraverse-v0",), {"action_type": "ctbr"}),
+    "dagger_all_ctbr": ("dagger", None, {"action_type": "ctbr"}),
+    "dagger_all_velocity": ("dagger", None, {"action_type": "velocity"}),
+    "dagger_forest_speed_ctbr": ("dagger", ("HuntForest-v0",), {"action_type": "ctbr"}),
+    "ppo_ft_forest_ctbr": ("ppo", ("HuntForest-v0",), {"action_type": "ctbr"}),
+    "ppo_traverse_ctbr_long": ("ppo", ("HuntTraverse-v0",), {"action_type": "ctbr", "ctrl_freq": 10, "depth_rate": 10}),
+}
+
+
+def test_the_shipped_set_is_one_folder_per_policy():
+    found = {os.path.relpath(e.spec.partition(":")[2], HERE): e for e in SHIPPED}
+    assert sorted(found) == sorted(f"checkpoints/{name}/model.zip" for name in SHIPPED_SET)
+    for name, (prefix, envs, interface) in SHIPPED_SET.items():
+        entry = found[f"checkpoints/{name}/model.zip"]
+        assert entry.spec.partition(":")[0] == prefix
+        assert entry.envs == (envs or tuple(hunt_env.ENV_IDS)), name
+        # the interface it was trained with, rates included: it flies at them on the board
+        assert entry.env_kwargs == interface, name
+        folder = os.path.join(HERE, "checkpoints", name)
+        assert {"model.zip", "config.json", "README.md"} <= set(os.listdir(folder)), name
+    # nothing but the shipped folders (and no loose zip) under checkpoints/
+    assert sorted(os.listdir(os.path.join(HERE, "checkpoints"))) == sorted(SHIPPED_SET)
 
 
 @pytest.mark.parametrize("entry", SHIPPED, ids=lambda e: os.path.relpath(e.spec.partition(":")[2], HERE))

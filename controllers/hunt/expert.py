@@ -274,11 +274,17 @@ class HuntExpert:
         """
         published = env.unwrapped.published
         if config is None:
-            overrides.setdefault("heading", "free_space" if published.task.name == "HuntTraverse-v0" else "takeoff")
-            config = HuntExpertConfig(**overrides)
+            config = cls.config_for(published.task.name, **overrides)
         elif overrides:
             config = replace(config, **overrides)
         return cls(published, config)
+
+    @staticmethod
+    def config_for(task_name: str, **overrides) -> HuntExpertConfig:
+        """The configuration :meth:`for_env` builds for the task ``task_name`` (the
+        expert's identity on a board: ``eval.provenance``)."""
+        overrides.setdefault("heading", "free_space" if task_name == "HuntTraverse-v0" else "takeoff")
+        return HuntExpertConfig(**overrides)
 
     # ------------------------------------------------------------------ lifecycle
     def reset(self, seed: int | None = None) -> None:
