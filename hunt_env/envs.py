@@ -118,8 +118,18 @@ _ARGS = """
 """
 
 
+_VERSIONS = """
+    ## Version History
+
+    * v0: release 1.0, task version 1 (``hunt_env.tasks.TASK_VERSIONS["{env_id}"]``), which
+      covers the 0.x history summarised in ``CHANGELOG.md``.  The id stays ``-v0`` for
+      release 1.0; a later change of the task's behaviour (scene generation, dynamics,
+      sensors, reward, scoring) bumps it to ``-v1`` and is listed here.
+"""
+
+
 def _doc(env_id: str, description: str, rewards: str, start: str, end: str) -> str:
-    """The environment's documentation in Gymnasium's sections."""
+    """The environment's documentation in Gymnasium's sections, its version history last."""
     return (
         f"\n    ## Description\n\n    {description}\n"
         + _SPACES
@@ -127,6 +137,7 @@ def _doc(env_id: str, description: str, rewards: str, start: str, end: str) -> s
         + f"\n    ## Starting State\n\n    {start}\n"
         + f"\n    ## Episode End\n\n    {end}\n"
         + _ARGS.replace("{env_id}", env_id)
+        + _VERSIONS.replace("{env_id}", env_id)
     )
 
 
