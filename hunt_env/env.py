@@ -17,7 +17,15 @@ from hunt_env.clearance import Clearance
 from hunt_env.contract import DETECTOR_IMAGE_SIZE
 from hunt_env.frames import quat_from_yaw, rotz
 from hunt_env.latency import CommandDelayLine, TruthHistory
-from hunt_env.realism import PlantParams, RealismParams, command_delay_steps, draw_plant, effect_rng, resolve
+from hunt_env.realism import (
+    KNOBS,
+    PlantParams,
+    RealismParams,
+    command_delay_steps,
+    draw_plant,
+    effect_rng,
+    resolve,
+)
 from hunt_env.scenes.base import Obstacle, Scene, Target, TargetPath
 from hunt_env.sensors.attitude import AttitudeSensor
 from hunt_env.sensors.barometer import Barometer
@@ -133,6 +141,27 @@ def _detector_params(miss_rate, false_positive_rate) -> DetectorParams:
     return DetectorParams(**{k: check_in_range(k, v, 0.0, 1.0) for k, v in rates.items() if v is not None})
 
 
+def _check_realism_keywords(cls: str, realism_overrides: dict) -> None:
+    """Every keyword past the named ones must be a realism knob (a field of
+    :class:`~hunt_env.realism.RealismParams`); a ``TypeError``, as for any unexpected
+    keyword argument, names the others and lists the knobs."""
+    unknown = sorted(set(realism_overrides) - set(KNOBS))
+    if unknown:
+        raise TypeError(
+            f"{cls}() got unexpected keyword argument(s) {unknown}; besides its named arguments it takes "
+            f"the realism knobs, the fields of hunt_env.realism.RealismParams: {', '.join(KNOBS)}"
+        )
+
+
+def _world_offset(world_offset) -> tuple[float, float, float]:
+    """Checked ``(dx [m], dy [m], dyaw [rad])``.  A test hook: the whole scene and the
+    take-off pose are rigidly translated and rotated; observations must not change
+    (nothing global reaches them)."""
+    if len(world_offset) != 3:
+        raise ValueError(f"world_offset must be (dx, dy, dyaw), got {world_offset!r}")
+    return tuple(float(v) for v in world_offset)
+
+
 def _observation_space(camera: CameraParams, depth: bool) -> spaces.Dict:
     """The Dict observation space (see the environments' documentation)."""
     obs = {
@@ -184,32 +213,21 @@ class HuntEnv(gym.Env):
         world_offset: tuple[float, float, float] = (0.0, 0.0, 0.0),
         *,
         realism: str | RealismParams = "ideal",
-        depth_latency: float | None = None,
-        odometry_latency: float | None = None,
-        detector_latency: float | None = None,
-        imu_latency: float | None = None,
-        attitude_latency: float | None = None,
-        barometer_latency: float | None = None,
-        command_delay: float | None = None,
-        mass_mismatch: float | None = None,
-        thrust_mismatch: float | None = None,
-        motor_tau_mismatch: float | None = None,
-        yaw_torque_mismatch: float | None = None,
-        drag_mismatch: float | None = None,
-        max_wind_speed: float | None = None,
-        gust_intensity: float | None = None,
-        barometer_airspeed_coefficient: float | None = None,
-        detector_min_box: float | None = None,
-        miss_burst_frames: float | None = None,
-        false_positive_burst_frames: float | None = None,
-        odometry_frame_average: bool | None = None,
-        odometry_scale_bias: float | None = None,
-        odometry_dropout_rate_gain: float | None = None,
-        odometry_dropout_burst_frames: float | None = None,
-        imu_noise_density: bool | None = None,
-        camera_mismatch: float | None = None,
-        depth_edge_rate: float | None = None,
+        **realism_overrides: float | bool | None,
     ):
+        """The environment flying ``task`` (an id of ``hunt_env.ENV_IDS``); every keyword is
+        documented in the Arguments section of the ``Hunt*-v0`` environments
+        (``help(hunt_env.envs.HuntForestEnv)``).
+
+        :param realism: a preset of :data:`hunt_env.realism.PRESETS` (``"ideal"``,
+            ``"field"``) or a :class:`~hunt_env.realism.RealismParams`.
+        :param realism_overrides: fields of :class:`~hunt_env.realism.RealismParams`
+            overriding the preset's value (``None``: the preset's), e.g.
+            ``gym.make("HuntForest-v0", realism="field", command_delay=0.03)``; resolved
+            by :func:`hunt_env.realism.resolve`, each value checked (a ``ValueError`` names
+            the field).  Any other keyword raises ``TypeError`` naming it.
+        """
+        _check_realism_keywords(type(self).__name__, realism_overrides)
         check_choice("task", task, tuple(TASKS))
         ctrl_freq, physics_freq, self.substeps = _rates(ctrl_freq, physics_freq)
         if renderer not in _RENDERERS:
@@ -225,34 +243,7 @@ class HuntEnv(gym.Env):
         #: Latency, command delay, mismatch, wind and perception statistics
         #: (:mod:`hunt_env.realism`), fixed for the environment's life; ``plant`` is the
         #: episode's true vehicle and ``wind`` its wind (never published).
-        self.realism = resolve(
-            realism,
-            depth_latency=depth_latency,
-            odometry_latency=odometry_latency,
-            detector_latency=detector_latency,
-            imu_latency=imu_latency,
-            attitude_latency=attitude_latency,
-            barometer_latency=barometer_latency,
-            command_delay=command_delay,
-            mass_mismatch=mass_mismatch,
-            thrust_mismatch=thrust_mismatch,
-            motor_tau_mismatch=motor_tau_mismatch,
-            yaw_torque_mismatch=yaw_torque_mismatch,
-            drag_mismatch=drag_mismatch,
-            max_wind_speed=max_wind_speed,
-            gust_intensity=gust_intensity,
-            barometer_airspeed_coefficient=barometer_airspeed_coefficient,
-            detector_min_box=detector_min_box,
-            miss_burst_frames=miss_burst_frames,
-            false_positive_burst_frames=false_positive_burst_frames,
-            odometry_frame_average=odometry_frame_average,
-            odometry_scale_bias=odometry_scale_bias,
-            odometry_dropout_rate_gain=odometry_dropout_rate_gain,
-            odometry_dropout_burst_frames=odometry_dropout_burst_frames,
-            imu_noise_density=imu_noise_density,
-            camera_mismatch=camera_mismatch,
-            depth_edge_rate=depth_edge_rate,
-        )
+        self.realism = resolve(realism, **realism_overrides)
         self.spec_task = _task_spec(
             task, camera_mount, density, speed=speed, altitude=altitude, time_limit=time_limit, hold_time=hold_time
         )
@@ -260,11 +251,7 @@ class HuntEnv(gym.Env):
         # episode flies unless its reset options say otherwise.
         self._made_task = self._curriculum_task = self.spec_task
         sensors = SensorParams(detector=_detector_params(miss_rate, false_positive_rate))
-        # Test hook: rigidly translate (x, y) and rotate (yaw) the whole scene and the
-        # take-off pose; observations must not change (nothing global reaches them).
-        if len(world_offset) != 3:
-            raise ValueError(f"world_offset must be (dx, dy, dyaw), got {world_offset!r}")
-        self._offset = tuple(float(v) for v in world_offset)
+        self._offset = _world_offset(world_offset)
 
         self.vehicle = vehicle if vehicle is not None else VehicleParams()
         self.camera = CameraParams(width=w, height=h, pitch=MOUNTS[self.spec_task.camera_mount])
@@ -282,27 +269,39 @@ class HuntEnv(gym.Env):
         self.published.depth_enabled = self.depth_enabled
         self._make_sensors(sensors, noise_scale)
         self.task = make_task(self.spec_task, self.ctrl_dt)
+        self._make_spaces()
+        self.world = World(self.vehicle, physics_freq, gui=(render_mode == "human"), renderer=renderer)
+        self._init_episode_state()
+        self._make_delay_lines()
 
+    def _make_spaces(self) -> None:
+        """The action and observation spaces, and the bounds observations are clipped to."""
         self.action_space = self._action.space()
         self.observation_space = _observation_space(self.camera, self.depth_enabled)
         self._obs_bounds = {k: (s.low, s.high) for k, s in self.observation_space.spaces.items()}
 
-        self.world = World(self.vehicle, physics_freq, gui=(render_mode == "human"), renderer=renderer)
+    def _init_episode_state(self) -> None:
+        """What each :meth:`reset` draws anew, as it stands before the first one."""
         self._sensor_rng = np.random.default_rng()
         self.scene = None
         self.plant = PlantParams.nominal(self.vehicle)
         self._R_mount = None  # the true camera mount's rotation from the published one
         self._edge_rng = None  # the depth edge artefacts' stream while they are on
         self.wind = None  # a hunt_env.wind.Wind while an episode has wind
+
+    def _make_delay_lines(self) -> None:
+        """The pipeline's timing from ``realism``: the truth history the delayed sensor
+        streams read and the command delay line (each only where a delay is set: the
+        ideal path runs as it always did), published in ``published.latencies`` and
+        ``published.command_delay``."""
         self._latency = self.realism.latencies
         # The VO frame average reads the truth a frame interval before its frame.
-        self._frame_interval = 1.0 / depth_rate
+        self._frame_interval = 1.0 / self.depth_rate
         horizon = self.realism.max_latency + (self._frame_interval if self.realism.odometry_frame_average else 0.0)
-        # Delay lines only where a delay is set: the ideal path runs as it always did.
         self._history = TruthHistory(self.ctrl_dt, horizon) if horizon > 0 else None
-        delay_steps = command_delay_steps(self.realism, physics_freq)
+        delay_steps = command_delay_steps(self.realism, self.physics_freq)
         self._commands = CommandDelayLine(delay_steps) if delay_steps > 0 else None
-        self._command_delay = delay_steps / physics_freq
+        self._command_delay = delay_steps / self.physics_freq
         self.published.latencies = dict(self._latency)
         self.published.command_delay = self._command_delay
 

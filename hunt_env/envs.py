@@ -90,8 +90,10 @@ _ARGS = """
     | camera_mismatch | float | 0 / 0.0175 | true camera mount's rotation error, +- per body axis [rad] (1 deg) |
     | depth_edge_rate | float | 0 / 0.5 | share of depth-edge pixels with an artefact: half none, half flying |
 
-    The rows after ``realism`` are keyword-only knobs over its preset (default column:
-    the "ideal" / "field" value; ``hunt_env.realism``).  The observation at ``t`` holds each
+    The rows after ``realism`` are the fields of ``hunt_env.realism.RealismParams``, each
+    a keyword overriding its preset's value (default column: the "ideal" / "field" value;
+    ``gym.make("{env_id}", realism="field", command_delay=0.03)``: the field preset with
+    a 30 ms command delay).  The observation at ``t`` holds each
     sensor's reading of the state at ``t - latency`` (interpolated between control steps);
     a camera frame is captured its latency before it is delivered and held until the
     next.  The mismatch factors are drawn uniformly once per episode from the seed;

@@ -315,6 +315,13 @@ def test_unknown_realism_knob_is_named():
         RealismParams(thrust_mismatch=0.6)
 
 
+def test_an_unknown_environment_keyword_is_named_with_the_knobs():
+    with pytest.raises(TypeError, match=r"^HuntForestEnv\(\) got unexpected keyword argument\(s\) \['ctrl_frq'\];"):
+        gym.make("HuntForest-v0", realism="field", ctrl_frq=50.0)
+    with pytest.raises(TypeError, match=r"\['wind'\]; .*RealismParams: depth_latency, .*, depth_edge_rate$"):
+        HuntEnv("HuntForest-v0", depth=False, wind=3.0)
+
+
 @pytest.mark.parametrize("env_id", ["HuntForest-v0", "HuntPursuit-v0"])
 def test_gymnasium_check_env_under_field_realism(env_id):
     env = gym.make(env_id, realism="field")

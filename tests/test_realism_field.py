@@ -482,8 +482,13 @@ def test_a_dropout_share_above_what_its_bursts_reach_lengthens_them():
 
 def test_every_knob_is_a_documented_keyword():
     keywords = inspect.signature(HuntEnv).parameters
+    assert keywords["realism_overrides"].kind is inspect.Parameter.VAR_KEYWORD
+    env = HuntEnv("HuntForest-v0", depth=False, **{knob: getattr(FIELD, knob) for knob in KNOBS})
+    try:
+        assert env.realism == FIELD
+    finally:
+        env.close()
     for knob in KNOBS:
-        assert keywords[knob].kind is inspect.Parameter.KEYWORD_ONLY and keywords[knob].default is None, knob
         for cls in ENV_CLASSES.values():
             assert f"| {knob} |" in cls.__doc__ or f" {knob}," in cls.__doc__ or f", {knob} |" in cls.__doc__, knob
 
