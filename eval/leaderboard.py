@@ -11,7 +11,8 @@ Cells are every registered environment x every available policy (``hunt``, ``hov
 the CBF safety filter (``--no-safety-filter``: without only).  On top of the board:
 
 * success against commanded speed (env keyword ``speed``) on HuntTraverse-v0 and
-  HuntForest-v0 for every policy, the figure of the high-speed-flight literature;
+  HuntForest-v0 for the expert and every checkpoint, the figure of the
+  high-speed-flight literature;
 * the HUNT expert's simulated Table I columns (velocity, effort, pitch: mean of the
   per-episode mean and max) beside the paper's field values;
 * the field section (``--field``, on by default with ``--suite standard``): every board
@@ -19,26 +20,37 @@ the CBF safety filter (``--no-safety-filter``: without only).  On top of the boa
   latency, command delay, a mismatched plant, wind, coarser perception), and per cell
   and per policy the success drop and crash rise from ideal to field, paired by seed.
 
-Suites (``--episodes``/``--speeds`` override them).  Episode counts with the three
-baselines and the five shipped checkpoints (each on its own task), with and without the
-safety filter; wall times measured with 2 worker processes on 2 cores:
+Suites (``--episodes``/``--speeds`` override them):
 
-============  ==============  ==================  ====================================
-suite         seeds per cell  sweep speeds [m/s]  episodes, wall time on 2 cores
-============  ==============  ==================  ====================================
-``short``     2               2, 4, 8             168 episodes, 295-339 s (5-6 min)
-``standard``  20              2, 4, 6, 8          2120 episodes, 4047 s (67 min)
-============  ==============  ==================  ====================================
+============  ==============  =======================================================
+suite         seeds per cell  what it flies
+============  ==============  =======================================================
+``short``     2               the board cells only: every policy on every task it flies,
+                              with and without the filter (no sweep, no field section)
+``standard``  20              the board cells; the sweep at 4, 6 and 8 m/s on
+                              HuntTraverse-v0 and HuntForest-v0 for the expert and every
+                              checkpoint (the baselines do not depend on the speed:
+                              :data:`SWEEP_SKIPS`), with and without the filter; the
+                              field section (every board cell again under ``"field"``)
+============  ==============  =======================================================
 
-A sweep point at the task's own speed (2 m/s for both) is the board cell itself.  Each
-shipped checkpoint adds its cells.  The field section adds one episode per board episode
-(the standard figures above predate it).
+A sweep point at the task's own speed (2 m/s for both) is the board cell itself.  The
+episode counts and wall times of the shipped board are on its page
+(``docs/leaderboard/leaderboard.md``) and in ``docs/benchmarks.md``.
+
+Every record carries its provenance (:mod:`eval.provenance`): ``--resume`` reuses a
+record only while its provenance equals what the current code writes, so a board may be
+flown in several invocations and a changed checkpoint, expert, task version or filter
+version flies exactly its own episodes again.  A checkpoint flies with the interface it
+was trained with (:data:`eval.entries.INTERFACE_KWARGS`: action type, control and depth
+rates), and the board shows each row's rate.
 
 Outputs in ``--out``: ``leaderboard.md`` (with ``success_rates.png`` and
 ``speed_sweep.png`` beside it), ``leaderboard.html`` (self-contained: the plots embedded
 as base64 PNG), ``leaderboard.json`` (same seeds, same numbers: wall-clock figures live
 under its ``timings`` key only), ``episodes.jsonl`` (every episode; ``--resume`` reuses
-them) and ``config.json``.  The pages are laid out by :mod:`eval.board_page`.
+them, and unpacks an ``episodes.jsonl.gz`` where only the archive is there, as in the
+shipped ``docs/leaderboard/``) and ``config.json``.  The pages are laid out by :mod:`eval.board_page`.
 
 The board records its command as it was typed in the working folder, except ``--out``:
 an absolute ``--out`` inside the working folder is recorded relative to it (``--out
@@ -365,6 +377,18 @@ def _earlier_invocations(out: str) -> list[dict]:
     return []
 
 
+def _unpack_episodes(jsonl: str) -> None:
+    """A board shipped with its episodes as ``episodes.jsonl.gz`` (``docs/leaderboard/``)
+    resumes from them: unpack it to ``jsonl`` when only the archive is there."""
+    import gzip
+
+    packed = jsonl + ".gz"
+    if os.path.exists(jsonl) or not os.path.exists(packed):
+        return
+    with gzip.open(packed, "rt") as f:
+        write_text_atomic(jsonl, f.read())
+
+
 def _run_missing(args: Args, specs: dict[str, EpisodeSpec], board_cells: int) -> tuple[dict[str, dict], int]:
     """Every episode's record: those already in ``<out>/episodes.jsonl`` on a ``--resume``,
     the others run now (appended as they finish).  Returns the records by key and how many
@@ -377,6 +401,8 @@ def _run_missing(args: Args, specs: dict[str, EpisodeSpec], board_cells: int) ->
     episode: changing a checkpoint, the expert's configuration, a task's version or the
     filter's version flies exactly the affected episodes again."""
     jsonl = os.path.join(args.out, "episodes.jsonl")
+    if args.resume:
+        _unpack_episodes(jsonl)
     current = {k: provenance(s.env_id, s.env_kwargs, s.policy, s.safety_filter) for k, s in specs.items()}
     records: dict[str, dict] = {}
     stale = 0

@@ -1,7 +1,9 @@
-"""Turn a run of ``eval.run`` into per-episode plots.
+"""Turn a run of ``eval.run`` into per-episode plots, and the board into the README's
+results and the model cards (``--readme``, ``--model-cards``: :mod:`eval.release`).
 
 Usage::
 
+    python -m eval.report --readme --model-cards            # README results and model cards, from the board
     python -m eval.report runs/forest-hunt                 # every episode, into runs/forest-hunt/plots/
     python -m eval.report runs/forest-hunt --seeds 2000000,2000003 --out /tmp/plots
 
@@ -84,8 +86,37 @@ def report(args: Args) -> list[str]:
     return written
 
 
+def publish(argv: list[str]) -> list[str]:
+    """``--readme`` / ``--model-cards``: write the README's results block and the shipped
+    policies' model cards from the board (:mod:`eval.release`); return what was written."""
+    import argparse
+
+    from eval import release
+
+    parser = argparse.ArgumentParser(prog="python -m eval.report", description=release.__doc__.split("\n")[0])
+    parser.add_argument("--readme", action="store_true", help="rewrite README.md's results block from the board")
+    parser.add_argument("--model-cards", action="store_true", help="write checkpoints/<name>/README.md")
+    parser.add_argument("--board", default=release.BOARD_JSON, help="the board's leaderboard.json")
+    parser.add_argument("--readme-path", default="README.md", help="the README to rewrite")
+    parser.add_argument("--checkpoints", default="checkpoints", help="the folder of shipped policies")
+    args = parser.parse_args(argv)
+    written = []
+    try:
+        if args.readme and release.update_readme(args.readme_path, args.board):
+            written.append(args.readme_path)
+        if args.model_cards:
+            written += release.write_model_cards(args.board, args.checkpoints)
+    except (OSError, ValueError) as exc:
+        raise SystemExit(f"eval.report: {exc}") from None
+    print(f"eval.report: wrote {', '.join(written) if written else 'nothing (already current)'}")
+    return written
+
+
 def main(argv=None) -> list[str]:
     """Entry point of ``python -m eval.report`` (``argv`` for tests)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if {"--readme", "--model-cards"} & set(argv):
+        return publish(argv)
     return report(parse_args(Args, argv, description=__doc__, prog="python -m eval.report"))
 
 

@@ -102,3 +102,18 @@ def test_rates_are_the_ones_flown():
     p = provenance("HuntTraverse-v0", {"ctrl_freq": 10, "depth_rate": 10, "realism": "field"}, "hover", True)
     assert p["rates"] == {"ctrl_freq": 10.0, "depth_rate": 10.0} and p["realism"] == "field"
     assert p["filter_version"] >= 1
+
+
+def test_a_board_resumes_from_its_packed_episodes(tmp_path):
+    """The shipped board keeps its episodes as episodes.jsonl.gz: --resume unpacks it and
+    flies nothing that is current."""
+    import gzip
+
+    jsonl, out = _board(tmp_path)
+    with open(jsonl, "rb") as f, gzip.open(jsonl + ".gz", "wb") as g:
+        g.write(f.read())
+    os.remove(jsonl)
+    _board(tmp_path)
+    assert len(read_jsonl(jsonl)) == 4
+    with open(os.path.join(out, "leaderboard.json")) as f:
+        assert json.load(f)["timings"]["invocations"][-1]["episodes_run"] == 0
