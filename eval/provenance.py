@@ -34,12 +34,9 @@ _REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def _package_version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
+    from hunt_env import __version__
 
-    try:
-        return version("hunt-gym")
-    except PackageNotFoundError:  # run from a checkout that was never installed
-        return "unknown"
+    return __version__
 
 
 PACKAGE_VERSION = _package_version()

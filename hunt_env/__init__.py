@@ -15,7 +15,10 @@ from hunt_env.env import HuntEnv, PublishedParams
 from hunt_env.envs import ENV_CLASSES
 from hunt_env.wrappers import FlattenHuntObservation
 
-__all__ = ["HuntEnv", "PublishedParams", "FlattenHuntObservation", "ENV_IDS"]
+__all__ = ["HuntEnv", "PublishedParams", "FlattenHuntObservation", "ENV_IDS", "__version__"]
+
+#: The package version (``setup.cfg`` reads it; history in ``CHANGELOG.md``).
+__version__ = "1.0.0"
 
 ENV_IDS = tuple(ENV_CLASSES)
 
