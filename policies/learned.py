@@ -1,4 +1,4 @@
-"""Learned policies: SB3 PPO zips from ``train.ppo`` and ``train.distill``, as Policies.
+"""Learned policies: SB3 PPO zips from ``train.ppo`` and ``train.student``, as Policies.
 
 Specs (registered by :mod:`policies` on import): ``ppo:<zip>``, ``bc:<zip>``, ``dagger:<zip>``.
 All three are the same file format, a stable-baselines3 ``PPO`` zip (so a distilled

@@ -14,8 +14,8 @@ import pytest
 import hunt_env
 from policies import registry
 from policies.learned import CheckpointError, LearnedPolicy, load_learned, read_meta
-from train.common import obs_norm_dict, policy_meta
-from train.distill import make_student, save_student
+from train.common import _SpacesEnv, obs_norm_dict, policy_meta, write_policy_zip
+from train.convert import convert
 
 
 @pytest.fixture(scope="module")
@@ -27,20 +27,27 @@ def env():
 
 @pytest.fixture(scope="module")
 def saved(env, tmp_path_factory):
-    """A small random student with non-trivial normalisation, saved to a zip."""
+    """A small random policy of the older layout (SB3's ``MlpPolicy``, VecNormalize
+    statistics in ``hunt_gym.json``, as ``train.ppo`` writes it) with non-trivial
+    normalisation, made self-contained by ``train.convert`` as the shipped zips are."""
     import torch as th
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv
 
     th.manual_seed(0)
     flat = hunt_env.FlattenHuntObservation(env)
     dim = flat.observation_space.shape[0]
-    model = make_student(dim, (32, 32), (16,), "relu")
+    venv = DummyVecEnv([lambda: _SpacesEnv(dim)])
+    policy_kwargs = {"net_arch": {"pi": [32, 32], "vf": [16]}, "activation_fn": th.nn.ReLU}
+    model = PPO("MlpPolicy", venv, policy_kwargs=policy_kwargs, device="cpu")
     rng = np.random.default_rng(0)
     norm = obs_norm_dict(rng.normal(0, 0.1, dim), rng.uniform(0.5, 2.0, dim))
     meta = policy_meta(
         "bc", "HuntForest-v0", {"action_type": "ctbr"}, env, {"pi": [32, 32], "vf": [16]}, "relu", norm, {"test": True}
     )
     path = str(tmp_path_factory.mktemp("learned") / "student.zip")
-    save_student(model, path, meta)
+    write_policy_zip(model, path, meta)
+    convert(path, path)
     return path, model, meta
 
 
@@ -78,8 +85,6 @@ def test_saved_student_reloads_and_predicts_identically(env, saved):
 
 
 def test_conversion_refuses_a_converted_zip(saved, tmp_path):
-    from train.convert import convert
-
     path, _, _ = saved
     with pytest.raises(CheckpointError, match="already self-contained"):
         convert(path, str(tmp_path / "again.zip"))

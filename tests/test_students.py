@@ -336,22 +336,98 @@ def test_task_balance_scales_the_loss_by_the_task_weight(dataset):
 
 
 def test_dagger_round_passes_the_speed_gate_to_the_collection(dataset, monkeypatch, tmp_path):
+    """Every task's round flies the student expert-gated (beta 0) on DAgger seeds; with
+    --gate-speed-ref an episode commanded above the reference speed has its gate scaled by
+    ref / speed, one at the task's own speed or slower keeps the round's gate."""
     from types import SimpleNamespace
 
     from train import distill
 
+    assert student.speed_gate(0.6, None, 2.0) == 0.6  # the task's own speed
+    assert student.speed_gate(0.6, 1.5, 2.0) == 0.6
+    assert student.speed_gate(0.6, 8.0, 2.0) == pytest.approx(0.15)
+    assert student.speed_gate(0.6, 8.0, None) == 0.6
     seen = []
 
-    def collect(dargs, seeds, rnd, beta, spec, desc=""):
-        seen.append(dargs)
+    def fly_labelled(options, env_id, flights, rnd, desc=""):
+        seen.append((env_id, rnd, list(flights)))
         return [], []
 
-    monkeypatch.setattr(distill, "collect", collect)
-    args = student.Args(data=(dataset,), gate=0.5, gate_growth=1.0, gate_speed_ref=3.0, workers=0)
+    monkeypatch.setattr(distill, "fly_labelled", fly_labelled)
+    args = student.Args(data=(dataset,), gate=0.5, gate_growth=1.0, gate_speed_ref=3.0, dagger_episodes=12, seed=2,
+                        workers=0)  # fmt: skip
     run = SimpleNamespace(args=args, env_ids=["HuntForest-v0", "HuntUrban-v0"], obs_dim=218, candidates=str(tmp_path))
     assert student._dagger_round(run, [], 2, str(tmp_path / "s.zip")) == ([], [])
-    got = [(d.env, d.gate, d.gate_speed_ref) for d in seen]
-    assert got == [("HuntForest-v0", 0.5, 3.0), ("HuntUrban-v0", 0.5, 3.0)]
+    assert [(env_id, rnd) for env_id, rnd, _ in seen] == [("HuntForest-v0", 2), ("HuntUrban-v0", 2)]
+    for _, _, flights in seen:
+        seeds = [s for s, _, _ in flights]
+        assert seeds == list(range(student.DAGGER_SEED_OFFSET + 12, student.DAGGER_SEED_OFFSET + 24))
+        speeds = [kw.get("speed") for _, kw, _ in flights]
+        assert any(v is None for v in speeds) and any(v is not None and v > 3.0 for v in speeds)
+        for s, kw, lab in flights:
+            v = kw.get("speed")
+            assert kw["action_type"] == "velocity" and lab.student == f"dagger:{tmp_path / 's.zip'}"
+            assert lab.beta == 0.0 and lab.coin_seed == 2 * student.COIN_SEED_STRIDE + s and lab.noise_std == 0.0
+            assert lab.gate == pytest.approx(0.5 if v is None or v <= 3.0 else 0.5 * 3.0 / v)
+
+
+def test_mlp_fit_drives_the_loss_down_on_a_synthetic_dataset():
+    """The MLP student (flat features, no depth) regresses a smooth function of its inputs:
+    the per-entry squared error of the fitted network ends below 0.01."""
+    rng = np.random.default_rng(0)
+    X = rng.normal(0, 1, (512, STATE_DIM)).astype(np.float32)
+    Y = np.tanh(X @ rng.normal(0, 0.4, (STATE_DIM, 4))).astype(np.float32)
+    episodes = [{"env_id": "HuntForest-v0", "obs": X[i : i + 64], "labels": Y[i : i + 64],
+                 "tracking": np.zeros(64, np.uint8)} for i in range(0, 512, 64)]  # fmt: skip
+    args = student.Args(data=("d.npz",), arch="mlp", net_arch=(64, 64), batch_size=64, lr=3e-3, tracking_weight=1.0,
+                        progress=False)  # fmt: skip
+    model, kwargs = student.make_student(args, STATE_DIM, np.zeros(4), 20.0)
+    assert kwargs["features_extractor_kwargs"]["encoder"] == "flat"
+    student.set_normalization(model.policy, episodes)
+    losses = student.fit(model.policy, episodes, args, 60, "test")
+    assert losses[-1] < 0.2 * losses[0], losses
+    with th.no_grad():
+        latent = model.policy.mlp_extractor.forward_actor(model.policy.features_extractor(th.as_tensor(X)))
+        pred = model.policy.action_net(latent).numpy()
+    assert np.mean((pred - Y) ** 2) < 0.01  # the labels' own mean square is 0.66
+    assert losses[-1] == pytest.approx(4 * np.mean((pred - Y) ** 2), rel=0.25)  # summed over the 4 entries
+
+
+def test_one_mlp_ctbr_dagger_round_completes(dataset, tmp_path):
+    """The MLP ctbr student through BC and one expert-gated round: the expert labelled
+    every step of the student's episode, both flew, the seeds are DAgger's train seeds,
+    and the student is an MLP zip that policies.load flies."""
+    import json
+
+    from train.distill import load_dataset
+
+    out = str(tmp_path)
+    history = student.main(
+        ["--data", dataset, "--arch", "mlp", "--action-type", "ctbr", "--method", "dagger", "--epochs", "2",
+         "--dagger-epochs", "1", "--dagger-rounds", "1", "--dagger-episodes", "1", "--val-episodes", "0",
+         "--workers", "0", "--env-kwargs", '{"time_limit": 2.0}', "--net-arch", "32", "--out", out, "--name", "tiny",
+         "--no-progress"]
+    )  # fmt: skip
+    assert [r["round"] for r in history["rounds"]] == [0, 1] and history["selected_round"] == 1
+    assert history["rounds"][1]["episodes"] == 1 and 0.0 < history["rounds"][1]["expert_share"] < 1.0
+    config = json.load(open(os.path.join(out, "tiny_config.json")))
+    assert config["method"] == "dagger" and config["arch"] == "mlp" and config["env_kwargs"] == {"time_limit": 2.0}
+    arrays, meta = load_dataset(os.path.join(out, "tiny_rounds", "round1_HuntForest-v0_data.npz"))
+    assert meta["action_type"] == "ctbr"
+    np.testing.assert_array_equal(arrays["ep_round"], [1])
+    np.testing.assert_array_equal(arrays["ep_beta"], [0.0])
+    n = len(arrays["obs"])
+    assert n > 10 and np.all(np.isfinite(arrays["actions"]))
+    assert 0 < arrays["expert_acted"].sum() < n
+    assert arrays["ep_seed"][0] == student.DAGGER_SEED_OFFSET  # train suite, clear of the expert data's
+    env = gym.make("HuntForest-v0", action_type="ctbr")
+    try:
+        pol = policies.load(f"dagger:{os.path.join(out, 'tiny.zip')}", env)
+        assert type(pol.sb3_policy).__name__ == "HuntMlpPolicy" and not pol.recurrent
+        obs, _ = env.reset(seed=1_000_002)
+        assert pol.act(obs).shape == (4,)
+    finally:
+        env.close()
 
 
 def test_validation_flies_every_task_at_every_val_speed(dataset, tmp_path, monkeypatch):

@@ -1,29 +1,20 @@
-"""train.distill: BC drives its loss down on a synthetic dataset, the dataset format
-round-trips (and an interrupted write leaves nothing), one tiny DAgger round completes
-with expert-shadowed labels, and training never draws a test seed."""
+"""train.distill, the data step: the dataset format round-trips (and an interrupted write
+leaves nothing), the expert's episodes land in it with their seeds and speeds, training
+never draws a test seed, and ``--method bc|dagger`` stops naming ``train.student``."""
 
 from __future__ import annotations
 
 import json
 import os
 import re
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 
 from train.common import TrainSeeds, write_policy_zip
-from train.distill import Args, load_dataset, main, make_student, save_dataset, train_bc
-
-
-def test_bc_drives_the_loss_down_on_a_synthetic_dataset():
-    rng = np.random.default_rng(0)
-    X = rng.normal(0, 1, (512, 20)).astype(np.float32)
-    W = rng.normal(0, 0.4, (20, 4))
-    Y = np.tanh(X @ W).astype(np.float32)
-    model = make_student(20, (64, 64), (16,), "relu")
-    losses = train_bc(model.policy, X, Y, epochs=60, batch_size=64, lr=3e-3, seed=0)
-    assert losses[-1] < 0.2 * losses[0], losses
-    assert losses[-1] < 0.02
+from train.distill import Args, episode_kwargs, load_dataset, main, save_dataset
 
 
 def test_dataset_round_trips(tmp_path):
@@ -54,29 +45,31 @@ def test_dataset_round_trips(tmp_path):
     assert not [f for f in os.listdir(tmp_path) if f.startswith(".")]  # no temp files left
 
 
-def test_one_dagger_round_completes(tmp_path):
-    out = str(tmp_path)
-    hist = main(
-        [
-            "--method", "dagger", "--env", "HuntForest-v0", "--expert", "hunt", "--action-type", "ctbr",
-            "--env-kwargs", json.dumps({"time_limit": 2}), "--episodes", "1", "--dagger-rounds", "1",
-            "--dagger-episodes", "1", "--epochs", "2", "--dagger-epochs", "1", "--workers", "0",
-            "--out", out, "--name", "tiny", "--no-progress",
-        ]
-    )  # fmt: skip
-    assert [r["round"] for r in hist["rounds"]] == [0, 1]
-    assert os.path.exists(os.path.join(out, "tiny.zip"))
-    cfg = json.load(open(os.path.join(out, "tiny_config.json")))
-    assert cfg["method"] == "dagger" and cfg["env_kwargs"] == {"time_limit": 2}
-    arrays, meta = load_dataset(os.path.join(out, "tiny_data.npz"))
-    assert meta["action_type"] == "ctbr"
-    np.testing.assert_array_equal(arrays["ep_round"], [0, 1])
-    assert arrays["ep_beta"][1] == pytest.approx(0.5)
-    r1 = arrays["episode"] == 1
-    # The expert labelled every step of the student's round, and the student acted on some.
-    assert r1.sum() > 10 and np.all(np.isfinite(arrays["actions"][r1]))
-    assert 0 < arrays["expert_acted"][r1].sum() < r1.sum()
-    assert np.all(arrays["ep_seed"] < 1_000_000)  # train suite
+def test_collect_writes_the_experts_episodes(tiny_expert_dataset):
+    """Two 2 s expert episodes (the shared fixture): train seeds 0 and 1, round 0, the
+    expert flying every step, ctbr labels and velocity labels of its plan on every row."""
+    arrays, meta = load_dataset(tiny_expert_dataset)
+    assert meta["env_id"] == "HuntForest-v0" and meta["action_type"] == "ctbr" and meta["expert"] == "hunt"
+    assert meta["obs_dim"] == 218 and meta["depth_grid"] == [12, 16]
+    np.testing.assert_array_equal(arrays["ep_seed"], [0, 1])
+    np.testing.assert_array_equal(arrays["ep_round"], [0, 0])
+    np.testing.assert_array_equal(arrays["ep_beta"], [1.0, 1.0])
+    n = len(arrays["obs"])
+    assert n == np.bincount(arrays["episode"]).sum() and 150 < n <= 2 * 100  # 2 s at 50 Hz each, at most
+    assert arrays["obs"].shape == (n, 218) and arrays["actions"].shape == (n, 4)
+    assert arrays["velocity_actions"].shape == (n, 4) and np.all(np.isfinite(arrays["velocity_actions"]))
+    assert np.all(arrays["expert_acted"] == 1) and np.all(np.abs(arrays["actions"]) <= 1.0)
+    assert np.all(np.isnan(arrays["ep_speed"]))  # no --speed-range: the task's own speed
+
+
+def test_speed_range_draws_a_seeded_speed_for_a_share_of_the_episodes():
+    kwargs = {"action_type": "ctbr"}
+    assert episode_kwargs(kwargs, 7) == kwargs
+    drawn = [episode_kwargs(kwargs, s, (2.0, 8.0), 0.5).get("speed") for s in range(200)]
+    speeds = [v for v in drawn if v is not None]
+    assert 70 < len(speeds) < 130 and all(2.0 <= v <= 8.0 for v in speeds)
+    assert drawn == [episode_kwargs(kwargs, s, (2.0, 8.0), 0.5).get("speed") for s in range(200)]  # seeded
+    assert all(episode_kwargs(kwargs, s, (2.0, 8.0), 1.0) == kwargs for s in range(20))
 
 
 def test_args_validation_is_a_usage_error():
@@ -84,6 +77,38 @@ def test_args_validation_is_a_usage_error():
         Args(method="gail")
     with pytest.raises(ValueError, match="action-type"):
         Args(action_type="rpm")
+    with pytest.raises(ValueError, match="--episodes"):
+        Args(episodes=0)
+
+
+@pytest.mark.parametrize("method", ["bc", "dagger"])
+def test_the_student_methods_name_the_commands_that_replace_them(method, tmp_path):
+    """``--method bc|dagger`` with the training options that went with it stops before
+    anything is written, naming the collect and train.student commands."""
+    argv = ["--method", method, "--env", "HuntTraverse-v0", "--action-type", "ctbr", "--episodes", "20",
+            "--epochs", "60", "--dagger-rounds", "3", "--out", str(tmp_path)]  # fmt: skip
+    with pytest.raises(SystemExit) as stop:
+        main(argv)
+    message = str(stop.value.code)
+    assert "python -m train.distill --method collect --env HuntTraverse-v0 --action-type ctbr --episodes 20" in message
+    student = "python -m train.student --data runs/data/expert_traverse_data.npz --arch mlp --action-type ctbr"
+    assert f"{student} --method {method}" in message
+    assert os.listdir(tmp_path) == []
+    with pytest.raises(ValueError, match=f"(?s)--method {method} is gone from train.distill.*python -m train.student"):
+        Args(method=method)
+
+
+def test_the_command_line_says_it_without_a_traceback():
+    done = subprocess.run(
+        [sys.executable, "-m", "train.distill", "--method=bc", "--epochs", "60"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 1
+    assert "python -m train.distill: error: --method bc is gone from train.distill" in done.stderr
+    assert "python -m train.student --data runs/data/expert_forest_data.npz" in done.stderr
+    assert "Traceback" not in done.stderr
 
 
 def test_training_refuses_test_seeds():
@@ -155,28 +180,10 @@ def test_training_and_evaluation_commands_share_the_task_checks():
         assert cls(env="HuntTraverse-v0", env_kwargs={"speed": 4.0}).gym_kwargs == {"speed": 4.0, "action_type": "ctbr"}
 
 
-def test_gate_shrinks_with_the_commanded_speed(monkeypatch):
-    """--gate-speed-ref: an episode commanded above the reference speed has its gate
-    scaled by ref / speed; one at the task's own speed or slower keeps the round's gate."""
-    from train import distill
-
-    assert distill.speed_gate(0.6, None, 2.0) == 0.6  # the task's own speed
-    assert distill.speed_gate(0.6, 1.5, 2.0) == 0.6
-    assert distill.speed_gate(0.6, 8.0, 2.0) == pytest.approx(0.15)
-    assert distill.speed_gate(None, 8.0, 2.0) is None and distill.speed_gate(0.6, 8.0, None) == 0.6
-    args = distill.Args(method="dagger", env="HuntForest-v0", gate=0.4, gate_growth=1.0, gate_speed_ref=2.0,
-                        speed_range=(2.0, 8.0), default_speed_share=0.5, workers=0)  # fmt: skip
-    seen = []
-    monkeypatch.setattr(distill.Args, "run", lambda self, specs, desc="": seen.extend(specs) or [])
-    monkeypatch.setattr(distill, "_dataset_episode", lambda *a: None)
-    seeds = list(range(12))
-    with pytest.raises(KeyError):  # no records come back from the stub: only the specs matter
-        distill.collect(args, seeds, 1, 0.0, "hover")
-    gates = {s.seed: s.policy_factory.gate for s in seen}
-    speeds = {s.seed: s.env_kwargs.get("speed") for s in seen}
-    assert any(v is None for v in speeds.values()) and any(v is not None for v in speeds.values())
-    for seed in seeds:
-        v = speeds[seed]
-        assert gates[seed] == pytest.approx(0.4 if v is None or v <= 2.0 else 0.4 * 2.0 / v)
-    with pytest.raises(ValueError, match="--gate-speed-ref"):
-        distill.Args(gate=0.4, gate_speed_ref=0.0)
+def test_collect_writes_its_config_and_history(tiny_expert_dataset):
+    out = os.path.dirname(tiny_expert_dataset)
+    config = json.load(open(os.path.join(out, "t_config.json")))
+    assert config["method"] == "collect" and config["env_kwargs"] == {"time_limit": 2.0} and config["episodes"] == 2
+    history = json.load(open(os.path.join(out, "t_history.json")))
+    assert history["episodes"] == 2 and history["failed"] == 0 and history["dataset"] == tiny_expert_dataset
+    assert history["samples"] == len(load_dataset(tiny_expert_dataset)[0]["obs"])

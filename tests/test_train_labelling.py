@@ -15,9 +15,9 @@ import pytest
 
 import hunt_env
 import policies
-from eval.rollout import EpisodeSpec, run_episode
+from eval.rollout import EpisodeSpec, RolloutOptions, run_episode
 from policies.baselines import HoverPolicy
-from train.distill import Args, collect, load_dataset, main
+from train.distill import fly_labelled, load_dataset, main
 from train.labelling import Labelling
 
 SHORT = {"time_limit": 1.0}
@@ -77,11 +77,13 @@ def _plain_dagger_episode(env_kwargs, seed, student_spec, beta, coin_seed):
 def test_a_dagger_round_through_the_rollout_loop_labels_as_a_plain_loop():
     seed, beta = 17, 0.5
     # In this process, as the plain loop: the comparison is bit for bit.
-    args = Args(env_kwargs=SHORT, workers=0, progress=False, seed=3)
-    episodes, failed = collect(args, [seed], 1, beta, student="random", desc="test")
+    kwargs, coin_seed = {**SHORT, "action_type": "ctbr"}, 3 * 7919 + seed
+    labelling = Labelling("hunt", "random", beta, coin_seed)
+    options = RolloutOptions(workers=0, progress=False)
+    episodes, failed = fly_labelled(options, "HuntForest-v0", [(seed, kwargs, labelling)], 1, desc="test")
     assert failed == [] and len(episodes) == 1
     ep = episodes[0]
-    obs, labels, acted, ret, info = _plain_dagger_episode(args.gym_kwargs, seed, "random", beta, 3 * 7919 + seed)
+    obs, labels, acted, ret, info = _plain_dagger_episode(kwargs, seed, "random", beta, coin_seed)
     np.testing.assert_array_equal(ep["obs"], obs)
     np.testing.assert_array_equal(ep["actions"], labels)
     np.testing.assert_array_equal(ep["expert_acted"], acted)
@@ -122,10 +124,10 @@ def test_a_policy_that_raises_mid_episode_is_a_failed_episode_left_out(tmp_path,
     hist = main(
         [
             "--expert", f"{__name__}:FailingExpert", "--env-kwargs", json.dumps({**SHORT, "depth": False}),
-            "--episodes", "2", "--epochs", "1", "--workers", "1", "--out", out, "--name", "f", "--no-progress",
+            "--episodes", "2", "--workers", "1", "--out", out, "--name", "f", "--no-progress",
         ]
     )  # fmt: skip
-    assert hist["rounds"][0]["episodes"] == 1 and hist["rounds"][0]["failed"] == 1
+    assert hist["episodes"] == 1 and hist["failed"] == 1
     arrays, _ = load_dataset(str(tmp_path / "f_data.npz"))
     np.testing.assert_array_equal(arrays["ep_seed"], [0])  # seed 1 failed
     assert "episode seed 1 failed and is left out: policy.act at step 4: RuntimeError: expert bug at step 5" in (

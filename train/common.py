@@ -2,8 +2,9 @@
 environment and its seeds, the policy zip (SB3 PPO zip plus ``hunt_gym.json``) and
 evaluation on validation seeds through the one rollout loop (:mod:`eval.rollout`).
 
-``train.ppo`` and ``train.distill`` each read top to bottom in their own file; what they
-both need lives here, once.  Files are written with :mod:`eval.io`'s atomic writers.
+``train.ppo``, ``train.distill`` and ``train.student`` each read top to bottom in their
+own file; what several of them need lives here, once.  Files are written with
+:mod:`eval.io`'s atomic writers.
 """
 
 from __future__ import annotations
@@ -45,7 +46,6 @@ __all__ = [
     "obs_norm_dict",
     "write_policy_zip",
     "write_vecnormalize",
-    "ppo_for_spaces",
     "evaluate",
     "summarise",
     "set_torch_threads",
@@ -87,8 +87,8 @@ class TaskOptions:
 
 @dataclass
 class TrainOptions(TaskOptions):
-    """What ``train.ppo`` and ``train.distill`` share beyond the task: the network, the
-    seed, the outputs and the final validation."""
+    """What ``train.ppo`` takes beyond the task: the network, the seed, the outputs and
+    the final validation."""
 
     net_arch: tuple[int, ...] = (64, 64)
     """actor hidden layers"""
@@ -465,27 +465,6 @@ class _SpacesEnv(gym.Env):
 
     def step(self, action):  # pragma: no cover - never stepped
         raise RuntimeError("_SpacesEnv is for building models only")
-
-
-def ppo_for_spaces(obs_dim: int, net_arch, activation: str, log_std_init: float = 0.0, **ppo_kwargs):
-    """An SB3 ``PPO`` on a flattened observation of length ``obs_dim`` with no simulator
-    behind it: the container in which a distilled student is saved."""
-    import torch as th
-    from stable_baselines3 import PPO
-    from stable_baselines3.common.vec_env import DummyVecEnv
-
-    venv = DummyVecEnv([lambda: _SpacesEnv(obs_dim)])
-    return PPO(
-        "MlpPolicy",
-        venv,
-        policy_kwargs=dict(
-            net_arch=dict(net_arch),
-            activation_fn={"relu": th.nn.ReLU, "tanh": th.nn.Tanh}[activation],
-            log_std_init=log_std_init,
-        ),
-        device="cpu",
-        **ppo_kwargs,
-    )
 
 
 def set_torch_threads(n: int) -> None:

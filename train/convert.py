@@ -3,10 +3,11 @@ moved inside the network, so SB3's own loader gives the action ``policies.load``
 
 ::
 
-    python -m train.convert --zip runs/distill/bc_forest_ctbr.zip --out checkpoints/bc_forest_ctbr.zip
+    python -m train.convert --zip runs/ppo/model.zip --out checkpoints/ppo_forest/model.zip
 
-The older zips (``train.distill``'s MLP students, ``train.ppo``'s policies) keep the
-VecNormalize statistics in ``hunt_gym.json`` and add the hover offset outside the network.
+The older zips (``train.ppo``'s policies, and the MLP students ``train.distill`` once
+trained) keep the VecNormalize statistics in ``hunt_gym.json`` and add the hover offset
+outside the network.
 The converted zip holds :class:`policies.students.HuntNormalizedMlpPolicy`: the same
 weights, the statistics as buffers of its :class:`policies.students.NormalizingExtractor`
 and the offset in its action head, computing the same action

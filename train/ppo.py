@@ -167,7 +167,7 @@ class Args(TrainOptions):
     resume: str | None = None
     """continue from this checkpoint zip"""
     init_from: str | None = None
-    """start from a distilled student's zip (train.distill or train.student); its network
+    """start from a distilled student's zip (train.student, or an older train.distill one); its network
     replaces --net-arch, --vf-arch and --activation (a recurrent student trains with
     sb3-contrib's RecurrentPPO)"""
     critic_warmup_steps: int = 0
@@ -784,7 +784,7 @@ def main(argv=None) -> dict:
         resume_meta = _validate_checkpoint(args.resume, probe, "--resume") if args.resume else None
         student_meta = _validate_checkpoint(args.init_from, probe, "--init-from") if args.init_from else None
         if args.init_from and student_meta is None:
-            raise SystemExit(f"--init-from: {args.init_from!r} has no hunt_gym.json; it is not a train.distill student")
+            raise SystemExit(f"--init-from: {args.init_from!r} has no hunt_gym.json; it is not a distilled student")
 
         if args.rollouts == "workers" and _recurrent(resume_meta if args.resume else student_meta):
             raise SystemExit("--rollouts workers flies feed-forward policies; a recurrent student needs lockstep")

@@ -1,5 +1,7 @@
-"""Distil the HUNT expert into one multi-task student: recurrent (CNN + LSTM) or MLP, for
-the ``ctbr`` or ``velocity`` action type, by behaviour cloning and expert-gated DAgger.
+"""Train a student of the HUNT expert: behaviour cloning and expert-gated DAgger, one
+network for one or several tasks, recurrent (CNN + LSTM) or MLP, for the ``ctbr`` or
+``velocity`` action type.  This is the one student trainer; its data comes from
+``train.distill --method collect``.
 
 ::
 
@@ -9,6 +11,9 @@ the ``ctbr`` or ``velocity`` action type, by behaviour cloning and expert-gated 
     # the student, on every task's data, DAgger rounds on every task, selected on validation
     python -m train.student --data runs/data/expert_forest_data.npz,runs/data/expert_traverse_data.npz \
         --arch recurrent --action-type velocity --method dagger --out checkpoints --name dagger_all_velocity
+    # an MLP ctbr student of one task by BC (the memoryless ablation)
+    python -m train.student --data runs/data/expert_traverse_data.npz --arch mlp --action-type ctbr \
+        --method bc --epochs 60 --batch-size 256 --net-arch 256,256 --tracking-weight 1 --val-episodes 0
 
 Reads top to bottom: arguments, the datasets (``train.distill``'s layout, one task each;
 the label column is the student's action type: ``actions`` of a ``ctbr`` dataset or its
@@ -16,8 +21,9 @@ the label column is the student's action type: ``actions`` of a ``ctbr`` dataset
 data and the action type's hover offset inside the network), the fit, DAgger rounds,
 selection on ``validation`` seeds, the zip.
 
-The fit regresses the Gaussian mean onto the labels (MSE, steps of the expert's track
-mode weighted by ``--tracking-weight``).  A recurrent student is trained on whole
+The fit regresses the Gaussian mean onto the labels: the squared error summed over the
+four action entries, a weighted mean over steps (steps of the expert's track mode
+weighted by ``--tracking-weight``).  A recurrent student is trained on whole
 episodes by truncated back-propagation through time: ``--batch-episodes`` episodes side
 by side, cut into ``--seq-len`` windows, the LSTM state carried (detached) from one
 window to the next, as the student carries it in flight.
@@ -68,6 +74,8 @@ STUDENT_ACTION_TYPES = ("ctbr", "velocity")
 MIN_INPUT_STD = 1e-2
 #: DAgger's seeds start at this offset into the train suite (clear of the expert data's).
 DAGGER_SEED_OFFSET = 1000
+#: A DAgger episode's labelling coin is seeded ``seed * COIN_SEED_STRIDE + episode seed``.
+COIN_SEED_STRIDE = 7919
 
 
 @dataclass
@@ -275,7 +283,7 @@ def velocity_labels_from_ctbr(flat_obs: np.ndarray, ctbr_labels: np.ndarray, veh
 
 
 def _dagger_episodes(run_episodes: list[dict], env_id: str) -> list[dict]:
-    """DAgger episodes from :func:`train.distill.collect` in :func:`load_task_data`'s layout."""
+    """DAgger episodes from :func:`train.distill.fly_labelled` in :func:`load_task_data`'s layout."""
     return [
         {
             "env_id": env_id,
@@ -589,39 +597,33 @@ class _StudentRun:
         return {"mean_success": success, "crashes": crashes, "tasks": per_task}
 
 
+def speed_gate(gate: float, speed: float | None, ref: float | None) -> float:
+    """The gate of a DAgger episode commanded at ``speed`` [m/s] (``None``: the task's
+    own): ``gate * ref / speed`` above ``ref`` (``--gate-speed-ref``), else ``gate``."""
+    if ref is None or speed is None or speed <= ref:
+        return gate
+    return gate * ref / speed
+
+
 def _dagger_round(run: _StudentRun, episodes: list[dict], rnd: int, student_path: str) -> tuple[list, list]:
     """Fly round ``rnd`` on every task (expert-gated) and return its episodes and failures."""
     from eval.seeds import training_seeds
     from train import distill
+    from train.labelling import Labelling
 
     args = run.args
+    student = f"dagger:{os.path.abspath(student_path)}"
+    gym_kwargs = {**args.env_kwargs, "action_type": args.action_type}
     new, failed = [], []
     for env_id in run.env_ids:
-        dargs = distill.Args(
-            method="dagger",
-            env=env_id,
-            action_type=args.action_type,
-            expert=args.expert,
-            seed=args.seed,
-            speed_range=args.speed_range,
-            default_speed_share=args.default_speed_share,
-            gate=round_gate(args, rnd),
-            gate_growth=1.0,  # the round's gate, as round_gate gives it
-            gate_speed_ref=args.gate_speed_ref,
-            takeover_steps=args.takeover_steps,
-            workers=args.workers,
-            backend=args.backend,
-            ray_address=args.ray_address,
-            episode_timeout=args.episode_timeout,
-            progress=args.progress,
-            episodes=1,
-            env_kwargs=dict(args.env_kwargs),
-        )
         offset = DAGGER_SEED_OFFSET + (rnd - 1) * args.dagger_episodes
-        seeds = training_seeds(args.dagger_episodes, offset=offset, caller="train.student")
-        got, bad = distill.collect(
-            dargs, seeds, rnd, 0.0, f"dagger:{os.path.abspath(student_path)}", desc=f"DAgger round {rnd} {env_id}"
-        )
+        flights = []
+        for s in training_seeds(args.dagger_episodes, offset=offset, caller="train.student"):
+            kwargs = distill.episode_kwargs(gym_kwargs, s, args.speed_range, args.default_speed_share)
+            gate = speed_gate(round_gate(args, rnd), kwargs.get("speed"), args.gate_speed_ref)
+            coin = args.seed * COIN_SEED_STRIDE + s
+            flights.append((s, kwargs, Labelling(args.expert, student, 0.0, coin, gate, args.takeover_steps)))
+        got, bad = distill.fly_labelled(args, env_id, flights, rnd, desc=f"DAgger round {rnd} {env_id}")
         if got:  # the round's data on disk, so that --resume loses nothing
             meta = {"env_id": env_id, "env_kwargs": {}, "action_type": args.action_type, "obs_dim": run.obs_dim,
                     "depth_grid": None, "expert": args.expert}  # fmt: skip
