@@ -26,7 +26,8 @@ Suites (``--episodes``/``--speeds`` override them):
 suite         seeds per cell  what it flies
 ============  ==============  =======================================================
 ``short``     2               the board cells only: every policy on every task it flies,
-                              with and without the filter (no sweep, no field section)
+                              with and without the filter (``hover`` without only:
+                              :data:`FILTER_SKIPS`); no sweep, no field section
 ``standard``  20              the board cells; the sweep at 4, 6 and 8 m/s on
                               HuntTraverse-v0 and HuntForest-v0 for the expert and every
                               checkpoint (the baselines do not depend on the speed:
@@ -131,6 +132,8 @@ EXPERT = "hunt"
 #: Baselines left out of the speed sweep: hovering and random actions do not depend on
 #: the commanded speed.
 SWEEP_SKIPS = ("hover", "random")
+#: Baselines flown without the filter only: hovering in place is safe by itself.
+FILTER_SKIPS = ("hover",)
 #: The keywords that turn a board cell into its field cell (:mod:`hunt_env.realism`).
 FIELD_KWARGS = {"realism": "field"}
 _REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -228,8 +231,8 @@ def _plan(args: Args, suite: Suite, entries: list[Entry], filters: tuple[bool, .
 
     from policies.safety_filter.qp import FILTERED_ACTION_TYPES
 
-    def filterable(p: Entry) -> bool:  # the filter models thrusts and ctbr only
-        return p.env_kwargs.get("action_type", "thrusts") in FILTERED_ACTION_TYPES
+    def filterable(p: Entry) -> bool:  # the filter models these action types; hover needs none
+        return p.env_kwargs.get("action_type", "thrusts") in FILTERED_ACTION_TYPES and p.spec not in FILTER_SKIPS
 
     def applicable(env):
         return [(p, f) for p in entries if p.envs is None or env in p.envs for f in filters if not f or filterable(p)]

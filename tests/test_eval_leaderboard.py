@@ -209,7 +209,7 @@ def test_a_resume_flies_filtered_episodes_of_another_filter_version_again(tmp_pa
     import policies.safety_filter as safety_filter
 
     out = str(tmp_path / "board")
-    argv = ["--envs", "HuntForest-v0", "--policies", "hover", "--episodes", "1", "--speeds", "2",
+    argv = ["--envs", "HuntForest-v0", "--policies", "random", "--episodes", "1", "--speeds", "2",
             "--env-kwargs", json.dumps({"time_limit": 0.1, "depth": False}), "--workers", "1",
             "--no-progress", "--out", out, "--resume"]  # fmt: skip
     jsonl = os.path.join(out, "episodes.jsonl")
@@ -539,11 +539,21 @@ def test_field_flag_adds_a_field_cell_per_board_cell(tmp_path):
         leaderboard.Args(env_kwargs={"realism": "field"}, field=True)
 
 
+def test_hover_flies_without_the_filter_only(tmp_path):
+    """Hovering in place needs no filter: the board plans hover's unfiltered cells alone
+    and the other baselines' with and without."""
+    args = leaderboard.Args(envs=("HuntForest-v0",), policies=("hover", "random"), speeds=(2.0,), field=False)
+    entries = [leaderboard.entry_for(p) for p in args.policies]
+    board, field, sweep = leaderboard._plan(args, leaderboard.SUITES["standard"], entries, (False, True))
+    assert [c.label for c in board] == ["hover", "random", "random + filter"]
+    assert field == [] and sweep == {}  # the baselines do not depend on the speed
+
+
 def test_only_filtered_flies_the_filtered_cells_alone(tmp_path):
     """After a filter change only the filtered cells need flying again: --only-filtered
     plans and runs those, says so on the page, and refuses --no-safety-filter."""
     out = str(tmp_path / "board")
-    argv = ["--envs", "HuntForest-v0", "--policies", "hover", "--episodes", "1", "--speeds", "2",
+    argv = ["--envs", "HuntForest-v0", "--policies", "random", "--episodes", "1", "--speeds", "2",
             "--env-kwargs", json.dumps({"time_limit": 0.1, "depth": False}), "--workers", "0",
             "--no-progress", "--no-field", "--out", out, "--only-filtered"]  # fmt: skip
     content = leaderboard.main(argv)
