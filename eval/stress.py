@@ -15,10 +15,9 @@ the ``train`` suite (``--suite validation`` for the other; ``test`` seeds are th
 and refused), so cells compare on the same scenes.
 
 Each episode lasts at most ``--time-limit`` seconds of simulated time (10 s: an
-adversary crashes an unfiltered vehicle in well under 2 s, and 10 s at 50 Hz is 500
-filter steps, long enough for a filter that only delays the crash to show it; at 10 s
-an episode costs about a second of wall time, so the 1000 episodes stay well under an
-hour on two workers).
+adversary crashes an unfiltered vehicle within its first seconds, and 10 s at 50 Hz is
+500 filter steps, long enough for a filter that only delays the crash to show it; the
+suite's figures: ``docs/benchmarks.md``).
 
 Episodes run through :func:`eval.rollout.run_episodes` (worker processes, per-episode
 timeout, failure isolation, progress bar).  Outputs in ``--out``:

@@ -13,9 +13,9 @@ _K = 8  # nearest trunk axes examined before the exact bound says the rest are f
 class Clearance:
     """Vectorised point-to-surface distance for every obstacle of a scene.
 
-    Built once per reset; :meth:`nearest` costs tens of microseconds for a few hundred
-    obstacles.  Distances are from the query point to the obstacle surface [m] (negative
-    inside); the vehicle's own radius is not subtracted.
+    Built once per reset; :meth:`nearest` is a k-d tree query with an exact bound.
+    Distances are from the query point to the obstacle surface [m] (negative inside);
+    the vehicle's own radius is not subtracted.
     """
 
     def __init__(self, scene: Scene):

@@ -74,7 +74,7 @@ def quat_normalize(q: np.ndarray) -> np.ndarray:
 
 def _float64_items(a):
     """The items of a float64 vector as Python floats (the same IEEE operations as on
-    numpy's scalars, at half their cost); anything else (float32, symbols) as it is."""
+    numpy's scalars, cheaper); anything else (float32, symbols) as it is."""
     return a.tolist() if type(a) is np.ndarray and a.dtype == np.float64 and a.ndim == 1 else a
 
 

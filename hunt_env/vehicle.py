@@ -190,8 +190,8 @@ def rate_controller(
     w = np.asarray(omega_B, dtype=float)
     err = np.asarray(omega_cmd_B) - w
     Jw = J @ w
-    # omega x J omega on scalars: the same products and differences as np.cross, at a
-    # tenth of its cost (this runs at every physics substep).
+    # omega x J omega on scalars: the same products and differences as np.cross, without
+    # its overhead (this runs at every physics substep).
     w0, w1, w2 = w.tolist()
     j0, j1, j2 = Jw.tolist()
     gyro = np.array([w1 * j2 - w2 * j1, w2 * j0 - w0 * j2, w0 * j1 - w1 * j0])

@@ -1,7 +1,7 @@
 """The one module that talks to PyBullet: client, bodies, stepping, contacts, rendering.
 
 Static bodies use maximal coordinates (plain Bullet rigid bodies): as fixed-base
-multibodies each would cost about 0.2 us per physics step even when far away.
+multibodies each would cost time every physics step even when far away.
 
 Bodies are pooled: every distinct obstacle shape (kind and quantised size, see
 ``hunt_env.scenes``) gets one collision and one visual shape, and bodies of that shape
@@ -206,7 +206,7 @@ class World:
         pb.changeVisualShape(self.ground, -1, rgbaColor=[1, 1, 1, 0], physicsClientId=c)
         # The ground's visual is a grid of small tiles that follows the camera: the
         # TinyRenderer does not clip triangles, and one huge ground triangle reaching
-        # behind the camera costs more than a hundred small ones.
+        # behind the camera costs more than many small ones.
         v, idx = _ground_grid_mesh(_GROUND_TILE, _GROUND_TILES)
         ground_vis = pb.createVisualShape(
             pb.GEOM_MESH, vertices=v, indices=idx, rgbaColor=_COLORS["ground"], physicsClientId=c

@@ -67,7 +67,7 @@ def min_pool(depth: np.ndarray, shape: tuple[int, int], far: float) -> np.ndarra
 @functools.lru_cache(maxsize=16)
 def _pool_edges(height: int, width: int, rows: int, cols: int) -> tuple[np.ndarray, np.ndarray]:
     """The first row and column of each cell of :func:`min_pool` (computed once per shape:
-    the two ``linspace`` calls cost a tenth of a student's step)."""
+    the two ``linspace`` calls are a noticeable share of a student's step)."""
     r = np.linspace(0, height, rows + 1).astype(int)[:-1]
     c = np.linspace(0, width, cols + 1).astype(int)[:-1]
     r.flags.writeable = c.flags.writeable = False

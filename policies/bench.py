@@ -4,7 +4,7 @@ safety filter's QP.
 ::
 
     python -m policies.bench --json
-    python -m policies.bench --student checkpoints/dagger_forest_ctbr.zip --steps 400 --json
+    python -m policies.bench --student checkpoints/dagger_all_ctbr/model.zip --steps 400 --json
 
 One process, torch single-threaded (``torch.set_num_threads(1)``).  The observations are
 those of one episode flown by the expert (``HuntForest-v0``, the student's action type),
@@ -31,7 +31,7 @@ recorded first; then, on exactly those observations:
   ``solver_failed``), the share of steps changed and infeasible, the whole filter step's
   median and the QP's; ``filter_replay_by_action_type``: the same per action type flown
   (``ctbr`` and the student's).  Open loop, a flight that comes nearer an obstacle than
-  ``r_safe`` stays there: the expert through ``velocity`` does (BENCHMARKS.md);
+  ``r_safe`` stays there: the expert through ``velocity`` does (``docs/benchmarks.md``);
 * ``filter_median_ms``: the QP (OSQP update + solve, DAQP where OSQP stops short) of
   :class:`policies.safety_filter.SafetyFilter` (:func:`benchmark_filter`: states where
   braking after the proposal is marginal, most calls a QP);

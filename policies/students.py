@@ -107,7 +107,7 @@ class HuntExtractor(BaseFeaturesExtractor):
             self.state_net = th.nn.Sequential(th.nn.Linear(STATE_DIM, state_features), th.nn.ReLU())
             if self.has_depth:
                 # Two stride-2 3x3 layers (12x16 -> 6x8 -> 3x4): a full-resolution first
-                # layer made the fit 5.7x slower on CPU for no gain the grid can carry.
+                # layer makes the fit much slower on CPU for no gain the grid can carry.
                 self.depth_net = th.nn.Sequential(
                     th.nn.Conv2d(1, 16, 3, stride=2, padding=1),
                     th.nn.ReLU(),
@@ -375,8 +375,7 @@ class StudentPolicy(FlatStudent):
             # The LSTM's shape checks become constants of the trace; its batch stays free
             # (tested at 3 lanes against the eager modules).  torch 2.13 marks
             # torch.jit.trace deprecated; torch.export's and torch.fx's modules do not cut
-            # this batch-1 overhead (0.75 and 0.59 ms against eager 0.56 and traced 0.29 ms
-            # on a loaded 2-core machine); without it the eager path flies, same numbers.
+            # this batch-1 overhead; without it the eager path flies, same numbers.
             with th.inference_mode(False), th.no_grad(), _plain_cpu_kernels(), warnings.catch_warnings():
                 warnings.simplefilter("ignore", th.jit.TracerWarning)
                 warnings.simplefilter("ignore", DeprecationWarning)
@@ -406,9 +405,9 @@ class StudentPolicy(FlatStudent):
 
 
 class _plain_cpu_kernels:
-    """oneDNN off while in the block: its LSTM costs 0.13 ms at batch 1 against 0.04 ms
-    without it.  The one flag is toggled (``torch.backends.mkldnn.enabled``), not
-    ``torch.backends.mkldnn.flags()``, which sets four and costs 8 us a step."""
+    """oneDNN off while in the block: its LSTM is slower at batch 1 than the plain
+    kernels.  The one flag is toggled (``torch.backends.mkldnn.enabled``), not
+    ``torch.backends.mkldnn.flags()``, which sets four and costs time every step."""
 
     def __enter__(self):
         self._was = th.backends.mkldnn.enabled

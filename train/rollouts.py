@@ -4,7 +4,7 @@ SB3's PPO steps its ``SubprocVecEnv`` in lock step: at every step the learner ru
 policy on all the observations, sends each worker its action and waits for the slowest
 worker's answer.  On two cores that leaves a core idle during the learner's forward pass
 and whenever one environment's step (a depth frame, a reset) is slower than the other's
-(``BENCHMARKS.md``: PPO kept 0.42 of twice one environment's rate).  :class:`WorkerPPO`
+(the figures: ``docs/benchmarks.md``, ``python -m train.bench``).  :class:`WorkerPPO`
 sends every worker the policy's weights and the observation statistics once per
 rollout; each worker flies its ``n_steps`` with its own copy of the policy
 (:class:`RolloutWorker`, the outermost wrapper of its environment) and returns the

@@ -16,8 +16,8 @@ Each control cycle (paper, Methodology)::
     NMPC-CBF(x_0 = UKF state, rolled over the published latency and command delay,
              reference, K points) -> four motor thrusts
 
-Where this departs from the paper, the paper's choice stays one setting away (each
-measured in BENCHMARKS.md): the NMPC bounds the attitude softly (45 deg, 20 deg while
+Where this departs from the paper, the paper's choice stays one setting away
+(``docs/expert.md``): the NMPC bounds the attitude softly (45 deg, 20 deg while
 tracking) and uses the barrier rate 5 (:data:`EXPERT_NMPC`; the paper's NMPC:
 ``nmpc=NmpcConfig(), track_tilt_limit=None``); the tracking standoff follows the target's
 path (``standoff="radial"``: the paper's); the approach to the standoff is rolled out at
@@ -90,10 +90,9 @@ _IDENTITY_Q = np.array([1.0, 0.0, 0.0, 0.0])
 _VIEW_MARGIN = 0.1  # share of the image width/height beyond its edges still counted in view (drop_unseen)
 
 #: The expert's NMPC: the paper's, with a soft attitude bound of 45 deg and the barrier
-#: rate lambda = 5 instead of 3 (``NmpcConfig()`` is the paper's own).  At 6-8 m/s the
-#: paper's NMPC flipped in 19 of 80 board episodes and lambda = 3 held it back through
-#: gaps; with these two, Traverse at 6 m/s went from 0.65 to 1.00 (BENCHMARKS.md, "An
-#: attitude bound in the NMPC").
+#: rate lambda = 5 instead of 3 (``NmpcConfig()`` is the paper's own).  Without an
+#: attitude bound the NMPC plans near-flips at speed; with the attitude bounded, the
+#: faster barrier lets the vehicle through gaps (the board's speed sweep compares them).
 EXPERT_NMPC = NmpcConfig(tilt_limit=math.radians(45.0), cbf_rate=5.0)
 
 
@@ -108,8 +107,7 @@ class HuntExpertConfig:
         the detections through a first-order low-pass, so a detection held over seconds
         bends the heading fully while a burst of false positives a few frames long moves
         it by a fraction (0: the bias follows each detection at once, as without the
-        filter).  Under ``"field"``, a 4-frame false-positive burst above the canopy
-        turned the vehicle 2.5 deg at once.
+        filter).
     :param free_space_clearance: depth beyond which a pixel counts as free [m].
     :param max_heading_offset: the free-space heading is held within this angle of the
         take-off heading [rad].
@@ -130,30 +128,27 @@ class HuntExpertConfig:
         (:func:`controllers.hunt.obstacles.select_obstacles_by_ttc`): ``paper`` (default),
         the paper's TTC ranking with no horizon, points inside ``r_safe`` first; ``spread``,
         TTC within the NMPC horizon with the point ahead along the velocity always kept and
-        the K at least ``r_safe / 2`` apart.  ``spread`` leaves the expert at 2 m/s
-        unchanged and costs it at 6 m/s (BENCHMARKS.md, "TTC point selection"), so it is
-        opt-in; the safety filter uses it.
+        the K at least ``r_safe / 2`` apart.  ``spread`` is opt-in for the expert (at
+        speed its NMPC flies nearer its limits when it sees more of the obstacles); the
+        safety filter uses it.
     :param velocity_lead_s: with ``velocity_label="lead"``, the ``velocity`` action (and
         label) is the NMPC plan's velocity this far ahead [s]: the onboard velocity loop's
         lag (``1 / K_v``) is about 0.5 s, so leading the plan keeps the flown path near the
-        planned one (0.6 s: Forest 7/8 validation episodes, against 2/8 at 0.15 s and 3/8
-        at 0.9 s).
+        planned one.
     :param velocity_label: how the ``velocity`` action (and label) is made of the plan
         (:meth:`HuntExpert.plan_velocity_action`): ``inverse`` (default), the velocity
         command whose onboard loop output is the expert's ``ctbr`` command now, or
-        ``lead``, the planned velocity ``velocity_lead_s`` ahead.  Through the velocity
-        interface, HuntTraverse-v0 at 5 m/s, 8 validation seeds: ``inverse`` 8/8 (``ctbr``
-        7/8), ``lead`` 1/8: the plan's velocity ahead is where the NMPC means to be once
-        the obstacles let it, which the loop then flies at once (BENCHMARKS.md).
+        ``lead``, the planned velocity ``velocity_lead_s`` ahead.  ``inverse`` flies the
+        expert's own ``ctbr`` command wherever no limit of the loop binds; the plan's
+        velocity ahead is where the NMPC means to be once the obstacles let it, which the
+        loop then flies at once.
     :param delay_compensation: plan from the estimate rolled forward over the published
         sensor latency and command delay through the commands in flight
         (:mod:`controllers.hunt.delay`); nothing changes where both are zero (``"ideal"``).
     :param ground_targets: the targets move over the (flat) ground, so the target's
         velocity estimate is horizontal.  A vertical share can only be the detections'
         latency or the filters' drift, and held through a gap in the detections it flies
-        the vehicle up or down after a target it no longer sees (under ``"field"``, a
-        Forest episode climbed out of the map at the 0.8 m/s it had learnt while the
-        vehicle rose over the mannequin).
+        the vehicle up or down after a target it no longer sees.
     :param standoff: where the tracking standoff sits: ``radial`` (the paper's reference,
         ``d_xy`` from the target along the current bearing to the vehicle) or ``path``
         (``d_xy`` behind the target along the ground track it has driven, estimated from
@@ -163,16 +158,15 @@ class HuntExpertConfig:
         sideways out of the paper's pursuit corridor.
     :param track_tilt_limit: the NMPC's tilt bound while tracking [rad] (``None``: the
         same as loitering, ``nmpc.tilt_limit``; needs ``nmpc.tilt_limit`` set).  Behind
-        HuntPursuit-v0's accelerating ATV the loiter bound (45 deg) was reached in every
-        episode; the paper's pursuit pitches 19.7 deg at most.  The soft bound is passed
-        by 2-4 deg while braking onto the standoff: 20 deg keeps the pitch under 25.
+        HuntPursuit-v0's accelerating ATV the catch-up reaches the loiter bound (45 deg);
+        the paper's pursuit pitches 19.7 deg at most.  The bound is soft: braking onto the
+        standoff passes it by a few degrees.
     :param drop_unseen: while loitering, forget a track whose predicted target lies
         outside the detector's view (``_VIEW_MARGIN`` beyond the image's edges, or behind
         the camera): nothing that could confirm it can be seen any more, and held on, it
-        gates the detections of the real target.  At 6 m/s in HuntForest-v0 a single
-        false positive (or a detection ranged on a tree in front of the mannequin) made a
-        track that the vehicle flew past within 2 s and that then rejected every detection
-        of the mannequin for 7 s (5 of 20 test episodes left the forest unconfirmed).
+        gates the detections of the real target.  At speed a single false positive (or a
+        detection ranged on a tree in front of the mannequin) makes a track that the
+        vehicle flies past and that then rejects the mannequin's detections.
     :param nmpc: NMPC settings (horizon 2 s, N = 10, K = 10, r_safe, lambda, weights);
         default :data:`EXPERT_NMPC`.
     """
@@ -429,8 +423,8 @@ class HuntExpert:
         velocity reference is that approach; within reach it is the paper's reference.
         ``v_a`` also rises no faster than ``max_accel`` from the relative speed toward the
         standoff when tracking began, as the loiter speed is ramped: HuntPursuit-v0's
-        parked target is acquired on the ground, and a step from hover to a 5 m/s approach
-        pitched the vehicle 47 deg at take-off.
+        parked target is acquired on the ground, and a step from hover to the approach
+        speed would pitch the vehicle steeply at take-off.
         """
         goal = xref[:, P_RB]
         gap = goal[0] - p_RB
@@ -528,22 +522,17 @@ class HuntExpert:
         to move, record its path: the position where it stood, then its detected
         positions ``_PATH_SPACING_M`` apart.
 
-        A still target keeps the paper's radial standoff.  Its estimate scatters (at 20
-        m by more than the point spacing) and settles by metres in the first second
-        after the confirmation, at up to 1.9 m/s; a path through those positions made
-        the standoff wander (Forest and Urban success fell to 0.35-0.45; with a speed
-        test alone, Forest to 0.65).  A still target seen from 37 m away drifts along
-        the line of sight at up to 1.7 m/s for seconds while its range estimate
-        converges.  So the target counts as moving only once, from ``_PATH_SETTLE_S``
-        after the confirmation on, its estimated speed has exceeded ``_PATH_MIN_SPEED``
-        (2.5 m/s), or its speed across the line of sight (which a range error cannot
-        make) ``_PATH_MIN_CROSS_SPEED``, for ``_PATH_MOVING_S``, and its estimate has gone
-        ``_PATH_MOVED_M`` from where it stood then; the path then starts there.  (At 3
-        m/s alone, an ATV that drove its first street at 2.5 m/s got its path only after
-        its first turn: 0.24 of that episode in the corridor.)  A path dead-reckoned from the
-        velocity estimate instead does not scatter but lags the target's turns by the
-        estimate's time constant (HuntPursuit-v0 in the corridor 68 % of the time,
-        against 85 % through the detections)."""
+        A still target keeps the paper's radial standoff.  Its estimate scatters at range
+        (by more than the point spacing) and settles by metres in the first second after
+        the confirmation, and a distant still target drifts along the line of sight for
+        seconds while its range estimate converges; a path through those positions makes
+        the standoff wander.  So the target counts as moving only once, from
+        ``_PATH_SETTLE_S`` after the confirmation on, its estimated speed has exceeded
+        ``_PATH_MIN_SPEED`` (2.5 m/s), or its speed across the line of sight (which a range
+        error cannot make) ``_PATH_MIN_CROSS_SPEED``, for ``_PATH_MOVING_S``, and its
+        estimate has gone ``_PATH_MOVED_M`` from where it stood then; the path then starts
+        there.  The path goes through the detections, not dead-reckoned from the velocity
+        estimate, which would lag the target's turns by the estimate's time constant."""
         self._track_age += self.dt
         if self._track_age < _PATH_SETTLE_S:
             self._target_start = p_T_xy.copy()
@@ -667,8 +656,8 @@ class HuntExpert:
         """The NMPC reference (N + 1, 13) of the current mode from the estimate ``est``."""
         if self.mode is Mode.LOITER:
             psi = self._loiter_heading(obs, est)
-            # The commanded speed is ramped at max_accel (from hover, a step to 5 m/s
-            # made the NMPC pitch past 60 degrees); the reference is the paper's.
+            # The commanded speed is ramped at max_accel (a step from hover to the loiter
+            # speed makes the NMPC pitch steeply); the reference is the paper's.
             self._speed_ramp = min(speed, self._speed_ramp + self.config.max_accel * self.dt)
             return loiter_reference(est.p_RB, altitude, self._speed_ramp, psi, self.nmpc.N, self._stage_dt)
         psi = track_heading(est.p_RB, psi_fallback=quat_yaw(est.q_RB))

@@ -32,34 +32,31 @@ Deviations from the paper's equation, and why:
   early stage does not relax later ones.  Penalties and weights are scaled by
   ``dt_j / (T / N)`` (the time integral of cost and violation on the non-uniform grid).
   The first stages can hardly be helped (psi at ``j = 0`` depends on ``u_0`` only
-  through the collective thrust); unscaled, their irreducible slack at 8 m/s dominated
-  the cost, and the optimum (IPOPT's as well as the RTI's) was a 50-60 degree flip at
-  12-14 rad/s to shave it.
-* Node rows ``h(x_j) >= 0``: the CBF condition at the nodes alone let the predicted
-  trajectory end 0.3 m^2 inside ``r_safe`` at the unconstrained terminal node and at
-  the 0.4-0.5 s late intervals (wall test); ``node_constraints=False`` restores the
-  paper's rows only.
+  through the collective thrust); unscaled, their irreducible slack at speed dominates
+  the cost, and the optimum (IPOPT's as well as the RTI's) becomes a near-flip to shave
+  it.
+* Node rows ``h(x_j) >= 0``: the CBF condition at the stages alone lets the predicted
+  trajectory end inside ``r_safe`` at the unconstrained terminal node and across the
+  long late intervals; ``node_constraints=False`` restores the paper's rows only.
 * State bounds: only the body rate, ``|omega| <= VehicleParams.max_body_rate`` (6, 6,
   3 rad/s), soft (``c_w = rate_slack_scale``).  They keep emergency manoeuvres inside the
-  range where the linearisation holds (without them the 8 m/s corridor reached up to
-  48 rad/s, with failed QPs).
+  range where the linearisation holds (without them, aggressive manoeuvres reach body
+  rates where the QPs fail).
 
 Parameters.  ``r_safe = 0.6 m`` is the 0.19 m collision radius plus 0.41 m for depth
-noise, estimator drift and the unconstrained space between nodes.  ``lambda = 3 1/s``:
-the CBF condition bounds how fast ``h`` may fall over about ``1 / lambda``; with the last
-intervals 0.38-0.49 s long, ``lambda = 8`` let plans jump a thin wall of points between
-two nodes (the vehicle then crept at the wall at 1.3 m), while 3 stops the 2 m/s wall
-test at 0.603 m and keeps the 8 m/s corridor at >= 0.73 m (``NMPC_SOLVERS.md``).
+noise, estimator drift and the unconstrained space between nodes.  ``lambda = 3 1/s``
+(the paper's; the expert flies 5, :data:`controllers.hunt.expert.EXPERT_NMPC`): the CBF
+condition bounds how fast ``h`` may fall over about ``1 / lambda``; keep ``1 / lambda``
+near the last intervals' length (0.38-0.49 s), or plans jump a thin wall of points
+between two nodes (the tuning notes: ``NMPC_SOLVERS.md``).
 
 Time grid.  ``N = 10`` intervals over ``T = 2 s``, geometric: the first 50 ms, each next
 one 1.29 times longer: ``dt = 50, 64, 83, 107, 137, 177, 227, 293, 377, 485 ms``, RK4
-steps of at most 0.1 s inside (<= 3 cm position error at 2 s against a 400 Hz
-integration).  With motor-thrust inputs the uniform 200 ms grid plans each thrust for
-200 ms although it is applied for 20 ms: in closed loop (plant with the 30 ms motor lag)
-it overshot a 2 m/s step by 0.27 m/s and settled in 1.26 s; the geometric grid by 0.08
-m/s in 0.54 s.  A 20 ms first interval tracked as well but made emergency manoeuvres
-harsher (12.1 vs 7.2 rad/s peak rate in the 8 m/s corridor).  Measured table:
-``NMPC_SOLVERS.md``; ``first_interval_s = horizon_s / n_intervals`` gives the uniform grid.
+steps of at most 0.1 s inside.  With motor-thrust inputs the uniform 200 ms grid plans
+each thrust for 200 ms although it is applied for one control period, and tracks a
+speed step with more overshoot; a first interval as short as the control period makes
+emergency manoeuvres harsher.  The comparison: ``NMPC_SOLVERS.md``;
+``first_interval_s = horizon_s / n_intervals`` gives the uniform grid.
 
 Solution method: real-time-iteration SQP (Gauss-Newton), one QP per call.  The previous
 solution, shifted in time by the control period (interpolated on the grid), is the
@@ -69,9 +66,9 @@ by a hash of the generated source; the CasADi virtual machine when no compiler w
 returns stage end points, Jacobians and CBF rows; numpy condenses the multiple-shooting
 QP onto the inputs and slacks (``4N + 2N = 60`` variables, ``2 N K + 6 N = 260`` rows) and
 DAQP (:mod:`controllers.hunt.qp`) solves it, warm-started with the previous active set.
-The solver was chosen by measurement (``NMPC_SOLVERS.md``): DAQP 0.3 ms per QP (median),
-the next best (qpOASES or DAQP through CasADi, PIQP) 1.4-1.6 ms; a whole
-solve takes 0.7 ms median, 1.3 ms p99 on one core.
+The solver was chosen by measurement against qpOASES, DAQP through CasADi and PIQP
+(``NMPC_SOLVERS.md``); the current timings are in ``docs/benchmarks.md``
+(``python -m controllers.bench``).
 
 Usage::
 
@@ -190,7 +187,7 @@ class NmpcConfig:
     :param r_thrust: input weight on each motor's thrust deviation from hover [1/N^2].
     :param slack_l1: linear slack penalty rho_1 [s^2/m^2] (CBF and node slacks).
     :param slack_l2: quadratic slack penalty rho_2 [s^4/m^4].
-    :param solver: QP solver: ``"daqp"`` (measured fastest), ``"piqp"``, ``"osqp"``
+    :param solver: QP solver: ``"daqp"`` (the default, the fastest here), ``"piqp"``, ``"osqp"``
         (their PyPI packages) or ``"casadi:<plugin>"``.
     :param weight_by_interval: scale ``Q_j``, ``R_j`` by ``dt_j / (T / N)`` (the sum
         approximates the time integral); ``False`` weighs every node alike.

@@ -52,8 +52,8 @@ def _body_rays(camera: CameraParams, stride: int) -> np.ndarray:
 @lru_cache(maxsize=16)
 def _body_ray_columns(camera: CameraParams, stride: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The x, y and z components of :func:`_body_rays`, each contiguous over the pixels:
-    taking the returns' rays one component at a time is three times faster than taking
-    rows of three."""
+    taking the returns' rays one component at a time is faster than taking rows of
+    three."""
     rays_B = _body_rays(camera, stride).reshape(-1, 3)
     columns = tuple(np.ascontiguousarray(rays_B[:, i]) for i in range(3))
     for c in columns:
@@ -90,7 +90,7 @@ def depth_to_points_R(depth, camera: CameraParams, q_RB, p_RB, stride: int = 1) 
     cam = camera if (camera.width, camera.height) == (W, H) else camera.scaled(W, H)
     rays = _body_ray_columns(cam, int(stride))
     d = d[::stride, ::stride].ravel()
-    # The returns' indices, then take: a boolean mask on the (h, w, 3) rays is ten times slower.
+    # The returns' indices, then take: a boolean mask on the (h, w, 3) rays is much slower.
     valid = np.flatnonzero(np.isfinite(d) & (d > 0))
     d_valid = d.take(valid)
     p_BC = np.asarray(cam.p_BC, dtype=float).reshape(3)

@@ -195,7 +195,7 @@ def make_qp_backend(name: str, nz: int, nc: int, max_iterations: int):
         try:
             return _DaqpBackend(nz, nc, max_iterations)
         except ImportError:
-            # The same solver ships inside casadi; its interface costs ~1.2 ms per call.
+            # The same solver ships inside casadi, behind a much slower call interface.
             warnings.warn("the daqp package is missing (pip install daqp); using casadi:daqp", stacklevel=2)
             return _CasadiConicBackend(nz, nc, max_iterations, "daqp")
     if name == "piqp":

@@ -264,8 +264,8 @@ def free_space_heading(
     1. Complete the depth map: missing pixels (0, NaN) in holes smaller than
        ``hole_size`` px (a morphological opening of the missing mask keeps the larger
        no-return regions: sky, beyond range) are filled from their neighbours by a
-       grey-level morphological close (max then min over ``hole_size`` px), which at
-       64x48 costs ~10 us where ``cv2.inpaint`` costs ~0.4 ms.
+       grey-level morphological close (max then min over ``hole_size`` px), far cheaper
+       than ``cv2.inpaint``.
     2. Free region: pixels with no return or depth >= ``clearance`` [m].
     3. Largest 8-connected free component (OpenCV connected components with stats); its point
        farthest from the component's boundary (``distanceTransform``; the image border

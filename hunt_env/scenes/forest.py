@@ -8,8 +8,8 @@ Placement.  Trunk centres are a saturated Poisson-disk sample: Bridson's algorit
 :meth:`fill_space`, with ``POISSON_CANDIDATES`` = 6 candidates per active point, seeded
 with the caller's generator (6 instead of scipy's 30 leaves a slightly less saturated,
 equally valid sample at a fifth of the cost).  :func:`poisson_disk_fill` replays scipy's
-draws and tests on plain floats: the same points, bit for bit, several times faster than
-scipy's per-candidate numpy calls, which were most of a forest reset.
+draws and tests on plain floats: the same points, bit for bit, without scipy's
+per-candidate numpy calls (the bulk of a forest reset's cost).
 Such a sample of radius ``r`` (the least centre distance) has
 ``density * r**2 = POISSON_PACKING`` = 0.486 (measured over seeds at 2.75 m and 3.5 m
 spacing, boundary effects of these rectangles included; ``tests/test_scenes.py`` checks

@@ -25,7 +25,7 @@ from hunt_env.sensors.params import DetectorParams
 
 _CORNERS = np.array(list(itertools.product((-1, 1), repeat=3)), dtype=float)
 # Occlusion probes: the centre and four alternate corners (a tetrahedron, so every face
-# and every axis is sampled) pulled 30 % towards it.  Each ray costs ~10 us in Bullet.
+# and every axis is sampled) pulled 30 % towards it.  Five rays: each is a Bullet ray test.
 _PROBES = np.vstack([np.zeros(3), 0.7 * np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], float)])
 _N_CORNERS = len(_CORNERS)
 _POINTS = np.vstack([_CORNERS, _PROBES])

@@ -33,14 +33,13 @@ __all__ = [
 #: (ground-band returns) and the TTC points' point ahead and spread on; the braking-distance
 #: terminal row (``terminal_deceleration``).  7: the braking distance beside ``psi_1``, not
 #: instead of it (every terminal row held).  8: under a forward camera the obstacle points'
-#: rows stand for vertical columns (``column_above``; the three collisions of version 7's
-#: board flew along a trunk beyond the part the camera saw).  9: a return the local map
-#: forgets becomes unseen space (the plane beside or behind comes in to it), and under a
-#: down-looking camera the points' rows are columns from the ground up to them (version
-#: 8's two collisions: a bush forgotten after 3 m of dithering beside it, a crown's side
-#: reached by sinking below the returns seen on its top).
+#: rows stand for vertical columns (``column_above``: a trunk goes on beyond the part the
+#: camera saw).  9: a return the local map forgets becomes unseen space (the plane beside
+#: or behind comes in to it), and under a down-looking camera the points' rows are columns
+#: from the ground up to them (a crown's side is below the returns seen on its top).
 #: 10: ``memory_travel`` is the distance from where a return was seen, not the path
-#: flown since (a sway in place under the brake forgot a bush, version 9's board collision).
+#: flown since (a sway in place under the brake forgets nothing).
+#: The history of every version: ``CHANGELOG.md``.
 FILTER_VERSION = 10
 #: The version of the filter each action type flies: a change that leaves an action
 #: type's filter as it was leaves its version (version 4 changed the velocity type only,
@@ -74,7 +73,7 @@ class SafetyFilterConfig:
     :param nearest_spacing: the nearest rows are picked nearest first, each at least this
         far [m] from those already picked (0: the ``n_nearest`` nearest voxels): four rows
         on the voxels of one trunk leave a second trunk beside it without a row while the
-        vehicle closes in on it (a PPO policy flew into one that way at 3.5 m/s).
+        vehicle closes in on it.
     :param r_safe: safety radius [m] (the NMPC's 0.6 m: 0.19 m collision radius plus
         margin for depth noise and estimator drift).
     :param cbf_rate: barrier rate ``lam`` [1/s] (the NMPC's 3).
@@ -90,14 +89,15 @@ class SafetyFilterConfig:
     :param recovery_speed: where no action is safe and obstacle points lie inside
         ``r_safe``, the brake flies this horizontal speed away from them [m/s]
         (:meth:`SafetyFilter.recovery_velocity`) instead of holding still: held by the
-        odometry's velocity beside a trunk, the vehicle drifted with the odometry's
-        bias into it (3 of 100 filtered board episodes of a velocity student).  0: hold.
+        odometry's velocity beside a trunk, the vehicle drifts with the odometry's
+        bias into it.  0: hold.
     :param brake_max_tilt: tilt limit of the brake [rad].
     :param brake_max_rate: the brake's roll/pitch rate command saturates (smoothly) at
         this [rad/s]; below ``rate_max`` so that the brake keeps the rate row.
     :param tilt_max: the tilt row keeps ``z_B . e_z >= cos(tilt_max)`` along the
-        look-ahead [rad] (the board counts a flip beyond 85 deg; the expert tilts to 66 deg
-        chasing the ATV on HuntPursuit-v0); ``None``: no tilt row.
+        look-ahead [rad] (the board counts a flip beyond 85 deg; the expert tilts steeply
+        chasing the ATV on HuntPursuit-v0, which the bound leaves room for); ``None``: no
+        tilt row.
     :param rate_max: the rate row keeps ``|omega_xy| <= rate_max`` along the look-ahead
         [rad/s] (roll and pitch; the ``ctbr`` action reaches 6 per axis); ``None``: no
         rate row.
@@ -123,38 +123,34 @@ class SafetyFilterConfig:
         unseen space's too when ``terminal_deceleration`` is ``None``.
     :param terminal_deceleration: ``a_T`` [m/s^2]: the points and the unseen space also
         get the braking-distance terminal row ``h_T = d - r_safe - max(0, s)^2 / (2 a_T)``
-        with ``s`` the approach speed left at the end of the look-ahead (the brake
-        decelerates at ~6 m/s^2 once tilted; 4 leaves margin for the lag and the odometry),
-        beside ``psi_1``; ``None``: ``psi_1`` only.  ``psi_1`` relaxes where it is negative
-        now, and a fast approach from afar always starts with it negative: alone, each step
-        admitted a little more approach than the brake could take out, and a PPO policy
-        braking at 5 m/s from 4.7 m still hit the trunk.  The braking distance alone (filter
-        version 6) admitted tumbling random flight that ``psi_1`` rejects.
+        with ``s`` the approach speed left at the end of the look-ahead (below the brake's
+        deceleration once tilted, leaving margin for the lag and the odometry), beside
+        ``psi_1``; ``None``: ``psi_1`` only.  ``psi_1`` relaxes where it is negative now, and
+        a fast approach from afar always starts with it negative: alone, each step admits a
+        little more approach than the brake can take out.  The braking distance alone
+        admits tumbling flight that ``psi_1`` rejects, so both are held.
     :param depth_stride: pixel stride of the point cloud.
     :param fov_half_angle: the horizontal velocity is kept in a cone of this half angle
         about the heading (the depth camera's is 43.5 deg), ``|v_left| <= tan(a) v_fwd +
         fov_speed`` and ``v_fwd >= -fov_speed``: the vehicle does not fly fast where its
-        camera has not looked.  ``None`` (default): off.  On 20 validation seeds of
-        HuntForest-v0, 35 deg cut the BC student's collisions from 3 to 1 but raised the
-        PPO policy's from 2 to 8 (it flies sideways and spins; the extra rows conflict
-        with the obstacle rows and the linearisation fails), so it is opt-in.
+        camera has not looked.  ``None`` (default): off.  Opt-in: for a policy that flies
+        sideways and spins, the extra rows conflict with the obstacle rows and the
+        linearisation fails.
     :param fov_speed: speed allowed outside the cone [m/s].
     :param ground_clearance: the ground is a barrier this far below the body [m], from the
         barometric altitude (``None``: no ground row).  The forward camera does not see
         the ground under the vehicle.  0.9 m: the 0.19 m collision radius, the brake's
-        overshoot (about 0.15 m arresting a 3 m/s free fall) and the barometer's bias (0.2 m
-        standard deviation, walking): at 0.5 m a zero-thrust fall was arrested 5 cm above
-        the floor under a +0.3 m bias and the vehicle touched down.
+        overshoot arresting a fall and the barometer's bias (0.2 m standard deviation,
+        walking).
     :param memory_s: how long a remembered return (the local map the nearest rows come
         from) is kept after it was seen [s] (moved by ``-v dt`` meanwhile).  30 s: a vehicle held by
-        the brake within the camera's near range of a trunk never sees it again, and at
-        3 s the remembered trunk was forgotten and the proposal flew into it (2 of 100
-        filtered board episodes of a velocity student).
+        the brake within the camera's near range of a trunk never sees it again, and a
+        trunk forgotten after a few seconds lets the proposal fly into it.
     :param memory_travel: a remembered return is also forgotten once the body is this
         far from where it was when the return was seen [m]: the dead-reckoned offsets
         drift with the distance flown.  The distance, not the path: a vehicle the brake
-        holds, swaying in place between two rows inside ``r_safe``, flew 3 m of path in
-        11 s and forgot the bush below it (version 9's board collision).
+        holds, swaying in place between two rows inside ``r_safe``, would otherwise forget
+        the obstacles beside it.
     :param memory_radius: only points nearer than this are remembered [m].
     :param map_voxel: the remembered returns keep one point per cube of this edge [m].
     :param carve_margin: a remembered point is dropped when the frame sees a return this
@@ -168,13 +164,13 @@ class SafetyFilterConfig:
         it, from the barometric ground up to this far above the point [m] (the row's
         point is the column's nearest to the body, so ``h`` and ``h'`` are the column's):
         trunks and walls reach the ground and rise above the part the camera saw, and a
-        vehicle diving or climbing beside one saw its remembered points recede while the
-        bark neared (the three collisions of version 7's board).  For a forward camera
+        vehicle diving or climbing beside one sees its remembered points recede while the
+        bark nears.  For a forward camera
         only: :class:`policies.safety_filter.ObservationFilter` keeps points under a camera
         pitched down beyond its field of view (it sees crowns from above).  ``None``: points.
     :param column_base: with ``column_above``, a point less than this above the
         barometric ground is not extended upward [m] (grass and ground returns just
-        outside ``ground_band``, bushes): as columns, they walled in the expert above them.
+        outside ``ground_band``, bushes): as columns, they would wall in a vehicle above them.
     :param unseen_ahead_distance: a fourth virtual point this far ahead [m], present only
         while the horizontal heading is outside the depth camera's view (the vehicle
         pitched beyond the vertical field of view, the camera on the ground or the sky):
@@ -216,8 +212,8 @@ class SafetyFilterConfig:
     :param max_iter: OSQP's iteration limit; where OSQP stops short of it (the
         near-infeasible problems), DAQP solves the same problem exactly.
     :param codegen: compile the look-ahead rows to C with gcc (cached, as the NMPC's
-        linearisation; about 20x faster than CasADi's virtual machine); the first use of a
-        new setting compiles for a few minutes.
+        linearisation; much faster than CasADi's virtual machine); the first use of a
+        new setting compiles once, which takes a while.
     """
 
     n_obstacles: int = 10

@@ -88,7 +88,7 @@ _VALID = 0.5
 
 def linear_quantile(values: np.ndarray, q: float) -> float:
     """``np.quantile(values, q)`` (its default ``linear`` method, the same floating-point
-    steps) from one partition: a third of its cost on a frame's 3072 pixels, each step."""
+    steps) from one partition, cheaper than ``np.quantile`` on a frame's pixels."""
     v = np.asarray(values, dtype=float).ravel()
     index = (v.size - 1) * float(q)
     lo = math.floor(index)
@@ -166,11 +166,11 @@ class OnboardEstimate:
             # Between valid odometry frames (and through a dropout: open sky, the ground
             # out of range, fast rotation) the accelerometer carries the velocity on:
             # a_RB = R(q_RB) f_B - g e_z.  Held instead, a vehicle climbing out of the
-            # odometry's range at full thrust reached 37 m/s while the filter believed 4.
+            # odometry's range at full thrust outruns the velocity the filter believes.
             # Not for the velocity type: its look-ahead flies the onboard velocity
             # controller from x0, and that controller flies on the held odometry velocity
-            # (carried on, the model and the controller disagree: with the ground returns
-            # left out as well, full speed ahead into the forest collided on 2 of 3 seeds).
+            # (carried on, the model and the controller disagree, and full speed ahead into
+            # the forest is no longer held off the trunks).
             f_R = quat_rotate(q, np.asarray(accel, dtype=float).reshape(3))
             self.v_RB = self.v_RB + (f_R - np.array([0.0, 0.0, self.vehicle.gravity])) * self.dt
         gyro = np.asarray(obs.get("gyro", np.zeros(3)), dtype=float)
@@ -213,10 +213,10 @@ class OnboardEstimate:
         For thrust and rate commands a ground return (within ``ground_band`` of the
         barometric ground) is the ground row's, not an obstacle the brake must stop short of: counted as an obstacle, a
         vehicle pitched into a fast chase over open ground (the camera full of it) was
-        held to the range of the grass ahead, braked on a tenth of the expert's
-        HuntPursuit-v0 steps and made them infeasible.  The velocity type keeps every
-        return: leaving the ground's out, full speed ahead into the forest collided on 1 of
-        3 seeds that every return survives.
+        held to the range of the grass ahead and braked on many of the expert's
+        HuntPursuit-v0 steps.  The velocity type keeps every return: its onboard
+        controller flies on them, and with the ground's left out, full speed ahead into
+        the forest is no longer held off the trunks.
         ``pts_R`` are the frame's returns
         in R axes about the body (``depth_to_points_R``, the same stride), in pixel order.
         """
@@ -266,9 +266,9 @@ class OnboardEstimate:
 
         Under a forward camera, returns within ``ground_band`` of the barometric ground
         are the ground row's and take no point row: flying fast and low, the ground
-        ahead-below has a shorter time to contact than a trunk 5 m ahead, and the ten TTC
-        points and the four nearest all went to the ground while a PPO policy flew into
-        the trunk at 5.7 m/s (the trunk took a row at 3 m, inside its braking distance)."""
+        ahead-below has a shorter time to contact than a trunk a few metres ahead, and
+        the ten TTC points and the four nearest would all go to the ground while the
+        trunk took its first row inside its braking distance."""
         cfg = self.config
         if altitude is not None and cfg.ground_band is not None and self.mount_sees_heading() and len(pts):
             pts = pts[pts[:, 2] >= -(altitude - cfg.ground_band)]
@@ -333,7 +333,7 @@ class OnboardEstimate:
         age = np.concatenate([np.zeros(len(new)), self.map_age_s[keep]])
         moved = np.concatenate([np.zeros((len(new), 3)), self.map_moved_R[keep]])
         if len(P):
-            # One key per cube: 21 bits per axis (np.unique on rows is ten times slower).
+            # One key per cube: 21 bits per axis (np.unique on rows is much slower).
             k = np.floor(P / cfg.map_voxel).astype(np.int64) + (1 << 20)
             first = _first_of_each((k[:, 0] << 42) | (k[:, 1] << 21) | k[:, 2])
             P, age, moved = P[first], age[first], moved[first]

@@ -58,7 +58,7 @@ tumbling random flight that ``psi_1`` rejects.  The floor is what makes the set
 recursively feasible: an action admitted now leaves a state from which the brake's own
 prediction (the tail of the one just certified) is admitted again; the paper's
 ``psi_1(t_j) >= exp(-lam t_j) psi_1(x_0)`` without the floor is stricter at every step
-than the last step certified, and was infeasible on 8 % of the expert's own forest
+than the last step certified, and is infeasible on some of the expert's own forest
 steps.  Outside a row's set (``c_k(x_0) < 0``: a point inside ``r_safe``, too fast),
 the row asks for recovery at rate ``lam``.
 
@@ -158,8 +158,8 @@ def brake_motor_thrusts(params: VehicleParams, cfg: SafetyFilterConfig, x):
 
     The published rate loop clips each motor to ``[0, f_max]``: braking a fast climb asks
     for little collective, the motors sit near zero and clipping removes the differential
-    thrust, so the brake cannot stop a roll it inherited (a random thrusts policy on
-    HuntUrban-v0 spun up to 8.7 rad/s under it and flipped).  With ``thrusts`` the filter
+    thrust, so the brake cannot stop a roll it inherited (a random thrusts policy can
+    spin the vehicle up under it until it flips).  With ``thrusts`` the filter
     mixes its brake itself, so it shifts all four motors by the same amount (collective
     only: the torques are differences) until none is below zero, then down until none is
     above ``f_max``; only a torque demand wider than the motors' range is still clipped."""

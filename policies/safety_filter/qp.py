@@ -277,7 +277,7 @@ class SafetyFilter:
         """
         cfg = self.config
         u_l = np.asarray(proposal, dtype=float).reshape(NU)
-        # NaN -> 0, then the bounds (+-inf -> +-1): np.nan_to_num and np.clip at a fifth of their cost.
+        # NaN -> 0, then the bounds (+-inf -> +-1): np.nan_to_num and np.clip without their overhead.
         u_l = np.minimum(np.maximum(np.where(np.isnan(u_l), 0.0, u_l), -1.0), 1.0)
         x0 = np.asarray(x0, dtype=float).reshape(NX)
         G, b = self.constraint_rows(x0, u_l, points_R, is_real, altitude, motor_thrusts, speed_limit)

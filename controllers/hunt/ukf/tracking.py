@@ -193,8 +193,7 @@ class TrackingUKF(ManifoldUKF):
         must not depend on this measurement's own noise: with ``noise_at_prediction``
         (used for fusion) it is evaluated at the *predicted* target position and attitude
         of the filter.  Evaluating it at the measured ray and
-        depth correlates the weights with the errors and biases the fused range short (by
-        about 15 % at 30 m in the tests' simulation).
+        depth correlates the weights with the errors and biases the fused range short.
 
         :param detection: observation ``detection`` [valid, confidence, u, v, w, h, depth].
         :param q_RB: attitude used for the rotation into R (the observation's, or None for
