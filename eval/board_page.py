@@ -3,13 +3,22 @@
 :class:`Page` holds blocks (headings, paragraphs, tables, images) and renders them both
 as Markdown (the images written as PNG files beside it) and as one self-contained HTML
 file (the images embedded as base64 PNG).  :func:`board_page` lays the board out on a
-page: how it was made, the overall rates (one table per set of tasks,
-:func:`overall_groups`), one section per task, the speed sweep, the field section (each
-cell again under ``realism="field"``, where the board ran it), the expert beside the
-paper's Table I, and the timings.
+page: how it was made, the explorer (HTML only, :func:`explore_cells`), the overall
+rates (one table per set of tasks, :func:`overall_groups`), one section per task, the
+speed sweep, the field section (each cell again under ``realism="field"``, where the
+board ran it), the expert beside the paper's Table I, and the timings.
 
-The cells it reads are :class:`eval.leaderboard.Cell` (``env`` and ``label``); their
-summaries are :func:`eval.summary.summarize`'s.
+The cells it reads are :class:`eval.leaderboard.Cell` (``env``, ``policy``,
+``safety_filter``, ``env_kwargs``, ``label``); their summaries are
+:func:`eval.summary.summarize`'s, their episodes :func:`eval.rollout.run_episode`'s records.
+
+The HTML page opens with an explorer: every cell (board, field and sweep) as one row of a
+table that sorts by any column and filters by task, policy family, safety filter, realism
+and commanded speed; a click on a row lists that cell's episodes (seed, outcome,
+termination, simulated time, minimum clearance) beside its figures.  The page stays one
+file that loads nothing: the cells are a JSON blob (``<script type="application/json"
+id="board-data">``) read by a small inline script, and a cell's figures are the page's own
+images (``<img id="fig-success_rates">``, ``fig-speed_sweep``), not copies of them.
 """
 
 from __future__ import annotations
@@ -24,19 +33,76 @@ from dataclasses import dataclass
 
 from eval.io import write_bytes_atomic
 from eval.paper import PAPER_STARRED, STARRED_NOTE
-from eval.summary import fmt_ci, fmt_value
+from eval.summary import fmt_ci, fmt_value, summarize
+from hunt_env.tasks import TASKS
 
-__all__ = ["Page", "BoardRun", "board_page", "overall_groups", "task_name", "wall_text", "PAGE_TITLE"]
+__all__ = [
+    "Page",
+    "BoardRun",
+    "board_page",
+    "explore_cells",
+    "cell_family",
+    "overall_groups",
+    "task_name",
+    "wall_text",
+    "PAGE_TITLE",
+    "EXPLORE_FILTERS",
+    "EXPLORE_COLUMNS",
+]
 
 PAGE_TITLE = "HUNT Gym leaderboard"
 #: Failed episodes listed under a task's tables (the JSON keeps more).
 MAX_FAILED_LISTED = 10
+#: The explorer's filters: ``<select>`` id -> the cell field it filters on.
+EXPLORE_FILTERS = {
+    "filter-task": "env",
+    "filter-family": "family",
+    "filter-filter": "filter",
+    "filter-realism": "realism",
+    "filter-speed": "speed",
+}
+#: The explorer's columns: sort key (``data-sort``, header id ``sort-<key>``) -> header.
+EXPLORE_COLUMNS = {
+    "task": "task",
+    "policy": "policy",
+    "family": "family",
+    "filter": "filter",
+    "realism": "realism",
+    "speed": "speed [m/s]",
+    "success": "success [95% CI]",
+    "crash": "crash [95% CI]",
+    "episodes": "episodes",
+}
+#: Characters of a failed episode's error kept in the explorer's data.
+_MAX_ERROR_CHARS = 300
+#: Decimals of the explorer's per-episode figures (time [s], clearance [m]).
+_EPISODE_DECIMALS = 3
+#: Two speeds closer than this are the same sweep point [m/s] (as ``eval.leaderboard``).
+_SPEED_TOLERANCE = 1e-9
 
 _STYLE = (
     "body{font-family:system-ui,sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;color:#222}"
     "table{border-collapse:collapse;margin:0.5em 0 1.5em;font-size:0.85em}"
     "th,td{border:1px solid #ccc;padding:3px 7px;text-align:right}th{background:#f3f3f3}"
     "td:first-child,th:first-child{text-align:left}img{max-width:100%}code{background:#f3f3f3;padding:0 3px}"
+    "#explore{width:min(96vw,1560px);margin-left:calc(50% - min(48vw,780px))}"
+    "#explore-filters{display:flex;flex-wrap:wrap;gap:0.4em 1.2em;font-size:0.9em}"
+    "#explore-main{display:flex;flex-wrap:wrap;gap:1em;align-items:flex-start}"
+    "#explore-rows{flex:0 1 auto;max-height:75vh;overflow:auto}#explore-rows table{margin:0}"
+    "#explore-rows thead th{position:sticky;top:0}"
+    "#explore-table th[data-sort]{cursor:pointer;user-select:none}"
+    '#explore-table th[aria-sort="ascending"]::after{content:" \\25B2"}'
+    '#explore-table th[aria-sort="descending"]::after{content:" \\25BC"}'
+    "#explore-table tbody tr{cursor:pointer}#explore-table tbody tr:hover{background:#eef4fb}"
+    "#explore-table tbody tr.selected{background:#d7e7f8}"
+    '#explore-table td[data-col="success"],#explore-table td[data-col="crash"]{white-space:nowrap}'
+    '#explore-table td:not([data-col="speed"]):not([data-col="success"]):not([data-col="crash"])'
+    ':not([data-col="episodes"]){text-align:left}#explore-table th{text-align:left}'
+    "#sort-speed,#sort-success,#sort-crash,#sort-episodes{text-align:right!important}"
+    "#cell-episodes :is(td,th):is(:nth-child(2),:nth-child(3),:nth-child(6)){text-align:left}"
+    "#cell-details{flex:1 1 340px;position:sticky;top:0.5em;max-height:95vh;overflow:auto;"
+    "border:1px solid #ccc;padding:0 0.8em;font-size:0.9em}"
+    "#cell-episodes td.failed,#cell-episodes td.crash{color:#b00}#cell-episodes td.success{color:#080}"
 )
 
 
@@ -56,7 +122,12 @@ class Page:
         self.blocks.append(("table", header, rows))
 
     def image(self, filename: str, png: bytes, alt: str):
+        """An image; in HTML ``<img id="fig-<filename without .png>">``."""
         self.blocks.append(("img", filename, png, alt))
+
+    def explore(self, cells: list[dict]):
+        """The explorer over ``cells`` (:func:`explore_cells`); HTML only."""
+        self.blocks.append(("explore", cells))
 
     def markdown(self, out_dir: str) -> str:
         """The page as Markdown; writes each image to ``out_dir/<filename>``."""
@@ -71,7 +142,7 @@ class Page:
                 lines.append("|" + "|".join("---" for _ in b[1]) + "|")
                 lines += ["| " + " | ".join(r) + " |" for r in b[2]]
                 lines.append("")
-            else:
+            elif b[0] == "img":
                 write_bytes_atomic(os.path.join(out_dir, b[1]), b[2])
                 lines += [f"![{b[3]}]({b[1]})", ""]
         return "\n".join(lines)
@@ -88,13 +159,21 @@ class Page:
                 head = "".join(f"<th>{_inline(c)}</th>" for c in b[1])
                 rows = "".join("<tr>" + "".join(f"<td>{_inline(c)}</td>" for c in r) + "</tr>" for r in b[2])
                 body.append(f"<table><thead><tr>{head}</tr></thead><tbody>{rows}</tbody></table>")
-            else:
+            elif b[0] == "img":
                 data = base64.b64encode(b[2]).decode("ascii")
-                body.append(f'<p><img alt="{html.escape(b[3])}" src="data:image/png;base64,{data}"></p>')
+                figure = html.escape(_figure_id(b[1]))
+                body.append(f'<p><img id="{figure}" alt="{html.escape(b[3])}" src="data:image/png;base64,{data}"></p>')
+            else:
+                body.append(_explore_html(b[1]))
         return (
             f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8"><title>{html.escape(title)}</title>'
             f"<style>{_STYLE}</style></head><body>\n" + "\n".join(body) + "\n</body></html>\n"
         )
+
+
+def _figure_id(filename: str) -> str:
+    """The HTML id of an image: ``success_rates.png`` -> ``fig-success_rates``."""
+    return "fig-" + os.path.splitext(filename)[0]
 
 
 def _inline(text: str) -> str:
@@ -498,6 +577,310 @@ def _timings_section(page: Page, board: list, summaries: dict):
     )
 
 
+# --------------------------------------------------------------------------- the explorer
+def cell_family(policy: str) -> tuple[str, bool]:
+    """A policy spec's family and whether it is privileged.
+
+    The family is :func:`eval.plots.policy_family`'s (the speed sweep's panels: ``hunt``
+    -> ``expert``, ``hover`` and ``random`` -> ``baselines``, ``bc:``/``dagger:``/
+    ``recurrent:`` -> ``distilled students``, ``ppo:`` -> ``PPO``, anything else
+    ``other``), so that the explorer and the figure beside it group alike.  A policy is
+    privileged (it sees ground truth the onboard policies do not) when a token of its
+    loader prefix says so: ``ppo-privileged:<zip>``, ``privileged:<zip>``.
+    """
+    from eval.plots import policy_family
+
+    prefix = policy.partition(":")[0] if ":" in policy else policy
+    return policy_family(policy), "privileged" in re.split(r"[-_.]", prefix.lower())
+
+
+def _number(x, decimals: int | None = None):
+    """A finite float for the page's JSON (rounded to ``decimals``), else ``None``."""
+    if x is None or isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+        return None
+    return float(x) if decimals is None else round(float(x), decimals)
+
+
+def _episode_row(record: dict) -> dict:
+    """One episode as the explorer lists it: seed, outcome (``failed`` for an episode that
+    did not finish), termination, simulated time [s], minimum clearance [m], error."""
+    m = record.get("metrics") or {}
+    ok = record.get("status") == "ok"
+    return {
+        "seed": record["seed"],
+        "outcome": (m.get("outcome") if ok else None) or "failed",
+        "termination": m.get("termination"),
+        "time_s": _number(m.get("duration_s"), _EPISODE_DECIMALS),
+        "min_clearance_m": _number(m.get("min_clearance_m"), _EPISODE_DECIMALS),
+        "error": None if ok else str(record.get("error") or "")[:_MAX_ERROR_CHARS],
+    }
+
+
+def _rate_entry(summary: dict, key: str) -> dict:
+    r = summary["rates"][key]
+    ci = None if r["ci"] is None else [_number(v) for v in r["ci"]]
+    return {"rate": _number(r["rate"]), "ci": ci, "text": _with_ci(r["rate"], r["ci"])}
+
+
+def explore_cells(
+    board: list,
+    summaries: dict,
+    episodes: dict | None = None,
+    sweep_rows: dict[str, dict[str, list[dict]]] | None = None,
+) -> list[dict]:
+    """The explorer's rows: the board's cells, then every other cell of ``episodes``.
+
+    :param board: the board's cells, in board order.
+    :param summaries: cell -> its summary (a cell without one is summarised from its
+        episodes).
+    :param episodes: cell -> its episode records (:func:`eval.rollout.run_episode`'s), for
+        the board, field and sweep cells alike; ``None``: the board's cells without their
+        episodes.
+    :param sweep_rows: env -> label -> the success rate at each commanded speed: a cell
+        on a sweep shows the speed-sweep figure.
+    :returns: ``[{"id", "env", "task", "policy", "label", "family", "privileged", "filter",
+        "realism", "speed", "success", "crash", "n", "figures", "episodes"}]``:
+        ``success``/``crash`` are ``{"rate", "ci", "text"}``, ``speed`` the commanded
+        speed [m/s] (the task's own where the cell does not set one), ``figures`` the
+        page's images that show the cell (``success_rates``, ``speed_sweep``), ``episodes``
+        :func:`_episode_row`'s rows in seed order.
+    """
+    episodes = episodes or {}
+    sweep_rows = sweep_rows or {}
+    on_board = set(board)
+
+    def realism(cell) -> str:
+        return str(cell.env_kwargs.get("realism", "ideal"))
+
+    def speed(cell):
+        default = TASKS[cell.env].speed if cell.env in TASKS else None
+        return _number(cell.env_kwargs.get("speed", default))
+
+    board_realism = {(c.env, c.label): realism(c) for c in board}
+    rows = []
+    for k, cell in enumerate(dict.fromkeys([*board, *episodes])):
+        records = sorted(episodes.get(cell, []), key=lambda r: r["seed"])
+        summary = summaries.get(cell) or summarize(records)
+        family, privileged = cell_family(cell.policy)
+        v = speed(cell)
+        sweep_speeds = [q["speed"] for q in sweep_rows.get(cell.env, {}).get(cell.label, [])]
+        on_sweep = v is not None and any(abs(v - s) <= _SPEED_TOLERANCE for s in sweep_speeds)
+        on_sweep = on_sweep and board_realism.get((cell.env, cell.label)) == realism(cell)
+        figures = [name for name, shown in (("success_rates", cell in on_board), ("speed_sweep", on_sweep)) if shown]
+        rows.append(
+            {
+                "id": k,
+                "env": cell.env,
+                "task": task_name(cell.env),
+                "policy": cell.policy,
+                "label": cell.label,
+                "family": family,
+                "privileged": privileged,
+                "filter": bool(cell.safety_filter),
+                "realism": realism(cell),
+                "speed": v,
+                "success": _rate_entry(summary, "success"),
+                "crash": _rate_entry(summary, "crash"),
+                "n": summary["episodes"],
+                "figures": figures,
+                "episodes": [_episode_row(r) for r in records],
+            }
+        )
+    return rows
+
+
+def _script_json(data) -> str:
+    """``data`` as JSON that is safe inside ``<script>``: no ``<``, ``>`` or ``&`` (escaped
+    as ``\\u003c`` ..., which JSON reads back as the same characters), no NaN."""
+    text = json.dumps(data, allow_nan=False, separators=(",", ":"))
+    return text.replace("<", "\\u003c").replace(">", "\\u003e").replace("&", "\\u0026")
+
+
+def _explore_html(cells: list[dict]) -> str:
+    """The explorer: filters, the sortable table, the details panel, its data and script."""
+    labels = {"filter-task": "task", "filter-family": "family", "filter-filter": "safety filter"}
+    labels.update({"filter-realism": "realism", "filter-speed": "speed [m/s]"})
+    selects = "".join(
+        f'<label>{labels[sid]} <select id="{sid}" data-key="{key}"><option value="">all</option></select></label>'
+        for sid, key in EXPLORE_FILTERS.items()
+    )
+    head = "".join(
+        f'<th id="sort-{key}" data-sort="{key}" title="sort by {html.escape(text)}">{html.escape(text)}</th>'
+        for key, text in EXPLORE_COLUMNS.items()
+    )
+    return (
+        '<section id="explore"><h2>Explore</h2>'
+        "<p>Every cell the board flew (the board, the field cells and the speed sweep): choose a filter, "
+        "click a column header to sort by it (again to reverse), click a row for its episodes and figure.</p>"
+        f'<div id="explore-filters">{selects}</div><p id="explore-count"></p>'
+        "<noscript><p>The explorer needs JavaScript; the tables below hold the same numbers.</p></noscript>"
+        '<div id="explore-main"><div id="explore-rows"><table id="explore-table">'
+        f"<thead><tr>{head}</tr></thead><tbody></tbody></table></div>"
+        '<div id="cell-details" hidden><h3 id="cell-details-title"></h3><p id="cell-details-summary"></p>'
+        '<table id="cell-episodes"><thead><tr><th>seed</th><th>outcome</th><th>termination</th>'
+        "<th>time [s]</th><th>min clearance [m]</th><th>error</th></tr></thead><tbody></tbody></table>"
+        '<div id="cell-figures"></div></div></div></section>\n'
+        f'<script type="application/json" id="board-data">{_script_json({"cells": cells})}</script>\n'
+        f"<script>{_EXPLORE_JS}</script>"
+    )
+
+
+#: The explorer's script: vanilla JavaScript, no library, no request.
+_EXPLORE_JS = r"""
+(function () {
+  "use strict";
+  var cells = JSON.parse(document.getElementById("board-data").textContent).cells;
+  var selects = Array.prototype.slice.call(document.querySelectorAll("#explore-filters select"));
+  var headers = Array.prototype.slice.call(document.querySelectorAll("#explore-table th[data-sort]"));
+  var tbody = document.querySelector("#explore-table tbody");
+  var panel = document.getElementById("cell-details");
+  var order = {key: null, dir: 1};
+  var selected = null;
+
+  function speedText(s) { return s === null ? "-" : String(s); }
+  function fixed(x) { return x === null || x === undefined ? "-" : x.toFixed(2); }
+  function family(c) { return c.family + (c.privileged ? " (privileged)" : ""); }
+  // The value a filter compares (the option values are the same strings).
+  function filterValue(c, key) {
+    if (key === "filter") return c.filter ? "on" : "off";
+    if (key === "speed") return speedText(c.speed);
+    return String(c[key]);
+  }
+  function sortValue(c, key) {
+    if (key === "success" || key === "crash") return c[key].rate;
+    if (key === "filter") return c.filter ? 1 : 0;
+    if (key === "episodes") return c.n;
+    if (key === "policy") return c.label;
+    return c[key];
+  }
+  // Missing values last in either direction.
+  function compare(x, y, dir) {
+    if (x === y) return 0;
+    if (x === null || x === undefined) return 1;
+    if (y === null || y === undefined) return -1;
+    if (typeof x === "number" && typeof y === "number") return (x - y) * dir;
+    return String(x).localeCompare(String(y)) * dir;
+  }
+  function text(tag, value, cls) {
+    var el = document.createElement(tag);
+    el.textContent = value;
+    if (cls) el.className = cls;
+    return el;
+  }
+
+  selects.forEach(function (sel) {
+    var key = sel.getAttribute("data-key"), seen = {}, values = [];
+    cells.forEach(function (c) {
+      var v = filterValue(c, key);
+      if (!seen[v]) { seen[v] = true; values.push(v); }
+    });
+    if (key === "speed") values.sort(function (a, b) { return compare(parseFloat(a), parseFloat(b), 1); });
+    values.forEach(function (v) {
+      var option = text("option", key === "env" ? cells.find(function (c) { return c.env === v; }).task : v);
+      option.value = v;
+      sel.appendChild(option);
+    });
+    sel.addEventListener("change", render);
+  });
+
+  headers.forEach(function (th) {
+    th.addEventListener("click", function () {
+      var key = th.getAttribute("data-sort");
+      order = {key: key, dir: order.key === key ? -order.dir : 1};
+      headers.forEach(function (h) {
+        if (h === th) h.setAttribute("aria-sort", order.dir > 0 ? "ascending" : "descending");
+        else h.removeAttribute("aria-sort");
+      });
+      render();
+    });
+  });
+
+  function render() {
+    var shown = cells.filter(function (c) {
+      return selects.every(function (sel) {
+        return sel.value === "" || filterValue(c, sel.getAttribute("data-key")) === sel.value;
+      });
+    });
+    if (order.key) {
+      shown.sort(function (a, b) {
+        return compare(sortValue(a, order.key), sortValue(b, order.key), order.dir) || a.id - b.id;
+      });
+    }
+    tbody.textContent = "";
+    shown.forEach(function (c) {
+      var tr = document.createElement("tr");
+      tr.setAttribute("data-cell", c.id);
+      tr.tabIndex = 0;
+      if (c.id === selected) tr.className = "selected";
+      [c.task, c.policy, family(c), c.filter ? "on" : "off", c.realism, speedText(c.speed),
+       c.success.text, c.crash.text, String(c.n)].forEach(function (v, k) {
+        var td = text("td", v);
+        td.setAttribute("data-col", headers[k].getAttribute("data-sort"));
+        tr.appendChild(td);
+      });
+      tbody.appendChild(tr);
+    });
+    document.getElementById("explore-count").textContent =
+      "Showing " + shown.length + " of " + cells.length + " cells.";
+  }
+
+  function showDetails(id) {
+    var c = cells[id];
+    selected = id;
+    Array.prototype.forEach.call(tbody.rows, function (tr) {
+      tr.className = Number(tr.getAttribute("data-cell")) === id ? "selected" : "";
+    });
+    document.getElementById("cell-details-title").textContent =
+      c.task + ": " + c.label + " (" + c.realism + ", " + speedText(c.speed) + " m/s)";
+    document.getElementById("cell-details-summary").textContent =
+      c.env + ", " + family(c) + ": success " + c.success.text + ", crash " + c.crash.text + ", " +
+      c.n + " episode" + (c.n === 1 ? "" : "s") + ".";
+    var body = document.querySelector("#cell-episodes tbody");
+    body.textContent = "";
+    c.episodes.forEach(function (e) {
+      var tr = document.createElement("tr");
+      tr.setAttribute("data-seed", e.seed);
+      tr.appendChild(text("td", String(e.seed)));
+      tr.appendChild(text("td", e.outcome, e.outcome));
+      tr.appendChild(text("td", e.termination === null ? "-" : e.termination));
+      tr.appendChild(text("td", fixed(e.time_s)));
+      tr.appendChild(text("td", fixed(e.min_clearance_m)));
+      tr.appendChild(text("td", e.error || ""));
+      body.appendChild(tr);
+    });
+    if (!c.episodes.length) {
+      var none = text("td", "The page was written without the episodes.");
+      none.colSpan = 6;
+      body.appendChild(document.createElement("tr")).appendChild(none);
+    }
+    var figures = document.getElementById("cell-figures");
+    figures.textContent = "";
+    c.figures.forEach(function (name) {
+      var source = document.getElementById("fig-" + name);
+      if (!source) return;
+      var img = document.createElement("img");
+      img.src = source.src;  // the page's own image, not a copy in the file
+      img.alt = source.alt;
+      img.setAttribute("data-figure", name);
+      figures.appendChild(img);
+    });
+    if (!figures.childNodes.length) {
+      figures.appendChild(text("p", "No figure shows this cell: its section below tables it."));
+    }
+    panel.hidden = false;
+  }
+
+  function open(event) {
+    var tr = event.target.closest("tr[data-cell]");
+    if (tr) showDetails(Number(tr.getAttribute("data-cell")));
+  }
+  tbody.addEventListener("click", open);
+  tbody.addEventListener("keydown", function (event) { if (event.key === "Enter") open(event); });
+  render();
+})();
+"""
+
+
 def board_page(
     run: BoardRun,
     board: list,
@@ -506,6 +889,7 @@ def board_page(
     sweep_rows: dict[str, dict[str, list[dict]]],
     table_i: list[dict],
     field_rows: dict | None = None,
+    episodes: dict | None = None,
 ) -> Page:
     """The board laid out on a page.
 
@@ -518,10 +902,14 @@ def board_page(
     :param table_i: the expert's Table I columns beside the paper's, per mission.
     :param field_rows: each board cell beside its ``realism="field"`` cell, per cell and
         per policy (``eval.leaderboard``'s field rows; ``None``: no field section).
+    :param episodes: cell -> its episode records, for every cell the board flew (board,
+        field and sweep): the explorer's rows and the episodes a click lists
+        (:func:`explore_cells`; ``None``: the board's cells, without their episodes).
     """
     page = Page()
     page.h(1, PAGE_TITLE)
     _introduction(page, run)
+    page.explore(explore_cells(board, summaries, episodes, sweep_rows))
     _overall_section(page, board, summaries, overall)
     for env in dict.fromkeys(c.env for c in board):
         _task_section(page, env, [c for c in board if c.env == env], summaries)

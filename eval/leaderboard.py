@@ -552,7 +552,8 @@ def build_leaderboard(args: Args, argv: list[str] | None = None) -> dict:
         invocations=invocations,
         workers=args.workers,
     )
-    page = board_page(run, board, summaries, overall, sweep_rows, table_i, field_rows)
+    episodes = {c: [records[s.key] for s in c.specs(seeds, args.episode_timeout)] for c in all_cells}
+    page = board_page(run, board, summaries, overall, sweep_rows, table_i, field_rows, episodes)
     write_json_atomic(os.path.join(args.out, "leaderboard.json"), content)
     write_text_atomic(os.path.join(args.out, "leaderboard.md"), page.markdown(args.out))
     write_text_atomic(os.path.join(args.out, "leaderboard.html"), page.html(PAGE_TITLE))

@@ -46,9 +46,11 @@ def test_tiny_leaderboard_writes_all_pages_and_reproduces(tmp_path):
         "config.json",
     ):
         assert os.path.exists(os.path.join(out, name)), name
-    # 2 envs x 2 policies on the board; the sweep adds 4 m/s (2 m/s is the board cell itself).
+    # 2 envs x 2 policies on the board; the sweep adds 4 m/s for the expert (2 m/s is the
+    # board cell itself; random actions do not depend on the speed).
     assert len(content["board"]) == 4
-    assert len(read_jsonl(os.path.join(out, "episodes.jsonl"))) == 4 + 4
+    assert len(read_jsonl(os.path.join(out, "episodes.jsonl"))) == 4 + 2
+    assert set(content["speed_sweep"]["HuntForest-v0"]) == {"hunt"}
     sweep = content["speed_sweep"]
     assert set(sweep) == {"HuntTraverse-v0", "HuntForest-v0"}
     assert [q["speed"] for q in sweep["HuntForest-v0"]["hunt"]] == [2.0, 4.0]
@@ -75,16 +77,16 @@ def test_tiny_leaderboard_writes_all_pages_and_reproduces(tmp_path):
 
     # --resume reuses every episode.
     leaderboard.main(TINY + ["--out", out, "--resume"])
-    assert len(read_jsonl(os.path.join(out, "episodes.jsonl"))) == 8
+    assert len(read_jsonl(os.path.join(out, "episodes.jsonl"))) == 6
     resumed = _load(out)
     # The wall time of the run that made the episodes survives the resume.
     runs = resumed.pop("timings")["invocations"]
-    assert [r["episodes_run"] for r in runs] == [8, 0]
+    assert [r["episodes_run"] for r in runs] == [6, 0]
     assert runs[1]["command"].endswith("--resume") and runs[0]["wall_s"] > runs[1]["wall_s"] > 0
     assert resumed == first
     with open(os.path.join(out, "leaderboard.md")) as f:
         header = f.read().split("\n\n")[1]
-    assert f"over 2 invocations: {runs[0]['wall_s']:.0f} s running 8 episodes" in header
+    assert f"over 2 invocations: {runs[0]['wall_s']:.0f} s running 6 episodes" in header
 
 
 def test_discovered_checkpoints_run_where_and_how_they_were_trained():

@@ -41,6 +41,16 @@ def test_bootstrap_edge_cases_and_determinism():
         bootstrap_ci(x, "median")
 
 
+def test_wilson_interval_holds_the_rate_at_the_ends():
+    """At no successes the lower bound is exactly 0 and at n of n the upper is exactly 1,
+    for every n (rounding left them a few ulps inside at n = 3, 6, 10, 13, ...)."""
+    for n in range(1, 60):
+        assert wilson_interval(0, n)[0] == 0.0 and wilson_interval(n, n)[1] == 1.0, n
+        for k in range(n + 1):
+            lo, hi = wilson_interval(k, n)
+            assert lo <= k / n <= hi, (k, n)
+
+
 def test_wilson_interval_known_values():
     lo, hi = wilson_interval(5, 10)
     assert lo == pytest.approx(0.236593, abs=1e-6) and hi == pytest.approx(0.763407, abs=1e-6)
