@@ -43,6 +43,7 @@ __all__ = [
     "explore_cells",
     "cell_family",
     "overall_groups",
+    "row_label",
     "task_name",
     "wall_text",
     "PAGE_TITLE",
@@ -240,7 +241,7 @@ def _plural(n: int, noun: str) -> str:
 
 
 def wall_text(invocations: list[dict]) -> str:
-    """``wall time 4047 s``, or, after a ``--resume``, the total and each invocation's share."""
+    """``wall time <s> s``, or, after a ``--resume``, the total and each invocation's share."""
     if len(invocations) == 1:
         return f"wall time {invocations[0]['wall_s']:.0f} s"
     total = sum(i["wall_s"] for i in invocations)
@@ -436,16 +437,32 @@ def _flight_row(label: str, s: dict) -> list[str]:
     ]
 
 
+def row_label(cell) -> str:
+    """A cell's label with its control rate where it flies at another than the default
+    (a checkpoint flies at the rate it was trained at: ``ppo:x/model.zip (10 Hz)``)."""
+    from hunt_env.env import DEFAULT_CTRL_FREQ
+
+    f = float(cell.env_kwargs.get("ctrl_freq", DEFAULT_CTRL_FREQ))
+    return cell.label if f == DEFAULT_CTRL_FREQ else f"{cell.label} ({f:g} Hz)"
+
+
 def _task_section(page: Page, env: str, cells: list, summaries: dict):
     page.h(2, env)
-    page.table(_OUTCOME_HEADER, [_outcome_row(c.label, summaries[c]) for c in cells])
-    page.table(_FLIGHT_HEADER, [_flight_row(c.label, summaries[c]) for c in cells])
+    page.p(f"Control at {_default_rate()} unless a row names its own rate.")
+    page.table(_OUTCOME_HEADER, [_outcome_row(row_label(c), summaries[c]) for c in cells])
+    page.table(_FLIGHT_HEADER, [_flight_row(row_label(c), summaries[c]) for c in cells])
     errors = [(c.label, e) for c in cells for e in summaries[c]["errors"]]
     if errors:
         page.p(
             "Failed episodes: "
             + "; ".join(f"{label}, seed {e['seed']}: {e['error']}" for label, e in errors[:MAX_FAILED_LISTED])
         )
+
+
+def _default_rate() -> str:
+    from hunt_env.env import DEFAULT_CTRL_FREQ
+
+    return f"{DEFAULT_CTRL_FREQ:g} Hz"
 
 
 def _sweep_section(page: Page, sweep_rows: dict[str, dict[str, list[dict]]]):
@@ -673,7 +690,7 @@ def explore_cells(
                 "env": cell.env,
                 "task": task_name(cell.env),
                 "policy": cell.policy,
-                "label": cell.label,
+                "label": row_label(cell),
                 "family": family,
                 "privileged": privileged,
                 "filter": bool(cell.safety_filter),

@@ -567,3 +567,10 @@ def test_only_filtered_flies_the_filtered_cells_alone(tmp_path):
         assert "the cells without it not run (`--only-filtered`)" in f.read()
     with pytest.raises(ValueError, match="drop --no-safety-filter"):
         leaderboard.Args(only_filtered=True, safety_filter=False)
+
+
+def test_a_row_names_its_rate_where_it_flies_at_another():
+    ten = leaderboard.Cell.make("HuntTraverse-v0", "ppo:x/model.zip", True, {"ctrl_freq": 10, "action_type": "ctbr"})
+    fifty = leaderboard.Cell.make("HuntTraverse-v0", "hunt", False, {})
+    assert board_page.row_label(ten) == "ppo:x/model.zip + filter (10 Hz)"
+    assert board_page.row_label(fifty) == "hunt"
