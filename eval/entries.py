@@ -42,7 +42,7 @@ def discover_policies(checkpoints: str) -> list[Entry]:
 
     A checkpoint is a ``.zip`` under ``checkpoints`` whose first folder or file name has a
     registered loader prefix (``policies.LOADERS``) as its leading token (``dagger/x.zip``,
-    ``dagger-forest.zip``, ``ppo_forest_cruise/model.zip``).  Its metadata
+    ``dagger-forest.zip``, ``ppo_ft_forest_ctbr/model.zip``).  Its metadata
     (``policies.learned.read_meta``, no torch needed) restricts it to the environment it
     was trained on (``env_ids`` of a multi-task student) and gives the ``action_type``
     its cells are made with; a plain SB3 zip without metadata runs where an environment
@@ -120,7 +120,7 @@ def checkpoint_interface(spec: str) -> dict:
 
 def entry_for(spec: str) -> Entry:
     """A ``--policies`` spec as an :class:`Entry` on every environment, with the keywords
-    its checkpoint needs when it names one (``bc:checkpoints/bc_forest_ctbr.zip``)."""
+    its checkpoint needs when it names one (``bc:checkpoints/bc_traverse_ctbr/model.zip``)."""
     import policies
     from policies.learned import CheckpointError, read_meta
 

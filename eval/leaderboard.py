@@ -188,7 +188,7 @@ class Args(EvalOptions):
             )
         if self.checkpoints is None:
             # Relative where it can be, so that specs, keys and leaderboard.json read the
-            # same in every clone ("bc:checkpoints/bc_forest_ctbr.zip").
+            # same in every clone ("bc:checkpoints/bc_traverse_ctbr/model.zip").
             here = "checkpoints"
             self.checkpoints = here if os.path.isdir(here) else os.path.relpath(os.path.join(_REPO_ROOT, "checkpoints"))
 

@@ -244,7 +244,7 @@ def plot_episode(tr: dict, record: dict) -> Figure:
 
 def short_label(label: str) -> str:
     """A board label for figures: a checkpoint spec by its file name
-    (``bc:checkpoints/bc_forest_ctbr.zip + filter`` -> ``bc_forest_ctbr + filter``; a
+    (``bc:checkpoints/bc_x.zip + filter`` -> ``bc_x + filter``; a
     ``<name>/model.zip`` by its folder)."""
     spec, plus, rest = label.partition(" + ")
     prefix, colon, path = spec.partition(":")
@@ -289,7 +289,7 @@ _SWEEP_DODGE = 0.05
 
 def policy_family(label: str) -> str:
     """The family of a board label (``POLICY_FAMILIES``), the safety filter ignored:
-    ``dagger:checkpoints/dagger_forest_ctbr.zip + filter`` -> ``distilled students``."""
+    ``dagger:checkpoints/dagger_all_ctbr/model.zip + filter`` -> ``distilled students``."""
     spec = label.removesuffix(" + filter")
     prefix = spec.partition(":")[0] if ":" in spec else spec
     token = re.split(r"[-_.]", prefix, maxsplit=1)[0].lower()

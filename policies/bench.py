@@ -59,7 +59,7 @@ from hunt_env.validation import check_at_least
 
 __all__ = ["Args", "run", "benchmark_filter", "replay_filter", "main"]
 
-DEFAULT_STUDENT = os.path.join("checkpoints", "dagger_all_velocity.zip")
+DEFAULT_STUDENT = os.path.join("checkpoints", "dagger_all_velocity", "model.zip")
 #: The filter benchmark's proposals: pitching toward the points (ctbr), the rear motors
 #: above the front ones (thrusts), 6 m/s ahead (velocity).
 _FILTER_PROPOSALS = {

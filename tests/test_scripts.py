@@ -1,5 +1,5 @@
 """The hunt_env scripts' command lines: ``hunt_env.bench``, ``hunt_env.record`` and
-``hunt_env.scenes.preview`` (the flags that README.md and BENCHMARKS.md use)."""
+``hunt_env.scenes.preview`` (the flags that README.md and docs/ use)."""
 
 import numpy as np
 import pytest

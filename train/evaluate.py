@@ -2,7 +2,7 @@
 
 ::
 
-    python -m train.evaluate --policy dagger:checkpoints/dagger_forest_ctbr.zip \
+    python -m train.evaluate --policy dagger:checkpoints/dagger_all_ctbr/model.zip \
         --env HuntForest-v0 --action-type ctbr --episodes 10 --compare-filter --out eval.json
     python -m train.evaluate --env HuntTraverse-v0 --action-type velocity --episodes 40 \
         --select ppo:runs/x/checkpoints/ppo_1000000_steps.zip,ppo:runs/x/checkpoints/ppo_1100000_steps.zip

@@ -6,10 +6,10 @@ validation success per task against its DAgger rounds (``--rounds``).
 
     python -m train.figures --curve "recurrent=runs/a_history.json+runs/b_history.json" \
         --reference "expert=1.0" --env HuntForest-v0 --out docs/students_data_efficiency.png
-    python -m train.figures --rounds checkpoints/dagger_all_velocity_history.json \
+    python -m train.figures --rounds checkpoints/dagger_all_velocity/history.json \
         --out docs/students_rounds.png
-    python -m train.figures --ppo "hover=checkpoints/ppo_traverse_velocity,cruise=checkpoints/ppo_traverse_cruise" \
-        --bin 50000 --out checkpoints/ppo_traverse_cruise/hover_vs_cruise.png
+    python -m train.figures --ppo "long=checkpoints/ppo_traverse_ctbr_long,fine-tune=checkpoints/ppo_ft_forest_ctbr" \
+        --bin 50000 --out runs/ppo_curves.png
 
 ``--curve`` is a comma-separated list of ``label=history+history+...``; a history's point is its selected
 round's validation success on ``--env`` (Wilson 95 % interval) at its expert-episode
@@ -25,8 +25,8 @@ control rate, ``ctrl_freq`` of its ``config.json``'s ``env_kwargs``, else the
 environments' default) and ``--bin`` is in seconds of flight, so runs at different
 control rates compare on the experience they had::
 
-    python -m train.figures --ppo "50 Hz=checkpoints/ppo_traverse_cruise,10 Hz=checkpoints/ppo_traverse_10hz" \
-        --x flight --bin 2000 --out checkpoints/ppo_traverse_10hz/rate_50_vs_10.png
+    python -m train.figures --ppo "50 Hz=runs/ppo_50hz,10 Hz=runs/ppo_10hz" \
+        --x flight --bin 2000 --out runs/rate_50_vs_10.png
 """
 
 from __future__ import annotations

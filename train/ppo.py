@@ -5,9 +5,9 @@
     python -m train.ppo --env HuntForest-v0 --action-type ctbr --total-timesteps 100000 \
         --out runs/ppo_forest_ctbr
     python -m train.ppo ... --resume runs/ppo_forest_ctbr/checkpoints/ppo_50000_steps.zip
-    python -m train.ppo ... --init-from checkpoints/dagger_forest_ctbr.zip   # fine-tune a student
+    python -m train.ppo ... --init-from checkpoints/dagger_all_ctbr/model.zip   # fine-tune a student
     python -m train.ppo --env HuntForest-v0 --action-type velocity \
-        --init-from checkpoints/dagger_all_velocity.zip --critic-warmup-steps 20000  # RecurrentPPO
+        --init-from checkpoints/dagger_all_velocity/model.zip --critic-warmup-steps 20000  # RecurrentPPO
     python -m train.ppo ... --curriculum --curriculum-window 50              # denser and faster as it learns
     python -m train.ppo ... --safety-filter --filter-penalty 1.0             # safe RL: through the CBF filter
     python -m train.ppo --env HuntTraverse-v0 --action-type velocity --action-centre cruise  # zero action: ahead

@@ -25,7 +25,7 @@ when invalid).  The modules, in the order data flows through them:
 Usage::
 
     env = gym.make("HuntForest-v0", action_type="ctbr")
-    safe = SafePolicy(policies.load("bc:checkpoints/bc_forest_ctbr.zip", env), env)
+    safe = SafePolicy(policies.load("dagger:checkpoints/dagger_all_ctbr/model.zip", env), env)
     safe.reset(0); a = safe.act(obs); safe.filter_stats, safe.last_change
 
     env = FlattenHuntObservation(SafetyFilterWrapper(gym.make("HuntForest-v0")))  # RL side

@@ -5,7 +5,7 @@ episode's counters.
 Usage::
 
     env = gym.make("HuntForest-v0", action_type="ctbr")
-    safe = SafePolicy(policies.load("bc:checkpoints/bc_forest_ctbr.zip", env), env)
+    safe = SafePolicy(policies.load("dagger:checkpoints/dagger_all_ctbr/model.zip", env), env)
     safe.reset(0); a = safe.act(obs); safe.filter_stats, safe.last_change
 """
 
