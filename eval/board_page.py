@@ -199,6 +199,7 @@ class BoardRun:
         ``episodes_run``), the last one this one.
     :param workers: parallel episodes.
     :param only_filtered: only the cells with the safety filter ran (``--only-filtered``).
+    :param provenance: what the records were flown under (:func:`eval.leaderboard.provenance_summary`).
     """
 
     suite: str
@@ -211,6 +212,7 @@ class BoardRun:
     invocations: list[dict]
     workers: int
     only_filtered: bool = False
+    provenance: dict | None = None
 
 
 # --------------------------------------------------------------------------- cell text
@@ -269,6 +271,16 @@ def _introduction(page: Page, run: BoardRun):
         f"Command: `{run.command}`; {run.episode_count} episodes, {wall_text(run.invocations)} "
         f"on this machine ({run.workers} workers)."
     )
+    if run.provenance:
+        p = run.provenance
+        tasks = ", ".join(f"{task_name(e)} {v}" for e, v in p["task_versions"].items())
+        filters = ", ".join(f"{a} {v}" for a, v in p["filter_versions"].items()) or "none worn"
+        builds = ", ".join(f"{b['package_version']} at commit {b['commit']}" for b in p["builds"])
+        page.p(
+            "Provenance: every record's task version, realism, rates, policy identity and filter version equal "
+            f"what this code writes (`--resume` reuses no other record). Task versions: {tasks}; filter "
+            f"versions: {filters}; flown by hunt-gym {builds}."
+        )
     page.p(
         "Policies: `hunt` is the HUNT expert (UKF, NMPC with CBF constraints, loiter/track switching); "
         "`hover` holds position from onboard observables (no progress, a floor for safety); `random` flies "

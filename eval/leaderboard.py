@@ -435,6 +435,22 @@ def _run_missing(args: Args, specs: dict[str, EpisodeSpec], board_cells: int) ->
     return records, len(todo)
 
 
+def provenance_summary(records) -> dict:
+    """What a board's records were flown under: the task and filter versions and the
+    builds (package version, commit) that flew them."""
+    tasks: dict[str, int] = {}
+    filters: dict[str, int] = {}
+    builds = []
+    for r in records:
+        p = r["provenance"]
+        tasks[r["env"]] = p["task_version"]
+        if "filter_version" in p:
+            filters[r["env_kwargs"].get("action_type", "thrusts")] = p["filter_version"]
+        if r.get("build") and r["build"] not in builds:
+            builds.append(r["build"])
+    return {"task_versions": tasks, "filter_versions": dict(sorted(filters.items())), "builds": builds}
+
+
 def _sweep_rows(sweep: dict[tuple[str, str], list[tuple[float, Cell]]], summaries: dict[Cell, dict]) -> dict:
     """``{env: {label: [{speed, rate, ci, episodes}]}}``: the success rate along each sweep."""
     rows: dict[str, dict[str, list[dict]]] = {}
@@ -540,6 +556,7 @@ def build_leaderboard(args: Args, argv: list[str] | None = None) -> dict:
     ]
     timings["invocations"] = invocations
     content["timings"] = _round(json.loads(dumps(timings)))
+    content["provenance"] = provenance_summary(records[k] for k in specs)
     run = BoardRun(
         suite=suite.name,
         episodes=episodes,
@@ -551,9 +568,10 @@ def build_leaderboard(args: Args, argv: list[str] | None = None) -> dict:
         episode_count=len(specs),
         invocations=invocations,
         workers=args.workers,
+        provenance=content["provenance"],
     )
-    episodes = {c: [records[s.key] for s in c.specs(seeds, args.episode_timeout)] for c in all_cells}
-    page = board_page(run, board, summaries, overall, sweep_rows, table_i, field_rows, episodes)
+    cell_records = {c: [records[s.key] for s in c.specs(seeds, args.episode_timeout)] for c in all_cells}
+    page = board_page(run, board, summaries, overall, sweep_rows, table_i, field_rows, cell_records)
     write_json_atomic(os.path.join(args.out, "leaderboard.json"), content)
     write_text_atomic(os.path.join(args.out, "leaderboard.md"), page.markdown(args.out))
     write_text_atomic(os.path.join(args.out, "leaderboard.html"), page.html(PAGE_TITLE))

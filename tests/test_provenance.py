@@ -117,3 +117,17 @@ def test_a_board_resumes_from_its_packed_episodes(tmp_path):
     assert len(read_jsonl(jsonl)) == 4
     with open(os.path.join(out, "leaderboard.json")) as f:
         assert json.load(f)["timings"]["invocations"][-1]["episodes_run"] == 0
+
+
+def test_the_page_states_the_records_provenance(tmp_path):
+    from hunt_env import __version__
+
+    _, out = _board(tmp_path)
+    with open(os.path.join(out, "leaderboard.json")) as f:
+        summary = json.load(f)["provenance"]
+    assert summary["task_versions"] == {"HuntForest-v0": 1, "HuntTraverse-v0": 1}
+    assert summary["filter_versions"] == {}  # --no-safety-filter: none worn
+    assert [b["package_version"] for b in summary["builds"]] == [__version__]
+    with open(os.path.join(out, "leaderboard.md")) as f:
+        page = f.read()
+    assert "Task versions: Forest 1, Traverse 1; filter versions: none worn; flown by hunt-gym 1.0.0" in page
