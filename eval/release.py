@@ -90,11 +90,12 @@ def results_block(board: dict, board_dir: str = BOARD_DIR) -> str:
     envs = list(dict.fromkeys(c["env"] for c in board["board"]))
     cells = {(c["env"], c["policy"], c["safety_filter"]): c["summary"] for c in board["board"]}
     n = board["suite"]["episodes"]
+    field = "the field section " if board.get("field") else ""
     lines = [
         f"Success rate [Wilson 95% interval] / crash rate on {n} held-out test seeds per cell, at each task's "
-        "commanded speed, ideal realism; a checkpoint flies the tasks it was trained on, at the rates it was "
-        f"trained at. Crash: collision, floor strike, flip or leaving the map. Every cell, the field section "
-        f"and each episode: [the board]({board_dir}/leaderboard.md).",
+        "commanded speed, ideal realism, control at 50 Hz unless the row names its rate: a checkpoint flies the "
+        "tasks it was trained on, at the rates it was trained at. Crash: collision, floor strike, flip or leaving "
+        f"the map. Every cell, {field}and each episode: [the board]({board_dir}/leaderboard.md).",
         "",
         "| policy | " + " | ".join(envs) + " |",
         "|---|" + "---|" * len(envs),
