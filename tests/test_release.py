@@ -15,8 +15,9 @@ from eval.provenance import provenance
 HERE = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 BOARD = os.path.join(HERE, release.BOARD_JSON)
 EPISODES = os.path.join(HERE, release.BOARD_DIR, "episodes.jsonl.gz")
-#: A commit hash: 7 to 40 hex digits with at least one digit and one letter.
-HASH = re.compile(r"\b(?=[0-9a-f]*[0-9])(?=[0-9a-f]*[a-f])[0-9a-f]{7,40}\b")
+#: A commit hash: 7 to 40 hex digits with at least one digit and one letter (not the
+#: mantissa of a number such as 8.888888888888889e-05).
+HASH = re.compile(r"(?<![.\w])(?=[0-9a-f]*[0-9])(?=[0-9a-f]*[a-f])[0-9a-f]{7,40}(?![-+\w])")
 
 
 def _board() -> dict:
