@@ -231,7 +231,7 @@ def model_card(name: str, facts: dict, board: dict, checkpoints: str = "checkpoi
         cols = [by.get((env, realism, worn)) for worn in (False, True)]
         body.append(f"| {env} | {realism} | " + " | ".join("-" if s is None else _cell_text(s) for s in cols) + " |")
     env0 = facts["tasks"][0]
-    kwargs = ", ".join(f"{k}={v!r}" for k, v in interface.items())
+    kwargs = ", ".join(f"{k}={json.dumps(v)}" for k, v in interface.items())  # as ruff formats it
     from policies.learned import read_meta
 
     recurrent = ((read_meta(spec_path) or {}).get("student") or {}).get("recurrent")
