@@ -43,6 +43,7 @@ __all__ = [
     "explore_cells",
     "cell_family",
     "overall_groups",
+    "rate_suffix",
     "row_label",
     "task_name",
     "wall_text",
@@ -449,13 +450,19 @@ def _flight_row(label: str, s: dict) -> list[str]:
     ]
 
 
-def row_label(cell) -> str:
-    """A cell's label with its control rate where it flies at another than the default
-    (a checkpoint flies at the rate it was trained at: ``ppo:x/model.zip (10 Hz)``)."""
+def rate_suffix(env_kwargs: dict) -> str:
+    """`` (10 Hz)`` where ``env_kwargs`` fly at another control rate than the default,
+    else ``""`` (a checkpoint flies at the rate it was trained at)."""
     from hunt_env.env import DEFAULT_CTRL_FREQ
 
-    f = float(cell.env_kwargs.get("ctrl_freq", DEFAULT_CTRL_FREQ))
-    return cell.label if f == DEFAULT_CTRL_FREQ else f"{cell.label} ({f:g} Hz)"
+    f = float(env_kwargs.get("ctrl_freq", DEFAULT_CTRL_FREQ))
+    return "" if f == DEFAULT_CTRL_FREQ else f" ({f:g} Hz)"
+
+
+def row_label(cell) -> str:
+    """A cell's label with its control rate where it is not the default
+    (``ppo:x/model.zip (10 Hz)``)."""
+    return cell.label + rate_suffix(cell.env_kwargs)
 
 
 def _task_section(page: Page, env: str, cells: list, summaries: dict):

@@ -44,7 +44,6 @@ README_END = "<!-- results:end -->"
 #: The hand-written facts of a shipped policy, beside its ``model.zip``.
 CARD_FACTS = "card.json"
 CARD_KEYS = ("title", "family", "summary", "architecture", "interface", "tasks", "rebuild", "wall_time", "machine")
-_BASELINE_ORDER = ("hunt", "hover", "random")
 
 
 def load_board(path: str = BOARD_JSON) -> dict:
@@ -70,18 +69,12 @@ def _cell_text(summary: dict) -> str:
     return f"{s['rate']:.2f}{ci} / {c['rate']:.2f}"
 
 
-def _rate_text(env_kwargs: dict) -> str:
-    """`` (10 Hz)`` for a row flown at another control rate than the default."""
-    from hunt_env.env import DEFAULT_CTRL_FREQ
-
-    f = float(env_kwargs.get("ctrl_freq", DEFAULT_CTRL_FREQ))
-    return "" if f == DEFAULT_CTRL_FREQ else f" ({f:g} Hz)"
-
-
 def _policies(board: dict) -> list[str]:
     """Board policies in reading order: the expert and baselines, then the checkpoints."""
     seen = list(dict.fromkeys(c["policy"] for c in board["board"]))
-    return sorted(seen, key=lambda p: (_BASELINE_ORDER.index(p) if p in _BASELINE_ORDER else 3, _name(p)))
+    from eval.entries import BASELINES
+
+    return sorted(seen, key=lambda p: (BASELINES.index(p) if p in BASELINES else len(BASELINES), _name(p)))
 
 
 def results_block(board: dict, board_dir: str = BOARD_DIR) -> str:
@@ -100,7 +93,9 @@ def results_block(board: dict, board_dir: str = BOARD_DIR) -> str:
         "| policy | " + " | ".join(envs) + " |",
         "|---|" + "---|" * len(envs),
     ]
-    rates = {c["policy"]: _rate_text(c["env_kwargs"]) for c in board["board"]}
+    from eval.board_page import rate_suffix
+
+    rates = {c["policy"]: rate_suffix(c["env_kwargs"]) for c in board["board"]}
     for policy in _policies(board):
         for worn in (False, True):
             row = [cells.get((e, policy, worn)) for e in envs]
