@@ -185,6 +185,8 @@ def test_recurrent_student_fine_tunes_with_recurrent_ppo(recurrent_student, tmp_
     assert actor and all(th_equal(s0["policy"][k], s1["policy"][k]) for k in actor)
     assert not th_equal(s0["policy"]["value_net.weight"], s1["policy"]["value_net.weight"])
     assert not all(th_equal(s0["policy"][k], s2["policy"][k]) for k in actor)
+    with open(os.path.join(os.path.dirname(frozen), "config.json")) as fh:
+        assert json.load(fh)["rollouts"] == "lockstep"  # --rollouts auto, a recurrent student
 
     env = gym.make("HuntForest-v0", action_type="velocity")
     tuned, original = policies.load(f"ppo:{frozen}", env), policies.load(f"dagger:{recurrent_student}", env)
@@ -432,21 +434,25 @@ def test_learning_curve_bins_join_a_short_last_bin(tmp_path):
     assert curve([50, 100], [1, 1]) == [(100, 2, 1.0, 0.0)]  # a run ending on a bin's edge
 
 
-def test_worker_rollouts_train_and_save_an_ordinary_ppo_zip(run_dir, tmp_path):
-    """--rollouts workers (train.rollouts.WorkerPPO in SubprocVecEnv workers) trains to the
-    step count, logs its episodes, saves a zip that SB3's PPO.load and policies.load fly
-    alike, and resumes a lock-step checkpoint."""
+def test_lockstep_rollouts_train_and_save_an_ordinary_ppo_zip(run_dir, tmp_path):
+    """--rollouts lockstep (SB3's own collection; the default run_dir flies workers) trains
+    to the step count, logs its episodes, saves a zip that SB3's PPO.load and
+    policies.load fly alike, and a workers run resumes a lock-step checkpoint."""
     import csv
 
-    out = str(tmp_path / "workers")
-    result = main([*COMMON, "--total-timesteps", "256", "--n-envs", "2", "--rollouts", "workers", "--out", out])
+    with open(os.path.join(run_dir[0], "config.json")) as fh:
+        assert json.load(fh)["rollouts"] == "workers"  # --rollouts auto, a feed-forward policy
+    out = str(tmp_path / "lockstep")
+    result = main([*COMMON, "--total-timesteps", "256", "--n-envs", "2", "--rollouts", "lockstep", "--out", out])
+    with open(os.path.join(out, "config.json")) as fh:
+        assert json.load(fh)["rollouts"] == "lockstep"
     assert result["num_timesteps"] == 256
     with open(os.path.join(out, "episodes.csv")) as fh:
         rows = list(csv.DictReader(fh))
     assert rows and all(r["termination"] for r in rows)  # 2 s episodes end within 256 steps
     assert max(int(r["length"]) for r in rows) <= 100  # 2 s at 50 Hz
     _assert_flies_like_sb3(out)
-    lock_ckpt = os.path.join(run_dir[0], "checkpoints", "ppo_128_steps.zip")
+    lock_ckpt = os.path.join(out, "checkpoints", "ppo_128_steps.zip")
     again = main([*COMMON, "--total-timesteps", "256", "--n-envs", "2", "--rollouts", "workers",
                   "--out", str(tmp_path / "resumed"), "--resume", lock_ckpt])  # fmt: skip
     assert again["num_timesteps"] == 256
@@ -455,7 +461,7 @@ def test_worker_rollouts_train_and_save_an_ordinary_ppo_zip(run_dir, tmp_path):
 def test_worker_rollouts_refuse_what_they_cannot_fly(recurrent_student, tmp_path, capsys):
     with pytest.raises(SystemExit):
         main([*COMMON, "--rollouts", "async", "--out", str(tmp_path)])
-    assert "--rollouts must be one of lockstep, workers, got 'async'" in capsys.readouterr().err
+    assert "--rollouts must be one of auto, lockstep, workers, got 'async'" in capsys.readouterr().err
     with pytest.raises(SystemExit, match="recurrent student needs lockstep"):
         main(
             [*COMMON, "--action-type", "velocity", "--init-from", recurrent_student, "--rollouts", "workers"]

@@ -74,12 +74,14 @@ success in return.  The environment's reward and the leaderboard stay as they ar
 command's steps, from ``--learning-rate`` at its first (a resumed checkpoint's step) to
 ``--lr-final`` at ``--total-timesteps`` (:func:`learning_rate`).
 
-``--rollouts workers`` flies each rollout inside the environments' workers, each with a
-copy of the policy (:class:`train.rollouts.WorkerPPO`), instead of SB3's lock step, in
-which the learner steps every environment at every step and the cores wait on the
-slowest; the saved zips are ordinary PPO zips.  Within a rollout the observation
-statistics are those of its start, and a curriculum level reaches the environments at
-the next rollout (``train.rollouts`` lists the differences).  Not for a recurrent student.
+Rollouts are flown inside the environments' workers by default, each with a copy of the
+policy (:class:`train.rollouts.WorkerPPO`, ``--rollouts workers``), instead of SB3's lock
+step (``--rollouts lockstep``), in which the learner steps every environment at every
+step and the cores wait on the slowest; the saved zips are ordinary PPO zips either way.
+Within a rollout the observation statistics are those of its start, and a curriculum
+level reaches the environments at the next rollout (``train.rollouts`` lists the
+differences).  A recurrent student trains in lock step (``--rollouts auto``, the default,
+picks it); ``config.json`` records the collection flown.
 
 ``--env-kwargs`` reach every training environment's ``gym.make`` and are recorded in the
 saved zips' ``hunt_gym.json`` (``env_kwargs``); a board flies every policy on the
@@ -130,7 +132,7 @@ from train.common import (
 )
 from train.rollouts import ROLLOUT_MODES
 
-__all__ = ["Args", "main", "build_model", "binned_episodes", "learning_curve"]
+__all__ = ["Args", "main", "build_model", "binned_episodes", "collection", "learning_curve"]
 
 
 @dataclass
@@ -212,10 +214,11 @@ class Args(TrainOptions):
     target_kl: float | None = None
     """stop an update's epochs early once the approximate KL to the rollout's policy
     passes 1.5x this (SB3's target_kl; none: all --n-epochs)"""
-    rollouts: str = "lockstep"
-    """how rollouts are collected: lockstep (SB3's PPO: the learner steps every environment
-    each step) or workers (train.rollouts.WorkerPPO: each environment's worker flies its
-    n_steps with a copy of the policy; not for a recurrent student)"""
+    rollouts: str = "auto"
+    """how rollouts are collected: workers (train.rollouts.WorkerPPO: each environment's
+    worker flies its n_steps with a copy of the policy; feed-forward policies only),
+    lockstep (SB3's PPO: the learner steps every environment each step), or auto (workers
+    for a feed-forward policy, lockstep for a recurrent student)"""
     action_centre: str = "hover"
     """what the learner's zero action flies: hover, or cruise (velocity only: ahead at the
     task's speed, train.common.centre_action); the offset is saved in the policy"""
@@ -236,8 +239,8 @@ class Args(TrainOptions):
             raise ValueError(f"--target-kl must be > 0, got {self.target_kl}")
         if self.resume and self.init_from:
             raise ValueError("--resume and --init-from exclude each other")
-        if self.rollouts not in ROLLOUT_MODES:
-            raise ValueError(f"--rollouts must be one of {', '.join(ROLLOUT_MODES)}, got {self.rollouts!r}")
+        if self.rollouts not in ("auto", *ROLLOUT_MODES):
+            raise ValueError(f"--rollouts must be one of auto, {', '.join(ROLLOUT_MODES)}, got {self.rollouts!r}")
         if self.action_centre not in ACTION_CENTRES:
             raise ValueError(f"--action-centre must be one of {', '.join(ACTION_CENTRES)}, got {self.action_centre!r}")
         if self.action_centre == "cruise":
@@ -590,6 +593,15 @@ def _recurrent(meta: dict | None) -> bool:
     return meta is not None and bool((meta.get("student") or {}).get("recurrent"))
 
 
+def collection(rollouts: str, recurrent: bool) -> str:
+    """The rollout collection ``--rollouts`` asks for: ``auto`` is ``workers`` for a
+    feed-forward policy (the faster one) and ``lockstep`` for a recurrent student (whose
+    LSTM state the workers' copies do not carry)."""
+    if rollouts != "auto":
+        return rollouts
+    return "lockstep" if recurrent else "workers"
+
+
 def _algorithm(args: Args, meta: dict | None):
     """PPO (:class:`train.rollouts.WorkerPPO` with ``--rollouts workers``), or
     sb3-contrib's RecurrentPPO for a recurrent student's checkpoint."""
@@ -786,8 +798,11 @@ def main(argv=None) -> dict:
         if args.init_from and student_meta is None:
             raise SystemExit(f"--init-from: {args.init_from!r} has no hunt_gym.json; it is not a distilled student")
 
-        if args.rollouts == "workers" and _recurrent(resume_meta if args.resume else student_meta):
+        recurrent = _recurrent(resume_meta if args.resume else student_meta)
+        if args.rollouts == "workers" and recurrent:
             raise SystemExit("--rollouts workers flies feed-forward policies; a recurrent student needs lockstep")
+        args = replace(args, rollouts=collection(args.rollouts, recurrent))
+        config = to_config(args)  # the collection flown, not "auto"
         if args.resume:
             trained_with = bool(((resume_meta or {}).get("train") or {}).get("safety_filter", False))
             if trained_with != args.safety_filter:
