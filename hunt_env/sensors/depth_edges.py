@@ -34,38 +34,51 @@ def edge_artefacts(
     """
     if rate <= 0.0:
         return depth
-    d = np.where(clean > 0, clean, far).astype(np.float64)
-    # The four neighbours as views of a NaN-bordered copy: on the border there is none, and
-    # every comparison with NaN is false, so no step is judged there.
-    padded = np.full((d.shape[0] + 2, d.shape[1] + 2), np.nan)
-    padded[1:-1, 1:-1] = d
-    up, down = padded[:-2, 1:-1], padded[2:, 1:-1]
-    left, right = padded[1:-1, :-2], padded[1:-1, 2:]
-    step_up, step_down, step_left, step_right = (np.abs(n - d) for n in (up, down, left, right))
-    # The other side of the largest discontinuity to a 4-neighbour, per pixel (of two equal
-    # steps the first in this order).
-    other, is_edge = d.copy(), np.zeros(d.shape, bool)
-    largest = np.zeros(d.shape)  # |other - d|
-    for n, step, across in (
-        (up, step_up, step_down),
-        (down, step_down, step_up),
-        (left, step_left, step_right),
-        (right, step_right, step_left),
-    ):
-        jump_here = (step > jump * np.minimum(d, n)) & (step > RAMP_RATIO * across)
-        larger = jump_here & (step > largest)
-        np.copyto(other, n, where=larger)
-        np.copyto(largest, step, where=larger)
-        is_edge |= jump_here
-    near_side = np.minimum(d, other)
-    is_edge &= (clean > 0) | (other < far)
-    u = rng.random(d.shape)
+    valid = clean > 0
+    d = np.where(valid, clean, far)
+    if d.dtype != np.float64:
+        d = d.astype(np.float64)
+    # Each step between two neighbours once (|a - b| and the nearer side are symmetric):
+    # rows i, i + 1 and columns j, j + 1.
+    step_v = np.abs(d[1:] - d[:-1])
+    step_h = np.abs(d[:, 1:] - d[:, :-1])
+    jump_v = step_v > jump * np.minimum(d[1:], d[:-1])
+    jump_h = step_h > jump * np.minimum(d[:, 1:], d[:, :-1])
+    ramp_v, ramp_h = RAMP_RATIO * step_v, RAMP_RATIO * step_h
+    # A pixel on the image border has no neighbour beyond it, hence no step across to
+    # compare with: only rows 1..H-2 judge their vertical steps, columns 1..W-2 their
+    # horizontal ones.  Of a pixel's two steps along one axis at most one is RAMP_RATIO
+    # times the other.
+    up, down, left, right = step_v[:-1], step_v[1:], step_h[:, :-1], step_h[:, 1:]
+    up_edge = jump_v[:-1] & (up > ramp_v[1:])
+    down_edge = jump_v[1:] & (down > ramp_v[:-1])
+    left_edge = jump_h[:, :-1] & (left > ramp_h[:, 1:])
+    right_edge = jump_h[:, 1:] & (right > ramp_h[:, :-1])
+    # The other side of the largest discontinuity, per pixel (of two equal steps the first
+    # of up, down, left, right); ``largest`` is 0 where there is none (a jump is > 0).
+    other, largest = d.copy(), np.zeros(d.shape)
+    np.copyto(other[1:-1], d[:-2], where=up_edge)
+    np.copyto(other[1:-1], d[2:], where=down_edge)
+    np.copyto(largest[1:-1], up, where=up_edge)
+    np.copyto(largest[1:-1], down, where=down_edge)
+    left_edge &= left > largest[:, 1:-1]
+    np.copyto(other[:, 1:-1], d[:, :-2], where=left_edge)
+    np.copyto(largest[:, 1:-1], left, where=left_edge)
+    right_edge &= right > largest[:, 1:-1]
+    np.copyto(other[:, 1:-1], d[:, 2:], where=right_edge)
+    np.copyto(largest[:, 1:-1], right, where=right_edge)
+    is_edge = (largest > 0) & (valid | (other < far))
+    edge = np.flatnonzero(is_edge)
+    u = rng.random(d.shape).reshape(-1)[edge]
     out = np.array(depth, dtype=np.float32, copy=True)
-    drop = is_edge & (u < 0.5 * rate)
-    fly = is_edge & (u >= 0.5 * rate) & (u < rate)
-    out[drop] = 0.0
+    flat_out = out.reshape(-1)
+    flat_out[edge[u < 0.5 * rate]] = 0.0
+    fly = (u >= 0.5 * rate) & (u < rate)
     if fly.any():
-        lo, hi = near_side[fly], np.maximum(d, other)[fly]
-        out[fly] = (lo + rng.random(lo.shape) * (hi - lo)).astype(np.float32)
-        out[fly & (out >= far)] = 0.0
+        at = edge[fly]
+        here, there = d.reshape(-1)[at], other.reshape(-1)[at]
+        lo, hi = np.minimum(here, there), np.maximum(here, there)
+        flying = (lo + rng.random(lo.shape) * (hi - lo)).astype(np.float32)
+        flying[flying >= far] = 0.0
+        flat_out[at] = flying
     return out
