@@ -485,7 +485,7 @@ def _default_rate() -> str:
 
 
 def _sweep_section(page: Page, sweep_rows: dict[str, dict[str, list[dict]]]):
-    from eval.plots import plot_speed_sweep, to_png
+    from eval.plots import has_flown_speed, plot_speed_sweep, to_png
 
     page.h(2, "Success against commanded speed")
     speeds = sorted({q["speed"] for curves in sweep_rows.values() for pts in curves.values() for q in pts})
@@ -498,6 +498,36 @@ def _sweep_section(page: Page, sweep_rows: dict[str, dict[str, list[dict]]]):
         ],
     )
     page.image("speed_sweep.png", to_png(plot_speed_sweep(sweep_rows)), "success rate against commanded speed")
+    if has_flown_speed(sweep_rows):
+        _flown_speed_section(page, sweep_rows, speeds)
+
+
+def _flown_speed_section(page: Page, sweep_rows: dict[str, dict[str, list[dict]]], speeds: list[float]):
+    """The speed flown and the success at speed of every sweep point that measured them."""
+    from eval.plots import plot_flown_speed, to_png
+
+    page.h(3, "The speed flown")
+    page.p(
+        "Each cell's mean cruise speed flown (`cruise_speed_mean`, its 90th percentile after the slash) and its "
+        "success at speed: a success that cruised at >= 0.9 of the command for at least half of its cruise phase "
+        "(the search phase from command / 3 m/s^2 after take-off on; `eval.metrics`)."
+    )
+
+    def cell(q):
+        if q.get("flown_mean") is None:
+            return "-"
+        at = q.get("at_speed")
+        return f"{q['flown_mean']:.1f} / {q['flown_p90']:.1f} m/s; " + (_with_ci(at["rate"], at["ci"]) if at else "-")
+
+    page.table(
+        ["task", "policy"] + [f"{s:g} m/s" for s in speeds],
+        [
+            [env, label] + [next((cell(q) for q in pts if q["speed"] == s), "-") for s in speeds]
+            for env, curves in sweep_rows.items()
+            for label, pts in curves.items()
+        ],
+    )
+    page.image("flown_speed.png", to_png(plot_flown_speed(sweep_rows)), "success against the speed flown")
 
 
 _TABLE_I_HEADER = [

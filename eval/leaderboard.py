@@ -452,19 +452,27 @@ def provenance_summary(records) -> dict:
 
 
 def _sweep_rows(sweep: dict[tuple[str, str], list[tuple[float, Cell]]], summaries: dict[Cell, dict]) -> dict:
-    """``{env: {label: [{speed, rate, ci, episodes}]}}``: the success rate along each sweep."""
+    """``{env: {label: [{speed, rate, ci, episodes, at_speed, flown_mean, flown_p90}]}}``:
+    the success rate along each sweep, the success at speed (``{count, rate, ci}`` or
+    ``None``, :func:`eval.summary.summarize`) and the cruise speed flown (the cell's mean
+    of ``cruise_speed_mean`` and of ``cruise_speed_p90``; ``None`` without records of it)."""
     rows: dict[str, dict[str, list[dict]]] = {}
     for (env, label), pts in sweep.items():
-        rows.setdefault(env, {})[label] = [
-            {
-                "speed": s,
-                "rate": summaries[c]["rates"]["success"]["rate"],
-                "ci": summaries[c]["rates"]["success"]["ci"],
-                "episodes": summaries[c]["episodes"],
-            }
-            for s, c in pts
-        ]
+        rows.setdefault(env, {})[label] = [_sweep_point(s, summaries[c]) for s, c in pts]
     return rows
+
+
+def _sweep_point(speed: float, summary: dict) -> dict:
+    metrics = summary["metrics"]
+    return {
+        "speed": speed,
+        "rate": summary["rates"]["success"]["rate"],
+        "ci": summary["rates"]["success"]["ci"],
+        "episodes": summary["episodes"],
+        "at_speed": summary.get("success_at_speed"),
+        "flown_mean": (metrics.get("cruise_speed_mean") or {}).get("mean"),
+        "flown_p90": (metrics.get("cruise_speed_p90") or {}).get("mean"),
+    }
 
 
 def _cell_entry(cell: Cell, summary: dict) -> dict:

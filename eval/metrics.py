@@ -36,6 +36,19 @@ Definitions (W world frame, z up, ``g = 9.81 m/s^2``):
   ``flight_pitch_{mean,max}_deg``: the same three over the flight phase, the steps from
   the first whose horizontal speed exceeds ``MOVING_SPEED`` on (transit and tracking,
   not the hover before take-off): the paper's Table I columns.
+* ``cruise_s``, ``cruise_speed_mean``, ``cruise_speed_p90``, ``cruise_in_band_share``,
+  ``cruise_at_speed_share``, ``success_at_speed``: the speed actually flown against the
+  commanded cruise speed ``S`` (the task's ``speed``, the env keyword ``speed``).  The
+  cruise phase is the search phase (the whole flight of a traverse task) from
+  ``S / CRUISE_RAMP_ACCEL`` seconds after take-off on (the first step whose horizontal
+  speed exceeds ``MOVING_SPEED``): the time to reach ``S`` at a nominal 0.3 g is allowed
+  for.  Over its steps, the horizontal ground speed's mean and 90th percentile, the
+  share within 10 % of ``S`` (``cruise_in_band_share``: ``0.9 S <= |v_xy| <= 1.1 S``)
+  and the share at ``>= AT_SPEED_FRACTION * S`` (``cruise_at_speed_share``).
+  ``success_at_speed``: a success whose cruise phase lasted at least ``MIN_CRUISE_S``
+  and spent at least ``AT_SPEED_SHARE`` of its steps at ``>= AT_SPEED_FRACTION * S``; an
+  episode that found its target before it could cruise does not count.  ``None`` for an
+  episode that never took off.
 * ``heading_error_{mean,max}_deg``: search phase, ``|wrap(yaw - start_yaw)|`` [deg],
   the body heading against the take-off heading (ground truth).
 * ``course_error_{mean,max}_deg``: search phase where the horizontal speed exceeds
@@ -78,6 +91,12 @@ __all__ = [
     "OUTCOMES",
     "SETTLE_S",
     "MOVING_SPEED",
+    "CRUISE_RAMP_ACCEL",
+    "AT_SPEED_FRACTION",
+    "AT_SPEED_SHARE",
+    "MIN_CRUISE_S",
+    "CRUISE_KEYS",
+    "cruise_mask",
     "GRAVITY",
 ]
 
@@ -86,6 +105,16 @@ GRAVITY = STANDARD_GRAVITY
 SETTLE_S = 2.0
 #: Speed above which a direction of travel is defined [m/s].
 MOVING_SPEED = 0.5
+#: Nominal acceleration to the commanded cruise speed: the cruise phase starts
+#: ``speed / CRUISE_RAMP_ACCEL`` after take-off [m/s^2] (about 0.3 g).
+CRUISE_RAMP_ACCEL = 3.0
+#: Share of the commanded speed that counts as flying at it.
+AT_SPEED_FRACTION = 0.9
+#: Share of the cruise phase an episode must fly at ``AT_SPEED_FRACTION`` of the command
+#: for its success to count as a success at that speed.
+AT_SPEED_SHARE = 0.5
+#: Shortest cruise phase of a success at speed [s].
+MIN_CRUISE_S = 1.0
 #: The depth camera's horizontal field of view [rad] (``blind_course_share``).
 DEPTH_FOV_H = CameraParams.fov_h
 OUTCOMES = ("success", "crash", "timeout")
@@ -104,6 +133,15 @@ FLIGHT_KEYS = (
     "flight_effort_max",
     "flight_pitch_mean_deg",
     "flight_pitch_max_deg",
+)
+#: The speed flown against the commanded cruise speed.
+CRUISE_KEYS = (
+    "cruise_s",
+    "cruise_speed_mean",
+    "cruise_speed_p90",
+    "cruise_in_band_share",
+    "cruise_at_speed_share",
+    "success_at_speed",
 )
 #: Every metric :func:`episode_metrics` returns, in report order.
 METRIC_KEYS = (
@@ -133,6 +171,7 @@ METRIC_KEYS = (
     "pitch_mean_deg",
     "pitch_max_deg",
     *FLIGHT_KEYS,
+    *CRUISE_KEYS,
     "heading_error_mean_deg",
     "heading_error_max_deg",
     "course_error_mean_deg",
@@ -202,7 +241,7 @@ def episode_metrics(
 
     :param infos: the reset info followed by one info per step.
     :param task: the task's :class:`hunt_env.tasks.TaskSpec` (``standoff_xy``,
-        ``standoff_z`` [m] are read).
+        ``standoff_z`` [m] and the commanded ``speed`` [m/s] are read).
     :param rewards: the per-step rewards, for ``return``.
     :param step_ms: wall time of each ``policy.act`` call [ms].
     :param policy_stats: the policy's ``stats`` dict (the expert's NMPC counters).
@@ -224,7 +263,45 @@ def episode_metrics(
     phase = np.array([i["phase"] for i in steps])
     _tracking(m, steps, t, p_all[1:], phase, task)
     _flight(m, steps, phase, float(infos[0].get("start_yaw", 0.0)), gravity)
+    speed = getattr(task, "speed", None)
+    if speed is not None:
+        _cruise(m, t, np.array([i["v_W"] for i in steps], dtype=float).reshape(-1, 3), phase, float(speed))
     return m
+
+
+def cruise_mask(t: np.ndarray, speed_xy: np.ndarray, phase: np.ndarray, speed: float) -> np.ndarray | None:
+    """The steps of the cruise phase (module docstring), or ``None`` where the vehicle
+    never took off.
+
+    :param t: the steps' times [s]; :param speed_xy: their horizontal ground speeds [m/s];
+    :param phase: their task phases; :param speed: the commanded cruise speed [m/s].
+    """
+    moving = np.flatnonzero(speed_xy > MOVING_SPEED)
+    if not moving.size:
+        return None
+    start = t[int(moving[0])] + speed / CRUISE_RAMP_ACCEL
+    return (phase == "search") & (t >= start - _TIME_TOLERANCE_S)
+
+
+def _cruise(m: dict, t: np.ndarray, v: np.ndarray, phase: np.ndarray, speed: float) -> None:
+    """The speed flown over the cruise phase against the command ``speed``."""
+    speed_xy = np.hypot(v[:, 0], v[:, 1])
+    cruise = cruise_mask(t, speed_xy, phase, speed)
+    if cruise is None:
+        return
+    flown = speed_xy[cruise]
+    dt = float(np.median(np.diff(t))) if t.size > 1 else 0.0
+    m["cruise_s"] = float(flown.size * dt)
+    at_speed = None
+    if flown.size:
+        m["cruise_speed_mean"] = _mean(flown)
+        m["cruise_speed_p90"] = float(np.percentile(flown, 90))
+        m["cruise_in_band_share"] = float(np.mean(np.abs(flown - speed) <= 0.1 * speed))
+        at_speed = float(np.mean(flown >= AT_SPEED_FRACTION * speed))
+        m["cruise_at_speed_share"] = at_speed
+    m["success_at_speed"] = bool(
+        m["success"] and m["cruise_s"] >= MIN_CRUISE_S - _TIME_TOLERANCE_S and (at_speed or 0.0) >= AT_SPEED_SHARE
+    )
 
 
 def _outcome(

@@ -5,6 +5,8 @@
   speed and heading against ground truth, mode over time, clearance over time.
 * :func:`plot_speed_sweep`: success rate against commanded speed, one row of panels per
   task and one panel per policy family (:func:`policy_family`), the expert in each.
+* :func:`plot_flown_speed`: the sweep against the cruise speed actually flown, and the
+  success at speed (:func:`has_flown_speed`: whether the sweep's records measured it).
 * :func:`plot_success_bars`: success, crash and timeout shares per environment and policy.
 
 :func:`to_png` renders a figure to PNG bytes.
@@ -31,7 +33,9 @@ from eval.metrics import MOVING_SPEED
 from hunt_env.frames import quat_yaw, wrap_angle
 
 __all__ = [
+    "has_flown_speed",
     "plot_episode",
+    "plot_flown_speed",
     "plot_speed_sweep",
     "plot_success_bars",
     "policy_family",
@@ -303,6 +307,65 @@ def _sweep_points(points: list[dict]) -> tuple[np.ndarray, np.ndarray, np.ndarra
     r = np.array([q["rate"] for q in pts], dtype=float)
     err = np.array([[q["rate"] - q["ci"][0], q["ci"][1] - q["rate"]] if q["ci"] else [0.0, 0.0] for q in pts])
     return s, r, err.reshape(-1, 2).T
+
+
+def has_flown_speed(curves: dict[str, dict[str, list[dict]]]) -> bool:
+    """Whether any sweep point carries the speed flown (records that measured it)."""
+    return any(q.get("flown_mean") is not None for env in curves.values() for pts in env.values() for q in pts)
+
+
+def plot_flown_speed(curves: dict[str, dict[str, list[dict]]]) -> Figure:
+    """The sweep against the speed actually flown: one row per task, two panels.  Left:
+    success rate against the cell's mean cruise speed flown (the mean over its episodes
+    of ``cruise_speed_mean``, :mod:`eval.metrics`), with the grey diagonal's ticks at the
+    commanded speeds for comparison.  Right: success at speed (a success that cruised at
+    ``>= 0.9`` of the command for at least half its cruise) against commanded speed, with
+    Wilson 95% interval bars.  One colour per policy, dashed with the safety filter; only
+    the points that carry the figures are drawn.
+
+    :param curves: ``{env_id: {label: [{"speed", "rate", "ci", "at_speed", "flown_mean"}]}}``.
+    """
+    envs = [e for e in curves if has_flown_speed({e: curves[e]})] or list(curves)[:1]
+    fig = Figure(figsize=(10.5, 3.6 * max(1, len(envs)) + 0.6), layout="constrained")
+    axes = fig.subplots(max(1, len(envs)), 2, squeeze=False)
+    for (flown_ax, at_ax), env_id in zip(axes, envs):
+        env_curves = curves.get(env_id, {})
+        styles = _policy_styles(list(env_curves))
+        top = 1.0
+        for k, (label, pts) in enumerate(env_curves.items()):
+            flown = [q for q in pts if q.get("flown_mean") is not None and q["rate"] is not None]
+            if flown:
+                x = np.array([q["flown_mean"] for q in flown])
+                flown_ax.plot(x, [q["rate"] for q in flown], label=short_label(label), ms=4, lw=1.3, **styles[label])
+                top = max(top, float(np.max([q["speed"] for q in flown])))
+            rated = [q for q in pts if q.get("at_speed")]
+            if rated:
+                s = np.array([q["speed"] for q in rated]) + (k - (len(env_curves) - 1) / 2) * _SWEEP_DODGE
+                r = np.array([q["at_speed"]["rate"] for q in rated])
+                err = np.array(
+                    [
+                        [q["at_speed"]["rate"] - q["at_speed"]["ci"][0], q["at_speed"]["ci"][1] - q["at_speed"]["rate"]]
+                        for q in rated
+                    ]
+                ).T
+                at_ax.errorbar(
+                    s, r, yerr=err, ms=4, capsize=2, lw=1.3, elinewidth=0.7, label=short_label(label), **styles[label]
+                )
+        flown_ax.set_xlim(0.0, top * 1.1)
+        flown_ax.set_xlabel("mean cruise speed flown [m/s]", fontsize=8)
+        at_ax.set_xlabel("commanded speed [m/s]", fontsize=8)
+        flown_ax.set_ylabel("success rate", fontsize=8)
+        at_ax.set_ylabel("success at speed", fontsize=8)
+        flown_ax.set_title(f"{env_id}: success against speed flown", fontsize=9)
+        at_ax.set_title(f"{env_id}: success at >= 0.9 x command", fontsize=9)
+        for ax in (flown_ax, at_ax):
+            ax.set_ylim(-0.03, 1.03)
+            ax.grid(alpha=0.3)
+            ax.tick_params(labelsize=8)
+        if at_ax.get_legend_handles_labels()[0]:
+            at_ax.legend(loc="center left", bbox_to_anchor=(1.02, 0.5), fontsize=7, frameon=False)
+    fig.suptitle("The sweep against the speed actually flown", fontsize=10)
+    return fig
 
 
 def plot_speed_sweep(curves: dict[str, dict[str, list[dict]]]) -> Figure:

@@ -5,6 +5,7 @@ of keywords) into::
 
     {"episodes": n, "seeds": [...],
      "rates": {"success" | "crash" | "timeout" | "failed": {"count", "rate", "ci"}},
+     "success_at_speed": {"count", "rate", "ci"} | None,
      "terminations": {reason: count},
      "return_iqm": {"value", "ci", "n"},
      "metrics": {name: {"mean", "ci", "n"}},      # reproducible figures
@@ -12,7 +13,9 @@ of keywords) into::
      "errors": [{"seed", "error"}, ...]}
 
 Rates are over all episodes (a failed episode counts as neither success nor crash: it
-has its own rate).  Means are over the finished (``ok``) episodes where the metric is
+has its own rate).  ``success_at_speed`` counts the successes that also cruised at the
+commanded speed (:mod:`eval.metrics`), over all episodes; ``None`` when a record of the
+cell predates the metric.  Means are over the finished (``ok``) episodes where the metric is
 defined (``n`` says how many).  The return's IQM is over the episodes flown under today's
 reward (``reward_version`` equal to :data:`hunt_env.tasks.REWARD_VERSION`); returns of an
 older reward stay in the records but are not summarised.
@@ -37,7 +40,8 @@ RATE_KEYS = ("success", "crash", "timeout", "failed")
 MEAN_KEYS = tuple(
     k
     for k in METRIC_KEYS
-    if k not in ("outcome", "success", "crash", "timeout", "termination", "return", "reward_version")
+    if k
+    not in ("outcome", "success", "crash", "timeout", "termination", "return", "reward_version", "success_at_speed")
     and k not in TIMING_KEYS
 )
 _MAX_ERRORS = 20
@@ -74,6 +78,12 @@ def summarize(records: Iterable[dict]) -> dict:
         ci = wilson_interval(c, n)
         rates[k] = {"count": c, "rate": (c / n) if n else None, "ci": None if ci is None else list(ci)}
 
+    at_speed = None
+    if ok and all("success_at_speed" in r["metrics"] for r in ok):
+        c = sum(bool(r["metrics"]["success_at_speed"]) for r in ok)
+        ci = wilson_interval(c, n)
+        at_speed = {"count": c, "rate": c / n, "ci": None if ci is None else list(ci)}
+
     def column(key: str) -> list[float]:
         return [float(r["metrics"][key]) for r in ok if r["metrics"].get(key) is not None]
 
@@ -89,6 +99,7 @@ def summarize(records: Iterable[dict]) -> dict:
         "episodes": n,
         "seeds": [r["seed"] for r in records],
         "rates": rates,
+        "success_at_speed": at_speed,
         "terminations": dict(sorted(terminations.items())),
         "return_iqm": {"value": ret["mean"], "ci": ret["ci"], "n": ret["n"]},
         "metrics": {k: _mean_ci(column(k)) for k in MEAN_KEYS},

@@ -61,7 +61,10 @@ def test_tiny_leaderboard_writes_all_pages_and_reproduces(tmp_path):
     )
     with open(os.path.join(out, "leaderboard.html")) as f:
         page = f.read()
-    assert page.count("data:image/png;base64,") == 2 and "Table I" in page and "<img" in page
+    # The success bars, the sweep and the sweep against the speed flown.
+    assert page.count("data:image/png;base64,") == 3 and "Table I" in page and "<img" in page
+    assert "The speed flown" in page and os.path.exists(os.path.join(out, "flown_speed.png"))
+    assert all(q["flown_mean"] > 0.0 and q["at_speed"] is not None for q in sweep["HuntForest-v0"]["hunt"])
     with open(os.path.join(out, "leaderboard.md")) as f:
         md = f.read()
     assert "field (paper Table I)" in md and "simulation (HuntForest-v0, 1 episode)" in md

@@ -232,3 +232,49 @@ def test_path_offset_follows_the_target_round_a_corner():
     assert m["lateral_in_corridor_share"] == 1.0
     # The perpendicular error reads 2 m at t = 7 (the target turned, the vehicle not yet).
     assert m["lateral_error_p95_m"] > 1.0 > m["lateral_path_error_p95_m"]
+
+
+def _cruise_episode(speeds, dt=0.1, phase_at=None, termination="success"):
+    """A traverse-like episode along x with the given horizontal speeds per step (the
+    search phase throughout, or until step ``phase_at``)."""
+    infos, x = [info(0, (0, 0, 2))], 0.0
+    for k, s in enumerate(speeds, start=1):
+        x += s * dt
+        last = k == len(speeds)
+        phase = "track" if phase_at is not None and k >= phase_at else "search"
+        infos.append(info(k * dt, (x, 0, 2), v=(s, 0, 0), phase=phase, termination=termination if last else None))
+    return infos
+
+
+def test_cruise_phase_starts_after_the_ramp_and_counts_the_speed_flown():
+    """Commanded 6 m/s: take-off at t = 0.1 s (the first step above 0.5 m/s), the cruise
+    phase from 0.1 + 6 / 3 = 2.1 s on; 20 steps before it ramp up (not counted), then 30
+    steps at 6.0, 10 at 5.0 (outside the 10 % band, below 0.9 S) and 10 at 6.5 (in the band)."""
+    from eval.metrics import AT_SPEED_FRACTION, CRUISE_RAMP_ACCEL
+
+    assert (CRUISE_RAMP_ACCEL, AT_SPEED_FRACTION) == (3.0, 0.9)
+    ramp = list(np.linspace(1.0, 6.0, 20))
+    cruise = [6.0] * 30 + [5.0] * 10 + [6.5] * 10
+    m = episode_metrics(_cruise_episode(ramp + cruise), SimpleNamespace(standoff_xy=3.0, standoff_z=1.0, speed=6.0))
+    # Steps at t = 2.1 ... 7.0 s: the 20 ramp steps end at t = 2.0 s.
+    assert m["cruise_s"] == pytest.approx(5.0)
+    assert m["cruise_speed_mean"] == pytest.approx((30 * 6.0 + 10 * 5.0 + 10 * 6.5) / 50)
+    assert m["cruise_speed_p90"] == pytest.approx(np.percentile(cruise, 90))
+    assert m["cruise_in_band_share"] == pytest.approx(40 / 50)
+    assert m["cruise_at_speed_share"] == pytest.approx(40 / 50)
+    assert m["success_at_speed"] is True
+
+
+def test_a_slow_success_or_one_without_cruise_is_not_a_success_at_speed():
+    task = SimpleNamespace(standoff_xy=3.0, standoff_z=1.0, speed=8.0)
+    slow = episode_metrics(_cruise_episode([5.5] * 80), task)  # 0.69 S throughout
+    assert slow["success"] and slow["cruise_at_speed_share"] == 0.0 and slow["success_at_speed"] is False
+    assert slow["cruise_speed_p90"] == pytest.approx(5.5)
+    # The target found 2.5 s after take-off: 8 / 3 = 2.67 s of ramp leave no cruise.
+    early = episode_metrics(_cruise_episode([8.0] * 80, phase_at=25), task)
+    assert early["cruise_s"] == 0.0 and early["cruise_speed_mean"] is None and early["success_at_speed"] is False
+    crashed = episode_metrics(_cruise_episode([8.0] * 80, termination="collision"), task)
+    assert crashed["cruise_at_speed_share"] == 1.0 and crashed["success_at_speed"] is False
+    hovering = episode_metrics(_cruise_episode([0.0] * 20), task)
+    assert hovering["cruise_s"] is None and hovering["success_at_speed"] is None
+    assert episode_metrics(_cruise_episode([8.0] * 80), TASK)["cruise_s"] is None  # no commanded speed: not defined

@@ -106,3 +106,29 @@ def test_twenty_policies_stay_small_multiples():
     assert len(fig.axes) == 2 * 5  # expert, students, PPO, baselines, other
     assert max(len(ax.get_legend().get_texts()) for ax in fig.axes) == 1 + 10  # reference + the 10 students
     assert to_png(fig)[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_flown_speed_panels_draw_the_speed_flown_and_the_success_at_speed():
+    """Old records (no flown speed) give no figure; new ones draw success against the
+    cell's mean cruise speed flown, and the success at speed against the command."""
+    from eval.plots import has_flown_speed, plot_flown_speed
+
+    old = {FOREST: {"hunt": [{"speed": 8.0, "rate": 0.5, "ci": [0.3, 0.7], "episodes": 20}]}}
+    assert not has_flown_speed(old)
+    at = {"count": 4, "rate": 0.2, "ci": [0.08, 0.42]}
+    new = {
+        FOREST: {
+            "hunt": [
+                {"speed": 4.0, "rate": 0.9, "ci": [0.7, 0.97], "flown_mean": 3.6, "flown_p90": 3.9, "at_speed": at},
+                {"speed": 8.0, "rate": 0.5, "ci": [0.3, 0.7], "flown_mean": 5.4, "flown_p90": 6.1, "at_speed": at},
+            ]
+        }
+    }
+    assert has_flown_speed(new)
+    fig = plot_flown_speed(new)
+    flown_ax, at_ax = fig.axes[:2]
+    (line,) = flown_ax.get_lines()
+    assert list(line.get_xdata()) == [3.6, 5.4] and list(line.get_ydata()) == [0.9, 0.5]
+    (bars,) = at_ax.containers
+    assert list(bars.lines[0].get_ydata()) == [0.2, 0.2] and list(bars.lines[0].get_xdata()) == [4.0, 8.0]
+    assert to_png(fig)[:8] == b"\x89PNG\r\n\x1a\n"

@@ -67,3 +67,21 @@ def test_iqm_trims_a_quarter_each_side():
     assert iqm([1.0, 3.0]) == pytest.approx(2.0)
     lo, hi = bootstrap_ci([1, 2, 3, 4, 5, 6, 7, 100], "iqm", n_resamples=500)
     assert lo < 4.5 < hi < 100
+
+
+def test_success_at_speed_is_a_rate_over_every_episode_and_absent_for_older_records():
+    from eval.summary import summarize
+
+    def rec(seed, outcome, at_speed=None, has_key=True, status="ok"):
+        m = {"outcome": outcome, "termination": outcome, "success": outcome == "success"}
+        if has_key:
+            m["success_at_speed"] = at_speed
+        return {"seed": seed, "status": status, "metrics": m, "wall_s": 1.0, "error": None}
+
+    cell = [rec(0, "success", True), rec(1, "success", False), rec(2, "crash", False), rec(3, "success", True),
+            rec(4, None, status="failed", has_key=False)]  # fmt: skip
+    s = summarize(cell)
+    assert s["success_at_speed"]["count"] == 2 and s["success_at_speed"]["rate"] == pytest.approx(2 / 5)
+    assert s["success_at_speed"]["ci"][0] < 0.4 < s["success_at_speed"]["ci"][1]
+    assert "success_at_speed" not in s["metrics"]
+    assert summarize([*cell, rec(5, "success", has_key=False)])["success_at_speed"] is None
