@@ -7,7 +7,9 @@
 
 writes ``runs/data/expert_forest_data.npz`` (one task's expert episodes, labels of both
 action types), which ``python -m train.student --data ...`` trains students on (BC and
-expert-gated DAgger, MLP or recurrent: :mod:`train.student` is the one trainer).
+expert-gated DAgger, MLP or recurrent: :mod:`train.student` is the one trainer).  With
+``--minari hunt/forest-expert-v0`` the same episodes are also written as that Minari
+dataset (layout and id rules: :mod:`train.minari_data`; ``--data minari:<id>`` reads it).
 
 Reads top to bottom: arguments, the episodes (the one rollout loop,
 :func:`eval.rollout.run_episodes`: worker processes or a Ray cluster with ``--backend
@@ -51,6 +53,7 @@ import argparse
 import json
 import math
 import os
+import shlex
 import sys
 import time
 from collections.abc import Mapping, Sequence
@@ -114,6 +117,10 @@ class Args(TaskOptions, RolloutOptions):
     """where the dataset is written (default <out>/<name>_data.npz)"""
     name: str | None = None
     """output name (default collect_<env>_<action_type>)"""
+    minari: str | None = None
+    """also write the dataset as this Minari dataset, hunt/<task>-expert-v<N> (train.minari_data)"""
+    minari_overwrite: bool = False
+    """replace an existing Minari dataset of that id (otherwise refused before collecting)"""
 
     def __post_init__(self):
         if self.method in STUDENT_METHODS:
@@ -127,6 +134,10 @@ class Args(TaskOptions, RolloutOptions):
             check_pair("--speed-range", self.speed_range, 0.1, 20.0)
         check_in_range("--default-speed-share", self.default_speed_share, 0.0, 1.0)
         check_in_range("--noise-std", self.noise_std, 0.0, 1.0)
+        if self.minari is not None:
+            from train.minari_data import check_dataset_id
+
+            check_dataset_id(self.minari, self.env, "--minari")
 
     @property
     def run_name(self) -> str:
@@ -318,6 +329,13 @@ def main(argv=None) -> dict:
     from eval.seeds import training_seeds
     from policies.learned import flat_observation_info
 
+    if args.minari is not None:
+        from train.minari_data import check_target
+
+        try:  # before anything is flown or written
+            check_target(args.minari, args.env, args.minari_overwrite)
+        except FileExistsError as exc:
+            raise SystemExit(f"python -m train.distill: error: {exc}") from None
     t_start = time.perf_counter()
     name = args.run_name
     os.makedirs(args.out, exist_ok=True)
@@ -341,7 +359,23 @@ def main(argv=None) -> dict:
     if not episodes:
         raise SystemExit(f"no expert episode completed; the first failure: {failed[0]['error']}")
     save_dataset(data_path, episodes, meta)
-    summary = {"dataset": data_path, "wall_s": time.perf_counter() - t_start, **_summary(episodes, failed)}
+    summary = {"dataset": data_path}
+    if args.minari is not None:
+        from train.minari_data import write_minari
+
+        command = shlex.join(["python", "-m", "train.distill", *argv])
+        arrays, written_meta = load_dataset(data_path)  # the Minari dataset holds exactly what the npz does
+        config = to_config(args)
+        write_minari(
+            args.minari,
+            arrays,
+            written_meta,
+            command=command,
+            collection_config=config,
+            overwrite=args.minari_overwrite,
+        )
+        summary["minari"] = args.minari
+    summary.update(wall_s=time.perf_counter() - t_start, **_summary(episodes, failed))
     write_json_atomic(os.path.join(args.out, f"{name}_history.json"), summary)
     print(json.dumps(summary, default=str))
     return summary

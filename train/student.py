@@ -11,11 +11,14 @@ network for one or several tasks, recurrent (CNN + LSTM) or MLP, for the ``ctbr`
     # the student, on every task's data, DAgger rounds on every task, selected on validation
     python -m train.student --data runs/data/expert_forest_data.npz,runs/data/expert_traverse_data.npz \
         --arch recurrent --action-type velocity --method dagger --out checkpoints --name dagger_all_velocity
+    # the same from a Minari dataset (train.distill --minari hunt/forest-expert-v0; train.minari_data)
+    python -m train.student --data minari:hunt/forest-expert-v0 --arch recurrent --action-type velocity --method bc
     # an MLP ctbr student of one task by BC (the memoryless ablation)
     python -m train.student --data runs/data/expert_traverse_data.npz --arch mlp --action-type ctbr \
         --method bc --epochs 60 --batch-size 256 --net-arch 256,256 --tracking-weight 1 --val-episodes 0
 
-Reads top to bottom: arguments, the datasets (``train.distill``'s layout, one task each;
+Reads top to bottom: arguments, the datasets (``train.distill``'s layout, one task each,
+an ``.npz`` or a Minari dataset ``minari:<id>`` of :mod:`train.minari_data`;
 the label column is the student's action type: ``actions`` of a ``ctbr`` dataset or its
 ``velocity_actions``), the student (:mod:`policies.students`: normalisation from the
 data and the action type's hover offset inside the network), the fit, DAgger rounds,
@@ -81,7 +84,8 @@ COIN_SEED_STRIDE = 7919
 @dataclass
 class Args(RolloutOptions):
     data: tuple[str, ...] = ()
-    """expert datasets (.npz from train.distill --method collect), comma-separated, one per task"""
+    """expert datasets, comma-separated, one per task: .npz files of train.distill --method collect, or Minari
+    datasets as minari:<id> (train.minari_data)"""
     arch: str = "recurrent"
     """recurrent (CNN + LSTM) or mlp (the memoryless ablation)"""
     action_type: str = "velocity"
@@ -208,16 +212,19 @@ class Args(RolloutOptions):
 def load_task_data(paths, student_action_type: str, max_episodes: int = 0) -> tuple[list[dict], list[dict]]:
     """Every dataset's episodes with the labels of ``student_action_type``.
 
+    :param paths: ``.npz`` files of ``train.distill``, or Minari datasets as
+        ``minari:<id>`` (:func:`train.minari_data.load_data`: the same arrays).
     :return: ``(episodes, metas)``: episodes as ``{"env_id", "obs", "labels",
         "tracking", "seed", "round", "success"}``; one meta per dataset.
     :raises SystemExit: a dataset without labels of that action type, or mismatched
         observation layouts.
     """
-    from train.distill import _episodes_from_arrays, load_dataset
+    from train.distill import _episodes_from_arrays
+    from train.minari_data import load_data
 
     episodes, metas = [], []
     for path in paths:
-        arrays, meta = load_dataset(path)
+        arrays, meta = load_data(path)
         if meta["action_type"] == student_action_type:
             column = "actions"
         elif student_action_type == "velocity" and meta["action_type"] == "ctbr":
