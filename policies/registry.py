@@ -8,6 +8,10 @@ Specs:
                   its ``"nmpc"`` entry ``NmpcConfig`` fields over the expert's own
                   (``EXPERT_NMPC``), e.g. ``hunt:{"nmpc": {"cbf_rate": 3.0}}``; angles
                   in rad, ``null`` for None
+``hunt_oracle``   the privileged teacher (``controllers.hunt.oracle.HuntOracle.for_env(env)``):
+                  reads the episode's truth (``hunt_env.privileged``); not an onboard policy
+``hunt_oracle:<json>`` the teacher with ``HuntOracleConfig`` fields set from a JSON
+                  object (its ``"nmpc"`` entry: ``NmpcConfig`` fields over ``ORACLE_NMPC``)
 ``hover``         hover in place (:class:`policies.baselines.HoverPolicy`)
 ``random``        uniform random actions, seeded by ``reset(seed)``
 ``<prefix>:<arg>`` a registered loader, e.g. ``ppo:<zip>`` once a module registers ``ppo``
@@ -41,6 +45,7 @@ __all__ = [
     "register_loader",
     "known_specs",
     "with_safety_filter",
+    "PRIVILEGED_SPECS",
 ]
 
 PolicyFactory = Callable[[Any], Policy]
@@ -89,6 +94,52 @@ def hunt_overrides(arg: str) -> dict:
     return overrides
 
 
+def _load_hunt_oracle(env) -> Policy:
+    from controllers.hunt.oracle import HuntOracle
+
+    return HuntOracle.for_env(env)
+
+
+def load_hunt_oracle_with(arg: str, env) -> Policy:
+    """``hunt_oracle:<json>``: the privileged teacher with the JSON object's
+    ``HuntOracleConfig`` fields (its ``"nmpc"`` object: ``NmpcConfig`` fields over
+    ``ORACLE_NMPC``); a ``ValueError`` names a bad JSON or field."""
+    from controllers.hunt.oracle import HuntOracle
+
+    return HuntOracle.for_env(env, **oracle_overrides(arg))
+
+
+def oracle_overrides(arg: str) -> dict:
+    """The ``HuntOracleConfig`` keywords of a ``hunt_oracle:<json>`` spec's ``arg``."""
+    import json
+    from dataclasses import fields, replace
+
+    from controllers.hunt.nmpc import NmpcConfig
+    from controllers.hunt.oracle import HuntOracleConfig
+
+    try:
+        overrides = json.loads(arg)
+    except json.JSONDecodeError as e:
+        raise ValueError(f"policy spec 'hunt_oracle:{arg}': not a JSON object ({e})") from None
+    if not isinstance(overrides, dict) or not isinstance(overrides.get("nmpc", {}), dict):
+        raise ValueError(
+            f"policy spec 'hunt_oracle:{arg}': needs a JSON object of HuntOracleConfig fields "
+            '(its "nmpc" entry a JSON object of NmpcConfig fields)'
+        )
+    for cls, given in ((HuntOracleConfig, overrides), (NmpcConfig, overrides.get("nmpc", {}))):
+        unknown = sorted(set(given) - {f.name for f in fields(cls)})
+        if unknown:
+            raise ValueError(f"policy spec 'hunt_oracle:{arg}': unknown {cls.__name__} field(s) {unknown}")
+    if "nmpc" in overrides:
+        overrides["nmpc"] = replace(HuntOracleConfig().nmpc, **overrides["nmpc"])
+    return overrides
+
+
+#: Specs of privileged policies (they read ``hunt_env.privileged``); every other spec
+#: is an onboard policy (``tests/test_privileged.py``).
+PRIVILEGED_SPECS = ("hunt_oracle",)
+
+
 def _load_hover(env) -> Policy:
     from policies.baselines import HoverPolicy
 
@@ -104,13 +155,14 @@ def _load_random(env) -> Policy:
 #: name -> factory ``env -> Policy`` (or a ``"module:function"`` string imported on use).
 NAMED_POLICIES: dict[str, PolicyFactory | str] = {
     "hunt": _load_hunt,
+    "hunt_oracle": _load_hunt_oracle,
     "hover": _load_hover,
     "random": _load_random,
 }
 
 #: prefix -> loader ``(arg, env) -> Policy`` for specs ``prefix:arg`` (``ppo``, ``bc``,
 #: ``dagger`` register here), or a ``"module:function"`` string imported on use.
-LOADERS: dict[str, PathLoader | str] = {"hunt": load_hunt_with}
+LOADERS: dict[str, PathLoader | str] = {"hunt": load_hunt_with, "hunt_oracle": load_hunt_oracle_with}
 
 
 def register_policy(name: str, factory: PolicyFactory | str, overwrite: bool = False) -> None:
@@ -143,7 +195,7 @@ def register_loader(prefix: str, loader: PathLoader | str, overwrite: bool = Fal
 
 def known_specs() -> list[str]:
     """The spec forms :func:`load` accepts, for messages and ``--help``."""
-    args = {"hunt": "<json>"}
+    args = {"hunt": "<json>", "hunt_oracle": "<json>"}
     return sorted(NAMED_POLICIES) + [f"{p}:{args.get(p, '<path>')}" for p in sorted(LOADERS)] + ["module:Class"]
 
 
