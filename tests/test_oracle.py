@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from conftest import mannequin_at, open_scene
 
-import hunt_env  # noqa: F401  (registers the ids)
+import hunt_env
 import policies
 from controllers.hunt.oracle import ORACLE_NMPC, HuntOracle, HuntOracleConfig
 from hunt_env.scenes.base import Obstacle
@@ -142,5 +142,26 @@ def test_the_oracle_plans_from_the_truth():
         d = info["p_W"] - np.array([start[0], start[1], 0.0])
         p_R = np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1], d[2]])
         np.testing.assert_allclose(oracle.predicted_states[0, 0:3], p_R, atol=1e-9)
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("env_id", hunt_env.ENV_IDS)
+def test_flies_every_task(env_id):
+    """Its first second on every task (boxes in the cities, spheres in the canopy): finite
+    actions in range, every solve answered."""
+    env = gym.make(env_id, time_limit=1.0, depth=False, action_type="ctbr")
+    try:
+        oracle = policies.load("hunt_oracle", env)
+        obs, _ = env.reset(seed=1_000_004)
+        oracle.reset()
+        for _ in range(50):
+            a = oracle.act(obs)
+            assert a.shape == (4,) and np.all(np.abs(a) <= 1.0)
+            obs, _, term, trunc, info = env.step(a)
+            if term or trunc:
+                break
+        assert info["termination"] in (None, "timeout") and oracle.stats["nmpc_failed"] == 0
+        assert len(oracle.last_obstacles) <= oracle.nmpc.K
     finally:
         env.close()
