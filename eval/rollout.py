@@ -7,12 +7,16 @@ id and keywords, policy spec, seed, safety filter) and returns its record::
      "status": "ok" | "failed", "error": None | one line, "traceback": None | text,
      "metrics": eval.metrics.episode_metrics(...), "wall_s",
      "trajectory": {name: array} (only with record_trajectory; the writer stores it),
-     "episode_data": policy.episode_data() (only when the policy has one and the
-                     episode ended normally)}
+     "episode_data": policy.episode_data() and the loop's "rewards" (only when the
+                     policy has one and the episode ended normally)}
 
 A policy that gathers data while it flies (``train.labelling``: the expert's labels for
 distillation) hands it out through an ``episode_data()`` method, found on the policy or
-on what it wraps; the loop stays the one loop.
+on what it wraps; the loop stays the one loop.  What only the loop sees goes to such a
+policy too: when the episode ends normally, an ``observe_final(observation)`` method
+(found the same way, optional) receives the observation after the last step, and the
+record's ``episode_data`` gains ``"rewards"``, the per-step rewards ((steps,) float32,
+one per ``env.step``).  Records of policies without ``episode_data()`` are unchanged.
 
 It never raises for what a policy does: an exception in loading, ``reset`` or ``act``,
 a non-finite or misshaped action, or running past the per-episode wall-time limit ends
@@ -281,8 +285,14 @@ def run_episode(spec: EpisodeSpec) -> dict:
                     break
                 if time.perf_counter() > deadline:
                     raise EpisodeTimeout()
-            stage = "policy.episode_data"
-            episode_data = _episode_data(policy)
+            gather = unwrap_attr(policy, "episode_data")
+            if callable(gather):  # a policy that gathers data: hand it what only the loop saw
+                observe = unwrap_attr(policy, "observe_final")
+                if callable(observe):
+                    stage = "policy.observe_final"
+                    observe(obs)
+                stage = "policy.episode_data"
+                episode_data = _with_rewards(gather(), rewards)
     except EpisodeTimeout:
         t_sim = infos[-1]["t"] if infos else 0.0
         error = (
@@ -312,10 +322,14 @@ def run_episode(spec: EpisodeSpec) -> dict:
     return record
 
 
-def _episode_data(policy):
-    """What the policy gathered during the episode (``episode_data()``), or ``None``."""
-    method = unwrap_attr(policy, "episode_data")
-    return method() if callable(method) else None
+def _with_rewards(data, rewards: list[float]):
+    """What the policy gathered (``episode_data()``) with the loop's per-step
+    ``rewards`` ((steps,) float32), or ``None`` where it gathered nothing."""
+    if data is None:
+        return None
+    if not isinstance(data, Mapping):
+        raise TypeError(f"episode_data() returned a {type(data).__name__}, expected a dict of arrays")
+    return {**data, "rewards": np.asarray(rewards, np.float32)}
 
 
 def _copy(d):

@@ -169,3 +169,80 @@ def test_ray_backend_gives_the_process_backend_results():
         for k in a:
             if k not in TIMING_KEYS:
                 assert a[k] == b[k], (key, k)
+
+
+class ObservingHover:
+    """Hovers and keeps what the loop hands it after the last step (``observe_final``),
+    counting the calls; no ``episode_data``."""
+
+    def __init__(self, hover):
+        self.hover = hover
+
+    def reset(self, seed=None):
+        self.hover.reset(seed)
+        self.actions, self.final, self.final_calls = [], None, 0
+
+    def act(self, observation):
+        action = np.asarray(self.hover.act(observation), np.float32)
+        self.actions.append(action)
+        return action
+
+    def observe_final(self, observation):
+        self.final, self.final_calls = observation, self.final_calls + 1
+
+
+class GatheringHover(ObservingHover):
+    """:class:`ObservingHover` that gathers its executed actions (``episode_data``)."""
+
+    def episode_data(self):
+        return {"actions": np.asarray(self.actions)}
+
+
+def test_a_gathering_policy_gets_the_rewards_and_the_final_observation():
+    """The loop adds the per-step rewards to a data-gathering policy's episode data and
+    hands it the observation after the last step, which a replay of its actions in a
+    fresh environment reproduces; a policy without ``episode_data`` gets neither."""
+    import gymnasium as gym
+
+    from eval.rollout import run_episode
+
+    kwargs = {"time_limit": 1.0, "depth": False}
+    holder = {}
+
+    def factory(env):
+        holder["policy"] = GatheringHover(HoverPolicy.for_env(env))  # the loop wraps it (PolicyAdapter)
+        return holder["policy"]
+
+    record = run_episode(EpisodeSpec("HuntForest-v0", "gathering", 3, kwargs, policy_factory=factory))
+    assert record["status"] == "ok", record["error"]
+    data, n = record["episode_data"], record["metrics"]["steps"]
+    assert sorted(data) == ["actions", "rewards"] and data["actions"].shape == (n, 4)
+    assert data["rewards"].dtype == np.float32 and data["rewards"].shape == (n,)
+    assert abs(float(np.sum(data["rewards"], dtype=np.float64)) - record["metrics"]["return"]) <= 1e-5 * max(
+        1.0, abs(record["metrics"]["return"])
+    )
+    policy = holder["policy"]
+    assert policy.final_calls == 1
+    env = gym.make("HuntForest-v0", **kwargs)
+    try:
+        obs, _ = env.reset(seed=3)
+        rewards = []
+        for action in data["actions"]:
+            obs, reward, terminated, truncated, _ = env.step(action)
+            rewards.append(reward)
+        assert terminated or truncated
+    finally:
+        env.close()
+    np.testing.assert_array_equal(np.asarray(rewards, np.float32), data["rewards"])
+    assert sorted(obs) == sorted(policy.final)
+    for key in obs:
+        np.testing.assert_array_equal(policy.final[key], obs[key], err_msg=key)
+
+    holder.clear()
+
+    def plain_factory(env):
+        holder["policy"] = ObservingHover(HoverPolicy.for_env(env))
+        return holder["policy"]
+
+    plain = run_episode(EpisodeSpec("HuntForest-v0", "plain", 3, kwargs, policy_factory=plain_factory))
+    assert plain["status"] == "ok" and "episode_data" not in plain and holder["policy"].final_calls == 0

@@ -1,7 +1,9 @@
 """train.minari_data: the expert's data as Minari datasets.  A tiny collection (two 2 s
 HuntForest-v0 episodes) goes to both the npz and Minari; ``minari.load_dataset`` reads
-it; the round trip gives back every npz array exactly; BC on it trains the same student
-as BC on the npz; bad ids, existing ids and interrupted writes are handled."""
+it, rewards and final observations included (checked by replaying the episodes); the
+round trip gives back every npz array exactly; an older npz without rewards converts
+with NaN there; BC on it trains the same student as BC on the npz; bad ids, existing
+ids and interrupted writes are handled."""
 
 from __future__ import annotations
 
@@ -66,7 +68,9 @@ def test_minari_reads_the_collected_episodes(collected, datasets_path):
         n = int(rows.sum())
         assert episode.observations.shape == (n + 1, 218) and episode.actions.shape == (n, 4)
         np.testing.assert_array_equal(episode.observations[:n], arrays["obs"][rows])
-        assert np.all(np.isnan(episode.observations[n])) and np.all(np.isnan(episode.rewards))  # not recorded
+        np.testing.assert_array_equal(episode.observations[n], arrays["ep_final_obs"][e])  # the final observation
+        assert np.all(np.isfinite(episode.observations)) and np.all(np.isfinite(episode.rewards))
+        np.testing.assert_array_equal(episode.rewards, arrays["rewards"][rows])
         np.testing.assert_array_equal(episode.actions, arrays["actions"][rows])
         assert list(episode.truncations) == [False] * (n - 1) + [True] and not episode.terminations.any()  # timeout
         assert sorted(episode.infos) == ["expert_acted", "step", "tracking", "velocity_actions"]
@@ -76,6 +80,8 @@ def test_minari_reads_the_collected_episodes(collected, datasets_path):
     assert [m["seed"] for m in episode_meta] == [0, 1] and [m["round"] for m in episode_meta] == [0, 0]
     assert [m["speed"] for m in episode_meta] == [None, None]  # the task's own speed
     assert [m["return"] for m in episode_meta] == [float(r) for r in arrays["ep_return"]]
+    for episode, m in zip(dataset.iterate_episodes(), episode_meta, strict=True):
+        assert abs(float(np.sum(episode.rewards, dtype=np.float64)) - m["return"]) <= 1e-5 * max(1.0, abs(m["return"]))
     hunt = dataset.storage.metadata["hunt"]
     assert hunt["meta"] == meta and hunt["meta"]["obs_dim"] == 218 and hunt["meta"]["depth_grid"] == [12, 16]
     assert hunt["expert_config"]["spec"] == "hunt" and hunt["expert_config"]["config"]["heading"] == "takeoff"
@@ -86,10 +92,48 @@ def test_minari_reads_the_collected_episodes(collected, datasets_path):
     assert history["minari"] == DATASET_ID and history["dataset"] == collected["npz"]
 
 
+def test_the_rewards_and_final_observation_are_the_episodes_own(collected, datasets_path):
+    """Replaying each collected episode (its seed, the labels the expert flew without
+    noise) in a fresh environment gives the same observation rows, the dataset's
+    per-step rewards exactly, and its last observation row: the flattened observation
+    after the last step."""
+    import gymnasium as gym
+
+    import hunt_env
+
+    arrays, _ = distill.load_dataset(collected["npz"])
+    assert arrays["rewards"].dtype == np.float32 and arrays["rewards"].shape == arrays["episode"].shape
+    assert arrays["ep_final_obs"].dtype == np.float32 and arrays["ep_final_obs"].shape == (2, 218)
+    episodes = list(minari.load_dataset(DATASET_ID).iterate_episodes())
+    env = gym.make("HuntForest-v0", time_limit=2.0, action_type="ctbr")
+    flatten = hunt_env.FlattenHuntObservation(env)
+    try:
+        for e, seed in enumerate(arrays["ep_seed"]):
+            rows = arrays["episode"] == e
+            obs, _ = env.reset(seed=int(seed))
+            seen, rewards, done = [], [], False
+            for action in arrays["actions"][rows]:  # noise_std 0: the executed action is the label
+                assert not done
+                seen.append(flatten.observation(obs))
+                obs, reward, terminated, truncated, _ = env.step(action)
+                rewards.append(reward)
+                done = terminated or truncated
+            assert done
+            np.testing.assert_array_equal(np.asarray(seen, np.float32), arrays["obs"][rows])
+            np.testing.assert_array_equal(np.asarray(rewards, np.float32), arrays["rewards"][rows])
+            final = np.asarray(flatten.observation(obs), np.float32)
+            np.testing.assert_array_equal(arrays["ep_final_obs"][e], final)
+            np.testing.assert_array_equal(episodes[e].observations[-1], final)
+            assert abs(float(np.sum(rewards)) - float(arrays["ep_return"][e])) <= 1e-5 * max(1.0, abs(sum(rewards)))
+    finally:
+        env.close()
+
+
 def test_the_round_trip_is_exact(collected, datasets_path, tmp_path):
     """npz -> Minari (collected) -> arrays, and on through both converter directions:
     every array equal, dtype and shape included, and the same meta."""
     arrays, meta = distill.load_dataset(collected["npz"])
+    assert "rewards" in arrays and "ep_final_obs" in arrays
     back, back_meta = minari_data.read_minari(DATASET_ID)
     _assert_same_arrays(arrays, back)
     assert back_meta == meta
@@ -103,8 +147,9 @@ def test_the_round_trip_is_exact(collected, datasets_path, tmp_path):
 
 
 def test_the_round_trip_keeps_what_an_older_dataset_lacks(datasets_path, tmp_path):
-    """A dataset without ``tracking``, ``velocity_actions`` and ``ep_speed``, with a
-    drawn speed, a crash termination and a DAgger round: back as it was."""
+    """A dataset without ``tracking``, ``velocity_actions``, ``ep_speed``, ``rewards`` and
+    ``ep_final_obs``, with a drawn speed, a crash termination and a DAgger round: NaN
+    rewards and last observation rows in Minari, and back as it was."""
     episodes = [
         {"obs": np.random.default_rng(k).normal(size=(n, 218)).astype(np.float32),
          "actions": np.full((n, 4), 0.1 * k, np.float32), "expert_acted": np.arange(n) % 2, "seed": 5 + k, "round": k,
@@ -119,6 +164,7 @@ def test_the_round_trip_keeps_what_an_older_dataset_lacks(datasets_path, tmp_pat
     np.savez(path, **kept)  # an older layout, without ep_speed
     arrays, meta = distill.load_dataset(path)
     assert "tracking" not in arrays and "velocity_actions" not in arrays and "ep_speed" not in arrays
+    assert "rewards" not in arrays and "ep_final_obs" not in arrays
     minari_data.write_minari("hunt/forest-expert-v7", arrays, meta)
     back, back_meta = minari_data.read_minari("hunt/forest-expert-v7")
     _assert_same_arrays(arrays, back)
@@ -126,6 +172,9 @@ def test_the_round_trip_keeps_what_an_older_dataset_lacks(datasets_path, tmp_pat
     dataset = minari.load_dataset("hunt/forest-expert-v7")
     ends = [(bool(e.terminations[-1]), bool(e.truncations[-1])) for e in dataset.iterate_episodes()]
     assert ends == [(True, False), (True, False), (False, False)]  # crash, success, no termination recorded
+    for e, episode in enumerate(dataset.iterate_episodes()):
+        assert len(episode.rewards) == len(episode.actions) == [3, 1, 2][e] and np.all(np.isnan(episode.rewards))
+        assert np.all(np.isnan(episode.observations[-1])) and np.all(np.isfinite(episode.observations[:-1]))
     minari.delete_dataset("hunt/forest-expert-v7")
 
 

@@ -419,6 +419,9 @@ def test_one_mlp_ctbr_dagger_round_completes(dataset, tmp_path):
     n = len(arrays["obs"])
     assert n > 10 and np.all(np.isfinite(arrays["actions"]))
     assert 0 < arrays["expert_acted"].sum() < n
+    assert arrays["rewards"].shape == (n,) and arrays["rewards"].dtype == np.float32  # the round's writer is distill's
+    np.testing.assert_allclose(arrays["rewards"].sum(dtype=np.float64), arrays["ep_return"][0], rtol=1e-5, atol=1e-5)
+    assert arrays["ep_final_obs"].shape == (1, meta["obs_dim"]) and np.all(np.isfinite(arrays["ep_final_obs"]))
     assert arrays["ep_seed"][0] == student.DAGGER_SEED_OFFSET  # train suite, clear of the expert data's
     env = gym.make("HuntForest-v0", action_type="ctbr")
     try:

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from train.common import TrainSeeds, write_policy_zip
-from train.distill import Args, episode_kwargs, load_dataset, main, save_dataset
+from train.distill import Args, _episodes_from_arrays, episode_kwargs, load_dataset, main, save_dataset
 
 
 def test_dataset_round_trips(tmp_path):
@@ -30,12 +30,22 @@ def test_dataset_round_trips(tmp_path):
             "success": k == 0,
             "termination": "timeout",
             "steps": 3,
+            "rewards": np.array([0.25, -0.5, 1.75]) + k,
+            "final_obs": np.full(5, 10.0 + k),
         }
         for k in range(2)
     ]
     path = str(tmp_path / "d.npz")
     save_dataset(path, eps, {"env_id": "HuntForest-v0", "action_type": "ctbr"})
     arrays, meta = load_dataset(path)
+    assert arrays["rewards"].dtype == np.float32 and arrays["ep_final_obs"].dtype == np.float32
+    np.testing.assert_array_equal(arrays["rewards"], [0.25, -0.5, 1.75, 1.25, 0.5, 2.75])
+    np.testing.assert_array_equal(arrays["ep_final_obs"], [[10.0] * 5, [11.0] * 5])
+    back = _episodes_from_arrays(arrays)
+    np.testing.assert_array_equal(back[1]["rewards"], [1.25, 0.5, 2.75])
+    np.testing.assert_array_equal(back[1]["final_obs"], [11.0] * 5)
+    with pytest.raises(ValueError, match="episode seed 11: 2 rewards for 3 steps"):
+        save_dataset(str(tmp_path / "bad.npz"), [eps[0], {**eps[1], "rewards": np.zeros(2)}], meta)
     assert meta["format"] == "hunt-gym-dataset/1" and meta["env_id"] == "HuntForest-v0"
     assert arrays["obs"].shape == (6, 5) and arrays["obs"].dtype == np.float32
     np.testing.assert_array_equal(arrays["episode"], [0, 0, 0, 1, 1, 1])
@@ -60,6 +70,12 @@ def test_collect_writes_the_experts_episodes(tiny_expert_dataset):
     assert arrays["velocity_actions"].shape == (n, 4) and np.all(np.isfinite(arrays["velocity_actions"]))
     assert np.all(arrays["expert_acted"] == 1) and np.all(np.abs(arrays["actions"]) <= 1.0)
     assert np.all(np.isnan(arrays["ep_speed"]))  # no --speed-range: the task's own speed
+    # The env's per-step rewards, summing to each episode's return, and the observation after the last step.
+    assert arrays["rewards"].shape == (n,) and arrays["rewards"].dtype == np.float32
+    sums = np.bincount(arrays["episode"], weights=arrays["rewards"].astype(np.float64))
+    np.testing.assert_allclose(sums, arrays["ep_return"], rtol=1e-5, atol=1e-5)
+    assert arrays["ep_final_obs"].shape == (2, 218) and np.all(np.isfinite(arrays["ep_final_obs"]))
+    assert not np.array_equal(arrays["ep_final_obs"][0], arrays["obs"][arrays["episode"] == 0][-1])  # one step on
 
 
 def test_speed_range_draws_a_seeded_speed_for_a_share_of_the_episodes():

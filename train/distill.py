@@ -43,6 +43,10 @@ array                shape      meaning
 ``ep_speed``         (E,)       commanded speed drawn for the episode [m/s]; NaN: the task's own
 ``tracking``         (N,)       1 where the expert was in its track mode (uint8)
 ``velocity_actions`` (N, 4)     the ``velocity`` label of the expert's plan (absent without a plan)
+``rewards``          (N,)       the env's reward for the row's step (float32; an episode's rewards sum
+                                to its ``ep_return`` up to float32 rounding); absent where the npz predates it
+``ep_final_obs``     (E, D)     the flattened observation after the episode's last step (float32);
+                                absent where the npz predates it
 ``meta``             ()         JSON: env id and keywords, action type, obs_dim, depth grid, expert
 ===================  =========  ===========================================================
 """
@@ -219,6 +223,8 @@ def _dataset_episode(record: dict, rnd: int, beta: float) -> dict:
         "tracking": data.get("tracking"),
         "speed": float(record["env_kwargs"].get("speed", math.nan)) if "env_kwargs" in record else math.nan,
         "expert_acted": data["expert_acted"],
+        "rewards": data.get("rewards"),
+        "final_obs": data.get("final_obs"),
         "seed": int(record["seed"]),
         "round": int(rnd),
         "beta": float(beta),
@@ -252,6 +258,18 @@ def save_dataset(path: str, episodes: list[dict], meta: dict) -> None:
         arrays["tracking"] = np.concatenate([e["tracking"] for e in episodes]).astype(np.uint8)
     if all(e.get("velocity_actions") is not None for e in episodes):
         arrays["velocity_actions"] = np.concatenate([e["velocity_actions"] for e in episodes]).astype(np.float32)
+    if all(e.get("rewards") is not None for e in episodes):
+        for e in episodes:
+            if len(e["rewards"]) != len(e["obs"]):
+                raise ValueError(
+                    f"episode seed {e['seed']}: {len(e['rewards'])} rewards for {len(e['obs'])} steps (one per step)"
+                )
+        arrays["rewards"] = np.concatenate([np.asarray(e["rewards"], np.float32) for e in episodes])
+    if all(e.get("final_obs") is not None for e in episodes):
+        final = np.stack([np.asarray(e["final_obs"], np.float32) for e in episodes])
+        if final.shape[1:] != arrays["obs"].shape[1:]:
+            raise ValueError(f"final observations of shape {final.shape[1:]}, the rows' are {arrays['obs'].shape[1:]}")
+        arrays["ep_final_obs"] = final
     save_npz_atomic(path, arrays)
 
 
@@ -277,6 +295,8 @@ def _episodes_from_arrays(arrays: dict) -> list[dict]:
                 "tracking": arrays["tracking"][m] if "tracking" in arrays else None,
                 "speed": float(arrays["ep_speed"][e]) if "ep_speed" in arrays else math.nan,
                 "expert_acted": arrays["expert_acted"][m],
+                "rewards": arrays["rewards"][m] if "rewards" in arrays else None,
+                "final_obs": arrays["ep_final_obs"][e] if "ep_final_obs" in arrays else None,
                 "seed": int(arrays["ep_seed"][e]),
                 "round": int(arrays["ep_round"][e]),
                 "beta": float(arrays["ep_beta"][e]),

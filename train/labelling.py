@@ -21,7 +21,10 @@ whether the expert's action was executed, whether the expert was tracking and, f
 ``plan_velocity_action`` (the HUNT expert), the ``velocity`` label of its plan, so one
 expert episode in a ``ctbr`` environment labels students of both action types;
 ``episode_data()`` hands them to the rollout loop, which returns them in the episode's
-record under ``"episode_data"``.
+record under ``"episode_data"`` (with the loop's per-step ``rewards``).  The observation
+after the last step, which no ``act`` sees, reaches it through ``observe_final`` (the
+rollout loop calls it when the episode ends normally) and is kept flattened as
+``final_obs``.
 """
 
 from __future__ import annotations
@@ -124,6 +127,7 @@ class LabellingPolicy(PolicyBase):
         self._velocity_labels: list[np.ndarray] = []
         self._expert_acted: list[bool] = []
         self._tracking: list[bool] = []
+        self._final_obs: np.ndarray | None = None
 
     def act(self, observation) -> np.ndarray:
         rule = self.labelling
@@ -153,11 +157,18 @@ class LabellingPolicy(PolicyBase):
             return np.clip(noisy, -1.0, 1.0).astype(np.float32)
         return label
 
+    def observe_final(self, observation) -> None:
+        """Keep the observation after the last step (flattened, as ``final_obs``); the
+        rollout loop calls it once the episode has ended.  Neither the expert nor the
+        student sees it: there is no step left to act on."""
+        self._final_obs = np.asarray(self.flatten.observation(observation), np.float32)
+
     def episode_data(self) -> dict[str, np.ndarray]:
         """The episode's rows: ``obs`` (N, D) float32, ``actions`` (the labels, N x 4)
         float32, ``expert_acted`` (N,) uint8, ``tracking`` (N,) uint8 (1 where the expert's
-        ``mode`` was ``track`` after the step) and, from an expert with a plan,
-        ``velocity_actions`` (N, 4) float32."""
+        ``mode`` was ``track`` after the step), from an expert with a plan
+        ``velocity_actions`` (N, 4) float32 and, once :meth:`observe_final` has been
+        called, ``final_obs`` (D,) float32, the flattened observation after the last step."""
         data = {
             "obs": np.asarray(self._obs, np.float32),
             "actions": np.asarray(self._labels, np.float32),
@@ -166,4 +177,6 @@ class LabellingPolicy(PolicyBase):
         }
         if self._velocity_labels:
             data["velocity_actions"] = np.asarray(self._velocity_labels, np.float32)
+        if self._final_obs is not None:
+            data["final_obs"] = self._final_obs
         return data

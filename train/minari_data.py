@@ -35,14 +35,17 @@ Layout of one episode of ``T`` steps (the npz's rows of that episode):
 field                              shape        meaning
 =================================  ===========  ================================================
 ``observations``                   (T+1, D)     the npz's ``obs`` (:class:`hunt_env.FlattenHuntObservation`,
-                                                float32); row ``T`` (the observation after the
-                                                last step) is NaN: the collection does not record it
+                                                float32); row ``T``, the observation after the
+                                                last step, is the npz's ``ep_final_obs`` row (NaN
+                                                where the npz predates ``ep_final_obs``)
 ``actions``                        (T, 4)       the npz's ``actions``: the expert's label of the
                                                 dataset's action type (the clean action; the
                                                 executed one carried the DART noise, or was the
                                                 student's where ``expert_acted`` is 0)
-``rewards``                        (T,)         NaN: the collection records the return only
-                                                (episode metadata ``return``)
+``rewards``                        (T,)         the npz's ``rewards``: the env's reward of each
+                                                step, float32, summing to the episode metadata's
+                                                ``return`` up to float32 rounding (NaN where the
+                                                npz predates ``rewards``)
 ``terminations`` / ``truncations`` (T,)         False but at the last step: ``truncations`` for the
                                                 ``timeout`` termination, ``terminations`` otherwise
 ``infos["step"]``                  (T+1, 1)     int32 control step of each observation (row T: T)
@@ -210,12 +213,17 @@ def _episode_buffers(arrays: dict) -> tuple[list, list[dict]]:
             truncations[-1] = True
         elif n and termination not in ("", "None"):
             terminations[-1] = True
+        if "ep_final_obs" in arrays:
+            observations = np.concatenate([arrays["obs"][rows], arrays["ep_final_obs"][e : e + 1]])
+        else:  # an npz from before the final observation was recorded
+            observations = _padded(arrays["obs"][rows], np.nan)
+        rewards = arrays["rewards"][rows] if "rewards" in arrays else np.full(n, np.nan, np.float32)
         buffers.append(
             EpisodeBuffer(
                 seed=int(arrays["ep_seed"][e]),
-                observations=_padded(arrays["obs"][rows], np.nan),
+                observations=observations,
                 actions=arrays["actions"][rows],
-                rewards=np.full(n, np.nan, np.float32),
+                rewards=rewards,
                 terminations=terminations,
                 truncations=truncations,
                 infos=infos,
@@ -405,6 +413,8 @@ def read_minari(dataset_id: str, arg: str = "--data") -> tuple[dict, dict]:
         if key in hunt["arrays"]:
             rows = [e.infos[key][:-1] for e in episodes]
             per_step[key] = np.concatenate([r[:, 0] if key in _SCALAR_INFOS else r for r in rows])
+    if "rewards" in hunt["arrays"]:
+        per_step["rewards"] = np.concatenate([e.rewards for e in episodes]).astype(np.float32)
     per_episode = {
         "ep_seed": np.array([m["seed"] for m in ep_meta], np.int64),
         "ep_round": np.array([m["round"] for m in ep_meta], np.int16),
@@ -414,6 +424,8 @@ def read_minari(dataset_id: str, arg: str = "--data") -> tuple[dict, dict]:
         "ep_termination": np.array([m["termination"] for m in ep_meta]),
         "ep_speed": np.array([math.nan if m.get("speed") is None else m["speed"] for m in ep_meta], np.float32),
     }
+    if "ep_final_obs" in hunt["arrays"]:
+        per_episode["ep_final_obs"] = np.stack([e.observations[-1] for e in episodes]).astype(np.float32)
     arrays = {**per_step, **per_episode}
     return {k: arrays[k] for k in hunt["arrays"]}, hunt["meta"]
 
