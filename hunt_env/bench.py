@@ -8,6 +8,7 @@ Usage::
     python -m hunt_env.bench --env HuntForest-v0,HuntUrban-v0
     python -m hunt_env.bench --env HuntForest-v0 --realism ideal,field   # the cost of "field"
     python -m hunt_env.bench --env HuntTraverse-v0 --ctrl-freq 50,10      # deciding at 10 Hz
+    python -m hunt_env.bench --env HuntForest-v0 --anchor pyflyt          # against PyFlyt
 
 The vehicle hovers on the motors' hover thrust with sensor noise on (the camera sees a
 steady view of the scene, as in flight; an episode that ends restarts on the same scene
@@ -21,10 +22,23 @@ target >= 0.85).  ``--ctrl-freq`` times each configuration at each control rate,
 depth camera at the default 30 Hz or the control rate where that is lower (as a
 learner deciding at 10 Hz trains, ``ctrl_freq=10, depth_rate=10``); the real-time factor
 compares the rates on simulated flight per second.
+
+``--anchor pyflyt`` also times PyFlyt's ``PyFlyt/QuadX-Hover-v4`` (PyFlyt 0.29, on
+PyBullet; its defaults: 40 Hz agent rate, 240 Hz physics, no camera) in the same run, in a
+process of its own before the HUNT rows, on its hover action (zero body rates and the
+hover thrust in its default rates-and-thrust mode, :data:`PYFLYT_HOVER_THRUST`).  Its real-time
+factor is simulated seconds at its agent rate per wall second; every HUNT row then carries
+``real_time_factor_ratio_to_pyflyt`` (its real-time factor over PyFlyt's; budget: HuntForest-v0
+with depth off, like gym-pybullet-drones' empty world, >= 0.6).  PyFlyt 0.29 pins
+``numpy<2`` but runs under numpy 2; install it beside this package without touching numpy::
+
+    pip install numba && pip install --no-deps pyflyt==0.29.0
 """
 
 from __future__ import annotations
 
+import importlib.metadata
+import importlib.util
 import json
 import multiprocessing as mp
 import os
@@ -106,8 +120,99 @@ def measure(
     }
 
 
+#: The anchors ``--anchor`` can time, with the Gymnasium id each one flies.
+ANCHORS = {"pyflyt": "PyFlyt/QuadX-Hover-v4"}
+#: How to install each anchor beside this package (``pyflyt==0.29.0`` pins ``numpy<2``, which
+#: its hover environment does not need: ``--no-deps`` keeps this environment's numpy).
+ANCHOR_INSTALL = {"pyflyt": "pip install numba && pip install --no-deps pyflyt==0.29.0"}
+#: PyFlyt QuadX's hover action in its default flight mode 0 (body rates [rad/s], then a
+#: normalised thrust in [0, 0.8]): zero rates and this thrust, within a few per cent of the
+#: one that holds the height (its reset leaves the vehicle sinking at about 0.8 m/s; this
+#: thrust arrests that and keeps it airborne for most of its 10 s episode).
+PYFLYT_HOVER_THRUST = 0.3054
+
+
+def check_anchor_available(anchor: str) -> None:
+    """Raise ``RuntimeError`` saying how to install ``anchor`` when it cannot be imported."""
+    module = {"pyflyt": "PyFlyt"}[anchor]
+    if importlib.util.find_spec(module) is None:
+        raise RuntimeError(
+            f"--anchor {anchor} times {ANCHORS[anchor]}, which needs the {module} package (0.29), not "
+            f"importable here; install it into this environment with: {ANCHOR_INSTALL[anchor]}"
+        )
+
+
+def measure_pyflyt(seconds: float) -> dict:
+    """Time ``seconds`` of simulated hover of ``PyFlyt/QuadX-Hover-v4`` (steps only: an
+    episode that ends, by its time limit or by drifting out of its dome, restarts outside
+    the clock)."""
+    import gymnasium as gym
+    import numpy as np
+    import PyFlyt.gym_envs  # noqa: F401  (registers the PyFlyt/ ids)
+
+    rss_start = _rss_mb()
+    env = gym.make(ANCHORS["pyflyt"])
+    u = env.unwrapped
+    hover = np.array([0.0, 0.0, 0.0, PYFLYT_HOVER_THRUST])
+    env.reset(seed=0)  # builds the aviary (u.env)
+    # One agent step is env_step_ratio steps of the drones' control loop.
+    agent_hz = 1.0 / (u.env_step_ratio * u.env.drones[0].control_period)
+    n = int(seconds * agent_hz)
+    elapsed, ended = 0.0, 0
+    t0 = time.perf_counter()
+    for _ in range(n):
+        _, _, term, trunc, _ = env.step(hover)
+        if term or trunc:
+            elapsed += time.perf_counter() - t0
+            ended += 1
+            env.reset(seed=0)
+            t0 = time.perf_counter()
+    elapsed += time.perf_counter() - t0
+    rss_end = _rss_mb()
+    env.close()
+    return {
+        "env": ANCHORS["pyflyt"],
+        "anchor": "pyflyt",
+        "version": importlib.metadata.version("PyFlyt"),
+        "depth": False,
+        "ctrl_freq": agent_hz,
+        "physics_freq": float(u.env.physics_hz),
+        "steps": n,
+        "episodes_ended": ended,
+        "steps_per_s": n / elapsed,
+        "real_time_factor": n / agent_hz / elapsed,
+        "rss_mb": rss_end,
+        "rss_env_mb": rss_end - rss_start,
+    }
+
+
 def _worker(args, queue):
-    queue.put(measure(*args))
+    try:
+        queue.put(measure(*args))
+    except BaseException as e:  # the parent waits on the queue: tell it
+        queue.put({"error": f"{type(e).__name__}: {e}"})
+        raise
+
+
+def _anchor_worker(args, queue):
+    try:
+        queue.put(measure_pyflyt(*args))
+    except BaseException as e:
+        queue.put({"error": f"{type(e).__name__}: {e}"})
+        raise
+
+
+def _in_process(target, args) -> dict:
+    ctx = mp.get_context("spawn")
+    q = ctx.Queue()
+    p = ctx.Process(target=target, args=(args, q))
+    p.start()
+    row = q.get()
+    p.join()
+    if "error" in row:
+        raise RuntimeError(f"the benchmark process of {args} failed: {row['error']}")
+    row["machine"] = f"{platform.machine()} {os.cpu_count()} cores, Python {platform.python_version()}"
+    return row
 
 
 @dataclass
@@ -124,6 +229,8 @@ class Args:
     """realism presets to time, comma-separated (ideal, field)"""
     ctrl_freq: tuple[float, ...] = (DEFAULT_CTRL_FREQ,)
     """control rates to time [Hz], comma-separated (depth at min(30, rate))"""
+    anchor: tuple[str, ...] = ()
+    """other simulators to time in the same run, comma-separated (pyflyt)"""
 
     def __post_init__(self):
         from hunt_env import ENV_IDS
@@ -140,25 +247,33 @@ class Args:
             raise ValueError("--ctrl-freq needs at least one rate")
         for rate in self.ctrl_freq:
             check_in_range("--ctrl-freq", rate, 10.0, 500.0)
+        bad = [a for a in self.anchor if a not in ANCHORS]
+        if bad:
+            raise ValueError(f"--anchor must name anchors of {tuple(ANCHORS)}, got {list(self.anchor)}")
 
 
 def main(argv=None) -> None:
     from hunt_env import ENV_IDS
 
     args = parse_args(Args, argv, description=__doc__, prog="python -m hunt_env.bench")
-    ctx = mp.get_context("spawn")
+    for anchor in args.anchor:
+        check_anchor_available(anchor)
     rows = []
+    anchor_rtf = None
+    if "pyflyt" in args.anchor:  # before the HUNT rows, which carry the ratio to it
+        row = _in_process(_anchor_worker, (args.seconds,))
+        anchor_rtf = row["real_time_factor"]
+        rows.append(row)
+        if args.json:
+            print(json.dumps(row), flush=True)
     for env_id in args.env or ENV_IDS:
         for rate in args.ctrl_freq:
             for depth in (True, False):
                 ideal = None
                 for realism in args.realism:
-                    q = ctx.Queue()
-                    p = ctx.Process(target=_worker, args=((env_id, depth, args.seconds, args.resets, rate, realism), q))
-                    p.start()
-                    row = q.get()
-                    p.join()
-                    row["machine"] = f"{platform.machine()} {os.cpu_count()} cores, Python {platform.python_version()}"
+                    row = _in_process(_worker, (env_id, depth, args.seconds, args.resets, rate, realism))
+                    if anchor_rtf is not None:
+                        row["real_time_factor_ratio_to_pyflyt"] = row["real_time_factor"] / anchor_rtf
                     if realism == "ideal":
                         ideal = row
                     elif ideal is not None:
@@ -171,10 +286,25 @@ def main(argv=None) -> None:
         widths = (4, 7, 5, 9, 7, 9, 7, 7)
         print(f"{'env':18s} " + " ".join(f"{h:>{w}s}" for h, w in zip(head, widths)))
         for r in rows:
+            if "anchor" in r:
+                continue
             print(
                 f"{r['env']:18s} {r['ctrl_freq']:4g} {r['realism']:>7s} {str(r['depth']):>5s} {r['steps_per_s']:9.0f} "
                 f"{r['real_time_factor']:7.1f} {r['reset_ms_median']:9.1f} {r['rss_mb']:7.0f} {r['rss_growth_mb']:7.1f}"
             )
+
+        for r in rows:
+            if "anchor" in r:
+                print(
+                    f"{r['env']} (anchor, {r['ctrl_freq']:g} Hz): {r['steps_per_s']:.0f} steps/s, "
+                    f"real-time factor {r['real_time_factor']:.1f}x"
+                )
+        for r in rows:
+            if "real_time_factor_ratio_to_pyflyt" in r:
+                print(
+                    f"{r['env']} {r['realism']} depth {'on' if r['depth'] else 'off'}: real-time factor "
+                    f"{r['real_time_factor_ratio_to_pyflyt']:.2f}x PyFlyt's"
+                )
 
 
 if __name__ == "__main__":
