@@ -8,6 +8,10 @@ from scipy.spatial import cKDTree
 from hunt_env.scenes.base import Scene
 
 _K = 8  # nearest trunk axes examined before the exact bound says the rest are farther
+#: Up to this many trunks every one is measured (one vectorised pass costs less than a
+#: k-d tree query); above it the tree picks the nearest first.  Either way the result is
+#: the minimum over every trunk of the same per-trunk distance.
+_ALL_TRUNKS_MAX = 400
 
 
 class Clearance:
@@ -26,7 +30,7 @@ class Clearance:
         self._cyl_rh = np.array([o.size for o in cyl]).reshape(-1, 2)
         # Horizontal k-d tree of trunk axes: a trunk at horizontal distance d from the
         # point is at least d - r_max away, which bounds everything past the k nearest.
-        self._cyl_tree = cKDTree(self._cyl_c[:, :2]) if len(cyl) > _K else None
+        self._cyl_tree = cKDTree(self._cyl_c[:, :2]) if len(cyl) > _ALL_TRUNKS_MAX else None
         self._cyl_rmax = float(self._cyl_rh[:, 0].max()) if len(cyl) else 0.0
         self._box_c = np.array([o.position for o in box]).reshape(-1, 3)
         self._box_h = np.array([o.size for o in box]).reshape(-1, 3)
