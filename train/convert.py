@@ -28,7 +28,7 @@ from dataclasses import dataclass
 from hunt_env.cli import parse_args
 from train.common import _SpacesEnv, write_policy_zip
 
-__all__ = ["Args", "convert", "main"]
+__all__ = ["Args", "self_contained_model", "convert", "main"]
 
 #: Old state-dict keys -> new: the action head is wrapped in :class:`OffsetHead`.
 _RENAMED = {"action_net.weight": "action_net.linear.weight", "action_net.bias": "action_net.linear.bias"}
@@ -46,21 +46,19 @@ class Args:
             raise ValueError("--zip and --out are both needed")
 
 
-def convert(path_in: str, path_out: str) -> dict:
-    """Convert ``path_in`` (module docstring) into ``path_out``; the new ``hunt_gym.json``."""
+def self_contained_model(meta: dict, policy_state: dict):
+    """An SB3 PPO on :class:`policies.students.HuntNormalizedMlpPolicy` holding the
+    weights of an ``MlpPolicy``'s ``policy_state`` (``net_arch``, ``activation``,
+    ``log_std_init`` of ``meta``), ``meta``'s ``obs_norm`` as its buffers and its
+    ``action_offset`` in its action head: ``(model, the new hunt_gym.json)``, whose
+    ``obs_norm`` is ``null`` and ``student`` names the class and its keywords."""
     import torch as th
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from policies.learned import CheckpointError, load_learned, read_meta
+    from policies.learned import CheckpointError
     from policies.students import HuntNormalizedMlpPolicy
 
-    meta = read_meta(path_in)
-    if meta is None:
-        raise CheckpointError(f"{path_in!r} has no hunt_gym.json: a plain SB3 zip has nothing to move inside")
-    if "student" in meta:
-        raise CheckpointError(f"{path_in!r} is already self-contained ({meta['student']['policy_class']})")
-    old = load_learned(path_in)
     norm = meta.get("obs_norm") or {"mean": [0.0] * meta["obs_dim"], "var": [1.0] * meta["obs_dim"], "epsilon": 0.0,
                                      "clip": 1e9}  # fmt: skip
     activation = meta.get("activation", "tanh")
@@ -75,15 +73,32 @@ def convert(path_in: str, path_out: str) -> dict:
     sb3_kwargs["activation_fn"] = {"relu": th.nn.ReLU, "tanh": th.nn.Tanh}[activation]
     venv = DummyVecEnv([lambda: _SpacesEnv(int(meta["obs_dim"]))])
     model = PPO(HuntNormalizedMlpPolicy, venv, policy_kwargs=sb3_kwargs, device="cpu")
-    state = {_RENAMED.get(k, k): v for k, v in old.sb3_policy.state_dict().items()}
+    state = {_RENAMED.get(k, k): v for k, v in policy_state.items()}
     missing, unexpected = model.policy.load_state_dict(state, strict=False)
     buffers = [k for k in missing if k.endswith(("obs_mean", "obs_var", "action_net.offset"))]
     if unexpected or set(missing) - set(buffers):
-        raise CheckpointError(f"{path_in!r}: weights do not map (missing {missing}, unexpected {unexpected})")
+        raise CheckpointError(f"weights do not map (missing {missing}, unexpected {unexpected})")
     model.policy.features_extractor.set_normalization(norm["mean"], norm["var"])
     new_meta = dict(meta)
     new_meta["obs_norm"] = None
     new_meta["student"] = {"policy_class": "HuntNormalizedMlpPolicy", "policy_kwargs": kwargs, "recurrent": False}
+    return model, new_meta
+
+
+def convert(path_in: str, path_out: str) -> dict:
+    """Convert ``path_in`` (module docstring) into ``path_out``; the new ``hunt_gym.json``."""
+    from policies.learned import CheckpointError, load_learned, read_meta
+
+    meta = read_meta(path_in)
+    if meta is None:
+        raise CheckpointError(f"{path_in!r} has no hunt_gym.json: a plain SB3 zip has nothing to move inside")
+    if "student" in meta:
+        raise CheckpointError(f"{path_in!r} is already self-contained ({meta['student']['policy_class']})")
+    old = load_learned(path_in)
+    try:
+        model, new_meta = self_contained_model(meta, old.sb3_policy.state_dict())
+    except CheckpointError as exc:
+        raise CheckpointError(f"{path_in!r}: {exc}") from None
     new_meta["converted_from"] = os.path.basename(path_in)
     write_policy_zip(model, path_out, new_meta)
     return new_meta

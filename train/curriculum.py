@@ -1,6 +1,10 @@
 """A training curriculum: forest density and commanded speed follow the success rate.
 
-:class:`CurriculumCallback` (a stable-baselines3 callback) keeps the outcome of the last
+:class:`CurriculumLevels` is the level logic alone, with no training library: fed the
+outcome of every finished episode flown at the current level, it says when to move.
+:class:`CurriculumCallback` (a stable-baselines3 callback) and
+:class:`train.rllib_ppo.HuntCallbacks` (an RLlib callback) each wire it to their
+environments.  The callback keeps the outcome of the last
 ``window`` finished training episodes (``info["termination"] == "success"``).  When the
 window is full and its success rate reaches ``promote`` the environments move one level
 up (denser forest, faster loiter); when it falls below ``demote`` they move one level
@@ -36,7 +40,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from hunt_env.tasks import check_setpoint
 from hunt_env.validation import check_at_least, check_in_range
 
-__all__ = ["CurriculumConfig", "CurriculumCallback", "DEFAULT_LEVELS", "CSV_COLUMNS"]
+__all__ = ["CurriculumConfig", "CurriculumLevels", "CurriculumCallback", "DEFAULT_LEVELS", "CSV_COLUMNS"]
 
 #: ``(density [trees/m^2], speed [m/s])`` from easy to hard: a sparse forest at 1 m/s up
 #: to HuntTraverse-v0's density (1 / 2.75^2 = 0.132) at 4 m/s; level 2 is about
@@ -115,6 +119,100 @@ class CurriculumConfig:
         return replace(self, levels=tuple((None, s) for s in speeds), start_level=start)
 
 
+class CurriculumLevels:
+    """Where a curriculum stands and when it moves, for any training loop.
+
+    :meth:`record` takes the outcome of one finished episode flown at the current level
+    (the caller leaves out episodes that began at another level) and returns the move:
+    once the window of the last ``config.window`` outcomes is full, ``+1`` when its
+    success rate is at least ``promote`` (and a harder level is left), ``-1`` when it is
+    below ``demote`` (and an easier level is left), else ``0``.  A move clears the window.
+
+    :param config: levels and thresholds.
+    """
+
+    def __init__(self, config: CurriculumConfig | None = None):
+        self.config = config if config is not None else CurriculumConfig()
+        self.level = self.config.start_level
+        self.window: deque[bool] = deque(maxlen=self.config.window)
+        self.changes = 0
+        self.move_rate: float | None = None  # the window's success rate at the last move
+
+    @property
+    def density(self) -> float | None:
+        """Forest density of the current level [trees/m^2] (``None``: the task's own)."""
+        return self.config.levels[self.level][0]
+
+    @property
+    def speed(self) -> float:
+        """Commanded loiter speed of the current level [m/s]."""
+        return self.config.levels[self.level][1]
+
+    @property
+    def window_success(self) -> float:
+        """Success rate of the episodes in the window (NaN when it is empty)."""
+        return float(np.mean(self.window)) if self.window else float("nan")
+
+    def record(self, success: bool) -> int:
+        """One finished episode of the current level; the move it causes (+1, -1 or 0)."""
+        self.window.append(bool(success))
+        if len(self.window) < self.config.window:
+            return 0
+        rate = self.window_success
+        if rate >= self.config.promote and self.level < len(self.config.levels) - 1:
+            step = +1
+        elif rate < self.config.demote and self.level > 0:
+            step = -1
+        else:
+            return 0
+        self.level += step
+        self.changes += 1
+        self.move_rate = rate
+        self.window.clear()
+        return step
+
+    def state(self) -> dict:
+        """Where the curriculum stands (JSON-ready): level, its density and speed, the
+        levels, the number of changes so far, the window's episodes and success rate."""
+        return {
+            "level": self.level,
+            "density": self.density,
+            "speed": self.speed,
+            "levels": [list(lv) for lv in self.config.levels],
+            "changes": self.changes,
+            "window_episodes": len(self.window),
+            "window_success": self.window_success if self.window else None,
+        }
+
+    def append_row(self, csv_path: str | None, timesteps: int, rate: float | None) -> None:
+        """Append the current level to the curriculum CSV (:data:`CSV_COLUMNS`; ``rate``:
+        the window's success that caused the change, ``None`` on the start row)."""
+        if csv_path is None:
+            return
+        new = not os.path.exists(csv_path)
+        with open(csv_path, "a", newline="") as fh:
+            w = csv.writer(fh)
+            if new:
+                w.writerow(CSV_COLUMNS)
+            density = "" if self.density is None else f"{self.density:g}"
+            success = "" if rate is None else f"{rate:.3f}"
+            w.writerow([timesteps, self.level, density, f"{self.speed:g}", success])
+
+
+def check_forest_levels(config: CurriculumConfig, specs) -> None:
+    """Refuse density levels on environments without a forest (``specs``: each
+    environment's ``spec_task``)."""
+    if not config.uses_density:
+        return
+    for i, spec in enumerate(specs):
+        if spec.scene != "forest":
+            raise ValueError(
+                f"the curriculum's levels set a forest density, but environment {i} ({spec.name}) has a "
+                f"{spec.scene} scene: density applies to forest tasks only; use speed-only levels "
+                "(CurriculumConfig(...).speeds_only())"
+            )
+
+
 class CurriculumCallback(BaseCallback):
     """Moves the training environments one curriculum level up or down as the success
     rate of the last ``config.window`` finished episodes passes the thresholds (see the
@@ -139,42 +237,45 @@ class CurriculumCallback(BaseCallback):
         super().__init__(verbose)
         self.levels_between_rollouts = bool(levels_between_rollouts)
         self._held = False  # a level changed in this rollout: its later episodes are the old level's
-        self.config = config if config is not None else CurriculumConfig()
+        self.levels = CurriculumLevels(config)
+        self.config = self.levels.config
         self.csv_path = csv_path
-        self.level = self.config.start_level
-        self.window: deque[bool] = deque(maxlen=self.config.window)
-        self.changes = 0
         self._applied: tuple[object, int] | None = None  # (venv, level) last set
         self._in_flight_old = np.zeros(0, dtype=bool)  # per env: its episode began at an older level
 
     # ------------------------------------------------------------------ state
     @property
+    def level(self) -> int:
+        """Index of the current level."""
+        return self.levels.level
+
+    @property
+    def window(self) -> deque[bool]:
+        """Outcomes of the finished episodes counted since the last move."""
+        return self.levels.window
+
+    @property
+    def changes(self) -> int:
+        return self.levels.changes
+
+    @property
     def density(self) -> float | None:
         """Forest density of the current level [trees/m^2] (``None``: the task's own)."""
-        return self.config.levels[self.level][0]
+        return self.levels.density
 
     @property
     def speed(self) -> float:
         """Commanded loiter speed of the current level [m/s]."""
-        return self.config.levels[self.level][1]
+        return self.levels.speed
 
     @property
     def window_success(self) -> float:
         """Success rate of the episodes in the window (NaN when it is empty)."""
-        return float(np.mean(self.window)) if self.window else float("nan")
+        return self.levels.window_success
 
     def state(self) -> dict:
-        """Where the curriculum stands (JSON-ready): level, its density and speed, the
-        levels, the number of changes so far, the window's episodes and success rate."""
-        return {
-            "level": self.level,
-            "density": self.density,
-            "speed": self.speed,
-            "levels": [list(lv) for lv in self.config.levels],
-            "changes": self.changes,
-            "window_episodes": len(self.window),
-            "window_success": self.window_success if self.window else None,
-        }
+        """:meth:`CurriculumLevels.state`."""
+        return self.levels.state()
 
     # ------------------------------------------------------------------ applying a level
     def apply(self, venv, episodes_in_flight: bool = True) -> None:
@@ -185,21 +286,13 @@ class CurriculumCallback(BaseCallback):
             episodes are then left out of the window); ``False`` before their first reset.
         """
         if self.config.uses_density:
-            for i, spec in enumerate(venv.get_attr("spec_task")):
-                if spec.scene != "forest":
-                    raise ValueError(
-                        f"the curriculum's levels set a forest density, but environment {i} ({spec.name}) has a "
-                        f"{spec.scene} scene: density applies to forest tasks only; use speed-only levels "
-                        "(CurriculumConfig(...).speeds_only())"
-                    )
+            check_forest_levels(self.config, venv.get_attr("spec_task"))
         venv.env_method("set_curriculum", speed=self.speed, density=self.density)
         self._in_flight_old = np.full(venv.num_envs, episodes_in_flight, dtype=bool)
         self._applied = (venv, self.level)
 
-    def _move(self, step: int, rate: float) -> None:
-        self.level += step
-        self.changes += 1
-        self.window.clear()
+    def _moved(self, rate: float) -> None:
+        """The level just moved (:meth:`CurriculumLevels.record`): apply and log it."""
         self.apply(self.training_env)
         self._held = self.levels_between_rollouts
         self._append_row(rate)
@@ -210,16 +303,7 @@ class CurriculumCallback(BaseCallback):
             )
 
     def _append_row(self, rate: float | None) -> None:
-        if self.csv_path is None:
-            return
-        new = not os.path.exists(self.csv_path)
-        with open(self.csv_path, "a", newline="") as fh:
-            w = csv.writer(fh)
-            if new:
-                w.writerow(CSV_COLUMNS)
-            density = "" if self.density is None else f"{self.density:g}"
-            success = "" if rate is None else f"{rate:.3f}"
-            w.writerow([self.num_timesteps, self.level, density, f"{self.speed:g}", success])
+        self.levels.append_row(self.csv_path, self.num_timesteps, rate)
 
     # ------------------------------------------------------------------ SB3 hooks
     def _on_training_start(self) -> None:
@@ -238,15 +322,8 @@ class CurriculumCallback(BaseCallback):
             if self._in_flight_old[i]:  # began at the previous level
                 self._in_flight_old[i] = False
                 continue
-            self.window.append(infos[i].get("termination") == "success")
-            if len(self.window) < self.config.window:
-                continue
-            rate = self.window_success
-            if rate >= self.config.promote and self.level < len(self.config.levels) - 1:
-                self._move(+1, rate)
-                moved = True
-            elif rate < self.config.demote and self.level > 0:
-                self._move(-1, rate)
+            if self.levels.record(infos[i].get("termination") == "success"):
+                self._moved(self.levels.move_rate)
                 moved = True
         return True
 
