@@ -32,6 +32,7 @@ def _fly(env, policy, seed, options=None):
 def test_config_checks_itself_and_names_the_field():
     assert HuntOracleConfig().nmpc is ORACLE_NMPC
     assert ORACLE_NMPC.n_obstacles == 18 and ORACLE_NMPC.r_safe == 0.45 and ORACLE_NMPC.cbf_rate == 5.0
+    assert ORACLE_NMPC.q_position == (20.0, 20.0, 200.0)
     for kw, match in (
         ({"heading": "free_space"}, "HuntOracleConfig.heading"),
         ({"target_cue": "never"}, "HuntOracleConfig.target_cue"),

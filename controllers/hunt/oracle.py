@@ -60,10 +60,12 @@ ORACLE_HEADINGS = ("takeoff", "map")
 TARGET_CUES = ("visible", "always")
 
 #: The oracle's NMPC: the expert's (:data:`~controllers.hunt.expert.EXPERT_NMPC`) with
-#: 18 obstacle points instead of 10 and a safety radius of 0.45 m (the 0.19 m collision
+#: 18 obstacle points instead of 10, a safety radius of 0.45 m (the 0.19 m collision
 #: radius plus 0.26 m for the unconstrained space between nodes: with the true geometry
-#: there is no depth noise or estimator drift to allow for).
-ORACLE_NMPC = replace(EXPERT_NMPC, n_obstacles=18, r_safe=0.45)
+#: there is no depth noise or estimator drift to allow for) and five times the weight on
+#: the altitude error: points on a trunk at the vehicle's height can be passed over, and
+#: each hop raises the next points, so that a cheap climb ratchets up to the ceiling.
+ORACLE_NMPC = replace(EXPERT_NMPC, n_obstacles=18, r_safe=0.45, q_position=(20.0, 20.0, 200.0))
 
 _MIN_APPROACH_M = 1e-6  # closer to the standoff than this: the reference is the paper's
 _MOVING_TARGET_SPEED = 0.5  # above this true speed [m/s] the standoff sits behind the target's motion
