@@ -298,3 +298,51 @@ def test_bad_arguments_name_themselves(capsys):
         with pytest.raises(SystemExit):
             rllib_ppo.main(argv)
         assert message in capsys.readouterr().err, argv
+
+
+def test_bench_times_rllib_beside_sb3s_worker_rollouts(local_ray):
+    """train.bench --backend sb3,rllib: both rates from the same run, the ratio of RLlib's
+    to SB3's worker rollouts, and RLlib's rate per runner."""
+    from train import bench
+
+    out = bench.main(
+        ["--env", ENV, "--env-kwargs", json.dumps({"time_limit": 1.0}), "--steps", "128", "--n-steps", "64",
+         "--batch-size", "64", "--n-epochs", "1", "--n-envs", "2", "--single-steps", "20", "--rollouts", "workers",
+         "--backend", "sb3,rllib", "--num-env-runners", "2", "--json"]
+    )  # fmt: skip
+    rllib, workers = out["rllib"], out["by_rollouts"]["workers"]
+    assert out["backend"] == ["sb3", "rllib"] and rllib["ppo_steps"] == 128 and workers["ppo_steps"] == 128
+    assert rllib["ppo_steps_per_s"] == pytest.approx(128 / rllib["ppo_wall_s"])
+    assert rllib["per_runner_steps_per_s"] == pytest.approx(rllib["ppo_steps_per_s"] / 2)
+    assert rllib["ratio_to_ideal"] == pytest.approx(rllib["ppo_steps_per_s"] / (2 * out["single_env_steps_per_s"]))
+    assert out["rllib_to_sb3_workers"] == pytest.approx(rllib["ppo_steps_per_s"] / workers["ppo_steps_per_s"])
+
+
+def test_bench_refuses_an_unknown_backend(capsys):
+    from train import bench
+
+    with pytest.raises(SystemExit):
+        bench.main(["--backend", "sb3,jax"])
+    assert "--backend must be sb3 and/or rllib, got 'jax'" in capsys.readouterr().err
+
+
+def test_environments_of_a_runner_fly_their_own_training_seeds(monkeypatch):
+    """RLlib gives every environment of a runner the same context: the second runner's
+    two environments are ranks 2 and 3, the training seeds of train.common.env_factory's."""
+    from train.common import env_factory
+
+    monkeypatch.setattr(rllib_ppo, "_ENVS_MADE", 0)
+    args = rllib_ppo.Args(env=ENV, env_kwargs={"time_limit": 1}, num_env_runners=2, num_envs_per_runner=2, n_steps=64,
+                          batch_size=64)  # fmt: skip
+    context = type("Context", (), {"worker_index": 2})()
+    seeds = []
+    for rank in (2, 3):
+        ours, theirs = rllib_ppo.make_training_env(args, context), env_factory(ENV, args.gym_kwargs, rank, 0, "t")()
+        try:
+            ours.reset()
+            theirs.reset()
+            seeds.append((ours.get_wrapper_attr("last_seed"), theirs.get_wrapper_attr("last_seed")))
+        finally:
+            ours.close()
+            theirs.close()
+    assert seeds[0][0] == seeds[0][1] and seeds[1][0] == seeds[1][1] and seeds[0][0] != seeds[1][0]

@@ -30,6 +30,18 @@ hover-centred actions, the flattened observation, ``Monitor``, training seeds;
   (inference, ``VecNormalize``, the pipes): the rest of ``rollout_s`` it spends waiting
   for the environments.
 
+``--backend sb3,rllib`` also times :mod:`train.rllib_ppo` (PPO on RLlib's new API stack,
+``--num-env-runners`` EnvRunners on a local Ray, ``--num-envs-per-runner`` environments
+each; ``pip install
+"ray[rllib]"``) in the same run, after the SB3 rows: ``rllib`` holds its steps per second
+over ``--steps`` (whole iterations of ``--n-steps`` per runner; the clock starts at the
+first ``Algorithm.train`` call, Ray's start and the runners' construction excluded), the
+same per runner (``per_runner_steps_per_s``), its ``ratio_to_ideal`` (to ``runners x
+single_env_steps_per_s``), and ``rllib_to_sb3_workers``: its rate over that of
+``--rollouts workers`` (timed in the same run; ``None`` without it)::
+
+    python -m train.bench --env HuntTraverse-v0 --rollouts workers --backend sb3,rllib --json
+
 Targets (2 cores, depth on): >= 1200 PPO steps per second with 2 environments and a ratio
 >= 0.75.
 """
@@ -51,11 +63,13 @@ from hunt_env.validation import check_at_least
 from train.common import TaskOptions, env_factory, set_torch_threads, training_env
 from train.rollouts import ROLLOUT_MODES
 
-__all__ = ["Args", "LOG_STD_INIT", "single_env_rate", "ppo_rate", "main"]
+__all__ = ["Args", "LOG_STD_INIT", "BACKENDS", "single_env_rate", "ppo_rate", "rllib_rate", "main"]
 
 #: ``log_std_init`` of the timed PPO policy (and of the single environment's actions).
 LOG_STD_INIT = -1.0
 SINGLE_ACTIONS = ("policy", "uniform")
+#: ``--backend``: SB3's PPO (:mod:`train.ppo`) or RLlib's (:mod:`train.rllib_ppo`).
+BACKENDS = ("sb3", "rllib")
 
 
 @dataclass
@@ -78,6 +92,13 @@ class Args(TaskOptions):
     """rollout collection(s) timed, comma-separated, one after the other: lockstep (SB3's
     PPO, train.ppo's default) and/or workers (train.rollouts.WorkerPPO); the first gives
     the top-level figures"""
+    backend: tuple[str, ...] = ("sb3",)
+    """training stacks timed, comma-separated: sb3 (train.ppo, each --rollouts) and/or rllib
+    (train.rllib_ppo on --num-env-runners EnvRunners)"""
+    num_env_runners: int = 2
+    """with --backend rllib: its EnvRunners"""
+    num_envs_per_runner: int = 1
+    """with --backend rllib: environments per EnvRunner"""
     torch_threads: int = 1
     """torch threads of the learner"""
     json: bool = False
@@ -92,6 +113,13 @@ class Args(TaskOptions):
                 raise ValueError(f"--rollouts must be {' and/or '.join(ROLLOUT_MODES)}, got {mode!r}")
         if not self.rollouts:
             raise ValueError("--rollouts needs at least one of lockstep, workers")
+        for backend in self.backend:
+            if backend not in BACKENDS:
+                raise ValueError(f"--backend must be {' and/or '.join(BACKENDS)}, got {backend!r}")
+        if not self.backend:
+            raise ValueError("--backend needs at least one of sb3, rllib")
+        check_at_least("--num-env-runners", self.num_env_runners, 1)
+        check_at_least("--num-envs-per-runner", self.num_envs_per_runner, 1)
         if self.single_actions not in SINGLE_ACTIONS:
             raise ValueError(f"--single-actions must be policy or uniform, got {self.single_actions!r}")
 
@@ -201,15 +229,61 @@ def ppo_rate(args: Args, rollouts: str = "lockstep") -> dict:
     }
 
 
+def rllib_rate(args: Args, single: float) -> dict:
+    """:mod:`train.rllib_ppo`'s PPO over ``args.steps`` steps on ``args.num_env_runners``
+    EnvRunners of a local Ray (its own ``--n-steps``, ``--batch-size``, ``--n-epochs``;
+    ``log_std_init`` :data:`LOG_STD_INIT`): steps per second from the first iteration,
+    per runner, and the ratio to ``runners x single``."""
+    import tempfile
+
+    from eval.rollout import make_env
+    from train import rllib_ppo
+
+    with tempfile.TemporaryDirectory() as out:
+        ppo_args = rllib_ppo.Args(
+            env=args.env, action_type=args.action_type, env_kwargs=dict(args.env_kwargs),
+            num_env_runners=args.num_env_runners, num_envs_per_runner=args.num_envs_per_runner,
+            n_steps=args.n_steps, batch_size=args.batch_size,
+            n_epochs=args.n_epochs, total_timesteps=args.steps, log_std_init=LOG_STD_INIT, out=out,
+            progress_bar=False,
+        )  # fmt: skip
+        probe = make_env(args.env, args.gym_kwargs)
+        started = rllib_ppo._init_ray(ppo_args)
+        try:
+            algorithm = rllib_ppo.build_algorithm(ppo_args, probe)
+            try:
+                steps, wall = rllib_ppo.train(ppo_args, algorithm)
+            finally:
+                algorithm.stop()
+        finally:
+            probe.close()
+            if started:
+                import ray
+
+                ray.shutdown()
+    rate = steps / wall
+    return {
+        "ppo_steps": int(steps),
+        "ppo_wall_s": wall,
+        "ppo_steps_per_s": rate,
+        "num_env_runners": args.num_env_runners,
+        "num_envs_per_runner": args.num_envs_per_runner,
+        "per_runner_steps_per_s": rate / args.num_env_runners,
+        "ratio_to_ideal": rate / (args.num_env_runners * single),
+    }
+
+
 def main(argv=None) -> dict:
     args = parse_args(Args, argv, description=__doc__.split("\n\n")[0], prog="python -m train.bench")
     set_torch_threads(args.torch_threads)
     single = single_env_rate(args.env, args.gym_kwargs, args.single_steps, actions=args.single_actions)
     by_mode = {}
-    for mode in args.rollouts:
-        rate = ppo_rate(args, mode)
-        by_mode[mode] = {**rate, "ratio_to_ideal": rate["ppo_steps_per_s"] / (args.n_envs * single)}
-    ppo = by_mode[args.rollouts[0]]
+    if "sb3" in args.backend:
+        for mode in args.rollouts:
+            rate = ppo_rate(args, mode)
+            by_mode[mode] = {**rate, "ratio_to_ideal": rate["ppo_steps_per_s"] / (args.n_envs * single)}
+    rllib = rllib_rate(args, single) if "rllib" in args.backend else None
+    ppo = by_mode[args.rollouts[0]] if by_mode else rllib
     out = {
         "env": args.env,
         "action_type": args.action_type,
@@ -217,12 +291,17 @@ def main(argv=None) -> dict:
         "n_envs": args.n_envs,
         "single_actions": args.single_actions,
         "single_env_steps_per_s": single,
-        "rollouts": args.rollouts[0],
+        "rollouts": args.rollouts[0] if by_mode else None,
         **ppo,
         "by_rollouts": by_mode,
+        "backend": list(args.backend),
         "torch_threads": args.torch_threads,
         "machine": f"{platform.machine()} {os.cpu_count()} cores, Python {platform.python_version()}",
     }
+    if rllib is not None:
+        workers = by_mode.get("workers")
+        out["rllib"] = rllib
+        out["rllib_to_sb3_workers"] = rllib["ppo_steps_per_s"] / workers["ppo_steps_per_s"] if workers else None
     if args.json:
         print(json.dumps(out))
     else:
@@ -230,6 +309,11 @@ def main(argv=None) -> dict:
             if k == "by_rollouts":
                 for mode, rate in v.items():
                     print(f"{mode:24s} {rate['ppo_steps_per_s']:.4g} steps/s, ratio {rate['ratio_to_ideal']:.3f}")
+            elif k == "rllib":
+                print(
+                    f"{'rllib':24s} {v['ppo_steps_per_s']:.4g} steps/s ({v['per_runner_steps_per_s']:.4g} per runner "
+                    f"of {v['num_env_runners']}), ratio {v['ratio_to_ideal']:.3f}"
+                )
             else:
                 print(f"{k:24s} {v:.4g}" if isinstance(v, float) else f"{k:24s} {v}")
     return out

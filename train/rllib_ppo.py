@@ -14,7 +14,8 @@ flattened observation of a ``Hunt*-v0`` environment, exported to an SB3 PPO zip.
 The environments are :mod:`train.ppo`'s (:func:`train.common.env_factory`: hover- or
 cruise-centred actions, :class:`hunt_env.FlattenHuntObservation`, training seeds only,
 ``Monitor``, the shaping of ``--clearance-penalty`` / ``--view-penalty``), one per
-EnvRunner (``--num-env-runners``, each a Ray actor with one CPU; 0: the driver samples).
+EnvRunner (``--num-env-runners``, each a Ray actor with one CPU; 0: the driver samples;
+``--num-envs-per-runner`` more, stepped in turn by the runner).
 What ``train.ppo`` gets from ``VecNormalize`` comes here from RLlib's own pieces and
 gymnasium's wrappers:
 
@@ -26,8 +27,8 @@ gymnasium's wrappers:
   outside ``Monitor``, so ``episodes.csv`` has the task's own returns.
 
 PPO is RLlib's (``PPOConfig().training``; ``Algorithm.train`` per iteration) with
-``train.ppo``'s defaults where they map: ``--n-steps`` steps per runner per iteration
-(``rollout_fragment_length``; the train batch is that times the runners), minibatches of
+``train.ppo``'s defaults where they map: ``--n-steps`` steps per environment per
+iteration (``rollout_fragment_length``; the train batch is that times the environments), minibatches of
 ``--batch-size``, ``--n-epochs``, Adam at ``--learning-rate``, ``--gamma``,
 ``--gae-lambda``, ``--clip-range``, ``--ent-coef``, SB3's value coefficient 0.5 and
 gradient clip 0.5 (global norm), no KL penalty and no value clipping (SB3 has neither).
@@ -56,9 +57,9 @@ columns), ``learning_curve.csv`` / ``.png`` (:func:`train.ppo.learning_curve`),
 ``curriculum.csv`` with ``--curriculum``, and ``result.json`` (steps, wall time, training
 steps per second, the training episodes' summary).  Every file is written atomically.
 
-An episode's ``timesteps`` in ``episodes.csv`` is its runner's step count at its end times
-the number of runners (every runner samples ``--n-steps`` per iteration), the step of
-``train.ppo``'s lock step at which it would have ended.
+An episode's ``timesteps`` in ``episodes.csv`` is its environment's step count at its end
+times the number of environments (every one samples ``--n-steps`` per iteration), the step
+of ``train.ppo``'s lock step at which it would have ended.
 """
 
 from __future__ import annotations
@@ -80,6 +81,7 @@ from eval.io import write_json_atomic
 from hunt_env.cli import parse_args, to_config
 from hunt_env.validation import check_at_least
 from train.common import ACTION_CENTRES, Shaping, TrainOptions, env_factory, episode_info_keys, obs_norm_dict
+from train.ppo import EPISODE_COLUMNS  # episodes.csv's columns, then the shaping's total
 
 __all__ = [
     "Args",
@@ -98,8 +100,6 @@ __all__ = [
 
 #: The name the training environment is registered under with Ray (``register_env``).
 ENV_NAME = "hunt-train"
-#: ``episodes.csv``'s columns (then those of :func:`train.common.episode_info_keys`): train.ppo's.
-EPISODE_COLUMNS = ("timesteps", "return", "length", "is_success", "termination", "wall_s")
 #: VecNormalize's reward clip.
 REWARD_CLIP = 10.0
 #: The observation filter's clip (VecNormalize's ``clip_obs``).
@@ -112,6 +112,9 @@ class Args(TrainOptions):
     """environment steps in all (whole iterations: the last may pass it), train.ppo's spelling"""
     num_env_runners: int = 2
     """RLlib EnvRunners, one environment and one CPU each (0: the driver samples)"""
+    num_envs_per_runner: int = 1
+    """environments per EnvRunner, stepped one after the other (gymnasium's SyncVectorEnv): the
+    runner's per-step work (connectors, the module's forward pass) is shared by them"""
     address: str | None = None
     """Ray cluster to join (auto: the one `ray start` began on this machine; none: a local Ray)"""
     n_steps: int = 1024
@@ -169,6 +172,7 @@ class Args(TrainOptions):
         for name in ("total_timesteps", "n_steps", "n_epochs", "curve_bin", "curriculum_window"):
             check_at_least(f"--{name.replace('_', '-')}", getattr(self, name), 1)
         check_at_least("--num-env-runners", self.num_env_runners, 0)
+        check_at_least("--num-envs-per-runner", self.num_envs_per_runner, 1)
         for name in ("learning_rate", "clip_range", "max_grad_norm"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"--{name.replace('_', '-')} must be > 0, got {getattr(self, name)!r}")
@@ -180,10 +184,10 @@ class Args(TrainOptions):
             raise ValueError(f"--gae-lambda must lie in [0, 1], got {self.gae_lambda!r}")
         if not self.clearance_margin > 0.0:
             raise ValueError(f"--clearance-margin must be > 0 m, got {self.clearance_margin}")
-        if self.batch_size > self.n_steps * max(1, self.num_env_runners):
+        if self.batch_size > self.n_steps * self.n_envs:
             raise ValueError(
                 f"--batch-size {self.batch_size} exceeds an iteration's batch (--n-steps {self.n_steps} x "
-                f"{max(1, self.num_env_runners)} runners)"
+                f"{self.n_envs} environments)"
             )
         if self.action_centre not in ACTION_CENTRES:
             raise ValueError(f"--action-centre must be one of {', '.join(ACTION_CENTRES)}, got {self.action_centre!r}")
@@ -196,8 +200,13 @@ class Args(TrainOptions):
 
     @property
     def runners(self) -> int:
-        """Environments sampling: the runners, or the driver alone."""
+        """Processes sampling: the runners, or the driver alone."""
         return max(1, self.num_env_runners)
+
+    @property
+    def n_envs(self) -> int:
+        """Training environments in all."""
+        return self.runners * self.num_envs_per_runner
 
     def shaping(self) -> Shaping | None:
         """The :class:`train.common.Shaping` of the shaping options, or ``None`` when off."""
@@ -274,12 +283,21 @@ class EpisodeRecorder(gym.Wrapper):
         return rows
 
 
+_ENVS_MADE = 0  # training environments this process has made
+
+
 def make_training_env(args: Args, context) -> gym.Env:
-    """One runner's training environment (the creator given to ``register_env``):
-    :func:`train.common.env_factory`'s environment of rank ``worker_index - 1`` (its
-    training seeds), with ``--norm-reward`` gymnasium's ``NormalizeReward`` and a clip to
-    +-:data:`REWARD_CLIP` outside ``Monitor``, and :class:`EpisodeRecorder` outermost."""
-    rank = max(int(getattr(context, "worker_index", 0)) - 1, 0)
+    """A training environment of a runner (the creator given to ``register_env``):
+    :func:`train.common.env_factory`'s environment of rank ``(worker_index - 1) x
+    num_envs_per_runner + i`` for the runner's ``i``-th (its training seeds), with
+    ``--norm-reward`` gymnasium's ``NormalizeReward`` and a clip to +-:data:`REWARD_CLIP`
+    outside ``Monitor``, and :class:`EpisodeRecorder` outermost."""
+    global _ENVS_MADE
+    # RLlib hands every environment of a runner the same context: they are made one after
+    # the other in the runner's process, so the count made so far tells them apart.
+    rank = max(int(getattr(context, "worker_index", 0)) - 1, 0) * args.num_envs_per_runner
+    rank += _ENVS_MADE % args.num_envs_per_runner
+    _ENVS_MADE += 1
     shaping = args.shaping()
     env = env_factory(
         args.env, args.gym_kwargs, rank, args.seed, "train.rllib_ppo", None, True, args.action_centre, shaping
@@ -367,7 +385,7 @@ class _Run:
         with open(self.episodes_csv, "a", newline="") as fh:
             w = csv.writer(fh)
             for r in rows:
-                r["timesteps"] = min(r["runner_steps"] * self.args.runners, steps)
+                r["timesteps"] = min(r["runner_steps"] * self.args.n_envs, steps)
                 w.writerow(
                     [
                         r["timesteps"],
@@ -508,14 +526,14 @@ def build_config(args: Args, initial_state: dict, levels=None):
         .environment(env=ENV_NAME, disable_env_checking=True)
         .env_runners(
             num_env_runners=args.num_env_runners,
-            num_envs_per_env_runner=1,
+            num_envs_per_env_runner=args.num_envs_per_runner,
             rollout_fragment_length=args.n_steps,
             batch_mode="truncate_episodes",
             env_to_module_connector=lambda env, spaces=None, device=None: MeanStdFilter(clip_by_value=OBS_CLIP),
         )
         .learners(num_learners=0)
         .training(
-            train_batch_size_per_learner=args.n_steps * args.runners,
+            train_batch_size_per_learner=args.n_steps * args.n_envs,
             minibatch_size=args.batch_size,
             num_epochs=args.n_epochs,
             lr=args.learning_rate,
@@ -658,6 +676,7 @@ def main(argv=None) -> dict:
         "train_s": train_s,
         "steps_per_s": steps / train_s,
         "num_env_runners": args.num_env_runners,
+        "num_envs_per_runner": args.num_envs_per_runner,
         "steps_per_s_per_runner": steps / train_s / args.runners,
         "address": args.address,
     }
