@@ -72,10 +72,18 @@ def policy_identity(policy: str, env_id: str) -> dict:
     :param env_id: the registered environment it flies.
     :returns: ``{"kind": "checkpoint", "sha256": ...}`` for a ``<prefix>:<file>`` spec,
         ``{"kind": "expert", "config_sha256": ...}`` for ``hunt`` and ``hunt:<json>``,
+        ``{"kind": "privileged", "config_sha256": ...}`` for ``hunt_oracle`` and
+        ``hunt_oracle:<json>`` (the ``HuntOracleConfig`` it builds for the task),
         ``{"kind": "baseline", "name": ..., "config_sha256": ...}`` for ``hover`` and
         ``random``, else ``{"kind": "spec", "spec": policy}``.
     """
     prefix, sep, arg = policy.partition(":")
+    if prefix == "hunt_oracle":
+        from controllers.hunt.oracle import HuntOracle
+        from policies.registry import oracle_overrides
+
+        config = HuntOracle.config_for(env_id, **(oracle_overrides(arg) if sep else {}))
+        return {"kind": "privileged", "config_sha256": config_digest(config)}
     if prefix == "hunt":
         from controllers.hunt import HuntExpert
         from policies.registry import hunt_overrides

@@ -96,6 +96,10 @@ def test_policy_identities():
     assert policy_identity("mypkg.pilots:Pilot", "HuntForest-v0") == {"kind": "spec", "spec": "mypkg.pilots:Pilot"}
     with pytest.raises(ValueError, match="unknown NmpcConfig field"):
         policy_identity('hunt:{"nmpc": {"no_such": 1}}', "HuntForest-v0")
+    teacher = policy_identity("hunt_oracle", "HuntForest-v0")
+    assert teacher["kind"] == "privileged" and len(teacher["config_sha256"]) == 64
+    assert policy_identity('hunt_oracle:{"column_points": 5}', "HuntForest-v0") != teacher
+    assert policy_identity('hunt_oracle:{"nmpc": {"r_safe": 0.5}}', "HuntForest-v0") != teacher
 
 
 def test_rates_are_the_ones_flown():
