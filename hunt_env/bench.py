@@ -17,8 +17,10 @@ that resident memory is per environment.  Targets (one core): HuntForest-v0 with
 depth at 30 Hz and 50 Hz control >= 15x real time, depth off >= 60x, reset <= 50 ms,
 <= 300 MB resident per environment, and no memory growth over 1000 resets.  With
 ``--realism ideal,field`` every configuration runs under both and the ``field`` row
-carries ``steps_ratio_to_ideal`` (its steps per second over the ideal row's, same run;
-target >= 0.85).  ``--ctrl-freq`` times each configuration at each control rate, the
+carries ``steps_ratio_to_ideal``: field's step rate over ideal's, measured by
+:func:`paired_ratio` in a process of its own with both environments stepped alternately
+(target >= 0.85), beside ``steps_ratio_to_ideal_sequential``, the ratio of the two rows.
+``--ctrl-freq`` times each configuration at each control rate, the
 depth camera at the default 30 Hz or the control rate where that is lower (as a
 learner deciding at 10 Hz trains, ``ctrl_freq=10, depth_rate=10``); the real-time factor
 compares the rates on simulated flight per second.
@@ -202,6 +204,60 @@ def _anchor_worker(args, queue):
         raise
 
 
+#: Steps per chunk of :func:`paired_ratio`.
+PAIR_CHUNK = 100
+
+
+def paired_ratio(env_id: str, depth: bool, seconds: float, ctrl_freq: float = DEFAULT_CTRL_FREQ) -> dict:
+    """The cost of ``field`` over ``ideal`` measured in one process: both environments
+    hover side by side, stepped alternately in chunks of :data:`PAIR_CHUNK` steps, each
+    chunk timed in CPU time (``time.process_time``; resets outside the clock, the first
+    chunk of each a warm-up), so that both see the same machine from moment to moment.
+    Two presets timed in two processes one after the other see whatever else the machine
+    did meanwhile; on a shared machine that scatters their ratio by more than the
+    difference it measures.
+
+    :returns: ``{"steps": per preset, "cpu_us_per_step": {"ideal", "field"}, "ratio"}``
+        with ``ratio`` the field rate over the ideal rate.
+    """
+    import hunt_env  # noqa: F401
+    from hunt_env.actions import hover_action
+    from hunt_env.env import DEFAULT_DEPTH_RATE
+    from hunt_env.envs import ENV_CLASSES
+
+    pair = {}
+    for realism in ("ideal", "field"):
+        env = ENV_CLASSES[env_id](
+            depth=depth, ctrl_freq=ctrl_freq, depth_rate=min(DEFAULT_DEPTH_RATE, ctrl_freq), realism=realism
+        )
+        env.reset(seed=0)
+        pair[realism] = (env, hover_action(env.action_type, env.vehicle))
+    chunks = max(1, int(seconds * ctrl_freq / PAIR_CHUNK))
+    cpu = dict.fromkeys(pair, 0.0)
+    for c in range(chunks + 1):
+        for realism, (env, hover) in pair.items():
+            t, reset_s = time.process_time(), 0.0
+            for _ in range(PAIR_CHUNK):
+                _, _, term, trunc, _ = env.step(hover)
+                if term or trunc:
+                    t_reset = time.process_time()
+                    env.reset(seed=0)
+                    reset_s += time.process_time() - t_reset
+            if c > 0:
+                cpu[realism] += time.process_time() - t - reset_s
+    for env, _ in pair.values():
+        env.close()
+    us = {k: 1e6 * v / (chunks * PAIR_CHUNK) for k, v in cpu.items()}
+    return {"steps": chunks * PAIR_CHUNK, "cpu_us_per_step": us, "ratio": us["ideal"] / us["field"]}
+
+
+def _paired_worker(args, queue):
+    try:
+        queue.put(paired_ratio(*args))
+    except Exception as exc:  # reported by _in_process, not left waiting
+        queue.put({"error": f"{type(exc).__name__}: {exc}"})
+
+
 def _in_process(target, args) -> dict:
     ctx = mp.get_context("spawn")
     q = ctx.Queue()
@@ -277,7 +333,10 @@ def main(argv=None) -> None:
                     if realism == "ideal":
                         ideal = row
                     elif ideal is not None:
-                        row["steps_ratio_to_ideal"] = row["steps_per_s"] / ideal["steps_per_s"]
+                        pair = _in_process(_paired_worker, (env_id, depth, args.seconds, rate))
+                        row["steps_ratio_to_ideal"] = pair["ratio"]
+                        row["paired_cpu_us_per_step"] = pair["cpu_us_per_step"]
+                        row["steps_ratio_to_ideal_sequential"] = row["steps_per_s"] / ideal["steps_per_s"]
                     rows.append(row)
                     if args.json:
                         print(json.dumps(row), flush=True)

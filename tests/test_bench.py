@@ -100,3 +100,15 @@ def test_pyflyt_hover_action_nearly_holds_the_weight():
     # while the nominal "zero" action of the thrust mode is no thrust: it falls
     with pytest.raises(AssertionError, match="ended at step"):
         _pyflyt_vertical_acceleration(0.0)
+
+
+def test_paired_ratio_steps_both_presets_alike():
+    """Both presets fly the same number of timed steps (the warm-up chunk left out), each
+    with a positive CPU cost, and the ratio is ideal's cost over field's."""
+    from hunt_env.bench import PAIR_CHUNK, paired_ratio
+
+    out = paired_ratio("HuntTraverse-v0", depth=False, seconds=2 * PAIR_CHUNK / 50.0)
+    assert out["steps"] == 2 * PAIR_CHUNK
+    us = out["cpu_us_per_step"]
+    assert set(us) == {"ideal", "field"} and us["ideal"] > 0.0 and us["field"] > 0.0
+    assert out["ratio"] == us["ideal"] / us["field"]

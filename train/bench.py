@@ -88,10 +88,10 @@ class Args(TaskOptions):
     """PPO minibatch size"""
     n_epochs: int = 10
     """PPO epochs per update"""
-    rollouts: tuple[str, ...] = ("lockstep", "workers")
-    """rollout collection(s) timed, comma-separated, one after the other: lockstep (SB3's
-    PPO, train.ppo's default) and/or workers (train.rollouts.WorkerPPO); the first gives
-    the top-level figures"""
+    rollouts: tuple[str, ...] = ("workers", "lockstep")
+    """rollout collection(s) timed, comma-separated, one after the other: workers
+    (train.rollouts.WorkerPPO, train.ppo's default for a feed-forward policy) and/or
+    lockstep (SB3's PPO); the first gives the top-level figures"""
     backend: tuple[str, ...] = ("sb3",)
     """training stacks timed, comma-separated: sb3 (train.ppo, each --rollouts) and/or rllib
     (train.rllib_ppo on --num-env-runners EnvRunners)"""
