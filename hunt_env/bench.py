@@ -34,7 +34,7 @@ factor is simulated seconds at its agent rate per wall second; every HUNT row th
 with depth off, like gym-pybullet-drones' empty world, >= 0.6).  PyFlyt 0.29 pins
 ``numpy<2`` but runs under numpy 2; install it beside this package without touching numpy::
 
-    pip install numba && pip install --no-deps pyflyt==0.29.0
+    pip install --no-deps pyflyt==0.29.0   # numba, its other need, is a dependency of this package
 """
 
 from __future__ import annotations
