@@ -246,6 +246,20 @@ class _Recorded(gym.Env):
         return np.zeros(1, np.float32), 0.0, True, False, info
 
 
+def test_episode_recorder_keeps_the_info_from_rllibs_episodes():
+    """RLlib's episodes get an empty info at every step and reset (the recorder still
+    records the finished episode from it); ``pass_info`` passes the environment's on."""
+    recorder = rllib_ppo.EpisodeRecorder(_Recorded())
+    assert recorder.reset()[1] == {}
+    assert recorder.step(0)[4] == {} and recorder.step(0)[4] == {}
+    (row,) = recorder.pop_episodes()
+    assert (row["return"], row["length"], row["termination"]) == (1.0, 2, "success")
+    passing = rllib_ppo.EpisodeRecorder(_Recorded(), pass_info=True)
+    passing.reset()
+    passing.step(0)
+    assert passing.step(0)[4]["termination"] == "success"
+
+
 def test_callback_moves_the_level_on_every_runner_and_skips_old_episodes(tmp_path):
     """Two runners, two-step episodes, a window of 4: the first iteration's 4 successes (2
     per runner) move the level up and every environment gets it; in the next iteration

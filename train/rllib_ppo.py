@@ -238,12 +238,19 @@ class EpisodeRecorder(gym.Wrapper):
     curriculum level the episode began at) until :meth:`pop_episodes` takes them, and
     takes curriculum levels (:meth:`set_curriculum`).
 
+    Its ``info`` stays with it: RLlib's episodes get an empty dict at every step and reset
+    (``pass_info`` passes it on).  PPO reads no info, and an episode keeps every step's
+    info (here a dict of small arrays), which the runner pickles, and the driver
+    unpickles, with every sample.
+
     :param extra_keys: further ``info`` keys recorded at an episode's end.
+    :param pass_info: return the environment's ``info`` instead of ``{}``.
     """
 
-    def __init__(self, env: gym.Env, extra_keys: tuple[str, ...] = ()):
+    def __init__(self, env: gym.Env, extra_keys: tuple[str, ...] = (), pass_info: bool = False):
         super().__init__(env)
         self.extra_keys = tuple(extra_keys)
+        self.pass_info = bool(pass_info)
         self.steps = 0
         self.level = 0
         self._episode_level = 0
@@ -257,7 +264,8 @@ class EpisodeRecorder(gym.Wrapper):
 
     def reset(self, **kwargs):
         self._episode_level = self.level
-        return self.env.reset(**kwargs)
+        obs, info = self.env.reset(**kwargs)
+        return obs, (info if self.pass_info else {})
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
@@ -275,7 +283,7 @@ class EpisodeRecorder(gym.Wrapper):
             }
             row.update({k: float(info[k]) for k in self.extra_keys})
             self._rows.append(row)
-        return obs, reward, terminated, truncated, info
+        return obs, reward, terminated, truncated, (info if self.pass_info else {})
 
     def pop_episodes(self) -> list[dict]:
         """The rows of the episodes finished since the last call."""
@@ -313,6 +321,16 @@ def _pop_runner_episodes(runner) -> list[dict]:
     if getattr(runner, "env", None) is None:
         return []
     return [row for rows in runner.env.unwrapped.call("pop_episodes") for row in rows]
+
+
+def _runner_module_eval(runner) -> None:
+    """The runner's module in eval mode for good: its ``forward_exploration`` sets eval mode
+    for each call and, from train mode, sets train mode back after it (a walk over every
+    submodule twice a step; the default PPO module has no dropout or batch norm, so the
+    mode changes nothing it computes)."""
+    module = getattr(runner, "module", None)
+    if module is not None:
+        module.eval()
 
 
 def _set_runner_level(runner, speed: float, density: float | None, level: int) -> None:
@@ -361,11 +379,13 @@ class _Run:
         )
 
     def start(self, algorithm) -> None:
-        """The initial weights on the learner and the runners, then :meth:`begin`."""
+        """The initial weights on the learner and the runners, the runners' modules in eval
+        mode (:func:`_runner_module_eval`), then :meth:`begin`."""
         from ray.rllib.core import DEFAULT_MODULE_ID
 
         algorithm.learner_group.set_weights({DEFAULT_MODULE_ID: self.initial_state})
         algorithm.env_runner_group.sync_weights(from_worker_or_learner_group=algorithm.learner_group)
+        algorithm.env_runner_group.foreach_env_runner(_runner_module_eval, local_env_runner=True)
         self.begin(algorithm)
 
     def begin(self, algorithm) -> None:
