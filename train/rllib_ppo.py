@@ -75,7 +75,11 @@ from functools import partial
 
 import gymnasium as gym
 import numpy as np
-from ray.rllib.callbacks.callbacks import RLlibCallback
+
+try:
+    from ray.rllib.callbacks.callbacks import RLlibCallback
+except ImportError as exc:  # the optional extra
+    raise ImportError('train.rllib_ppo needs Ray with RLlib: pip install -e ".[rllib]"') from exc
 
 from eval.io import write_json_atomic
 from hunt_env.cli import parse_args, to_config
