@@ -66,32 +66,39 @@ def load_hunt_with(arg: str, env) -> Policy:
     return HuntExpert.for_env(env, **hunt_overrides(arg))
 
 
-def hunt_overrides(arg: str) -> dict:
-    """The ``HuntExpertConfig`` keywords of a ``hunt:<json>`` spec's ``arg`` (its
-    ``"nmpc"`` entry an ``NmpcConfig`` over the expert's own); a ``ValueError`` names a
-    bad JSON or field."""
+def config_overrides(prefix: str, arg: str, config_cls) -> dict:
+    """The keywords of ``config_cls`` (a config dataclass with an ``nmpc`` field) that a
+    ``<prefix>:<json>`` spec's ``arg`` sets, its ``"nmpc"`` entry an ``NmpcConfig`` over
+    ``config_cls``'s own; a ``ValueError`` names a bad JSON or field."""
     import json
     from dataclasses import fields, replace
 
-    from controllers.hunt.expert import HuntExpertConfig
     from controllers.hunt.nmpc import NmpcConfig
 
     try:
         overrides = json.loads(arg)
     except json.JSONDecodeError as e:
-        raise ValueError(f"policy spec 'hunt:{arg}': not a JSON object ({e})") from None
+        raise ValueError(f"policy spec '{prefix}:{arg}': not a JSON object ({e})") from None
     if not isinstance(overrides, dict):
-        raise ValueError(f"policy spec 'hunt:{arg}': needs a JSON object of HuntExpertConfig fields")
+        raise ValueError(f"policy spec '{prefix}:{arg}': needs a JSON object of {config_cls.__name__} fields")
     if not isinstance(overrides.get("nmpc", {}), dict):
-        raise ValueError(f"policy spec 'hunt:{arg}': its \"nmpc\" entry must be a JSON object of NmpcConfig fields")
-    for cls, given in ((HuntExpertConfig, overrides), (NmpcConfig, overrides.get("nmpc", {}))):
+        raise ValueError(f"policy spec '{prefix}:{arg}': its \"nmpc\" entry must be a JSON object of NmpcConfig fields")
+    for cls, given in ((config_cls, overrides), (NmpcConfig, overrides.get("nmpc", {}))):
         unknown = sorted(set(given) - {f.name for f in fields(cls)})
         if unknown:
-            raise ValueError(f"policy spec 'hunt:{arg}': unknown {cls.__name__} field(s) {unknown}")
+            raise ValueError(f"policy spec '{prefix}:{arg}': unknown {cls.__name__} field(s) {unknown}")
     if "nmpc" in overrides:
-        # fields not given keep the expert's own NMPC settings (HuntExpertConfig's default)
-        overrides["nmpc"] = replace(HuntExpertConfig().nmpc, **overrides["nmpc"])
+        # fields not given keep the config's own NMPC settings
+        overrides["nmpc"] = replace(config_cls().nmpc, **overrides["nmpc"])
     return overrides
+
+
+def hunt_overrides(arg: str) -> dict:
+    """The ``HuntExpertConfig`` keywords of a ``hunt:<json>`` spec's ``arg``
+    (:func:`config_overrides`)."""
+    from controllers.hunt.expert import HuntExpertConfig
+
+    return config_overrides("hunt", arg, HuntExpertConfig)
 
 
 def _load_hunt_oracle(env) -> Policy:
@@ -110,29 +117,11 @@ def load_hunt_oracle_with(arg: str, env) -> Policy:
 
 
 def oracle_overrides(arg: str) -> dict:
-    """The ``HuntOracleConfig`` keywords of a ``hunt_oracle:<json>`` spec's ``arg``."""
-    import json
-    from dataclasses import fields, replace
-
-    from controllers.hunt.nmpc import NmpcConfig
+    """The ``HuntOracleConfig`` keywords of a ``hunt_oracle:<json>`` spec's ``arg``
+    (:func:`config_overrides`; its ``"nmpc"`` over ``ORACLE_NMPC``)."""
     from controllers.hunt.oracle import HuntOracleConfig
 
-    try:
-        overrides = json.loads(arg)
-    except json.JSONDecodeError as e:
-        raise ValueError(f"policy spec 'hunt_oracle:{arg}': not a JSON object ({e})") from None
-    if not isinstance(overrides, dict) or not isinstance(overrides.get("nmpc", {}), dict):
-        raise ValueError(
-            f"policy spec 'hunt_oracle:{arg}': needs a JSON object of HuntOracleConfig fields "
-            '(its "nmpc" entry a JSON object of NmpcConfig fields)'
-        )
-    for cls, given in ((HuntOracleConfig, overrides), (NmpcConfig, overrides.get("nmpc", {}))):
-        unknown = sorted(set(given) - {f.name for f in fields(cls)})
-        if unknown:
-            raise ValueError(f"policy spec 'hunt_oracle:{arg}': unknown {cls.__name__} field(s) {unknown}")
-    if "nmpc" in overrides:
-        overrides["nmpc"] = replace(HuntOracleConfig().nmpc, **overrides["nmpc"])
-    return overrides
+    return config_overrides("hunt_oracle", arg, HuntOracleConfig)
 
 
 #: Specs of privileged policies (they read ``hunt_env.privileged``); every other spec
