@@ -47,8 +47,9 @@ import numpy as np
 from controllers.cascade import CascadeConfig, CascadeController
 from controllers.hunt.delay import DelayPredictor
 from controllers.hunt.model import OMEGA_B, P_RB, V_RB
-from controllers.hunt.nmpc import NmpcCbf, NmpcConfig, NmpcResult, NmpcStatus
+from controllers.hunt.nmpc import NmpcCbf, NmpcConfig
 from controllers.hunt.obstacles import depth_to_points_R, select_obstacles_by_ttc
+from controllers.hunt.plan_following import PlanFollowing
 from controllers.hunt.references import (
     detection_biased_heading,
     free_space_heading,
@@ -228,7 +229,7 @@ def _flag_set(entry) -> bool:
     return entry is not None and bool(entry[0] > _FLAG_SET)
 
 
-class HuntExpert:
+class HuntExpert(PlanFollowing):
     """The HUNT expert policy.
 
     :param published: the environment's :class:`hunt_env.PublishedParams` (vehicle,
@@ -326,11 +327,6 @@ class HuntExpert:
             "fallback_shift": 0,
             "fallback_brake": 0,
         }
-
-    @property
-    def predicted_states(self) -> np.ndarray | None:
-        """The NMPC's last predicted trajectory (N+1, 13) ``[p, v, q, omega]`` in R_t."""
-        return None if self._last_result is None else self._last_result.states
 
     # ------------------------------------------------------------------ helpers
     def _clean(self, obs: dict) -> dict:
@@ -550,17 +546,6 @@ class HuntExpert:
         if detected and math.hypot(*(p_T_xy - path[-1])) >= _PATH_SPACING_M:
             path.append(p_T_xy.copy())
 
-    def _fallback(self) -> np.ndarray | None:
-        """Motor thrusts (4,) [N] of the shifted previous plan while it lasts; ``None``
-        after that: brake and hover (:meth:`_to_action` asks the cascade)."""
-        res = self._last_result
-        if res is not None and self._since_ok <= self.config.max_fallback_s:
-            k = int(np.searchsorted(self.nmpc.node_times_s, self._since_ok, side="right") - 1)
-            self.stats["fallback_shift"] += 1
-            return res.inputs[min(k, len(res.inputs) - 1)]
-        self.stats["fallback_brake"] += 1
-        return None
-
     # ------------------------------------------------------------------ the loop
     def act(self, observation: dict) -> np.ndarray:
         """One control cycle: the action for this observation (never raises on bad data)."""
@@ -669,21 +654,6 @@ class HuntExpert:
         self._limit_approach(xref, est.p_RB, speed)
         return xref
 
-    def _accept(self, res: NmpcResult | None) -> np.ndarray | None:
-        """The motor thrusts (4,) [N] to fly: the first input of a usable NMPC result
-        ``res`` (kept as the plan to fall back on), else :meth:`_fallback`'s."""
-        if res is not None and res.status is not NmpcStatus.FAILED and np.all(np.isfinite(res.u0)):
-            if res.status is NmpcStatus.SLOW:
-                self.stats["nmpc_slow"] += 1
-            self._last_result = res
-            self._since_ok = 0.0
-            self.last_status = res.status.value
-            return res.u0
-        self.stats["nmpc_failed"] += 1
-        self._since_ok += self.dt
-        self.last_status = "failed"
-        return self._fallback()
-
     def plan_velocity_action(self) -> np.ndarray:
         """The ``velocity`` action (4,) float32 of the current plan, by
         ``HuntExpertConfig.velocity_label``; zero (hover) without a plan.
@@ -753,14 +723,3 @@ class HuntExpert:
         omega_B = res.states[1, OMEGA_B] if res is not None else np.zeros(3)
         collective = float(np.sum(np.clip(np.asarray(u, dtype=float), 0.0, veh.max_motor_thrust)))
         return np.clip(ACTIONS["ctbr"].from_command(veh, (collective, omega_B)), -1.0, 1.0)
-
-    # ------------------------------------------------------------------ SB3 shape
-    def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
-        """stable-baselines3's ``predict``: a single Dict observation or a batch of one
-        (leading axis 1) -> ``(action, state)``."""
-        if episode_start is not None and bool(np.asarray(episode_start).reshape(-1)[0]):
-            self.reset()
-        batched = np.asarray(observation["attitude"]).ndim == 2
-        obs = {k: np.asarray(v)[0] for k, v in observation.items()} if batched else observation
-        a = self.act(obs)
-        return (a[None, :] if batched else a), state

@@ -43,7 +43,8 @@ from controllers.cascade import CascadeConfig, CascadeController
 from controllers.hunt.delay import DelayPredictor
 from controllers.hunt.expert import EXPERT_NMPC
 from controllers.hunt.model import OMEGA_B, P_RB, V_RB
-from controllers.hunt.nmpc import NmpcCbf, NmpcConfig, NmpcResult, NmpcStatus
+from controllers.hunt.nmpc import NmpcCbf, NmpcConfig, NmpcResult
+from controllers.hunt.plan_following import PlanFollowing
 from controllers.hunt.references import loiter_reference, stage_times, track_heading, track_reference
 from controllers.hunt.switching import Mode
 from hunt_env import privileged
@@ -160,7 +161,7 @@ class HuntOracleConfig:
                 )
 
 
-class HuntOracle:
+class HuntOracle(PlanFollowing):
     """The privileged teacher (module docstring): reads
     :func:`hunt_env.privileged.privileged_state` every step.
 
@@ -235,11 +236,6 @@ class HuntOracle:
             "fallback_shift": 0,
             "fallback_brake": 0,
         }
-
-    @property
-    def predicted_states(self) -> np.ndarray | None:
-        """The NMPC's last plan (N+1, 13) ``[p, v, q, omega]`` in the take-off frame."""
-        return None if self._last_result is None else self._last_result.states
 
     # ------------------------------------------------------------------ frames
     def _frame(self, truth) -> None:
@@ -441,27 +437,6 @@ class HuntOracle:
         return self._to_R(chosen[:n])
 
     # ------------------------------------------------------------------ output
-    def _accept(self, res: NmpcResult | None) -> np.ndarray | None:
-        """The motor thrusts (4,) [N] to fly: the NMPC's first input, the shifted previous
-        plan after a failure (for ``max_fallback_s``), else ``None`` (brake)."""
-        if res is not None and res.status is not NmpcStatus.FAILED and np.all(np.isfinite(res.u0)):
-            if res.status is NmpcStatus.SLOW:
-                self.stats["nmpc_slow"] += 1
-            self._last_result = res
-            self._since_ok = 0.0
-            self.last_status = res.status.value
-            return res.u0
-        self.stats["nmpc_failed"] += 1
-        self._since_ok += self.dt
-        self.last_status = "failed"
-        prev = self._last_result
-        if prev is not None and self._since_ok <= self.config.max_fallback_s:
-            k = int(np.searchsorted(self.nmpc.node_times_s, self._since_ok, side="right") - 1)
-            self.stats["fallback_shift"] += 1
-            return prev.inputs[min(k, len(prev.inputs) - 1)]
-        self.stats["fallback_brake"] += 1
-        return None
-
     def _to_action(self, u: np.ndarray | None, obs: dict) -> np.ndarray:
         """The normalised action of motor thrusts ``u`` [N] (``None``: the cascade's brake)
         for the environment's action type, as the expert makes it: ``ctbr`` flies their
@@ -487,14 +462,3 @@ class HuntOracle:
             a = ACTIONS["velocity"].from_command(veh, (v_H, yaw_rate))
             return np.clip(a, -1.0, 1.0).astype(np.float32)
         return np.clip(thrusts.from_command(veh, u), -1.0, 1.0).astype(np.float32)
-
-    # ------------------------------------------------------------------ SB3 shape
-    def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
-        """stable-baselines3's ``predict``: a single Dict observation or a batch of one
-        (leading axis 1) -> ``(action, state)``."""
-        if episode_start is not None and bool(np.asarray(episode_start).reshape(-1)[0]):
-            self.reset()
-        batched = np.asarray(observation["attitude"]).ndim == 2
-        obs = {k: np.asarray(v)[0] for k, v in observation.items()} if batched else observation
-        a = self.act(obs)
-        return (a[None, :] if batched else a), state
