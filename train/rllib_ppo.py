@@ -70,7 +70,7 @@ import json
 import logging
 import os
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from functools import partial
 
 import gymnasium as gym
@@ -84,8 +84,9 @@ except ImportError as exc:  # the optional extra
 from eval.io import write_json_atomic
 from hunt_env.cli import parse_args, to_config
 from hunt_env.validation import check_at_least
-from train.common import ACTION_CENTRES, Shaping, TrainOptions, env_factory, episode_info_keys, obs_norm_dict
+from train.common import ACTION_CENTRES, TrainOptions, env_factory, episode_info_keys, obs_norm_dict
 from train.ppo import EPISODE_COLUMNS  # episodes.csv's columns, then the shaping's total
+from train.ppo import Args as PPOArgs
 
 __all__ = [
     "Args",
@@ -212,26 +213,9 @@ class Args(TrainOptions):
         """Training environments in all."""
         return self.runners * self.num_envs_per_runner
 
-    def shaping(self) -> Shaping | None:
-        """The :class:`train.common.Shaping` of the shaping options, or ``None`` when off."""
-        shaping = Shaping(self.clearance_penalty, self.clearance_margin, self.view_penalty, self.shaping_cap)
-        return shaping if shaping.active else None
-
-    def curriculum_config(self):
-        """The :class:`train.curriculum.CurriculumConfig` of the ``--curriculum-*`` options
-        (as ``train.ppo`` builds it)."""
-        from train.curriculum import CurriculumConfig
-        from train.ppo import curriculum_levels
-
-        try:
-            config = CurriculumConfig(
-                window=self.curriculum_window, promote=self.curriculum_promote, demote=self.curriculum_demote
-            )
-        except ValueError as exc:
-            raise ValueError(f"--curriculum-promote / --curriculum-demote: {exc}") from None
-        if self.curriculum_levels:
-            config = replace(config, levels=curriculum_levels(self.curriculum_levels))
-        return config
+    # The same options build the same shaping and curriculum as train.ppo's.
+    shaping = PPOArgs.shaping
+    curriculum_config = PPOArgs.curriculum_config
 
 
 # --------------------------------------------------------------------------- the environments
