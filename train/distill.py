@@ -236,6 +236,21 @@ def _dataset_episode(record: dict, rnd: int, beta: float) -> dict:
 
 
 # --------------------------------------------------------------------------- dataset
+def episode_table(episodes) -> dict[str, np.ndarray]:
+    """The per-episode arrays (``ep_seed`` ... ``ep_speed`` of the layout) of mappings with
+    ``seed``, ``round``, ``beta``, ``return``, ``success``, ``termination`` and ``speed``
+    (absent or ``None``: NaN, the task's own)."""
+    return {
+        "ep_seed": np.array([e["seed"] for e in episodes], np.int64),
+        "ep_round": np.array([e["round"] for e in episodes], np.int16),
+        "ep_beta": np.array([e["beta"] for e in episodes], np.float32),
+        "ep_return": np.array([e["return"] for e in episodes], np.float32),
+        "ep_success": np.array([e["success"] for e in episodes], np.uint8),
+        "ep_termination": np.array([e["termination"] for e in episodes]),
+        "ep_speed": np.array([math.nan if e.get("speed") is None else e["speed"] for e in episodes], np.float32),
+    }
+
+
 def save_dataset(path: str, episodes: list[dict], meta: dict) -> None:
     """Write the episodes in the documented ``.npz`` layout (module docstring), atomically."""
     n_per = [len(e["obs"]) for e in episodes]
@@ -245,13 +260,7 @@ def save_dataset(path: str, episodes: list[dict], meta: dict) -> None:
         "episode": np.repeat(np.arange(len(episodes), dtype=np.int32), n_per),
         "step": np.concatenate([np.arange(n, dtype=np.int32) for n in n_per]),
         "expert_acted": np.concatenate([e["expert_acted"] for e in episodes]).astype(np.uint8),
-        "ep_seed": np.array([e["seed"] for e in episodes], np.int64),
-        "ep_round": np.array([e["round"] for e in episodes], np.int16),
-        "ep_beta": np.array([e["beta"] for e in episodes], np.float32),
-        "ep_return": np.array([e["return"] for e in episodes], np.float32),
-        "ep_success": np.array([e["success"] for e in episodes], np.uint8),
-        "ep_termination": np.array([e["termination"] for e in episodes]),
-        "ep_speed": np.array([e.get("speed", math.nan) for e in episodes], np.float32),
+        **episode_table(episodes),
         "meta": np.array(json.dumps({"format": DATASET_FORMAT, **meta})),
     }
     if all(e.get("tracking") is not None for e in episodes):

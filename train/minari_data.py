@@ -386,6 +386,8 @@ def read_minari(dataset_id: str, arg: str = "--data") -> tuple[dict, dict]:
     """``(arrays, meta)`` of the Minari dataset ``dataset_id``, exactly as
     :func:`train.distill.load_dataset` gives them for the npz it was made of (offline:
     nothing is downloaded)."""
+    from train.distill import episode_table
+
     check_dataset_id(dataset_id, arg=arg)
     minari = _require_minari(arg)
     try:
@@ -415,15 +417,7 @@ def read_minari(dataset_id: str, arg: str = "--data") -> tuple[dict, dict]:
             per_step[key] = np.concatenate([r[:, 0] if key in _SCALAR_INFOS else r for r in rows])
     if "rewards" in hunt["arrays"]:
         per_step["rewards"] = np.concatenate([e.rewards for e in episodes]).astype(np.float32)
-    per_episode = {
-        "ep_seed": np.array([m["seed"] for m in ep_meta], np.int64),
-        "ep_round": np.array([m["round"] for m in ep_meta], np.int16),
-        "ep_beta": np.array([m["beta"] for m in ep_meta], np.float32),
-        "ep_return": np.array([m["return"] for m in ep_meta], np.float32),
-        "ep_success": np.array([m["success"] for m in ep_meta], np.uint8),
-        "ep_termination": np.array([m["termination"] for m in ep_meta]),
-        "ep_speed": np.array([math.nan if m.get("speed") is None else m["speed"] for m in ep_meta], np.float32),
-    }
+    per_episode = episode_table(ep_meta)
     if "ep_final_obs" in hunt["arrays"]:
         per_episode["ep_final_obs"] = np.stack([e.observations[-1] for e in episodes]).astype(np.float32)
     arrays = {**per_step, **per_episode}
