@@ -61,6 +61,22 @@ def _rss_mb() -> float:
     return float("nan")
 
 
+def _hovering_env(env_id: str, depth: bool, ctrl_freq: float, realism: str):
+    """A timed configuration: the environment (depth at min(30 Hz, the control rate)),
+    reset on seed 0, and its hover action."""
+    import hunt_env  # noqa: F401
+    from hunt_env.actions import hover_action
+    from hunt_env.env import DEFAULT_DEPTH_RATE
+    from hunt_env.envs import ENV_CLASSES
+
+    env = ENV_CLASSES[env_id](
+        depth=depth, ctrl_freq=ctrl_freq, depth_rate=min(DEFAULT_DEPTH_RATE, ctrl_freq), realism=realism
+    )
+    hover = hover_action(env.action_type, env.vehicle)
+    env.reset(seed=0)
+    return env, hover
+
+
 def measure(
     env_id: str, depth: bool, seconds: float, resets: int, ctrl_freq: float = DEFAULT_CTRL_FREQ, realism: str = "ideal"
 ) -> dict:
@@ -68,16 +84,10 @@ def measure(
     import numpy as np
 
     import hunt_env  # noqa: F401
-    from hunt_env.actions import hover_action
-    from hunt_env.env import DEFAULT_DEPTH_RATE, HuntEnv
-    from hunt_env.envs import ENV_CLASSES
+    from hunt_env.env import HuntEnv
 
     rss_start = _rss_mb()
-    env = ENV_CLASSES[env_id](
-        depth=depth, ctrl_freq=ctrl_freq, depth_rate=min(DEFAULT_DEPTH_RATE, ctrl_freq), realism=realism
-    )
-    hover = hover_action(env.action_type, env.vehicle)
-    env.reset(seed=0)
+    env, hover = _hovering_env(env_id, depth, ctrl_freq, realism)
     n = int(seconds * ctrl_freq)
     # Steps only: an episode that ends (under "field" the open-loop hover drifts into the
     # floor or off the map) restarts on the same scene outside the clock, so both presets
@@ -221,17 +231,8 @@ def paired_ratio(env_id: str, depth: bool, seconds: float, ctrl_freq: float = DE
         with ``ratio`` the field rate over the ideal rate.
     """
     import hunt_env  # noqa: F401
-    from hunt_env.actions import hover_action
-    from hunt_env.env import DEFAULT_DEPTH_RATE
-    from hunt_env.envs import ENV_CLASSES
 
-    pair = {}
-    for realism in ("ideal", "field"):
-        env = ENV_CLASSES[env_id](
-            depth=depth, ctrl_freq=ctrl_freq, depth_rate=min(DEFAULT_DEPTH_RATE, ctrl_freq), realism=realism
-        )
-        env.reset(seed=0)
-        pair[realism] = (env, hover_action(env.action_type, env.vehicle))
+    pair = {realism: _hovering_env(env_id, depth, ctrl_freq, realism) for realism in ("ideal", "field")}
     chunks = max(1, int(seconds * ctrl_freq / PAIR_CHUNK))
     cpu = dict.fromkeys(pair, 0.0)
     for c in range(chunks + 1):
@@ -341,8 +342,8 @@ def main(argv=None) -> None:
                     if args.json:
                         print(json.dumps(row), flush=True)
     if not args.json:
-        head = ("Hz", "realism", "depth", "steps/s", "RTF", "reset ms", "RSS MB", "growth")
-        widths = (4, 7, 5, 9, 7, 9, 7, 7)
+        head = ("Hz", "realism", "depth", "steps/s", "RTF", "reset ms", "RSS MB", "growth", "/ideal")
+        widths = (4, 7, 5, 9, 7, 9, 7, 7, 7)
         print(f"{'env':18s} " + " ".join(f"{h:>{w}s}" for h, w in zip(head, widths)))
         for r in rows:
             if "anchor" in r:
@@ -350,6 +351,7 @@ def main(argv=None) -> None:
             print(
                 f"{r['env']:18s} {r['ctrl_freq']:4g} {r['realism']:>7s} {str(r['depth']):>5s} {r['steps_per_s']:9.0f} "
                 f"{r['real_time_factor']:7.1f} {r['reset_ms_median']:9.1f} {r['rss_mb']:7.0f} {r['rss_growth_mb']:7.1f}"
+                + (f" {r['steps_ratio_to_ideal']:7.3f}" if "steps_ratio_to_ideal" in r else "")
             )
 
         for r in rows:
