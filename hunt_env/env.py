@@ -18,6 +18,8 @@ from hunt_env.contract import DETECTOR_IMAGE_SIZE
 from hunt_env.frames import quat_from_yaw, rotz
 from hunt_env.latency import CommandDelayLine, TruthHistory
 from hunt_env.realism import (
+    NO_DISTURBANCE,
+    DisturbanceBounds,
     KNOBS,
     PlantParams,
     RealismParams,
@@ -89,6 +91,11 @@ class PublishedParams:
         #: as applied (rounded to physics steps).  All zero under ``"ideal"``.
         self.latencies: dict[str, float] = {}
         self.command_delay: float = 0.0
+        #: The ranges the episode's plant and wind are drawn from (relative half-widths of
+        #: mass, thrust, motor lag and drag; the wind's largest mean speed and its gusts'
+        #: intensity), never the draw: a flight computer's data sheet and envelope.  All
+        #: zero under ``"ideal"``.
+        self.bounds: DisturbanceBounds = NO_DISTURBANCE
 
     def __repr__(self):
         return f"PublishedParams(task={self.task.name}, ctrl_freq={self.ctrl_freq}, action_type={self.action_type})"
@@ -304,6 +311,7 @@ class HuntEnv(gym.Env):
         self._command_delay = delay_steps / self.physics_freq
         self.published.latencies = dict(self._latency)
         self.published.command_delay = self._command_delay
+        self.published.bounds = self.realism.bounds
 
     def _make_sensors(self, sensors: SensorParams, noise_scale: float) -> None:
         r, g = self.realism, self.vehicle.gravity

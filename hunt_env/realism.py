@@ -108,6 +108,8 @@ from hunt_env.vehicle import VehicleParams
 
 __all__ = [
     "RealismParams",
+    "DisturbanceBounds",
+    "NO_DISTURBANCE",
     "IDEAL",
     "FIELD",
     "PRESETS",
@@ -299,11 +301,60 @@ class RealismParams:
         """Whether the perception statistics draw (a burst chain or the VO scale)."""
         return any(getattr(self, name) > 0.0 for name in _PERCEPTION_DRAWS)
 
+    @property
+    def bounds(self) -> DisturbanceBounds:
+        """The ranges an episode's plant and wind are drawn from (what a flight computer
+        may know of them: a data sheet's tolerances, a flight envelope's wind), never the
+        draw itself."""
+        return DisturbanceBounds(
+            mass=self.mass_mismatch,
+            thrust=self.thrust_mismatch,
+            motor_tau=self.motor_tau_mismatch,
+            drag=self.drag_mismatch,
+            wind_speed=self.max_wind_speed,
+            gust_intensity=self.gust_intensity,
+        )
+
     def imu_noise_factor(self, ctrl_freq: float) -> float:
         """What multiplies the published per-sample IMU sigmas at ``ctrl_freq`` [Hz]:
         ``sqrt(ctrl_freq / 50)`` with ``imu_noise_density``, else exactly 1."""
         return math.sqrt(ctrl_freq / IMU_DENSITY_REFERENCE_RATE) if self.imu_noise_density else 1.0
 
+
+@dataclass(frozen=True)
+class DisturbanceBounds:
+    """Published bounds of the plant's departure from the published vehicle and of the
+    wind (:attr:`RealismParams.bounds`; all zero under ``"ideal"``).
+
+    :param mass: relative half-width of the true mass.
+    :param thrust: relative half-width of the thrust per commanded newton.
+    :param motor_tau: relative half-width of the motor time constants (up and down).
+    :param drag: relative half-width of the body drag.
+    :param wind_speed: largest mean wind speed [m/s].
+    :param gust_intensity: the gusts' horizontal standard deviation [m/s].
+    """
+
+    mass: float = 0.0
+    thrust: float = 0.0
+    motor_tau: float = 0.0
+    drag: float = 0.0
+    wind_speed: float = 0.0
+    gust_intensity: float = 0.0
+
+    def __post_init__(self):
+        for name in ("mass", "thrust", "motor_tau", "drag"):
+            check_in_range(f"DisturbanceBounds.{name}", getattr(self, name), 0.0, MAX_MISMATCH)
+        check_in_range("DisturbanceBounds.wind_speed", self.wind_speed, 0.0, MAX_WIND_SPEED, unit="m/s")
+        check_in_range("DisturbanceBounds.gust_intensity", self.gust_intensity, 0.0, MAX_GUST_INTENSITY, unit="m/s")
+
+    @property
+    def any(self) -> bool:
+        """Whether any bound is non-zero."""
+        return any(v > 0.0 for v in (self.mass, self.thrust, self.motor_tau, self.drag, self.wind_speed, self.gust_intensity))
+
+
+#: No mismatch, no wind.
+NO_DISTURBANCE = DisturbanceBounds()
 
 #: Today's simulation: no latency, no delay, plant = published model.
 IDEAL = RealismParams()

@@ -118,8 +118,17 @@ class OnboardEstimate:
         config: SafetyFilterConfig,
         vehicle: VehicleParams | None = None,
         action_type: str = "thrusts",
+        latencies: dict[str, float] | None = None,
     ):
         self.camera = camera
+        # The published stream latencies: the estimate is of t - lead (the IMU's and the
+        # attitude's); a depth frame and an odometry velocity older than that are brought
+        # to it (the depth points moved by the velocity, the odometry carried on by the
+        # accelerometer over the difference).
+        lat = dict(latencies or {})
+        lead = max(float(lat.get("imu", 0.0)), float(lat.get("attitude", 0.0)))
+        self.depth_age_s = max(float(lat.get("depth", 0.0)) - lead, 0.0)
+        self.odometry_age_s = max(float(lat.get("odometry", 0.0)) - lead, 0.0)
         self.dt = float(dt)
         self.config = config
         self.vehicle = vehicle or VehicleParams()
@@ -160,9 +169,13 @@ class OnboardEstimate:
         v_B = np.asarray(obs["velocity"], dtype=float)
         valid = np.asarray(obs.get("velocity_valid", [0.0]), dtype=float).reshape(-1)[0]
         accel = obs.get("accel")
+        accel_ok = accel is not None and np.all(np.isfinite(accel)) and self._thrust_command
         if valid > _VALID and np.all(np.isfinite(v_B)):
             self.v_RB = quat_rotate(q, v_B)
-        elif accel is not None and np.all(np.isfinite(accel)) and self._thrust_command:
+            if self.odometry_age_s and accel_ok:  # the frame's velocity, carried on to t - lead
+                f_R = quat_rotate(q, np.asarray(accel, dtype=float).reshape(3))
+                self.v_RB = self.v_RB + (f_R - np.array([0.0, 0.0, self.vehicle.gravity])) * self.odometry_age_s
+        elif accel_ok:
             # Between valid odometry frames (and through a dropout: open sky, the ground
             # out of range, fast rotation) the accelerometer carries the velocity on:
             # a_RB = R(q_RB) f_B - g e_z.  Held instead, a vehicle climbing out of the
@@ -194,7 +207,15 @@ class OnboardEstimate:
             d = np.where(np.isfinite(depth), depth, 0.0)
             pts = depth_to_points_R(d, self.camera, q, np.zeros(3), stride=self.config.depth_stride)
             self.seen_range_m = self._seen_range(d, pts, alt)
+            # A frame depth_age_s old is of the body where it was then: the map is brought
+            # there for it, and everything moved back by the distance flown since.
+            flown = self.v_RB * self.depth_age_s
+            if self.depth_age_s:
+                self.map_R = self.map_R + flown
             self._select_points(pts, d, q, alt)
+            if self.depth_age_s:
+                self.map_R = self.map_R - flown
+                self._ttc_R = self._ttc_R - flown
         self._fold_forgotten(self._nearest_rows(), q, R, alt)
         points, is_real = self._point_rows(q, R)
         cfg = self.config
@@ -247,9 +268,10 @@ class OnboardEstimate:
         free = max(self.seen_range_m - cfg.r_safe, 0.0)
         return max(float(np.sqrt(2.0 * cfg.seen_deceleration * free)), cfg.seen_speed_min)
 
-    def applied(self, action: np.ndarray, x0: np.ndarray) -> None:
+    def applied(self, action: np.ndarray, x0: np.ndarray) -> np.ndarray:
         """Advance the motor thrusts [N] one period under the applied normalised
-        ``action`` from the estimate ``x0`` (the rate loop of ``ctbr`` on its gyro rate)."""
+        ``action`` from the estimate ``x0`` (the rate loop of ``ctbr`` on its gyro rate);
+        returns the thrusts the action commands [N]."""
         onboard = None
         if self.action.name == "velocity":  # the velocity controller reads attitude and body velocity
             q = np.asarray(x0[Q_RB], dtype=float)
@@ -258,6 +280,7 @@ class OnboardEstimate:
         if f_cmd is None:
             f_cmd = rate_loop(np.asarray(x0[OMEGA_B], dtype=float))
         self.motor_thrusts = motor_lag_step(self.motor_thrusts, f_cmd, self.dt, self.vehicle.motor_time_constant)
+        return f_cmd
 
     def _select_points(self, pts: np.ndarray, depth: np.ndarray, q: np.ndarray, altitude: float | None) -> None:
         """A new depth frame (its returns ``pts`` in R axes about the body [m], the

@@ -121,6 +121,7 @@ __all__ = [
     "brake_ctbr",
     "brake_function",
     "lookahead_function",
+    "inflight_function",
     "packed_function",
 ]
 
@@ -240,36 +241,46 @@ def _rk4(x, xdot, duration: float, n: int):
     return x
 
 
+def _lagged(params: VehicleParams, command):
+    """``xdot`` of the state and the motors' first-order lag from their thrusts toward
+    ``command(x)`` [N]: the vector ``[x (13), motors (4)]``."""
+    f = quadrotor_dynamics(params)
+    tau = float(params.motor_time_constant)
+
+    def xdot(xm):
+        x, motors = xm[:NX], xm[NX:]
+        return ca.vertcat(f(x, motors), (command(x) - motors) / tau)
+
+    return xdot
+
+
+def _action_xdot(params: VehicleParams, action_type: str, x_ref, u):
+    """``xdot`` of :func:`_lagged` under the normalised action ``u``: the motor thrusts of
+    ``thrusts``, the onboard rate loop of ``ctbr``, the onboard velocity controller of
+    ``velocity`` (run once per control step on the observation, the state ``x_ref``, its
+    ctbr command held over the period)."""
+    if action_type == "thrusts":
+        f_u = actions.ACTIONS["thrusts"].to_command(params, u)
+        return _lagged(params, lambda x: f_u)
+    if action_type == "velocity":
+        ctbr_u = onboard_velocity_loop(params, x_ref, u)
+        return _lagged(params, lambda x: onboard_rate_loop(params, x, ctbr_u))
+    return _lagged(params, lambda x: onboard_rate_loop(params, x, u))
+
+
 def _predicted_states(params: VehicleParams, action_type: str, cfg: SafetyFilterConfig, period_s: float, x0, f0, u):
     """The look-ahead prediction: ``u`` for one period, then the brake up to
     ``lookahead_s``, through the first-order motor lag from the motor thrusts ``f0`` [N];
     the states at the end of the action's period and at the check times, and the times [s]."""
-    f = quadrotor_dynamics(params)
-    tau = float(params.motor_time_constant)
-
-    def lagged(command):
-        def xdot(xm):
-            x, motors = xm[:NX], xm[NX:]
-            return ca.vertcat(f(x, motors), (command(x) - motors) / tau)
-
-        return xdot
-
-    if action_type == "thrusts":
-        f_u = actions.ACTIONS["thrusts"].to_command(params, u)
-        xdot_action = lagged(lambda x: f_u)
-    elif action_type == "velocity":
-        # The velocity controller runs once per control step on the observation (x0), its
-        # ctbr command held over the period; its zero command is the brake afterwards.
-        ctbr_u = onboard_velocity_loop(params, x0, u)
-        xdot_action = lagged(lambda x: onboard_rate_loop(params, x, ctbr_u))
-    else:
-        xdot_action = lagged(lambda x: onboard_rate_loop(params, x, u))
+    xdot_action = _action_xdot(params, action_type, x0, u)
     if action_type == "velocity":
-        xdot_brake = lagged(lambda x: onboard_rate_loop(params, x, onboard_velocity_loop(params, x, ca.DM.zeros(4))))
+        xdot_brake = _lagged(
+            params, lambda x: onboard_rate_loop(params, x, onboard_velocity_loop(params, x, ca.DM.zeros(4)))
+        )
     elif action_type == "thrusts":
-        xdot_brake = lagged(lambda x: brake_motor_thrusts(params, cfg, x))
+        xdot_brake = _lagged(params, lambda x: brake_motor_thrusts(params, cfg, x))
     else:
-        xdot_brake = lagged(lambda x: onboard_rate_loop(params, x, brake_ctbr(params, cfg, x)))
+        xdot_brake = _lagged(params, lambda x: onboard_rate_loop(params, x, brake_ctbr(params, cfg, x)))
 
     n = int(cfg.lookahead_steps)
     J = min(int(cfg.check_points), n)
@@ -285,6 +296,25 @@ def _predicted_states(params: VehicleParams, action_type: str, cfg: SafetyFilter
         states.append(xm[:NX])
         times.append(period_s + h * end)
     return states, times
+
+
+def inflight_function(params: VehicleParams, action_type: str) -> ca.Function:
+    """One segment of the commands in flight (:mod:`policies.safety_filter.delay`):
+    ``inflight(x[13], f[4] (motor thrusts [N]), a[4], h [s]) -> (x_h[13], f_h[4])``, the
+    state and the motors after ``h`` seconds under the normalised action ``a`` already
+    sent (one RK4 step of the look-ahead's own model, :func:`_action_xdot`)."""
+    actions.action_type(action_type)
+    x = ca.SX.sym("x", NX)
+    fm = ca.SX.sym("f", NU)
+    a = ca.SX.sym("a", NU)
+    h = ca.SX.sym("h")
+    xdot = _action_xdot(params, action_type, x, a)
+    k1 = xdot(ca.vertcat(x, fm))
+    k2 = xdot(ca.vertcat(x, fm) + 0.5 * h * k1)
+    k3 = xdot(ca.vertcat(x, fm) + 0.5 * h * k2)
+    k4 = xdot(ca.vertcat(x, fm) + h * k3)
+    xm = ca.vertcat(x, fm) + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+    return ca.Function("inflight", [x, fm, a, h], [xm[:NX], xm[NX:]], ["x", "f", "a", "h"], ["x_h", "f_h"])
 
 
 def _ground_h(x, ground):
@@ -401,7 +431,9 @@ def lookahead_function(
 
     :return: ``lookahead_cbf(x0[13], f0[4] (motor thrusts [N]), u[4], O_RO[3xK],
         r_safe, lam, ground[2] ([height above the ground, clearance] [m]),
-        limits[4] ([cos(tilt_max), rate_max, lam_T, speed_max]), fov[4]) ->
+        limits[4] ([cos(tilt_max), rate_max, lam_T, speed_max]), fov[4], margins[B]
+        (each block's robust margin [m], added to ``r_safe`` and to the ground clearance;
+        :mod:`policies.safety_filter.robust`)) ->
         (rows_t[B*M], drows_t_du[B*M x 4], rows_0[(1 + n_T)*M], x_T[13])``: ``B = J + 1 +
         n_T`` blocks (``n_T = fn.n_terminal``, 1 or 2), row ``b M + k`` is row ``k`` of
         block ``b``; ``rows_0`` the zero-order block, then the terminal ones, at ``x0``.
@@ -424,21 +456,32 @@ def lookahead_function(
     fov = ca.SX.sym("fov", 4)
     limits = ca.SX.sym("limits", 4)  # [cos(tilt_max), rate_max [rad/s], lam_T [1/s], speed_max [m/s]]
     states, times = _predicted_states(params, action_type, cfg, period_s, x0, f0, u)
-    args = (O, cfg.n_unseen, r, lam, ground, limits, fov)
     col = None if cfg.column_above is None else (cfg.column_above, cfg.column_base)
     # The terminal blocks: the braking distance (if on), then psi_1.
     terminal = [None] if cfg.terminal_deceleration is None else [cfg.terminal_deceleration, None]
-    rows_now = _barrier_rows(terms, x0, *args, False, column_above=col)
-    rows_now += [r for a_T in terminal for r in _barrier_rows(terms, x0, *args, True, a_T, column_above=col)]
+    # The robust margin of each predicted block [m] (0: the nominal rows, value for value).
+    margins = ca.SX.sym("margins", len(states) + len(terminal))
+
+    def args(b=None):
+        if b is None:
+            return (O, cfg.n_unseen, r, lam, ground, limits, fov)
+        m = margins[b]
+        return (O, cfg.n_unseen, r + m, lam, ca.vertcat(ground[0], ground[1] + m), limits, fov)
+
+    rows_now = _barrier_rows(terms, x0, *args(), False, column_above=col)
+    rows_now += [r for a_T in terminal for r in _barrier_rows(terms, x0, *args(), True, a_T, column_above=col)]
     psi_0 = ca.vertcat(*rows_now)
-    blocks = [_barrier_rows(terms, xj, *args, False, column_above=col) for xj in states]
-    blocks.extend(_barrier_rows(terms, states[-1], *args, True, a_T, column_above=col) for a_T in terminal)
+    blocks = [_barrier_rows(terms, xj, *args(b), False, column_above=col) for b, xj in enumerate(states)]
+    blocks.extend(
+        _barrier_rows(terms, states[-1], *args(len(states) + i), True, a_T, column_above=col)
+        for i, a_T in enumerate(terminal)
+    )
     psi_t = ca.vertcat(*[row for block in blocks for row in block])
     fn = ca.Function(
         "lookahead_cbf",
-        [x0, f0, u, O, r, lam, ground, limits, fov],
+        [x0, f0, u, O, r, lam, ground, limits, fov, margins],
         [psi_t, ca.densify(ca.jacobian(psi_t, u)), psi_0, states[-1]],
-        ["x0", "f0", "u", "O_RO", "r_safe", "lam", "ground", "limits", "fov"],
+        ["x0", "f0", "u", "O_RO", "r_safe", "lam", "ground", "limits", "fov", "margins"],
         ["rows_t", "drows_t_du", "rows_0", "x_T"],
     )
     fn.check_times_s = np.asarray(times)  # type: ignore[attr-defined]

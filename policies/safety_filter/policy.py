@@ -18,6 +18,7 @@ import numpy as np
 
 from policies.base import PolicyBase, as_policy, unwrap_attr
 from policies.safety_filter.config import FilterResult, SafetyFilterConfig
+from policies.safety_filter.delay import CommandsInFlight, estimate_lead
 from policies.safety_filter.estimate import OnboardEstimate
 from policies.safety_filter.qp import SafetyFilter
 
@@ -80,17 +81,39 @@ class ObservationFilter:
     def __init__(self, published, config: SafetyFilterConfig):
         self.config = config
         period_s = 1.0 / published.ctrl_freq
+        latencies = dict(getattr(published, "latencies", {}) or {})
         self.estimate = OnboardEstimate(
-            published.camera, period_s, config, vehicle=published.vehicle, action_type=published.action_type
+            published.camera,
+            period_s,
+            config,
+            vehicle=published.vehicle,
+            action_type=published.action_type,
+            latencies=latencies,
+        )
+        # The commands in flight between the estimate and the next command's arrival.
+        self.inflight = CommandsInFlight(
+            published.vehicle,
+            published.action_type,
+            period_s,
+            estimate_lead(latencies),
+            float(getattr(published, "command_delay", 0.0)),
         )
         # A down-looking camera sees crowns from above, not the trunks under them: its
         # columns end at the points (the estimate lifts the crowns' returns to body height).
         rows_config = dataclasses.replace(config, column_above=self.estimate.column_above())
-        self.safety_filter = SafetyFilter(published.vehicle, published.action_type, rows_config, period_s)
+        self.safety_filter = SafetyFilter(
+            published.vehicle,
+            published.action_type,
+            rows_config,
+            period_s,
+            bounds=getattr(published, "bounds", None),
+            inflight_s=self.inflight.duration_s,
+        )
         self.reset()
 
     def reset(self) -> None:
         self.estimate.reset()
+        self.inflight.reset()
         self.stats = FilterStats()
         self.last_result: FilterResult | None = None
 
@@ -98,10 +121,16 @@ class ObservationFilter:
         """Filter ``proposal`` for ``observation`` (updates the estimate and the stats)."""
         x0, points, is_real, altitude = self.estimate.update(observation)
         est = self.estimate
-        r = self.safety_filter.filter(
-            proposal, x0, points, is_real, altitude, est.motor_thrusts, speed_limit=est.speed_limit()
-        )
-        self.estimate.applied(r.action, x0)
+        motors = est.motor_thrusts
+        if self.inflight.active:  # the state the command given now meets, about the body then
+            x0, motors = self.inflight.predict(x0, motors)
+            x0, shift = CommandsInFlight.recentred(x0)
+            points = points - shift
+            altitude = None if altitude is None else altitude + float(shift[2])
+        r = self.safety_filter.filter(proposal, x0, points, is_real, altitude, motors, speed_limit=est.speed_limit())
+        before = est.motor_thrusts.copy()
+        command = self.estimate.applied(r.action, x0)
+        self.inflight.sent(r.action, before, command)
         self.stats.add(r, self.config.change_tol)
         self.last_result = r
         return r

@@ -42,10 +42,13 @@ from controllers.hunt.codegen import load_function
 from controllers.hunt.model import NU, NX, Q_RB, V_RB, QuadrotorModel
 from hunt_env import actions
 from hunt_env.frames import quat_to_rotmat
+from hunt_env.realism import NO_DISTURBANCE, DisturbanceBounds
+from hunt_env.validation import check_at_least
 from hunt_env.vehicle import VehicleParams
 from hunt_env.velocity_control import NUMPY_OPS, heading_of
 from policies.safety_filter.config import DEFAULT_WEIGHTS, FilterResult, SafetyFilterConfig
 from policies.safety_filter.model import N_EXTRA_ROWS, N_FOV_ROWS, brake_function, lookahead_function, packed_function
+from policies.safety_filter.robust import position_margins
 
 __all__ = ["SafetyFilter", "PRIMAL_INFEASIBLE", "FILTERED_ACTION_TYPES"]
 
@@ -87,6 +90,8 @@ class SafetyFilter:
         action_type: str = "thrusts",
         config: SafetyFilterConfig | None = None,
         period_s: float = 0.02,
+        bounds: DisturbanceBounds | None = None,
+        inflight_s: float = 0.0,
     ):
         actions.action_type(action_type, what="SafetyFilter: action_type")
         if action_type not in FILTERED_ACTION_TYPES:
@@ -112,12 +117,16 @@ class SafetyFilter:
             self._n_terminal = int(self._rows.n_terminal)
             times = np.append(self._rows.check_times_s, [self._rows.check_times_s[-1]] * self._n_terminal)
             self._decays = np.exp(-cfg.cbf_rate * times)
+            self._block_times = times
+            self._no_margins = np.zeros(times.size)
             # Each block's value now: the zero-order rows' (psi_0's first row), then each terminal block's own.
             self._now_rows = np.concatenate(
                 [np.zeros(times.size - self._n_terminal, dtype=int), 1 + np.arange(self._n_terminal)]
             )
         else:
             self._model = QuadrotorModel(vehicle)
+        self.bounds = bounds or NO_DISTURBANCE
+        self.inflight_s = check_at_least("SafetyFilter: inflight_s", inflight_s, 0.0)
         self._brake_fn = brake_function(vehicle, action_type, cfg)
         self._hover_thrusts = np.full(NU, vehicle.hover_thrust)
         self._weights = np.asarray(
@@ -157,6 +166,15 @@ class SafetyFilter:
             eps_prim_inf=_EPS_INFEASIBLE,
             eps_dual_inf=_EPS_INFEASIBLE,
             max_iter=int(cfg.max_iter),
+        )
+
+    def margins(self, speed: float) -> np.ndarray:
+        """The robust margin [m] of each look-ahead block at the speed ``speed`` [m/s]
+        (:func:`policies.safety_filter.robust.position_margins`; zeros without bounds)."""
+        if not self.bounds.any:
+            return self._no_margins
+        return position_margins(
+            self.vehicle, self.config, self.bounds, self._block_times, self.period_s, self.inflight_s, speed
         )
 
     # ------------------------------------------------------------------ rows
@@ -220,7 +238,8 @@ class SafetyFilter:
         inp[NX : NX + NU] = f0
         inp[NX + NU : NX + 2 * NU] = proposal
         inp[NX + 2 * NU : m] = O.reshape(-1)
-        inp[m:] = [cfg.r_safe, cfg.cbf_rate, *ground, *limits, *fov]
+        inp[m : m + 12] = [cfg.r_safe, cfg.cbf_rate, *ground, *limits, *fov]
+        inp[m + 12 :] = self.margins(float(np.sqrt(x0[V_RB] @ x0[V_RB])))
         out = fn()
         psi_t = out[:n].reshape(n_blocks, self.K)
         G_all = out[n : 5 * n].reshape(NU, n).T.reshape(n_blocks, self.K, NU)  # column-major Jacobian

@@ -1,0 +1,116 @@
+"""The commands in flight: the filter's estimate rolled forward to where its command acts.
+
+Under published latency and command delay (:attr:`hunt_env.PublishedParams.latencies`,
+``command_delay``) the onboard estimate is of ``t - lead`` (``lead``: the IMU's and the
+attitude's latency) and the command the filter returns now reaches the motors at
+``t + command_delay``.  Over that interval the vehicle flies the commands already sent.
+:class:`CommandsInFlight` integrates them (:func:`policies.safety_filter.model.inflight_function`,
+the look-ahead's own model, over the segments of :func:`controllers.hunt.delay.delay_segments`,
+the expert's schedule), so that the look-ahead, and the brake where no action is safe,
+start from the state the command meets: a Smith predictor on the published timing.
+Without it the brake of the ``thrusts`` type closes its rate loop on the gyro through
+the delay and, at the published field delays, oscillates until the vehicle flips.
+
+The motors: the estimate keeps their thrusts at the arrival of the next command
+(:meth:`policies.safety_filter.estimate.OnboardEstimate.applied`); the predictor starts
+from their thrusts at ``t - lead``, found from that history by the lag's exact step.
+With no latency and no delay it returns its input unchanged.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+
+import numpy as np
+
+from controllers.hunt.delay import delay_segments
+from controllers.hunt.model import NU, NX, P_RB, Q_RB
+from hunt_env.vehicle import VehicleParams
+from policies.safety_filter.model import inflight_function
+
+__all__ = ["CommandsInFlight", "estimate_lead"]
+
+
+def estimate_lead(latencies: dict[str, float]) -> float:
+    """The age of the filter's estimate [s]: the larger of the IMU's and the attitude's
+    latency (the streams its state comes from every step)."""
+    return max(float(latencies.get("imu", 0.0)), float(latencies.get("attitude", 0.0)))
+
+
+class CommandsInFlight:
+    """The estimate at the arrival of the command given now (module docstring).
+
+    :param vehicle: the published vehicle.
+    :param action_type: the environment's action type.
+    :param dt: control period [s].
+    :param lead_s: age of the estimate [s].
+    :param command_delay_s: from a command to the motors [s].
+    """
+
+    def __init__(self, vehicle: VehicleParams, action_type: str, dt: float, lead_s: float, command_delay_s: float):
+        self.vehicle = vehicle
+        self.dt = float(dt)
+        self.lead_s = float(lead_s)
+        self.command_delay_s = float(command_delay_s)
+        self.segments = delay_segments(self.lead_s, self.command_delay_s, self.dt)
+        depth = max((j for j, _ in self.segments), default=0)
+        self._sent: collections.deque = collections.deque(maxlen=max(depth, 1))
+        self._fn = inflight_function(vehicle, action_type) if self.segments else None
+        self._hover = np.full(NU, vehicle.hover_thrust)
+        self.reset()
+
+    @property
+    def active(self) -> bool:
+        """Whether there is a latency or a delay to predict over."""
+        return bool(self.segments)
+
+    @property
+    def duration_s(self) -> float:
+        """How far the prediction reaches [s]: ``lead + command_delay``."""
+        return self.lead_s + self.command_delay_s
+
+    def reset(self) -> None:
+        """Forget the commands sent: before the first the motors hold the hover."""
+        self._sent.clear()
+
+    def sent(self, action: np.ndarray, motors_before: np.ndarray, motor_command: np.ndarray) -> None:
+        """Record the normalised ``action`` given now, the motor thrusts [N] at its
+        arrival and the thrusts it commands them to [N]."""
+        self._sent.append(
+            (np.array(action, dtype=float), np.array(motors_before, dtype=float), np.array(motor_command, dtype=float))
+        )
+
+    def _command(self, j: int):
+        """``(action, motors at its arrival, motor command)`` of the command given ``j``
+        steps ago (the hover before the first)."""
+        if j <= len(self._sent):
+            return self._sent[-j]
+        return np.zeros(NU), self._hover, self._hover
+
+    def predict(self, x0: np.ndarray, motors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(x, f)``: the state (13,) and the motor thrusts (4,) [N] when the command
+        given now arrives, from the estimate ``x0`` (of ``t - lead``); ``(x0, motors)``
+        themselves when inactive.  Positions are relative to the body at ``t - lead``."""
+        if not self.segments:
+            return x0, motors
+        j0, _ = self.segments[0]
+        _, f_start, f_cmd = self._command(j0)
+        # The motors at t - lead: from their thrusts when command j0 arrived, its lag's exact step.
+        into = -self.lead_s - (self.command_delay_s - j0 * self.dt)
+        tau = float(self.vehicle.motor_time_constant)
+        f = f_cmd + (f_start - f_cmd) * math.exp(-max(into, 0.0) / tau)
+        x = np.asarray(x0, dtype=float)
+        for j, h in self.segments:
+            out = self._fn(x, f, self._command(j)[0], h)
+            x, f = np.asarray(out[0]).reshape(NX), np.asarray(out[1]).reshape(NU)
+        x[Q_RB] /= np.linalg.norm(x[Q_RB])
+        return x, f
+
+    @staticmethod
+    def recentred(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(x with p_RB = 0, the displacement p_RB [m])``: the filter works about the body."""
+        shift = np.array(x[P_RB], dtype=float)
+        x = np.array(x, dtype=float)
+        x[P_RB] = 0.0
+        return x, shift
