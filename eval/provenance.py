@@ -11,7 +11,9 @@ holds:
   for ``hunt`` a hash of the ``HuntExpertConfig`` (with its ``NmpcConfig``) the expert
   builds for the task; for ``hover`` and ``random`` their name and a hash of their
   configuration;
-* ``filter_version``: the safety filter's version for the action type, where worn.
+* ``filter_version``: the safety filter's version for the action type (and for an
+  environment that publishes a latency, a delay or disturbance bounds, its field
+  version), where worn.
 
 Beside it, for information only and never compared, ``build``: the package version and
 the git commit of the working tree (:func:`build_info`).
@@ -120,7 +122,7 @@ def provenance(env_id: str, env_kwargs: Mapping[str, Any], policy: str, safety_f
     if safety_filter:
         from policies.safety_filter import filter_version
 
-        out["filter_version"] = filter_version(env_kwargs.get("action_type", "thrusts"))
+        out["filter_version"] = filter_version(env_kwargs.get("action_type", "thrusts"), env_kwargs)
     return out
 
 

@@ -904,7 +904,7 @@ def _braking_min_h(D: float, v: float) -> float:
     O = np.tile([0.0, 0.0, -1e3], (cfg.n_rows, 1)).T.copy()
     O[:, 0] = [D, 0.0, 0.0]
     out = fn(state(v=(v, 0, 0)), np.full(4, VEH.hover_thrust), HOVER_CTBR, O, CFG.r_safe, CFG.cbf_rate,
-             [1e3, 0.0], [0.0, 6.0, 1.5, 12.0], [1.0, 0.0, 0.5, 0.5])  # fmt: skip
+             [1e3, 0.0], [0.0, 6.0, 1.5, 12.0], [1.0, 0.0, 0.5, 0.5], np.zeros(fn.n_blocks))  # fmt: skip
     return float(np.asarray(out[0]).reshape(-1, cfg.n_rows + N_EXTRA_ROWS)[: -fn.n_terminal, 0].min())
 
 

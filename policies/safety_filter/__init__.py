@@ -36,6 +36,8 @@ The filter's timings: ``python -m policies.bench`` (:func:`policies.bench.benchm
 from policies.safety_filter.config import (
     FILTER_VERSION,
     FILTER_VERSIONS,
+    FIELD_FILTER_VERSIONS,
+    publishes_disturbance,
     FORMULATIONS,
     FilterResult,
     SafetyFilterConfig,
@@ -50,6 +52,8 @@ from policies.safety_filter.wrapper import SafetyFilterWrapper
 __all__ = [
     "FILTER_VERSION",
     "FILTER_VERSIONS",
+    "FIELD_FILTER_VERSIONS",
+    "publishes_disturbance",
     "filter_version",
     "FORMULATIONS",
     "SafetyFilterConfig",

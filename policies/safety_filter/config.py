@@ -11,6 +11,8 @@ import numpy as np
 __all__ = [
     "FILTER_VERSION",
     "FILTER_VERSIONS",
+    "FIELD_FILTER_VERSIONS",
+    "publishes_disturbance",
     "filter_version",
     "FORMULATIONS",
     "DEFAULT_WEIGHTS",
@@ -45,13 +47,32 @@ FILTER_VERSION = 10
 #: type's filter as it was leaves its version (version 4 changed the velocity type only,
 #: versions 5-10 every type).
 FILTER_VERSIONS = {"thrusts": 10, "ctbr": 10, "velocity": 10}
+#: The version each action type flies where the environment publishes a latency, a
+#: command delay or disturbance bounds (``realism="field"`` or any of those knobs): the
+#: filter's changes there leave the ideal world's filter value for value.  11: the
+#: look-ahead starts from the estimate rolled through the commands in flight, the depth
+#: points and the odometry are brought to the estimate's time, and the distance rows
+#: carry the margins of the published mass, thrust, drag and wind bounds.
+FIELD_FILTER_VERSIONS = {"thrusts": 11, "ctbr": 11, "velocity": 11}
 
 
-def filter_version(action_type: str) -> int:
-    """The filter version (:data:`FILTER_VERSIONS`) of the action type ``action_type``."""
+def publishes_disturbance(env_kwargs=None) -> bool:
+    """Whether an environment of the keywords ``env_kwargs`` publishes a latency, a
+    command delay or disturbance bounds (its ``realism`` preset and knobs)."""
+    from hunt_env.realism import KNOBS, resolve
+
+    kwargs = dict(env_kwargs or {})
+    r = resolve(kwargs.get("realism", "ideal"), **{k: kwargs[k] for k in KNOBS if k in kwargs})
+    return r.max_latency > 0.0 or r.command_delay > 0.0 or r.bounds.any
+
+
+def filter_version(action_type: str, env_kwargs=None) -> int:
+    """The filter version of the action type ``action_type`` in an environment of the
+    keywords ``env_kwargs``: :data:`FIELD_FILTER_VERSIONS` where it publishes a latency,
+    a delay or bounds (:func:`publishes_disturbance`), else :data:`FILTER_VERSIONS`."""
     if action_type not in FILTER_VERSIONS:
         raise ValueError(f"no safety filter version for action type {action_type!r}; known: {tuple(FILTER_VERSIONS)}")
-    return FILTER_VERSIONS[action_type]
+    return (FIELD_FILTER_VERSIONS if publishes_disturbance(env_kwargs) else FILTER_VERSIONS)[action_type]
 
 
 FORMULATIONS = ("lookahead", "instant")

@@ -486,6 +486,7 @@ def lookahead_function(
     )
     fn.check_times_s = np.asarray(times)  # type: ignore[attr-defined]
     fn.n_terminal = len(terminal)  # type: ignore[attr-defined]
+    fn.n_blocks = len(states) + len(terminal)  # type: ignore[attr-defined]
     return fn
 
 
