@@ -1,0 +1,143 @@
+"""The safety filter under published latency, command delay and disturbance bounds."""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import hunt_env  # noqa: F401  (registers the environments)
+import policies
+from controllers.hunt.model import NX, P_RB, Q_RB, V_RB
+from hunt_env.realism import FIELD, NO_DISTURBANCE, DisturbanceBounds
+from hunt_env.vehicle import VehicleParams
+from policies.safety_filter import SafePolicy, SafetyFilterConfig, filter_version, publishes_disturbance
+from policies.safety_filter.delay import CommandsInFlight, estimate_lead
+from policies.safety_filter.robust import acceleration_error, position_margins
+
+VEH = VehicleParams()
+CFG = SafetyFilterConfig()
+
+
+def hover_state() -> np.ndarray:
+    x = np.zeros(NX)
+    x[Q_RB] = [1.0, 0.0, 0.0, 0.0]
+    return x
+
+
+def test_published_bounds_are_the_presets_ranges_and_none_in_the_ideal_world():
+    field = gym.make("HuntForest-v0", realism="field")
+    ideal = gym.make("HuntForest-v0")
+    try:
+        b = field.unwrapped.published.bounds
+        assert (b.mass, b.thrust, b.motor_tau, b.drag) == (0.10, 0.08, 0.25, 0.20)
+        assert (b.wind_speed, b.gust_intensity) == (3.0, 0.5)
+        assert ideal.unwrapped.published.bounds == NO_DISTURBANCE and not NO_DISTURBANCE.any
+    finally:
+        field.close()
+        ideal.close()
+    with pytest.raises(ValueError, match="DisturbanceBounds.mass"):
+        DisturbanceBounds(mass=0.9)
+
+
+def test_filter_versions_part_the_ideal_world_from_the_field():
+    assert filter_version("ctbr") == filter_version("ctbr", {"realism": "ideal"}) == 10
+    assert filter_version("thrusts", {"realism": "field"}) == 11
+    assert filter_version("ctbr", {"command_delay": 0.02}) == 11  # a knob alone publishes a delay
+    assert not publishes_disturbance({"realism": "ideal", "depth_edge_rate": 0.5})  # perception only
+
+
+def test_margins_are_zero_without_bounds_and_grow_along_the_look_ahead():
+    times = np.array([0.02, 0.1, 0.3, 0.5])
+    assert np.array_equal(position_margins(VEH, CFG, None, times, 0.02, 0.025, 5.0), np.zeros(4))
+    m = position_margins(VEH, CFG, FIELD.bounds, times, 0.02, 0.025, 5.0)
+    assert np.all(np.diff(m) > 0)
+    # By hand at t = 0.5 s: eps = 1.08 / 0.9 - 1 = 0.2; d = 0.35 / 1.2; wind 3 + 3 x 0.5 m/s.
+    d = 0.35 / 1.2
+    wind_and_drag = d * 1.2 / 0.9 * 4.5 + 0.2 * d * 5.0
+    a_u = 0.2 * 4.0 * VEH.gravity + wind_and_drag
+    a_b = 0.2 * VEH.gravity / math.cos(CFG.brake_max_tilt) + wind_and_drag
+    assert acceleration_error(VEH, FIELD.bounds, 4.0 * VEH.gravity, 5.0) == pytest.approx(a_u)
+    k, t_a = 3.0, 0.045
+    s = 0.5 + 0.025 - t_a
+    decay = (1 - math.exp(-k * s)) / k
+    assert m[-1] == pytest.approx(0.5 * a_u * t_a**2 + a_u * t_a * decay + a_b / k * (s - decay))
+    assert 0.4 < m[-1] < 0.5  # three quarters of r_safe at the end of the look-ahead, most of it the wind's
+
+
+def test_commands_in_flight_are_nothing_without_delay():
+    inflight = CommandsInFlight(VEH, "thrusts", 0.02, 0.0, 0.0)
+    x = hover_state()
+    f = np.full(4, VEH.hover_thrust)
+    assert not inflight.active and inflight.duration_s == 0.0
+    x1, f1 = inflight.predict(x, f)
+    assert x1 is x and f1 is f
+
+
+def test_full_thrust_in_flight_climbs_as_the_lag_integrates():
+    """From hover, full thrust sent on the last two steps: the prediction over lead +
+    delay (5 + 20 ms) climbs at the lag's exact integral of the thrust."""
+    lead, delay, dt = 0.005, 0.02, 0.02
+    inflight = CommandsInFlight(VEH, "thrusts", dt, lead, delay)
+    assert inflight.segments == [(2, pytest.approx(0.005)), (1, pytest.approx(0.02))]
+    hover, f_max = VEH.hover_thrust, VEH.max_motor_thrust
+    full = np.ones(4)
+    # Command 2 arrived at t - 20 ms with the motors at hover, command 1 at t with them lagged 20 ms on.
+    tau = VEH.motor_time_constant
+    f_at = [np.full(4, hover), np.full(4, f_max + (hover - f_max) * math.exp(-0.02 / tau))]
+    for before in f_at:
+        inflight.sent(full, before, np.full(4, f_max))
+    x, f = inflight.predict(hover_state(), np.full(4, 0.0))
+    # Thrust from t - 5 ms (15 ms after command 2 arrived) to t + 20 ms.
+    t0, t1 = 0.015, 0.040
+    integral = f_max * (t1 - t0) + (hover - f_max) * tau * (math.exp(-t0 / tau) - math.exp(-t1 / tau))
+    v_z = 4 * integral / VEH.mass - VEH.gravity * (t1 - t0)
+    assert x[V_RB][2] == pytest.approx(v_z, rel=3e-3)  # the model's drag, left out of the integral
+    assert f[0] == pytest.approx(f_max + (hover - f_max) * math.exp(-t1 / tau), rel=1e-3)  # one RK4 step a segment
+    x0, shift = CommandsInFlight.recentred(x)
+    assert np.array_equal(x0[P_RB], np.zeros(3)) and shift[2] > 0
+
+
+def test_the_estimate_lead_is_the_flight_controllers_latency():
+    assert estimate_lead(FIELD.latencies) == 0.005
+    assert estimate_lead({}) == 0.0
+
+
+def test_the_ideal_filter_predicts_nothing_and_adds_no_margin():
+    env = gym.make("HuntForest-v0", action_type="thrusts")
+    try:
+        safe = SafePolicy(policies.load("hover", env), env)
+        of = safe.observation_filter
+        assert not of.inflight.active
+        assert np.array_equal(of.safety_filter.margins(8.0), np.zeros_like(of.safety_filter.margins(8.0)))
+        assert of.estimate.depth_age_s == 0.0 and of.estimate.odometry_age_s == 0.0
+    finally:
+        env.close()
+
+
+def test_the_field_filter_holds_full_thrust_that_flipped_the_nominal_one():
+    """HuntForest-v0, ``thrusts``, full thrust under field realism, validation seed
+    1000001: the nominal filter's brake closed its rate loop through the 25 ms of latency
+    and delay and flipped the vehicle at 1.3 s; predicted through the commands in flight
+    it holds it (the episode ends leaving the area above, not in a crash)."""
+    env = gym.make("HuntForest-v0", action_type="thrusts", realism="field", time_limit=4.0)
+    try:
+        safe = SafePolicy(policies.load("policies.adversaries:FullThrust", env), env)
+        of = safe.observation_filter
+        assert of.inflight.active and of.estimate.depth_age_s == pytest.approx(0.035)
+        assert of.safety_filter.margins(3.0)[-1] > 0.2
+        obs, _ = env.reset(seed=1000001)
+        safe.reset(1000001)
+        max_tilt = 0.0
+        while True:
+            obs, _, terminated, truncated, info = env.step(safe.act(obs))
+            R = env.unwrapped._state.R_WB
+            max_tilt = max(max_tilt, math.degrees(math.acos(np.clip(R[2, 2], -1.0, 1.0))))
+            if terminated or truncated:
+                break
+        assert info["termination"] not in ("collision", "floor", "flip"), info["termination"]
+        assert max_tilt < 70.0
+    finally:
+        env.close()
