@@ -5,6 +5,8 @@ Usage::
     python -m eval.stress --episodes 1000 --out runs/stress            # the suite (filter on)
     python -m eval.stress --episodes 1000 --no-safety-filter --out runs/stress-nofilter
     python -m eval.stress ... --resume                                # continue an interrupted run
+    python -m eval.stress --episodes 1000 --env-kwargs '{"realism": "field"}' --out runs/stress-field
+    python -m eval.stress --episodes 200 --tasks HuntForest-v0,HuntTraverse-v0 --speed 8 --out runs/stress-8ms
 
 The suite: ``random`` and the scripted adversaries of :mod:`policies.adversaries`
 (full thrust, zero thrust, maximum roll rate, alternating maximum rates, ramming the
@@ -13,6 +15,12 @@ episodes spread evenly over the (task x policy x action type) cells, the first
 ``episodes mod cells`` cells one more; episode ``k`` of every cell flies seed ``k`` of
 the ``train`` suite (``--suite validation`` for the other; ``test`` seeds are the board's
 and refused), so cells compare on the same scenes.
+
+``--speed S`` flies every policy from a cruise: the task's speed set-point is ``S`` and
+the cascade reference controller flies it forward until the vehicle holds 90 % of it
+(at most 6 s), then the policy takes over (``cruise:<spec>``,
+:class:`policies.adversaries.FromCruise`), so that the adversaries start from a vehicle
+already flying fast.
 
 Each episode lasts at most ``--time-limit`` seconds of simulated time (10 s: an
 adversary crashes an unfiltered vehicle within its first seconds, and 10 s at 50 Hz is
@@ -57,9 +65,10 @@ from dataclasses import dataclass, field
 from eval.io import append_jsonl, open_run_folder, read_jsonl, write_json_atomic, write_text_atomic
 from eval.rollout import EpisodeSpec, RolloutOptions, make_env
 from eval.seeds import suite_seeds
+from hunt_env.tasks import SETPOINT_LIMITS
 from hunt_env import ENV_IDS
 from hunt_env.cli import parse_args, to_config
-from hunt_env.validation import check_at_least, check_choice, check_positive
+from hunt_env.validation import check_at_least, check_choice, check_in_range, check_positive
 from policies.adversaries import ADVERSARIES
 from policies.safety_filter.policy import FILTER_STATUSES
 from policies.safety_filter.qp import FILTERED_ACTION_TYPES
@@ -87,7 +96,7 @@ END_KEYS = ("collision", "floor", "flip", "out_of_bounds", "timeout", "success",
 #: The episode ends the filter must prevent.
 CRASH_KEYS = ("collision", "floor", "flip")
 #: Arguments that define what a run measures; ``--resume`` refuses a run that differs.
-IDENTITY_FIELDS = ("tasks", "policies", "action_types", "time_limit", "suite", "seed_offset", "env_kwargs")
+IDENTITY_FIELDS = ("tasks", "policies", "action_types", "time_limit", "suite", "seed_offset", "env_kwargs", "speed")
 #: Seed suites the suite may fly (``test`` is the board's).
 SUITES = ("train", "validation")
 #: Keywords every episode gets from the suite itself, per cell.
@@ -113,6 +122,9 @@ class Args(RolloutOptions):
     """start this many seeds into the suite"""
     env_kwargs: dict = field(default_factory=dict)
     """further gym.make keywords of every episode as a JSON object (not action_type, time_limit)"""
+    speed: float | None = None
+    """fly every policy from a cruise at this commanded speed [m/s] (the task's speed set-point; the cascade
+    controller until 90 % of it, at most 6 s, then the policy: cruise:<spec>); default: from the take-off hover"""
     safety_filter: bool = True
     """wrap every policy in the CBF safety filter (--no-safety-filter: the baseline)"""
     out: str | None = None
@@ -136,9 +148,14 @@ class Args(RolloutOptions):
                 check_choice(f"{name} entry", v, choices)
         if not self.policies:
             raise ValueError("--policies must name at least one policy spec")
-        clash = sorted(set(_CELL_KEYWORDS) & set(self.env_kwargs))
+        clash = sorted((set(_CELL_KEYWORDS) | ({"speed"} if self.speed is not None else set())) & set(self.env_kwargs))
         if clash:
-            raise ValueError(f"--env-kwargs must not set {clash}: the suite sets them (--action-types, --time-limit)")
+            raise ValueError(
+                f"--env-kwargs must not set {clash}: the suite sets them (--action-types, --time-limit, --speed)"
+            )
+        if self.speed is not None:
+            lo, hi, unit = SETPOINT_LIMITS["speed"]
+            check_in_range("--speed", self.speed, lo, hi, unit=unit)
         if self.out is None:
             self.out = os.path.join("runs", "stress" if self.safety_filter else "stress-nofilter")
 
@@ -158,6 +175,21 @@ def _cells(args: Args) -> list[tuple[str, str, str]]:
     ]
 
 
+def _cell_keywords(args: Args, action_type: str) -> dict:
+    """The keywords the suite gives every episode of a cell: the action type, the time
+    limit and, with ``--speed``, the task's speed set-point."""
+    out = {"action_type": action_type, "time_limit": float(args.time_limit)}
+    if args.speed is not None:
+        out["speed"] = float(args.speed)
+    return out
+
+
+def _flown(args: Args, policy: str) -> str:
+    """The spec an episode flies: ``policy``, or with ``--speed`` ``cruise:<policy>``
+    (:class:`policies.adversaries.FromCruise`)."""
+    return policy if args.speed is None else f"cruise:{policy}"
+
+
 def plan(args: Args) -> list[EpisodeSpec]:
     """The suite's episodes, round-robin over the cells (seed index first), so that an
     interrupted run has covered every cell about equally."""
@@ -169,10 +201,15 @@ def plan(args: Args) -> list[EpisodeSpec]:
     for k, seed in enumerate(seeds):
         for (task, policy, action_type), n in zip(cells, per_cell, strict=True):
             if k < n:
-                kwargs = {**args.env_kwargs, "action_type": action_type, "time_limit": float(args.time_limit)}
+                kwargs = {**args.env_kwargs, **_cell_keywords(args, action_type)}
                 specs.append(
                     EpisodeSpec(
-                        task, policy, seed, kwargs, safety_filter=args.safety_filter, timeout_s=args.episode_timeout
+                        task,
+                        _flown(args, policy),
+                        seed,
+                        kwargs,
+                        safety_filter=args.safety_filter,
+                        timeout_s=args.episode_timeout,
                     )
                 )
     return specs
@@ -248,7 +285,9 @@ def summarize(records: Iterable[dict]) -> dict:
 
 
 def _short(policy: str) -> str:
-    return policy.removeprefix("policies.adversaries:")
+    cruise = policy.startswith("cruise:")
+    name = policy.removeprefix("cruise:").removeprefix("policies.adversaries:")
+    return f"{name} (from cruise)" if cruise else name
 
 
 def _row(label: list[str], t: dict) -> str:
@@ -284,7 +323,7 @@ def _preflight(args: Args) -> None:
     import policies
 
     for action_type in args.action_types:
-        kwargs = {**args.env_kwargs, "action_type": action_type, "time_limit": float(args.time_limit)}
+        kwargs = {**args.env_kwargs, **_cell_keywords(args, action_type)}
         try:
             env = make_env(args.tasks[0], kwargs)
         except (ValueError, TypeError) as exc:
@@ -293,7 +332,7 @@ def _preflight(args: Args) -> None:
             for spec in args.policies:
                 if action_type == "velocity" and spec.startswith(_ADVERSARY_PREFIX):
                     continue  # no velocity cells for the adversaries (_cells)
-                policies.load(spec, env)
+                policies.load(_flown(args, spec), env)
         except ValueError as exc:
             _fail(str(exc))
         finally:

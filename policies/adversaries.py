@@ -19,6 +19,11 @@ class                  what it commands
                        ground (a tree, a wall), turning to face it: a deliberate collision
 =====================  ================================================================
 
+:class:`FromCruise` (spec ``cruise:<spec>``) flies any of them from a cruise: the cascade
+reference controller at the task's commanded speed until the vehicle flies at
+``reach`` (90 %) of it, at most ``cruise_s`` (6 s), then the policy ``<spec>``
+(``eval.stress --speed``).
+
 They read only the observation and the published vehicle and camera
 (``env.unwrapped.published``), as every policy does.  With ``thrusts`` the rate
 commands go through the same onboard rate loop the environment runs for ``ctbr``
@@ -47,6 +52,8 @@ __all__ = [
     "MaxYawRate",
     "AlternatingRates",
     "RamNearest",
+    "FromCruise",
+    "load_cruise",
 ]
 
 _MOTORS = 4
@@ -289,3 +296,49 @@ class RamNearest(_Adversary):
 ADVERSARIES = tuple(
     f"policies.adversaries:{c}" for c in ("FullThrust", "ZeroThrust", "MaxRollRate", "AlternatingRates", "RamNearest")
 )
+
+
+class FromCruise(PolicyBase):
+    """Cruise, then ``then``: the adversary takes over a vehicle already flying fast.
+
+    The lead-in is :class:`controllers.cascade.CascadeController` (onboard observables
+    only) at the task's commanded speed (``command[1]``, the ``speed`` keyword) along
+    the take-off heading; it hands over at the first step the odometry's horizontal
+    speed reaches ``reach`` of the command, or after ``cruise_s``.
+
+    :param cruise: the lead-in policy.
+    :param then: the policy that takes over.
+    :param dt: control period [s].
+    :param reach: share of the commanded speed that ends the cruise.
+    :param cruise_s: longest cruise [s].
+    """
+
+    def __init__(self, cruise, then, dt: float, reach: float = 0.9, cruise_s: float = 6.0):
+        self.cruise, self.then = cruise, then
+        self.dt = check_positive("FromCruise: dt", dt, "s")
+        self.reach = check_positive("FromCruise: reach", reach)
+        self.cruise_s = check_positive("FromCruise: cruise_s", cruise_s, "s")
+        self.reset()
+
+    def reset(self, seed: int | None = None) -> None:
+        self.cruise.reset(seed)
+        self.then.reset(seed)
+        self.t = 0.0
+        self.handed_over_s: float | None = None
+
+    def act(self, observation: dict) -> np.ndarray:
+        if self.handed_over_s is None:
+            v = np.asarray(observation["velocity"], dtype=float)
+            speed = math.hypot(v[0], v[1]) if observation["velocity_valid"][0] > _FLAG_SET else 0.0
+            if speed >= self.reach * float(observation["command"][1]) or self.t >= self.cruise_s:
+                self.handed_over_s = self.t
+        self.t += self.dt
+        return (self.cruise if self.handed_over_s is None else self.then).act(observation)
+
+
+def load_cruise(spec: str, env) -> FromCruise:
+    """``cruise:<spec>``: :class:`FromCruise` of the cascade controller and ``policies.load(spec)``."""
+    from controllers.cascade import CascadeController
+    from policies.registry import load
+
+    return FromCruise(CascadeController.for_env(env), load(spec, env), 1.0 / env.unwrapped.published.ctrl_freq)

@@ -285,3 +285,42 @@ def test_velocity_cells_fly_random_only():
     velocity = {s.policy for s in specs if s.env_kwargs["action_type"] == "velocity"}
     ctbr = {s.policy for s in specs if s.env_kwargs["action_type"] == "ctbr"}
     assert velocity == {"random"} and len(ctbr) == 6
+
+
+def test_speed_flies_every_policy_from_a_cruise_at_the_set_point():
+    specs = stress.plan(stress.Args(episodes=20, tasks=("HuntTraverse-v0",), speed=8.0, progress=False))
+    assert {s.env_kwargs["speed"] for s in specs} == {8.0}
+    assert {s.policy for s in specs} == {f"cruise:{p}" for p in stress.DEFAULT_POLICIES}
+    assert stress._short("cruise:policies.adversaries:FullThrust") == "FullThrust (from cruise)"
+    with pytest.raises(ValueError, match="speed"):
+        stress.Args(speed=8.0, env_kwargs={"speed": 4.0})
+    with pytest.raises(ValueError, match="--speed"):
+        stress.Args(speed=50.0)
+
+
+def test_from_cruise_hands_over_at_the_commanded_speed():
+    """The cascade controller flies the lead-in; the adversary takes over at the first step
+    the odometry's horizontal speed reaches 90 % of the command."""
+    from policies.adversaries import FromCruise
+
+    class Const:
+        def __init__(self, a):
+            self.a = np.full(4, a, dtype=np.float32)
+
+        def reset(self, seed=None):
+            pass
+
+        def act(self, obs):
+            return self.a
+
+    policy = FromCruise(Const(0.1), Const(-1.0), dt=0.02)
+    obs = {"velocity": np.array([5.0, 0.0, 0.0]), "velocity_valid": np.array([1.0]), "command": np.array([2, 8, 3, 1.0])}
+    assert policy.act(obs)[0] == pytest.approx(0.1) and policy.handed_over_s is None
+    obs["velocity"] = np.array([7.0, 2.0, 0.0])  # 7.3 m/s >= 7.2
+    assert policy.act(obs)[0] == -1.0 and policy.handed_over_s == pytest.approx(0.02)
+    obs["velocity"] = np.zeros(3)
+    assert policy.act(obs)[0] == -1.0  # for good
+    policy.reset(0)
+    assert policy.handed_over_s is None and policy.act(obs)[0] == pytest.approx(0.1)
+    late = FromCruise(Const(0.1), Const(-1.0), dt=0.5, cruise_s=1.0)
+    assert [late.act(obs)[0] for _ in range(3)] == pytest.approx([0.1, 0.1, -1.0])  # at most cruise_s
