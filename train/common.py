@@ -25,7 +25,7 @@ from eval.metrics import MOVING_SPEED
 from eval.rollout import EpisodeSpec, RolloutOptions, make_env
 from hunt_env.actions import action_type, hover_action
 from hunt_env.camera import course_outside_view
-from hunt_env.validation import check_at_least
+from hunt_env.validation import check_at_least, check_choice
 from policies.learned import FORMAT, META_NAME
 
 __all__ = [
@@ -37,6 +37,7 @@ __all__ = [
     "FilterPenalty",
     "FILTER_INFO_KEYS",
     "Shaping",
+    "REWARDS",
     "ShapingPenalty",
     "episode_info_keys",
     "TrainSeeds",
@@ -321,6 +322,10 @@ class TrainSeeds(gym.Wrapper):
         return self.env.reset(seed=int(seed), options=options)
 
 
+#: The rewards a learner may train on: the task's, or the learned adversary's.
+REWARDS = ("task", "adversary")
+
+
 def training_env(
     env_id: str,
     env_kwargs: Mapping[str, Any] | None = None,
@@ -328,6 +333,7 @@ def training_env(
     hover_offset: bool = True,
     centre: str = "hover",
     shaping: Shaping | None = None,
+    reward: str = "task",
 ) -> gym.Env:
     """What a learner steps: :func:`eval.rollout.make_env` + :class:`HoverOffsetAction` +
     :class:`hunt_env.FlattenHuntObservation`; with ``filter_penalty`` (safe RL) the safety
@@ -338,10 +344,16 @@ def training_env(
     the hover action itself (a self-contained student, :class:`policies.students.OffsetHead`),
     whose output is already the environment's action.  ``centre``: what the learner's zero
     action flies (:func:`centre_action`).  ``shaping``: :class:`ShapingPenalty` on the
-    reward, next to the environment's own."""
+    reward, next to the environment's own.  ``reward``: ``task`` (the environment's) or
+    ``adversary`` (:class:`train.adversary.AdversaryReward`: paid to crash)."""
     import hunt_env
 
+    check_choice("reward", reward, REWARDS)
     env = make_env(env_id, env_kwargs)
+    if reward == "adversary":
+        from train.adversary import AdversaryReward
+
+        env = AdversaryReward(env)
     if shaping is not None and shaping.active:
         env = ShapingPenalty(env, shaping)
     if filter_penalty is not None:
@@ -362,6 +374,7 @@ def env_factory(
     centre: str = "hover",
     shaping: Shaping | None = None,
     worker_rollouts: bool = False,
+    reward: str = "task",
 ) -> Callable[[], gym.Env]:
     """A picklable thunk for ``SubprocVecEnv``: :func:`training_env` on training seeds,
     ``Monitor`` recording ``is_success`` and the termination reason (and, with the filter,
@@ -372,7 +385,7 @@ def env_factory(
     def thunk():
         from stable_baselines3.common.monitor import Monitor
 
-        inner = training_env(env_id, env_kwargs, filter_penalty, hover_offset, centre, shaping)
+        inner = training_env(env_id, env_kwargs, filter_penalty, hover_offset, centre, shaping, reward)
         env = TrainSeeds(inner, rng_seed=seed * 1000 + rank, caller=caller)
         extra = episode_info_keys(filter_penalty is not None, shaping is not None and shaping.active)
         env = Monitor(env, info_keywords=("is_success", "termination", *extra))

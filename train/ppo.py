@@ -10,6 +10,8 @@
         --init-from checkpoints/dagger_all_velocity/model.zip --critic-warmup-steps 20000  # RecurrentPPO
     python -m train.ppo ... --curriculum --curriculum-window 50              # denser and faster as it learns
     python -m train.ppo ... --safety-filter --filter-penalty 1.0             # safe RL: through the CBF filter
+    python -m train.ppo --env HuntForest-v0 --action-type thrusts --reward adversary --safety-filter \
+        --filter-penalty 0 --env-kwargs '{"realism": "field", "time_limit": 10}'   # a learned adversary
     python -m train.ppo --env HuntTraverse-v0 --action-type velocity --action-centre cruise  # zero action: ahead
     python -m train.ppo --env HuntTraverse-v0 --action-type velocity --action-centre cruise \
         --env-kwargs '{"ctrl_freq": 10, "depth_rate": 10}' --gamma 0.99  # decide at 10 Hz
@@ -113,11 +115,12 @@ from stable_baselines3.common.callbacks import BaseCallback
 from eval.io import write_bytes_atomic, write_json_atomic, write_text_atomic
 from eval.rollout import RolloutOptions, make_env
 from hunt_env.cli import parse_args, to_config
-from hunt_env.validation import check_at_least
+from hunt_env.validation import check_at_least, check_choice
 from policies.learned import CheckpointError, check_compatible, read_meta
 from train.common import (
     ACTION_CENTRES,
     FILTER_INFO_KEYS,
+    REWARDS,
     Shaping,
     TrainOptions,
     env_factory,
@@ -219,6 +222,9 @@ class Args(TrainOptions):
     worker flies its n_steps with a copy of the policy; feed-forward policies only),
     lockstep (SB3's PPO: the learner steps every environment each step), or auto (workers
     for a feed-forward policy, lockstep for a recurrent student)"""
+    reward: str = "task"
+    """what the learner is paid for: task (the environment's reward) or adversary (train.adversary: crashing the
+    vehicle through the safety filter, on ground truth; give --safety-filter --filter-penalty 0)"""
     action_centre: str = "hover"
     """what the learner's zero action flies: hover, or cruise (velocity only: ahead at the
     task's speed, train.common.centre_action); the offset is saved in the policy"""
@@ -248,6 +254,9 @@ class Args(TrainOptions):
                 raise ValueError("--action-centre cruise needs --action-type velocity")
             if self.init_from:
                 raise ValueError("--action-centre cruise and --init-from exclude each other (a student has its offset)")
+        check_choice("--reward", self.reward, REWARDS)
+        if self.reward == "adversary" and (self.curriculum or self.shaping() is not None):
+            raise ValueError("--reward adversary excludes --curriculum and the shaping penalties (they pay the task)")
         if self.curriculum_levels and not self.curriculum:
             raise ValueError("--curriculum-levels needs --curriculum")
         if self.curriculum:
@@ -832,6 +841,7 @@ def main(argv=None) -> dict:
                 args.action_centre,
                 args.shaping(),
                 args.rollouts == "workers",
+                args.reward,
             )
             for rank in range(args.n_envs)
         ]
