@@ -22,12 +22,14 @@ from __future__ import annotations
 import collections
 import math
 
+import casadi as ca
 import numpy as np
 
+from controllers.hunt.codegen import load_function
 from controllers.hunt.delay import delay_segments
 from controllers.hunt.model import NU, NX, P_RB, Q_RB
 from hunt_env.vehicle import VehicleParams
-from policies.safety_filter.model import inflight_function
+from policies.safety_filter.model import inflight_function, packed_function
 
 __all__ = ["CommandsInFlight", "estimate_lead"]
 
@@ -46,9 +48,18 @@ class CommandsInFlight:
     :param dt: control period [s].
     :param lead_s: age of the estimate [s].
     :param command_delay_s: from a command to the motors [s].
+    :param codegen: compile the prediction to C (:func:`controllers.hunt.codegen.load_function`).
     """
 
-    def __init__(self, vehicle: VehicleParams, action_type: str, dt: float, lead_s: float, command_delay_s: float):
+    def __init__(
+        self,
+        vehicle: VehicleParams,
+        action_type: str,
+        dt: float,
+        lead_s: float,
+        command_delay_s: float,
+        codegen: bool = True,
+    ):
         self.vehicle = vehicle
         self.dt = float(dt)
         self.lead_s = float(lead_s)
@@ -56,9 +67,23 @@ class CommandsInFlight:
         self.segments = delay_segments(self.lead_s, self.command_delay_s, self.dt)
         depth = max((j for j, _ in self.segments), default=0)
         self._sent: collections.deque = collections.deque(maxlen=max(depth, 1))
-        self._fn = inflight_function(vehicle, action_type) if self.segments else None
+        self._fn = self._chain(vehicle, action_type, codegen) if self.segments else None
         self._hover = np.full(NU, vehicle.hover_thrust)
         self.reset()
+
+    def _chain(self, vehicle: VehicleParams, action_type: str, codegen: bool):
+        """Every segment in one function, ``(x, f_start, A (4 x n)) -> (x, f)``, compiled to
+        C as the look-ahead is (``codegen``, cached), else on CasADi's virtual machine."""
+        segment = inflight_function(vehicle, action_type)
+        n = len(self.segments)
+        x = ca.SX.sym("x", NX)
+        f = ca.SX.sym("f", NU)
+        A = ca.SX.sym("A", NU, n)
+        xs, fs = x, f
+        for i, (_, h) in enumerate(self.segments):
+            xs, fs = segment(xs, fs, A[:, i], h)
+        chain = ca.Function("inflight_chain", [x, f, A], [xs, fs], ["x", "f", "A"], ["x_a", "f_a"])
+        return load_function(packed_function(chain), codegen=codegen)
 
     @property
     def active(self) -> bool:
@@ -100,10 +125,12 @@ class CommandsInFlight:
         into = -self.lead_s - (self.command_delay_s - j0 * self.dt)
         tau = float(self.vehicle.motor_time_constant)
         f = f_cmd + (f_start - f_cmd) * math.exp(-max(into, 0.0) / tau)
-        x = np.asarray(x0, dtype=float)
-        for j, h in self.segments:
-            out = self._fn(x, f, self._command(j)[0], h)
-            x, f = np.asarray(out[0]).reshape(NX), np.asarray(out[1]).reshape(NU)
+        fn = self._fn
+        fn.inp[:NX] = x0
+        fn.inp[NX : NX + NU] = f
+        fn.inp[NX + NU :] = np.concatenate([self._command(j)[0] for j, _ in self.segments])
+        out = np.array(fn(), dtype=float)
+        x, f = out[:NX], out[NX:]
         x[Q_RB] /= np.linalg.norm(x[Q_RB])
         return x, f
 

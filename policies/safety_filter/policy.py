@@ -97,6 +97,7 @@ class ObservationFilter:
             period_s,
             estimate_lead(latencies),
             float(getattr(published, "command_delay", 0.0)),
+            codegen=config.codegen,
         )
         # A down-looking camera sees crowns from above, not the trunks under them: its
         # columns end at the points (the estimate lifts the crowns' returns to body height).
