@@ -630,7 +630,7 @@ def test_thrusts_brake_keeps_its_torque_when_the_collective_is_low():
     f_shift = np.asarray(shifted(x0)).ravel()
     f_clip = np.asarray(clipped(x0)).ravel()
     A = allocation_matrix(VEH)
-    collective, omega_cmd = ACTIONS["ctbr"].to_command(VEH, np.asarray(brake_function(VEH, "ctbr", cfg)(x0)).ravel())
+    collective, omega_cmd = ACTIONS["ctbr"].to_command(VEH, np.asarray(brake_function(VEH, "ctbr", cfg)(x0, 1.0)).ravel())
     J = VEH.inertia_matrix
     w = x0[OMEGA_B]
     tau = J @ (np.asarray(VEH.rate_gain) * (omega_cmd - w)) + np.cross(w, J @ w)
@@ -638,7 +638,7 @@ def test_thrusts_brake_keeps_its_torque_when_the_collective_is_low():
     np.testing.assert_allclose((A @ f_shift)[1:], tau, rtol=1e-9, atol=1e-9)
     assert (f_clip == 0.0).sum() >= 1
     assert np.linalg.norm((A @ f_clip)[1:] - tau) > 0.3 * np.linalg.norm(tau)
-    thrusts_brake = np.asarray(brake_function(VEH, "thrusts", cfg)(x0)).ravel()
+    thrusts_brake = np.asarray(brake_function(VEH, "thrusts", cfg)(x0, 1.0)).ravel()
     np.testing.assert_allclose(thrusts_brake, ACTIONS["thrusts"].from_command(VEH, f_shift), atol=1e-12)
 
 
@@ -680,7 +680,7 @@ def test_brake_rate_command_stays_below_the_rate_bound():
     for _ in range(300):
         q = rng.normal(size=4)
         x0 = state(v=rng.normal(0, 4, 3), omega=rng.normal(0, 3, 3), q=q / np.linalg.norm(q))
-        a = np.asarray(brake(x0)).ravel()
+        a = np.asarray(brake(x0, 1.0)).ravel()
         collective, omega_cmd = ACTIONS["ctbr"].to_command(VEH, a)
         assert np.linalg.norm(omega_cmd[:2]) <= cfg.brake_max_rate + 1e-9
         z_Bz = 1.0 - 2.0 * (x0[Q_RB][1] ** 2 + x0[Q_RB][2] ** 2)
@@ -904,7 +904,7 @@ def _braking_min_h(D: float, v: float) -> float:
     O = np.tile([0.0, 0.0, -1e3], (cfg.n_rows, 1)).T.copy()
     O[:, 0] = [D, 0.0, 0.0]
     out = fn(state(v=(v, 0, 0)), np.full(4, VEH.hover_thrust), HOVER_CTBR, O, CFG.r_safe, CFG.cbf_rate,
-             [1e3, 0.0], [0.0, 6.0, 1.5, 12.0], [1.0, 0.0, 0.5, 0.5], np.zeros(fn.n_blocks))  # fmt: skip
+             [1e3, 0.0], [0.0, 6.0, 1.5, 12.0], [1.0, 0.0, 0.5, 0.5], np.zeros(fn.n_blocks), 1.0)  # fmt: skip
     return float(np.asarray(out[0]).reshape(-1, cfg.n_rows + N_EXTRA_ROWS)[: -fn.n_terminal, 0].min())
 
 

@@ -44,8 +44,8 @@ def test_published_bounds_are_the_presets_ranges_and_none_in_the_ideal_world():
 
 def test_filter_versions_part_the_ideal_world_from_the_field():
     assert filter_version("ctbr") == filter_version("ctbr", {"realism": "ideal"}) == 10
-    assert filter_version("thrusts", {"realism": "field"}) == 11
-    assert filter_version("ctbr", {"command_delay": 0.02}) == 11  # a knob alone publishes a delay
+    assert filter_version("thrusts", {"realism": "field"}) == 12
+    assert filter_version("ctbr", {"command_delay": 0.02}) == 12  # a knob alone publishes a delay
     assert not publishes_disturbance({"realism": "ideal", "depth_edge_rate": 0.5})  # perception only
 
 
@@ -138,6 +138,31 @@ def test_the_field_filter_holds_full_thrust_that_flipped_the_nominal_one():
             if terminated or truncated:
                 break
         assert info["termination"] not in ("collision", "floor", "flip"), info["termination"]
-        assert max_tilt < 70.0
+        assert max_tilt < 80.0  # the tilt row holds 70 deg along the prediction; the board's flip is at 85
     finally:
         env.close()
+
+
+def test_the_thrust_ratio_reads_the_accelerometer_within_the_published_range():
+    """A vehicle 10 % heavier with 8 % weaker motors hovering on the nominal hover thrust
+    reads a specific force of 0.92 / 1.1 of g: the ratio settles there; without bounds it
+    stays exactly 1; it never leaves the published range."""
+    from policies.safety_filter.estimate import THRUST_RATIO_TIME_S, OnboardEstimate
+
+    field = OnboardEstimate(None, 0.02, CFG, VEH, "thrusts", FIELD.latencies, FIELD.bounds)
+    ideal = OnboardEstimate(None, 0.02, CFG, VEH, "thrusts")
+    lo, hi = field.thrust_ratio_range
+    assert (lo, hi) == pytest.approx((0.92 / 1.1, 1.08 / 0.9)) and ideal.thrust_ratio_range == (1.0, 1.0)
+    motors = np.full(4, VEH.hover_thrust)
+    true = 0.92 / 1.1
+    accel = np.array([0.0, 0.0, true * VEH.gravity])
+    for _ in range(int(5 * THRUST_RATIO_TIME_S / 0.02)):
+        field.observe_thrust(accel, motors, hover_state())
+        ideal.observe_thrust(accel, motors, hover_state())
+    assert field.thrust_ratio == pytest.approx(true, rel=0.01)
+    assert ideal.thrust_ratio == 1.0
+    for _ in range(200):
+        field.observe_thrust(accel * 3.0, motors, hover_state())
+    assert field.thrust_ratio == pytest.approx(hi)
+    field.observe_thrust(accel, np.zeros(4), hover_state())  # no thrust: no reading
+    assert field.thrust_ratio == pytest.approx(hi)

@@ -52,8 +52,10 @@ FILTER_VERSIONS = {"thrusts": 10, "ctbr": 10, "velocity": 10}
 #: filter's changes there leave the ideal world's filter value for value.  11: the
 #: look-ahead starts from the estimate rolled through the commands in flight, the depth
 #: points and the odometry are brought to the estimate's time, and the distance rows
-#: carry the margins of the published mass, thrust, drag and wind bounds.
-FIELD_FILTER_VERSIONS = {"thrusts": 11, "ctbr": 11, "velocity": 11}
+#: carry the margins of the published mass, thrust, drag and wind bounds.  12: the thrust
+#: ratio from the accelerometer (``OnboardEstimate.observe_thrust``) in the model and the
+#: brake's thrust.
+FIELD_FILTER_VERSIONS = {"thrusts": 12, "ctbr": 12, "velocity": 12}
 
 
 def publishes_disturbance(env_kwargs=None) -> bool:

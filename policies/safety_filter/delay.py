@@ -79,10 +79,11 @@ class CommandsInFlight:
         x = ca.SX.sym("x", NX)
         f = ca.SX.sym("f", NU)
         A = ca.SX.sym("A", NU, n)
+        k = ca.SX.sym("k")
         xs, fs = x, f
         for i, (_, h) in enumerate(self.segments):
-            xs, fs = segment(xs, fs, A[:, i], h)
-        chain = ca.Function("inflight_chain", [x, f, A], [xs, fs], ["x", "f", "A"], ["x_a", "f_a"])
+            xs, fs = segment(xs, fs, A[:, i], h, k)
+        chain = ca.Function("inflight_chain", [x, f, A, k], [xs, fs], ["x", "f", "A", "k"], ["x_a", "f_a"])
         return load_function(packed_function(chain), codegen=codegen)
 
     @property
@@ -113,22 +114,27 @@ class CommandsInFlight:
             return self._sent[-j]
         return np.zeros(NU), self._hover, self._hover
 
-    def predict(self, x0: np.ndarray, motors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(x, f)``: the state (13,) and the motor thrusts (4,) [N] when the command
-        given now arrives, from the estimate ``x0`` (of ``t - lead``); ``(x0, motors)``
-        themselves when inactive.  Positions are relative to the body at ``t - lead``."""
-        if not self.segments:
-            return x0, motors
+    def motors_at_estimate(self) -> np.ndarray:
+        """The motor thrusts [N] at ``t - lead``, the estimate's time: from their thrusts
+        when the oldest command in flight arrived, by its lag's exact step."""
         j0, _ = self.segments[0]
         _, f_start, f_cmd = self._command(j0)
-        # The motors at t - lead: from their thrusts when command j0 arrived, its lag's exact step.
         into = -self.lead_s - (self.command_delay_s - j0 * self.dt)
         tau = float(self.vehicle.motor_time_constant)
-        f = f_cmd + (f_start - f_cmd) * math.exp(-max(into, 0.0) / tau)
+        return f_cmd + (f_start - f_cmd) * math.exp(-max(into, 0.0) / tau)
+
+    def predict(self, x0: np.ndarray, motors: np.ndarray, thrust_ratio: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+        """``(x, f)``: the state (13,) and the motor thrusts (4,) [N] when the command
+        given now arrives, from the estimate ``x0`` (of ``t - lead``), the motors giving
+        ``thrust_ratio`` of their nominal thrust per unit mass; ``(x0, motors)`` themselves
+        when inactive.  Positions are relative to the body at ``t - lead``."""
+        if not self.segments:
+            return x0, motors
         fn = self._fn
         fn.inp[:NX] = x0
-        fn.inp[NX : NX + NU] = f
-        fn.inp[NX + NU :] = np.concatenate([self._command(j)[0] for j, _ in self.segments])
+        fn.inp[NX : NX + NU] = self.motors_at_estimate()
+        fn.inp[NX + NU : -1] = np.concatenate([self._command(j)[0] for j, _ in self.segments])
+        fn.inp[-1] = thrust_ratio
         out = np.array(fn(), dtype=float)
         x, f = out[:NX], out[NX:]
         x[Q_RB] /= np.linalg.norm(x[Q_RB])

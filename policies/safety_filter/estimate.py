@@ -82,6 +82,8 @@ def _first_of_each(keys: np.ndarray) -> np.ndarray:
 #: A padded (not real) point: far below, never near the body [m].
 _PADDING_POINT = (0.0, 0.0, -1.0e3)
 _LEVEL = (1.0, 0.0, 0.0, 0.0)
+#: Time constant of the thrust ratio's smoothing [s] (OnboardEstimate.observe_thrust).
+THRUST_RATIO_TIME_S = 0.5
 #: Readings above this count as true in the observation's validity flags.
 _VALID = 0.5
 
@@ -119,6 +121,7 @@ class OnboardEstimate:
         vehicle: VehicleParams | None = None,
         action_type: str = "thrusts",
         latencies: dict[str, float] | None = None,
+        bounds=None,
     ):
         self.camera = camera
         # The published stream latencies: the estimate is of t - lead (the IMU's and the
@@ -129,6 +132,9 @@ class OnboardEstimate:
         lead = max(float(lat.get("imu", 0.0)), float(lat.get("attitude", 0.0)))
         self.depth_age_s = max(float(lat.get("depth", 0.0)) - lead, 0.0)
         self.odometry_age_s = max(float(lat.get("odometry", 0.0)) - lead, 0.0)
+        # The thrust ratio's published range (mass and thrust mismatch): [1, 1] without bounds.
+        e_m, e_T = (0.0, 0.0) if bounds is None else (float(bounds.mass), float(bounds.thrust))
+        self.thrust_ratio_range = ((1.0 - e_T) / (1.0 + e_m), (1.0 + e_T) / (1.0 - e_m))
         self.dt = float(dt)
         self.config = config
         self.vehicle = vehicle or VehicleParams()
@@ -147,6 +153,7 @@ class OnboardEstimate:
 
     def reset(self) -> None:
         self.motor_thrusts = np.full(4, self.vehicle.hover_thrust)
+        self.thrust_ratio = 1.0
         self.v_RB = np.zeros(3)
         self.offsets_R = np.zeros((0, 3))  # the point rows' offsets: TTC points, then nearest
         self._ttc_R = np.zeros((0, 3))  # the last frame's TTC points, moved with the body
@@ -267,6 +274,31 @@ class OnboardEstimate:
             return None
         free = max(self.seen_range_m - cfg.r_safe, 0.0)
         return max(float(np.sqrt(2.0 * cfg.seen_deceleration * free)), cfg.seen_speed_min)
+
+    def observe_thrust(self, accel, motors: np.ndarray, x0: np.ndarray) -> float:
+        """Update :attr:`thrust_ratio` from the accelerometer's specific force ``accel``
+        (body axes) and the motor thrusts [N] ``motors`` at the estimate's time; returns it.
+
+        The thrust ratio ``k`` is the motors' thrust per commanded newton over the
+        published vehicle's, per unit mass (a heavier vehicle or weaker motors: ``k < 1``):
+        the specific force along body z is ``k sum(f) / m - d_z v_z / m``, so each step
+        with some thrust (a quarter of the weight at least) gives a reading, smoothed over
+        :data:`THRUST_RATIO_TIME_S` and clipped to the published range
+        (:attr:`thrust_ratio_range`, from the mass and thrust bounds).  Without bounds the
+        range is ``[1, 1]`` and ``k`` stays exactly 1."""
+        lo, hi = self.thrust_ratio_range
+        if not hi > lo or accel is None or not self._thrust_command:
+            return self.thrust_ratio
+        a = np.asarray(accel, dtype=float).reshape(3)
+        veh = self.vehicle
+        total = float(np.sum(motors))
+        if not (np.all(np.isfinite(a)) and total > 0.25 * veh.weight):
+            return self.thrust_ratio
+        v_Bz = float(quat_to_rotmat(np.asarray(x0[Q_RB], dtype=float))[:, 2] @ np.asarray(x0[V_RB], dtype=float))
+        reading = (a[2] + veh.body_drag[2] * v_Bz / veh.mass) * veh.mass / total
+        alpha = min(self.dt / THRUST_RATIO_TIME_S, 1.0)
+        self.thrust_ratio = float(np.clip(self.thrust_ratio + alpha * (reading - self.thrust_ratio), lo, hi))
+        return self.thrust_ratio
 
     def applied(self, action: np.ndarray, x0: np.ndarray) -> np.ndarray:
         """Advance the motor thrusts [N] one period under the applied normalised

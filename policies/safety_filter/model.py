@@ -153,7 +153,7 @@ def onboard_rate_loop(params: VehicleParams, x, a):
     return ca.fmin(ca.fmax(f, 0.0), params.max_motor_thrust)
 
 
-def brake_motor_thrusts(params: VehicleParams, cfg: SafetyFilterConfig, x):
+def brake_motor_thrusts(params: VehicleParams, cfg: SafetyFilterConfig, x, k=1.0):
     """Motor thrusts [N] of the brake for the ``thrusts`` action type: the rate loop of
     :func:`onboard_rate_loop` on :func:`brake_ctbr`, desaturated with torque priority.
 
@@ -163,12 +163,16 @@ def brake_motor_thrusts(params: VehicleParams, cfg: SafetyFilterConfig, x):
     spin the vehicle up under it until it flips).  With ``thrusts`` the filter
     mixes its brake itself, so it shifts all four motors by the same amount (collective
     only: the torques are differences) until none is below zero, then down until none is
-    above ``f_max``; only a torque demand wider than the motors' range is still clipped."""
-    collective, omega_cmd = actions.ACTIONS["ctbr"].to_command(params, brake_ctbr(params, cfg, x))
+    above ``f_max``; only a torque demand wider than the motors' range is still clipped.
+
+    ``k``: the thrust the motors give per commanded newton, over the published vehicle's
+    per unit mass (:attr:`policies.safety_filter.estimate.OnboardEstimate.thrust_ratio`;
+    1: the published vehicle): the brake commands ``1 / k`` of the nominal thrusts."""
+    collective, omega_cmd = actions.ACTIONS["ctbr"].to_command(params, brake_ctbr(params, cfg, x, k))
     J = _dm(params.inertia)
     w = x[OMEGA_B]
     tau = J * (_dm(params.rate_gain) * (omega_cmd - w)) + ca.cross(w, J * w)
-    f = _dm(np.linalg.inv(allocation_matrix(params))) @ ca.vertcat(collective, tau)
+    f = _dm(np.linalg.inv(allocation_matrix(params))) @ ca.vertcat(collective, tau / k)
     f_max = params.max_motor_thrust
     f = f + ca.fmax(0.0, -ca.mmin(f))
     f = f - ca.fmax(0.0, ca.mmax(f) - f_max)
@@ -193,8 +197,9 @@ def onboard_velocity_loop(params: VehicleParams, x, a):
     return actions.ACTIONS["ctbr"].from_command(params, (collective, omega))
 
 
-def brake_ctbr(params: VehicleParams, cfg: SafetyFilterConfig, x):
-    """The brake's normalised ctbr action (unclipped) at state ``x`` (module docstring)."""
+def brake_ctbr(params: VehicleParams, cfg: SafetyFilterConfig, x, k=1.0):
+    """The brake's normalised ctbr action (unclipped) at state ``x`` (module docstring),
+    its collective ``1 / k`` of the nominal one (``k``: :func:`brake_motor_thrusts`)."""
     v = x[V_RB]
     R = _quat_to_rotmat(x[Q_RB])
     z_B = R[:, 2]
@@ -205,7 +210,7 @@ def brake_ctbr(params: VehicleParams, cfg: SafetyFilterConfig, x):
     a_max = params.gravity * math.tan(cfg.brake_max_tilt)  # the tilt limit at hover thrust
     a_xy = a_xy * (a_max / ca.sqrt(a_max**2 + ca.dot(a_xy, a_xy)))  # smooth tilt limit
     a_des = ca.vertcat(a_xy, a_z)
-    collective = params.mass * ca.dot(a_des, z_B)
+    collective = params.mass * ca.dot(a_des, z_B) / k
     omega_xy = cfg.brake_k_att * (R.T @ ca.cross(z_B, a_des / ca.norm_2(a_des)))[0:2]
     # Smooth saturation of the roll/pitch rate command at brake_max_rate (~ identity below
     # 60 % of it): the brake stays inside the rate row and the action's bounds.
@@ -216,17 +221,19 @@ def brake_ctbr(params: VehicleParams, cfg: SafetyFilterConfig, x):
 
 
 def brake_function(params: VehicleParams, action_type: str, config: SafetyFilterConfig | None = None) -> ca.Function:
-    """The brake as the environment's normalised action: ``brake(x[13]) -> a[4]``
-    (unclipped; for ``thrusts`` the rate loop on ``omega_B`` gives the motor thrusts)."""
+    """The brake as the environment's normalised action: ``brake(x[13], k) -> a[4]``
+    (unclipped; for ``thrusts`` the rate loop on ``omega_B`` gives the motor thrusts;
+    ``k`` the thrust ratio of :func:`brake_motor_thrusts`)."""
     cfg = config or SafetyFilterConfig()
     x = ca.SX.sym("x", NX)
+    k = ca.SX.sym("k")
     if action_type == "velocity":  # zero velocity: the onboard controller brakes and holds
-        return ca.Function("brake", [x], [ca.DM.zeros(4) + 0 * x[0]], ["x"], ["a"])
+        return ca.Function("brake", [x, k], [ca.DM.zeros(4) + 0 * x[0] + 0 * k], ["x", "k"], ["a"])
     if action_type == "thrusts":
-        a = actions.ACTIONS["thrusts"].from_command(params, brake_motor_thrusts(params, cfg, x))
+        a = actions.ACTIONS["thrusts"].from_command(params, brake_motor_thrusts(params, cfg, x, k))
     else:
-        a = brake_ctbr(params, cfg, x)
-    return ca.Function("brake", [x], [a], ["x"], ["a"])
+        a = brake_ctbr(params, cfg, x, k)
+    return ca.Function("brake", [x, k], [a], ["x", "k"], ["a"])
 
 
 def _rk4(x, xdot, duration: float, n: int):
@@ -241,46 +248,49 @@ def _rk4(x, xdot, duration: float, n: int):
     return x
 
 
-def _lagged(params: VehicleParams, command):
+def _lagged(params: VehicleParams, command, k=1.0):
     """``xdot`` of the state and the motors' first-order lag from their thrusts toward
-    ``command(x)`` [N]: the vector ``[x (13), motors (4)]``."""
+    ``command(x)`` [N]: the vector ``[x (13), motors (4)]``; the motors give ``k`` times
+    their nominal thrust per unit mass (the thrust ratio, 1: the published vehicle)."""
     f = quadrotor_dynamics(params)
     tau = float(params.motor_time_constant)
 
     def xdot(xm):
         x, motors = xm[:NX], xm[NX:]
-        return ca.vertcat(f(x, motors), (command(x) - motors) / tau)
+        return ca.vertcat(f(x, k * motors), (command(x) - motors) / tau)
 
     return xdot
 
 
-def _action_xdot(params: VehicleParams, action_type: str, x_ref, u):
+def _action_xdot(params: VehicleParams, action_type: str, x_ref, u, k=1.0):
     """``xdot`` of :func:`_lagged` under the normalised action ``u``: the motor thrusts of
     ``thrusts``, the onboard rate loop of ``ctbr``, the onboard velocity controller of
     ``velocity`` (run once per control step on the observation, the state ``x_ref``, its
     ctbr command held over the period)."""
     if action_type == "thrusts":
         f_u = actions.ACTIONS["thrusts"].to_command(params, u)
-        return _lagged(params, lambda x: f_u)
+        return _lagged(params, lambda x: f_u, k)
     if action_type == "velocity":
         ctbr_u = onboard_velocity_loop(params, x_ref, u)
-        return _lagged(params, lambda x: onboard_rate_loop(params, x, ctbr_u))
-    return _lagged(params, lambda x: onboard_rate_loop(params, x, u))
+        return _lagged(params, lambda x: onboard_rate_loop(params, x, ctbr_u), k)
+    return _lagged(params, lambda x: onboard_rate_loop(params, x, u), k)
 
 
-def _predicted_states(params: VehicleParams, action_type: str, cfg: SafetyFilterConfig, period_s: float, x0, f0, u):
+def _predicted_states(
+    params: VehicleParams, action_type: str, cfg: SafetyFilterConfig, period_s: float, x0, f0, u, k=1.0
+):
     """The look-ahead prediction: ``u`` for one period, then the brake up to
     ``lookahead_s``, through the first-order motor lag from the motor thrusts ``f0`` [N];
     the states at the end of the action's period and at the check times, and the times [s]."""
-    xdot_action = _action_xdot(params, action_type, x0, u)
+    xdot_action = _action_xdot(params, action_type, x0, u, k)
     if action_type == "velocity":
         xdot_brake = _lagged(
-            params, lambda x: onboard_rate_loop(params, x, onboard_velocity_loop(params, x, ca.DM.zeros(4)))
+            params, lambda x: onboard_rate_loop(params, x, onboard_velocity_loop(params, x, ca.DM.zeros(4))), k
         )
     elif action_type == "thrusts":
-        xdot_brake = _lagged(params, lambda x: brake_motor_thrusts(params, cfg, x))
+        xdot_brake = _lagged(params, lambda x: brake_motor_thrusts(params, cfg, x, k), k)
     else:
-        xdot_brake = _lagged(params, lambda x: onboard_rate_loop(params, x, brake_ctbr(params, cfg, x)))
+        xdot_brake = _lagged(params, lambda x: onboard_rate_loop(params, x, brake_ctbr(params, cfg, x, k)), k)
 
     n = int(cfg.lookahead_steps)
     J = min(int(cfg.check_points), n)
@@ -300,21 +310,23 @@ def _predicted_states(params: VehicleParams, action_type: str, cfg: SafetyFilter
 
 def inflight_function(params: VehicleParams, action_type: str) -> ca.Function:
     """One segment of the commands in flight (:mod:`policies.safety_filter.delay`):
-    ``inflight(x[13], f[4] (motor thrusts [N]), a[4], h [s]) -> (x_h[13], f_h[4])``, the
+    ``inflight(x[13], f[4] (motor thrusts [N]), a[4], h [s], k) -> (x_h[13], f_h[4])``, the
     state and the motors after ``h`` seconds under the normalised action ``a`` already
-    sent (one RK4 step of the look-ahead's own model, :func:`_action_xdot`)."""
+    sent (one RK4 step of the look-ahead's own model, :func:`_action_xdot`, at the thrust
+    ratio ``k``)."""
     actions.action_type(action_type)
     x = ca.SX.sym("x", NX)
     fm = ca.SX.sym("f", NU)
     a = ca.SX.sym("a", NU)
     h = ca.SX.sym("h")
-    xdot = _action_xdot(params, action_type, x, a)
+    k = ca.SX.sym("k")
+    xdot = _action_xdot(params, action_type, x, a, k)
     k1 = xdot(ca.vertcat(x, fm))
     k2 = xdot(ca.vertcat(x, fm) + 0.5 * h * k1)
     k3 = xdot(ca.vertcat(x, fm) + 0.5 * h * k2)
     k4 = xdot(ca.vertcat(x, fm) + h * k3)
     xm = ca.vertcat(x, fm) + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-    return ca.Function("inflight", [x, fm, a, h], [xm[:NX], xm[NX:]], ["x", "f", "a", "h"], ["x_h", "f_h"])
+    return ca.Function("inflight", [x, fm, a, h, k], [xm[:NX], xm[NX:]], ["x", "f", "a", "h", "k"], ["x_h", "f_h"])
 
 
 def _ground_h(x, ground):
@@ -433,7 +445,8 @@ def lookahead_function(
         r_safe, lam, ground[2] ([height above the ground, clearance] [m]),
         limits[4] ([cos(tilt_max), rate_max, lam_T, speed_max]), fov[4], margins[B]
         (each block's robust margin [m], added to ``r_safe`` and to the ground clearance;
-        :mod:`policies.safety_filter.robust`)) ->
+        :mod:`policies.safety_filter.robust`), thrust_scale (the thrust ratio ``k`` of
+        :func:`brake_motor_thrusts`; 1: the published vehicle)) ->
         (rows_t[B*M], drows_t_du[B*M x 4], rows_0[(1 + n_T)*M], x_T[13])``: ``B = J + 1 +
         n_T`` blocks (``n_T = fn.n_terminal``, 1 or 2), row ``b M + k`` is row ``k`` of
         block ``b``; ``rows_0`` the zero-order block, then the terminal ones, at ``x0``.
@@ -455,7 +468,8 @@ def lookahead_function(
     # Field-of-view cone of the velocity: [forward x, forward y, tan(half angle), v0 [m/s]].
     fov = ca.SX.sym("fov", 4)
     limits = ca.SX.sym("limits", 4)  # [cos(tilt_max), rate_max [rad/s], lam_T [1/s], speed_max [m/s]]
-    states, times = _predicted_states(params, action_type, cfg, period_s, x0, f0, u)
+    k = ca.SX.sym("thrust_scale")  # the thrust ratio (OnboardEstimate.thrust_ratio; 1: nominal)
+    states, times = _predicted_states(params, action_type, cfg, period_s, x0, f0, u, k)
     col = None if cfg.column_above is None else (cfg.column_above, cfg.column_base)
     # The terminal blocks: the braking distance (if on), then psi_1.
     terminal = [None] if cfg.terminal_deceleration is None else [cfg.terminal_deceleration, None]
@@ -479,9 +493,9 @@ def lookahead_function(
     psi_t = ca.vertcat(*[row for block in blocks for row in block])
     fn = ca.Function(
         "lookahead_cbf",
-        [x0, f0, u, O, r, lam, ground, limits, fov, margins],
+        [x0, f0, u, O, r, lam, ground, limits, fov, margins, k],
         [psi_t, ca.densify(ca.jacobian(psi_t, u)), psi_0, states[-1]],
-        ["x0", "f0", "u", "O_RO", "r_safe", "lam", "ground", "limits", "fov", "margins"],
+        ["x0", "f0", "u", "O_RO", "r_safe", "lam", "ground", "limits", "fov", "margins", "thrust_scale"],
         ["rows_t", "drows_t_du", "rows_0", "x_T"],
     )
     fn.check_times_s = np.asarray(times)  # type: ignore[attr-defined]

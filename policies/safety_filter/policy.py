@@ -89,6 +89,7 @@ class ObservationFilter:
             vehicle=published.vehicle,
             action_type=published.action_type,
             latencies=latencies,
+            bounds=getattr(published, "bounds", None),
         )
         # The commands in flight between the estimate and the next command's arrival.
         self.inflight = CommandsInFlight(
@@ -123,12 +124,16 @@ class ObservationFilter:
         x0, points, is_real, altitude = self.estimate.update(observation)
         est = self.estimate
         motors = est.motor_thrusts
+        then = self.inflight.motors_at_estimate() if self.inflight.active else motors
+        k = est.observe_thrust(observation.get("accel"), then, x0)
         if self.inflight.active:  # the state the command given now meets, about the body then
-            x0, motors = self.inflight.predict(x0, motors)
+            x0, motors = self.inflight.predict(x0, motors, k)
             x0, shift = CommandsInFlight.recentred(x0)
             points = points - shift
             altitude = None if altitude is None else altitude + float(shift[2])
-        r = self.safety_filter.filter(proposal, x0, points, is_real, altitude, motors, speed_limit=est.speed_limit())
+        r = self.safety_filter.filter(
+            proposal, x0, points, is_real, altitude, motors, speed_limit=est.speed_limit(), thrust_ratio=k
+        )
         before = est.motor_thrusts.copy()
         command = self.estimate.applied(r.action, x0)
         self.inflight.sent(r.action, before, command)

@@ -128,6 +128,7 @@ class SafetyFilter:
         self.bounds = bounds or NO_DISTURBANCE
         self.inflight_s = check_at_least("SafetyFilter: inflight_s", inflight_s, 0.0)
         self._brake_fn = brake_function(vehicle, action_type, cfg)
+        self._thrust_ratio = 1.0
         self._hover_thrusts = np.full(NU, vehicle.hover_thrust)
         self._weights = np.asarray(
             cfg.weights if cfg.weights is not None else DEFAULT_WEIGHTS[action_type], dtype=float
@@ -239,7 +240,8 @@ class SafetyFilter:
         inp[NX + NU : NX + 2 * NU] = proposal
         inp[NX + 2 * NU : m] = O.reshape(-1)
         inp[m : m + 12] = [cfg.r_safe, cfg.cbf_rate, *ground, *limits, *fov]
-        inp[m + 12 :] = self.margins(float(np.sqrt(x0[V_RB] @ x0[V_RB])))
+        inp[m + 12 : -1] = self.margins(float(np.sqrt(x0[V_RB] @ x0[V_RB])))
+        inp[-1] = self._thrust_ratio
         out = fn()
         psi_t = out[:n].reshape(n_blocks, self.K)
         G_all = out[n : 5 * n].reshape(NU, n).T.reshape(n_blocks, self.K, NU)  # column-major Jacobian
@@ -278,6 +280,7 @@ class SafetyFilter:
         altitude: float | None = None,
         motor_thrusts: np.ndarray | None = None,
         speed_limit: float | None = None,
+        thrust_ratio: float = 1.0,
     ) -> FilterResult:
         """Filter one proposed action.
 
@@ -293,8 +296,12 @@ class SafetyFilter:
         :param speed_limit: the speed row's bound now [m/s] if below ``speed_max``
             (:meth:`OnboardEstimate.speed_limit`: what the brake stops within the range
             the camera sees); ``None``: ``speed_max``.
+        :param thrust_ratio: the motors' thrust per commanded newton over the published
+            vehicle's, per unit mass (:attr:`OnboardEstimate.thrust_ratio`; 1: the
+            published vehicle): the look-ahead's model and the brake's thrust use it.
         """
         cfg = self.config
+        self._thrust_ratio = float(thrust_ratio)
         u_l = np.asarray(proposal, dtype=float).reshape(NU)
         # NaN -> 0, then the bounds (+-inf -> +-1): np.nan_to_num and np.clip without their overhead.
         u_l = np.minimum(np.maximum(np.where(np.isnan(u_l), 0.0, u_l), -1.0), 1.0)
@@ -387,7 +394,7 @@ class SafetyFilter:
                 return np.clip(velocity.from_command(self.vehicle, (R_HR @ v_target_R, 0.0)), -1, 1).astype(np.float32)
             x = x.copy()
             x[V_RB] = x[V_RB] - v_target_R
-        a = np.asarray(self._brake_fn(x)).ravel()
+        a = np.asarray(self._brake_fn(x, self._thrust_ratio)).ravel()
         a = np.where(np.isfinite(a), a, 0.0)
         return np.clip(a, -1.0, 1.0).astype(np.float32)
 
