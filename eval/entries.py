@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 __all__ = [
     "BASELINES",
     "INTERFACE_KWARGS",
+    "STRESS_FOLDER",
     "Entry",
     "checkpoint_interface",
     "discover_policies",
@@ -37,6 +38,10 @@ class Entry:
     env_kwargs: dict = field(default_factory=dict)
 
 
+#: The folder under the checkpoints of the stress suite's learned adversaries (not board entries).
+STRESS_FOLDER = "stress"
+
+
 def discover_policies(checkpoints: str) -> list[Entry]:
     """``hunt``, ``hover``, ``random`` and every shipped checkpoint with a loader.
 
@@ -48,7 +53,8 @@ def discover_policies(checkpoints: str) -> list[Entry]:
     its cells are made with; a plain SB3 zip without metadata runs where an environment
     id appears in its path, else everywhere.  The intermediate checkpoints of a
     ``train.ppo`` run folder (``ppo_x/checkpoints/*.zip``) are not entries: its
-    ``model.zip`` is.
+    ``model.zip`` is.  Nothing under ``checkpoints/stress/`` (:data:`STRESS_FOLDER`: the
+    stress suite's learned adversaries, flown by ``eval.stress``) is an entry.
     Its interface keywords (:data:`INTERFACE_KWARGS`: action type, rates) are carried
     over; the task-defining ones are not: the board scores every policy on the same tasks.
     """
@@ -64,6 +70,8 @@ def discover_policies(checkpoints: str) -> list[Entry]:
         rel = os.path.relpath(path, checkpoints)
         parts = rel.split(os.sep)
         if len(parts) >= 3 and parts[-2] == "checkpoints":  # a run's intermediate checkpoints
+            continue
+        if parts[0] == STRESS_FOLDER:  # the stress suite's learned adversaries: not board entries
             continue
         prefix = next((leading(part) for part in (parts[0], parts[-1]) if leading(part) in policies.LOADERS), None)
         if prefix is None:

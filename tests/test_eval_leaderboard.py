@@ -133,6 +133,17 @@ def test_discovery_skips_a_runs_intermediate_checkpoints(tmp_path):
     assert specs == ["hunt", "hover", "random", f"ppo:{tmp_path / 'ppo_run' / 'model.zip'}"]
 
 
+def test_discovery_leaves_the_stress_suites_adversaries_off_the_board(tmp_path, capsys):
+    import shutil
+
+    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    source = os.path.join(here, "checkpoints", "ppo_ft_forest_ctbr", "model.zip")
+    (tmp_path / "stress" / "ppo_adversary").mkdir(parents=True)
+    shutil.copy(source, tmp_path / "stress" / "ppo_adversary" / "model.zip")
+    assert [e.spec for e in leaderboard.discover_policies(str(tmp_path))] == ["hunt", "hover", "random"]
+    assert capsys.readouterr().err == ""  # left out quietly, not "skipped"
+
+
 def test_discovery_skips_unknown_and_corrupt_zips(tmp_path, capsys):
     (tmp_path / "notes.zip").write_bytes(b"not a zip")
     (tmp_path / "bc_broken.zip").write_bytes(b"not a zip either")
