@@ -5,6 +5,7 @@ safety filter's QP.
 
     python -m policies.bench --json
     python -m policies.bench --student checkpoints/dagger_all_ctbr/model.zip --steps 400 --json
+    python -m policies.bench --realism field --json      # the filter's replay under field realism
 
 One process, torch single-threaded (``torch.set_num_threads(1)``).  The observations are
 those of one episode flown by the expert (``HuntForest-v0``, the student's action type),
@@ -109,9 +110,15 @@ def _student(path: str | None, env):
 
 
 def run(
-    student: str | None = DEFAULT_STUDENT, steps: int = 400, action_type: str | None = None, seed: int = 1_000_000
+    student: str | None = DEFAULT_STUDENT,
+    steps: int = 400,
+    action_type: str | None = None,
+    seed: int = 1_000_000,
+    realism: str = "ideal",
 ) -> dict:
-    """Run the benchmark (module docstring) and return its figures."""
+    """Run the benchmark (module docstring) and return its figures; the recorded flights
+    fly under the ``realism`` preset (``field``: the filter replays them with the
+    published latency, delay and bounds)."""
     import gymnasium as gym
     import torch as th
 
@@ -127,13 +134,13 @@ def run(
     # minimal-intervention target), and on the student's action type where that differs.
     replays = {}
     if action_type != "ctbr":
-        env = gym.make("HuntForest-v0", action_type="ctbr")
+        env = gym.make("HuntForest-v0", action_type="ctbr", realism=realism)
         try:
             ctbr_record, ctbr_actions, _ = _expert_flight(env, steps, seed)
             replays["ctbr"] = replay_filter(ctbr_record, ctbr_actions, env.unwrapped.published)
         finally:
             env.close()
-    env = gym.make("HuntForest-v0", action_type=action_type)
+    env = gym.make("HuntForest-v0", action_type=action_type, realism=realism)
     try:
         record, expert_actions, expert = _expert_flight(env, steps, seed)
         filtered = action_type in FILTERED_ACTION_TYPES
@@ -158,6 +165,7 @@ def run(
     s_med, s_p95 = _ms(t_infer)
     a_med, a_p95 = _ms(t_act)
     return {
+        "realism": realism,
         "student_infer_ms": s_med,
         "student_infer_p95_ms": s_p95,
         "student_eager_infer_ms": _ms(t_eager)[0] if t_eager else None,
@@ -362,10 +370,17 @@ class Args:
     """observations recorded and replayed"""
     action_type: str | None = None
     """thrusts, ctbr or velocity (default: the student's)"""
+    realism: str = "ideal"
+    """realism preset of the recorded flights (field: the filter replays them under the published latency,
+    delay and bounds)"""
     json: bool = False
     """print one JSON object"""
 
     def __post_init__(self):
+        from hunt_env.realism import PRESETS
+        from hunt_env.validation import check_choice
+
+        check_choice("--realism", self.realism, tuple(PRESETS))
         if self.action_type is not None:
             actions.action_type(self.action_type, what="--action-type")
         check_at_least("--steps", self.steps, 1)
@@ -373,7 +388,7 @@ class Args:
 
 def main(argv=None) -> dict:
     a = parse_args(Args, argv, description=__doc__.split("\n\n")[0], prog="python -m policies.bench")
-    out = run(a.student, a.steps, a.action_type)
+    out = run(a.student, a.steps, a.action_type, realism=a.realism)
     if a.json:
         print(json.dumps(out))
     else:

@@ -166,3 +166,11 @@ def test_the_thrust_ratio_reads_the_accelerometer_within_the_published_range():
     assert field.thrust_ratio == pytest.approx(hi)
     field.observe_thrust(accel, np.zeros(4), hover_state())  # no thrust: no reading
     assert field.thrust_ratio == pytest.approx(hi)
+
+
+def test_the_filter_bench_replays_under_a_realism_preset():
+    from policies import bench
+
+    assert bench.Args(realism="field").realism == "field"
+    with pytest.raises(ValueError, match="--realism"):
+        bench.Args(realism="lunar")
