@@ -135,3 +135,14 @@ def test_the_page_states_the_records_provenance(tmp_path):
     with open(os.path.join(out, "leaderboard.md")) as f:
         page = f.read()
     assert "Task versions: Forest 1, Traverse 1; filter versions: none worn; flown by hunt-gym 1.0.0" in page
+
+
+def test_the_summary_keeps_the_field_filters_version_apart():
+    from eval.leaderboard import provenance_summary
+
+    records = [
+        {"env": "HuntForest-v0", "env_kwargs": {"action_type": "ctbr", **kw}, "provenance": provenance(
+            "HuntForest-v0", {"action_type": "ctbr", **kw}, "hover", True)}  # fmt: skip
+        for kw in ({}, {"realism": "field"})
+    ]
+    assert provenance_summary(records)["filter_versions"] == {"ctbr (field)": 12, "ctbr (ideal)": 10}
