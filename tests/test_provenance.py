@@ -145,4 +145,4 @@ def test_the_summary_keeps_the_field_filters_version_apart():
             "HuntForest-v0", {"action_type": "ctbr", **kw}, "hover", True)}  # fmt: skip
         for kw in ({}, {"realism": "field"})
     ]
-    assert provenance_summary(records)["filter_versions"] == {"ctbr (field)": 12, "ctbr (ideal)": 10}
+    assert provenance_summary(records)["filter_versions"] == {"ctbr (field)": 13, "ctbr (ideal)": 10}

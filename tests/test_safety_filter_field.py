@@ -44,8 +44,8 @@ def test_published_bounds_are_the_presets_ranges_and_none_in_the_ideal_world():
 
 def test_filter_versions_part_the_ideal_world_from_the_field():
     assert filter_version("ctbr") == filter_version("ctbr", {"realism": "ideal"}) == 10
-    assert filter_version("thrusts", {"realism": "field"}) == 12
-    assert filter_version("ctbr", {"command_delay": 0.02}) == 12  # a knob alone publishes a delay
+    assert filter_version("thrusts", {"realism": "field"}) == 13
+    assert filter_version("ctbr", {"command_delay": 0.02}) == 13  # a knob alone publishes a delay
     assert not publishes_disturbance({"realism": "ideal", "depth_edge_rate": 0.5})  # perception only
 
 

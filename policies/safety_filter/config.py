@@ -54,8 +54,11 @@ FILTER_VERSIONS = {"thrusts": 10, "ctbr": 10, "velocity": 10}
 #: points and the odometry are brought to the estimate's time, and the distance rows
 #: carry the margins of the published mass, thrust, drag and wind bounds.  12: the thrust
 #: ratio from the accelerometer (``OnboardEstimate.observe_thrust``) in the model and the
-#: brake's thrust.
-FIELD_FILTER_VERSIONS = {"thrusts": 12, "ctbr": 12, "velocity": 12}
+#: brake's thrust.  13: each look-ahead block's value now carries its margin (inside the
+#: margin's band a row asks for recovery at the barrier rate, as inside ``r_safe``; with
+#: the margin only along the look-ahead the expert's field flight through the dense
+#: forest was infeasible at most steps).
+FIELD_FILTER_VERSIONS = {"thrusts": 13, "ctbr": 13, "velocity": 13}
 
 
 def publishes_disturbance(env_kwargs=None) -> bool:

@@ -444,12 +444,14 @@ def lookahead_function(
     :return: ``lookahead_cbf(x0[13], f0[4] (motor thrusts [N]), u[4], O_RO[3xK],
         r_safe, lam, ground[2] ([height above the ground, clearance] [m]),
         limits[4] ([cos(tilt_max), rate_max, lam_T, speed_max]), fov[4], margins[B]
-        (each block's robust margin [m], added to ``r_safe`` and to the ground clearance;
+        (each block's robust margin [m], added to ``r_safe`` and to the ground clearance,
+        in its rows along the look-ahead and in their value now;
         :mod:`policies.safety_filter.robust`), thrust_scale (the thrust ratio ``k`` of
         :func:`brake_motor_thrusts`; 1: the published vehicle)) ->
-        (rows_t[B*M], drows_t_du[B*M x 4], rows_0[(1 + n_T)*M], x_T[13])``: ``B = J + 1 +
+        (rows_t[B*M], drows_t_du[B*M x 4], rows_0[B*M], x_T[13])``: ``B = J + 1 +
         n_T`` blocks (``n_T = fn.n_terminal``, 1 or 2), row ``b M + k`` is row ``k`` of
-        block ``b``; ``rows_0`` the zero-order block, then the terminal ones, at ``x0``.
+        block ``b``; ``rows_0`` each block's rows at ``x0`` (zero-order, the terminal
+        blocks' own form), with the block's margin.
         The period's end and the check times are ``fn.check_times_s`` (J + 1,) [s].
     """
     actions.action_type(action_type)
@@ -482,9 +484,16 @@ def lookahead_function(
         m = margins[b]
         return (O, cfg.n_unseen, r + m, lam, ca.vertcat(ground[0], ground[1] + m), limits, fov)
 
-    rows_now = _barrier_rows(terms, x0, *args(), False, column_above=col)
-    rows_now += [r for a_T in terminal for r in _barrier_rows(terms, x0, *args(), True, a_T, column_above=col)]
-    psi_0 = ca.vertcat(*rows_now)
+    # Each block's value now, with the block's own margin (the robust barrier h - m, so
+    # that inside the margin's band the block asks for recovery at rate lam, as inside
+    # r_safe, instead of being infeasible): the zero-order rows for the period's end and
+    # the check times, each terminal block's own form for it.
+    rows_now = [_barrier_rows(terms, x0, *args(b), False, column_above=col) for b in range(len(states))]
+    rows_now.extend(
+        _barrier_rows(terms, x0, *args(len(states) + i), True, a_T, column_above=col)
+        for i, a_T in enumerate(terminal)
+    )
+    psi_0 = ca.vertcat(*[row for block in rows_now for row in block])
     blocks = [_barrier_rows(terms, xj, *args(b), False, column_above=col) for b, xj in enumerate(states)]
     blocks.extend(
         _barrier_rows(terms, states[-1], *args(len(states) + i), True, a_T, column_above=col)

@@ -119,16 +119,13 @@ class SafetyFilter:
             self._decays = np.exp(-cfg.cbf_rate * times)
             self._block_times = times
             self._no_margins = np.zeros(times.size)
-            # Each block's value now: the zero-order rows' (psi_0's first row), then each terminal block's own.
-            self._now_rows = np.concatenate(
-                [np.zeros(times.size - self._n_terminal, dtype=int), 1 + np.arange(self._n_terminal)]
-            )
         else:
             self._model = QuadrotorModel(vehicle)
         self.bounds = bounds or NO_DISTURBANCE
         self.inflight_s = check_at_least("SafetyFilter: inflight_s", inflight_s, 0.0)
         self._brake_fn = brake_function(vehicle, action_type, cfg)
         self._thrust_ratio = 1.0
+        self._end_margin = 0.0  # the look-ahead's margin at its end, this step [m]
         self._hover_thrusts = np.full(NU, vehicle.hover_thrust)
         self._weights = np.asarray(
             cfg.weights if cfg.weights is not None else DEFAULT_WEIGHTS[action_type], dtype=float
@@ -240,17 +237,18 @@ class SafetyFilter:
         inp[NX + NU : NX + 2 * NU] = proposal
         inp[NX + 2 * NU : m] = O.reshape(-1)
         inp[m : m + 12] = [cfg.r_safe, cfg.cbf_rate, *ground, *limits, *fov]
-        inp[m + 12 : -1] = self.margins(float(np.sqrt(x0[V_RB] @ x0[V_RB])))
+        margins = self.margins(float(np.sqrt(x0[V_RB] @ x0[V_RB])))
+        self._end_margin = float(margins[-1])
+        inp[m + 12 : -1] = margins
         inp[-1] = self._thrust_ratio
         out = fn()
         psi_t = out[:n].reshape(n_blocks, self.K)
         G_all = out[n : 5 * n].reshape(NU, n).T.reshape(n_blocks, self.K, NU)  # column-major Jacobian
         psi_0 = out[5 * n :]
-        # row(t_j) >= min(0, exp(-lam t_j) row(0)), the zero-order rows against their
-        # value now, each terminal block against its own value now; per row the time with least
+        # row(t_j) >= min(0, exp(-lam t_j) row(0)), each block against its own value now
+        # (zero-order or terminal, with its margin); per row the time with least
         # slack (in action-space distance) at the linearisation point becomes its row.
-        psi_0 = np.asarray(psi_0, dtype=float).reshape(1 + self._n_terminal, self.K)
-        now = psi_0[self._now_rows]
+        now = np.asarray(psi_0, dtype=float).reshape(n_blocks, self.K)  # each block's value now, its margin in it
         bound = np.minimum(self._decays[:, None] * now, 0.0)
         slack = psi_t - bound
         dist = slack / np.maximum(np.sqrt(np.add.reduce(G_all * G_all, axis=2)), 1e-12)
@@ -400,16 +398,18 @@ class SafetyFilter:
 
     def recovery_velocity(self, points_R: np.ndarray, is_real: np.ndarray) -> np.ndarray:
         """The brake's velocity [m/s] in R where no action is safe: ``recovery_speed``
-        horizontally away from the real points inside ``r_safe`` (each weighted by how far
-        inside it lies), zero where none is (or they balance).  Only the horizontal: the
+        horizontally away from the real points inside ``r_safe`` (and, under published bounds, the
+        look-ahead's end margin beyond it; each weighted by how far inside it lies), zero where none is
+        (or they balance).  Only the horizontal: the
         obstacles are trunks and walls, and the ground keeps its own row."""
         cfg = self.config
         P = np.asarray(points_R, dtype=float).reshape(self.n_points, 3)[np.asarray(is_real, dtype=bool).ravel()]
         d = np.linalg.norm(P, axis=1)
-        inside = (d < cfg.r_safe) & (d > 1e-6)
+        r = cfg.r_safe + self._end_margin  # inside the robust margin's band too: its rows ask for recovery there
+        inside = (d < r) & (d > 1e-6)
         if cfg.recovery_speed <= 0.0 or not inside.any():
             return np.zeros(3)
-        push = -(((cfg.r_safe - d[inside]) / (cfg.r_safe * d[inside]))[:, None] * P[inside]).sum(axis=0)
+        push = -(((r - d[inside]) / (r * d[inside]))[:, None] * P[inside]).sum(axis=0)
         push[2] = 0.0
         n = float(np.linalg.norm(push))
         return np.zeros(3) if n < 1e-9 else cfg.recovery_speed * push / n

@@ -17,7 +17,9 @@ of the published one, a drag within ``1 +- e_d`` of it and an airspeed off by th
 
 with ``a_T`` the thrust acceleration the phase commands (the action: up to full thrust;
 the brake: at most ``g / cos(brake_max_tilt)``), ``s`` the speed and ``w``, ``sigma_g`` the
-wind bound and gust intensity (three standard deviations of gust).  Over the commands
+wind bound and gust intensity (two standard deviations of gust).  The filter reads the
+thrust ratio from the accelerometer, so ``eps`` is that estimate's error
+(:data:`THRUST_RATIO_RESIDUAL`, 5 %), not the whole range's (20 % under ``FIELD``).  Over the commands
 in flight and the action's period (``t <= t_a``) the error is open loop,
 ``delta = a_err t^2 / 2``; under the brake, a velocity loop of gain ``k`` (the smaller of
 the brake's horizontal and vertical gains), the velocity error ``v_e`` left by the
@@ -41,17 +43,27 @@ from policies.safety_filter.config import SafetyFilterConfig
 __all__ = ["GUST_SIGMAS", "acceleration_error", "position_margins"]
 
 #: Gust standard deviations the wind bound adds to the mean wind.
-GUST_SIGMAS = 3.0
+GUST_SIGMAS = 2.0
+#: The thrust ratio's error once the filter reads it from the accelerometer
+#: (:meth:`policies.safety_filter.estimate.OnboardEstimate.observe_thrust`): the ratio
+#: the margins carry in place of the published range's (random thrusts under field
+#: realism read within 5 % of the drawn plant's).
+THRUST_RATIO_RESIDUAL = 0.05
 
 
-def acceleration_error(vehicle: VehicleParams, bounds: DisturbanceBounds, thrust_accel: float, speed: float) -> float:
+def acceleration_error(
+    vehicle: VehicleParams, bounds: DisturbanceBounds, thrust_accel: float, speed: float, adapted: bool = True
+) -> float:
     """The largest acceleration error [m/s^2] of the nominal model under ``bounds``
     (module docstring) at the thrust acceleration ``thrust_accel`` [m/s^2] and the speed
-    ``speed`` [m/s]."""
+    ``speed`` [m/s]; with ``adapted`` the thrust ratio is the filter's estimate, off by
+    at most :data:`THRUST_RATIO_RESIDUAL` (never more than the range's own ``eps``)."""
     if not bounds.any:
         return 0.0
     m_low = 1.0 - bounds.mass
     eps = (1.0 + bounds.thrust) / m_low - 1.0
+    if adapted:
+        eps = min(eps, THRUST_RATIO_RESIDUAL)
     d = max(vehicle.body_drag) / vehicle.mass
     d_max = d * (1.0 + bounds.drag) / m_low
     wind = bounds.wind_speed + GUST_SIGMAS * bounds.gust_intensity
