@@ -54,17 +54,20 @@ def test_margins_are_zero_without_bounds_and_grow_along_the_look_ahead():
     assert np.array_equal(position_margins(VEH, CFG, None, times, 0.02, 0.025, 5.0), np.zeros(4))
     m = position_margins(VEH, CFG, FIELD.bounds, times, 0.02, 0.025, 5.0)
     assert np.all(np.diff(m) > 0)
-    # By hand at t = 0.5 s: eps = 1.08 / 0.9 - 1 = 0.2; d = 0.35 / 1.2; wind 3 + 3 x 0.5 m/s.
+    # By hand at t = 0.5 s: the thrust ratio read to 5 % (the range alone: 1.08 / 0.9 - 1 =
+    # 0.2); d = 0.35 / 1.2; the wind 3 m/s + 2 x 0.5 m/s of gust.
     d = 0.35 / 1.2
-    wind_and_drag = d * 1.2 / 0.9 * 4.5 + 0.2 * d * 5.0
-    a_u = 0.2 * 4.0 * VEH.gravity + wind_and_drag
-    a_b = 0.2 * VEH.gravity / math.cos(CFG.brake_max_tilt) + wind_and_drag
+    wind_and_drag = d * 1.2 / 0.9 * 4.0 + 0.2 * d * 5.0
+    a_u = 0.05 * 4.0 * VEH.gravity + wind_and_drag
+    a_b = 0.05 * VEH.gravity / math.cos(CFG.brake_max_tilt) + wind_and_drag
     assert acceleration_error(VEH, FIELD.bounds, 4.0 * VEH.gravity, 5.0) == pytest.approx(a_u)
+    unadapted = acceleration_error(VEH, FIELD.bounds, 4.0 * VEH.gravity, 5.0, adapted=False)
+    assert unadapted == pytest.approx(a_u + 0.15 * 4.0 * VEH.gravity)
     k, t_a = 3.0, 0.045
     s = 0.5 + 0.025 - t_a
     decay = (1 - math.exp(-k * s)) / k
     assert m[-1] == pytest.approx(0.5 * a_u * t_a**2 + a_u * t_a * decay + a_b / k * (s - decay))
-    assert 0.4 < m[-1] < 0.5  # three quarters of r_safe at the end of the look-ahead, most of it the wind's
+    assert 0.2 < m[-1] < 0.3  # two fifths of r_safe at the end of the look-ahead, most of it the wind's
 
 
 def test_commands_in_flight_are_nothing_without_delay():
@@ -127,7 +130,7 @@ def test_the_field_filter_holds_full_thrust_that_flipped_the_nominal_one():
         safe = SafePolicy(policies.load("policies.adversaries:FullThrust", env), env)
         of = safe.observation_filter
         assert of.inflight.active and of.estimate.depth_age_s == pytest.approx(0.035)
-        assert of.safety_filter.margins(3.0)[-1] > 0.2
+        assert of.safety_filter.margins(3.0)[-1] > 0.15
         obs, _ = env.reset(seed=1000001)
         safe.reset(1000001)
         max_tilt = 0.0
