@@ -46,6 +46,7 @@ def test_filter_versions_part_the_ideal_world_from_the_field():
     assert filter_version("ctbr") == filter_version("ctbr", {"realism": "ideal"}) == 10
     assert filter_version("thrusts", {"realism": "field"}) == 13
     assert filter_version("ctbr", {"command_delay": 0.02}) == 13  # a knob alone publishes a delay
+    assert filter_version("velocity", {"realism": "field"}) == 14
     assert not publishes_disturbance({"realism": "ideal", "depth_edge_rate": 0.5})  # perception only
 
 
@@ -177,3 +178,17 @@ def test_the_filter_bench_replays_under_a_realism_preset():
     assert bench.Args(realism="field").realism == "field"
     with pytest.raises(ValueError, match="--realism"):
         bench.Args(realism="lunar")
+
+
+def test_the_velocity_brake_holds_a_weak_plant_level():
+    """The onboard velocity law on a plant k times as strong settles at -g (1/k - 1) / K_z;
+    the brake's vertical command offsets it, and is exactly zero for the published plant."""
+    from hunt_env.velocity_control import VELOCITY_CONTROL as vc
+    from policies.safety_filter.model import velocity_brake
+
+    assert np.array_equal(np.asarray(velocity_brake(VEH, 1.0)).ravel(), np.zeros(4))
+    k = 0.92 / 1.1
+    a = np.asarray(velocity_brake(VEH, k)).ravel()
+    v_c = a[2] * vc.max_velocity[2]
+    # steady state of a_z = g + K_z (v_c - v) on the plant: k a_z = g at v = 0
+    assert k * (VEH.gravity + vc.velocity_gain[2] * v_c) == pytest.approx(VEH.gravity)

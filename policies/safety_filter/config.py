@@ -58,7 +58,10 @@ FILTER_VERSIONS = {"thrusts": 10, "ctbr": 10, "velocity": 10}
 #: margin's band a row asks for recovery at the barrier rate, as inside ``r_safe``; with
 #: the margin only along the look-ahead the expert's field flight through the dense
 #: forest was infeasible at most steps).
-FIELD_FILTER_VERSIONS = {"thrusts": 13, "ctbr": 13, "velocity": 13}
+#: 14 (velocity only): its brake offsets the vertical command for the thrust ratio
+#: (``model.velocity_brake``): the onboard controller's proportional law sank on a weak
+#: plant under the zero-velocity brake until the vehicle struck the floor.
+FIELD_FILTER_VERSIONS = {"thrusts": 13, "ctbr": 13, "velocity": 14}
 
 
 def publishes_disturbance(env_kwargs=None) -> bool:

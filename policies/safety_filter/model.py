@@ -197,6 +197,18 @@ def onboard_velocity_loop(params: VehicleParams, x, a):
     return actions.ACTIONS["ctbr"].from_command(params, (collective, omega))
 
 
+def velocity_brake(params: VehicleParams, k=1.0):
+    """The brake of the ``velocity`` type, a normalised action: zero velocity, the vertical
+    command offset by ``g (1 / k - 1) / K_z`` (``K_z`` the onboard controller's vertical
+    gain, ``k`` the thrust ratio): the controller's proportional law on a plant ``k`` times
+    as strong settles at ``-g (1 / k - 1) / K_z`` (a weak plant sinks), and the offset
+    holds it level.  ``k = 1``: exactly zero."""
+    from hunt_env.velocity_control import VELOCITY_CONTROL as vc
+
+    v_z = params.gravity * (1.0 / k - 1.0) / vc.velocity_gain[2]
+    return ca.vertcat(0.0, 0.0, v_z / vc.max_velocity[2], 0.0)
+
+
 def brake_ctbr(params: VehicleParams, cfg: SafetyFilterConfig, x, k=1.0):
     """The brake's normalised ctbr action (unclipped) at state ``x`` (module docstring),
     its collective ``1 / k`` of the nominal one (``k``: :func:`brake_motor_thrusts`)."""
@@ -228,7 +240,7 @@ def brake_function(params: VehicleParams, action_type: str, config: SafetyFilter
     x = ca.SX.sym("x", NX)
     k = ca.SX.sym("k")
     if action_type == "velocity":  # zero velocity: the onboard controller brakes and holds
-        return ca.Function("brake", [x, k], [ca.DM.zeros(4) + 0 * x[0] + 0 * k], ["x", "k"], ["a"])
+        return ca.Function("brake", [x, k], [velocity_brake(params, k) + 0 * x[0]], ["x", "k"], ["a"])
     if action_type == "thrusts":
         a = actions.ACTIONS["thrusts"].from_command(params, brake_motor_thrusts(params, cfg, x, k))
     else:
@@ -284,9 +296,8 @@ def _predicted_states(
     the states at the end of the action's period and at the check times, and the times [s]."""
     xdot_action = _action_xdot(params, action_type, x0, u, k)
     if action_type == "velocity":
-        xdot_brake = _lagged(
-            params, lambda x: onboard_rate_loop(params, x, onboard_velocity_loop(params, x, ca.DM.zeros(4))), k
-        )
+        brake_u = velocity_brake(params, k)
+        xdot_brake = _lagged(params, lambda x: onboard_rate_loop(params, x, onboard_velocity_loop(params, x, brake_u)), k)
     elif action_type == "thrusts":
         xdot_brake = _lagged(params, lambda x: brake_motor_thrusts(params, cfg, x, k), k)
     else:

@@ -389,7 +389,9 @@ class SafetyFilter:
             if self.action_type == "velocity":
                 R_HR = heading_of(quat_to_rotmat(x[Q_RB]), NUMPY_OPS)
                 velocity = actions.ACTIONS["velocity"]
-                return np.clip(velocity.from_command(self.vehicle, (R_HR @ v_target_R, 0.0)), -1, 1).astype(np.float32)
+                a = velocity.from_command(self.vehicle, (R_HR @ v_target_R, 0.0))
+                a = a + np.asarray(self._brake_fn(x, self._thrust_ratio)).ravel()  # the brake's vertical offset
+                return np.clip(a, -1, 1).astype(np.float32)
             x = x.copy()
             x[V_RB] = x[V_RB] - v_target_R
         a = np.asarray(self._brake_fn(x, self._thrust_ratio)).ravel()
