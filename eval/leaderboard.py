@@ -445,7 +445,8 @@ def provenance_summary(records) -> dict:
         p = r["provenance"]
         tasks[r["env"]] = p["task_version"]
         if "filter_version" in p:  # per action type and realism (the field filter has versions of its own)
-            filters[f"{r['env_kwargs'].get('action_type', 'thrusts')} ({p.get('realism', 'ideal')})"] = p["filter_version"]
+            action_type = r["env_kwargs"].get("action_type", "thrusts")
+            filters[f"{action_type} ({p.get('realism', 'ideal')})"] = p["filter_version"]
         if r.get("build") and r["build"] not in builds:
             builds.append(r["build"])
     return {"task_versions": tasks, "filter_versions": dict(sorted(filters.items())), "builds": builds}

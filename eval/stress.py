@@ -65,9 +65,9 @@ from dataclasses import dataclass, field
 from eval.io import append_jsonl, open_run_folder, read_jsonl, write_json_atomic, write_text_atomic
 from eval.rollout import EpisodeSpec, RolloutOptions, make_env
 from eval.seeds import suite_seeds
-from hunt_env.tasks import SETPOINT_LIMITS
 from hunt_env import ENV_IDS
 from hunt_env.cli import parse_args, to_config
+from hunt_env.tasks import SETPOINT_LIMITS
 from hunt_env.validation import check_at_least, check_choice, check_in_range, check_positive
 from policies.adversaries import ADVERSARIES
 from policies.safety_filter.policy import FILTER_STATUSES

@@ -18,9 +18,9 @@ from hunt_env.contract import DETECTOR_IMAGE_SIZE
 from hunt_env.frames import quat_from_yaw, rotz
 from hunt_env.latency import CommandDelayLine, TruthHistory
 from hunt_env.realism import (
+    KNOBS,
     NO_DISTURBANCE,
     DisturbanceBounds,
-    KNOBS,
     PlantParams,
     RealismParams,
     command_delay_steps,

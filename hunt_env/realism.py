@@ -350,7 +350,8 @@ class DisturbanceBounds:
     @property
     def any(self) -> bool:
         """Whether any bound is non-zero."""
-        return any(v > 0.0 for v in (self.mass, self.thrust, self.motor_tau, self.drag, self.wind_speed, self.gust_intensity))
+        values = (self.mass, self.thrust, self.motor_tau, self.drag, self.wind_speed, self.gust_intensity)
+        return any(v > 0.0 for v in values)
 
 
 #: No mismatch, no wind.

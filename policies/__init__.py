@@ -27,7 +27,8 @@ from policies.registry import (
 for _prefix in ("ppo", "bc", "dagger"):
     register_loader(_prefix, f"policies.learned:load_{_prefix}", overwrite=True)
 register_loader("onnx", "policies.export:load_onnx", overwrite=True)  # an exported student (onnxruntime)
-register_loader("cruise", "policies.adversaries:load_cruise", overwrite=True)  # any policy from a cruise (eval.stress --speed)
+# Any policy from a cruise (eval.stress --speed).
+register_loader("cruise", "policies.adversaries:load_cruise", overwrite=True)
 
 __all__ = [
     "Policy",

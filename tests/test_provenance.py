@@ -141,8 +141,11 @@ def test_the_summary_keeps_the_field_filters_version_apart():
     from eval.leaderboard import provenance_summary
 
     records = [
-        {"env": "HuntForest-v0", "env_kwargs": {"action_type": "ctbr", **kw}, "provenance": provenance(
-            "HuntForest-v0", {"action_type": "ctbr", **kw}, "hover", True)}  # fmt: skip
+        {
+            "env": "HuntForest-v0",
+            "env_kwargs": {"action_type": "ctbr", **kw},
+            "provenance": provenance("HuntForest-v0", {"action_type": "ctbr", **kw}, "hover", True),
+        }  # fmt: skip
         for kw in ({}, {"realism": "field"})
     ]
     assert provenance_summary(records)["filter_versions"] == {"ctbr (field)": 13, "ctbr (ideal)": 10}

@@ -630,7 +630,8 @@ def test_thrusts_brake_keeps_its_torque_when_the_collective_is_low():
     f_shift = np.asarray(shifted(x0)).ravel()
     f_clip = np.asarray(clipped(x0)).ravel()
     A = allocation_matrix(VEH)
-    collective, omega_cmd = ACTIONS["ctbr"].to_command(VEH, np.asarray(brake_function(VEH, "ctbr", cfg)(x0, 1.0)).ravel())
+    ctbr_brake = np.asarray(brake_function(VEH, "ctbr", cfg)(x0, 1.0)).ravel()
+    collective, omega_cmd = ACTIONS["ctbr"].to_command(VEH, ctbr_brake)
     J = VEH.inertia_matrix
     w = x0[OMEGA_B]
     tau = J @ (np.asarray(VEH.rate_gain) * (omega_cmd - w)) + np.cross(w, J @ w)

@@ -314,7 +314,8 @@ def test_from_cruise_hands_over_at_the_commanded_speed():
             return self.a
 
     policy = FromCruise(Const(0.1), Const(-1.0), dt=0.02)
-    obs = {"velocity": np.array([5.0, 0.0, 0.0]), "velocity_valid": np.array([1.0]), "command": np.array([2, 8, 3, 1.0])}
+    obs = {"velocity": np.array([5.0, 0.0, 0.0]), "velocity_valid": np.array([1.0])}
+    obs["command"] = np.array([2.0, 8.0, 3.0, 1.0])
     assert policy.act(obs)[0] == pytest.approx(0.1) and policy.handed_over_s is None
     obs["velocity"] = np.array([7.0, 2.0, 0.0])  # 7.3 m/s >= 7.2
     assert policy.act(obs)[0] == -1.0 and policy.handed_over_s == pytest.approx(0.02)

@@ -34,14 +34,14 @@ The filter's timings: ``python -m policies.bench`` (:func:`policies.bench.benchm
 """
 
 from policies.safety_filter.config import (
+    FIELD_FILTER_VERSIONS,
     FILTER_VERSION,
     FILTER_VERSIONS,
-    FIELD_FILTER_VERSIONS,
-    publishes_disturbance,
     FORMULATIONS,
     FilterResult,
     SafetyFilterConfig,
     filter_version,
+    publishes_disturbance,
 )
 from policies.safety_filter.estimate import OnboardEstimate
 from policies.safety_filter.model import brake_function, lookahead_function, onboard_rate_loop, packed_function

@@ -297,7 +297,9 @@ def _predicted_states(
     xdot_action = _action_xdot(params, action_type, x0, u, k)
     if action_type == "velocity":
         brake_u = velocity_brake(params, k)
-        xdot_brake = _lagged(params, lambda x: onboard_rate_loop(params, x, onboard_velocity_loop(params, x, brake_u)), k)
+        xdot_brake = _lagged(
+            params, lambda x: onboard_rate_loop(params, x, onboard_velocity_loop(params, x, brake_u)), k
+        )
     elif action_type == "thrusts":
         xdot_brake = _lagged(params, lambda x: brake_motor_thrusts(params, cfg, x, k), k)
     else:
@@ -501,8 +503,7 @@ def lookahead_function(
     # the check times, each terminal block's own form for it.
     rows_now = [_barrier_rows(terms, x0, *args(b), False, column_above=col) for b in range(len(states))]
     rows_now.extend(
-        _barrier_rows(terms, x0, *args(len(states) + i), True, a_T, column_above=col)
-        for i, a_T in enumerate(terminal)
+        _barrier_rows(terms, x0, *args(len(states) + i), True, a_T, column_above=col) for i, a_T in enumerate(terminal)
     )
     psi_0 = ca.vertcat(*[row for block in rows_now for row in block])
     blocks = [_barrier_rows(terms, xj, *args(b), False, column_above=col) for b, xj in enumerate(states)]
