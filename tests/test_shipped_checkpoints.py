@@ -10,7 +10,7 @@ from conftest import assert_sb3_agrees
 
 import hunt_env
 import policies
-from eval.entries import discover_policies
+from eval.entries import STRESS_FOLDER, discover_policies
 from policies.learned import read_meta
 
 HERE = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -39,8 +39,29 @@ def test_the_shipped_set_is_one_folder_per_policy():
         assert entry.env_kwargs == interface, name
         folder = os.path.join(HERE, "checkpoints", name)
         assert {"model.zip", "config.json", "README.md"} <= set(os.listdir(folder)), name
-    # nothing but the shipped folders (and no loose zip) under checkpoints/
-    assert sorted(os.listdir(os.path.join(HERE, "checkpoints"))) == sorted(SHIPPED_SET)
+    # nothing but the shipped folders and the stress suite's (no loose zip) under checkpoints/
+    assert sorted(os.listdir(os.path.join(HERE, "checkpoints"))) == sorted([*SHIPPED_SET, STRESS_FOLDER])
+    assert sorted(os.listdir(os.path.join(HERE, "checkpoints", STRESS_FOLDER))) == sorted(STRESS_SET)
+
+
+#: The stress suite's learned adversaries (not board entries).
+STRESS_SET = ("adversary_forest_thrusts",)
+
+
+@pytest.mark.parametrize("name", STRESS_SET)
+def test_the_stress_adversaries_fly_as_sb3_loads_them(name):
+    from stable_baselines3 import PPO
+
+    folder = os.path.join(HERE, "checkpoints", STRESS_FOLDER, name)
+    assert {"model.zip", "config.json", "README.md", "learning_curve.png"} <= set(os.listdir(folder))
+    path = os.path.join(folder, "model.zip")
+    meta = read_meta(path)
+    env = gym.make(meta["env_id"], time_limit=2.0, action_type=meta["action_type"], realism="field")
+    try:
+        ours = policies.load(f"ppo:{path}", env)
+        assert assert_sb3_agrees(ours, PPO.load(path, device="cpu"), env, seed=1_000_001, steps=30) >= 1
+    finally:
+        env.close()
 
 
 @pytest.mark.parametrize("entry", SHIPPED, ids=lambda e: os.path.relpath(e.spec.partition(":")[2], HERE))
