@@ -348,6 +348,12 @@ class DisturbanceBounds:
         check_in_range("DisturbanceBounds.gust_intensity", self.gust_intensity, 0.0, MAX_GUST_INTENSITY, unit="m/s")
 
     @property
+    def thrust_ratio_range(self) -> tuple[float, float]:
+        """The range of the thrust per commanded newton over the published vehicle's, per
+        unit mass: ``((1 - thrust) / (1 + mass), (1 + thrust) / (1 - mass))``."""
+        return (1.0 - self.thrust) / (1.0 + self.mass), (1.0 + self.thrust) / (1.0 - self.mass)
+
+    @property
     def any(self) -> bool:
         """Whether any bound is non-zero."""
         values = (self.mass, self.thrust, self.motor_tau, self.drag, self.wind_speed, self.gust_intensity)

@@ -123,16 +123,19 @@ class CommandsInFlight:
         tau = float(self.vehicle.motor_time_constant)
         return f_cmd + (f_start - f_cmd) * math.exp(-max(into, 0.0) / tau)
 
-    def predict(self, x0: np.ndarray, motors: np.ndarray, thrust_ratio: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    def predict(
+        self, x0: np.ndarray, motors: np.ndarray, thrust_ratio: float = 1.0, start_motors: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """``(x, f)``: the state (13,) and the motor thrusts (4,) [N] when the command
         given now arrives, from the estimate ``x0`` (of ``t - lead``), the motors giving
         ``thrust_ratio`` of their nominal thrust per unit mass; ``(x0, motors)`` themselves
-        when inactive.  Positions are relative to the body at ``t - lead``."""
+        when inactive.  ``start_motors``: :meth:`motors_at_estimate`, where the caller has
+        it.  Positions are relative to the body at ``t - lead``."""
         if not self.segments:
             return x0, motors
         fn = self._fn
         fn.inp[:NX] = x0
-        fn.inp[NX : NX + NU] = self.motors_at_estimate()
+        fn.inp[NX : NX + NU] = self.motors_at_estimate() if start_motors is None else start_motors
         fn.inp[NX + NU : -1] = np.concatenate([self._command(j)[0] for j, _ in self.segments])
         fn.inp[-1] = thrust_ratio
         out = np.array(fn(), dtype=float)

@@ -133,8 +133,7 @@ class OnboardEstimate:
         self.depth_age_s = max(float(lat.get("depth", 0.0)) - lead, 0.0)
         self.odometry_age_s = max(float(lat.get("odometry", 0.0)) - lead, 0.0)
         # The thrust ratio's published range (mass and thrust mismatch): [1, 1] without bounds.
-        e_m, e_T = (0.0, 0.0) if bounds is None else (float(bounds.mass), float(bounds.thrust))
-        self.thrust_ratio_range = ((1.0 - e_T) / (1.0 + e_m), (1.0 + e_T) / (1.0 - e_m))
+        self.thrust_ratio_range = (1.0, 1.0) if bounds is None else bounds.thrust_ratio_range
         self.dt = float(dt)
         self.config = config
         self.vehicle = vehicle or VehicleParams()

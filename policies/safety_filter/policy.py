@@ -127,7 +127,7 @@ class ObservationFilter:
         then = self.inflight.motors_at_estimate() if self.inflight.active else motors
         k = est.observe_thrust(observation.get("accel"), then, x0)
         if self.inflight.active:  # the state the command given now meets, about the body then
-            x0, motors = self.inflight.predict(x0, motors, k)
+            x0, motors = self.inflight.predict(x0, motors, k, start_motors=then)
             x0, shift = CommandsInFlight.recentred(x0)
             points = points - shift
             altitude = None if altitude is None else altitude + float(shift[2])

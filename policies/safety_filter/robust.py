@@ -61,7 +61,7 @@ def acceleration_error(
     if not bounds.any:
         return 0.0
     m_low = 1.0 - bounds.mass
-    eps = (1.0 + bounds.thrust) / m_low - 1.0
+    eps = bounds.thrust_ratio_range[1] - 1.0
     if adapted:
         eps = min(eps, THRUST_RATIO_RESIDUAL)
     d = max(vehicle.body_drag) / vehicle.mass
