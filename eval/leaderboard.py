@@ -438,15 +438,20 @@ def _run_missing(args: Args, specs: dict[str, EpisodeSpec], board_cells: int) ->
 def provenance_summary(records) -> dict:
     """What a board's records were flown under: the task and filter versions and the
     builds (package version, commit) that flew them."""
+    from policies.safety_filter import long_period
+
     tasks: dict[str, int] = {}
     filters: dict[str, int] = {}
     builds = []
     for r in records:
         p = r["provenance"]
         tasks[r["env"]] = p["task_version"]
-        if "filter_version" in p:  # per action type and realism (the field filter has versions of its own)
+        if "filter_version" in p:  # per action type, realism and long control period (each has versions of its own)
             action_type = r["env_kwargs"].get("action_type", "thrusts")
-            filters[f"{action_type} ({p.get('realism', 'ideal')})"] = p["filter_version"]
+            regime = p.get("realism", "ideal")
+            if long_period(r["env_kwargs"]):
+                regime += f", {p['rates']['ctrl_freq']:g} Hz"
+            filters[f"{action_type} ({regime})"] = p["filter_version"]
         if r.get("build") and r["build"] not in builds:
             builds.append(r["build"])
     return {"task_versions": tasks, "filter_versions": dict(sorted(filters.items())), "builds": builds}

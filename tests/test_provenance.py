@@ -137,7 +137,7 @@ def test_the_page_states_the_records_provenance(tmp_path):
     assert "Task versions: Forest 1, Traverse 1; filter versions: none worn; flown by hunt-gym 1.0.0" in page
 
 
-def test_the_summary_keeps_the_field_filters_version_apart():
+def test_the_summary_keeps_the_field_and_low_rate_filters_versions_apart():
     from eval.leaderboard import provenance_summary
 
     records = [
@@ -146,6 +146,11 @@ def test_the_summary_keeps_the_field_filters_version_apart():
             "env_kwargs": {"action_type": "ctbr", **kw},
             "provenance": provenance("HuntForest-v0", {"action_type": "ctbr", **kw}, "hover", True),
         }  # fmt: skip
-        for kw in ({}, {"realism": "field"})
+        for kw in ({}, {"realism": "field"}, {"ctrl_freq": 10}, {"ctrl_freq": 10, "realism": "field"})
     ]
-    assert provenance_summary(records)["filter_versions"] == {"ctbr (field)": 13, "ctbr (ideal)": 10}
+    assert provenance_summary(records)["filter_versions"] == {
+        "ctbr (field)": 14,
+        "ctbr (field, 10 Hz)": 15,
+        "ctbr (ideal)": 10,
+        "ctbr (ideal, 10 Hz)": 11,
+    }

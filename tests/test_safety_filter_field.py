@@ -44,9 +44,9 @@ def test_published_bounds_are_the_presets_ranges_and_none_in_the_ideal_world():
 
 def test_filter_versions_part_the_ideal_world_from_the_field():
     assert filter_version("ctbr") == filter_version("ctbr", {"realism": "ideal"}) == 10
-    assert filter_version("thrusts", {"realism": "field"}) == 13
-    assert filter_version("ctbr", {"command_delay": 0.02}) == 13  # a knob alone publishes a delay
-    assert filter_version("velocity", {"realism": "field"}) == 14
+    assert filter_version("thrusts", {"realism": "field"}) == 14
+    assert filter_version("ctbr", {"command_delay": 0.02}) == 14  # a knob alone publishes a delay
+    assert filter_version("velocity", {"realism": "field"}) == 16
     assert not publishes_disturbance({"realism": "ideal", "depth_edge_rate": 0.5})  # perception only
 
 
@@ -147,14 +147,15 @@ def test_the_field_filter_holds_full_thrust_that_flipped_the_nominal_one():
         env.close()
 
 
-def test_the_thrust_ratio_reads_the_accelerometer_within_the_published_range():
+@pytest.mark.parametrize("action_type", ["thrusts", "ctbr", "velocity"])
+def test_the_thrust_ratio_reads_the_accelerometer_within_the_published_range(action_type):
     """A vehicle 10 % heavier with 8 % weaker motors hovering on the nominal hover thrust
     reads a specific force of 0.92 / 1.1 of g: the ratio settles there; without bounds it
-    stays exactly 1; it never leaves the published range."""
+    stays exactly 1; it never leaves the published range.  Every action type reads it."""
     from policies.safety_filter.estimate import THRUST_RATIO_TIME_S, OnboardEstimate
 
-    field = OnboardEstimate(None, 0.02, CFG, VEH, "thrusts", FIELD.latencies, FIELD.bounds)
-    ideal = OnboardEstimate(None, 0.02, CFG, VEH, "thrusts")
+    field = OnboardEstimate(None, 0.02, CFG, VEH, action_type, FIELD.latencies, FIELD.bounds)
+    ideal = OnboardEstimate(None, 0.02, CFG, VEH, action_type)
     lo, hi = field.thrust_ratio_range
     assert (lo, hi) == pytest.approx((0.92 / 1.1, 1.08 / 0.9)) and ideal.thrust_ratio_range == (1.0, 1.0)
     motors = np.full(4, VEH.hover_thrust)
@@ -192,3 +193,126 @@ def test_the_velocity_brake_holds_a_weak_plant_level():
     v_c = a[2] * vc.max_velocity[2]
     # steady state of a_z = g + K_z (v_c - v) on the plant: k a_z = g at v = 0
     assert k * (VEH.gravity + vc.velocity_gain[2] * v_c) == pytest.approx(VEH.gravity)
+
+
+class _Dive(policies.PolicyBase):
+    """Down at the velocity type's full vertical speed, every step."""
+
+    def act(self, observation):
+        return np.array([0.0, 0.0, -1.0, 0.0], dtype=np.float32)
+
+
+@pytest.mark.parametrize("reads_thrust", [True, False])
+def test_the_velocity_filter_holds_a_weak_plant_off_the_floor(reads_thrust, monkeypatch):
+    """Train seed 6 of HuntTraverse-v0 under field realism draws a plant of thrust ratio
+    0.87.  The filter stops a policy diving at full vertical speed; its brake, the onboard
+    velocity law at zero velocity, settles at a sink unless its vertical command is offset
+    for the ratio the accelerometer reads.  Read as 1 (the velocity type's filter before
+    field version 15), the vehicle sinks to the floor within 8 s."""
+    from policies.safety_filter.estimate import OnboardEstimate
+
+    if not reads_thrust:
+        monkeypatch.setattr(OnboardEstimate, "observe_thrust", lambda self, accel, motors, x0: 1.0)
+    env = gym.make("HuntTraverse-v0", action_type="velocity", realism="field", time_limit=8.0)
+    safe = SafePolicy(_Dive(), env)
+    obs, info = env.reset(seed=6)
+    safe.reset(6)
+    drawn = info["realism"]["thrust_scale"] * VEH.mass / info["realism"]["mass"]
+    assert drawn == pytest.approx(0.873, abs=0.001)
+    lowest = math.inf
+    terminated = truncated = False
+    while not (terminated or truncated):
+        obs, _, terminated, truncated, info = env.step(safe.act(obs))
+        lowest = min(lowest, float(env.unwrapped._state.p_WB[2]))
+    env.close()
+    if reads_thrust:
+        assert info["termination"] == "timeout" and lowest > 0.5
+        assert safe.estimate.thrust_ratio == pytest.approx(drawn, abs=0.05)
+    else:
+        assert info["termination"] == "floor"
+
+
+def test_longer_control_periods_take_more_linearisations_and_versions_of_their_own():
+    """Up to a 25 ms period the filter linearises at most twice a step (the recorded
+    version-10 filter); at 10 Hz ten times, with versions of its own, ideal and field."""
+    from policies.safety_filter import (
+        FIELD_FILTER_VERSIONS,
+        FIELD_LONG_PERIOD_FILTER_VERSIONS,
+        FILTER_VERSIONS,
+        LONG_PERIOD_FILTER_VERSIONS,
+        SafetyFilter,
+        long_period,
+        sqp_linearisations,
+    )
+    from policies.safety_filter.model import hold_steps
+
+    assert [sqp_linearisations(2, 1.0 / f) for f in (500, 200, 50, 40, 30, 10)] == [2, 2, 2, 2, 4, 10]
+    assert [hold_steps(1.0 / f) for f in (200, 50, 40, 10)] == [1, 1, 1, 5]
+    assert not long_period({}) and not long_period({"ctrl_freq": 200}) and long_period({"ctrl_freq": 10})
+    assert SafetyFilter(VEH, "ctbr", CFG, 0.1).sqp_iterations == 10
+    assert SafetyFilter(VEH, "ctbr", CFG, 0.02).sqp_iterations == CFG.sqp_iterations == 2
+    assert filter_version("ctbr", {"ctrl_freq": 50}) == FILTER_VERSIONS["ctbr"] == 10
+    assert filter_version("ctbr", {"ctrl_freq": 10}) == LONG_PERIOD_FILTER_VERSIONS["ctbr"]
+    assert filter_version("ctbr", {"ctrl_freq": 10, "realism": "field"}) == FIELD_LONG_PERIOD_FILTER_VERSIONS["ctbr"]
+    versions = (10, LONG_PERIOD_FILTER_VERSIONS["ctbr"], FIELD_LONG_PERIOD_FILTER_VERSIONS["ctbr"])
+    assert len({*versions, FIELD_FILTER_VERSIONS["ctbr"]}) == 4
+
+
+@pytest.mark.parametrize("linearisations", [None, 2])
+def test_at_10_hz_the_filter_holds_zero_thrust_off_the_floor(linearisations):
+    """At 10 Hz the look-ahead flies the action and the brake held for the 100 ms period,
+    linearises up to ten times and brakes where the rows at its solution miss.  Zero
+    thrust through ``ctbr`` on train seed 0 of HuntTraverse-v0: no crash in 10 s; with
+    two linearisations and no check of the solution, the vehicle strikes the floor."""
+    from policies.adversaries import ZeroThrust
+
+    env = gym.make("HuntTraverse-v0", action_type="ctbr", ctrl_freq=10, depth_rate=10, time_limit=10.0)
+    safe = SafePolicy(ZeroThrust.for_env(env), env)
+    assert safe.filter.sqp_iterations == 10
+    if linearisations is not None:
+        safe.filter.sqp_iterations = linearisations
+    obs, _ = env.reset(seed=0)
+    safe.reset(0)
+    terminated = truncated = False
+    while not (terminated or truncated):
+        obs, _, terminated, truncated, info = env.step(safe.act(obs))
+    env.close()
+    if linearisations is None:
+        assert info["termination"] in ("timeout", "out_of_bounds")
+    else:
+        assert info["termination"] == "floor"
+
+
+def test_the_field_brake_climbs_back_to_the_ground_clearance():
+    """Under published bounds the brake's target velocity climbs at ``recovery_speed``
+    while the body is below the ground clearance (a velocity loop with a residual thrust
+    error sinks steadily and never climbs back); above it, without an altitude, and in
+    the ideal world it is zero."""
+    from policies.safety_filter import SafetyFilter
+
+    field = SafetyFilter(VEH, "ctbr", CFG, 0.02, bounds=FIELD.bounds)
+    ideal = SafetyFilter(VEH, "ctbr", CFG, 0.02)
+    below, above = CFG.ground_clearance - 0.4, CFG.ground_clearance + 1.0
+    assert field.climb_velocity(below) == CFG.recovery_speed > 0.0
+    assert field.climb_velocity(above) == field.climb_velocity(None) == 0.0
+    assert ideal.climb_velocity(below) == 0.0
+    hover = field.brake_action(hover_state())
+    climb = field.brake_action(hover_state(), np.array([0.0, 0.0, field.climb_velocity(below)]))
+    assert climb[0] > hover[0] and np.allclose(climb[1:], hover[1:], atol=1e-6)
+
+
+def test_zero_thrust_from_a_cruise_under_field_stays_off_the_floor():
+    """Train seed 0 of HuntForest-v0 under field realism, zero thrust through ``ctbr``
+    after a cruise at 8 m/s: the brake's thrust ratio reads 2 % high, and its velocity
+    loop alone sank to the floor 8 s into the brake (field version 13)."""
+    env = gym.make("HuntForest-v0", action_type="ctbr", realism="field", speed=8.0, time_limit=16.0)
+    safe = SafePolicy(policies.load("cruise:policies.adversaries:ZeroThrust", env), env)
+    obs, _ = env.reset(seed=0)
+    safe.reset(0)
+    lowest = math.inf
+    terminated = truncated = False
+    while not (terminated or truncated):
+        obs, _, terminated, truncated, info = env.step(safe.act(obs))
+        lowest = min(lowest, float(env.unwrapped._state.p_WB[2]))
+    env.close()
+    assert info["termination"] == "timeout" and lowest > 0.5

@@ -35,13 +35,17 @@ The filter's timings: ``python -m policies.bench`` (:func:`policies.bench.benchm
 
 from policies.safety_filter.config import (
     FIELD_FILTER_VERSIONS,
+    FIELD_LONG_PERIOD_FILTER_VERSIONS,
     FILTER_VERSION,
     FILTER_VERSIONS,
     FORMULATIONS,
+    LONG_PERIOD_FILTER_VERSIONS,
     FilterResult,
     SafetyFilterConfig,
     filter_version,
+    long_period,
     publishes_disturbance,
+    sqp_linearisations,
 )
 from policies.safety_filter.estimate import OnboardEstimate
 from policies.safety_filter.model import brake_function, lookahead_function, onboard_rate_loop, packed_function
@@ -55,6 +59,10 @@ __all__ = [
     "FIELD_FILTER_VERSIONS",
     "publishes_disturbance",
     "filter_version",
+    "long_period",
+    "sqp_linearisations",
+    "LONG_PERIOD_FILTER_VERSIONS",
+    "FIELD_LONG_PERIOD_FILTER_VERSIONS",
     "FORMULATIONS",
     "SafetyFilterConfig",
     "FilterResult",

@@ -12,6 +12,11 @@ __all__ = [
     "FILTER_VERSION",
     "FILTER_VERSIONS",
     "FIELD_FILTER_VERSIONS",
+    "LONG_PERIOD_FILTER_VERSIONS",
+    "FIELD_LONG_PERIOD_FILTER_VERSIONS",
+    "SQP_HOLD_S",
+    "sqp_linearisations",
+    "long_period",
     "publishes_disturbance",
     "filter_version",
     "FORMULATIONS",
@@ -61,7 +66,36 @@ FILTER_VERSIONS = {"thrusts": 10, "ctbr": 10, "velocity": 10}
 #: 14 (velocity only): its brake offsets the vertical command for the thrust ratio
 #: (``model.velocity_brake``): the onboard controller's proportional law sank on a weak
 #: plant under the zero-velocity brake until the vehicle struck the floor.
-FIELD_FILTER_VERSIONS = {"thrusts": 13, "ctbr": 13, "velocity": 14}
+#: 15 (velocity only): the thrust ratio is read for the velocity type too (its motors are
+#: the onboard controller's law on the observation, which the filter replays); read as 1,
+#: the brake's vertical offset was zero and the vehicle still sank to the floor.
+#: 14 (16 velocity): where no action is safe and the body is below the ground clearance
+#: (and the look-ahead's end margin), the brake climbs at ``recovery_speed``: the thrust
+#: ratio's residual error left the brake's velocity loop a steady sink, which no velocity
+#: loop climbs back from (zero thrust from a cruise struck the floor 8 s into the brake).
+FIELD_FILTER_VERSIONS = {"thrusts": 14, "ctbr": 14, "velocity": 16}
+#: The versions at control periods long enough to take more than one hold step
+#: (:func:`sqp_linearisations`; below 40 Hz).  11: the look-ahead flies the action and
+#: the brake as the vehicle does, each held for the control period (the brake's command
+#: computed at the start of each period, RK4 steps of :data:`SQP_HOLD_S` inside: one
+#: RK4 step of 100 ms through the 30 ms motor lag is beyond RK4's stability); the filter
+#: linearises up to ``sqp_iterations`` times per :data:`SQP_HOLD_S` of the hold and brakes
+#: where the rows at its solution miss by more than ``sqp_tol`` (at 10 Hz, two
+#: linearisations of a one-step prediction and a continuous brake let the stress
+#: suite's adversaries and PPO flip and strike the floor through the filter).
+LONG_PERIOD_FILTER_VERSIONS = {"thrusts": 11, "ctbr": 11, "velocity": 11}
+#: The same where the environment publishes a latency, a delay or bounds.
+FIELD_LONG_PERIOD_FILTER_VERSIONS = {"thrusts": 15, "ctbr": 15, "velocity": 17}
+#: The hold [s] each ``sqp_iterations`` linearisations cover: an action held longer is
+#: linearised proportionally more often (a rate held 100 ms turns five times as far as at
+#: 20 ms, and the rows' error in the action grows with it).
+SQP_HOLD_S = 0.02
+
+
+def sqp_linearisations(sqp_iterations: int, period_s: float) -> int:
+    """The most linearisations a filter step takes: ``sqp_iterations`` per
+    :data:`SQP_HOLD_S` of the control period ``period_s`` [s] (at least ``sqp_iterations``)."""
+    return int(sqp_iterations) * max(1, round(float(period_s) / SQP_HOLD_S))
 
 
 def publishes_disturbance(env_kwargs=None) -> bool:
@@ -74,13 +108,31 @@ def publishes_disturbance(env_kwargs=None) -> bool:
     return r.max_latency > 0.0 or r.command_delay > 0.0 or r.bounds.any
 
 
+def long_period(env_kwargs=None) -> bool:
+    """Whether an environment of the keywords ``env_kwargs`` controls at a period long
+    enough to take more linearisations a step (:func:`sqp_linearisations`)."""
+    from hunt_env.env import DEFAULT_CTRL_FREQ
+
+    freq = float(dict(env_kwargs or {}).get("ctrl_freq", DEFAULT_CTRL_FREQ))
+    return sqp_linearisations(1, 1.0 / freq) > 1
+
+
 def filter_version(action_type: str, env_kwargs=None) -> int:
     """The filter version of the action type ``action_type`` in an environment of the
     keywords ``env_kwargs``: :data:`FIELD_FILTER_VERSIONS` where it publishes a latency,
-    a delay or bounds (:func:`publishes_disturbance`), else :data:`FILTER_VERSIONS`."""
+    a delay or bounds (:func:`publishes_disturbance`), else :data:`FILTER_VERSIONS`; at a
+    long control period (:func:`long_period`) :data:`FIELD_LONG_PERIOD_FILTER_VERSIONS`
+    and :data:`LONG_PERIOD_FILTER_VERSIONS` instead."""
     if action_type not in FILTER_VERSIONS:
         raise ValueError(f"no safety filter version for action type {action_type!r}; known: {tuple(FILTER_VERSIONS)}")
-    return (FIELD_FILTER_VERSIONS if publishes_disturbance(env_kwargs) else FILTER_VERSIONS)[action_type]
+    field, long = publishes_disturbance(env_kwargs), long_period(env_kwargs)
+    versions = {
+        (False, False): FILTER_VERSIONS,
+        (True, False): FIELD_FILTER_VERSIONS,
+        (False, True): LONG_PERIOD_FILTER_VERSIONS,
+        (True, True): FIELD_LONG_PERIOD_FILTER_VERSIONS,
+    }[field, long]
+    return versions[action_type]
 
 
 FORMULATIONS = ("lookahead", "instant")
@@ -228,9 +280,14 @@ class SafetyFilterConfig:
         by distance.
     :param weights: QP cost ``sum_i w_i (u_i - u_l,i)^2``; ``None``: 10 on the ctbr
         collective (a unit is 2 g), 1 elsewhere.
-    :param sqp_iterations: linearisations per step: a step larger than
-        ``relinearise_change`` is re-linearised at the solution and solved again.
+    :param sqp_iterations: linearisations per step (per :data:`SQP_HOLD_S` of the control
+        period: :func:`sqp_linearisations`): a step larger than ``relinearise_change`` is
+        re-linearised at the solution and solved again, until the rows linearised at the
+        solution hold.
     :param relinearise_change: see ``sqp_iterations`` (normalised units).
+    :param sqp_tol: at control periods longer than :data:`SQP_HOLD_S` allows one pair of
+        linearisations, how far (in normalised action units) the rows linearised at the
+        solution may miss before the filter brakes instead.
     :param change_tol: an action change above this (2-norm, normalised units) counts as
         an intervention.
     :param residual_tol: largest accepted constraint violation of a returned solution,
@@ -292,6 +349,7 @@ class SafetyFilterConfig:
     weights: tuple[float, float, float, float] | None = None
     sqp_iterations: int = 2
     relinearise_change: float = 0.1
+    sqp_tol: float = 0.01
     change_tol: float = 1e-6
     residual_tol: float = 1e-6
     margin: float = 1e-5
@@ -329,6 +387,7 @@ class SafetyFilterConfig:
             "brake_max_rate",
             "terminal_rate",
             "canopy_layer",
+            "sqp_tol",
         ):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):

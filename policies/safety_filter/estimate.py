@@ -284,9 +284,11 @@ class OnboardEstimate:
         with some thrust (a quarter of the weight at least) gives a reading, smoothed over
         :data:`THRUST_RATIO_TIME_S` and clipped to the published range
         (:attr:`thrust_ratio_range`, from the mass and thrust bounds).  Without bounds the
-        range is ``[1, 1]`` and ``k`` stays exactly 1."""
+        range is ``[1, 1]`` and ``k`` stays exactly 1.  For the ``velocity`` type the
+        motors are the onboard controller's law replayed on the estimate
+        (:meth:`applied`)."""
         lo, hi = self.thrust_ratio_range
-        if not hi > lo or accel is None or not self._thrust_command:
+        if not hi > lo or accel is None:
             return self.thrust_ratio
         a = np.asarray(accel, dtype=float).reshape(3)
         veh = self.vehicle

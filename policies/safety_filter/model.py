@@ -239,12 +239,9 @@ def brake_function(params: VehicleParams, action_type: str, config: SafetyFilter
     cfg = config or SafetyFilterConfig()
     x = ca.SX.sym("x", NX)
     k = ca.SX.sym("k")
+    a = _brake_action(params, action_type, cfg, x, k)
     if action_type == "velocity":  # zero velocity: the onboard controller brakes and holds
-        return ca.Function("brake", [x, k], [velocity_brake(params, k) + 0 * x[0]], ["x", "k"], ["a"])
-    if action_type == "thrusts":
-        a = actions.ACTIONS["thrusts"].from_command(params, brake_motor_thrusts(params, cfg, x, k))
-    else:
-        a = brake_ctbr(params, cfg, x, k)
+        a = a + 0 * x[0]
     return ca.Function("brake", [x, k], [a], ["x", "k"], ["a"])
 
 
@@ -305,20 +302,55 @@ def _predicted_states(
     else:
         xdot_brake = _lagged(params, lambda x: onboard_rate_loop(params, x, brake_ctbr(params, cfg, x, k)), k)
 
-    n = int(cfg.lookahead_steps)
-    J = min(int(cfg.check_points), n)
-    h = (float(cfg.lookahead_s) - period_s) / n
-    ends = sorted({int(round((j + 1) * n / J)) for j in range(J)})
-    xm = _rk4(ca.vertcat(x0, f0), xdot_action, period_s, 1)
+    holds = hold_steps(period_s)
+    xm = _rk4(ca.vertcat(x0, f0), xdot_action, period_s, holds)
     # The state the action itself leaves is checked too: within one period a motor
     # command can add ~4 rad/s, which the brake would undo by the next check time.
-    states, times, done = [xm[:NX]], [period_s], 0
+    states, times = [xm[:NX]], [period_s]
+    rest = float(cfg.lookahead_s) - period_s
+    if holds > 1:
+        # A long period: the brake flies as the vehicle flies it, its command computed at
+        # the start of each period and held (RK4 steps of SQP_HOLD_S inside), checked at
+        # the end of each period.
+        n_periods = max(1, round(rest / period_s))
+        for p in range(n_periods):
+            x_hold = xm[:NX]
+            held = ca.fmin(ca.fmax(_brake_action(params, action_type, cfg, x_hold, k), -1.0), 1.0)  # as applied
+            xdot_held = _action_xdot(params, action_type, x_hold, held, k)
+            xm = _rk4(xm, xdot_held, rest / n_periods, holds)
+            states.append(xm[:NX])
+            times.append(period_s + rest * (p + 1) / n_periods)
+        return states, times
+    n = int(cfg.lookahead_steps)
+    J = min(int(cfg.check_points), n)
+    h = rest / n
+    ends = sorted({int(round((j + 1) * n / J)) for j in range(J)})
+    done = 0
     for end in ends:
         xm = _rk4(xm, xdot_brake, h * (end - done), end - done)
         done = end
         states.append(xm[:NX])
         times.append(period_s + h * end)
     return states, times
+
+
+def hold_steps(period_s: float) -> int:
+    """RK4 steps over one control period: one per ``SQP_HOLD_S`` of it (at least one).
+    One step of a 100 ms hold is beyond RK4's stability through a 30 ms motor lag."""
+    from policies.safety_filter.config import sqp_linearisations
+
+    return sqp_linearisations(1, period_s)
+
+
+def _brake_action(params: VehicleParams, action_type: str, cfg: SafetyFilterConfig, x, k):
+    """The brake's normalised action at ``x`` (unclipped): zero velocity for ``velocity``
+    (the onboard controller brakes and holds), the mixed brake thrusts for ``thrusts``,
+    :func:`brake_ctbr` for ``ctbr``."""
+    if action_type == "velocity":
+        return velocity_brake(params, k)
+    if action_type == "thrusts":
+        return actions.ACTIONS["thrusts"].from_command(params, brake_motor_thrusts(params, cfg, x, k))
+    return brake_ctbr(params, cfg, x, k)
 
 
 def inflight_function(params: VehicleParams, action_type: str) -> ca.Function:

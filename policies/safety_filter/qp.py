@@ -12,7 +12,10 @@ with OSQP, set up once (fixed sparsity: dense barrier rows plus the identity) an
 re-parameterised (``q``, ``A`` values, ``l``) and warm-started each step.  ``w = 1``
 except 10 on the ``ctbr`` collective (a unit of it is 2 g of thrust: unweighted, the QP
 buys safety by climbing or diving).  A step larger than 0.1 is re-linearised at the
-solution and solved once more (two SQP iterations at most).  The rows ``G_k``, ``b_k``
+solution and solved again until the rows linearised at the solution hold (two SQP
+iterations at most at a 20 ms period, proportionally more for a longer hold:
+:func:`policies.safety_filter.config.sqp_linearisations`; there a solution whose own
+rows miss by more than ``sqp_tol`` gives the brake, ``infeasible``).  The rows ``G_k``, ``b_k``
 come from :func:`policies.safety_filter.model.lookahead_function` (or, for
 ``formulation="instant"``, the paper's condition at the instant), compiled to C once
 (``codegen``, cached) or on CasADi's virtual machine.
@@ -46,7 +49,7 @@ from hunt_env.realism import NO_DISTURBANCE, DisturbanceBounds
 from hunt_env.validation import check_at_least
 from hunt_env.vehicle import VehicleParams
 from hunt_env.velocity_control import NUMPY_OPS, heading_of
-from policies.safety_filter.config import DEFAULT_WEIGHTS, FilterResult, SafetyFilterConfig
+from policies.safety_filter.config import DEFAULT_WEIGHTS, FilterResult, SafetyFilterConfig, sqp_linearisations
 from policies.safety_filter.model import N_EXTRA_ROWS, N_FOV_ROWS, brake_function, lookahead_function, packed_function
 from policies.safety_filter.robust import position_margins
 
@@ -110,6 +113,7 @@ class SafetyFilter:
         # QP rows: the points, the ground, tilt, rate, the field of view.
         self.K = cfg.n_rows + N_EXTRA_ROWS
         self.period_s = float(period_s)
+        self.sqp_iterations = sqp_linearisations(cfg.sqp_iterations, self.period_s)
         if cfg.formulation == "lookahead":
             self._rows = lookahead_function(vehicle, action_type, self.period_s, cfg)
             self._rows_eval = load_function(packed_function(self._rows, n_outputs=3), codegen=cfg.codegen)
@@ -312,17 +316,17 @@ class SafetyFilter:
             return FilterResult(u_l.astype(np.float32), "pass", 0.0, residual0, 0.0)
         solve_ms = 0.0
         u_lin = u_l
-        for iteration in range(int(cfg.sqp_iterations)):
+        for iteration in range(self.sqp_iterations):
             dead = active & ~np.any(G != 0.0, axis=1)
             if np.any(b[dead] > 0.0):  # a violated row no input reaches
-                return self._brake(u_l, x0, "infeasible", residual0, solve_ms, points_R, is_real)
+                return self._brake(u_l, x0, "infeasible", residual0, solve_ms, points_R, is_real, altitude)
             t0 = time.perf_counter()
             u, status = self._qp(u_l, G, b, active & ~dead)
             solve_ms += 1e3 * (time.perf_counter() - t0)
             if u is None:
-                return self._brake(u_l, x0, status, residual0, solve_ms, points_R, is_real)
+                return self._brake(u_l, x0, status, residual0, solve_ms, points_R, is_real, altitude)
             residual = float(np.min(G[active] @ u - b[active]))
-            if iteration + 1 == cfg.sqp_iterations or np.linalg.norm(u - u_lin) < cfg.relinearise_change:
+            if iteration + 1 == self.sqp_iterations or np.linalg.norm(u - u_lin) < cfg.relinearise_change:
                 break
             # A large step: re-linearise at the solution (one more SQP iteration) unless
             # the solution already satisfies the rows linearised at itself.
@@ -331,6 +335,12 @@ class SafetyFilter:
                 break
             G, b, u_lin = G2, b2, u
             self.last_rows = (G, b)
+        if self.sqp_iterations > cfg.sqp_iterations:
+            # A long hold: the solution is admitted only if the rows linearised at it hold
+            # (within sqp_tol); the linearisation may cycle, and then the brake is safer.
+            G2, b2 = self.constraint_rows(x0, u, points_R, is_real, altitude, motor_thrusts, speed_limit)
+            if float(np.min(G2[active] @ u - b2[active])) < -cfg.sqp_tol:
+                return self._brake(u_l, x0, "infeasible", residual0, solve_ms, points_R, is_real, altitude)
         change = float(np.linalg.norm(u - u_l))
         return FilterResult(u.astype(np.float32), "filtered", change, residual, solve_ms)
 
@@ -416,7 +426,20 @@ class SafetyFilter:
         n = float(np.linalg.norm(push))
         return np.zeros(3) if n < 1e-9 else cfg.recovery_speed * push / n
 
-    def _brake(self, u_l, x0, status, residual, solve_ms, points_R=None, is_real=None) -> FilterResult:
+    def climb_velocity(self, altitude: float | None) -> float:
+        """The brake's vertical velocity [m/s] where no action is safe: under published
+        bounds, ``recovery_speed`` up while the body is below the ground clearance and the
+        look-ahead's end margin (the thrust ratio's residual error leaves the brake's
+        velocity loop a steady sink, and a velocity loop alone never climbs back); else 0."""
+        cfg = self.config
+        if not self.bounds.any or altitude is None or cfg.ground_clearance is None or not np.isfinite(altitude):
+            return 0.0
+        return cfg.recovery_speed if altitude < cfg.ground_clearance + self._end_margin else 0.0
+
+    def _brake(self, u_l, x0, status, residual, solve_ms, points_R=None, is_real=None, altitude=None) -> FilterResult:
         v_target = None if points_R is None else self.recovery_velocity(points_R, is_real)
+        climb = self.climb_velocity(altitude)
+        if climb:
+            v_target = np.array([0.0, 0.0, climb]) if v_target is None else v_target + np.array([0.0, 0.0, climb])
         a = self.brake_action(x0, v_target)
         return FilterResult(a, status, float(np.linalg.norm(a - u_l)), residual, solve_ms)
