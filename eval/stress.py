@@ -156,6 +156,15 @@ class Args(RolloutOptions):
         if self.speed is not None:
             lo, hi, unit = SETPOINT_LIMITS["speed"]
             check_in_range("--speed", self.speed, lo, hi, unit=unit)
+        if self.safety_filter and "thrusts" in self.action_types:
+            from policies.safety_filter import long_period
+
+            if long_period(self.env_kwargs):
+                raise ValueError(
+                    f"--action-types: the safety filter does not take thrusts at ctrl_freq "
+                    f"{self.env_kwargs['ctrl_freq']} Hz (motor thrusts held with no rate loop); "
+                    "pass --action-types ctbr below 40 Hz"
+                )
         if self.out is None:
             self.out = os.path.join("runs", "stress" if self.safety_filter else "stress-nofilter")
 

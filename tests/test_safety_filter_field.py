@@ -316,3 +316,14 @@ def test_zero_thrust_from_a_cruise_under_field_stays_off_the_floor():
         lowest = min(lowest, float(env.unwrapped._state.p_WB[2]))
     env.close()
     assert info["termination"] == "timeout" and lowest > 0.5
+
+
+def test_the_filter_refuses_thrusts_held_longer_than_its_hold_step():
+    """Raw motor thrusts held 100 ms have no rate loop to hold the attitude: the filter
+    names the interface and the rate instead of certifying what it cannot."""
+    from policies.safety_filter import SafetyFilter
+
+    with pytest.raises(ValueError, match="thrusts at a 100 ms control period"):
+        SafetyFilter(VEH, "thrusts", CFG, 0.1)
+    assert SafetyFilter(VEH, "thrusts", CFG, 1.0 / 40).sqp_iterations == 2
+    assert SafetyFilter(VEH, "ctbr", CFG, 0.1).sqp_iterations == 10

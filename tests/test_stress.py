@@ -191,6 +191,10 @@ def test_args_refuse_test_seeds_and_cell_keywords():
         stress.Args(env_kwargs={"action_type": "ctbr"})
     with pytest.raises(ValueError, match="--tasks"):
         stress.Args(tasks=("HuntMars-v0",))
+    with pytest.raises(ValueError, match="thrusts at ctrl_freq 10 Hz"):
+        stress.Args(env_kwargs={"ctrl_freq": 10})
+    assert stress.Args(env_kwargs={"ctrl_freq": 10}, action_types=("ctbr",)).action_types == ("ctbr",)
+    assert stress.Args(env_kwargs={"ctrl_freq": 10}, safety_filter=False).safety_filter is False
 
 
 def _record(task, policy, action_type, termination, statuses=None, status="ok"):

@@ -114,6 +114,12 @@ class SafetyFilter:
         self.K = cfg.n_rows + N_EXTRA_ROWS
         self.period_s = float(period_s)
         self.sqp_iterations = sqp_linearisations(cfg.sqp_iterations, self.period_s)
+        if action_type == "thrusts" and self.sqp_iterations > cfg.sqp_iterations:
+            raise ValueError(
+                f"SafetyFilter: thrusts at a {1e3 * self.period_s:.0f} ms control period hold the motor thrusts "
+                f"that long with no rate loop, and no brake of that interface holds the attitude through the "
+                f"hold (it flips under field realism); filter ctbr or velocity there, or control at 40 Hz or faster"
+            )
         if cfg.formulation == "lookahead":
             self._rows = lookahead_function(vehicle, action_type, self.period_s, cfg)
             self._rows_eval = load_function(packed_function(self._rows, n_outputs=3), codegen=cfg.codegen)
