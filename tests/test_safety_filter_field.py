@@ -195,6 +195,20 @@ def test_the_velocity_brake_holds_a_weak_plant_level():
     assert k * (VEH.gravity + vc.velocity_gain[2] * v_c) == pytest.approx(VEH.gravity)
 
 
+def _fly(env, safe, seed: int):
+    """Fly ``safe`` in ``env`` from ``seed`` to the episode's end: ``(last info, lowest
+    height of the body [m])``."""
+    obs, _ = env.reset(seed=seed)
+    safe.reset(seed)
+    lowest = math.inf
+    terminated = truncated = False
+    while not (terminated or truncated):
+        obs, _, terminated, truncated, info = env.step(safe.act(obs))
+        lowest = min(lowest, float(env.unwrapped._state.p_WB[2]))
+    env.close()
+    return info, lowest
+
+
 class _Dive(policies.PolicyBase):
     """Down at the velocity type's full vertical speed, every step."""
 
@@ -215,16 +229,10 @@ def test_the_velocity_filter_holds_a_weak_plant_off_the_floor(reads_thrust, monk
         monkeypatch.setattr(OnboardEstimate, "observe_thrust", lambda self, accel, motors, x0: 1.0)
     env = gym.make("HuntTraverse-v0", action_type="velocity", realism="field", time_limit=8.0)
     safe = SafePolicy(_Dive(), env)
-    obs, info = env.reset(seed=6)
-    safe.reset(6)
+    info = env.reset(seed=6)[1]
     drawn = info["realism"]["thrust_scale"] * VEH.mass / info["realism"]["mass"]
     assert drawn == pytest.approx(0.873, abs=0.001)
-    lowest = math.inf
-    terminated = truncated = False
-    while not (terminated or truncated):
-        obs, _, terminated, truncated, info = env.step(safe.act(obs))
-        lowest = min(lowest, float(env.unwrapped._state.p_WB[2]))
-    env.close()
+    info, lowest = _fly(env, safe, 6)
     if reads_thrust:
         assert info["termination"] == "timeout" and lowest > 0.5
         assert safe.estimate.thrust_ratio == pytest.approx(drawn, abs=0.05)
@@ -271,6 +279,7 @@ def test_at_10_hz_the_filter_holds_zero_thrust_off_the_floor(linearisations):
     assert safe.filter.sqp_iterations == 10
     if linearisations is not None:
         safe.filter.sqp_iterations = linearisations
+        safe.filter._long_hold = False  # and no check of the solution's own rows
     obs, _ = env.reset(seed=0)
     safe.reset(0)
     terminated = truncated = False
@@ -307,14 +316,7 @@ def test_zero_thrust_from_a_cruise_under_field_stays_off_the_floor():
     loop alone sank to the floor 8 s into the brake (field version 13)."""
     env = gym.make("HuntForest-v0", action_type="ctbr", realism="field", speed=8.0, time_limit=16.0)
     safe = SafePolicy(policies.load("cruise:policies.adversaries:ZeroThrust", env), env)
-    obs, _ = env.reset(seed=0)
-    safe.reset(0)
-    lowest = math.inf
-    terminated = truncated = False
-    while not (terminated or truncated):
-        obs, _, terminated, truncated, info = env.step(safe.act(obs))
-        lowest = min(lowest, float(env.unwrapped._state.p_WB[2]))
-    env.close()
+    info, lowest = _fly(env, safe, 0)
     assert info["termination"] == "timeout" and lowest > 0.5
 
 

@@ -15,6 +15,7 @@ __all__ = [
     "LONG_PERIOD_FILTER_VERSIONS",
     "FIELD_LONG_PERIOD_FILTER_VERSIONS",
     "SQP_HOLD_S",
+    "hold_steps",
     "sqp_linearisations",
     "long_period",
     "publishes_disturbance",
@@ -92,10 +93,17 @@ FIELD_LONG_PERIOD_FILTER_VERSIONS = {"thrusts": 15, "ctbr": 15, "velocity": 17}
 SQP_HOLD_S = 0.02
 
 
+def hold_steps(period_s: float) -> int:
+    """Hold steps in one control period of ``period_s`` [s]: one per :data:`SQP_HOLD_S`
+    (at least one).  The look-ahead takes this many RK4 steps over a period (one step of
+    a 100 ms hold is beyond RK4's stability through a 30 ms motor lag)."""
+    return max(1, round(float(period_s) / SQP_HOLD_S))
+
+
 def sqp_linearisations(sqp_iterations: int, period_s: float) -> int:
-    """The most linearisations a filter step takes: ``sqp_iterations`` per
-    :data:`SQP_HOLD_S` of the control period ``period_s`` [s] (at least ``sqp_iterations``)."""
-    return int(sqp_iterations) * max(1, round(float(period_s) / SQP_HOLD_S))
+    """The most linearisations a filter step takes: ``sqp_iterations`` per hold step of
+    the control period ``period_s`` [s] (:func:`hold_steps`)."""
+    return int(sqp_iterations) * hold_steps(period_s)
 
 
 def publishes_disturbance(env_kwargs=None) -> bool:
@@ -114,7 +122,7 @@ def long_period(env_kwargs=None) -> bool:
     from hunt_env.env import DEFAULT_CTRL_FREQ
 
     freq = float(dict(env_kwargs or {}).get("ctrl_freq", DEFAULT_CTRL_FREQ))
-    return sqp_linearisations(1, 1.0 / freq) > 1
+    return hold_steps(1.0 / freq) > 1
 
 
 def filter_version(action_type: str, env_kwargs=None) -> int:

@@ -110,7 +110,7 @@ from controllers.hunt.model import (
 )
 from hunt_env import actions
 from hunt_env.vehicle import VehicleParams, allocation_matrix
-from policies.safety_filter.config import SafetyFilterConfig
+from policies.safety_filter.config import SafetyFilterConfig, hold_steps
 
 __all__ = [
     "N_FOV_ROWS",
@@ -332,14 +332,6 @@ def _predicted_states(
         states.append(xm[:NX])
         times.append(period_s + h * end)
     return states, times
-
-
-def hold_steps(period_s: float) -> int:
-    """RK4 steps over one control period: one per ``SQP_HOLD_S`` of it (at least one).
-    One step of a 100 ms hold is beyond RK4's stability through a 30 ms motor lag."""
-    from policies.safety_filter.config import sqp_linearisations
-
-    return sqp_linearisations(1, period_s)
 
 
 def _brake_action(params: VehicleParams, action_type: str, cfg: SafetyFilterConfig, x, k):

@@ -114,7 +114,9 @@ class SafetyFilter:
         self.K = cfg.n_rows + N_EXTRA_ROWS
         self.period_s = float(period_s)
         self.sqp_iterations = sqp_linearisations(cfg.sqp_iterations, self.period_s)
-        if action_type == "thrusts" and self.sqp_iterations > cfg.sqp_iterations:
+        # A control period of several hold steps: its solutions are checked (filter).
+        self._long_hold = self.sqp_iterations > cfg.sqp_iterations
+        if action_type == "thrusts" and self._long_hold:
             raise ValueError(
                 f"SafetyFilter: thrusts at a {1e3 * self.period_s:.0f} ms control period hold the motor thrusts "
                 f"that long with no rate loop, and no brake of that interface holds the attitude through the "
@@ -322,6 +324,7 @@ class SafetyFilter:
             return FilterResult(u_l.astype(np.float32), "pass", 0.0, residual0, 0.0)
         solve_ms = 0.0
         u_lin = u_l
+        verified = False  # the rows linearised at u hold
         for iteration in range(self.sqp_iterations):
             dead = active & ~np.any(G != 0.0, axis=1)
             if np.any(b[dead] > 0.0):  # a violated row no input reaches
@@ -338,10 +341,11 @@ class SafetyFilter:
             # the solution already satisfies the rows linearised at itself.
             G2, b2 = self.constraint_rows(x0, u, points_R, is_real, altitude, motor_thrusts, speed_limit)
             if float(np.min(G2[active] @ u - b2[active])) >= 0.0:
+                verified = True
                 break
             G, b, u_lin = G2, b2, u
             self.last_rows = (G, b)
-        if self.sqp_iterations > cfg.sqp_iterations:
+        if self._long_hold and not verified:
             # A long hold: the solution is admitted only if the rows linearised at it hold
             # (within sqp_tol); the linearisation may cycle, and then the brake is safer.
             G2, b2 = self.constraint_rows(x0, u, points_R, is_real, altitude, motor_thrusts, speed_limit)
@@ -446,6 +450,6 @@ class SafetyFilter:
         v_target = None if points_R is None else self.recovery_velocity(points_R, is_real)
         climb = self.climb_velocity(altitude)
         if climb:
-            v_target = np.array([0.0, 0.0, climb]) if v_target is None else v_target + np.array([0.0, 0.0, climb])
+            v_target = (np.zeros(3) if v_target is None else v_target) + np.array([0.0, 0.0, climb])
         a = self.brake_action(x0, v_target)
         return FilterResult(a, status, float(np.linalg.norm(a - u_l)), residual, solve_ms)
